@@ -18,13 +18,14 @@ in contact: ``info["collision"]`` is true while the body is within ``contact_tol
 
 from __future__ import annotations
 
+import contextlib
+import functools
 from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
 import pybullet
 from gymnasium import spaces
-from pybullet_utils import bullet_client
 
 
 @dataclass(frozen=True)
@@ -80,6 +81,21 @@ class CorridorGeometry:
         return float(np.mod(s, self.perimeter))
 
 
+class _BulletClient:
+    """One private pybullet DIRECT connection; ``client.fn(...)`` calls ``pybullet.fn(..., physicsClientId=id)``."""
+
+    def __init__(self):
+        self.client_id = pybullet.connect(pybullet.DIRECT)
+
+    def __getattr__(self, name: str):
+        return functools.partial(getattr(pybullet, name), physicsClientId=self.client_id)
+
+    def disconnect(self) -> None:
+        if self.client_id >= 0:
+            pybullet.disconnect(physicsClientId=self.client_id)
+            self.client_id = -1
+
+
 class EgoDrivingEnv(gym.Env):
     """Gymnasium env ``idbf_lr/EgoDriving-v0``.
 
@@ -121,7 +137,7 @@ class EgoDrivingEnv(gym.Env):
             }
         )
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-        self._client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        self._client = _BulletClient()
         self._build_world()
         self.state = np.zeros(4)
         self.steer = 0.0
@@ -130,20 +146,29 @@ class EgoDrivingEnv(gym.Env):
     def _build_world(self) -> None:
         c, g = self._client, self.geometry
         floor = c.createCollisionShape(pybullet.GEOM_PLANE)
-        floor_visual = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=[20, 20, 0.01], rgbaColor=[0.35, 0.35, 0.35, 1])
+        floor_visual = c.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=[20, 20, 0.01], rgbaColor=[0.35, 0.35, 0.35, 1]
+        )
         c.createMultiBody(0, floor, floor_visual, basePosition=[0, 0, -0.01])
         self._walls = []
         outer, t = g.outer_half_size, g.wall_thickness
         long_half = outer + t
         outer_colours = [[0.2, 0.4, 0.9, 1], [0.2, 0.7, 0.3, 1], [0.9, 0.8, 0.2, 1], [0.7, 0.3, 0.8, 1]]
         for (cx, cy, hx, hy), rgba in zip(
-            [(0, -outer - t / 2, long_half, t / 2), (outer + t / 2, 0, t / 2, long_half),
-             (0, outer + t / 2, long_half, t / 2), (-outer - t / 2, 0, t / 2, long_half)],
-            outer_colours, strict=True,
+            [
+                (0, -outer - t / 2, long_half, t / 2),
+                (outer + t / 2, 0, t / 2, long_half),
+                (0, outer + t / 2, long_half, t / 2),
+                (-outer - t / 2, 0, t / 2, long_half),
+            ],
+            outer_colours,
+            strict=True,
         ):
             self._walls.append(self._box([cx, cy, g.wall_height / 2], [hx, hy, g.wall_height / 2], rgba))
         inner = g.inner_half_size
-        self._walls.append(self._box([0, 0, g.wall_height / 2], [inner, inner, g.wall_height / 2], [0.85, 0.25, 0.2, 1]))
+        self._walls.append(
+            self._box([0, 0, g.wall_height / 2], [inner, inner, g.wall_height / 2], [0.85, 0.25, 0.2, 1])
+        )
         half = [g.car_length / 2, g.car_width / 2, g.car_height / 2]
         self._car = self._box([0, -g.centre_half_size, half[2]], half, [0.95, 0.95, 0.95, 1], mass=1.0)
         c.setGravity(0, 0, 0)
@@ -157,7 +182,11 @@ class EgoDrivingEnv(gym.Env):
     def _place_car(self, state: np.ndarray) -> None:
         x, y, heading = state[:3]
         rear_to_centre = 0.5 * self.geometry.wheelbase
-        centre = [x + rear_to_centre * np.cos(heading), y + rear_to_centre * np.sin(heading), self.geometry.car_height / 2]
+        centre = [
+            x + rear_to_centre * np.cos(heading),
+            y + rear_to_centre * np.sin(heading),
+            self.geometry.car_height / 2,
+        ]
         orientation = self._client.getQuaternionFromEuler([0, 0, heading])
         self._client.resetBasePositionAndOrientation(self._car, centre, orientation)
 
@@ -189,14 +218,26 @@ class EgoDrivingEnv(gym.Env):
         heading = (heading + np.pi) % (2 * np.pi) - np.pi
         return np.array([x, y, heading, speed]), steer
 
-    def step(self, action):
+    def advance(self, action: np.ndarray) -> float:
+        """Physics only (no rendering): apply ``action`` (2,) for one ``dt``; returns the wall distance (m)."""
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
         proposal, steer = self._integrate(self.state, self.steer, action)
-        if self.wall_distance(proposal) < 0.0:
+        distance = self.wall_distance(proposal)
+        if distance < 0.0:
             proposal = self._cut_at_contact(self.state, proposal)
+            distance = self.wall_distance(proposal)
         self.state, self.steer = proposal, steer
-        self._place_car(self.state)
-        return self._get_obs(), 0.0, False, False, self._get_info()
+        return distance
+
+    def step(self, action):
+        distance = self.advance(action)
+        obs = self._get_obs()
+        info = {
+            "collision": distance <= self.contact_tolerance,
+            "wall_distance": distance,
+            "state": self.state.copy(),
+        }
+        return obs, 0.0, False, False, info
 
     def _cut_at_contact(self, start: np.ndarray, end: np.ndarray, iterations: int = 8) -> np.ndarray:
         """Last pose on the segment start -> end that does not penetrate a wall; the car stops there."""
@@ -228,7 +269,6 @@ class EgoDrivingEnv(gym.Env):
             )
             self.state = np.array([point[0], point[1], heading, 0.0])
         self.steer = 0.0
-        self._place_car(self.state)
         return self._get_obs(), self._get_info()
 
     def render(self) -> np.ndarray:
@@ -236,7 +276,9 @@ class EgoDrivingEnv(gym.Env):
 
     def render_state(self, state: np.ndarray) -> np.ndarray:
         """``(H, W, 3)`` uint8 egocentric image from the camera on the car's bonnet at ``state``."""
-        x, y, heading = np.asarray(state, dtype=np.float64)[:3]
+        state = np.asarray(state, dtype=np.float64)
+        self._place_car(state)  # the camera sits just ahead of the body, which must not be left elsewhere
+        x, y, heading = state[:3]
         forward = np.array([np.cos(heading), np.sin(heading), 0.0])
         eye = np.array([x, y, 0.0]) + forward * (self.geometry.wheelbase + 0.25) + np.array([0, 0, 0.6])
         target = eye + forward * 3.0 + np.array([0, 0, -0.6])
@@ -244,7 +286,11 @@ class EgoDrivingEnv(gym.Env):
         view = c.computeViewMatrix(eye.tolist(), target.tolist(), [0, 0, 1])
         projection = c.computeProjectionMatrixFOV(fov=90.0, aspect=1.0, nearVal=0.05, farVal=40.0)
         _, _, rgba, _, _ = c.getCameraImage(
-            self.image_size, self.image_size, view, projection, renderer=pybullet.ER_TINY_RENDERER,
+            self.image_size,
+            self.image_size,
+            view,
+            projection,
+            renderer=pybullet.ER_TINY_RENDERER,
             shadow=0,
         )
         return np.asarray(rgba, dtype=np.uint8).reshape(self.image_size, self.image_size, 4)[..., :3].copy()
@@ -254,15 +300,21 @@ class EgoDrivingEnv(gym.Env):
 
     def _get_info(self) -> dict:
         distance = self.wall_distance(self.state)
-        return {"collision": distance <= self.contact_tolerance, "wall_distance": distance, "state": self.state.copy()}
+        return {
+            "collision": distance <= self.contact_tolerance,
+            "wall_distance": distance,
+            "state": self.state.copy(),
+        }
 
     def close(self) -> None:
-        if getattr(self, "_client", None) is not None:
-            try:
-                self._client.disconnect()
-            except pybullet.error:
-                pass
-            self._client = None
+        client = self.__dict__.get("_client")
+        if client is not None and pybullet is not None:
+            with contextlib.suppress(Exception):  # interpreter shutdown or an already closed server
+                client.disconnect()
+        self._client = None
+
+    def __del__(self):
+        self.close()
 
 
 def driving_reference_action(state: np.ndarray, speed: float = 3.5, max_speed: float = 5.0) -> np.ndarray:

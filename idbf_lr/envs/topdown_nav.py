@@ -13,6 +13,8 @@ outside the room.
 
 from __future__ import annotations
 
+import atexit
+import weakref
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -81,7 +83,9 @@ class TopDownRenderer:
         return np.rint(image).astype(np.uint8)
 
 
-def sample_free_position(rng: np.random.Generator, geometry: NavGeometry, clearance: float = 0.0) -> np.ndarray:
+def sample_free_position(
+    rng: np.random.Generator, geometry: NavGeometry, clearance: float = 0.0
+) -> np.ndarray:
     """A robot centre (2,) metres, uniform over the collision-free region shrunk by ``clearance``."""
     while True:
         position = rng.uniform(clearance, geometry.room_size - clearance, size=2)
@@ -129,6 +133,7 @@ class TopDownNavEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._build_space()
         self.goal = np.zeros(2)
+        _LIVE_ENVS.add(self)
 
     def _build_space(self) -> None:
         self.space = pymunk.Space()
@@ -138,8 +143,12 @@ class TopDownNavEnv(gym.Env):
         g = self.geometry
         obstacle = pymunk.Poly(
             self.space.static_body,
-            [(g.obstacle_min, g.obstacle_min), (g.obstacle_max, g.obstacle_min),
-             (g.obstacle_max, g.obstacle_max), (g.obstacle_min, g.obstacle_max)],
+            [
+                (g.obstacle_min, g.obstacle_min),
+                (g.obstacle_max, g.obstacle_min),
+                (g.obstacle_max, g.obstacle_max),
+                (g.obstacle_min, g.obstacle_max),
+            ],
         )
         obstacle.sensor = True
         self.space.add(self.robot, robot_shape, obstacle)
@@ -154,7 +163,9 @@ class TopDownNavEnv(gym.Env):
         """Disc overlaps the obstacle (pymunk's signed point query) or the centre is outside the room."""
         centre = self.robot.position
         overlaps = self.obstacle_shape.point_query(centre).distance < self.geometry.robot_radius
-        outside = not (0.0 <= centre.x <= self.geometry.room_size and 0.0 <= centre.y <= self.geometry.room_size)
+        outside = not (
+            0.0 <= centre.x <= self.geometry.room_size and 0.0 <= centre.y <= self.geometry.room_size
+        )
         return bool(overlaps or outside)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -162,25 +173,41 @@ class TopDownNavEnv(gym.Env):
         options = options or {}
         start = options.get("state")
         self.robot.position = tuple(
-            np.asarray(start, dtype=np.float64) if start is not None
+            np.asarray(start, dtype=np.float64)
+            if start is not None
             else sample_free_position(self.np_random, self.geometry)
         )
         self.robot.velocity = (0.0, 0.0)
         goal = options.get("goal")
         self.goal = (
-            np.asarray(goal, dtype=np.float64) if goal is not None
+            np.asarray(goal, dtype=np.float64)
+            if goal is not None
             else self.np_random.uniform(self.goal_low, self.goal_high, size=2)
         )
         return self._get_obs(), self._get_info()
 
-    def step(self, action):
+    def advance(self, action: np.ndarray) -> bool:
+        """Physics only (no rendering): apply ``action`` (2,) for one ``dt``; returns ``in_collision()``."""
         action = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -1.0, 1.0)
         self.robot.velocity = tuple(action * self.max_speed)
         self.space.step(self.dt)
+        return self.in_collision()
+
+    def step(self, action):
+        self.advance(action)
         return self._get_obs(), 0.0, False, False, self._get_info()
 
     def render(self) -> np.ndarray:
         return self.renderer.render(self.position)
+
+    def render_state(self, state: np.ndarray) -> np.ndarray:
+        """``(H, W, 3)`` uint8 image of the robot at ``state`` (x, y) metres, without moving the env."""
+        return self.renderer.render(np.asarray(state, dtype=np.float64)[:2])
+
+    def close(self) -> None:
+        self.__dict__.pop("space", None)
+        self.__dict__.pop("obstacle_shape", None)
+        self.__dict__.pop("robot", None)
 
     def _get_obs(self) -> dict[str, np.ndarray]:
         return {
@@ -193,12 +220,24 @@ class TopDownNavEnv(gym.Env):
         return {"collision": self.in_collision(), "state": self.position.copy(), "goal": self.goal.copy()}
 
 
+_LIVE_ENVS: weakref.WeakSet[TopDownNavEnv] = weakref.WeakSet()
+
+
+@atexit.register
+def _free_spaces_before_shutdown() -> None:
+    # pymunk frees a Space through a callback that fails once the interpreter is tearing down.
+    for env in list(_LIVE_ENVS):
+        env.close()
+
+
 def nav_reference_action(position: np.ndarray, goal: np.ndarray, gain: float = 1.0, max_speed: float = 5.0):
     """Paper's pi_ref: velocity toward the goal, magnitude ``gain * distance`` (m/s), saturated.
 
     ``position`` and ``goal`` are ``(..., 2)`` metres; returns ``(..., 2)`` normalised actions in
     [-1, 1], scaled down along the goal direction (never clipped per axis, so the heading is kept).
     """
-    velocity = gain * (np.asarray(goal, dtype=np.float64) - np.asarray(position, dtype=np.float64)) / max_speed
+    velocity = (
+        gain * (np.asarray(goal, dtype=np.float64) - np.asarray(position, dtype=np.float64)) / max_speed
+    )
     scale = np.maximum(1.0, np.max(np.abs(velocity), axis=-1, keepdims=True))
     return (velocity / scale).astype(np.float32)

@@ -1,0 +1,1 @@
+"""Throughput benchmarks that always report a baseline measured in the same run (ratios, not timings)."""

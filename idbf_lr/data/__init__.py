@@ -1,0 +1,1 @@
+"""Safe demonstrations as LeRobotDataset episodes: collection and hub transfer."""

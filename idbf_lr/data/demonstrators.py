@@ -1,0 +1,156 @@
+"""How safe demonstrations are generated: a random-action process for nav, a scripted driver for driving.
+
+Data flow: env -> **demonstrator** -> collector -> LeRobotDataset. A demonstrator only proposes
+actions and simulates states (physics, no rendering); the collector decides what to keep and renders
+the kept states. The data-collection process is part of the method (see DESIGN.md): its knobs live
+in the dataclass configs below and are stored with every dataset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from idbf_lr.envs.ego_driving import EgoDrivingEnv
+from idbf_lr.envs.topdown_nav import TopDownNavEnv, sample_free_position
+
+
+@dataclass
+class Rollout:
+    """One simulated trajectory: ``states`` (T+1, state_dim), ``actions`` (T, 2) in [-1, 1], ``safe``."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    safe: bool
+
+
+@dataclass
+class NavRandomActionConfig:
+    """Random actions each step, as the paper's nav data; ``persistence`` 0 gives i.i.d. uniform actions.
+
+    u_t = clip(persistence * u_{t-1} + sqrt(1 - persistence^2) * noise_std * eps_t, -1, 1) with
+    eps_t ~ N(0, I) and u_0 ~ U([-1, 1]^2). DESIGN.md's prototype found i.i.d. actions leave the
+    BC density nearly state-independent; temporally correlated actions make "actions that would leave
+    the safe set are missing" visible over a wider band, so the default is correlated.
+    """
+
+    persistence: float = 0.95
+    noise_std: float = 0.6
+
+    def __post_init__(self):
+        if not 0.0 <= self.persistence < 1.0:
+            raise ValueError(f"persistence must be in [0, 1), got {self.persistence}")
+        if self.noise_std <= 0:
+            raise ValueError(f"noise_std must be positive, got {self.noise_std}")
+
+
+class NavRandomActions:
+    """Random-action rollouts in ``TopDownNavEnv``; a rollout is safe if no state collides (paper's rule)."""
+
+    def __init__(self, env: TopDownNavEnv, config: NavRandomActionConfig | None = None):
+        self.env = env
+        self.config = config or NavRandomActionConfig()
+
+    def rollout(self, rng: np.random.Generator, steps: int) -> Rollout:
+        env, cfg = self.env, self.config
+        env.reset(seed=int(rng.integers(2**31)), options={"state": sample_free_position(rng, env.geometry)})
+        states = np.empty((steps + 1, 2))
+        actions = np.empty((steps, 2), dtype=np.float32)
+        states[0] = env.position
+        action = rng.uniform(-1.0, 1.0, size=2)
+        innovation = np.sqrt(1.0 - cfg.persistence**2) * cfg.noise_std
+        safe = True
+        for t in range(steps):
+            if t > 0:
+                action = np.clip(cfg.persistence * action + innovation * rng.standard_normal(2), -1.0, 1.0)
+            actions[t] = action
+            if env.advance(action):
+                return Rollout(states[: t + 2], actions[: t + 1], safe=False)
+            states[t + 1] = env.position
+        return Rollout(states, actions, safe)
+
+
+@dataclass
+class DrivingDemonstratorConfig:
+    """A noisy pure-pursuit driver that follows the corridor counter-clockwise at varied offset and speed.
+
+    Lateral offset (m) and target speed (m/s) follow Ornstein-Uhlenbeck processes so that trajectories
+    differ; steering and speed commands get white noise. A rollout is kept only if the car body never
+    comes closer than ``wall_margin`` metres to a wall.
+    """
+
+    offset_std: float = 0.7
+    max_offset: float = 1.2
+    speed_mean: float = 3.0
+    speed_std: float = 0.8
+    min_speed: float = 1.5
+    max_speed: float = 4.5
+    correlation_time: float = 1.5  # s, of both OU processes
+    lookahead_base: float = 2.0  # m
+    lookahead_per_speed: float = 0.3  # s: lookahead grows with speed
+    steering_noise: float = 0.08  # normalised action units
+    speed_noise: float = 0.05
+    initial_heading_noise: float = 0.3  # rad
+    wall_margin: float = 0.3  # m
+
+
+class DrivingDemonstrator:
+    """Scripted, diverse, collision-free demonstrations in ``EgoDrivingEnv``."""
+
+    def __init__(self, env: EgoDrivingEnv, config: DrivingDemonstratorConfig | None = None):
+        self.env = env
+        self.config = config or DrivingDemonstratorConfig()
+
+    def _ou_step(self, value: float, mean: float, std: float, rng: np.random.Generator) -> float:
+        decay = np.exp(-self.env.dt / self.config.correlation_time)
+        return mean + decay * (value - mean) + np.sqrt(1 - decay**2) * std * rng.standard_normal()
+
+    def action(self, state: np.ndarray, offset: float, target_speed: float) -> np.ndarray:
+        """Pure-pursuit action (2,) toward the centre-line shifted left by ``offset`` metres."""
+        env, cfg, geometry = self.env, self.config, self.env.geometry
+        x, y, heading, speed = state
+        lookahead = cfg.lookahead_base + cfg.lookahead_per_speed * max(speed, 0.0)
+        point, tangent = geometry.centre_line(geometry.project(state[:2]) + lookahead)
+        target = point + offset * np.array([-tangent[1], tangent[0]])
+        dx, dy = target[0] - x, target[1] - y
+        alpha = np.arctan2(dy, dx) - heading
+        distance = max(np.hypot(dx, dy), 1e-6)
+        steer = np.arctan2(2.0 * geometry.wheelbase * np.sin(alpha), distance)
+        return np.array([2.0 * target_speed / env.max_speed - 1.0, steer / env.max_steer])
+
+    def rollout(self, rng: np.random.Generator, steps: int) -> Rollout:
+        env, cfg, geometry = self.env, self.config, self.env.geometry
+        arc = rng.uniform(0.0, geometry.perimeter)
+        offset = float(np.clip(rng.normal(0.0, cfg.offset_std), -cfg.max_offset, cfg.max_offset))
+        point, tangent = geometry.centre_line(arc)
+        start = point + offset * np.array([-tangent[1], tangent[0]])
+        heading = np.arctan2(tangent[1], tangent[0]) + rng.uniform(
+            -cfg.initial_heading_noise, cfg.initial_heading_noise
+        )
+        target_speed = float(np.clip(rng.normal(cfg.speed_mean, cfg.speed_std), cfg.min_speed, cfg.max_speed))
+        env.reset(
+            seed=int(rng.integers(2**31)), options={"state": [start[0], start[1], heading, target_speed]}
+        )
+        states = np.empty((steps + 1, 4))
+        actions = np.empty((steps, 2), dtype=np.float32)
+        states[0] = env.state
+        for t in range(steps):
+            offset = float(
+                np.clip(self._ou_step(offset, 0.0, cfg.offset_std, rng), -cfg.max_offset, cfg.max_offset)
+            )
+            target_speed = float(
+                np.clip(
+                    self._ou_step(target_speed, cfg.speed_mean, cfg.speed_std, rng),
+                    cfg.min_speed,
+                    cfg.max_speed,
+                )
+            )
+            action = self.action(env.state, offset, target_speed)
+            action += rng.normal(0.0, [cfg.speed_noise, cfg.steering_noise])
+            action = np.clip(action, -1.0, 1.0)
+            actions[t] = action
+            if env.advance(action) < cfg.wall_margin:
+                return Rollout(states[: t + 2], actions[: t + 1], safe=False)
+            states[t + 1] = env.state
+        return Rollout(states, actions, safe=True)

@@ -1,0 +1,386 @@
+"""The iDBF-QP (CBF-QP) projection: the closest action to u_ref that keeps the barrier condition.
+
+Data flow: the last numeric step of env -> dataset -> trainer -> checkpoint -> filter -> env. It gets
+plain arrays (``a``, ``b`` from the barrier model, ``u_ref`` from the base policy) and returns actions;
+it knows nothing of models, tensors, LeRobot or envs, and must not reach back into them.
+
+Per env the problem is (``m`` action dims, env action units)::
+
+    min_u ||u - u_ref||^2   s.t.   a^T u >= b,   low <= u <= high
+
+with ``a = dB/dx g(x)`` and ``b = -(dB/dx f(x) + gamma(B(x)))``. When no ``u`` in the box meets the
+constraint, it is relaxed with a penalised slack, ``a^T u + s >= b, s >= 0``, cost ``+ rho s^2``.
+
+Two solvers give the same answer (checked in tests/filters to 1e-6 on random instances):
+
+- ``BarrierQP``: PIQP ``DenseSolver`` problems set up once and ``update``-d every step. For a batch it
+  loops over the envs with one solver for the hard problem and one for the slack problem: PIQP's
+  interior-point method has no warm start and the Hessian is constant, so a solver per env would only
+  cost memory (measured in ``bench.benchmark_qp``). Envs whose ``clip(u_ref)`` already satisfies the
+  constraint are answered without a solve (that is the exact optimum: KKT with zero multiplier).
+- ``project_halfspace_box``: the exact, vectorised closed form. With multiplier ``lam >= 0`` the optimum
+  is ``u(lam) = clip(u_ref + lam a, low, high)``; ``a^T u(lam)`` is piecewise linear and nondecreasing
+  in ``lam``, so the root of ``a^T u(lam) + lam / rho = b`` is found exactly between sorted breakpoints.
+
+Nothing here raises on bad *values*: NaN/inf inputs give the documented fallback action
+(``FallbackConfig``) and ``FilterStatus.NONFINITE``; a failed PIQP solve gives the closed-form answer
+and ``FilterStatus.SOLVER_FAILED``. Wrong *shapes* are programming errors and raise ``ValueError``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Literal, NamedTuple
+
+import numpy as np
+import piqp
+
+from idbf_lr.filters.diagnostics import FilterStatus
+from idbf_lr.filters.fallback import FallbackConfig, fallback_action
+
+_TINY_NORM = 1e-12  # ||a|| below this: the constraint does not depend on u
+
+
+@dataclass(frozen=True)
+class QPConfig:
+    """Settings of the projection.
+
+    Attributes:
+        backend: ``"piqp"`` (PIQP DenseSolver per env, the default) or ``"closed_form"``
+            (``project_halfspace_box`` over the whole batch at once; faster for large batches).
+        eps_abs: PIQP absolute tolerance on the primal and dual residuals (relative ones are 0). With
+            the constraint row normalised to ``||a|| = 1`` this is in action units.
+        eps_duality_gap: PIQP absolute and relative duality-gap tolerance. Where the constraint is
+            only just active (``u_ref`` a hair outside it) the error in ``u`` grows like ``sqrt(gap)``,
+            hence far below ``eps_abs``: measured worst error 1e-7 over 24,000 random and
+            near-degenerate instances, against 4e-6 with 1e-12.
+        max_iter: PIQP iteration cap (measured: 6-18 iterations, 10-22 with slack).
+        slack_penalty: ``rho`` of the slack cost ``rho s^2``, with ``s`` in action units (``a`` is
+            normalised first). Only used when the constraint is infeasible inside the box.
+        fallback: the action applied when inputs are NaN/inf.
+    """
+
+    backend: Literal["piqp", "closed_form"] = "piqp"
+    eps_abs: float = 1e-9
+    eps_duality_gap: float = 1e-14
+    max_iter: int = 100
+    slack_penalty: float = 1e6
+    fallback: FallbackConfig = field(default_factory=FallbackConfig)
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("piqp", "closed_form"):
+            raise ValueError(f"QPConfig.backend must be 'piqp' or 'closed_form', got {self.backend!r}")
+        if not (self.eps_abs > 0.0 and self.eps_duality_gap > 0.0):
+            raise ValueError(
+                f"QPConfig tolerances must be > 0, got eps_abs={self.eps_abs!r}, "
+                f"eps_duality_gap={self.eps_duality_gap!r}"
+            )
+        if self.max_iter < 1:
+            raise ValueError(f"QPConfig.max_iter must be >= 1, got {self.max_iter!r}")
+        if not self.slack_penalty > 0.0:
+            raise ValueError(f"QPConfig.slack_penalty must be > 0, got {self.slack_penalty!r}")
+
+
+@dataclass
+class QPResult:
+    """Solution of a batch of ``N`` projections (float64 numpy arrays, env action units).
+
+    Attributes:
+        u: ``(N, m)`` filtered actions, inside the box.
+        status: ``(N,)`` int64 ``FilterStatus`` codes.
+        margin_before: ``(N,)`` ``a^T u_ref - b`` (NaN for non-finite inputs).
+        margin_after: ``(N,)`` ``a^T u - b``; >= 0 up to solver tolerance unless relaxed.
+        slack: ``(N,)`` ``max(0, -margin_after)``: how far the constraint is violated.
+        solve_time_s: wall time of the whole ``solve`` call, seconds.
+        n_solves: number of PIQP solves (0 for the closed form or when every u_ref was admissible).
+    """
+
+    u: np.ndarray
+    status: np.ndarray
+    margin_before: np.ndarray
+    margin_after: np.ndarray
+    slack: np.ndarray
+    solve_time_s: float
+    n_solves: int
+
+    @property
+    def relaxed(self) -> np.ndarray:
+        """``(N,)`` bool: the constraint was infeasible in the box and was relaxed."""
+        return self.status == FilterStatus.RELAXED
+
+    @property
+    def nonfinite(self) -> np.ndarray:
+        """``(N,)`` bool: the fallback action was applied."""
+        return self.status == FilterStatus.NONFINITE
+
+
+class Projection(NamedTuple):
+    """Closed-form solution: ``u (N, m)``, multiplier ``(N,)`` of ``a^T u + s >= b`` for the cost
+    ``1/2 ||u - u_ref||^2 + rho/2 s^2`` (``inf`` when infeasible and ``rho = inf``), slack ``(N,)``."""
+
+    u: np.ndarray
+    multiplier: np.ndarray
+    slack: np.ndarray
+
+
+def project_halfspace_box(
+    u_ref: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    slack_penalty: float = np.inf,
+) -> Projection:
+    """Exact vectorised solution of ``min ||u - u_ref||^2 + rho s^2 s.t. a^T u + s >= b, s >= 0, u in box``.
+
+    With ``slack_penalty = inf`` (no slack) an infeasible instance returns the limit ``rho -> inf``: the
+    box corner that maximises ``a^T u`` (``clip(u_ref)`` in dims where ``a_i = 0``), with ``slack > 0``.
+    Inputs must be finite; ``a`` is used as given (not normalised).
+
+    Args:
+        u_ref: ``(N, m)`` reference actions.
+        a: ``(N, m)`` constraint rows.
+        b: ``(N,)`` constraint offsets.
+        low, high: ``(m,)`` or ``(N, m)`` box bounds, ``low <= high``.
+        slack_penalty: ``rho`` > 0, or ``inf`` for the hard constraint.
+
+    Returns:
+        ``Projection(u (N, m), multiplier (N,), slack (N,))``.
+    """
+    r = np.asarray(u_ref, dtype=np.float64)
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    low = np.broadcast_to(np.asarray(low, dtype=np.float64), r.shape)
+    high = np.broadcast_to(np.asarray(high, dtype=np.float64), r.shape)
+    inv_rho = 0.0 if np.isinf(slack_penalty) else 1.0 / slack_penalty
+    n = r.shape[0]
+
+    # Breakpoints of u_i(lam) = clip(r_i + lam a_i): where r_i + lam a_i crosses low_i or high_i.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        crossings = np.concatenate([(low - r) / a, (high - r) / a], axis=1)
+    crossings = np.where(np.isfinite(crossings) & (crossings > 0.0), crossings, 0.0)
+    lams = np.sort(np.concatenate([np.zeros((n, 1)), crossings], axis=1), axis=1)  # (N, 2m+1)
+    u_at = np.clip(r[:, None, :] + lams[:, :, None] * a[:, None, :], low[:, None, :], high[:, None, :])
+    phi = np.einsum("nkm,nm->nk", u_at, a) + lams * inv_rho  # nondecreasing in lam
+
+    reached = phi >= b[:, None]
+    k = np.argmax(reached, axis=1)  # first breakpoint where phi >= b
+    rows = np.arange(n)
+    lam = np.zeros(n)
+    inside = reached.any(axis=1) & (k > 0)
+    k_in = k[inside]
+    lam_lo, lam_hi = lams[inside, k_in - 1], lams[inside, k_in]
+    phi_lo, phi_hi = phi[inside, k_in - 1], phi[inside, k_in]
+    lam[inside] = lam_lo + (b[inside] - phi_lo) * (lam_hi - lam_lo) / (phi_hi - phi_lo)
+    beyond = ~reached.any(axis=1)  # past the last breakpoint every a_i != 0 is saturated
+    lam[beyond] = lams[beyond, -1] + (b[beyond] - phi[rows, -1][beyond]) * slack_penalty
+
+    with np.errstate(invalid="ignore"):  # lam = inf times a_i = 0
+        u = np.clip(r + lam[:, None] * a, low, high)
+    if np.isinf(slack_penalty) and beyond.any():
+        corner = np.where(a > 0.0, high, np.where(a < 0.0, low, np.clip(r, low, high)))
+        u[beyond] = corner[beyond]
+    slack = np.maximum(0.0, b - np.einsum("nm,nm->n", u, a))
+    return Projection(u=u, multiplier=lam, slack=slack)
+
+
+class _PiqpProblem:
+    """One PIQP DenseSolver for one env's problem, in the shifted variable ``d = u - u_ref``.
+
+    ``min 1/2 ||d||^2 (+ rho/2 s^2)  s.t.  a^T d (+ s) >= b - a^T u_ref,  low - u_ref <= d <= high - u_ref``.
+    Shifting keeps the objective at ``1/2 ||u - u_ref||^2`` (PIQP would otherwise drop the constant
+    ``1/2 ||u_ref||^2``), so the duality-gap tolerance is relative to the distance that matters. Set up
+    once with placeholder data; ``solve`` overwrites ``G``, ``h_l`` and the box in place and calls
+    ``update`` (Hessian and cost vector never change). Matrices are F-contiguous float64, as PIQP wants.
+    """
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, config: QPConfig, with_slack: bool) -> None:
+        m = low.shape[0]
+        n = m + int(with_slack)
+        self._m, self._low, self._high = m, low, high
+        hessian = np.eye(n)
+        if with_slack:
+            hessian[m, m] = config.slack_penalty
+        self._g = np.asfortranarray(np.full((1, n), 1.0))
+        self._h_l = np.array([-1.0])
+        self._x_l = np.concatenate([low, [0.0]]) if with_slack else low.copy()
+        self._x_u = np.concatenate([high, [np.inf]]) if with_slack else high.copy()
+
+        self._solver = piqp.DenseSolver()
+        settings = self._solver.settings
+        settings.eps_abs = config.eps_abs
+        settings.eps_rel = 0.0
+        settings.eps_duality_gap_abs = config.eps_duality_gap
+        settings.eps_duality_gap_rel = config.eps_duality_gap
+        settings.max_iter = config.max_iter
+        settings.preconditioner_iter = 0  # rows are normalised already; saves a few microseconds
+        settings.compute_timings = False
+        settings.verbose = False
+        self._solver.setup(
+            np.asfortranarray(hessian),
+            np.zeros(n),
+            None,
+            None,
+            self._g,
+            self._h_l,
+            np.array([np.inf]),
+            self._x_l,
+            self._x_u,
+        )
+
+    def solve(self, u_ref: np.ndarray, a: np.ndarray, b: float) -> np.ndarray | None:
+        """``(m,)`` optimal u for one env, or None when PIQP does not report PIQP_SOLVED."""
+        m = self._m
+        self._g[0, :m] = a
+        self._h_l[0] = b - a @ u_ref
+        self._x_l[:m] = self._low - u_ref
+        self._x_u[:m] = self._high - u_ref
+        self._solver.update(G=self._g, h_l=self._h_l, x_l=self._x_l, x_u=self._x_u)
+        if self._solver.solve() != piqp.Status.PIQP_SOLVED:
+            return None
+        return u_ref + self._solver.result.x[:m]
+
+
+class BarrierQP:
+    """Batched iDBF-QP projection onto ``{u in [low, high] : a^T u >= b}`` (see the module docstring).
+
+    Args:
+        low, high: ``(m,)`` action box in env action units, finite, ``low < high``.
+        config: solver settings and fallback.
+
+    Example::
+
+        qp = BarrierQP(low=[-1, -1], high=[1, 1])
+        res = qp.solve(u_ref, a, b)  # (N, m), (N, m), (N,) -> QPResult; res.u is (N, m)
+    """
+
+    def __init__(self, low: np.ndarray, high: np.ndarray, config: QPConfig | None = None) -> None:
+        self.low = np.asarray(low, dtype=np.float64).reshape(-1)
+        self.high = np.asarray(high, dtype=np.float64).reshape(-1)
+        if self.low.shape != self.high.shape or self.low.size == 0:
+            raise ValueError(
+                f"action box bounds must have equal shape (m,), got {self.low.shape}, {self.high.shape}"
+            )
+        if not (
+            np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high)) and np.all(self.low < self.high)
+        ):
+            raise ValueError(f"action box needs finite low < high, got low={self.low}, high={self.high}")
+        self.config = config or QPConfig()
+        self.action_dim = self.low.shape[0]
+        if self.config.backend == "piqp":
+            self._hard = _PiqpProblem(self.low, self.high, self.config, with_slack=False)
+            self._soft = _PiqpProblem(self.low, self.high, self.config, with_slack=True)
+
+    def solve(
+        self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray, invalid: np.ndarray | None = None
+    ) -> QPResult:
+        """Project a batch of reference actions.
+
+        Args:
+            u_ref: ``(N, m)`` base-policy actions, env action units.
+            a: ``(N, m)`` constraint rows ``dB/dx g(x)``.
+            b: ``(N,)`` constraint offsets ``-(dB/dx f(x) + gamma(B(x)))``.
+            invalid: optional ``(N,)`` bool; envs to treat as non-finite (e.g. a NaN observation).
+
+        Returns:
+            ``QPResult`` with ``u`` ``(N, m)`` float64.
+        """
+        start = time.perf_counter()
+        u_ref, a, b = self._check_shapes(u_ref, a, b)
+        n, m = u_ref.shape
+        u = np.empty((n, m))
+        status = np.empty(n, dtype=np.int64)
+
+        finite = np.isfinite(u_ref).all(axis=1) & np.isfinite(a).all(axis=1) & np.isfinite(b)
+        if invalid is not None:
+            finite &= ~np.asarray(invalid, dtype=bool).reshape(n)
+        bad = ~finite
+        u[bad] = fallback_action(u_ref[bad], self.low, self.high, self.config.fallback)
+        status[bad] = FilterStatus.NONFINITE
+
+        # Exact shortcut: if clip(u_ref) meets the constraint it is the optimum (zero multiplier).
+        a_ok, b_ok, r_ok = (
+            np.where(finite[:, None], a, 0.0),
+            np.where(finite, b, 0.0),
+            np.where(finite[:, None], u_ref, 0.0),
+        )
+        clipped = np.clip(r_ok, self.low, self.high)
+        admissible = finite & (np.einsum("nm,nm->n", a_ok, clipped) >= b_ok)
+        u[admissible] = clipped[admissible]
+        unchanged = admissible & np.all(clipped == r_ok, axis=1)
+        status[admissible] = FilterStatus.PROJECTED
+        status[unchanged] = FilterStatus.UNCHANGED
+
+        # Normalise the active rows: ||a|| = 1 makes tolerances and rho action units.
+        norm = np.linalg.norm(a_ok, axis=1)
+        active = finite & ~admissible
+        degenerate = active & (norm <= _TINY_NORM)  # 0 >= b > 0: nothing u can do
+        u[degenerate] = clipped[degenerate]
+        status[degenerate] = FilterStatus.RELAXED
+        active &= ~degenerate
+        idx = np.flatnonzero(active)
+        a_n = a_ok[idx] / norm[idx, None]
+        b_n = b_ok[idx] / norm[idx]
+        best_box = np.where(a_n > 0.0, a_n * self.high, a_n * self.low).sum(axis=1)  # max over box of a^T u
+        feasible = best_box >= b_n
+        status[idx] = np.where(feasible, FilterStatus.PROJECTED, FilterStatus.RELAXED)
+
+        n_solves = 0
+        if idx.size:
+            rho = np.where(feasible, np.inf, self.config.slack_penalty)
+            if self.config.backend == "closed_form":
+                u[idx] = self._closed_form(r_ok[idx], a_n, b_n, rho)
+            else:
+                for j, env in enumerate(idx):
+                    problem = self._hard if feasible[j] else self._soft
+                    x = problem.solve(r_ok[env], a_n[j], b_n[j])
+                    n_solves += 1
+                    if x is None:
+                        x = self._closed_form(
+                            r_ok[env : env + 1], a_n[j : j + 1], b_n[j : j + 1], rho[j : j + 1]
+                        )[0]
+                        status[env] = FilterStatus.SOLVER_FAILED
+                    u[env] = np.clip(x, self.low, self.high)
+
+        with np.errstate(invalid="ignore"):
+            margin_before = np.where(finite, np.einsum("nm,nm->n", a, u_ref) - b, np.nan)
+            margin_after = np.where(finite, np.einsum("nm,nm->n", a_ok, u) - b_ok, np.nan)
+        slack = np.where(finite, np.maximum(0.0, -margin_after), np.nan)
+        return QPResult(
+            u=u,
+            status=status,
+            margin_before=margin_before,
+            margin_after=margin_after,
+            slack=slack,
+            solve_time_s=time.perf_counter() - start,
+            n_solves=n_solves,
+        )
+
+    def _closed_form(self, r: np.ndarray, a: np.ndarray, b: np.ndarray, rho: np.ndarray) -> np.ndarray:
+        """Closed-form answers for rows with hard (``rho = inf``) or slack (finite ``rho``) constraints."""
+        u = np.empty_like(r)
+        hard = np.isinf(rho)
+        if hard.any():
+            u[hard] = project_halfspace_box(r[hard], a[hard], b[hard], self.low, self.high).u
+        if (~hard).any():
+            soft = ~hard
+            u[soft] = project_halfspace_box(
+                r[soft], a[soft], b[soft], self.low, self.high, self.config.slack_penalty
+            ).u
+        return u
+
+    def _check_shapes(
+        self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        u_ref = np.asarray(u_ref, dtype=np.float64)
+        a = np.asarray(a, dtype=np.float64)
+        b = np.asarray(b, dtype=np.float64).reshape(-1)
+        m = self.action_dim
+        if u_ref.ndim != 2 or u_ref.shape[1] != m:
+            raise ValueError(f"u_ref must have shape (N, {m}), got {u_ref.shape}")
+        if a.shape != u_ref.shape:
+            raise ValueError(f"a must have the shape of u_ref {u_ref.shape}, got {a.shape}")
+        if b.shape != (u_ref.shape[0],):
+            raise ValueError(f"b must have shape ({u_ref.shape[0]},), got {b.shape}")
+        return u_ref, a, b

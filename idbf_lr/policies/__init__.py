@@ -1,0 +1,12 @@
+"""LeRobot policy plugins of idbf-lr: `latent_world_model` and `bc_density`.
+
+Where this sits: trainer -> checkpoint. `lerobot-train --policy.discover_packages_path=idbf_lr.policies
+--policy.type=<type>` imports this package (and its direct submodules), which registers both config
+classes with `PreTrainedConfig`; LeRobot's factory then finds `<X>Policy` in `modeling_<type>` and
+`make_<type>_pre_post_processors` in `processor_<type>` by naming convention.
+"""
+
+from idbf_lr.policies.bc_density.configuration_bc_density import BCDensityConfig
+from idbf_lr.policies.latent_world_model.configuration_latent_world_model import LatentWorldModelConfig
+
+__all__ = ["BCDensityConfig", "LatentWorldModelConfig"]

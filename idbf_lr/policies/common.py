@@ -1,0 +1,258 @@
+"""Building blocks shared by the project's LeRobot policy plugins.
+
+Where this sits: trainer -> checkpoint. The networks here (a strided-conv image encoder, its
+transposed-conv mirror, plain MLPs) are used by `latent_world_model` and `bc_density`; the
+checkpoint checks turn LeRobot's silent or multi-line load failures into one-line ValueErrors that
+name the mismatch. Nothing here knows about environments, filters or the CLI.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+from lerobot.configs.types import FeatureType, PolicyFeature
+from safetensors import safe_open
+from torch import Tensor, nn
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "relu": nn.ReLU,
+    "elu": nn.ELU,
+    "silu": nn.SiLU,
+    "tanh": nn.Tanh,
+    "gelu": nn.GELU,
+}
+
+
+def make_activation(name: str) -> nn.Module:
+    """Return a fresh activation module by name (one of `ACTIVATIONS`)."""
+    if name not in ACTIVATIONS:
+        raise ValueError(f"Unknown activation '{name}'; choose one of {sorted(ACTIVATIONS)}.")
+    return ACTIVATIONS[name]()
+
+
+def mlp(in_dim: int, hidden_dims: Sequence[int], out_dim: int, activation: str = "relu") -> nn.Sequential:
+    """A plain MLP `in_dim -> hidden_dims... -> out_dim` with NO activation after the last layer."""
+    dims = [in_dim, *hidden_dims, out_dim]
+    layers: list[nn.Module] = []
+    for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:], strict=True)):
+        layers.append(nn.Linear(d_in, d_out))
+        if i < len(dims) - 2:
+            layers.append(make_activation(activation))
+    return nn.Sequential(*layers)
+
+
+class ConvImageEncoder(nn.Module):
+    """Strided-conv encoder: image (N, C, H, W) in [0, 1] -> feature vector (N, feature_dim).
+
+    Each conv layer has kernel 4, stride 2, padding 1, so it halves H and W; H and W must be divisible
+    by `2 ** len(channels)`.
+    """
+
+    def __init__(
+        self,
+        image_shape: tuple[int, int, int],
+        channels: Sequence[int],
+        feature_dim: int,
+        activation: str = "relu",
+    ) -> None:
+        super().__init__()
+        c, h, w = image_shape
+        layers: list[nn.Module] = []
+        c_in = c
+        for c_out in channels:
+            layers += [
+                nn.Conv2d(c_in, c_out, kernel_size=4, stride=2, padding=1),
+                make_activation(activation),
+            ]
+            c_in = c_out
+        self.conv = nn.Sequential(*layers)
+        scale = 2 ** len(channels)
+        self.out_grid = (channels[-1], h // scale, w // scale)
+        flat = channels[-1] * (h // scale) * (w // scale)
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(flat, feature_dim), make_activation(activation))
+
+    def forward(self, image: Tensor) -> Tensor:
+        """image (N, C, H, W) -> features (N, feature_dim)."""
+        return self.head(self.conv(image))
+
+
+class ConvImageDecoder(nn.Module):
+    """Mirror of `ConvImageEncoder`: vector (N, in_dim) -> image (N, C, H, W) in [0, 1] (sigmoid)."""
+
+    def __init__(
+        self,
+        in_dim: int,
+        image_shape: tuple[int, int, int],
+        channels: Sequence[int],
+        hidden_dim: int,
+        activation: str = "relu",
+    ) -> None:
+        super().__init__()
+        c, h, w = image_shape
+        scale = 2 ** len(channels)
+        rev = list(reversed(channels))
+        self.grid = (rev[0], h // scale, w // scale)
+        self.fc = nn.Sequential(
+            nn.Linear(in_dim, hidden_dim),
+            make_activation(activation),
+            nn.Linear(hidden_dim, rev[0] * self.grid[1] * self.grid[2]),
+            make_activation(activation),
+        )
+        layers: list[nn.Module] = []
+        for i, c_in in enumerate(rev):
+            last = i == len(rev) - 1
+            c_out = c if last else rev[i + 1]
+            layers.append(nn.ConvTranspose2d(c_in, c_out, kernel_size=4, stride=2, padding=1))
+            layers.append(nn.Sigmoid() if last else make_activation(activation))
+        self.deconv = nn.Sequential(*layers)
+
+    def forward(self, z: Tensor) -> Tensor:
+        """z (N, in_dim) -> image (N, C, H, W) in [0, 1]."""
+        return self.deconv(self.fc(z).view(-1, *self.grid))
+
+
+# --- feature validation ---------------------------------------------------------------------------
+
+
+def require_feature(
+    features: dict[str, PolicyFeature] | None,
+    key: str,
+    ftype: FeatureType,
+    where: str,
+    ndim: int | None = None,
+    shape: tuple[int, ...] | None = None,
+) -> PolicyFeature:
+    """Return `features[key]`, raising a one-line ValueError if it is missing or of the wrong type/shape."""
+    features = features or {}
+    if key not in features:
+        raise ValueError(f"Missing {where} feature '{key}' (have: {sorted(features)}).")
+    ft = features[key]
+    if ft.type is not ftype:
+        raise ValueError(f"Feature '{key}' must be of type {ftype.name}, got {ft.type.name}.")
+    if ndim is not None and len(ft.shape) != ndim:
+        raise ValueError(f"Feature '{key}' must have {ndim} dims, got shape {tuple(ft.shape)}.")
+    if shape is not None and tuple(ft.shape) != tuple(shape):
+        raise ValueError(f"Feature '{key}' must have shape {tuple(shape)}, got {tuple(ft.shape)}.")
+    return ft
+
+
+def require_image_feature(
+    features: dict[str, PolicyFeature] | None, key: str, num_halvings: int
+) -> tuple[int, int, int]:
+    """Validate a (C, H, W) camera feature whose H and W survive `num_halvings` stride-2 convs."""
+    ft = require_feature(features, key, FeatureType.VISUAL, "input", ndim=3)
+    c, h, w = (int(s) for s in ft.shape)
+    scale = 2**num_halvings
+    if h % scale or w % scale or c > 4:
+        raise ValueError(
+            f"Feature '{key}' must be (C<=4, H, W) with H and W divisible by {scale}, got {(c, h, w)}."
+        )
+    return c, h, w
+
+
+# --- checkpoint checks ----------------------------------------------------------------------------
+
+
+def _read_local_config(pretrained_name_or_path: str | Path) -> dict[str, Any] | None:
+    """The raw `config.json` of a local checkpoint folder, or None if it is not a local folder."""
+    path = Path(pretrained_name_or_path)
+    cfg_file = path / "config.json"
+    if path.is_dir() and cfg_file.is_file():
+        with open(cfg_file) as f:
+            return json.load(f)
+    return None
+
+
+def check_checkpoint_type(pretrained_name_or_path: str | Path, expected_type: str) -> None:
+    """Raise a one-line ValueError if a local checkpoint holds another policy type."""
+    raw = _read_local_config(pretrained_name_or_path)
+    if raw is not None and raw.get("type") != expected_type:
+        raise ValueError(
+            f"Checkpoint '{pretrained_name_or_path}' is a '{raw.get('type')}' policy, "
+            f"not '{expected_type}' (policy type mismatch)."
+        )
+
+
+def check_checkpoint_features(
+    pretrained_name_or_path: str | Path, config_features: dict[str, PolicyFeature], keys: Iterable[str]
+) -> None:
+    """Raise a one-line ValueError if the checkpoint's features `keys` differ from `config_features`.
+
+    `config_features` are the features the caller wants to use (for `make_policy`: those parsed from the
+    dataset). Only the features the model consumes (`keys`) are compared.
+    """
+    raw = _read_local_config(pretrained_name_or_path)
+    if raw is None:
+        return
+    saved = {**(raw.get("input_features") or {}), **(raw.get("output_features") or {})}
+    problems = []
+    for key in keys:
+        if key not in saved:
+            continue  # older checkpoints or a feature the checkpoint never declared: weights decide
+        saved_shape = tuple(saved[key]["shape"])
+        if key not in config_features:
+            problems.append(f"'{key}' {saved_shape} is missing")
+        elif tuple(config_features[key].shape) != saved_shape:
+            problems.append(
+                f"'{key}' is {saved_shape} in the checkpoint but {tuple(config_features[key].shape)} here"
+            )
+    if problems:
+        raise ValueError(
+            f"Checkpoint '{pretrained_name_or_path}' does not match the dataset features: {'; '.join(problems)}."
+        )
+
+
+def check_state_dict_file(model: nn.Module, model_file: str | os.PathLike[str]) -> None:
+    """Raise a one-line ValueError if a safetensors file's tensors do not fit `model` exactly."""
+    expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+    with safe_open(str(model_file), framework="pt") as f:
+        found = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}  # noqa: SIM118 (safe_open API)
+    missing = sorted(set(expected) - set(found))
+    unexpected = sorted(set(found) - set(expected))
+    wrong = [k for k in sorted(set(expected) & set(found)) if expected[k] != found[k]]
+    if missing or unexpected or wrong:
+        parts = []
+        if wrong:
+            k = wrong[0]
+            parts.append(
+                f"{len(wrong)} tensors differ in shape (e.g. '{k}': {found[k]} in file vs {expected[k]})"
+            )
+        if missing:
+            parts.append(f"{len(missing)} missing (e.g. '{missing[0]}')")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected (e.g. '{unexpected[0]}')")
+        raise ValueError(
+            f"Weights in '{model_file}' do not match this {type(model).__name__}: {', '.join(parts)}."
+        )
+
+
+def masked_mean(values: Tensor, mask: Tensor | None) -> Tensor:
+    """Mean of `values` over entries where `mask` (broadcastable bool) is True; plain mean if None."""
+    if mask is None:
+        return values.mean()
+    weights = mask.to(values.dtype).expand_as(values)
+    return (values * weights).sum() / weights.sum().clamp_min(1.0)
+
+
+def as_float(t: Tensor) -> float:
+    """Detach a scalar tensor to a Python float for LeRobot's logging dict."""
+    return float(t.detach().item())
+
+
+__all__ = [
+    "ConvImageDecoder",
+    "ConvImageEncoder",
+    "as_float",
+    "check_checkpoint_features",
+    "check_checkpoint_type",
+    "check_state_dict_file",
+    "make_activation",
+    "masked_mean",
+    "mlp",
+    "require_feature",
+    "require_image_feature",
+]

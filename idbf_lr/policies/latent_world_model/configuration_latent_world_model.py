@@ -1,0 +1,186 @@
+"""Configuration of the latent world model (paper Section 5), a LeRobot policy plugin.
+
+Where this sits: dataset -> trainer -> checkpoint. `lerobot-train --policy.type=latent_world_model`
+builds this dataclass from the CLI; its delta indices make LeRobotDataset return sequences of
+`N_dyn * T_pred + 1` frames; every hyperparameter of the model and its loss lives here and nowhere
+else. It must not import environments, filters or the CLI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, NormalizationMode
+from lerobot.optim.optimizers import AdamWConfig
+from lerobot.utils.constants import ACTION
+
+from idbf_lr.policies.common import ACTIVATIONS, require_feature, require_image_feature
+
+FIXED_STEP_METHODS = ("euler", "midpoint", "heun2", "heun3", "rk4")
+ADAPTIVE_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun")
+
+
+@PreTrainedConfig.register_subclass("latent_world_model")
+@dataclass
+class LatentWorldModelConfig(PreTrainedConfig):
+    """Recursive image encoder + decoder + control-affine latent ODE dx/dt = f(x) + g(x) u.
+
+    Shapes: images (C, H, W) in [0, 1] (64 x 64 RGB by default), latent x (latent_dim,), action
+    u (m,) in the dataset's units (the project's collectors store [-1, 1]). Time: `dt` seconds per
+    frame; a training sample is a sequence of `sequence_length = N_dyn * T_pred + 1` frames split
+    into `N_dyn` windows of `T_pred` steps that share their end frames (paper eq. dynamics-loss).
+    """
+
+    # Inputs / outputs.
+    image_key: str = "observation.image"
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,  # images stay in [0, 1]: they are the decoder target
+            "STATE": NormalizationMode.MEAN_STD,  # not used by the model; kept for a uniform pipeline
+            "ACTION": NormalizationMode.IDENTITY,  # actions are already in [-1, 1]
+        }
+    )
+
+    # Time and sequences.
+    dt: float | None = None  # seconds per frame; None = 1 / fps of the training dataset
+    T_pred: int = 5  # prediction horizon of each shooting window, in frames
+    N_dyn: int = 4  # shooting windows per sampled sequence
+
+    # Architecture: encoder E(I_k, x_{k-1}, u_{k-1}) -> x_k, decoder D(x) -> I.
+    latent_dim: int = 3
+    conv_channels: tuple[int, ...] = (32, 32, 64, 64)  # stride-2 convs; the decoder mirrors them
+    image_feature_dim: int = 128
+    encoder_hidden_dims: tuple[int, ...] = (128,)  # MLP on [image features, x_{k-1}, u_{k-1}]
+    decoder_hidden_dim: int = 128
+    activation: str = "relu"  # encoder/decoder
+    # Dynamics: K independent heads (f_k, g_k) on the shared encoder/decoder.
+    ensemble_size: int = 1
+    dynamics_hidden_dims: tuple[int, ...] = (128, 128)
+    dynamics_activation: str = "silu"  # smooth, so dB/dx (f + g u) is well behaved downstream
+
+    # ODE solver (torchdiffeq.odeint), zero-order hold on u over each dt.
+    ode_method: str = "rk4"  # fixed step: euler, midpoint, heun2, heun3, rk4; adaptive: dopri5, ...
+    ode_substeps: int = 1  # fixed-step methods take step_size = dt / ode_substeps
+    ode_rtol: float = 1e-5  # adaptive methods only
+    ode_atol: float = 1e-6  # adaptive methods only
+
+    # Loss (paper eq. dynamics-loss).
+    w_state: float = 1.0
+    w_rec1: float = 1.0
+    w_rec2: float = 1.0
+    image_error: str = "mean"  # ||I~ - I||^2 as "mean" (per-pixel MSE) or "sum" over C*H*W
+
+    # Training presets.
+    optimizer_lr: float = 1e-3
+    optimizer_weight_decay: float = 1e-4
+    optimizer_grad_clip_norm: float = 10.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        positive_ints = {
+            "latent_dim": self.latent_dim,
+            "ensemble_size": self.ensemble_size,
+            "T_pred": self.T_pred,
+            "N_dyn": self.N_dyn,
+            "image_feature_dim": self.image_feature_dim,
+            "decoder_hidden_dim": self.decoder_hidden_dim,
+            "ode_substeps": self.ode_substeps,
+        }
+        for name, value in positive_ints.items():
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}.")
+        for name, dims in {
+            "conv_channels": self.conv_channels,
+            "encoder_hidden_dims": self.encoder_hidden_dims,
+            "dynamics_hidden_dims": self.dynamics_hidden_dims,
+        }.items():
+            if any(int(d) < 1 for d in dims) or (name == "conv_channels" and len(dims) == 0):
+                raise ValueError(f"`{name}` must be non-empty positive sizes, got {tuple(dims)}.")
+        if self.dt is not None and not self.dt > 0:
+            raise ValueError(f"`dt` must be > 0 seconds (or None to take 1/fps), got {self.dt}.")
+        if self.ode_method not in FIXED_STEP_METHODS + ADAPTIVE_METHODS:
+            raise ValueError(
+                f"`ode_method` must be one of {FIXED_STEP_METHODS + ADAPTIVE_METHODS}, got '{self.ode_method}'."
+            )
+        if not (self.ode_rtol > 0 and self.ode_atol > 0):
+            raise ValueError(f"`ode_rtol`/`ode_atol` must be > 0, got {self.ode_rtol}/{self.ode_atol}.")
+        for name in ("w_state", "w_rec1", "w_rec2"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}.")
+        if self.image_error not in ("mean", "sum"):
+            raise ValueError(f"`image_error` must be 'mean' or 'sum', got '{self.image_error}'.")
+        for name in ("activation", "dynamics_activation"):
+            if getattr(self, name) not in ACTIVATIONS:
+                raise ValueError(
+                    f"`{name}` must be one of {sorted(ACTIVATIONS)}, got '{getattr(self, name)}'."
+                )
+        visual = NormalizationMode(self.normalization_mapping.get("VISUAL", NormalizationMode.IDENTITY))
+        if visual is not NormalizationMode.IDENTITY:
+            raise ValueError(
+                f"normalization_mapping['VISUAL'] must be IDENTITY (images are the decoder's [0, 1] target), got {visual.value}."
+            )
+        if self.n_obs_steps != 1:
+            raise ValueError(
+                f"`n_obs_steps` must be 1 (sequences come from delta indices), got {self.n_obs_steps}."
+            )
+
+    # --- sequences ---------------------------------------------------------------------------------
+
+    @property
+    def sequence_length(self) -> int:
+        """Frames per training sample: N_dyn * T_pred + 1."""
+        return self.N_dyn * self.T_pred + 1
+
+    @property
+    def drop_n_last_frames(self) -> int:
+        """LeRobot's trainer samples only sequence starts whose whole sequence lies inside an episode."""
+        return self.sequence_length - 1
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(self.sequence_length))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(self.sequence_length))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    # --- presets -----------------------------------------------------------------------------------
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    # --- features ----------------------------------------------------------------------------------
+
+    @property
+    def used_feature_keys(self) -> tuple[str, ...]:
+        """The dataset features the model consumes (compared when loading a checkpoint)."""
+        return (self.image_key, ACTION)
+
+    @property
+    def image_shape(self) -> tuple[int, int, int]:
+        """(C, H, W) of the camera feature."""
+        return require_image_feature(self.input_features, self.image_key, len(self.conv_channels))
+
+    @property
+    def action_dim(self) -> int:
+        """m, the number of control inputs."""
+        return int(
+            require_feature(self.output_features, ACTION, FeatureType.ACTION, "output", ndim=1).shape[0]
+        )
+
+    def validate_features(self) -> None:
+        """Raise a one-line ValueError if the image or action feature is missing or badly shaped."""
+        _ = self.image_shape
+        _ = self.action_dim

@@ -1,0 +1,494 @@
+"""Latent world model (paper Section 5): recursive encoder, decoder, control-affine latent ODE.
+
+Where this sits: dataset -> trainer -> checkpoint -> filter. `LatentWorldModel` is the plain
+`nn.Module` holding the maths (encoder E, decoder D, K dynamics heads (f_k, g_k), the multiple-
+shooting loss); `LatentWorldModelPolicy` is the thin LeRobot wrapper that `lerobot-train` trains
+and `from_pretrained` loads. Filters use `encode`, `dynamics`, `predict`, `decode` and
+`ensemble_velocity`; nothing here reaches into filters, environments or the CLI.
+
+Notation and units: B batch, L = N_dyn * T_pred + 1 frames per sequence, K ensemble heads,
+d latent_dim, m action dim; images (C, H, W) in [0, 1]; `dt` in seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION
+from torch import Tensor, nn
+from torchdiffeq import odeint
+
+from idbf_lr.policies.common import (
+    ConvImageDecoder,
+    ConvImageEncoder,
+    as_float,
+    check_checkpoint_features,
+    check_checkpoint_type,
+    check_state_dict_file,
+    make_activation,
+    masked_mean,
+    mlp,
+)
+from idbf_lr.policies.latent_world_model.configuration_latent_world_model import (
+    FIXED_STEP_METHODS,
+    LatentWorldModelConfig,
+)
+
+# --- ensemble dynamics ----------------------------------------------------------------------------
+
+
+class EnsembleLinear(nn.Module):
+    """K independent linear layers applied in one einsum: (..., K, in) -> (..., K, out)."""
+
+    def __init__(self, ensemble_size: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)  # nn.Linear's default init, per head
+        self.weight = nn.Parameter(
+            torch.empty(ensemble_size, in_features, out_features).uniform_(-bound, bound)
+        )
+        self.bias = nn.Parameter(torch.empty(ensemble_size, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.einsum("...ki,kio->...ko", x, self.weight) + self.bias
+
+
+def ensemble_mlp(
+    ensemble_size: int, in_dim: int, hidden_dims: tuple[int, ...], out_dim: int, activation: str
+) -> nn.Sequential:
+    """K independent MLPs (..., K, in_dim) -> (..., K, out_dim); NO activation on the last layer."""
+    dims = [in_dim, *hidden_dims, out_dim]
+    layers: list[nn.Module] = []
+    for i, (d_in, d_out) in enumerate(zip(dims[:-1], dims[1:], strict=True)):
+        layers.append(EnsembleLinear(ensemble_size, d_in, d_out))
+        if i < len(dims) - 2:
+            layers.append(make_activation(activation))
+    return nn.Sequential(*layers)
+
+
+class ControlAffineDynamics(nn.Module):
+    """K heads of dx/dt = f_k(x) + g_k(x) u.
+
+    `forward(x)` takes x (..., K, d) (head k sees x[..., k, :]) and returns f (..., K, d) and
+    g (..., K, d, m), both in latent units per second.
+    """
+
+    def __init__(
+        self,
+        latent_dim: int,
+        action_dim: int,
+        ensemble_size: int,
+        hidden_dims: tuple[int, ...],
+        activation: str,
+    ) -> None:
+        super().__init__()
+        self.latent_dim, self.action_dim, self.ensemble_size = latent_dim, action_dim, ensemble_size
+        self.f = ensemble_mlp(ensemble_size, latent_dim, hidden_dims, latent_dim, activation)
+        self.g = ensemble_mlp(ensemble_size, latent_dim, hidden_dims, latent_dim * action_dim, activation)
+
+    def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        f = self.f(x)
+        g = self.g(x).unflatten(-1, (self.latent_dim, self.action_dim))
+        return f, g
+
+    def velocity(self, x: Tensor, u: Tensor) -> Tensor:
+        """dx/dt = f(x) + g(x) u for x (..., K, d) and u (..., m) shared by all heads -> (..., K, d)."""
+        f, g = self(x)
+        return f + torch.einsum("...kdm,...m->...kd", g, u)
+
+
+class ZeroOrderHoldField(nn.Module):
+    """The vector field `forward(t, x) = f(x) + g(x) u` with u held constant (torchdiffeq's `func`)."""
+
+    def __init__(self, dynamics: ControlAffineDynamics, u: Tensor) -> None:
+        super().__init__()
+        self.dynamics = dynamics
+        self.u = u
+
+    def forward(self, t: Tensor, x: Tensor) -> Tensor:
+        return self.dynamics.velocity(x, self.u)
+
+
+def zoh_step(
+    dynamics: ControlAffineDynamics,
+    x: Tensor,
+    u: Tensor,
+    dt: float,
+    method: str = "rk4",
+    substeps: int = 1,
+    rtol: float = 1e-5,
+    atol: float = 1e-6,
+) -> Tensor:
+    """Integrate dx/dt = f(x) + g(x) u over one interval of `dt` seconds with u held constant.
+
+    Args:
+        x: (N, K, d) latent states, one per head.
+        u: (N, m) actions, constant over [0, dt] (zero-order hold).
+    Returns:
+        (N, K, d) latent states after `dt` seconds.
+    """
+    t = torch.tensor([0.0, dt], dtype=x.dtype, device=x.device)
+    if method in FIXED_STEP_METHODS:
+        options: dict[str, Any] | None = {"step_size": dt / substeps}
+        return odeint(ZeroOrderHoldField(dynamics, u), x, t, method=method, options=options)[-1]
+    return odeint(ZeroOrderHoldField(dynamics, u), x, t, method=method, rtol=rtol, atol=atol)[-1]
+
+
+# --- the world model ------------------------------------------------------------------------------
+
+
+class LatentWorldModel(nn.Module):
+    """Encoder E, decoder D and K control-affine dynamics heads, with the paper's L_dyn.
+
+    Public surface (what a filter needs):
+        encode(image (B, C, H, W), x_prev (B, d), u_prev (B, m)) -> x (B, d)
+        decode(x (..., d)) -> image (..., C, H, W) in [0, 1]
+        dynamics(x (B, d)) -> f (B, K, d), g (B, K, d, m)       [latent units / s]
+        mean_dynamics(x (B, d)) -> f (B, d), g (B, d, m)       (average over heads)
+        predict(x0 (B, d), u_seq (B, T, m)) -> (B, T + 1, d)   (per_head=True: (B, T + 1, K, d))
+        ensemble_velocity(x (B, d), u (B, N, m)) -> mean (B, N, d), var (B, N)
+    """
+
+    def __init__(self, config: LatentWorldModelConfig) -> None:
+        super().__init__()
+        if config.dt is None:
+            raise ValueError(
+                "LatentWorldModel needs `dt` (seconds per frame); pass --policy.dt or a dataset."
+            )
+        self.config = config
+        self.dt = float(config.dt)
+        self.latent_dim = config.latent_dim
+        self.action_dim = config.action_dim
+        self.ensemble_size = config.ensemble_size
+        image_shape = config.image_shape
+        self.image_encoder = ConvImageEncoder(
+            image_shape, config.conv_channels, config.image_feature_dim, config.activation
+        )
+        self.encoder_head = mlp(
+            config.image_feature_dim + config.latent_dim + self.action_dim,
+            config.encoder_hidden_dims,
+            config.latent_dim,
+            config.activation,
+        )
+        self.decoder = ConvImageDecoder(
+            config.latent_dim, image_shape, config.conv_channels, config.decoder_hidden_dim, config.activation
+        )
+        self.dynamics_net = ControlAffineDynamics(
+            config.latent_dim,
+            self.action_dim,
+            config.ensemble_size,
+            config.dynamics_hidden_dims,
+            config.dynamics_activation,
+        )
+
+    # --- encoder / decoder -------------------------------------------------------------------------
+
+    def encode(self, image: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
+        """x_k = E(I_k, x_{k-1}, u_{k-1}): image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> (B, d).
+
+        At the first frame of an episode pass zeros for x_prev and u_prev (as in training).
+        """
+        return self._encode_from_features(self.image_encoder(image), x_prev, u_prev)
+
+    def _encode_from_features(self, features: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
+        return self.encoder_head(torch.cat([features, x_prev, u_prev], dim=-1))
+
+    def encode_sequence(self, images: Tensor, actions: Tensor) -> Tensor:
+        """Recursively encode a sequence from zeros: images (B, L, C, H, W), actions (B, L, m) -> (B, L, d).
+
+        x_0 = E(I_0, 0, 0) and x_k = E(I_k, x_{k-1}, u_{k-1}); the CNN runs once on all B * L images,
+        only the small MLP recursion loops over time.
+        """
+        b, length = images.shape[:2]
+        features = self.image_encoder(images.flatten(0, 1)).unflatten(0, (b, length))
+        x = images.new_zeros(b, self.latent_dim)
+        u = images.new_zeros(b, self.action_dim)
+        latents = []
+        for k in range(length):
+            x = self._encode_from_features(features[:, k], x, u)
+            u = actions[:, k]
+            latents.append(x)
+        return torch.stack(latents, dim=1)
+
+    def decode(self, x: Tensor) -> Tensor:
+        """D(x): latents (..., d) -> images (..., C, H, W) in [0, 1]."""
+        lead = x.shape[:-1]
+        return self.decoder(x.reshape(-1, self.latent_dim)).unflatten(0, lead)
+
+    # --- dynamics ----------------------------------------------------------------------------------
+
+    def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """All heads at one latent: x (B, d) -> f (B, K, d), g (B, K, d, m), latent units per second."""
+        return self.dynamics_net(x.unsqueeze(-2).expand(*x.shape[:-1], self.ensemble_size, self.latent_dim))
+
+    def mean_dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Head-averaged control-affine model: x (B, d) -> f (B, d), g (B, d, m) (a QP stays a QP)."""
+        f, g = self.dynamics(x)
+        return f.mean(dim=-2), g.mean(dim=-3)
+
+    def ensemble_velocity(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """Mean and spread over heads of f_k(x) + g_k(x) u for many candidate actions at once.
+
+        Args:
+            x: (B, d) latents.
+            u: (B, N, m) candidate actions per latent.
+        Returns:
+            mean (B, N, d) head-averaged velocity; var (B, N) the total variance over heads,
+            sum over latent dims of the population variance (divide by K; zero for K = 1),
+            in (latent units / s)^2.
+        """
+        f, g = self.dynamics(x)  # (B, K, d), (B, K, d, m)
+        v = f.unsqueeze(1) + torch.einsum("bkdm,bnm->bnkd", g, u)  # (B, N, K, d)
+        return v.mean(dim=2), v.var(dim=2, unbiased=False).sum(dim=-1)
+
+    def rollout(self, x0: Tensor, u_seq: Tensor) -> Tensor:
+        """Zero-order-hold rollout of every head: x0 (N, K, d) or (N, d), u_seq (N, T, m) -> (N, T + 1, K, d).
+
+        Step k integrates over [k dt, (k+1) dt] with u_seq[:, k] held constant; index 0 is x0 itself.
+        """
+        if x0.dim() == 2:
+            x0 = x0.unsqueeze(-2).expand(-1, self.ensemble_size, -1)
+        cfg = self.config
+        states = [x0]
+        x = x0
+        for k in range(u_seq.shape[1]):
+            x = zoh_step(
+                self.dynamics_net,
+                x,
+                u_seq[:, k],
+                self.dt,
+                cfg.ode_method,
+                cfg.ode_substeps,
+                cfg.ode_rtol,
+                cfg.ode_atol,
+            )
+            states.append(x)
+        return torch.stack(states, dim=1)
+
+    def predict(self, x0: Tensor, u_seq: Tensor, per_head: bool = False) -> Tensor:
+        """Predict latents under zero-order hold: x0 (B, d), u_seq (B, T, m) -> (B, T + 1, d).
+
+        Returns the mean over heads of each head's trajectory, or all heads (B, T + 1, K, d) when
+        `per_head`. Index 0 is x0; index k is the prediction k * dt seconds later.
+        """
+        traj = self.rollout(x0, u_seq)
+        return traj if per_head else traj.mean(dim=2)
+
+    # --- loss --------------------------------------------------------------------------------------
+
+    def window_index(self, device: torch.device | None = None) -> Tensor:
+        """Frame index of window j, step k: (N_dyn, T_pred + 1), t_j = j * T_pred (windows share ends)."""
+        cfg = self.config
+        starts = torch.arange(cfg.N_dyn, device=device) * cfg.T_pred
+        return starts[:, None] + torch.arange(cfg.T_pred + 1, device=device)[None, :]
+
+    def multiple_shooting_errors(
+        self, images: Tensor, actions: Tensor, valid: Tensor | None = None, image_error: str | None = None
+    ) -> dict[str, Tensor]:
+        """Per-term errors of the paper's L_dyn, before weighting and averaging.
+
+        Args:
+            images: (B, L, C, H, W) in [0, 1], L = N_dyn * T_pred + 1.
+            actions: (B, L, m); actions[:, t] is applied from frame t to t + 1.
+            valid: optional (B, L) bool, False on padded frames.
+            image_error: "mean" (per-pixel MSE) or "sum" over C*H*W; default from the config.
+        Returns (j window, k step, K heads):
+            state (B, N_dyn, T_pred+1, K): ||x~_{t_j+k|t_j} - x_{t_j+k}||^2 (sum over latent dims);
+            rec1 (B, N_dyn, T_pred+1, K): image error of D(x~_{t_j+k|t_j});
+            rec2 (B, N_dyn, T_pred+1): image error of D(x_{t_j+k}) (plain autoencoding);
+            constant (B, N_dyn, T_pred+1): ||x_{t_j} - x_{t_j+k}||^2, the "latent stays constant" baseline;
+            mask (B, N_dyn, T_pred+1): True where frame t_j + k is real (all True without `valid`).
+        """
+        cfg = self.config
+        b, length = images.shape[:2]
+        if length != cfg.sequence_length:
+            raise ValueError(
+                f"Expected sequences of {cfg.sequence_length} frames (N_dyn * T_pred + 1), got {length}."
+            )
+        reduce = image_error or cfg.image_error
+        n_win, t_pred = cfg.N_dyn, cfg.T_pred
+        idx = self.window_index(images.device)  # (N, T+1)
+
+        latents = self.encode_sequence(images, actions)  # (B, L, d)
+        recon = self.decode(latents)  # (B, L, C, H, W)
+
+        x0 = latents[:, idx[:, 0]].reshape(b * n_win, self.latent_dim)
+        u_win = actions[:, idx[:, :-1]].reshape(b * n_win, t_pred, self.action_dim)
+        pred = self.rollout(x0, u_win).unflatten(0, (b, n_win))  # (B, N, T+1, K, d)
+        target = latents[:, idx]  # (B, N, T+1, d)
+        frames = images[:, idx]  # (B, N, T+1, C, H, W)
+
+        # D(x~_{t_j|t_j}) = D(x_{t_j}) exactly, so only steps k >= 1 need decoding.
+        pred_images = torch.cat(
+            [
+                recon[:, idx[:, :1]].unsqueeze(3).expand(-1, -1, -1, self.ensemble_size, -1, -1, -1),
+                self.decode(pred[:, :, 1:]),
+            ],
+            dim=2,
+        )  # (B, N, T+1, K, C, H, W)
+
+        def img_err(a: Tensor, ref: Tensor) -> Tensor:
+            sq = (a - ref) ** 2
+            return sq.flatten(-3).mean(-1) if reduce == "mean" else sq.flatten(-3).sum(-1)
+
+        mask = (
+            torch.ones(b, n_win, t_pred + 1, dtype=torch.bool, device=images.device)
+            if valid is None
+            else valid[:, idx]
+        )
+        return {
+            "state": ((pred - target.unsqueeze(3)) ** 2).sum(-1),
+            "rec1": img_err(pred_images, frames.unsqueeze(3)),
+            "rec2": img_err(recon[:, idx], frames),
+            "constant": ((target[:, :, :1] - target) ** 2).sum(-1),
+            "mask": mask,
+        }
+
+    def loss(
+        self, images: Tensor, actions: Tensor, valid: Tensor | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """L_dyn = mean over batch of 1/(N_dyn (T_pred+1)) sum_j sum_k [w_state e_state + w_rec1 e_rec1 + w_rec2 e_rec2].
+
+        Head errors are averaged over the K heads; padded frames (valid False) are left out of the mean.
+        Shapes as in `multiple_shooting_errors`. Returns (scalar loss, the three unweighted terms).
+        """
+        err = self.multiple_shooting_errors(images, actions, valid)
+        mask = err["mask"]
+        terms = {
+            "state": masked_mean(err["state"].mean(-1), mask),
+            "rec1": masked_mean(err["rec1"].mean(-1), mask),
+            "rec2": masked_mean(err["rec2"], mask),
+            "constant_baseline": masked_mean(err["constant"], mask).detach(),
+        }
+        cfg = self.config
+        total = cfg.w_state * terms["state"] + cfg.w_rec1 * terms["rec1"] + cfg.w_rec2 * terms["rec2"]
+        return total, terms
+
+
+# --- the LeRobot wrapper --------------------------------------------------------------------------
+
+
+class LatentWorldModelPolicy(PreTrainedPolicy):
+    """LeRobot wrapper around `LatentWorldModel`: trained by `lerobot-train`, not an action policy.
+
+    `forward(batch)` expects LeRobot sequence batches: batch[image_key] (B, L, C, H, W) in [0, 1],
+    batch["action"] (B, L, m), optional "<key>_is_pad" (B, L) masks.
+    """
+
+    config_class = LatentWorldModelConfig
+    name = "latent_world_model"
+
+    def __init__(
+        self,
+        config: LatentWorldModelConfig,
+        dataset_stats: dict[str, dict[str, Tensor]] | None = None,
+        dataset_meta: Any | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if not isinstance(config, LatentWorldModelConfig):
+            raise ValueError(
+                f"LatentWorldModelPolicy needs a 'latent_world_model' config, got '{getattr(config, 'type', type(config).__name__)}' (policy type mismatch)."
+            )
+        super().__init__(config)
+        config.validate_features()
+        if dataset_meta is not None:
+            _check_against_dataset(config, dataset_meta)
+        self.config: LatentWorldModelConfig = config
+        self.model = LatentWorldModel(config)
+        self.reset()
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any):  # type: ignore[override]
+        """LeRobot's loader plus one-line errors for another policy type or mismatched features."""
+        check_checkpoint_type(pretrained_name_or_path, cls.name)
+        if config is not None and isinstance(config, LatentWorldModelConfig):
+            features = {**(config.input_features or {}), **(config.output_features or {})}
+            check_checkpoint_features(pretrained_name_or_path, features, config.used_feature_keys)
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):  # type: ignore[override]
+        check_state_dict_file(model, model_file)
+        return super()._load_as_safetensor(model, model_file, map_location, strict)
+
+    def get_optim_params(self) -> Any:
+        return self.parameters()
+
+    def reset(self) -> None:
+        """Nothing to clear: the world model keeps no rollout state (a filter keeps x_prev, u_prev)."""
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        """Multiple-shooting L_dyn on a batch of sequences -> (loss, logs of Python floats)."""
+        key = self.config.image_key
+        images, actions = batch[key], batch[ACTION]
+        if images.dim() != 5 or actions.dim() != 3:
+            raise ValueError(
+                f"Expected sequence batches ({key} (B, L, C, H, W), action (B, L, m)); got {tuple(images.shape)} and "
+                f"{tuple(actions.shape)}. Were the config's delta indices used to build the dataset?"
+            )
+        valid = None
+        pads = [batch[k] for k in (f"{key}_is_pad", f"{ACTION}_is_pad") if k in batch]
+        if pads:
+            valid = ~torch.stack(pads).any(dim=0)
+        loss, terms = self.model.loss(images, actions, valid)
+        logs = {
+            f"loss_{k}" if k != "constant_baseline" else "state_constant_baseline": as_float(v)
+            for k, v in terms.items()
+        }
+        return loss, logs
+
+    # --- what filters use (delegates to the model) ------------------------------------------------
+
+    def encode(self, image: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
+        """image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> x (B, d). See `LatentWorldModel.encode`."""
+        return self.model.encode(image, x_prev, u_prev)
+
+    def decode(self, x: Tensor) -> Tensor:
+        """x (..., d) -> image (..., C, H, W) in [0, 1]."""
+        return self.model.decode(x)
+
+    def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """x (B, d) -> f (B, K, d), g (B, K, d, m)."""
+        return self.model.dynamics(x)
+
+    def predict(self, x0: Tensor, u_seq: Tensor, per_head: bool = False) -> Tensor:
+        """x0 (B, d), u_seq (B, T, m) -> (B, T + 1, d) (per_head: (B, T + 1, K, d))."""
+        return self.model.predict(x0, u_seq, per_head=per_head)
+
+    def ensemble_velocity(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """x (B, d), u (B, N, m) -> mean (B, N, d), var (B, N)."""
+        return self.model.ensemble_velocity(x, u)
+
+    # --- not an action policy ---------------------------------------------------------------------
+
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        raise NotImplementedError(
+            "latent_world_model is a world model, not an action policy: use it inside a safety filter."
+        )
+
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        raise NotImplementedError(
+            "latent_world_model is a world model, not an action policy: use it inside a safety filter."
+        )
+
+
+def _check_against_dataset(config: LatentWorldModelConfig, dataset_meta: Any) -> None:
+    """Fill `dt` from the dataset's fps (or check it) and refuse episodes shorter than a sequence."""
+    fps = float(dataset_meta.fps)
+    if config.dt is None:
+        config.dt = 1.0 / fps
+    elif abs(config.dt * fps - 1.0) > 1e-6:
+        raise ValueError(
+            f"`dt` = {config.dt} s does not match the dataset's fps {fps:g} (dt = {1.0 / fps:g} s)."
+        )
+    episodes = getattr(dataset_meta, "episodes", None)
+    if episodes is not None and "length" in episodes.column_names:
+        shortest = min(int(n) for n in episodes["length"])
+        if shortest < config.sequence_length:
+            raise ValueError(
+                f"Episodes as short as {shortest} frames cannot hold a sequence of {config.sequence_length} frames "
+                f"(N_dyn * T_pred + 1); lower --policy.N_dyn or --policy.T_pred."
+            )

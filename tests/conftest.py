@@ -1,0 +1,36 @@
+"""Shared fixtures: tiny datasets collected once per test session with the project's own collector."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tests never reach the hub; the fake hub patches the client
+
+TINY_EPISODES = 3
+TINY_LENGTH = 20
+
+
+def _collect_tiny(env: str, root: Path) -> Path:
+    from idbf_lr.data.collect import CollectionConfig, collect_dataset
+
+    config = CollectionConfig(
+        env=env, episodes=TINY_EPISODES, episode_length=TINY_LENGTH, seed=0, shard_size=2
+    )
+    return collect_dataset(config, f"local/tiny_{env}", root)
+
+
+@pytest.fixture(scope="session")
+def tiny_nav_dataset(tmp_path_factory) -> tuple[str, Path]:
+    """(repo_id, root) of 3 nav episodes x 20 steps, collected once per session."""
+    root = tmp_path_factory.mktemp("datasets") / "tiny_nav"
+    return "local/tiny_nav", _collect_tiny("nav", root)
+
+
+@pytest.fixture(scope="session")
+def tiny_driving_dataset(tmp_path_factory) -> tuple[str, Path]:
+    """(repo_id, root) of 3 driving episodes x 20 steps, collected once per session."""
+    root = tmp_path_factory.mktemp("datasets") / "tiny_driving"
+    return "local/tiny_driving", _collect_tiny("driving", root)
