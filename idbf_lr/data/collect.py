@@ -134,8 +134,10 @@ def collect_shard(config: CollectionConfig, repo_id: str, root: Path, shard: int
     already saved (physics only, no rendering), so the result equals an uninterrupted run. A shard
     killed without finalizing (no marker) is redone from scratch.
     """
+    import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    datasets.disable_progress_bars()
     spec = get_env_spec(config.env)
     shard_root = _shard_root(root, shard)
     demonstrator = make_demonstrator(config.env, config.demonstrator)
