@@ -3,9 +3,9 @@
 Data flow: this module is the *simulator* at the start of env -> dataset -> trainer -> checkpoint ->
 filter -> env. It knows nothing about datasets, models or filters.
 
-World (metres, z up): the corridor's centre-line is the square with corners ``(+-10, +-10)``; the
-corridor is 4 m wide, so the inner wall block spans ``[-8, 8]^2`` and the outer walls enclose
-``[-12, 12]^2``. pybullet (DIRECT, no display) holds the walls and the car body, answers the
+World (metres, z up): the corridor's centre-line is the square with corners ``(+-15, +-15)``; the
+corridor is 4 m wide, so the inner wall block spans ``[-13, 13]^2`` and the outer walls enclose
+``[-17, 17]^2``. pybullet (DIRECT, no display) holds the walls and the car body, answers the
 distance queries for contacts and renders the 64 x 64 egocentric camera with its tiny renderer.
 
 Car: kinematic bicycle (wheelbase 0.8 m) with a first-order speed lag (``speed_time_constant``)
@@ -32,7 +32,7 @@ from gymnasium import spaces
 class CorridorGeometry:
     """Square corridor sizes in metres and the car's footprint."""
 
-    centre_half_size: float = 10.0
+    centre_half_size: float = 15.0
     width: float = 4.0
     wall_height: float = 1.2
     wall_thickness: float = 0.5
@@ -56,7 +56,7 @@ class CorridorGeometry:
     def centre_line(self, arc_length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Counter-clockwise centre-line point ``(..., 2)`` and unit tangent ``(..., 2)`` at arc length (m).
 
-        Arc length 0 is the middle of the bottom side ``(0, -10)``, heading +x.
+        Arc length 0 is the middle of the bottom side ``(0, -centre_half_size)``, heading +x.
         """
         h = self.centre_half_size
         s = np.mod(np.asarray(arc_length, dtype=np.float64) + h, self.perimeter)
@@ -101,8 +101,9 @@ class EgoDrivingEnv(gym.Env):
 
     Observation: ``pixels`` (64, 64, 3) uint8 egocentric camera and ``agent_pos`` (4,) float32, the
     privileged state ``(x m, y m, heading rad, speed m/s)``. ``reset(options={"state": (x, y, heading,
-    speed)})`` pins the start; otherwise the car starts on the centre-line at a random arc length with
-    heading along the corridor plus ``U(-initial_heading_noise, +initial_heading_noise)`` rad.
+    speed)})`` pins the start; otherwise (the paper's evaluation: random initial headings) the car starts
+    at rest on the centre-line of a random side, 1-4 m past its first corner, heading along the corridor
+    plus ``U(-initial_heading_noise, +initial_heading_noise)`` rad.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -117,7 +118,7 @@ class EgoDrivingEnv(gym.Env):
         substeps: int = 5,
         image_size: int = 64,
         contact_tolerance: float = 0.02,
-        initial_heading_noise: float = np.pi / 6,
+        initial_heading_noise: float = 0.1,
         render_mode: str | None = "rgb_array",
     ):
         super().__init__()
@@ -262,7 +263,8 @@ class EgoDrivingEnv(gym.Env):
         if options.get("state") is not None:
             self.state = np.asarray(options["state"], dtype=np.float64).reshape(4).copy()
         else:
-            s = self.np_random.uniform(0.0, self.geometry.perimeter)
+            side_start = -self.geometry.centre_half_size + 2 * self.geometry.centre_half_size * self.np_random.integers(4)
+            s = side_start + self.np_random.uniform(1.0, 4.0)
             point, tangent = self.geometry.centre_line(s)
             heading = np.arctan2(tangent[1], tangent[0]) + self.np_random.uniform(
                 -self.initial_heading_noise, self.initial_heading_noise

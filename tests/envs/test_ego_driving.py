@@ -18,7 +18,7 @@ def _state_at_bottom(y: float, heading: float = 0.0):
 def test_wall_distance_matches_the_corridor_geometry(env):
     g = CorridorGeometry()
     # car heading +x on the bottom side: its long sides face the walls at y = -12 and y = -8
-    for y in (-10.0, -11.0, -9.0):
+    for y in (-15.0, -16.0, -14.0):
         expected = min(y - (-g.outer_half_size), -g.inner_half_size - y) - g.car_width / 2
         assert env.wall_distance(_state_at_bottom(y), query_radius=3.0) == pytest.approx(expected, abs=1e-4)
 
@@ -33,20 +33,20 @@ def test_collision_flag_at_the_wall_and_not_before(env):
 
 
 def test_car_driving_straight_into_a_wall_stops_there_and_stays_in_collision(env):
-    obs, info = env.reset(options={"state": [0.0, -10.0, np.pi / 2, 0.0]})  # facing the inner block
+    obs, info = env.reset(options={"state": [0.0, -15.0, np.pi / 2, 0.0]})  # facing the inner block
     flags = []
     for _ in range(60):
         obs, _, _, _, info = env.step(driving_reference_action(obs["agent_pos"]))
         flags.append(info["collision"])
     assert not flags[0] and all(flags[-20:])
     assert -0.01 < info["wall_distance"] <= env.contact_tolerance
-    assert obs["agent_pos"][1] < -8.0  # never passed through the wall
+    assert obs["agent_pos"][1] < -13.0  # never passed through the wall
 
 
 def test_reference_drives_forward_at_3_5_metres_per_second(env):
     action = driving_reference_action(np.zeros(4))
     np.testing.assert_allclose(action, [2 * 3.5 / 5.0 - 1, 0.0], rtol=1e-6)
-    obs, _ = env.reset(options={"state": [-6.0, -10.0, 0.0, 0.0]})
+    obs, _ = env.reset(options={"state": [-6.0, -15.0, 0.0, 0.0]})
     for _ in range(40):
         obs, *_ = env.step(action)
     assert obs["agent_pos"][3] == pytest.approx(3.5, abs=0.01)
@@ -59,7 +59,7 @@ def test_centre_line_and_projection_agree():
         point, tangent = g.centre_line(s)
         assert (
             g.project(point) == pytest.approx(s % g.perimeter, abs=1e-9)
-            or abs(np.abs(point).max() - 10) < 1e-9
+            or abs(np.abs(point).max() - 15) < 1e-9
         )
         assert np.linalg.norm(tangent) == pytest.approx(1.0)
 

@@ -1,0 +1,1 @@
+"""Evaluation: closed-loop rollouts, the paper's metrics and tables, barrier diagnostics."""

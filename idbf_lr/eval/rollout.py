@@ -1,0 +1,135 @@
+"""Closed-loop rollouts of (filtered) policies in vector envs, recording what the paper's metrics need.
+
+Data flow: filter -> **env** -> logs. A rollout drives LeRobot's gymnasium vector env for the task,
+feeds `preprocess_observation` batches to a policy-like object (``select_action(batch) -> (B, m)``,
+``reset()``, optional ``last_diagnostics`` and ``reference_action``) and keeps per-step arrays.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+
+@dataclass
+class RolloutLog:
+    """Per-step records of E episodes x T steps (numpy). Actions are normalised to [-1, 1]."""
+
+    states: np.ndarray  # (E, T, s) privileged state before each step
+    actions: np.ndarray  # (E, T, m) applied
+    reference: np.ndarray  # (E, T, m) pi_ref at the same observation
+    collision: np.ndarray  # (E, T) bool, after each step
+    barrier: np.ndarray | None = None  # (E, T) B(x_k) when the filter reports it
+    status: np.ndarray | None = None  # (E, T) FilterStatus codes
+    step_time_s: np.ndarray | None = None  # (T,) wall time of the filtered policy call for the batch
+    goals: np.ndarray | None = None  # (E, 2) nav goals
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def collision_rate(self) -> np.ndarray:
+        """(E,) fraction of time in collision, percent."""
+        return 100.0 * self.collision.mean(axis=1)
+
+    @property
+    def intervention(self) -> np.ndarray:
+        """(E,) cumulative intervention sum_t ||u_t - pi_ref(x_t)||^2 (normalised actions)."""
+        return ((self.actions - self.reference) ** 2).sum(axis=(1, 2))
+
+
+def make_vector_env(env_name: str, num_envs: int, episode_steps: int | None = None):
+    """LeRobot's SyncVectorEnv for ``env_name`` ("nav" | "driving"), built from our EnvConfig."""
+    from lerobot.envs.factory import make_env
+
+    from idbf_lr.envs import EgoDrivingEnvConfig, TopDownNavEnvConfig, get_env_spec
+
+    spec = get_env_spec(env_name)
+    config = TopDownNavEnvConfig() if env_name == "nav" else EgoDrivingEnvConfig()
+    config.episode_length = episode_steps or spec.eval_episode_steps
+    return next(iter(make_env(config, n_envs=num_envs)[config.type].values()))
+
+
+@torch.no_grad()
+def run_rollouts(
+    env_name: str,
+    policy,
+    reference,
+    num_episodes: int,
+    seed: int = 0,
+    episode_steps: int | None = None,
+    batch_size: int = 20,
+    progress: bool = True,
+    on_step=None,
+) -> RolloutLog:
+    """Run ``num_episodes`` episodes of ``policy`` (batched ``batch_size`` at a time) and log them.
+
+    ``reference`` is pi_ref (``select_action(batch)``), evaluated at every observation for the
+    intervention metric; ``policy`` may be ``reference`` itself. Episode ``i`` is reset with seed
+    ``seed + i`` so every method sees the same starts and goals. ``on_step(step, batch, u, diag)``
+    is called after each step (e.g. for Rerun).
+    """
+    from lerobot.envs.utils import preprocess_observation
+
+    from idbf_lr.envs import get_env_spec
+
+    steps = episode_steps or get_env_spec(env_name).eval_episode_steps
+    logs = []
+    for start in range(0, num_episodes, batch_size):
+        count = min(batch_size, num_episodes - start)
+        env = make_vector_env(env_name, count, steps)
+        obs, _ = env.reset(seed=[seed + start + i for i in range(count)])
+        policy.reset()
+        record = {k: [] for k in ("states", "actions", "reference", "collision", "barrier", "status", "time")}
+        goals = obs.get("environment_state")
+        for t in tqdm(range(steps), desc=f"rollout {env_name}", disable=not progress, leave=False):
+            batch = preprocess_observation(obs)
+            u_ref = reference.select_action(batch)
+            tic = time.perf_counter()
+            u = policy.select_action(batch)
+            record["time"].append(time.perf_counter() - tic)
+            diagnostics = getattr(policy, "last_diagnostics", None)
+            record["states"].append(obs["agent_pos"].astype(np.float64))
+            record["actions"].append(np.asarray(u, dtype=np.float64))
+            record["reference"].append(np.asarray(u_ref, dtype=np.float64))
+            if diagnostics is not None and diagnostics.barrier is not None:
+                record["barrier"].append(diagnostics.barrier.numpy().astype(np.float64))
+            if diagnostics is not None:
+                record["status"].append(diagnostics.status.numpy())
+            if on_step is not None:
+                on_step(t, batch, u, diagnostics)
+            obs, _, _, _, info = env.step(np.asarray(u, dtype=np.float32))
+            record["collision"].append(np.asarray(info["collision"], dtype=bool))
+        env.close()
+        logs.append(
+            RolloutLog(
+                states=np.stack(record["states"], 1),
+                actions=np.stack(record["actions"], 1),
+                reference=np.stack(record["reference"], 1),
+                collision=np.stack(record["collision"], 1),
+                barrier=np.stack(record["barrier"], 1) if record["barrier"] else None,
+                status=np.stack(record["status"], 1) if record["status"] else None,
+                step_time_s=np.asarray(record["time"]),
+                goals=np.asarray(goals) if goals is not None else None,
+            )
+        )
+    return _concatenate(logs)
+
+
+def _concatenate(logs: list[RolloutLog]) -> RolloutLog:
+    def cat(name):
+        values = [getattr(log, name) for log in logs]
+        return None if any(v is None for v in values) else np.concatenate(values, axis=0)
+
+    return RolloutLog(
+        states=cat("states"),
+        actions=cat("actions"),
+        reference=cat("reference"),
+        collision=cat("collision"),
+        barrier=cat("barrier"),
+        status=cat("status"),
+        step_time_s=np.concatenate([log.step_time_s for log in logs]),
+        goals=cat("goals"),
+    )
