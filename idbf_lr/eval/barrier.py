@@ -46,7 +46,11 @@ def quantiles(values: np.ndarray) -> dict[str, float]:
     if values.size == 0:
         return {"n": 0}
     q = np.quantile(values, [0.05, 0.25, 0.5, 0.75, 0.95])
-    return {"n": int(values.size), "mean": float(values.mean()), **{f"q{p}": float(v) for p, v in zip((5, 25, 50, 75, 95), q, strict=True)}}
+    return {
+        "n": int(values.size),
+        "mean": float(values.mean()),
+        **{f"q{p}": float(v) for p, v in zip((5, 25, 50, 75, 95), q, strict=True)},
+    }
 
 
 @dataclass
@@ -125,7 +129,9 @@ class Geometry:
 
 
 @torch.no_grad()
-def barrier_report(policy, repo_id: str, root: str | Path, env_name: str, num_collision: int = 400, seed: int = 0) -> dict:
+def barrier_report(
+    policy, repo_id: str, root: str | Path, env_name: str, num_collision: int = 400, seed: int = 0
+) -> dict:
     """All diagnostics for an `IDBFPolicy` on the held-out 10 % of the dataset at ``root``."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
@@ -143,7 +149,9 @@ def barrier_report(policy, repo_id: str, root: str | Path, env_name: str, num_co
     b_data = policy.barrier(latents).numpy()
 
     bc_policy, _ = policy.bc_density()
-    condition = torch.from_numpy(states).float() if bc_policy.config.condition_on == "state" else images.flatten(0, 1)
+    condition = (
+        torch.from_numpy(states).float() if bc_policy.config.condition_on == "state" else images.flatten(0, 1)
+    )
     cfg = policy.config
     candidates = torch.rand(latents.shape[0], cfg.num_candidates, policy.action_dim) * 2 - 1
     keep = (policy.candidate_log_density(condition, candidates) < np.log(cfg.density_threshold)).numpy()
@@ -152,7 +160,9 @@ def barrier_report(policy, repo_id: str, root: str | Path, env_name: str, num_co
     x_unsafe, _ = policy.contrastive_samples(latents, condition)
     b_contrastive = policy.barrier(x_unsafe).numpy()
 
-    still_safe = policy.encode_still(geometry.render(states[rng.choice(len(states), size=min(len(states), 400), replace=False)]))
+    still_safe = policy.encode_still(
+        geometry.render(states[rng.choice(len(states), size=min(len(states), 400), replace=False)])
+    )
     collision = geometry.collision_states(num_collision, rng)
     still_collision = policy.encode_still(geometry.render(collision))
     b_still_safe = policy.barrier(still_safe).numpy()

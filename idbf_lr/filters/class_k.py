@@ -1,10 +1,11 @@
 """The extended class-K function gamma of the barrier condition, one value shared by training and filter.
 
-Data flow: a leaf of env -> dataset -> trainer -> checkpoint -> filter -> env. The iDBF trainer uses
-``gamma`` in its ascent term ``dB/dx (f + g u) + gamma(B) >= eps_ascent`` and the filter uses the same
-object in its QP constraint ``dB/dx (f + g u) + gamma(B) >= 0``; the checkpoint carries ``alpha`` so
-the two cannot drift apart (a pitfall of public re-implementations: 0.5 B in training, B at run time).
-It imports nothing from the project, so any stage may import it without reaching back.
+Data flow: the filter stage of env -> dataset -> trainer -> checkpoint -> filter -> env. The iDBF
+trainer uses ``gamma(B) = alpha B`` in its ascent term ``dB/dx (f + g u) + gamma(B) >= eps_ascent``;
+the checkpoint carries ``alpha`` and the filter builds ``ClassK(alpha=model.alpha)`` from it for its QP
+constraint ``dB/dx (f + g u) + gamma(B) >= 0``, so the two cannot drift apart (a pitfall of public
+re-implementations: 0.5 B in training, B at run time). The filter may add a margin ``b0``. It imports
+nothing from the project.
 """
 
 from __future__ import annotations

@@ -35,7 +35,8 @@ class FilterDiagnostics:
             by the action box (the paper's metric; NaN where u_ref is not finite).
         status: ``(B,)`` int64 ``FilterStatus`` codes.
         step_time_s: wall time of the whole filter step (networks + QP or sampling), seconds.
-        solve_time_s: wall time of the QP solves / candidate selection alone, seconds.
+        solve_time_s: wall time of the QP alone (iDBF) or of candidate scoring and selection
+            (sampling baselines), seconds.
         barrier: ``(B,)`` ``B(x_k)`` (iDBF filter).
         margin_before: ``(B,)`` ``dB/dx (f + g u_ref) + gamma(B)``; >= 0 means u_ref satisfies the constraint.
         margin_after: ``(B,)`` the same at the applied ``u``.

@@ -9,7 +9,8 @@ Per env the problem is (``m`` action dims, env action units)::
     min_u ||u - u_ref||^2   s.t.   a^T u >= b,   low <= u <= high
 
 with ``a = dB/dx g(x)`` and ``b = -(dB/dx f(x) + gamma(B(x)))``. When no ``u`` in the box meets the
-constraint, it is relaxed with a penalised slack, ``a^T u + s >= b, s >= 0``, cost ``+ rho s^2``.
+constraint, it is relaxed with a penalised slack, ``a^T u + s >= b, s >= 0``, cost ``+ rho s^2``
+(``a`` normalised first); with ``rho = 1e6`` the answer is the least-violating action to about 1e-6.
 
 Two solvers give the same answer (checked in tests/filters to 1e-6 on random instances):
 
@@ -40,6 +41,12 @@ from idbf_lr.filters.diagnostics import FilterStatus
 from idbf_lr.filters.fallback import FallbackConfig, fallback_action
 
 _TINY_NORM = 1e-12  # ||a|| below this: the constraint does not depend on u
+# Plain ints of the status codes (IntEnum attribute access costs microseconds in the per-step path).
+_UNCHANGED = int(FilterStatus.UNCHANGED)
+_PROJECTED = int(FilterStatus.PROJECTED)
+_RELAXED = int(FilterStatus.RELAXED)
+_NONFINITE = int(FilterStatus.NONFINITE)
+_SOLVER_FAILED = int(FilterStatus.SOLVER_FAILED)
 
 
 @dataclass(frozen=True)
@@ -53,8 +60,8 @@ class QPConfig:
             the constraint row normalised to ``||a|| = 1`` this is in action units.
         eps_duality_gap: PIQP absolute and relative duality-gap tolerance. Where the constraint is
             only just active (``u_ref`` a hair outside it) the error in ``u`` grows like ``sqrt(gap)``,
-            hence far below ``eps_abs``: measured worst error 1e-7 over 24,000 random and
-            near-degenerate instances, against 4e-6 with 1e-12.
+            hence far below ``eps_abs``: measured worst error 1.1e-7 on random and near-degenerate
+            instances (m = 1..5), against 1.1e-6 with 1e-12.
         max_iter: PIQP iteration cap (measured: 6-18 iterations, 10-22 with slack).
         slack_penalty: ``rho`` of the slack cost ``rho s^2``, with ``s`` in action units (``a`` is
             normalised first). Only used when the constraint is infeasible inside the box.
@@ -241,6 +248,12 @@ class _PiqpProblem:
             return None
         return u_ref + self._solver.result.x[:m]
 
+    @property
+    def duals(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """Multipliers of the last solve: constraint ``a^T u >= b`` (>= 0), box lower and upper ``(m,)``."""
+        result, m = self._solver.result, self._m
+        return float(result.z_l[0]), np.array(result.z_bl[:m]), np.array(result.z_bu[:m])
+
 
 class BarrierQP:
     """Batched iDBF-QP projection onto ``{u in [low, high] : a^T u >= b}`` (see the module docstring).
@@ -288,65 +301,61 @@ class BarrierQP:
         """
         start = time.perf_counter()
         u_ref, a, b = self._check_shapes(u_ref, a, b)
-        n, m = u_ref.shape
-        u = np.empty((n, m))
-        status = np.empty(n, dtype=np.int64)
-
+        low, high = self.low, self.high
         finite = np.isfinite(u_ref).all(axis=1) & np.isfinite(a).all(axis=1) & np.isfinite(b)
         if invalid is not None:
-            finite &= ~np.asarray(invalid, dtype=bool).reshape(n)
-        bad = ~finite
-        u[bad] = fallback_action(u_ref[bad], self.low, self.high, self.config.fallback)
-        status[bad] = FilterStatus.NONFINITE
+            finite &= ~np.asarray(invalid, dtype=bool).reshape(-1)
+        all_finite = bool(finite.all())
+        u_given = u_ref
+        if not all_finite:  # neutral values for the maths below; the fallback overwrites these envs
+            u_ref = np.where(finite[:, None], u_ref, 0.0)
+            a = np.where(finite[:, None], a, 0.0)
+            b = np.where(finite, b, 0.0)
 
         # Exact shortcut: if clip(u_ref) meets the constraint it is the optimum (zero multiplier).
-        a_ok, b_ok, r_ok = (
-            np.where(finite[:, None], a, 0.0),
-            np.where(finite, b, 0.0),
-            np.where(finite[:, None], u_ref, 0.0),
-        )
-        clipped = np.clip(r_ok, self.low, self.high)
-        admissible = finite & (np.einsum("nm,nm->n", a_ok, clipped) >= b_ok)
-        u[admissible] = clipped[admissible]
-        unchanged = admissible & np.all(clipped == r_ok, axis=1)
-        status[admissible] = FilterStatus.PROJECTED
-        status[unchanged] = FilterStatus.UNCHANGED
-
-        # Normalise the active rows: ||a|| = 1 makes tolerances and rho action units.
-        norm = np.linalg.norm(a_ok, axis=1)
-        active = finite & ~admissible
-        degenerate = active & (norm <= _TINY_NORM)  # 0 >= b > 0: nothing u can do
-        u[degenerate] = clipped[degenerate]
-        status[degenerate] = FilterStatus.RELAXED
-        active &= ~degenerate
-        idx = np.flatnonzero(active)
-        a_n = a_ok[idx] / norm[idx, None]
-        b_n = b_ok[idx] / norm[idx]
-        best_box = np.where(a_n > 0.0, a_n * self.high, a_n * self.low).sum(axis=1)  # max over box of a^T u
-        feasible = best_box >= b_n
-        status[idx] = np.where(feasible, FilterStatus.PROJECTED, FilterStatus.RELAXED)
+        u = np.minimum(np.maximum(u_ref, low), high)
+        admissible = (a * u).sum(axis=1) >= b
+        status = np.where(
+            admissible,
+            np.where((u == u_ref).all(axis=1), _UNCHANGED, _PROJECTED),
+            _PROJECTED,
+        ).astype(np.int64)
 
         n_solves = 0
+        idx = np.flatnonzero(~admissible)
         if idx.size:
+            # Normalise the active rows: ||a|| = 1 makes tolerances and rho action units.
+            norm = np.sqrt((a[idx] ** 2).sum(axis=1))
+            degenerate = norm <= _TINY_NORM  # 0 >= b > 0: nothing u can do, keep clip(u_ref)
+            status[idx[degenerate]] = _RELAXED
+            idx, norm = idx[~degenerate], norm[~degenerate]
+            a_n = a[idx] / norm[:, None]
+            b_n = b[idx] / norm
+            best_box = np.where(a_n > 0.0, a_n * high, a_n * low).sum(axis=1)  # max over the box of a^T u
+            feasible = best_box >= b_n
+            status[idx[~feasible]] = _RELAXED
             rho = np.where(feasible, np.inf, self.config.slack_penalty)
             if self.config.backend == "closed_form":
-                u[idx] = self._closed_form(r_ok[idx], a_n, b_n, rho)
+                u[idx] = self._closed_form(u_ref[idx], a_n, b_n, rho)
             else:
                 for j, env in enumerate(idx):
                     problem = self._hard if feasible[j] else self._soft
-                    x = problem.solve(r_ok[env], a_n[j], b_n[j])
+                    x = problem.solve(u_ref[env], a_n[j], b_n[j])
                     n_solves += 1
                     if x is None:
-                        x = self._closed_form(
-                            r_ok[env : env + 1], a_n[j : j + 1], b_n[j : j + 1], rho[j : j + 1]
-                        )[0]
-                        status[env] = FilterStatus.SOLVER_FAILED
-                    u[env] = np.clip(x, self.low, self.high)
+                        sl = slice(j, j + 1)
+                        x = self._closed_form(u_ref[env : env + 1], a_n[sl], b_n[sl], rho[sl])[0]
+                        status[env] = _SOLVER_FAILED
+                    u[env] = np.minimum(np.maximum(x, low), high)
 
-        with np.errstate(invalid="ignore"):
-            margin_before = np.where(finite, np.einsum("nm,nm->n", a, u_ref) - b, np.nan)
-            margin_after = np.where(finite, np.einsum("nm,nm->n", a_ok, u) - b_ok, np.nan)
-        slack = np.where(finite, np.maximum(0.0, -margin_after), np.nan)
+        margin_before = (a * u_ref).sum(axis=1) - b
+        margin_after = (a * u).sum(axis=1) - b
+        slack = np.maximum(0.0, -margin_after)
+        if not all_finite:
+            bad = ~finite
+            u[bad] = fallback_action(u_given[bad], low, high, self.config.fallback)
+            status[bad] = _NONFINITE
+            margin_before[bad] = margin_after[bad] = slack[bad] = np.nan
         return QPResult(
             u=u,
             status=status,

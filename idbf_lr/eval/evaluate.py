@@ -1,0 +1,202 @@
+"""The paper's Table 1 protocol: pi_ref, iDBF-QP, BC-density and ensemble-variance filters, same starts.
+
+Data flow: checkpoints -> filters -> env rollouts -> metrics. Every method sees the same seeded
+episodes (starts and goals), so differences come from the filter alone.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from idbf_lr.eval.rollout import RolloutLog, run_rollouts
+
+PAPER_THRESHOLDS = {
+    "nav": {"bc": (0.32, 0.35, 0.38), "ensemble": (0.0005, 0.001, 0.002)},
+    "driving": {"bc": (0.2, 0.5, 0.8), "ensemble": (0.0005, 0.001, 0.002)},
+}
+
+
+@dataclass
+class EvaluationConfig:
+    """What to evaluate and how (defaults: the paper's protocol)."""
+
+    env: str
+    idbf_path: str | None = None
+    bc_density_path: str | None = None  # state-conditioned bc_density for the BC baseline
+    methods: tuple[str, ...] = ("pi_ref", "idbf", "bc", "ensemble")
+    num_episodes: int = 20
+    episode_steps: int | None = None  # None: the paper's 5 s (nav) / 50 s (driving)
+    seed: int = 0
+    bc_thresholds: tuple[float, ...] | None = None  # None: the paper's
+    ensemble_thresholds: tuple[float, ...] | None = None
+    n_candidates: int = 200
+    alpha: float | None = None  # override the checkpoint's gamma slope at run time
+    b0: float | None = None  # run-time margin (0: the paper)
+    batch_size: int = 20
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class MethodResult:
+    """Mean and std over episodes of the two metrics, plus per-episode values."""
+
+    name: str
+    collision_rate_mean: float
+    collision_rate_std: float
+    intervention_mean: float
+    intervention_std: float
+    step_time_ms_p50: float
+    collision_rate: list[float]
+    intervention: list[float]
+
+    @classmethod
+    def from_log(cls, name: str, log: RolloutLog, num_envs: int) -> MethodResult:
+        rates, interventions = log.collision_rate, log.intervention
+        per_env_ms = 1000.0 * np.median(log.step_time_s) / max(1, num_envs)
+        return cls(
+            name,
+            float(rates.mean()),
+            float(rates.std()),
+            float(interventions.mean()),
+            float(interventions.std()),
+            float(per_env_ms),
+            rates.tolist(),
+            interventions.tolist(),
+        )
+
+
+def load_idbf(path: str | Path):
+    from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
+
+    if not Path(path, "config.json").exists():
+        raise FileNotFoundError(f"no idbf checkpoint at {path} (config.json missing)")
+    return IDBFPolicy.from_pretrained(path).eval()
+
+
+def load_bc_density(path: str | Path):
+    """(policy, preprocessor) of a bc_density checkpoint."""
+    from lerobot.processor import PolicyProcessorPipeline
+
+    from idbf_lr.policies.bc_density.modeling_bc_density import BCDensityPolicy
+
+    if not Path(path, "config.json").exists():
+        raise FileNotFoundError(f"no bc_density checkpoint at {path} (config.json missing)")
+    policy = BCDensityPolicy.from_pretrained(path).eval()
+    return policy, PolicyProcessorPipeline.from_pretrained(path, config_filename="policy_preprocessor.json")
+
+
+def reference_policy(env: str):
+    from idbf_lr.policies.reference import ReferenceConfig, ReferencePolicy
+
+    return ReferencePolicy(ReferenceConfig(task=env, device="cpu"))
+
+
+def build_methods(config: EvaluationConfig) -> dict[str, object]:
+    """Name -> policy-like object (``select_action``, ``reset``, ``last_diagnostics``) for each method."""
+    from idbf_lr.filters.baselines import BCDensityFilter, EnsembleVarianceFilter, SamplingConfig
+    from idbf_lr.filters.safety_filtered_policy import SafetyFilterConfig, SafetyFilteredPolicy
+
+    reference = reference_policy(config.env)
+    low, high = [-1.0, -1.0], [1.0, 1.0]
+    filter_config = SafetyFilterConfig(action_low=low, action_high=high, alpha=config.alpha, b0=config.b0)
+    methods: dict[str, object] = {}
+    idbf = (
+        load_idbf(config.idbf_path)
+        if config.idbf_path and {"idbf", "ensemble"} & set(config.methods)
+        else None
+    )
+    thresholds = PAPER_THRESHOLDS[config.env]
+    for method in config.methods:
+        if method == "pi_ref":
+            methods["pi_ref"] = reference
+        elif method == "idbf":
+            if idbf is None:
+                raise ValueError("method 'idbf' needs --idbf-path")
+            methods["iDBF"] = SafetyFilteredPolicy.from_barrier_model(reference, idbf, filter_config)
+        elif method == "bc":
+            if not config.bc_density_path:
+                raise ValueError("method 'bc' needs --bc-density-path (a state-conditioned bc_density)")
+            bc, bc_pre = load_bc_density(config.bc_density_path)
+
+            def density(batch, candidates, bc=bc, bc_pre=bc_pre):
+                key = bc.config.condition_key
+                return bc.density(bc_pre({key: batch[key]}), candidates)
+
+            for p in config.bc_thresholds or thresholds["bc"]:
+                sampling = SamplingConfig(threshold=p, n_candidates=config.n_candidates, seed=config.seed)
+                methods[f"BC p={p:g}"] = SafetyFilteredPolicy(
+                    filter_config, reference, BCDensityFilter(density, low, high, sampling, networks=(bc,))
+                )
+        elif method == "ensemble":
+            if idbf is None:
+                raise ValueError("method 'ensemble' needs --idbf-path (its dynamics heads are the ensemble)")
+            if idbf.config.ensemble_size < 2:
+                raise ValueError(
+                    f"ensemble baseline needs ensemble_size >= 2, the checkpoint has {idbf.config.ensemble_size}"
+                )
+
+            def variance(x, candidates, idbf=idbf):
+                return idbf.ensemble_velocity(x, candidates)[1]
+
+            for delta in config.ensemble_thresholds or thresholds["ensemble"]:
+                sampling = SamplingConfig(threshold=delta, n_candidates=config.n_candidates, seed=config.seed)
+                ensemble = EnsembleVarianceFilter(idbf, variance, low, high, sampling, networks=(idbf,))
+                methods[f"Ens d={delta:g}"] = SafetyFilteredPolicy(filter_config, reference, ensemble)
+        else:
+            raise ValueError(f"unknown method {method!r}: choose from pi_ref, idbf, bc, ensemble")
+    return methods
+
+
+def evaluate(
+    config: EvaluationConfig, progress: bool = True
+) -> tuple[dict[str, MethodResult], dict[str, RolloutLog]]:
+    """Run every method on the same ``num_episodes`` seeded episodes; returns results and logs."""
+    torch.manual_seed(config.seed)
+    reference = reference_policy(config.env)
+    results, logs = {}, {}
+    for name, policy in build_methods(config).items():
+        log = run_rollouts(
+            config.env,
+            policy,
+            reference,
+            config.num_episodes,
+            config.seed,
+            config.episode_steps,
+            batch_size=config.batch_size,
+            progress=progress,
+        )
+        logs[name] = log
+        results[name] = MethodResult.from_log(name, log, min(config.batch_size, config.num_episodes))
+    return results, logs
+
+
+def markdown_table(env: str, results: dict[str, MethodResult]) -> str:
+    """The paper's Table 1 layout for one env: methods as columns, the two metrics as rows."""
+    names = list(results)
+    header = "| " + env + " | " + " | ".join(names) + " |"
+    rule = "|---" * (len(names) + 1) + "|"
+    collision = (
+        "| collision rate (%) | "
+        + " | ".join(f"{r.collision_rate_mean:.2f} +- {r.collision_rate_std:.2f}" for r in results.values())
+        + " |"
+    )
+    intervention = (
+        "| cumulative intervention | "
+        + " | ".join(f"{r.intervention_mean:.1f} +- {r.intervention_std:.1f}" for r in results.values())
+        + " |"
+    )
+    return "\n".join([header, rule, collision, intervention])
+
+
+def save_results(output_dir: str | Path, config: EvaluationConfig, results: dict[str, MethodResult]) -> Path:
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    payload = {"config": asdict(config), "results": {k: asdict(v) for k, v in results.items()}}
+    (output_dir / f"results_{config.env}.json").write_text(json.dumps(payload, indent=2))
+    (output_dir / f"table_{config.env}.md").write_text(markdown_table(config.env, results) + "\n")
+    return output_dir

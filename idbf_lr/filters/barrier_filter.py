@@ -1,0 +1,155 @@
+"""The iDBF-QP filter: latent state -> barrier constraint (autograd) -> PIQP projection of u_ref.
+
+Data flow: env -> dataset -> trainer -> checkpoint -> **filter** -> env. It evaluates a trained model
+through the ``LatentBarrierModel`` protocol and never trains, saves or loads anything.
+
+Each step, for ``B`` envs:
+
+1. ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (``LatentTracker``);
+2. ``B(x_k)``, ``dB/dx`` by autograd, ``f(x_k)``, ``g(x_k)``;
+3. the constraint ``dB/dx (f + g u) + gamma(B) >= 0``, i.e. ``a^T u >= b`` with ``a = dB/dx g`` and
+   ``b = -(dB/dx f + gamma(B))``;
+4. ``u = argmin ||u - u_ref||^2`` subject to it and the action box (``BarrierQP``);
+5. commit ``(x_k, u)`` as the next step's ``(x_{k-1}, u_{k-1})``.
+
+The gradient is taken inside ``torch.inference_mode(False)`` and ``torch.enable_grad()``, so the filter
+works under LeRobot's ``with torch.inference_mode(): policy.select_action(...)``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from idbf_lr.filters.class_k import ClassK
+from idbf_lr.filters.diagnostics import FilterDiagnostics, normalised_intervention
+from idbf_lr.filters.latent import LatentBarrierModel, LatentTracker
+from idbf_lr.filters.qp import BarrierQP, QPConfig
+
+
+class BarrierConstraint(NamedTuple):
+    """The affine constraint ``a^T u >= b`` at a batch of latent states (all ``(B,)`` or ``(B, m)``).
+
+    ``barrier = B(x)``, ``lie_f = dB/dx f(x)``, ``a = lie_g = dB/dx g(x)`` and
+    ``b = -(lie_f + gamma(B))``.
+    """
+
+    barrier: torch.Tensor
+    a: torch.Tensor
+    b: torch.Tensor
+    lie_f: torch.Tensor
+
+
+def barrier_constraint(model: LatentBarrierModel, x: torch.Tensor, class_k: ClassK) -> BarrierConstraint:
+    """Evaluate ``B``, ``dB/dx``, ``f`` and ``g`` at ``x (B, d)`` and form the QP constraint.
+
+    Works under ``torch.no_grad`` and ``torch.inference_mode``; returns detached tensors.
+    """
+    n, d = x.shape
+    with torch.inference_mode(False), torch.enable_grad():
+        x = x.detach().clone().requires_grad_(True)
+        barrier = model.barrier(x)
+        if barrier.shape not in ((n,), (n, 1)):
+            raise ValueError(f"barrier returned shape {tuple(barrier.shape)}, expected ({n},)")
+        barrier = barrier.reshape(n)
+        grad = None
+        if barrier.requires_grad:
+            (grad,) = torch.autograd.grad(barrier.sum(), x, allow_unused=True)
+        if grad is None:  # B does not depend on x
+            grad = torch.zeros_like(x)
+        with torch.no_grad():
+            f, g = model.dynamics(x.detach())
+    m = model.action_dim
+    if f.shape != (n, d) or g.shape != (n, d, m):
+        raise ValueError(
+            f"dynamics returned f {tuple(f.shape)}, g {tuple(g.shape)}; expected ({n}, {d}) and ({n}, {d}, {m})"
+        )
+    barrier = barrier.detach()
+    lie_f = (grad * f).sum(dim=-1)
+    lie_g = torch.bmm(grad.unsqueeze(1), g).squeeze(1)  # (B, 1, d) @ (B, d, m)
+    return BarrierConstraint(barrier=barrier, a=lie_g, b=-(lie_f + class_k(barrier)), lie_f=lie_f)
+
+
+def _to_numpy(t: torch.Tensor) -> np.ndarray:
+    return t.detach().to("cpu", torch.float64).numpy()
+
+
+class IDBFQPFilter:
+    """The paper's iDBF-QP filter for a batch of envs (an ``ActionFilter``).
+
+    Args:
+        model: trained barrier model (``LatentBarrierModel``); put it in eval mode.
+        action_low, action_high: ``(m,)`` action box, env action units.
+        qp_config: QP settings and NaN fallback.
+        class_k: the ``gamma`` of the constraint; default ``ClassK(alpha=model.alpha)`` (no margin).
+            Pass e.g. ``ClassK(alpha=model.alpha, b0=0.05)`` for a run-time margin.
+        image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]``.
+    """
+
+    def __init__(
+        self,
+        model: LatentBarrierModel,
+        action_low: np.ndarray | list[float],
+        action_high: np.ndarray | list[float],
+        qp_config: QPConfig | None = None,
+        class_k: ClassK | None = None,
+        image_key: str = "observation.image",
+    ) -> None:
+        self.model = model
+        self.class_k = class_k if class_k is not None else ClassK(alpha=float(model.alpha))
+        self.qp = BarrierQP(action_low, action_high, qp_config)
+        if self.qp.action_dim != model.action_dim:
+            raise ValueError(f"action box has {self.qp.action_dim} dims, the model {model.action_dim}")
+        self.image_key = image_key
+        self.latent = LatentTracker(model)
+        self.networks = (model,) if isinstance(model, torch.nn.Module) else ()
+        self._low = torch.as_tensor(self.qp.low)
+        self._high = torch.as_tensor(self.qp.high)
+
+    def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
+        """Start new episodes: all envs, or the listed ones."""
+        self.latent.reset(env_ids)
+
+    def filter(
+        self, batch: dict[str, torch.Tensor], u_ref: torch.Tensor
+    ) -> tuple[torch.Tensor, FilterDiagnostics]:
+        """Filter ``u_ref (B, m)`` given ``batch[image_key] (B, 3, H, W)``; returns ``u (B, m)`` and diagnostics.
+
+        ``u`` has ``u_ref``'s dtype and device. Never raises on NaN/inf values (see ``QPConfig.fallback``).
+        """
+        start = time.perf_counter()
+        image = batch[self.image_key]
+        if image.ndim == 3:
+            image = image.unsqueeze(0)
+        finite_obs = torch.isfinite(image).flatten(1).all(dim=1)
+        if not bool(finite_obs.all()):  # keep the encoder's input sane; these envs get the fallback
+            image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
+
+        x = self.latent.encode(image)
+        con = barrier_constraint(self.model, x, self.class_k)
+        finite_x = torch.isfinite(x).all(dim=1).cpu()
+        invalid = ~(finite_obs.cpu() & finite_x)
+
+        res = self.qp.solve(_to_numpy(u_ref), _to_numpy(con.a), _to_numpy(con.b), invalid=invalid.numpy())
+        u = torch.from_numpy(res.u).to(dtype=u_ref.dtype, device=u_ref.device)
+        self.latent.commit(x, u, valid=~invalid)
+
+        u_ref_cpu = u_ref.detach().to("cpu", torch.float64)
+        u_cpu = torch.from_numpy(res.u)
+        barrier = con.barrier.detach().to("cpu", torch.float64).masked_fill(invalid, float("nan"))
+        diagnostics = FilterDiagnostics(
+            u_ref=u_ref_cpu,
+            u=u_cpu,
+            intervention=normalised_intervention(u_cpu, u_ref_cpu, self._low, self._high),
+            status=torch.from_numpy(res.status),
+            step_time_s=time.perf_counter() - start,
+            solve_time_s=res.solve_time_s,
+            barrier=barrier,
+            margin_before=torch.from_numpy(res.margin_before),
+            margin_after=torch.from_numpy(res.margin_after),
+            slack=torch.from_numpy(res.slack),
+        )
+        return u, diagnostics

@@ -1,0 +1,234 @@
+"""``SafetyFilteredPolicy``: any LeRobot policy (or callable) with a safety filter on its actions.
+
+Data flow: the last stage of env -> dataset -> trainer -> checkpoint -> **filter** -> env. It is handed a
+base policy and an ``ActionFilter`` (``IDBFQPFilter`` or a sampling baseline) built from trained
+models; it never trains, and it does not reach back into datasets or training code.
+
+It is a real ``PreTrainedPolicy`` (``select_action``, ``reset``), so LeRobot's rollout/eval code accepts
+it (``lerobot.scripts.lerobot_eval.eval_policy`` checks ``isinstance(policy, PreTrainedPolicy)``).
+
+Observations and actions: the wrapper takes the observation batch *as the env gives it* (after
+``lerobot.envs.utils.preprocess_observation``: the image under ``"observation.image"``, ``(B, 3, H, W)``
+float in ``[0, 1]``) and returns actions in *env units*. The base policy's own processors run inside
+the wrapper: ``u_ref = base_postprocessor(base.select_action(base_preprocessor(batch)))``. So in a
+LeRobot-style loop give the wrapper identity processors (``identity_processors()``)::
+
+    policy = SafetyFilteredPolicy.from_barrier_model(act_policy, idbf_model, SafetyFilterConfig(
+        action_low=[-1, -1], action_high=[1, 1]), base_preprocessor=act_pre, base_postprocessor=act_post)
+    pre, post = identity_processors()
+    eval_policy(env, policy, n_episodes, env_preprocessor=..., env_postprocessor=...,
+                preprocessor=pre, postprocessor=post)   # or rollout(...)
+    policy.last_diagnostics  # FilterDiagnostics of the latest step
+
+The wrapper is not saved or loaded as one checkpoint: save and load its parts (base policy, barrier
+model) with their own ``save_pretrained`` / ``from_pretrained``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import torch
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.optim.optimizers import OptimizerConfig
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.processor import PolicyProcessorPipeline
+from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
+from torch import nn
+
+from idbf_lr.filters.barrier_filter import IDBFQPFilter
+from idbf_lr.filters.class_k import ClassK
+from idbf_lr.filters.diagnostics import FilterDiagnostics
+from idbf_lr.filters.latent import LatentBarrierModel
+from idbf_lr.filters.qp import QPConfig
+
+Batch = dict[str, Any]
+
+
+class ActionFilter(Protocol):
+    """A per-step filter of a batch of reference actions (iDBF-QP or a sampling baseline)."""
+
+    networks: tuple[nn.Module, ...]  # the nn.Modules it evaluates (registered so .eval()/.to() reach them)
+
+    def filter(self, batch: Batch, u_ref: torch.Tensor) -> tuple[torch.Tensor, FilterDiagnostics]:
+        """``u_ref (B, m)`` env units -> applied ``u (B, m)`` and diagnostics."""
+        ...
+
+    def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
+        """Start new episodes (all envs, or the listed ones)."""
+        ...
+
+
+@PreTrainedConfig.register_subclass("safety_filtered")
+@dataclass
+class SafetyFilterConfig(PreTrainedConfig):
+    """Configuration of ``SafetyFilteredPolicy`` and of the iDBF-QP filter it builds.
+
+    Attributes:
+        image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]`` fed to the encoder.
+        action_low, action_high: the env's action box, ``(m,)``, env action units (nav: -1 and 1).
+        alpha: slope of ``gamma``; ``None`` keeps the barrier model's ``alpha`` (the value it was trained
+            with; override only to study the filter).
+        b0: run-time margin of ``gamma(B) = alpha (B - b0)``; 0 is the paper, DESIGN.md's prototype
+            needed about 0.05.
+        qp: QP settings and the NaN fallback action.
+    """
+
+    device: str | None = "cpu"  # the filter runs on the CPU (PIQP); the base policy keeps its own device
+    # Inputs / outputs
+    image_key: str = "observation.image"
+    action_low: list[float] | None = None
+    action_high: list[float] | None = None
+    # Barrier condition: gamma(B) = alpha (B - b0), alpha from the barrier model unless overridden
+    alpha: float | None = None
+    b0: float = 0.0
+    # Projection
+    qp: QPConfig = field(default_factory=QPConfig)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.action_low is not None or self.action_high is not None:
+            low, high = self.action_low, self.action_high
+            if (
+                low is None
+                or high is None
+                or len(low) != len(high)
+                or not all(lo < hi for lo, hi in zip(low, high, strict=True))
+            ):
+                raise ValueError(
+                    f"SafetyFilterConfig needs action_low < action_high of equal length, got {low} and {high}"
+                )
+        if self.alpha is not None and not self.alpha > 0:
+            raise ValueError(f"SafetyFilterConfig.alpha must be > 0 (or None), got {self.alpha}")
+
+    def class_k(self, model_alpha: float) -> ClassK:
+        """``gamma`` of the filter: the model's ``alpha`` (unless overridden) and this config's ``b0``."""
+        return ClassK(alpha=float(model_alpha) if self.alpha is None else self.alpha, b0=self.b0)
+
+    # PreTrainedConfig's abstract surface: the wrapper is evaluated, never trained.
+    @property
+    def observation_delta_indices(self) -> None:
+        return None
+
+    @property
+    def action_delta_indices(self) -> None:
+        return None
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> OptimizerConfig:
+        raise NotImplementedError("SafetyFilteredPolicy is not trained; train the base policy and the iDBF.")
+
+    def get_scheduler_preset(self) -> None:
+        return None
+
+    def validate_features(self) -> None:
+        return None
+
+
+class SafetyFilteredPolicy(PreTrainedPolicy):
+    """A base policy whose actions pass through an ``ActionFilter`` before reaching the env.
+
+    Args:
+        config: ``SafetyFilterConfig``.
+        base_policy: a LeRobot ``PreTrainedPolicy`` (its ``select_action`` is called) or any callable
+            ``batch -> (B, m) action``.
+        action_filter: the filter (``IDBFQPFilter``, ``BCDensityFilter``, ``EnsembleVarianceFilter``).
+        base_preprocessor, base_postprocessor: the base policy's processors (e.g. from
+            ``make_pre_post_processors``); identity when None.
+    """
+
+    config_class = SafetyFilterConfig
+    name = "safety_filtered"
+
+    def __init__(
+        self,
+        config: SafetyFilterConfig,
+        base_policy: PreTrainedPolicy | Callable[[Batch], torch.Tensor],
+        action_filter: ActionFilter,
+        base_preprocessor: Callable[[Batch], Batch] | None = None,
+        base_postprocessor: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(config)
+        self.base_policy = base_policy
+        self.action_filter = action_filter
+        self.filter_networks = nn.ModuleList(action_filter.networks)
+        self.base_preprocessor = base_preprocessor
+        self.base_postprocessor = base_postprocessor
+        self.last_diagnostics: FilterDiagnostics | None = None
+
+    @classmethod
+    def from_barrier_model(
+        cls,
+        base_policy: PreTrainedPolicy | Callable[[Batch], torch.Tensor],
+        barrier_model: LatentBarrierModel,
+        config: SafetyFilterConfig,
+        base_preprocessor: Callable[[Batch], Batch] | None = None,
+        base_postprocessor: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    ) -> SafetyFilteredPolicy:
+        """The paper's setting: ``base_policy`` filtered by the iDBF-QP of ``barrier_model``."""
+        if config.action_low is None or config.action_high is None:
+            raise ValueError("SafetyFilterConfig.action_low/action_high (the env's action box) must be set")
+        action_filter = IDBFQPFilter(
+            barrier_model,
+            config.action_low,
+            config.action_high,
+            qp_config=config.qp,
+            class_k=config.class_k(barrier_model.alpha),
+            image_key=config.image_key,
+        )
+        return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)
+
+    def reset(self) -> None:
+        """Call at every env reset: clears the base policy's queues and the filter's latent state."""
+        reset = getattr(self.base_policy, "reset", None)
+        if callable(reset):
+            reset()
+        self.action_filter.reset()
+
+    def reference_action(self, batch: Batch) -> torch.Tensor:
+        """The base policy's action ``u_ref (B, m)`` in env units."""
+        base_batch = self.base_preprocessor(dict(batch)) if self.base_preprocessor else batch
+        select = getattr(self.base_policy, "select_action", None)
+        action = select(base_batch) if callable(select) else self.base_policy(base_batch)
+        if self.base_postprocessor is not None:
+            action = self.base_postprocessor(action)
+        action = torch.as_tensor(action)
+        return action.unsqueeze(0) if action.ndim == 1 else action
+
+    def filter_step(self, batch: Batch) -> tuple[torch.Tensor, FilterDiagnostics]:
+        """One filtered step: ``u (B, m)`` env units, and its ``FilterDiagnostics``."""
+        u_ref = self.reference_action(batch)
+        u, diagnostics = self.action_filter.filter(batch, u_ref)
+        self.last_diagnostics = diagnostics
+        return u, diagnostics
+
+    def select_action(self, batch: Batch, **kwargs: Any) -> torch.Tensor:
+        """``PreTrainedPolicy`` API: the filtered action ``(B, m)``; diagnostics in ``last_diagnostics``."""
+        return self.filter_step(batch)[0]
+
+    def predict_action_chunk(self, batch: Batch, **kwargs: Any) -> torch.Tensor:
+        raise NotImplementedError("a safety filter acts one step at a time: call select_action")
+
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, dict | None]:
+        raise NotImplementedError("SafetyFilteredPolicy is not trained; train the base policy and the iDBF")
+
+    def get_optim_params(self) -> dict:
+        raise NotImplementedError("SafetyFilteredPolicy is not trained; train the base policy and the iDBF")
+
+
+def identity_processors() -> tuple[PolicyProcessorPipeline, PolicyProcessorPipeline]:
+    """Pre/post processors that pass the batch and the action through, for LeRobot's rollout loops."""
+    pre = PolicyProcessorPipeline(steps=[], name="safety_filter_preprocessor")
+    post = PolicyProcessorPipeline(
+        steps=[],
+        name="safety_filter_postprocessor",
+        to_transition=policy_action_to_transition,
+        to_output=transition_to_policy_action,
+    )
+    return pre, post

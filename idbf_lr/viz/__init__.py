@@ -1,0 +1,1 @@
+"""Rerun live views and barrier-field pictures."""

@@ -1,0 +1,239 @@
+"""BarrierQP (PIQP) and project_halfspace_box against an independent active-set enumeration, KKT checks,
+infeasible and non-finite instances."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from idbf_lr.filters.diagnostics import FilterStatus
+from idbf_lr.filters.fallback import FallbackConfig
+from idbf_lr.filters.qp import BarrierQP, QPConfig, _PiqpProblem, project_halfspace_box
+
+
+def enumerate_active_sets(r, a, b, low, high):
+    """Independent exact solver of min ||u - r||^2 s.t. a^T u >= b, low <= u <= high (feasible).
+
+    Every active set (each coordinate free / at low / at high, constraint active or not) gives an
+    equality-constrained minimiser; the optimum is the primal-feasible one of least cost.
+    """
+    m = r.shape[0]
+    best, best_cost = None, np.inf
+    for fixing in itertools.product((None, "low", "high"), repeat=m):
+        u = r.copy()
+        fixed = np.array([f is not None for f in fixing])
+        for i, f in enumerate(fixing):
+            if f is not None:
+                u[i] = low[i] if f == "low" else high[i]
+        for constraint_active in (False, True):
+            v = u.copy()
+            if constraint_active:
+                free = ~fixed
+                norm2 = a[free] @ a[free]
+                if norm2 == 0.0:
+                    continue
+                lam = (b - a[fixed] @ v[fixed] - a[free] @ r[free]) / norm2
+                v[free] = r[free] + lam * a[free]
+            tol = 1e-12 * (1 + np.abs(b))
+            if np.all(v >= low - 1e-12) and np.all(v <= high + 1e-12) and a @ v >= b - tol:
+                cost = np.sum((v - r) ** 2)
+                if cost < best_cost:
+                    best, best_cost = v, cost
+    return best
+
+
+def random_instances(n: int, seed: int):
+    """Mostly active, feasible instances with varied dims, boxes, scales and u_ref inside or outside the box."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        m = int(rng.integers(2, 4))
+        low = -rng.uniform(0.2, 2.0, m)
+        high = rng.uniform(0.2, 2.0, m)
+        r = rng.uniform(1.4 * low, 1.4 * high)
+        a = rng.normal(size=m) * 10.0 ** rng.uniform(-2, 2)
+        best = np.where(a > 0, a * high, a * low).sum()
+        at_clip = a @ np.clip(r, low, high)
+        b = at_clip + rng.uniform(-0.2, 1.0) * (best - at_clip)  # 1/6 inactive, the rest active & feasible
+        out.append((r, a, b, low, high))
+    return out
+
+
+def assert_kkt(u, lam, r, a, b, low, high, tol=1e-6):
+    """KKT of min 1/2 ||u - r||^2 s.t. a^T u >= b, box, with constraint multiplier lam (scaled to a)."""
+    scale = np.linalg.norm(a)
+    assert lam >= -tol, "dual feasibility of the constraint"
+    assert np.all(u >= low - tol) and np.all(u <= high + tol), "primal feasibility (box)"
+    assert a @ u - b >= -tol * scale, "primal feasibility (constraint)"
+    assert abs(lam * (a @ u - b)) <= tol * max(1.0, scale), "complementary slackness (constraint)"
+    v = (u - r) - lam * a  # = mu_low - mu_high: stationarity leaves only box multipliers
+    at_low, at_high = np.isclose(u, low, atol=tol), np.isclose(u, high, atol=tol)
+    free = ~(at_low | at_high)
+    assert np.all(np.abs(v[free]) <= tol * max(1.0, scale)), "stationarity on free coordinates"
+    assert np.all(v[at_low & ~at_high] >= -tol * max(1.0, scale)), "dual feasibility (lower bound)"
+    assert np.all(v[at_high & ~at_low] <= tol * max(1.0, scale)), "dual feasibility (upper bound)"
+
+
+def test_piqp_and_closed_form_match_active_set_enumeration_on_1000_random_instances():
+    instances = random_instances(1000, seed=0)
+    n_active = 0
+    for r, a, b, low, high in instances:
+        exact = enumerate_active_sets(r, a, b, low, high)
+        res = BarrierQP(low, high).solve(r[None], a[None], np.array([b]))
+        closed = project_halfspace_box(r[None], a[None], np.array([b]), low, high)
+        assert res.status[0] in (FilterStatus.UNCHANGED, FilterStatus.PROJECTED)
+        np.testing.assert_allclose(res.u[0], exact, atol=1e-6, rtol=0)
+        np.testing.assert_allclose(closed.u[0], exact, atol=1e-6, rtol=0)
+        assert_kkt(closed.u[0], closed.multiplier[0], r, a, b, low, high)
+        n_active += int(res.n_solves)
+    assert n_active > 700  # most instances really exercised PIQP
+
+
+def test_piqp_solution_satisfies_kkt_with_its_own_multipliers():
+    for r, a, b, low, high in random_instances(1000, seed=1):
+        a_n, b_n = a / np.linalg.norm(a), b / np.linalg.norm(a)
+        if a_n @ np.clip(r, low, high) >= b_n:
+            continue  # inactive: BarrierQP does not call PIQP
+        problem = _PiqpProblem(low, high, QPConfig(), with_slack=False)
+        u = problem.solve(r, a_n, b_n)
+        assert u is not None
+        lam, z_low, z_high = problem.duals
+        assert np.all(z_low >= -1e-9) and np.all(z_high >= -1e-9)
+        np.testing.assert_allclose((u - r) - lam * a_n, z_low - z_high, atol=1e-6)
+        assert_kkt(u, lam, r, a_n, b_n, low, high)
+
+
+def test_batched_solve_matches_one_env_at_a_time_and_the_closed_form_backend():
+    instances = [inst for inst in random_instances(300, seed=2) if inst[0].shape[0] == 2]
+    low, high = -np.ones(2), np.ones(2)
+    r = np.stack([np.clip(i[0], -1.4, 1.4) for i in instances])
+    a = np.stack([i[1] for i in instances])
+    b = np.array(
+        [a_i @ np.clip(r_i, low, high) + 0.3 * np.abs(a_i).sum() for r_i, a_i in zip(r, a, strict=True)]
+    )
+    qp = BarrierQP(low, high)
+    batched = qp.solve(r, a, b)
+    single = np.stack([qp.solve(r[i : i + 1], a[i : i + 1], b[i : i + 1]).u[0] for i in range(len(r))])
+    closed = BarrierQP(low, high, QPConfig(backend="closed_form")).solve(r, a, b)
+    np.testing.assert_allclose(batched.u, single, atol=1e-12)
+    np.testing.assert_allclose(batched.u, closed.u, atol=1e-6)
+    np.testing.assert_array_equal(batched.status, closed.status)
+    assert closed.n_solves == 0
+
+
+def test_admissible_reference_is_returned_unchanged_without_a_solve():
+    qp = BarrierQP([-1, -1], [1, 1])
+    u_ref = np.array([[0.3, -0.7], [0.123456789, 0.987654321]])
+    a = np.array([[1.0, 0.0], [0.0, -2.0]])
+    b = np.array([0.3, -5.0])  # first exactly on the boundary, second well inside
+    res = qp.solve(u_ref, a, b)
+    assert np.array_equal(res.u, u_ref)
+    assert np.all(res.status == FilterStatus.UNCHANGED)
+    assert res.n_solves == 0
+    np.testing.assert_allclose(res.margin_before, [0.0, 5.0 - 2 * 0.987654321])
+    np.testing.assert_array_equal(res.margin_before, res.margin_after)
+
+
+def test_reference_outside_box_is_clipped_when_the_clipped_action_is_admissible():
+    res = BarrierQP([-1, -1], [1, 1]).solve(np.array([[3.0, -0.5]]), np.array([[0.0, 1.0]]), np.array([-1.0]))
+    np.testing.assert_array_equal(res.u, [[1.0, -0.5]])
+    assert res.status[0] == FilterStatus.PROJECTED
+    assert res.n_solves == 0
+
+
+def test_projection_lands_on_the_constraint_and_inside_the_box():
+    # u1 <= 0.25 and box [-1, 1]^2: from (0.9, 1.7) the answer is (0.25, 1).
+    res = BarrierQP([-1, -1], [1, 1]).solve(np.array([[0.9, 1.7]]), np.array([[-2.0, 0.0]]), np.array([-0.5]))
+    np.testing.assert_allclose(res.u, [[0.25, 1.0]], atol=1e-9)
+    assert res.status[0] == FilterStatus.PROJECTED
+    assert abs(res.margin_after[0]) < 1e-8
+    assert res.margin_before[0] == pytest.approx(-1.3)
+
+
+@pytest.mark.parametrize("backend", ["piqp", "closed_form"])
+def test_infeasible_constraint_is_relaxed_and_flagged_without_raising(backend):
+    # u1 + u2 >= 3 and 2 u1 - u2 >= 10 are unreachable in the unit box: the least-violating corners win.
+    qp = BarrierQP([-1, -1], [1, 1], QPConfig(backend=backend))
+    a = np.array([[1.0, 1.0], [2.0, -1.0]])
+    b = np.array([3.0, 10.0])
+    res = qp.solve(np.array([[0.0, 0.2], [0.5, 0.5]]), a, b)
+    assert np.all(res.status == FilterStatus.RELAXED) and np.all(res.relaxed)
+    np.testing.assert_allclose(res.u, [[1.0, 1.0], [1.0, -1.0]], atol=1e-5)
+    np.testing.assert_allclose(res.slack, b - np.einsum("nm,nm->n", a, res.u), atol=1e-12)
+    np.testing.assert_allclose(res.slack, [1.0, 7.0], atol=1e-4)
+
+
+def test_piqp_slack_problem_matches_closed_form_with_the_same_penalty():
+    rng = np.random.default_rng(3)
+    low, high = -np.ones(2), np.ones(2)
+    qp = BarrierQP(low, high, QPConfig(slack_penalty=100.0))
+    r = rng.uniform(-1.5, 1.5, (200, 2))
+    a = rng.normal(size=(200, 2))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = np.abs(a).sum(axis=1) + rng.uniform(0.01, 2.0, 200)  # all infeasible
+    res = qp.solve(r, a, b)
+    closed = project_halfspace_box(r, a, b, low, high, slack_penalty=100.0)
+    assert np.all(res.relaxed)
+    np.testing.assert_allclose(res.u, closed.u, atol=1e-6)
+
+
+def test_constraint_without_dependence_on_u():
+    res = BarrierQP([-1, -1], [1, 1]).solve(
+        np.array([[0.5, 0.5], [0.5, 2.0]]), np.zeros((2, 2)), np.array([-1.0, 1.0])
+    )
+    assert res.status[0] == FilterStatus.UNCHANGED
+    assert res.status[1] == FilterStatus.RELAXED
+    np.testing.assert_array_equal(res.u, [[0.5, 0.5], [0.5, 1.0]])
+    assert res.slack[1] == 1.0
+
+
+@pytest.mark.parametrize(
+    ("fallback", "expected"),
+    [
+        (FallbackConfig(), [0.0, 0.0]),
+        (FallbackConfig(mode="reference_clipped"), [0.0, 1.0]),  # NaN -> 0, +inf -> high
+        (FallbackConfig(mode="constant", action=(-0.5, 3.0)), [-0.5, 1.0]),
+    ],
+)
+def test_nonfinite_reference_gives_the_documented_fallback_and_leaves_other_envs_alone(fallback, expected):
+    qp = BarrierQP([-1, -1], [1, 1], QPConfig(fallback=fallback))
+    u_ref = np.array([[np.nan, np.inf], [0.2, 0.1]])
+    res = qp.solve(u_ref, np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([0.0, 0.0]))
+    np.testing.assert_array_equal(res.u[0], expected)
+    np.testing.assert_array_equal(res.u[1], [0.2, 0.1])
+    assert res.status.tolist() == [FilterStatus.NONFINITE, FilterStatus.UNCHANGED]
+    assert np.isnan(res.margin_after[0]) and np.isnan(res.slack[0])
+
+
+@pytest.mark.parametrize("where", ["a", "b", "invalid"])
+def test_nonfinite_constraint_or_invalid_flag_gives_fallback(where):
+    qp = BarrierQP([-1, -1], [1, 1], QPConfig(fallback=FallbackConfig(mode="reference_clipped")))
+    u_ref = np.array([[2.0, 0.5], [0.2, 0.1]])
+    a = np.array([[1.0, 0.0], [1.0, 0.0]])
+    b = np.array([5.0, 0.0])
+    invalid = None
+    if where == "a":
+        a[0, 1] = np.nan
+    elif where == "b":
+        b[0] = -np.inf
+    else:
+        invalid = np.array([True, False])
+    res = qp.solve(u_ref, a, b, invalid=invalid)
+    np.testing.assert_array_equal(res.u[0], [1.0, 0.5])
+    assert res.nonfinite.tolist() == [True, False]
+
+
+def test_wrong_shapes_and_bad_settings_raise_value_errors():
+    qp = BarrierQP([-1, -1], [1, 1])
+    with pytest.raises(ValueError, match="u_ref"):
+        qp.solve(np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2))
+    with pytest.raises(ValueError, match="b must"):
+        qp.solve(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros(3))
+    with pytest.raises(ValueError, match="low < high"):
+        BarrierQP([1, -1], [1, 1])
+    with pytest.raises(ValueError, match="backend"):
+        QPConfig(backend="osqp")
+    with pytest.raises(ValueError, match="constant"):
+        FallbackConfig(mode="constant")

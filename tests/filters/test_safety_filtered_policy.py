@@ -1,0 +1,224 @@
+"""SafetyFilteredPolicy: a real PreTrainedPolicy around plain callables and a LeRobot ACT policy."""
+
+from __future__ import annotations
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from analytic_models import DiscBarrierModel, disc_projection, position_image
+from lerobot.policies.pretrained import PreTrainedPolicy
+
+from idbf_lr.filters.baselines import BCDensityFilter, SamplingConfig
+from idbf_lr.filters.class_k import ClassK
+from idbf_lr.filters.diagnostics import FilterStatus
+from idbf_lr.filters.safety_filtered_policy import (
+    SafetyFilterConfig,
+    SafetyFilteredPolicy,
+    identity_processors,
+)
+
+
+class ConstantPolicy:
+    """A plain callable base policy that counts its resets."""
+
+    def __init__(self, action: torch.Tensor) -> None:
+        self.action = action
+        self.resets = 0
+
+    def __call__(self, batch):
+        return self.action.expand(batch["observation.image"].shape[0], -1).clone()
+
+    def reset(self) -> None:
+        self.resets += 1
+
+
+def config(**kwargs) -> SafetyFilterConfig:
+    return SafetyFilterConfig(action_low=[-1.0, -1.0], action_high=[1.0, 1.0], **kwargs)
+
+
+def test_wrapper_is_a_pretrained_policy_that_filters_a_plain_callable():
+    base = ConstantPolicy(torch.tensor([1.0, 0.0]))
+    policy = SafetyFilteredPolicy.from_barrier_model(base, DiscBarrierModel(), config())
+    assert isinstance(policy, PreTrainedPolicy) and policy.config.type == "safety_filtered"
+    positions = torch.tensor([[0.0, 0.0], [0.9, 0.0], [0.95, 0.2]])
+    x = 4.0 * position_image(positions)[:, 0, 0, :2] - 2.0
+    action = policy.select_action({"observation.image": position_image(positions)})
+    expected = disc_projection(x.double(), torch.tensor([[1.0, 0.0]] * 3, dtype=torch.float64)).float()
+    torch.testing.assert_close(action, expected, atol=1e-6, rtol=0)
+    diag = policy.last_diagnostics
+    assert diag.status.tolist() == [FilterStatus.UNCHANGED, FilterStatus.PROJECTED, FilterStatus.PROJECTED]
+    assert bool((diag.margin_after > -1e-7).all())
+    assert set(diag.to_dict()) >= {
+        "barrier",
+        "margin_before",
+        "margin_after",
+        "intervention",
+        "status",
+        "relaxed",
+    }
+
+
+def test_reset_resets_the_base_policy_and_the_latent_state():
+    base = ConstantPolicy(torch.tensor([0.0, 0.5]))
+    model = DiscBarrierModel()
+    policy = SafetyFilteredPolicy.from_barrier_model(base, model, config())
+    obs = {"observation.image": position_image([[0.2, 0.2], [0.3, 0.3]])}
+    policy.select_action(obs)
+    policy.select_action(obs)
+    torch.testing.assert_close(model.calls[-1][1], torch.tensor([[0.0, 0.5], [0.0, 0.5]]))
+    policy.reset()
+    policy.select_action(obs)
+    assert base.resets == 1
+    assert torch.equal(model.calls[-1][0], torch.zeros(2, 2))
+
+
+def test_config_overrides_of_the_class_k_function_reach_the_filter():
+    model = DiscBarrierModel(alpha=3.0)
+    policy = SafetyFilteredPolicy.from_barrier_model(ConstantPolicy(torch.zeros(2)), model, config(b0=0.2))
+    assert policy.action_filter.class_k == ClassK(alpha=3.0, b0=0.2)  # the model's alpha, the config's b0
+    policy = SafetyFilteredPolicy.from_barrier_model(ConstantPolicy(torch.zeros(2)), model, config(alpha=0.5))
+    assert policy.action_filter.class_k == ClassK(alpha=0.5, b0=0.0)
+
+
+def test_lerobot_style_loop_under_inference_mode_with_identity_processors():
+    policy = SafetyFilteredPolicy.from_barrier_model(
+        ConstantPolicy(torch.tensor([1.0, 1.0])), DiscBarrierModel(), config()
+    )
+    pre, post = identity_processors()
+    policy.reset()
+    position = torch.tensor([[0.5, 0.5]])
+    for _ in range(30):  # integrate the single integrator for a few steps: the filter keeps B >= 0
+        with torch.inference_mode():
+            action = post(policy.select_action(pre({"observation.image": position_image(position)})))
+        position = position + 0.05 * action
+    assert (position**2).sum().item() <= 1.0 + 1e-3
+    assert policy.last_diagnostics.status.item() == FilterStatus.PROJECTED
+
+
+def test_wraps_a_lerobot_act_policy_with_its_processors():
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+
+    act_config = ACTConfig(
+        input_features={
+            "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 8, 8)),
+            "observation.state": PolicyFeature(FeatureType.STATE, (2,)),
+        },
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
+        pretrained_backbone_weights=None,
+        dim_model=16,
+        n_heads=2,
+        dim_feedforward=32,
+        n_encoder_layers=1,
+        n_decoder_layers=1,
+        chunk_size=3,
+        n_action_steps=3,
+        use_vae=False,
+        device="cpu",
+    )
+    torch.manual_seed(0)
+    act = ACTPolicy(act_config).eval()
+    stats = {
+        "observation.image": {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.2)},
+        "observation.state": {"mean": torch.zeros(2), "std": torch.ones(2)},
+        "action": {"mean": torch.zeros(2), "std": torch.ones(2)},
+    }
+    pre, post = make_pre_post_processors(act_config, dataset_stats=stats)
+    reference = copy.deepcopy(act)
+    wide = SafetyFilterConfig(action_low=[-100.0, -100.0], action_high=[100.0, 100.0])
+    policy = SafetyFilteredPolicy.from_barrier_model(act, DiscBarrierModel(), wide, pre, post)
+    batch = {
+        "observation.image": position_image([[0.0, 0.0], [0.1, 0.0]]),
+        "observation.state": torch.zeros(2, 2),
+    }
+    policy.reset()
+    reference.reset()
+    with torch.inference_mode():
+        action = policy.select_action(dict(batch))
+        expected = post(reference.select_action(pre(dict(batch))))
+    torch.testing.assert_close(action, expected)  # deep inside the disc: nothing to filter
+    assert policy.last_diagnostics.status.tolist() == [FilterStatus.UNCHANGED] * 2
+    assert any(p is next(act.parameters()) for p in policy.parameters())  # base registered as a submodule
+
+
+def test_sampling_baseline_plugs_into_the_same_wrapper():
+    def density(batch, candidates):
+        return (candidates[..., 0] <= 0.0).to(candidates.dtype)
+
+    flt = BCDensityFilter(density, [-1, -1], [1, 1], SamplingConfig(threshold=0.5, seed=1))
+    policy = SafetyFilteredPolicy(config(), ConstantPolicy(torch.tensor([0.5, 0.5])), flt)
+    action = policy.select_action({"observation.image": position_image([[0.0, 0.0]] * 4)})
+    assert bool((action[:, 0] <= 0.0).all())
+    assert policy.last_diagnostics.status.tolist() == [FilterStatus.SAMPLED] * 4
+
+
+def test_training_entry_points_and_missing_box_fail_with_clear_errors():
+    policy = SafetyFilteredPolicy.from_barrier_model(
+        ConstantPolicy(torch.zeros(2)), DiscBarrierModel(), config()
+    )
+    with pytest.raises(NotImplementedError, match="select_action"):
+        policy.predict_action_chunk({})
+    with pytest.raises(NotImplementedError, match="not trained"):
+        policy.forward({})
+    with pytest.raises(ValueError, match="action_low"):
+        SafetyFilteredPolicy.from_barrier_model(
+            ConstantPolicy(torch.zeros(2)), DiscBarrierModel(), SafetyFilterConfig()
+        )
+    with pytest.raises(ValueError, match="action_low < action_high"):
+        SafetyFilterConfig(action_low=[1.0], action_high=[-1.0])
+
+
+class DiscEnv(gym.Env):
+    """Single integrator ``p <- p + 0.1 u`` whose ``pixels`` encode ``p`` like ``position_image``."""
+
+    metadata = {"render_modes": []}
+    task = task_description = "stay in the unit disc"
+    _max_episode_steps = 40  # read by lerobot's rollout
+
+    def __init__(self) -> None:
+        self.observation_space = gym.spaces.Dict(
+            {
+                "pixels": gym.spaces.Box(0, 255, (8, 8, 3), dtype=np.uint8),
+                "agent_pos": gym.spaces.Box(-2.0, 2.0, (2,), dtype=np.float32),
+            }
+        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+        self.position = np.zeros(2)
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        image = position_image(torch.as_tensor(self.position))[0].permute(1, 2, 0).numpy()
+        return {
+            "pixels": np.round(image * 255).astype(np.uint8),
+            "agent_pos": self.position.astype(np.float32),
+        }
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.position = np.array([0.5, 0.0]) + self.np_random.uniform(-0.2, 0.2, 2)
+        return self._obs(), {}
+
+    def step(self, action):
+        self.position = self.position + 0.1 * np.asarray(action, dtype=np.float64)
+        return self._obs(), 0.0, False, False, {}
+
+
+def test_runs_inside_lerobot_rollout_and_keeps_the_state_safe():
+    from lerobot.scripts.lerobot_eval import rollout
+
+    env = gym.vector.SyncVectorEnv([DiscEnv, DiscEnv])
+    policy = SafetyFilteredPolicy.from_barrier_model(
+        ConstantPolicy(torch.tensor([1.0, 0.3])), DiscBarrierModel(), config()
+    )
+    pre, post = identity_processors()
+    env_pre, env_post = identity_processors()[0], identity_processors()[0]
+    out = rollout(env, policy, env_pre, env_post, pre, post, seeds=[0, 1], return_observations=True)
+    positions = out["observation"]["observation.state"]  # (2, 41, 2)
+    assert positions.shape[1] == 41
+    assert (positions**2).sum(-1).max().item() <= 1.0 + 0.05  # 8-bit pixels quantise the latent
+    assert (positions**2).sum(-1)[:, -1].min().item() >= 0.9  # pushed against the boundary, not stuck
+    env.close()
