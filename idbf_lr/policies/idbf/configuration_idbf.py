@@ -1,0 +1,109 @@
+"""Configuration of the in-distribution barrier function (paper Sections 4-5), a LeRobot policy plugin.
+
+Where this sits: dataset -> trainer -> checkpoint -> filter. An `idbf` checkpoint holds the whole
+latent world model (encoder, decoder, control-affine dynamics) plus the barrier B(x), trained jointly
+on L_iDBF + L_dyn. It extends the `latent_world_model` config with the barrier's hyperparameters;
+the filter reads `alpha` (gamma(B) = alpha * B) from here, so training and run time share one gamma.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import NormalizationMode
+
+from idbf_lr.policies.common import ACTIVATIONS
+from idbf_lr.policies.latent_world_model.configuration_latent_world_model import LatentWorldModelConfig
+
+THRESHOLD_MODES = ("density", "ratio")
+
+# World-model fields that define the weights' shapes: copied from a warm-start checkpoint.
+WORLD_MODEL_ARCHITECTURE_FIELDS = (
+    "latent_dim",
+    "conv_channels",
+    "image_feature_dim",
+    "encoder_hidden_dims",
+    "decoder_hidden_dim",
+    "activation",
+    "ensemble_size",
+    "dynamics_hidden_dims",
+    "dynamics_activation",
+)
+
+
+@PreTrainedConfig.register_subclass("idbf")
+@dataclass
+class IDBFConfig(LatentWorldModelConfig):
+    """Barrier B: R^d -> R on the latent state, and the contrastive sampler that trains it.
+
+    L_iDBF = w_safe mean[eps_safe - B(x_safe)]+ + w_unsafe mean[eps_unsafe + B(x_unsafe)]+
+           + w_ascent mean[eps_ascent - (dB/dx (f + g u_safe) + alpha B(x_safe))]+
+    x_safe, u_safe: every encoded frame of the sampled sequences and its action. x_unsafe: for each
+    x_safe, `num_candidates` actions uniform in the action box, kept where the frozen BC density
+    pi_BC(u | s) < `density_threshold`, propagated `contrastive_steps` x dt through f + g u (paper: 1).
+    """
+
+    # Inputs / outputs (the state is only the BC density's condition, never the barrier's input).
+    state_key: str = "observation.state"
+    normalization_mapping: dict[str, NormalizationMode] = field(
+        default_factory=lambda: {
+            "VISUAL": NormalizationMode.IDENTITY,
+            "STATE": NormalizationMode.IDENTITY,  # raw; the BC checkpoint's own preprocessor normalises
+            "ACTION": NormalizationMode.IDENTITY,
+        }
+    )
+
+    # Checkpoints this one builds on.
+    bc_density_path: str | None = None  # frozen bc_density checkpoint (required for training)
+    world_model_path: str | None = None  # optional latent_world_model checkpoint to warm-start from
+
+    # Barrier architecture.
+    barrier_hidden_dims: tuple[int, ...] = (64, 64)
+    barrier_activation: str = "tanh"  # smooth, so dB/dx is continuous for the QP
+
+    # L_iDBF (paper eq. cbf-loss).
+    eps_safe: float = 0.1
+    eps_unsafe: float = 0.1
+    eps_ascent: float = 0.1
+    w_safe: float = 1.0
+    w_unsafe: float = 1.0
+    w_ascent: float = 1.0
+    w_dyn: float = 1.0  # weight of L_dyn in the joint loss
+    alpha: float = 1.0  # gamma(B) = alpha * B, shared with the filter
+
+    # Contrastive sampler.
+    num_candidates: int = 16
+    density_threshold: float = 0.05  # keep u with pi_BC(u | s) below this (action-units density)
+    threshold_mode: str = "density"  # "density" (paper) or "ratio": pi_BC(u | s) / p(u) below threshold
+    contrastive_steps: int = 1  # dt steps to propagate kept candidates (paper: 1)
+    detach_contrastive: bool = True  # x_unsafe as data: the unsafe term trains B only, not f, g or E
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.barrier_activation not in ACTIVATIONS:
+            raise ValueError(
+                f"`barrier_activation` must be one of {sorted(ACTIVATIONS)}, got '{self.barrier_activation}'."
+            )
+        for name in (
+            "eps_safe",
+            "eps_unsafe",
+            "eps_ascent",
+            "w_safe",
+            "w_unsafe",
+            "w_ascent",
+            "w_dyn",
+            "alpha",
+        ):
+            if getattr(self, name) < 0:
+                raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}.")
+        if self.num_candidates < 1 or self.contrastive_steps < 1:
+            raise ValueError(
+                f"`num_candidates` and `contrastive_steps` must be >= 1, got {self.num_candidates}, {self.contrastive_steps}."
+            )
+        if not self.density_threshold > 0:
+            raise ValueError(f"`density_threshold` must be > 0, got {self.density_threshold}.")
+        if self.threshold_mode not in THRESHOLD_MODES:
+            raise ValueError(
+                f"`threshold_mode` must be one of {THRESHOLD_MODES}, got '{self.threshold_mode}'."
+            )

@@ -1,0 +1,303 @@
+"""The iDBF: barrier B(x) on the latent state, trained jointly with the latent world model.
+
+Where this sits: dataset -> trainer -> **checkpoint** -> filter. Training needs a frozen
+`bc_density` checkpoint for the contrastive samples; the filter needs only `encode`, `barrier`,
+`mean_dynamics` and `alpha`. This module must not import filters, envs or evaluation code.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION
+from torch import Tensor, nn
+
+from idbf_lr.policies.common import as_float, check_checkpoint_type, mlp
+from idbf_lr.policies.idbf.configuration_idbf import WORLD_MODEL_ARCHITECTURE_FIELDS, IDBFConfig
+from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModel
+
+
+def hinge(x: Tensor) -> Tensor:
+    """[x]+ = max(0, x), elementwise."""
+    return torch.clamp(x, min=0.0)
+
+
+def idbf_loss_terms(
+    b_safe: Tensor,
+    b_unsafe: Tensor,
+    lie_derivative: Tensor,
+    eps_safe: float,
+    eps_unsafe: float,
+    eps_ascent: float,
+    alpha: float,
+) -> dict[str, Tensor]:
+    """The three unweighted hinge terms of the paper's L_iDBF (each a mean over its samples).
+
+    Args:
+        b_safe: (N_safe,) B(x_safe).
+        b_unsafe: (N_unsafe,) B(x_unsafe); empty gives a zero term.
+        lie_derivative: (N_safe,) dB/dx (f(x_safe) + g(x_safe) u_safe).
+    """
+    unsafe = hinge(eps_unsafe + b_unsafe).mean() if b_unsafe.numel() else b_safe.new_zeros(())
+    return {
+        "safe": hinge(eps_safe - b_safe).mean(),
+        "unsafe": unsafe,
+        "ascent": hinge(eps_ascent - (lie_derivative + alpha * b_safe)).mean(),
+    }
+
+
+class Barrier(nn.Module):
+    """B(x): an MLP (d -> hidden -> 1) with a linear output, so B is not squashed into a plateau."""
+
+    def __init__(self, latent_dim: int, hidden_dims: tuple[int, ...], activation: str) -> None:
+        super().__init__()
+        self.net = mlp(latent_dim, hidden_dims, 1, activation)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """x (..., d) -> B (...)."""
+        return self.net(x).squeeze(-1)
+
+    def value_and_gradient(self, x: Tensor, create_graph: bool = False) -> tuple[Tensor, Tensor]:
+        """B (N,) and dB/dx (N, d) at x (N, d) by autograd (x may be part of a larger graph)."""
+        with torch.enable_grad():
+            if not x.requires_grad:
+                x = x.detach().requires_grad_(True)
+            value = self(x)
+            (grad,) = torch.autograd.grad(value.sum(), x, create_graph=create_graph)
+        return value, grad
+
+
+class IDBFPolicy(PreTrainedPolicy):
+    """LeRobot wrapper: `forward(batch)` returns L_iDBF + w_dyn L_dyn; the filter uses the methods below.
+
+    Batches are LeRobot sequences: batch[image_key] (B, L, C, H, W) in [0, 1], batch["action"] (B, L, m),
+    batch[state_key] (B, L, s) raw privileged state (only when the BC density is state-conditioned).
+    """
+
+    config_class = IDBFConfig
+    name = "idbf"
+
+    def __init__(
+        self, config: IDBFConfig, dataset_stats: Any = None, dataset_meta: Any = None, **kwargs: Any
+    ):
+        if not isinstance(config, IDBFConfig):
+            raise ValueError(
+                f"IDBFPolicy needs an 'idbf' config, got '{getattr(config, 'type', type(config).__name__)}'."
+            )
+        super().__init__(config)
+        config.validate_features()
+        if dataset_meta is not None and config.dt is None:
+            config.dt = 1.0 / float(dataset_meta.fps)
+        self.config: IDBFConfig = config
+        warm_start = self._adopt_world_model_architecture(config) if config.world_model_path else None
+        self.model = LatentWorldModel(config)
+        self.barrier_net = Barrier(config.latent_dim, config.barrier_hidden_dims, config.barrier_activation)
+        if warm_start is not None:
+            self.model.load_state_dict(warm_start)
+        self._bc = None  # (policy, preprocessor), loaded lazily; never saved with this checkpoint
+
+    # --- construction helpers ----------------------------------------------------------------------
+
+    @staticmethod
+    def _adopt_world_model_architecture(config: IDBFConfig) -> dict[str, Tensor]:
+        """Copy the warm-start checkpoint's architecture into `config`; return its world-model weights."""
+        from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModelPolicy
+
+        path = Path(config.world_model_path)
+        check_checkpoint_type(path, "latent_world_model")
+        source = LatentWorldModelPolicy.from_pretrained(path)
+        for name in WORLD_MODEL_ARCHITECTURE_FIELDS:
+            theirs = getattr(source.config, name)
+            if getattr(config, name) != theirs:
+                logging.info("idbf: %s = %r taken from the world model checkpoint %s", name, theirs, path)
+                setattr(config, name, theirs)
+        if (
+            config.dt is not None
+            and source.config.dt is not None
+            and abs(config.dt - source.config.dt) > 1e-9
+        ):
+            raise ValueError(
+                f"`dt` {config.dt} s differs from the world model checkpoint's {source.config.dt} s."
+            )
+        config.dt = config.dt or source.config.dt
+        return source.model.state_dict()
+
+    def bc_density(self):
+        """The frozen BC density and its preprocessor, loaded from `config.bc_density_path` on first use."""
+        if self._bc is None:
+            from lerobot.processor import PolicyProcessorPipeline
+
+            from idbf_lr.policies.bc_density.modeling_bc_density import BCDensityPolicy
+
+            if not self.config.bc_density_path:
+                raise ValueError("idbf training needs --policy.bc_density_path=<bc_density checkpoint>.")
+            path = Path(self.config.bc_density_path)
+            if not path.exists():
+                raise FileNotFoundError(f"bc_density checkpoint not found: {path}")
+            policy = BCDensityPolicy.from_pretrained(path).to(self.config.device or "cpu").eval()
+            for p in policy.parameters():
+                p.requires_grad_(False)
+            preprocessor = PolicyProcessorPipeline.from_pretrained(
+                path, config_filename="policy_preprocessor.json"
+            )
+            object.__setattr__(self, "_bc", (policy, preprocessor))  # not a submodule: not in our state dict
+        return self._bc
+
+    def get_optim_params(self) -> Any:
+        return self.parameters()
+
+    def reset(self) -> None:
+        """Nothing to clear: a filter keeps the recursive latent (x_prev, u_prev) itself."""
+
+    # --- what the filter uses ----------------------------------------------------------------------
+
+    @property
+    def latent_dim(self) -> int:
+        return self.config.latent_dim
+
+    @property
+    def action_dim(self) -> int:
+        return self.config.action_dim
+
+    @property
+    def alpha(self) -> float:
+        return self.config.alpha
+
+    def encode(self, image: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
+        """image (B, C, H, W) in [0, 1], x_prev (B, d), u_prev (B, m) -> x (B, d)."""
+        return self.model.encode(image, x_prev, u_prev)
+
+    def encode_still(self, image: Tensor, iterations: int = 5) -> Tensor:
+        """Latent of a robot at rest: iterate x <- E(I, x, 0) from x = 0; image (B, C, H, W) -> (B, d)."""
+        x = image.new_zeros(image.shape[0], self.latent_dim)
+        u = image.new_zeros(image.shape[0], self.action_dim)
+        features = self.model.image_encoder(image)
+        for _ in range(iterations):
+            x = self.model._encode_from_features(features, x, u)
+        return x
+
+    def barrier(self, x: Tensor) -> Tensor:
+        """B(x): (..., d) -> (...)."""
+        return self.barrier_net(x)
+
+    def mean_dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """f (B, d), g (B, d, m) averaged over the ensemble heads (latent units per second)."""
+        return self.model.mean_dynamics(x)
+
+    def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Head-averaged f (B, d), g (B, d, m): the control-affine model the QP uses."""
+        return self.model.mean_dynamics(x)
+
+    def ensemble_velocity(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """x (B, d), u (B, N, m) -> mean (B, N, d), var (B, N) over the dynamics heads."""
+        return self.model.ensemble_velocity(x, u)
+
+    # --- training ----------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def candidate_log_density(self, condition: Tensor, candidates: Tensor) -> Tensor:
+        """log pi_BC(u | s) (or log of the ratio to the batch's action marginal) for candidates (N, n, m).
+
+        `condition` is (N, s) raw state or (N, C, H, W) image, matching the BC checkpoint.
+        """
+        policy, preprocessor = self.bc_density()
+        key = policy.config.condition_key
+        batch = preprocessor({key: condition})
+        log_p = policy.log_prob(batch, candidates)  # (N, n)
+        if self.config.threshold_mode == "ratio":
+            mixture = policy.mixture({key: batch[key][: min(256, condition.shape[0])]})
+            flat = candidates.reshape(1, -1, candidates.shape[-1]).expand(mixture.logits.shape[0], -1, -1)
+            per_state = mixture.log_prob(flat)  # (S, N * n): pi(u | s_j) for every candidate
+            log_marginal = torch.logsumexp(per_state, dim=0) - math.log(per_state.shape[0])
+            log_p = log_p - log_marginal.reshape(log_p.shape)
+        return log_p
+
+    def contrastive_samples(self, x_safe: Tensor, condition: Tensor) -> tuple[Tensor, Tensor]:
+        """x_unsafe (N_kept, d) from kept low-density candidates, and the kept fraction (scalar).
+
+        x_safe (N, d); condition (N, ...) the BC density's input at the same frames.
+        """
+        cfg = self.config
+        n, m = x_safe.shape[0], self.action_dim
+        candidates = torch.rand(n, cfg.num_candidates, m, device=x_safe.device) * 2.0 - 1.0
+        keep = self.candidate_log_density(condition, candidates) < math.log(cfg.density_threshold)
+        start = x_safe.detach() if cfg.detach_contrastive else x_safe
+        rows, cols = keep.nonzero(as_tuple=True)
+        if rows.numel() == 0:
+            return x_safe.new_zeros(0, self.latent_dim), keep.float().mean()
+        u = candidates[rows, cols]  # (N_kept, m)
+        u_seq = u.unsqueeze(1).expand(-1, cfg.contrastive_steps, -1)
+        x_unsafe = self.model.predict(start[rows], u_seq)[:, -1]
+        if cfg.detach_contrastive:
+            x_unsafe = x_unsafe.detach()
+        return x_unsafe, keep.float().mean()
+
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+        """Joint loss w_dyn L_dyn + L_iDBF on a batch of sequences -> (loss, logs of floats)."""
+        cfg = self.config
+        images, actions = batch[cfg.image_key], batch[ACTION]
+        valid = None
+        pads = [batch[k] for k in (f"{cfg.image_key}_is_pad", f"{ACTION}_is_pad") if k in batch]
+        if pads:
+            valid = ~torch.stack(pads).any(dim=0)
+        dyn_loss, dyn_terms = self.model.loss(images, actions, valid)
+
+        latents = self.model.encode_sequence(images, actions)  # (B, L, d)
+        keep_rows = valid.flatten() if valid is not None else slice(None)
+        x_safe = latents.flatten(0, 1)[keep_rows]
+        u_safe = actions.flatten(0, 1)[keep_rows]
+        policy, _ = self.bc_density()
+        condition = batch[cfg.state_key] if policy.config.condition_on == "state" else images
+        condition = condition.flatten(0, 1)[keep_rows]
+        x_unsafe, kept_fraction = self.contrastive_samples(x_safe, condition)
+
+        b_safe, grad = self.barrier_net.value_and_gradient(x_safe, create_graph=True)
+        f, g = self.model.mean_dynamics(x_safe)
+        velocity = f + torch.einsum("ndm,nm->nd", g, u_safe)
+        lie = (grad * velocity).sum(-1)
+        b_unsafe = self.barrier_net(x_unsafe)
+        terms = idbf_loss_terms(
+            b_safe, b_unsafe, lie, cfg.eps_safe, cfg.eps_unsafe, cfg.eps_ascent, cfg.alpha
+        )
+        idbf_loss = (
+            cfg.w_safe * terms["safe"] + cfg.w_unsafe * terms["unsafe"] + cfg.w_ascent * terms["ascent"]
+        )
+        loss = idbf_loss + cfg.w_dyn * dyn_loss
+        logs = {
+            "loss_dyn": as_float(dyn_loss),
+            "loss_idbf": as_float(idbf_loss),
+            **{f"loss_{k}": as_float(v) for k, v in terms.items()},
+            **{f"dyn_{k}": as_float(v) for k, v in dyn_terms.items()},
+            "kept_fraction": as_float(kept_fraction),
+            "b_safe_mean": as_float(b_safe.mean()),
+            "b_unsafe_mean": as_float(b_unsafe.mean()) if b_unsafe.numel() else float("nan"),
+        }
+        return loss, logs
+
+    # --- not an action policy ----------------------------------------------------------------------
+
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        raise NotImplementedError(
+            "idbf is a barrier function, not an action policy: wrap a policy with SafetyFilteredPolicy."
+        )
+
+    def select_action(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
+        raise NotImplementedError(
+            "idbf is a barrier function, not an action policy: wrap a policy with SafetyFilteredPolicy."
+        )
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any):  # type: ignore[override]
+        """LeRobot's loader, with a one-line error for a checkpoint of another policy type."""
+        check_checkpoint_type(pretrained_name_or_path, cls.name)
+        if config is None:
+            from lerobot.configs.policies import PreTrainedConfig
+
+            config = PreTrainedConfig.from_pretrained(pretrained_name_or_path)
+        config.world_model_path = None  # the checkpoint's own weights replace any warm start
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
