@@ -86,6 +86,94 @@ def _cmd_pull(args: argparse.Namespace) -> None:
     print(json.dumps(dataset_summary(root), indent=2))
 
 
+def _cmd_train(args: argparse.Namespace) -> None:
+    from idbf_lr.train import lerobot_train_argv, run_lerobot_train
+
+    repo_id = args.repo_id or f"local/idbf_{args.env}"
+    output_dir = args.output_dir or f"outputs/train/{args.env}_{args.policy}"
+    extra = [a for a in args.lerobot_args if a != "--"]
+    argv = lerobot_train_argv(
+        args.env, args.policy, repo_id, args.root, output_dir, extra, hold_out=not args.no_hold_out
+    )
+    if args.print_only:
+        print(
+            "lerobot-train "
+            + " ".join(a if "episodes=" not in a else "--dataset.episodes=[...]" for a in argv)
+        )
+        return
+    run_lerobot_train(argv)
+
+
+def _cmd_eval(args: argparse.Namespace) -> None:
+    from idbf_lr.envs.configs import get_env_spec
+    from idbf_lr.eval.evaluate import EvaluationConfig, evaluate, markdown_table, save_results
+    from idbf_lr.eval.plots import plot_nav_trajectories, plot_time_series
+
+    config = EvaluationConfig(
+        env=args.env,
+        idbf_path=args.idbf,
+        bc_density_path=args.bc_density,
+        methods=tuple(args.methods),
+        num_episodes=args.episodes,
+        episode_steps=args.steps,
+        seed=args.seed,
+        alpha=args.alpha,
+        b0=args.b0,
+        bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
+        ensemble_thresholds=tuple(args.ensemble_thresholds) if args.ensemble_thresholds else None,
+    )
+    get_env_spec(args.env)
+    results, logs = evaluate(config)
+    output_dir = save_results(args.output_dir, config, results)
+    plot_time_series(logs, output_dir / f"time_series_{args.env}.png", get_env_spec(args.env).dt)
+    if args.env == "nav":
+        plot_nav_trajectories(logs, output_dir / "trajectories_nav.png")
+    print(markdown_table(args.env, results))
+    print(f"results, table and plots in {output_dir}")
+
+
+def _cmd_eval_barrier(args: argparse.Namespace) -> None:
+    from idbf_lr.eval.barrier import barrier_report
+    from idbf_lr.eval.evaluate import load_idbf
+
+    policy = load_idbf(args.policy)
+    if args.bc_density:
+        policy.config.bc_density_path = args.bc_density
+    report = barrier_report(
+        policy, args.repo_id or f"local/idbf_{args.env}", args.root, args.env, seed=args.seed
+    )
+    print(json.dumps(report, indent=2))
+
+
+def _cmd_eval_model(args: argparse.Namespace) -> None:
+    from idbf_lr.policies.evaluation import evaluate_checkpoint
+
+    report = evaluate_checkpoint(args.policy, args.repo_id or f"local/idbf_{args.env}", args.root)
+    print(json.dumps(report, indent=2))
+
+
+def _cmd_viz(args: argparse.Namespace) -> None:
+    from idbf_lr.demo import run_demo
+
+    outputs = run_demo(
+        args.env,
+        episodes=args.episodes,
+        output_dir=args.output_dir,
+        seed=args.seed,
+        rerun_mode=args.rerun,
+        idbf_path=args.policy,
+    )
+    print(json.dumps(outputs, indent=2))
+
+
+def _cmd_demo(args: argparse.Namespace) -> None:
+    from idbf_lr.demo import run_demo
+
+    outputs = run_demo(args.env, episodes=args.episodes, output_dir=args.output_dir, seed=args.seed)
+    print(outputs.pop("table"))
+    print(json.dumps(outputs, indent=2))
+
+
 def _cmd_bench(args: argparse.Namespace) -> None:
     if args.what == "collect":
         from idbf_lr.bench.collect import benchmark_collection
@@ -139,6 +227,77 @@ def build_parser() -> argparse.ArgumentParser:
     pull.add_argument("--revision")
     pull.add_argument("--force", action="store_true", help="replace an existing --root")
     pull.set_defaults(func=_cmd_pull)
+
+    train = sub.add_parser(
+        "train",
+        help="train a policy type with LeRobot's trainer (per-env defaults; extra lerobot flags after --)",
+    )
+    train.add_argument("--env", required=True, help=f"one of {envs}")
+    train.add_argument("--policy", required=True, help="bc_density, latent_world_model or idbf")
+    train.add_argument("--root", required=True, help="dataset folder")
+    train.add_argument("--repo-id", help="dataset repo id (default local/idbf_<env>)")
+    train.add_argument("--output-dir", help="lerobot output dir (default outputs/train/<env>_<policy>)")
+    train.add_argument("--no-hold-out", action="store_true", help="train on all episodes (no held-out 10 %%)")
+    train.add_argument("--print-only", action="store_true", help="print the lerobot-train command and stop")
+    train.add_argument("lerobot_args", nargs=argparse.REMAINDER, help="flags passed on to lerobot-train")
+    train.set_defaults(func=_cmd_train)
+
+    evaluation = sub.add_parser(
+        "eval", help="the paper's Table 1 protocol: pi_ref, iDBF-QP and the baselines"
+    )
+    evaluation.add_argument("--env", required=True, help=f"one of {envs}")
+    evaluation.add_argument("--idbf", help="idbf checkpoint (pretrained_model folder)")
+    evaluation.add_argument(
+        "--bc-density", help="state-conditioned bc_density checkpoint for the BC baseline"
+    )
+    evaluation.add_argument("--methods", nargs="+", default=["pi_ref", "idbf", "bc", "ensemble"])
+    evaluation.add_argument("--episodes", type=int, default=20)
+    evaluation.add_argument("--steps", type=int, help="steps per episode (default: paper's 5 s / 50 s)")
+    evaluation.add_argument("--seed", type=int, default=0)
+    evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
+    evaluation.add_argument("--b0", type=float, help="run-time barrier margin (default 0, the paper)")
+    evaluation.add_argument("--bc-thresholds", type=float, nargs="+")
+    evaluation.add_argument("--ensemble-thresholds", type=float, nargs="+")
+    evaluation.add_argument("--output-dir", default="outputs/eval")
+    evaluation.set_defaults(func=_cmd_eval)
+
+    eval_barrier = sub.add_parser("eval-barrier", help="does B separate? diagnostics on held-out episodes")
+    eval_barrier.add_argument("--policy", required=True, help="idbf checkpoint")
+    eval_barrier.add_argument("--root", required=True, help="dataset folder")
+    eval_barrier.add_argument("--env", required=True, help=f"one of {envs}")
+    eval_barrier.add_argument("--repo-id")
+    eval_barrier.add_argument("--bc-density", help="override the checkpoint's bc_density_path")
+    eval_barrier.add_argument("--seed", type=int, default=0)
+    eval_barrier.set_defaults(func=_cmd_eval_barrier)
+
+    eval_model = sub.add_parser("eval-model", help="held-out quality of a world model or BC density")
+    eval_model.add_argument(
+        "--policy", required=True, help="latent_world_model / bc_density / idbf checkpoint"
+    )
+    eval_model.add_argument("--root", required=True, help="dataset folder")
+    eval_model.add_argument("--env", default="nav", help=f"one of {envs} (for the default repo id)")
+    eval_model.add_argument("--repo-id")
+    eval_model.set_defaults(func=_cmd_eval_model)
+
+    viz = sub.add_parser(
+        "viz", help="filtered rollouts live in Rerun (spawned viewer, .rrd file or web viewer)"
+    )
+    viz.add_argument("--env", default="nav", help=f"one of {envs}")
+    viz.add_argument("--policy", help="idbf checkpoint (default: the shipped one)")
+    viz.add_argument("--rerun", choices=["spawn", "save", "serve"], default="spawn")
+    viz.add_argument("--episodes", type=int, default=2)
+    viz.add_argument("--seed", type=int, default=0)
+    viz.add_argument("--output-dir", default="outputs/viz")
+    viz.set_defaults(func=_cmd_viz)
+
+    demo = sub.add_parser(
+        "demo", help="the shipped policies: filtered vs unfiltered, table, .rrd, barrier field"
+    )
+    demo.add_argument("--env", default="nav", help=f"one of {envs}")
+    demo.add_argument("--episodes", type=int, default=4)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--output-dir", default="outputs/demo")
+    demo.set_defaults(func=_cmd_demo)
 
     bench = sub.add_parser("bench", help="measure throughput against a baseline in the same run")
     bench.add_argument("what", choices=["collect"])

@@ -103,7 +103,9 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
 
     reference = reference_policy(config.env)
     low, high = [-1.0, -1.0], [1.0, 1.0]
-    filter_config = SafetyFilterConfig(action_low=low, action_high=high, alpha=config.alpha, b0=config.b0)
+    filter_config = SafetyFilterConfig(
+        action_low=low, action_high=high, alpha=config.alpha, b0=config.b0 or 0.0
+    )
     methods: dict[str, object] = {}
     idbf = (
         load_idbf(config.idbf_path)

@@ -1,0 +1,92 @@
+"""``idbf-lr demo``: the shipped policies, filtered vs unfiltered, a table, a Rerun recording, a barrier field.
+
+Data flow: shipped checkpoints (``policies/<env>/``) -> filters -> env rollouts -> table + .rrd + PNG.
+No training and no hub access: everything it loads ships with the repository.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from idbf_lr.eval.evaluate import (
+    EvaluationConfig,
+    MethodResult,
+    build_methods,
+    markdown_table,
+    reference_policy,
+)
+from idbf_lr.eval.rollout import run_rollouts
+
+SHIPPED_POLICIES = Path(__file__).resolve().parents[1] / "policies"
+
+
+def shipped_checkpoint(env: str, kind: str) -> Path:
+    """``policies/<env>/<kind>`` (kind: idbf or bc_density), with a clear error if it is missing."""
+    path = SHIPPED_POLICIES / env / kind
+    if not (path / "config.json").exists():
+        raise FileNotFoundError(f"no shipped {kind} checkpoint for {env!r} at {path} (config.json missing)")
+    return path
+
+
+def run_demo(
+    env: str = "nav",
+    episodes: int = 4,
+    output_dir: str | Path = "outputs/demo",
+    seed: int = 0,
+    rerun_mode: str = "save",
+    idbf_path: str | Path | None = None,
+) -> dict:
+    """pi_ref vs iDBF-QP on ``episodes`` seeded episodes; writes table, .rrd and (nav) barrier field."""
+    from idbf_lr.envs import get_env_spec
+    from idbf_lr.viz.rerun_logger import RerunLogger
+
+    start = time.perf_counter()
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    spec = get_env_spec(env)
+    idbf_path = idbf_path or shipped_checkpoint(env, "idbf")
+    config = EvaluationConfig(
+        env=env,
+        idbf_path=str(idbf_path),
+        methods=("pi_ref", "idbf"),
+        num_episodes=episodes,
+        seed=seed,
+        batch_size=episodes,
+    )
+    methods = build_methods(config)
+    reference = reference_policy(env)
+    rrd = output_dir / f"demo_{env}.rrd"
+    logger = RerunLogger(
+        f"idbf_lr_demo_{env}", mode=rerun_mode, path=rrd, action_names=spec.action_names, fps=spec.fps
+    )
+    results, logs = {}, {}
+    for name, policy in methods.items():
+        logger.new_episode(name)
+        log = run_rollouts(
+            env,
+            policy,
+            reference,
+            episodes,
+            seed,
+            batch_size=episodes,
+            on_step=logger.step if name == "iDBF" else None,
+        )
+        logs[name], results[name] = log, MethodResult.from_log(name, log, episodes)
+    outputs = {"rrd": str(rrd), "table": markdown_table(env, results)}
+    if env == "nav":
+        from idbf_lr.viz.barrier_field import nav_barrier_field, save_barrier_field_png
+
+        field = nav_barrier_field(methods["iDBF"].action_filter.model, resolution=33)
+        png = save_barrier_field_png(
+            field,
+            output_dir / "barrier_field_nav.png",
+            trajectories=list(logs["iDBF"].states),
+            goals=logs["iDBF"].goals,
+        )
+        logger.log_barrier_field(png)
+        outputs["barrier_field_png"] = str(png)
+    logger.close()
+    outputs["seconds"] = round(time.perf_counter() - start, 1)
+    (output_dir / f"table_{env}.md").write_text(outputs["table"] + "\n")
+    return outputs

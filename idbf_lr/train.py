@@ -1,0 +1,109 @@
+"""``idbf-lr train``: a thin front over LeRobot's own trainer with per-env defaults and the held-out split.
+
+Data flow: LeRobotDataset -> **lerobot-train** -> checkpoint. This module only assembles draccus flags
+for ``lerobot.scripts.lerobot_train``; every hyperparameter it sets can be overridden by passing the
+same ``--policy.*`` / ``--*`` flag after ``--``. The last 10 % of episodes are left out of training
+(``--dataset.episodes``) so that ``idbf-lr eval-model`` / ``eval-barrier`` measure held-out quality.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from idbf_lr.eval.barrier import heldout_episodes
+
+# Defaults sized for the 2-core CPU (see docs/RESULTS.md for what they reach and how long they take).
+POLICY_DEFAULTS: dict[str, dict[str, list[str]]] = {
+    "bc_density": {
+        "nav": [
+            "--steps=3000",
+            "--batch_size=256",
+            "--policy.num_components=8",
+            "--policy.condition_on=state",
+        ],
+        "driving": [
+            "--steps=3000",
+            "--batch_size=256",
+            "--policy.num_components=8",
+            "--policy.condition_on=state",
+        ],
+    },
+    "latent_world_model": {
+        "nav": [
+            "--steps=3000",
+            "--batch_size=16",
+            "--policy.T_pred=5",
+            "--policy.N_dyn=2",
+            "--policy.ensemble_size=5",
+            "--policy.latent_dim=3",
+        ],
+        "driving": [
+            "--steps=3000",
+            "--batch_size=16",
+            "--policy.T_pred=5",
+            "--policy.N_dyn=2",
+            "--policy.ensemble_size=5",
+            "--policy.latent_dim=8",
+        ],
+    },
+    "idbf": {
+        "nav": ["--steps=1500", "--batch_size=16", "--policy.T_pred=5", "--policy.N_dyn=2"],
+        "driving": ["--steps=1500", "--batch_size=16", "--policy.T_pred=5", "--policy.N_dyn=2"],
+    },
+}
+
+
+def training_episodes(root: str | Path) -> list[int]:
+    """Episode indices used for training: all but the held-out last 10 %."""
+    info = json.loads((Path(root) / "meta" / "info.json").read_text())
+    held_out = set(heldout_episodes(info["total_episodes"]))
+    return [e for e in range(info["total_episodes"]) if e not in held_out]
+
+
+def lerobot_train_argv(
+    env: str,
+    policy_type: str,
+    repo_id: str,
+    root: str | Path,
+    output_dir: str | Path,
+    extra: list[str] | None = None,
+    hold_out: bool = True,
+) -> list[str]:
+    """The ``lerobot-train`` flags this front would run (later flags override earlier ones)."""
+    if policy_type not in POLICY_DEFAULTS:
+        raise ValueError(f"unknown policy type {policy_type!r}: choose one of {sorted(POLICY_DEFAULTS)}")
+    if env not in POLICY_DEFAULTS[policy_type]:
+        raise ValueError(f"unknown env {env!r}: choose one of {sorted(POLICY_DEFAULTS[policy_type])}")
+    if not (Path(root) / "meta" / "info.json").exists():
+        raise ValueError(f"{root} is not a LeRobotDataset (no meta/info.json)")
+    argv = [
+        "--policy.discover_packages_path=idbf_lr.policies",
+        f"--policy.type={policy_type}",
+        f"--dataset.repo_id={repo_id}",
+        f"--dataset.root={root}",
+        "--dataset.video_backend=pyav",
+        "--policy.push_to_hub=false",
+        "--wandb.enable=false",
+        f"--output_dir={output_dir}",
+        "--save_freq=500",
+        "--log_freq=50",
+        "--num_workers=1",
+        *POLICY_DEFAULTS[policy_type][env],
+    ]
+    if hold_out:
+        argv.append("--dataset.episodes=[" + ",".join(map(str, training_episodes(root))) + "]")
+    return argv + list(extra or [])
+
+
+def run_lerobot_train(argv: list[str]) -> None:
+    """Run LeRobot's trainer in this process with ``argv`` (what the ``lerobot-train`` script does)."""
+    from lerobot.scripts.lerobot_train import main
+
+    saved = sys.argv
+    sys.argv = ["lerobot-train", *argv]
+    try:
+        main()
+    finally:
+        sys.argv = saved
