@@ -182,6 +182,13 @@ def _cmd_bench(args: argparse.Namespace) -> None:
             benchmark_collection(env, args.episodes, args.episode_length, args.workers) for env in args.envs
         ]
         print(json.dumps(results, indent=2))
+    elif args.what == "filter":
+        from idbf_lr.bench.filter import benchmark_filter
+        from idbf_lr.demo import shipped_checkpoint
+
+        env = args.envs[0] if len(args.envs) == 1 else "nav"
+        path = args.policy or shipped_checkpoint(env, "idbf")
+        print(json.dumps(benchmark_filter(str(path), env, steps=args.steps), indent=2))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -300,7 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_cmd_demo)
 
     bench = sub.add_parser("bench", help="measure throughput against a baseline in the same run")
-    bench.add_argument("what", choices=["collect"])
+    bench.add_argument("what", choices=["collect", "filter"])
+    bench.add_argument("--policy", help="filter bench: idbf checkpoint (default: the shipped one)")
+    bench.add_argument("--steps", type=int, default=300, help="filter bench: single-env steps to time")
     bench.add_argument("--envs", nargs="+", default=envs, choices=envs)
     bench.add_argument("--episodes", type=int, default=20)
     bench.add_argument("--episode-length", type=int, default=100)

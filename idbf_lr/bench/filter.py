@@ -1,0 +1,79 @@
+"""Filter speed: per-step latency of one env, batched throughput, the QP's share, PIQP vs closed form.
+
+Data flow: checkpoint + rendered observations -> timings. The observations are real renders of random
+robot states, so the encoder, barrier and QP see what they see in a rollout.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+
+def _observations(env_name: str, count: int, seed: int = 0) -> torch.Tensor:
+    """(count, 3, 64, 64) float images of random safe states of ``env_name``."""
+    from idbf_lr.data.collect import make_demonstrator
+
+    demonstrator = make_demonstrator(env_name)
+    rng = np.random.default_rng(seed)
+    images = []
+    for _ in range(count):
+        rollout = demonstrator.rollout(rng, 2)
+        images.append(demonstrator.env.render_state(rollout.states[0]))
+    return torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float() / 255.0
+
+
+def benchmark_filter(policy_path: str, env_name: str = "nav", steps: int = 300, batch_sizes=(1, 64, 1024),
+                     seed: int = 0) -> dict:
+    """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` on one thread."""
+    from idbf_lr.eval.evaluate import load_idbf
+    from idbf_lr.filters.barrier_filter import IDBFQPFilter
+    from idbf_lr.filters.qp import QPConfig
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        model = load_idbf(policy_path)
+        low, high = [-1.0, -1.0], [1.0, 1.0]
+        pool = _observations(env_name, 64, seed)
+        generator = torch.Generator().manual_seed(seed)
+        result: dict = {"env": env_name, "policy": str(policy_path), "threads": 1}
+
+        single = IDBFQPFilter(model, low, high)
+        step_ms, qp_ms, projected = [], [], 0
+        for t in range(steps):
+            batch = {"observation.image": pool[t % len(pool)][None]}
+            u_ref = torch.rand(1, 2, generator=generator) * 2 - 1
+            tic = time.perf_counter()
+            _, diagnostics = single.filter(batch, u_ref)
+            step_ms.append(1000 * (time.perf_counter() - tic))
+            qp_ms.append(1000 * diagnostics.solve_time_s)
+            projected += int(diagnostics.status[0] != 0)
+        result["single_env_step_ms_p50"] = float(np.percentile(step_ms, 50))
+        result["single_env_step_ms_p99"] = float(np.percentile(step_ms, 99))
+        result["single_env_qp_ms_p50"] = float(np.percentile(qp_ms, 50))
+        result["qp_share_of_step"] = float(np.median(np.asarray(qp_ms) / np.asarray(step_ms)))
+        result["single_env_steps_with_active_qp"] = projected / steps
+
+        for backend in ("piqp", "closed_form"):
+            for size in batch_sizes:
+                flt = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend=backend))
+                images = pool[torch.randint(len(pool), (size,), generator=generator)]
+                repeats = max(3, min(50, 2000 // size))
+                tic = time.perf_counter()
+                for _ in range(repeats):
+                    flt.filter({"observation.image": images}, torch.rand(size, 2, generator=generator) * 2 - 1)
+                result[f"{backend}_env_steps_per_s_batch{size}"] = size * repeats / (time.perf_counter() - tic)
+
+        piqp = IDBFQPFilter(model, low, high)
+        closed = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend="closed_form"))
+        images = pool[torch.randint(len(pool), (256,), generator=generator)]
+        u_ref = torch.rand(256, 2, generator=generator) * 2 - 1
+        u_piqp, _ = piqp.filter({"observation.image": images}, u_ref)
+        u_closed, _ = closed.filter({"observation.image": images}, u_ref)
+        result["piqp_vs_closed_form_max_abs_diff"] = float((u_piqp - u_closed).abs().max())
+        return result
+    finally:
+        torch.set_num_threads(threads)
