@@ -245,9 +245,10 @@ class IDBFPolicy(PreTrainedPolicy):
         pads = [batch[k] for k in (f"{cfg.image_key}_is_pad", f"{ACTION}_is_pad") if k in batch]
         if pads:
             valid = ~torch.stack(pads).any(dim=0)
-        dyn_loss, dyn_terms = self.model.loss(images, actions, valid)
+        errors = self.model.multiple_shooting_errors(images, actions, valid)
+        dyn_loss, dyn_terms = self.model.loss(images, actions, valid, errors=errors)
 
-        latents = self.model.encode_sequence(images, actions)  # (B, L, d)
+        latents = errors["latents"]  # (B, L, d), the same encoding L_dyn used
         keep_rows = valid.flatten() if valid is not None else slice(None)
         x_safe = latents.flatten(0, 1)[keep_rows]
         u_safe = actions.flatten(0, 1)[keep_rows]

@@ -28,6 +28,7 @@ from idbf_lr.policies.common import (
     as_float,
     check_checkpoint_features,
     check_checkpoint_type,
+    check_dataset_features,
     check_state_dict_file,
     make_activation,
     masked_mean,
@@ -174,7 +175,11 @@ class LatentWorldModel(nn.Module):
             config.activation,
         )
         self.decoder = ConvImageDecoder(
-            config.latent_dim, image_shape, config.conv_channels, config.decoder_hidden_dim, config.activation
+            config.latent_dim,
+            image_shape,
+            config.decoder_channels,
+            config.decoder_hidden_dim,
+            config.activation,
         )
         self.dynamics_net = ControlAffineDynamics(
             config.latent_dim,
@@ -345,17 +350,19 @@ class LatentWorldModel(nn.Module):
             "rec2": img_err(recon[:, idx], frames),
             "constant": ((target[:, :, :1] - target) ** 2).sum(-1),
             "mask": mask,
+            "latents": latents,  # (B, L, d), for losses that build on the same encoding (the iDBF)
         }
 
     def loss(
-        self, images: Tensor, actions: Tensor, valid: Tensor | None = None
+        self, images: Tensor, actions: Tensor, valid: Tensor | None = None, errors: dict[str, Tensor] | None = None
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """L_dyn = mean over batch of 1/(N_dyn (T_pred+1)) sum_j sum_k [w_state e_state + w_rec1 e_rec1 + w_rec2 e_rec2].
 
         Head errors are averaged over the K heads; padded frames (valid False) are left out of the mean.
         Shapes as in `multiple_shooting_errors`. Returns (scalar loss, the three unweighted terms).
+        `errors`: the output of `multiple_shooting_errors` on the same inputs, if already computed.
         """
-        err = self.multiple_shooting_errors(images, actions, valid)
+        err = errors if errors is not None else self.multiple_shooting_errors(images, actions, valid)
         mask = err["mask"]
         terms = {
             "state": masked_mean(err["state"].mean(-1), mask),
@@ -394,7 +401,9 @@ class LatentWorldModelPolicy(PreTrainedPolicy):
             )
         super().__init__(config)
         config.validate_features()
-        if dataset_meta is not None:
+        if dataset_meta is not None:  # training or evaluating on a dataset: fail early on a mismatch
+            features = {**config.input_features, **config.output_features}
+            check_dataset_features(features, dataset_meta, config.used_feature_keys, self.name)
             _check_against_dataset(config, dataset_meta)
         self.config: LatentWorldModelConfig = config
         self.model = LatentWorldModel(config)
@@ -435,8 +444,10 @@ class LatentWorldModelPolicy(PreTrainedPolicy):
             valid = ~torch.stack(pads).any(dim=0)
         loss, terms = self.model.loss(images, actions, valid)
         logs = {
-            f"loss_{k}" if k != "constant_baseline" else "state_constant_baseline": as_float(v)
-            for k, v in terms.items()
+            "loss_state": as_float(terms["state"]),
+            "loss_rec1": as_float(terms["rec1"]),
+            "loss_rec2": as_float(terms["rec2"]),
+            "state_constant_baseline": as_float(terms["constant_baseline"]),  # ||x_t - x_{t+k}||^2
         }
         return loss, logs
 
@@ -453,6 +464,10 @@ class LatentWorldModelPolicy(PreTrainedPolicy):
     def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """x (B, d) -> f (B, K, d), g (B, K, d, m)."""
         return self.model.dynamics(x)
+
+    def mean_dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """x (B, d) -> head-averaged f (B, d), g (B, d, m)."""
+        return self.model.mean_dynamics(x)
 
     def predict(self, x0: Tensor, u_seq: Tensor, per_head: bool = False) -> Tensor:
         """x0 (B, d), u_seq (B, T, m) -> (B, T + 1, d) (per_head: (B, T + 1, K, d))."""
