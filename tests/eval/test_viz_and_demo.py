@@ -1,0 +1,70 @@
+import numpy as np
+import pytest
+
+
+def test_rerun_recording_holds_the_expected_entity_paths(tiny_idbf_checkpoint, tmp_path):
+    import rerun as rr
+
+    from idbf_lr.eval.evaluate import EvaluationConfig, build_methods, reference_policy
+    from idbf_lr.eval.rollout import run_rollouts
+    from idbf_lr.viz.rerun_logger import RerunLogger
+
+    methods = build_methods(
+        EvaluationConfig(env="nav", idbf_path=str(tiny_idbf_checkpoint), methods=("idbf",))
+    )
+    logger = RerunLogger(mode="save", path=tmp_path / "run.rrd", action_names=("vx", "vy"))
+    run_rollouts(
+        "nav",
+        methods["iDBF"],
+        reference_policy("nav"),
+        1,
+        episode_steps=5,
+        progress=False,
+        on_step=logger.step,
+    )
+    logger.close()
+    recording = rr.dataframe.load_recording(str(tmp_path / "run.rrd"))
+    paths = {column.entity_path for column in recording.schema().component_columns()}
+    expected = {
+        "/camera",
+        "/barrier/B",
+        "/action/u/vx",
+        "/action/u_ref/vy",
+        "/filter/margin_before",
+        "/filter/margin_after",
+        "/filter/intervention",
+        "/filter/status",
+    }
+    assert expected <= paths
+
+
+def test_barrier_field_covers_the_room_and_is_saved_as_png(tiny_idbf_checkpoint, tmp_path):
+    from PIL import Image
+
+    from idbf_lr.eval.evaluate import load_idbf
+    from idbf_lr.viz.barrier_field import nav_barrier_field, save_barrier_field_png
+
+    field = nav_barrier_field(load_idbf(tiny_idbf_checkpoint), resolution=9)
+    assert field.values.shape == (9, 9) and np.isfinite(field.values).all()
+    assert field.xs[0] < 0 < 10 < field.xs[-1]
+    png = save_barrier_field_png(
+        field, tmp_path / "field.png", trajectories=[np.array([[1.0, 1.0], [2.0, 1.5]])]
+    )
+    assert Image.open(png).size[0] > 400
+
+
+def test_demo_writes_table_recording_and_field(tiny_idbf_checkpoint, tmp_path):
+    from idbf_lr.demo import run_demo
+
+    outputs = run_demo("nav", episodes=2, output_dir=tmp_path, idbf_path=tiny_idbf_checkpoint)
+    assert "| nav | pi_ref | iDBF |" in outputs["table"]
+    assert (tmp_path / "demo_nav.rrd").stat().st_size > 0
+    assert (tmp_path / "barrier_field_nav.png").exists()
+
+
+def test_demo_without_shipped_policies_names_the_missing_checkpoint(monkeypatch, tmp_path):
+    import idbf_lr.demo as demo
+
+    monkeypatch.setattr(demo, "SHIPPED_POLICIES", tmp_path)
+    with pytest.raises(FileNotFoundError, match="no shipped idbf checkpoint for 'driving'"):
+        demo.shipped_checkpoint("driving", "idbf")
