@@ -93,7 +93,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
     output_dir = args.output_dir or f"outputs/train/{args.env}_{args.policy}"
     extra = [a for a in args.lerobot_args if a != "--"]
     argv = lerobot_train_argv(
-        args.env, args.policy, repo_id, args.root, output_dir, extra, hold_out=not args.no_hold_out
+        args.env, args.policy, repo_id, args.root, output_dir, extra, hold_out=args.hold_out
     )
     if args.print_only:
         print(
@@ -140,15 +140,34 @@ def _cmd_eval_barrier(args: argparse.Namespace) -> None:
     if args.bc_density:
         policy.config.bc_density_path = args.bc_density
     report = barrier_report(
-        policy, args.repo_id or f"local/idbf_{args.env}", args.root, args.env, seed=args.seed
+        policy,
+        args.repo_id or f"local/idbf_{args.env}",
+        args.root,
+        args.env,
+        seed=args.seed,
+        holdout_fraction=args.holdout_fraction,
     )
     print(json.dumps(report, indent=2))
 
 
 def _cmd_eval_model(args: argparse.Namespace) -> None:
-    from idbf_lr.policies.evaluation import evaluate_checkpoint
+    from idbf_lr.policies.common import _read_local_config
+    from idbf_lr.policies.evaluation import evaluate_checkpoint, evaluate_world_model
 
-    report = evaluate_checkpoint(args.policy, args.repo_id or f"local/idbf_{args.env}", args.root)
+    repo_id = args.repo_id or f"local/idbf_{args.env}"
+    raw = _read_local_config(args.policy)
+    if raw is None:
+        raise FileNotFoundError(f"no checkpoint at {args.policy} (config.json missing)")
+    if raw.get("type") == "idbf":  # its world model part
+        from idbf_lr.eval.evaluate import load_idbf
+
+        report = evaluate_world_model(
+            load_idbf(args.policy), args.root, repo_id, holdout_fraction=args.holdout_fraction
+        )
+    else:
+        report = evaluate_checkpoint(
+            args.policy, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction
+        )
     print(json.dumps(report, indent=2))
 
 
@@ -244,7 +263,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--root", required=True, help="dataset folder")
     train.add_argument("--repo-id", help="dataset repo id (default local/idbf_<env>)")
     train.add_argument("--output-dir", help="lerobot output dir (default outputs/train/<env>_<policy>)")
-    train.add_argument("--no-hold-out", action="store_true", help="train on all episodes (no held-out 10 %%)")
+    train.add_argument(
+        "--hold-out",
+        action="store_true",
+        help="leave the last 10 %% of episodes out (slow in LeRobot 0.4.4; prefer a test set "
+        "collected with another --seed)",
+    )
     train.add_argument("--print-only", action="store_true", help="print the lerobot-train command and stop")
     train.add_argument("lerobot_args", nargs=argparse.REMAINDER, help="flags passed on to lerobot-train")
     train.set_defaults(func=_cmd_train)
@@ -275,6 +299,12 @@ def build_parser() -> argparse.ArgumentParser:
     eval_barrier.add_argument("--repo-id")
     eval_barrier.add_argument("--bc-density", help="override the checkpoint's bc_density_path")
     eval_barrier.add_argument("--seed", type=int, default=0)
+    eval_barrier.add_argument(
+        "--holdout-fraction",
+        type=float,
+        default=0.1,
+        help="last fraction of episodes to use (1.0 for a separately collected test set)",
+    )
     eval_barrier.set_defaults(func=_cmd_eval_barrier)
 
     eval_model = sub.add_parser("eval-model", help="held-out quality of a world model or BC density")
@@ -284,6 +314,12 @@ def build_parser() -> argparse.ArgumentParser:
     eval_model.add_argument("--root", required=True, help="dataset folder")
     eval_model.add_argument("--env", default="nav", help=f"one of {envs} (for the default repo id)")
     eval_model.add_argument("--repo-id")
+    eval_model.add_argument(
+        "--holdout-fraction",
+        type=float,
+        default=0.1,
+        help="last fraction of episodes to use (1.0 for a separately collected test set)",
+    )
     eval_model.set_defaults(func=_cmd_eval_model)
 
     viz = sub.add_parser(

@@ -2,8 +2,16 @@
 
 Data flow: LeRobotDataset -> **lerobot-train** -> checkpoint. This module only assembles draccus flags
 for ``lerobot.scripts.lerobot_train``; every hyperparameter it sets can be overridden by passing the
-same ``--policy.*`` / ``--*`` flag after ``--``. The last 10 % of episodes are left out of training
-(``--dataset.episodes``) so that ``idbf-lr eval-model`` / ``eval-barrier`` measure held-out quality.
+same ``--policy.*`` / ``--*`` flag after ``--``.
+
+Held-out data: the recommended split is a second dataset collected with another seed
+(``idbf-lr collect --seed 1 ...``), which costs nothing at training time. ``hold_out=True`` instead
+leaves the last 10 % of episodes out through ``--dataset.episodes``; LeRobot 0.4.4 then decodes every
+frame once to index the subset (minutes for 300k frames) and samples more slowly, so it is opt-in.
+
+The iDBF defaults below are the *variant* that separated in our runs (density-ratio threshold,
+candidates propagated 10 nav steps / 5 driving steps, alpha 5); the `idbf` config class itself keeps
+the paper's mechanism (density threshold, one step) as its defaults. docs/RESULTS.md reports both.
 """
 
 from __future__ import annotations
@@ -69,7 +77,7 @@ def lerobot_train_argv(
     root: str | Path,
     output_dir: str | Path,
     extra: list[str] | None = None,
-    hold_out: bool = True,
+    hold_out: bool = False,
 ) -> list[str]:
     """The ``lerobot-train`` flags this front would run (later flags override earlier ones)."""
     if policy_type not in POLICY_DEFAULTS:

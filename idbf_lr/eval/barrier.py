@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-NEAR_M = 0.5  # a state this close (m) to the collision boundary counts as "near"
-FAR_M = 1.5  # and this far as "far"
+# A state this close (m) to the collision boundary counts as "near", this far as "far". nav: the free
+# band between a wall and the obstacle's keep-out zone is 2 m wide; driving: 1.7 m between body and wall.
+NEAR_FAR_M = {"nav": (0.2, 0.6), "driving": (0.3, 0.8)}
 
 
 def heldout_episodes(num_episodes: int, fraction: float = 0.1) -> list[int]:
@@ -130,15 +131,27 @@ class Geometry:
 
 @torch.no_grad()
 def barrier_report(
-    policy, repo_id: str, root: str | Path, env_name: str, num_collision: int = 400, seed: int = 0
+    policy,
+    repo_id: str,
+    root: str | Path,
+    env_name: str,
+    num_collision: int = 400,
+    seed: int = 0,
+    holdout_fraction: float = 0.1,
+    max_episodes: int = 40,
 ) -> dict:
-    """All diagnostics for an `IDBFPolicy` on the held-out 10 % of the dataset at ``root``."""
+    """All diagnostics for an `IDBFPolicy` on the last ``holdout_fraction`` of the episodes at ``root``.
+
+    At most ``max_episodes`` of those episodes are encoded (the most recent ones).
+    """
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     meta = LeRobotDatasetMetadata(repo_id, root=root)
-    episodes = load_episodes(repo_id, root, heldout_episodes(meta.total_episodes))
+    episodes = load_episodes(
+        repo_id, root, heldout_episodes(meta.total_episodes, holdout_fraction)[-max_episodes:]
+    )
     geometry = Geometry(env_name)
     policy.eval()
 
@@ -156,7 +169,8 @@ def barrier_report(
     candidates = torch.rand(latents.shape[0], cfg.num_candidates, policy.action_dim) * 2 - 1
     keep = (policy.candidate_log_density(condition, candidates) < np.log(cfg.density_threshold)).numpy()
     distance = geometry.boundary_distance(states)
-    near, far = distance < NEAR_M, distance > FAR_M
+    near_m, far_m = NEAR_FAR_M[env_name]
+    near, far = distance < near_m, distance > far_m
     x_unsafe, _ = policy.contrastive_samples(latents, condition)
     b_contrastive = policy.barrier(x_unsafe).numpy()
 
