@@ -21,7 +21,10 @@ THRESHOLD_MODES = ("density", "ratio")
 # World-model fields that define the weights' shapes: copied from a warm-start checkpoint.
 WORLD_MODEL_ARCHITECTURE_FIELDS = (
     "latent_dim",
+    "encoder_type",
+    "num_keypoints",
     "conv_channels",
+    "decoder_channels",
     "image_feature_dim",
     "encoder_hidden_dims",
     "decoder_hidden_dim",
