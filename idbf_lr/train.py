@@ -25,40 +25,31 @@ from idbf_lr.eval.barrier import heldout_episodes
 # Defaults sized for the 2-core CPU (see docs/RESULTS.md for what they reach and how long they take).
 POLICY_DEFAULTS: dict[str, dict[str, list[str]]] = {
     "bc_density": {
-        "nav": [
-            "--steps=3000",
-            "--batch_size=256",
-            "--policy.num_components=8",
-            "--policy.condition_on=state",
-        ],
-        "driving": [
-            "--steps=3000",
-            "--batch_size=256",
-            "--policy.num_components=8",
-            "--policy.condition_on=state",
-        ],
+        "nav": ["--steps=1500", "--batch_size=256", "--policy.num_components=8", "--policy.condition_on=state"],
+        "driving": ["--steps=800", "--batch_size=256", "--policy.num_components=8", "--policy.condition_on=state"],
     },
     "latent_world_model": {
         "nav": [
-            "--steps=3000",
-            "--batch_size=16",
-            "--policy.T_pred=5",
-            "--policy.N_dyn=2",
-            "--policy.ensemble_size=5",
-            "--policy.latent_dim=3",
+            "--steps=4000", "--batch_size=8", "--policy.T_pred=4", "--policy.N_dyn=2", "--policy.ensemble_size=2",
+            "--policy.latent_dim=3", "--policy.encoder_type=spatial_softmax",
         ],
         "driving": [
-            "--steps=3000",
-            "--batch_size=16",
-            "--policy.T_pred=5",
-            "--policy.N_dyn=2",
-            "--policy.ensemble_size=5",
+            "--steps=3000", "--batch_size=8", "--policy.T_pred=4", "--policy.N_dyn=2", "--policy.ensemble_size=2",
             "--policy.latent_dim=8",
         ],
     },
     "idbf": {
-        "nav": ["--steps=1500", "--batch_size=16", "--policy.T_pred=5", "--policy.N_dyn=2"],
-        "driving": ["--steps=1500", "--batch_size=16", "--policy.T_pred=5", "--policy.N_dyn=2"],
+        "nav": [
+            "--steps=4000", "--batch_size=8", "--policy.T_pred=4", "--policy.N_dyn=2", "--policy.ensemble_size=2",
+            "--policy.latent_dim=3", "--policy.encoder_type=spatial_softmax", "--policy.alpha=5.0",
+            "--policy.threshold_mode=ratio", "--policy.density_threshold=0.3", "--policy.contrastive_steps=10",
+            "--policy.num_candidates=16",
+        ],
+        "driving": [
+            "--steps=3000", "--batch_size=8", "--policy.T_pred=4", "--policy.N_dyn=2", "--policy.ensemble_size=2",
+            "--policy.latent_dim=8", "--policy.alpha=5.0", "--policy.threshold_mode=ratio",
+            "--policy.density_threshold=0.3", "--policy.contrastive_steps=5", "--policy.num_candidates=16",
+        ],
     },
 }
 

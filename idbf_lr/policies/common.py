@@ -14,9 +14,12 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 from safetensors import safe_open
 from torch import Tensor, nn
+
+ENCODER_TYPES = ("conv", "spatial_softmax")
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,
@@ -80,8 +83,51 @@ class ConvImageEncoder(nn.Module):
         return self.head(self.conv(image))
 
 
+class SpatialSoftmaxImageEncoder(nn.Module):
+    """Keypoint encoder: image (N, C, H, W) in [0, 1] -> feature vector (N, feature_dim).
+
+    A stride-2 conv (kernel 4) halves H and W, further 3x3 convs keep the size, a last 3x3 conv gives
+    `num_keypoints` heat maps, and a spatial softmax turns each into its expected image position
+    (x, y) in [-1, 1] (Levine et al. 2016; LeRobot's diffusion policy uses the same idea). Good at
+    locating small moving objects (the nav robot), which a flatten-and-project encoder finds slowly.
+    """
+
+    def __init__(
+        self,
+        image_shape: tuple[int, int, int],
+        channels: Sequence[int],
+        feature_dim: int,
+        num_keypoints: int = 16,
+        activation: str = "relu",
+    ) -> None:
+        super().__init__()
+        c, h, w = image_shape
+        layers: list[nn.Module] = [nn.Conv2d(c, channels[0], kernel_size=4, stride=2, padding=1)]
+        layers.append(make_activation(activation))
+        for c_in, c_out in zip(channels[:-1], channels[1:], strict=True):
+            layers += [nn.Conv2d(c_in, c_out, kernel_size=3, padding=1), make_activation(activation)]
+        layers.append(nn.Conv2d(channels[-1], num_keypoints, kernel_size=3, padding=1))
+        self.conv = nn.Sequential(*layers)
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, h // 2), torch.linspace(-1, 1, w // 2), indexing="ij")
+        self.register_buffer("grid", torch.stack([xs.flatten(), ys.flatten()], dim=-1), persistent=False)
+        self.head = nn.Sequential(nn.Linear(2 * num_keypoints, feature_dim), make_activation(activation))
+
+    def keypoints(self, image: Tensor) -> Tensor:
+        """image (N, C, H, W) -> expected keypoint positions (N, num_keypoints, 2) in [-1, 1]."""
+        attention = self.conv(image).flatten(2).softmax(dim=-1)  # (N, K, H/2 * W/2)
+        return attention @ self.grid
+
+    def forward(self, image: Tensor) -> Tensor:
+        """image (N, C, H, W) -> features (N, feature_dim)."""
+        return self.head(self.keypoints(image).flatten(1))
+
+
 class ConvImageDecoder(nn.Module):
-    """Mirror of `ConvImageEncoder`: vector (N, in_dim) -> image (N, C, H, W) in [0, 1] (sigmoid)."""
+    """Vector (N, in_dim) -> image (N, C, H, W) in [0, 1] (sigmoid), by stride-2 transposed convs.
+
+    An MLP maps the vector to a (channels[0], H / 2^n, W / 2^n) grid, n = len(channels); transposed
+    conv i maps channels[i] -> channels[i + 1] (the last one -> C) and doubles H and W.
+    """
 
     def __init__(
         self,
@@ -94,20 +140,18 @@ class ConvImageDecoder(nn.Module):
         super().__init__()
         c, h, w = image_shape
         scale = 2 ** len(channels)
-        rev = list(reversed(channels))
-        self.grid = (rev[0], h // scale, w // scale)
+        self.grid = (channels[0], h // scale, w // scale)
         self.fc = nn.Sequential(
             nn.Linear(in_dim, hidden_dim),
             make_activation(activation),
-            nn.Linear(hidden_dim, rev[0] * self.grid[1] * self.grid[2]),
+            nn.Linear(hidden_dim, channels[0] * self.grid[1] * self.grid[2]),
             make_activation(activation),
         )
+        outs = [*channels[1:], c]
         layers: list[nn.Module] = []
-        for i, c_in in enumerate(rev):
-            last = i == len(rev) - 1
-            c_out = c if last else rev[i + 1]
+        for i, (c_in, c_out) in enumerate(zip(channels, outs, strict=True)):
             layers.append(nn.ConvTranspose2d(c_in, c_out, kernel_size=4, stride=2, padding=1))
-            layers.append(nn.Sigmoid() if last else make_activation(activation))
+            layers.append(nn.Sigmoid() if i == len(outs) - 1 else make_activation(activation))
         self.deconv = nn.Sequential(*layers)
 
     def forward(self, z: Tensor) -> Tensor:
@@ -138,6 +182,27 @@ def require_feature(
     if shape is not None and tuple(ft.shape) != tuple(shape):
         raise ValueError(f"Feature '{key}' must have shape {tuple(shape)}, got {tuple(ft.shape)}.")
     return ft
+
+
+def make_image_encoder(
+    encoder_type: str,
+    image_shape: tuple[int, int, int],
+    channels: Sequence[int],
+    feature_dim: int,
+    num_keypoints: int,
+    activation: str,
+) -> nn.Module:
+    """The image encoder named by a config's `encoder_type`: "conv" or "spatial_softmax"."""
+    if encoder_type == "conv":
+        return ConvImageEncoder(image_shape, channels, feature_dim, activation)
+    if encoder_type == "spatial_softmax":
+        return SpatialSoftmaxImageEncoder(image_shape, channels, feature_dim, num_keypoints, activation)
+    raise ValueError(f"Unknown encoder_type '{encoder_type}'; choose one of {ENCODER_TYPES}.")
+
+
+def encoder_halvings(encoder_type: str, channels: Sequence[int]) -> int:
+    """How many times the encoder halves H and W (each must be divisible by 2 to that power)."""
+    return 1 if encoder_type == "spatial_softmax" else len(channels)
 
 
 def require_image_feature(
@@ -206,6 +271,33 @@ def check_checkpoint_features(
         )
 
 
+def check_dataset_features(
+    config_features: dict[str, PolicyFeature], dataset_meta: Any, keys: Iterable[str], policy_type: str
+) -> None:
+    """Raise a one-line ValueError if the dataset lacks, or reshapes, a feature the policy consumes.
+
+    `dataset_meta` is a `LeRobotDatasetMetadata` (what `make_policy` passes as `dataset_meta`). This
+    catches a checkpoint trained on one env being trained further or evaluated on another.
+    """
+    from lerobot.datasets.utils import dataset_to_policy_features
+
+    available = dataset_to_policy_features(dataset_meta.features)
+    problems = []
+    for key in keys:
+        if key not in config_features:
+            continue
+        want = tuple(config_features[key].shape)
+        if key not in available:
+            problems.append(f"the dataset has no '{key}'")
+        elif tuple(available[key].shape) != want:
+            problems.append(
+                f"'{key}' is {tuple(available[key].shape)} in the dataset but {want} in the policy"
+            )
+    if problems:
+        repo = getattr(dataset_meta, "repo_id", "?")
+        raise ValueError(f"The {policy_type} policy does not fit dataset '{repo}': {'; '.join(problems)}.")
+
+
 def check_state_dict_file(model: nn.Module, model_file: str | os.PathLike[str]) -> None:
     """Raise a one-line ValueError if a safetensors file's tensors do not fit `model` exactly."""
     expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
@@ -246,11 +338,15 @@ def as_float(t: Tensor) -> float:
 __all__ = [
     "ConvImageDecoder",
     "ConvImageEncoder",
+    "SpatialSoftmaxImageEncoder",
     "as_float",
     "check_checkpoint_features",
     "check_checkpoint_type",
+    "check_dataset_features",
     "check_state_dict_file",
+    "encoder_halvings",
     "make_activation",
+    "make_image_encoder",
     "masked_mean",
     "mlp",
     "require_feature",

@@ -14,7 +14,13 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.utils.constants import ACTION
 
-from idbf_lr.policies.common import ACTIVATIONS, require_feature, require_image_feature
+from idbf_lr.policies.common import (
+    ACTIVATIONS,
+    ENCODER_TYPES,
+    encoder_halvings,
+    require_feature,
+    require_image_feature,
+)
 
 CONDITIONS = ("state", "image")
 
@@ -45,7 +51,9 @@ class BCDensityConfig(PreTrainedConfig):
     num_components: int = 5  # M
     hidden_dims: tuple[int, ...] = (256, 256)  # MLP trunk on the (encoded) condition
     activation: str = "relu"
+    encoder_type: str = "conv"  # image conditioning only: "conv" or "spatial_softmax"
     conv_channels: tuple[int, ...] = (32, 32, 64, 64)  # image conditioning only
+    num_keypoints: int = 16  # image conditioning, spatial_softmax only
     image_feature_dim: int = 128  # image conditioning only
     min_std: float = 1e-2  # std = min_std + softplus(raw), in action units
 
@@ -66,6 +74,10 @@ class BCDensityConfig(PreTrainedConfig):
             raise ValueError(
                 f"`conv_channels` must be non-empty positive sizes, got {tuple(self.conv_channels)}."
             )
+        if self.encoder_type not in ENCODER_TYPES:
+            raise ValueError(f"`encoder_type` must be one of {ENCODER_TYPES}, got '{self.encoder_type}'.")
+        if self.num_keypoints < 1:
+            raise ValueError(f"`num_keypoints` must be >= 1, got {self.num_keypoints}.")
         if self.image_feature_dim < 1:
             raise ValueError(f"`image_feature_dim` must be >= 1, got {self.image_feature_dim}.")
         if not self.min_std > 0:
@@ -124,7 +136,8 @@ class BCDensityConfig(PreTrainedConfig):
         if self.condition_on == "state":
             ft = require_feature(self.input_features, self.state_key, FeatureType.STATE, "input", ndim=1)
             return tuple(int(s) for s in ft.shape)
-        return require_image_feature(self.input_features, self.image_key, len(self.conv_channels))
+        halvings = encoder_halvings(self.encoder_type, self.conv_channels)
+        return require_image_feature(self.input_features, self.image_key, halvings)
 
     @property
     def action_dim(self) -> int:

@@ -24,11 +24,12 @@ from torch import Tensor, nn
 
 from idbf_lr.policies.bc_density.configuration_bc_density import BCDensityConfig
 from idbf_lr.policies.common import (
-    ConvImageEncoder,
     as_float,
     check_checkpoint_features,
     check_checkpoint_type,
+    check_dataset_features,
     check_state_dict_file,
+    make_image_encoder,
     mlp,
 )
 
@@ -63,8 +64,13 @@ class MixtureDensityNetwork(nn.Module):
         self.min_std = config.min_std
         shape = config.condition_shape
         if config.condition_on == "image":
-            self.condition_encoder: nn.Module = ConvImageEncoder(
-                shape, config.conv_channels, config.image_feature_dim, config.activation
+            self.condition_encoder: nn.Module = make_image_encoder(
+                config.encoder_type,
+                shape,
+                config.conv_channels,
+                config.image_feature_dim,
+                config.num_keypoints,
+                config.activation,
             )
             in_dim = config.image_feature_dim
         else:
@@ -104,6 +110,9 @@ class BCDensityPolicy(PreTrainedPolicy):
             )
         super().__init__(config)
         config.validate_features()
+        if dataset_meta is not None:
+            features = {**config.input_features, **config.output_features}
+            check_dataset_features(features, dataset_meta, config.used_feature_keys, self.name)
         self.config: BCDensityConfig = config
         self.model = MixtureDensityNetwork(config)
         self.reset()

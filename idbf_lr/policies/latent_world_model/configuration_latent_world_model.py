@@ -15,7 +15,13 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.utils.constants import ACTION
 
-from idbf_lr.policies.common import ACTIVATIONS, require_feature, require_image_feature
+from idbf_lr.policies.common import (
+    ACTIVATIONS,
+    ENCODER_TYPES,
+    encoder_halvings,
+    require_feature,
+    require_image_feature,
+)
 
 FIXED_STEP_METHODS = ("euler", "midpoint", "heun2", "heun3", "rk4")
 ADAPTIVE_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun")
@@ -49,9 +55,17 @@ class LatentWorldModelConfig(PreTrainedConfig):
 
     # Architecture: encoder E(I_k, x_{k-1}, u_{k-1}) -> x_k, decoder D(x) -> I.
     latent_dim: int = 3
-    conv_channels: tuple[int, ...] = (32, 32, 64, 64)  # stride-2 convs; the decoder mirrors them
+    encoder_type: str = "conv"  # "conv" (stride-2 convs, flatten) or "spatial_softmax" (keypoints)
+    conv_channels: tuple[int, ...] = (
+        16,
+        32,
+        32,
+        64,
+    )  # conv: stride-2 convs; spatial_softmax: 1 stride-2, rest 3x3
+    num_keypoints: int = 16  # spatial_softmax only
     image_feature_dim: int = 128
     encoder_hidden_dims: tuple[int, ...] = (128,)  # MLP on [image features, x_{k-1}, u_{k-1}]
+    decoder_channels: tuple[int, ...] = (64, 32, 16, 8)  # decoder stride-2 transposed convs (each doubles)
     decoder_hidden_dim: int = 128
     activation: str = "relu"  # encoder/decoder
     # Dynamics: K independent heads (f_k, g_k) on the shared encoder/decoder.
@@ -86,17 +100,21 @@ class LatentWorldModelConfig(PreTrainedConfig):
             "image_feature_dim": self.image_feature_dim,
             "decoder_hidden_dim": self.decoder_hidden_dim,
             "ode_substeps": self.ode_substeps,
+            "num_keypoints": self.num_keypoints,
         }
         for name, value in positive_ints.items():
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}.")
         for name, dims in {
             "conv_channels": self.conv_channels,
+            "decoder_channels": self.decoder_channels,
             "encoder_hidden_dims": self.encoder_hidden_dims,
             "dynamics_hidden_dims": self.dynamics_hidden_dims,
         }.items():
-            if any(int(d) < 1 for d in dims) or (name == "conv_channels" and len(dims) == 0):
+            if any(int(d) < 1 for d in dims) or (name.endswith("channels") and len(dims) == 0):
                 raise ValueError(f"`{name}` must be non-empty positive sizes, got {tuple(dims)}.")
+        if self.encoder_type not in ENCODER_TYPES:
+            raise ValueError(f"`encoder_type` must be one of {ENCODER_TYPES}, got '{self.encoder_type}'.")
         if self.dt is not None and not self.dt > 0:
             raise ValueError(f"`dt` must be > 0 seconds (or None to take 1/fps), got {self.dt}.")
         if self.ode_method not in FIXED_STEP_METHODS + ADAPTIVE_METHODS:
@@ -171,7 +189,8 @@ class LatentWorldModelConfig(PreTrainedConfig):
     @property
     def image_shape(self) -> tuple[int, int, int]:
         """(C, H, W) of the camera feature."""
-        return require_image_feature(self.input_features, self.image_key, len(self.conv_channels))
+        halvings = max(encoder_halvings(self.encoder_type, self.conv_channels), len(self.decoder_channels))
+        return require_image_feature(self.input_features, self.image_key, halvings)
 
     @property
     def action_dim(self) -> int:

@@ -24,13 +24,13 @@ from torchdiffeq import odeint
 
 from idbf_lr.policies.common import (
     ConvImageDecoder,
-    ConvImageEncoder,
     as_float,
     check_checkpoint_features,
     check_checkpoint_type,
     check_dataset_features,
     check_state_dict_file,
     make_activation,
+    make_image_encoder,
     masked_mean,
     mlp,
 )
@@ -165,8 +165,13 @@ class LatentWorldModel(nn.Module):
         self.action_dim = config.action_dim
         self.ensemble_size = config.ensemble_size
         image_shape = config.image_shape
-        self.image_encoder = ConvImageEncoder(
-            image_shape, config.conv_channels, config.image_feature_dim, config.activation
+        self.image_encoder = make_image_encoder(
+            config.encoder_type,
+            image_shape,
+            config.conv_channels,
+            config.image_feature_dim,
+            config.num_keypoints,
+            config.activation,
         )
         self.encoder_head = mlp(
             config.image_feature_dim + config.latent_dim + self.action_dim,
@@ -354,7 +359,11 @@ class LatentWorldModel(nn.Module):
         }
 
     def loss(
-        self, images: Tensor, actions: Tensor, valid: Tensor | None = None, errors: dict[str, Tensor] | None = None
+        self,
+        images: Tensor,
+        actions: Tensor,
+        valid: Tensor | None = None,
+        errors: dict[str, Tensor] | None = None,
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """L_dyn = mean over batch of 1/(N_dyn (T_pred+1)) sum_j sum_k [w_state e_state + w_rec1 e_rec1 + w_rec2 e_rec2].
 

@@ -1,0 +1,231 @@
+"""Held-out quality of trained `latent_world_model` and `bc_density` checkpoints (issue 3, section 4).
+
+Where this sits: checkpoint + dataset -> numbers for docs/RESULTS.md. Pure library functions the CLI
+wraps: each takes a policy (or its checkpoint folder), a dataset root and repo id, and returns a
+dict of floats. The held-out split is the LAST `holdout_fraction` of episodes (at least one); train
+on the others (`lerobot-train --dataset.episodes=[...]`, see `split_episodes`) for a fair figure.
+Nothing here trains, writes files or touches filters and environments.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from lerobot.datasets.factory import resolve_delta_timestamps
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.processor import PolicyProcessorPipeline
+from lerobot.utils.constants import ACTION, POLICY_PREPROCESSOR_DEFAULT_NAME
+
+from idbf_lr.policies.bc_density.modeling_bc_density import BCDensityPolicy
+from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModelPolicy
+
+PolicyLike = PreTrainedPolicy | str | Path
+
+
+def split_episodes(num_episodes: int, holdout_fraction: float = 0.1) -> tuple[list[int], list[int]]:
+    """(train, held-out) episode indices: the held-out ones are the last ceil(fraction * N), at least 1."""
+    if num_episodes < 2:
+        raise ValueError(f"Need at least 2 episodes to hold some out, got {num_episodes}.")
+    if not 0.0 < holdout_fraction < 1.0:
+        raise ValueError(f"`holdout_fraction` must be in (0, 1), got {holdout_fraction}.")
+    n_held = min(num_episodes - 1, max(1, math.ceil(holdout_fraction * num_episodes)))
+    return list(range(num_episodes - n_held)), list(range(num_episodes - n_held, num_episodes))
+
+
+def load_policy(path: str | Path, device: str = "cpu") -> tuple[PreTrainedPolicy, PolicyProcessorPipeline]:
+    """Load a `latent_world_model` or `bc_density` checkpoint folder and its saved preprocessor."""
+    from lerobot.configs.policies import PreTrainedConfig
+
+    config = PreTrainedConfig.from_pretrained(path)
+    config.device = device
+    classes = {"latent_world_model": LatentWorldModelPolicy, "bc_density": BCDensityPolicy}
+    if config.type not in classes:
+        raise ValueError(f"'{path}' is a '{config.type}' checkpoint; expected one of {sorted(classes)}.")
+    policy = classes[config.type].from_pretrained(path, config=config)
+    preprocessor = PolicyProcessorPipeline.from_pretrained(
+        path,
+        config_filename=f"{POLICY_PREPROCESSOR_DEFAULT_NAME}.json",
+        overrides={"device_processor": {"device": device}},
+    )
+    return policy, preprocessor
+
+
+def _resolve(
+    policy: PolicyLike, preprocessor: PolicyProcessorPipeline | None, stats: dict[str, Any]
+) -> tuple[PreTrainedPolicy, PolicyProcessorPipeline]:
+    """A policy object and a preprocessor: loaded from a path, or built fresh from the dataset stats."""
+    if isinstance(policy, str | Path):
+        loaded, saved = load_policy(policy)
+        return loaded, preprocessor or saved
+    if preprocessor is None:
+        from lerobot.policies.factory import make_pre_post_processors
+
+        preprocessor, _ = make_pre_post_processors(policy.config, dataset_stats=stats)
+    return policy, preprocessor
+
+
+def _columns(dataset: LeRobotDataset, keys: list[str]) -> dict[str, np.ndarray]:
+    """Whole columns of the dataset's parquet data, without decoding images."""
+    table = dataset.hf_dataset.with_format(None).select_columns(keys)[:]
+    return {k: np.asarray(table[k]) for k in keys}
+
+
+@torch.no_grad()
+def evaluate_world_model(
+    policy: LatentWorldModelPolicy | str | Path,
+    root: str | Path,
+    repo_id: str,
+    *,
+    holdout_fraction: float = 0.1,
+    preprocessor: PolicyProcessorPipeline | None = None,
+    batch_size: int = 16,
+    max_sequences: int = 256,
+) -> dict[str, float]:
+    """Held-out quality of a latent world model on sequences of N_dyn * T_pred + 1 frames.
+
+    Sequences start every `sequence_length - 1` frames inside the held-out episodes (evenly thinned to
+    at most `max_sequences`). Image errors are per-pixel MSE on [0, 1] images; latent errors are squared
+    Euclidean norms in latent units. Returns:
+        ae_image_mse: ||D(x_t) - I_t||^2 (plain autoencoder), averaged over window frames;
+        pred_image_mse: ||D(x~_{t+T|t}) - I_{t+T}||^2 at the horizon T = T_pred (mean over heads);
+        pred_image_mse_all_k: the same averaged over k = 1..T_pred;
+        latent_pred_error: ||x~_{t+T|t} - x_{t+T}||^2 (mean over heads);
+        latent_constant_error: ||x_t - x_{t+T}||^2, the "latent stays constant" baseline;
+        latent_error_ratio: latent_pred_error / latent_constant_error (below 1 beats the baseline);
+        horizon_s, num_sequences, num_heldout_episodes.
+    """
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    policy, preprocessor = _resolve(policy, preprocessor, meta.stats)
+    if not isinstance(policy, LatentWorldModelPolicy):
+        raise ValueError(
+            f"evaluate_world_model needs a latent_world_model policy, got '{policy.config.type}'."
+        )
+    policy.eval()
+    cfg = policy.config
+    _, held = split_episodes(meta.total_episodes, holdout_fraction)
+    dataset = LeRobotDataset(
+        repo_id, root=root, episodes=held, delta_timestamps=resolve_delta_timestamps(cfg, meta)
+    )
+    length = cfg.sequence_length
+    cols = _columns(dataset, ["episode_index", "frame_index"])
+    ep_length = dict(
+        zip(
+            (int(e) for e in meta.episodes["episode_index"]),
+            (int(n) for n in meta.episodes["length"]),
+            strict=True,
+        )
+    )
+    ends = np.array([ep_length[int(e)] for e in cols["episode_index"]])
+    fi = cols["frame_index"]
+    starts = np.flatnonzero((fi % (length - 1) == 0) & (fi + length <= ends))
+    if len(starts) == 0:
+        raise ValueError(f"No held-out episode holds a sequence of {length} frames.")
+    if len(starts) > max_sequences:
+        starts = starts[np.linspace(0, len(starts) - 1, max_sequences).round().astype(int)]
+    loader = torch.utils.data.DataLoader(
+        torch.utils.data.Subset(dataset, starts.tolist()), batch_size=batch_size, shuffle=False
+    )
+    sums: dict[str, float] = {}
+    count = 0.0
+    for raw in loader:
+        batch = preprocessor(raw)
+        err = policy.model.multiple_shooting_errors(batch[cfg.image_key], batch[ACTION], image_error="mean")
+        n = float(err["rec2"].shape[0] * err["rec2"].shape[1])  # windows in this batch
+        parts = {  # each (B, N_dyn): one value per window
+            "ae_image_mse": err["rec2"].mean(-1),
+            "pred_image_mse": err["rec1"][:, :, -1].mean(-1),
+            "pred_image_mse_all_k": err["rec1"][:, :, 1:].mean(dim=(-1, -2)),
+            "latent_pred_error": err["state"][:, :, -1].mean(-1),
+            "latent_constant_error": err["constant"][:, :, -1],
+        }
+        for k, v in parts.items():
+            sums[k] = sums.get(k, 0.0) + float(v.sum())
+        count += n
+    out = {k: v / count for k, v in sums.items()}
+    out["latent_error_ratio"] = out["latent_pred_error"] / max(out["latent_constant_error"], 1e-12)
+    out["horizon_s"] = cfg.T_pred * float(cfg.dt)
+    out["num_sequences"] = float(len(starts))
+    out["num_heldout_episodes"] = float(len(held))
+    return out
+
+
+def gaussian_nll(train_actions: np.ndarray, test_actions: np.ndarray, ridge: float = 1e-6) -> float:
+    """Mean NLL (nats) of `test_actions` (N, m) under one full-covariance Gaussian fit to `train_actions`."""
+    mean = train_actions.mean(axis=0)
+    cov = np.cov(train_actions, rowvar=False).reshape(mean.size, mean.size) + ridge * np.eye(mean.size)
+    dist = torch.distributions.MultivariateNormal(
+        torch.as_tensor(mean, dtype=torch.float64),
+        covariance_matrix=torch.as_tensor(cov, dtype=torch.float64),
+    )
+    return float(-dist.log_prob(torch.as_tensor(test_actions, dtype=torch.float64)).mean())
+
+
+@torch.no_grad()
+def evaluate_bc_density(
+    policy: BCDensityPolicy | str | Path,
+    root: str | Path,
+    repo_id: str,
+    *,
+    holdout_fraction: float = 0.1,
+    preprocessor: PolicyProcessorPipeline | None = None,
+    batch_size: int = 512,
+) -> dict[str, float]:
+    """Held-out NLL of a BC density against a state-free single-Gaussian fit, all in raw action units.
+
+    Returns:
+        heldout_nll: mean -log pi_BC(u | s) over held-out frames (nats);
+        gaussian_nll: mean -log N(u; mu, Sigma) with mu, Sigma fit to the training episodes' actions;
+        uniform_nll: m log 2, the uniform density on [-1, 1]^m;
+        nll_gain_vs_gaussian: gaussian_nll - heldout_nll (positive: the state helps);
+        num_heldout_frames, num_heldout_episodes.
+    """
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    policy, preprocessor = _resolve(policy, preprocessor, meta.stats)
+    if not isinstance(policy, BCDensityPolicy):
+        raise ValueError(f"evaluate_bc_density needs a bc_density policy, got '{policy.config.type}'.")
+    policy.eval()
+    cfg = policy.config
+    train, held = split_episodes(meta.total_episodes, holdout_fraction)
+    full = LeRobotDataset(repo_id, root=root)
+    cols = _columns(full, ["episode_index", ACTION])
+    is_held = np.isin(cols["episode_index"], held)
+    actions = cols[ACTION].astype(np.float64)
+    baseline = gaussian_nll(actions[~is_held], actions[is_held])
+
+    total, count = 0.0, 0
+    if cfg.condition_on == "state":
+        state = _columns(full, [cfg.state_key])[cfg.state_key][is_held].astype(np.float32)
+        held_actions = torch.as_tensor(actions[is_held], dtype=torch.float32)
+        for i in range(0, len(state), batch_size):
+            batch = preprocessor({cfg.state_key: torch.as_tensor(state[i : i + batch_size])})
+            u = held_actions[i : i + batch_size].to(batch[cfg.state_key].device)
+            total += float(-policy.log_prob(batch, u.unsqueeze(1)).sum())
+            count += u.shape[0]
+    else:
+        dataset = LeRobotDataset(repo_id, root=root, episodes=held)
+        for raw in torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False):
+            batch = preprocessor(raw)
+            total += float(-policy.log_prob(batch, batch[ACTION].unsqueeze(1)).sum())
+            count += batch[ACTION].shape[0]
+    heldout = total / count
+    return {
+        "heldout_nll": heldout,
+        "gaussian_nll": baseline,
+        "uniform_nll": actions.shape[1] * math.log(2.0),
+        "nll_gain_vs_gaussian": baseline - heldout,
+        "num_heldout_frames": float(count),
+        "num_heldout_episodes": float(len(held)),
+    }
+
+
+def evaluate_checkpoint(path: str | Path, root: str | Path, repo_id: str, **kwargs: Any) -> dict[str, float]:
+    """Dispatch on the checkpoint's policy type: `evaluate_world_model` or `evaluate_bc_density`."""
+    policy, preprocessor = load_policy(path)
+    if isinstance(policy, LatentWorldModelPolicy):
+        return evaluate_world_model(policy, root, repo_id, preprocessor=preprocessor, **kwargs)
+    return evaluate_bc_density(policy, root, repo_id, preprocessor=preprocessor, **kwargs)

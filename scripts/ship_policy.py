@@ -1,0 +1,69 @@
+"""Copy a trained checkpoint into policies/<env>/<kind>/ with a model card (data, command, commit, metrics).
+
+Usage: python scripts/ship_policy.py CHECKPOINT_DIR ENV KIND --command "..." --data "..." [--metrics FILE.json]
+Keeps only what from_pretrained needs (config.json, model.safetensors, the processor files) and refuses
+anything over 20 MB, so shipped policies stay small enough for git.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+KEEP = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
+MAX_BYTES = 20 * 1024 * 1024
+
+
+def ship(checkpoint: Path, env: str, kind: str, command: str, data: str, metrics: dict | None) -> Path:
+    target = Path(__file__).resolve().parents[1] / "policies" / env / kind
+    if target.exists():
+        shutil.rmtree(target)
+    target.mkdir(parents=True)
+    for path in checkpoint.iterdir():
+        if path.name in KEEP or (path.name.startswith("policy_") and path.suffix == ".safetensors"):
+            shutil.copy2(path, target / path.name)
+    config = json.loads((target / "config.json").read_text())
+    for key in ("bc_density_path", "world_model_path"):  # machine-local paths do not ship
+        if config.get(key):
+            config[key] = None
+    (target / "config.json").write_text(json.dumps(config, indent=4))
+    size = sum(p.stat().st_size for p in target.iterdir())
+    if size > MAX_BYTES:
+        raise SystemExit(f"{target} is {size / 1e6:.1f} MB, over the 20 MB limit for shipped policies")
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    card = [
+        f"# idbf-lr {kind} for `{env}`",
+        "",
+        f"A `{config.get('type')}` LeRobot policy plugin of idbf-lr (load with `from_pretrained` on this folder).",
+        "",
+        f"- **Data:** {data}",
+        f"- **Training command:** `{command}`",
+        f"- **Code commit:** {commit} (training ran on the commit before this card was written)",
+        f"- **Size:** {size / 1e6:.2f} MB",
+        "",
+        "## Metrics",
+        "",
+        "```json",
+        json.dumps(metrics or {}, indent=2),
+        "```",
+        "",
+        "See docs/RESULTS.md for how these were measured and what they mean.",
+    ]
+    (target / "README.md").write_text("\n".join(card) + "\n")
+    return target
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint", type=Path)
+    parser.add_argument("env")
+    parser.add_argument("kind")
+    parser.add_argument("--command", required=True)
+    parser.add_argument("--data", required=True)
+    parser.add_argument("--metrics", type=Path)
+    args = parser.parse_args()
+    metrics = json.loads(args.metrics.read_text()) if args.metrics else None
+    print(ship(args.checkpoint, args.env, args.kind, args.command, args.data, metrics))

@@ -1,0 +1,75 @@
+"""Held-out quality functions: episode split, world-model errors, BC NLL against a Gaussian fit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from idbf_lr.policies.evaluation import (
+    evaluate_bc_density,
+    evaluate_checkpoint,
+    evaluate_world_model,
+    gaussian_nll,
+    load_policy,
+    split_episodes,
+)
+
+
+def test_split_holds_out_the_last_tenth_of_episodes_and_at_least_one() -> None:
+    assert split_episodes(100) == (list(range(90)), list(range(90, 100)))
+    assert split_episodes(3) == ([0, 1], [2])
+    assert split_episodes(25)[1] == [22, 23, 24]  # ceil(2.5)
+    with pytest.raises(ValueError, match="at least 2 episodes"):
+        split_episodes(1)
+
+
+def test_gaussian_nll_matches_the_closed_form() -> None:
+    rng = np.random.default_rng(0)
+    train = rng.normal([0.2, -0.1], [0.5, 0.3], size=(4000, 2))
+    test = rng.uniform(-1, 1, size=(50, 2))
+    mean, cov = train.mean(0), np.cov(train, rowvar=False)
+    diff = test - mean
+    maha = np.einsum("ni,ij,nj->n", diff, np.linalg.inv(cov), diff)
+    expected = np.mean(0.5 * maha + 0.5 * np.log(np.linalg.det(cov)) + math.log(2 * math.pi))
+    assert gaussian_nll(train, test, ridge=0.0) == pytest.approx(expected, rel=1e-9)
+
+
+def test_world_model_report_on_held_out_episodes(trained_runs, tiny_nav_dataset) -> None:
+    ckpt = trained_runs["latent_world_model"].checkpoint(2)
+    report = evaluate_world_model(ckpt, tiny_nav_dataset.root, tiny_nav_dataset.repo_id)
+    # 1 held-out episode of 20 frames, sequences of 5 frames starting every 4 frames: 0, 4, 8, 12.
+    assert report["num_heldout_episodes"] == 1 and report["num_sequences"] == 4
+    assert report["horizon_s"] == pytest.approx(2 * 0.02)
+    for key in ("ae_image_mse", "pred_image_mse", "pred_image_mse_all_k", "latent_pred_error"):
+        assert 0 <= report[key] < 1, key  # images in [0, 1]
+    assert report["latent_error_ratio"] == pytest.approx(
+        report["latent_pred_error"] / report["latent_constant_error"]
+    )
+    assert evaluate_checkpoint(ckpt, tiny_nav_dataset.root, tiny_nav_dataset.repo_id) == report
+
+
+def test_bc_density_report_compares_with_a_single_gaussian(trained_runs, tiny_nav_dataset) -> None:
+    ckpt = trained_runs["bc_density"].checkpoint(2)
+    report = evaluate_bc_density(ckpt, tiny_nav_dataset.root, tiny_nav_dataset.repo_id)
+    assert report["num_heldout_frames"] == 20 and report["num_heldout_episodes"] == 1
+    assert report["uniform_nll"] == pytest.approx(2 * math.log(2))
+    assert report["nll_gain_vs_gaussian"] == pytest.approx(report["gaussian_nll"] - report["heldout_nll"])
+    # Independent check of the held-out NLL: score the last episode's frames through the loaded policy.
+    import torch
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    policy, pre = load_policy(ckpt)
+    ds = LeRobotDataset(tiny_nav_dataset.repo_id, root=tiny_nav_dataset.root, episodes=[2])
+    batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=20))))
+    with torch.no_grad():
+        nll = float(-policy.log_prob(batch, batch["action"].unsqueeze(1)).mean())
+    assert report["heldout_nll"] == pytest.approx(nll, rel=1e-5)
+
+
+def test_evaluators_refuse_the_wrong_policy_type(trained_runs, tiny_nav_dataset) -> None:
+    with pytest.raises(ValueError, match="needs a latent_world_model policy"):
+        evaluate_world_model(
+            trained_runs["bc_density"].checkpoint(2), tiny_nav_dataset.root, tiny_nav_dataset.repo_id
+        )

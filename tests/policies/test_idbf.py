@@ -1,0 +1,156 @@
+"""iDBF: each L_iDBF term by hand, the contrastive sampler, gradients, and training through lerobot-train."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from idbf_lr.policies.idbf.configuration_idbf import IDBFConfig
+from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy, idbf_loss_terms
+from tests.policies.conftest import PLUGIN_ARG, run_lerobot_train_sequences
+
+IMG, STATE = "observation.image", "observation.state"
+
+
+def tiny_config(**overrides) -> IDBFConfig:
+    kwargs = {
+        "device": "cpu",
+        "dt": 0.02,
+        "input_features": {
+            IMG: PolicyFeature(FeatureType.VISUAL, (3, 64, 64)),
+            STATE: PolicyFeature(FeatureType.STATE, (2,)),
+        },
+        "output_features": {"action": PolicyFeature(FeatureType.ACTION, (2,))},
+        "conv_channels": (4, 8, 8, 8),
+        "image_feature_dim": 8,
+        "encoder_hidden_dims": (8,),
+        "decoder_hidden_dim": 8,
+        "dynamics_hidden_dims": (8,),
+        "barrier_hidden_dims": (8,),
+        "T_pred": 2,
+        "N_dyn": 2,
+    }
+    kwargs.update(overrides)
+    return IDBFConfig(**kwargs)
+
+
+def test_each_idbf_term_matches_a_hand_computation():
+    b_safe = torch.tensor([0.3, 0.05, -0.2])
+    b_unsafe = torch.tensor([-0.5, 0.0])
+    lie = torch.tensor([0.0, 0.1, -0.4])
+    terms = idbf_loss_terms(b_safe, b_unsafe, lie, eps_safe=0.1, eps_unsafe=0.2, eps_ascent=0.05, alpha=2.0)
+    # safe: [0.1 - B]+ = 0, 0.05, 0.3 -> mean 0.35 / 3
+    assert terms["safe"].item() == pytest.approx(0.35 / 3)
+    # unsafe: [0.2 + B]+ = 0, 0.2 -> mean 0.1
+    assert terms["unsafe"].item() == pytest.approx(0.1)
+    # ascent: [0.05 - (lie + 2 B)]+ = [0.05 - 0.6]+, [0.05 - 0.2]+, [0.05 - (-0.8)]+ = 0, 0, 0.85
+    assert terms["ascent"].item() == pytest.approx(0.85 / 3)
+
+
+def test_no_kept_candidates_gives_a_zero_unsafe_term():
+    terms = idbf_loss_terms(torch.ones(2), torch.zeros(0), torch.zeros(2), 0.1, 0.1, 0.1, 1.0)
+    assert terms["unsafe"].item() == 0.0
+
+
+def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatch):
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config(num_candidates=32, density_threshold=0.25, contrastive_steps=3))
+    # A fake BC density: pi(u | s) = 1 where u_0 > 0, else 0.01 (only the sign of u_0 matters).
+    fake = lambda condition, candidates: torch.where(candidates[..., 0] > 0, 0.0, math.log(0.01))  # noqa: E731
+    monkeypatch.setattr(policy, "candidate_log_density", fake)
+    captured = {}
+    original_rand = torch.rand
+
+    def recording_rand(*shape, **kwargs):
+        captured["u"] = original_rand(*shape, **kwargs)
+        return captured["u"]
+
+    monkeypatch.setattr(torch, "rand", recording_rand)
+    x_safe = torch.randn(5, policy.latent_dim)
+    x_unsafe, kept_fraction = policy.contrastive_samples(x_safe, torch.zeros(5, 2))
+    candidates = captured["u"] * 2 - 1
+    low = candidates[..., 0] <= 0
+    assert x_unsafe.shape == (int(low.sum()), policy.latent_dim)
+    assert kept_fraction.item() == pytest.approx(low.float().mean().item())
+    rows, cols = low.nonzero(as_tuple=True)
+    expected = policy.model.predict(x_safe[rows], candidates[rows, cols].unsqueeze(1).expand(-1, 3, -1))[
+        :, -1
+    ]
+    torch.testing.assert_close(x_unsafe, expected)
+    assert not x_unsafe.requires_grad  # detach_contrastive: samples are data for B
+
+
+def test_joint_loss_reaches_the_barrier_and_every_world_model_part(monkeypatch):
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config(num_candidates=4))
+    monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
+
+    class _FakeBC:
+        class config:  # noqa: N801
+            condition_on = "state"
+
+    monkeypatch.setattr(policy, "bc_density", lambda: (_FakeBC, None))
+    length = policy.config.sequence_length
+    batch = {
+        IMG: torch.rand(2, length, 3, 64, 64),
+        "action": torch.rand(2, length, 2) * 2 - 1,
+        STATE: torch.rand(2, length, 2),
+    }
+    loss, logs = policy(batch)
+    loss.backward()
+    assert logs["kept_fraction"] == 1.0
+    for name, parameter in policy.named_parameters():
+        assert parameter.grad is not None and parameter.grad.abs().sum() > 0, name
+    assert {"loss_safe", "loss_unsafe", "loss_ascent", "loss_dyn", "kept_fraction"} <= set(logs)
+
+
+def test_bad_idbf_values_raise_value_errors_naming_them():
+    with pytest.raises(ValueError, match="threshold_mode"):
+        tiny_config(threshold_mode="magic")
+    with pytest.raises(ValueError, match="density_threshold"):
+        tiny_config(density_threshold=0.0)
+    with pytest.raises(ValueError, match="eps_unsafe"):
+        tiny_config(eps_unsafe=-1.0)
+
+
+def test_training_without_a_bc_checkpoint_names_the_missing_flag():
+    policy = IDBFPolicy(tiny_config())
+    with pytest.raises(ValueError, match="bc_density_path"):
+        policy.bc_density()
+
+
+def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, tiny_nav_dataset, tmp_path):
+    bc = trained_runs["bc_density"].checkpoint(4)
+    world_model = trained_runs["latent_world_model"].checkpoint(4)
+    out = tmp_path / "idbf"
+    argv = [
+        PLUGIN_ARG,
+        "--policy.type=idbf",
+        f"--policy.bc_density_path={bc}",
+        f"--policy.world_model_path={world_model}",
+        "--policy.T_pred=2",
+        "--policy.N_dyn=2",
+        "--policy.num_candidates=4",
+        f"--dataset.repo_id={tiny_nav_dataset.repo_id}",
+        f"--dataset.root={tiny_nav_dataset.root}",
+        "--policy.push_to_hub=false",
+        "--policy.device=cpu",
+        "--steps=2",
+        "--save_freq=2",
+        "--log_freq=1",
+        "--batch_size=4",
+        f"--output_dir={out}",
+        "--wandb.enable=false",
+        "--num_workers=0",
+    ]
+    (log,) = run_lerobot_train_sequences([[argv]])[0]
+    assert "kept_fraction" in log or "loss" in log
+    checkpoint = out / "checkpoints" / "000002" / "pretrained_model"
+    policy = IDBFPolicy.from_pretrained(checkpoint)
+    assert policy.config.ensemble_size == 2  # the warm start's architecture was adopted
+    assert policy.config.world_model_path is None
+    x = policy.encode_still(torch.rand(3, 3, 64, 64))
+    assert policy.barrier(x).shape == (3,)

@@ -1,0 +1,413 @@
+"""Latent world model: ZOH integration, each L_dyn term, gradients, save/load, config errors."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
+from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+from lerobot.processor import PolicyProcessorPipeline
+from torch import nn
+
+from idbf_lr.policies.common import SpatialSoftmaxImageEncoder
+from idbf_lr.policies.latent_world_model.configuration_latent_world_model import LatentWorldModelConfig
+from idbf_lr.policies.latent_world_model.modeling_latent_world_model import (
+    EnsembleLinear,
+    LatentWorldModel,
+    LatentWorldModelPolicy,
+    zoh_step,
+)
+from idbf_lr.policies.latent_world_model.processor_latent_world_model import (
+    make_latent_world_model_pre_post_processors,
+)
+
+IMG = "observation.image"
+
+
+def tiny_config(**overrides) -> LatentWorldModelConfig:
+    """A world model on 3x8x8 images small enough to check by hand (L = N_dyn * T_pred + 1 = 5)."""
+    kwargs = {
+        "device": "cpu",
+        "input_features": {
+            IMG: PolicyFeature(FeatureType.VISUAL, (3, 8, 8)),
+            "observation.state": PolicyFeature(FeatureType.STATE, (2,)),
+        },
+        "output_features": {"action": PolicyFeature(FeatureType.ACTION, (2,))},
+        "dt": 0.1,
+        "latent_dim": 2,
+        "conv_channels": (4,),
+        "decoder_channels": (4,),
+        "image_feature_dim": 8,
+        "encoder_hidden_dims": (8,),
+        "decoder_hidden_dim": 8,
+        "dynamics_hidden_dims": (8,),
+        "T_pred": 2,
+        "N_dyn": 2,
+    }
+    kwargs.update(overrides)
+    return LatentWorldModelConfig(**kwargs)
+
+
+def random_sequences(
+    config: LatentWorldModelConfig, batch: int = 3, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    c, h, w = config.image_shape
+    images = torch.rand(batch, config.sequence_length, c, h, w, generator=gen)
+    actions = torch.rand(batch, config.sequence_length, config.action_dim, generator=gen) * 2 - 1
+    return images, actions
+
+
+def set_linear_dynamics(model: LatentWorldModel, a: torch.Tensor, g: torch.Tensor) -> None:
+    """Make every head f(x) = A x and g(x) = G (constant), with dynamics_hidden_dims = ()."""
+    f_layer, g_layer = model.dynamics_net.f[0], model.dynamics_net.g[0]
+    assert isinstance(f_layer, EnsembleLinear) and len(model.dynamics_net.f) == 1
+    with torch.no_grad():
+        f_layer.weight.copy_(a.T.expand_as(f_layer.weight))  # x @ W = A x
+        f_layer.bias.zero_()
+        g_layer.weight.zero_()
+        g_layer.bias.copy_(g.flatten().expand_as(g_layer.bias))
+
+
+def closed_form_step(
+    a: torch.Tensor, g: torch.Tensor, x0: torch.Tensor, u: torch.Tensor, dt: float
+) -> torch.Tensor:
+    """x(dt) = e^{A dt} x0 + A^{-1} (e^{A dt} - I) G u for x' = A x + G u, u constant."""
+    expm = torch.linalg.matrix_exp(a * dt)
+    eye = torch.eye(a.shape[0], dtype=a.dtype)
+    return x0 @ expm.T + (torch.linalg.solve(a, expm - eye) @ g @ u.T).T
+
+
+LINEAR_A = torch.tensor([[-1.0, 2.0, 0.0], [-2.0, -0.5, 0.3], [0.1, 0.0, -3.0]], dtype=torch.float64)
+LINEAR_G = torch.tensor([[1.0, 0.0], [0.5, -1.0], [0.0, 2.0]], dtype=torch.float64)
+
+
+@pytest.mark.parametrize(
+    ("method", "substeps", "tol"), [("rk4", 1, 1e-4), ("rk4", 4, 1e-6), ("dopri5", 1, 1e-8)]
+)
+def test_zoh_step_matches_matrix_exponential_for_linear_dynamics(
+    method: str, substeps: int, tol: float
+) -> None:
+    cfg = tiny_config(
+        latent_dim=3,
+        dynamics_hidden_dims=(),
+        ode_method=method,
+        ode_substeps=substeps,
+        ode_rtol=1e-10,
+        ode_atol=1e-12,
+    )
+    model = LatentWorldModel(cfg).double()
+    set_linear_dynamics(model, LINEAR_A, LINEAR_G)
+    x0 = torch.tensor([[1.0, -0.5, 2.0], [0.0, 0.3, -1.0]], dtype=torch.float64)
+    u = torch.tensor([[0.7, -0.2], [-1.0, 1.0]], dtype=torch.float64)
+    got = zoh_step(model.dynamics_net, x0.unsqueeze(1), u, 0.1, method, substeps, 1e-10, 1e-12).squeeze(1)
+    torch.testing.assert_close(got, closed_form_step(LINEAR_A, LINEAR_G, x0, u, 0.1), atol=tol, rtol=0)
+
+
+def test_predict_holds_each_action_for_one_dt_and_starts_at_x0() -> None:
+    cfg = tiny_config(latent_dim=3, dynamics_hidden_dims=(), dt=0.05)
+    model = LatentWorldModel(cfg).double()
+    set_linear_dynamics(model, LINEAR_A, LINEAR_G)
+    x0 = torch.tensor([[0.5, 1.0, -1.0]], dtype=torch.float64)
+    u_seq = torch.tensor([[[1.0, 0.0], [0.0, -1.0], [0.5, 0.5]]], dtype=torch.float64)
+    traj = model.predict(x0, u_seq)
+    assert traj.shape == (1, 4, 3)
+    expected = [x0]
+    for k in range(3):
+        expected.append(closed_form_step(LINEAR_A, LINEAR_G, expected[-1], u_seq[:, k], 0.05))
+    torch.testing.assert_close(traj, torch.stack(expected, dim=1), atol=1e-5, rtol=0)  # RK4: O((|A| dt)^5)
+
+
+def test_dynamics_heads_end_without_activation_and_can_go_negative() -> None:
+    model = LatentWorldModel(tiny_config(ensemble_size=3))
+    assert isinstance(model.dynamics_net.f[-1], EnsembleLinear)
+    assert isinstance(model.dynamics_net.g[-1], EnsembleLinear)
+    f, g = model.dynamics(torch.randn(64, 2))
+    assert f.shape == (64, 3, 2) and g.shape == (64, 3, 2, 2)
+    assert (f < 0).any() and (f > 0).any() and (g < 0).any()
+
+
+def test_frozen_dynamics_make_state_error_equal_the_constant_baseline() -> None:
+    """With f = g = 0 the prediction is x_{t_j} for every k: check all three terms by hand."""
+    cfg = tiny_config()
+    model = LatentWorldModel(cfg)
+    with torch.no_grad():
+        for net in (model.dynamics_net.f, model.dynamics_net.g):
+            net[-1].weight.zero_()
+            net[-1].bias.zero_()
+    images, actions = random_sequences(cfg)
+    _, terms = model.loss(images, actions)
+    with torch.no_grad():
+        x = model.encode_sequence(images, actions)  # (B, 5, d)
+        recon = model.decode(x)
+    windows = [(0, [0, 1, 2]), (2, [2, 3, 4])]  # t_j = j * T_pred, k = 0..T_pred
+    state = torch.stack(
+        [((x[:, t0] - x[:, t0 + k]) ** 2).sum(-1) for t0, ks in windows for k in range(len(ks))]
+    )
+    rec1 = torch.stack(
+        [((recon[:, t0] - images[:, t]) ** 2).mean((-1, -2, -3)) for t0, ks in windows for t in ks]
+    )
+    rec2 = torch.stack(
+        [((recon[:, t] - images[:, t]) ** 2).mean((-1, -2, -3)) for _, ks in windows for t in ks]
+    )
+    torch.testing.assert_close(terms["state"], state.mean(), rtol=1e-5, atol=1e-8)
+    torch.testing.assert_close(terms["state"], terms["constant_baseline"], rtol=1e-5, atol=1e-8)
+    torch.testing.assert_close(terms["rec1"], rec1.mean(), rtol=1e-5, atol=1e-8)
+    torch.testing.assert_close(terms["rec2"], rec2.mean(), rtol=1e-5, atol=1e-8)
+
+
+@pytest.mark.parametrize("image_error", ["mean", "sum"])
+def test_loss_terms_match_a_literal_reading_of_the_dynamics_loss(image_error: str) -> None:
+    """eq. dynamics-loss term by term, looping over windows j and steps k with the public API."""
+    cfg = tiny_config(ensemble_size=3, image_error=image_error, T_pred=3, N_dyn=2)
+    model = LatentWorldModel(cfg)
+    images, actions = random_sequences(cfg, batch=2)
+    _, terms = model.loss(images, actions)
+    pix = 1.0 if image_error == "sum" else float(images[0, 0].numel())
+    with torch.no_grad():
+        x_prev, u_prev, xs = torch.zeros(2, 2), torch.zeros(2, 2), []
+        for t in range(cfg.sequence_length):  # x_t = E(I_t, x_{t-1}, u_{t-1}), zeros before the start
+            x_prev = model.encode(images[:, t], x_prev, u_prev)
+            u_prev = actions[:, t]
+            xs.append(x_prev)
+        state, rec1, rec2 = [], [], []
+        for j in range(cfg.N_dyn):
+            t0 = j * cfg.T_pred
+            pred = model.predict(xs[t0], actions[:, t0 : t0 + cfg.T_pred], per_head=True)  # (B, T+1, K, d)
+            for k in range(cfg.T_pred + 1):
+                target = images[:, t0 + k]
+                state.append(((pred[:, k] - xs[t0 + k].unsqueeze(1)) ** 2).sum(-1).mean(-1))
+                rec1.append(
+                    ((model.decode(pred[:, k]) - target.unsqueeze(1)) ** 2).sum((-1, -2, -3)).mean(-1) / pix
+                )
+                rec2.append(((model.decode(xs[t0 + k]) - target) ** 2).sum((-1, -2, -3)) / pix)
+    torch.testing.assert_close(terms["state"], torch.stack(state).mean(), rtol=1e-4, atol=1e-7)
+    torch.testing.assert_close(terms["rec1"], torch.stack(rec1).mean(), rtol=1e-4, atol=1e-7)
+    torch.testing.assert_close(terms["rec2"], torch.stack(rec2).mean(), rtol=1e-4, atol=1e-7)
+    assert terms["state"] > 0
+
+
+def test_loss_weights_combine_the_three_terms() -> None:
+    cfg = tiny_config(w_state=2.0, w_rec1=3.0, w_rec2=5.0)
+    model = LatentWorldModel(cfg)
+    images, actions = random_sequences(cfg)
+    total, terms = model.loss(images, actions)
+    torch.testing.assert_close(total, 2.0 * terms["state"] + 3.0 * terms["rec1"] + 5.0 * terms["rec2"])
+
+
+def test_padded_frames_are_left_out_of_the_loss() -> None:
+    cfg = tiny_config()
+    model = LatentWorldModel(cfg)
+    images, actions = random_sequences(cfg, batch=2)
+    valid = torch.ones(2, cfg.sequence_length, dtype=torch.bool)
+    valid[1, 3:] = False  # sample 1: frames 3, 4 are padding
+    _, masked = model.loss(images, actions, valid)
+    err = model.multiple_shooting_errors(images, actions)
+    keep = valid[:, model.window_index()]  # (B, N, T+1)
+    for name in ("state", "rec1"):
+        torch.testing.assert_close(masked[name], err[name].mean(-1)[keep].mean())
+    torch.testing.assert_close(masked["rec2"], err["rec2"][keep].mean())
+    # Corrupting padded frames changes nothing.
+    images2 = images.clone()
+    images2[1, 3:] = 0.5
+    _, again = model.loss(images2, actions, valid)
+    torch.testing.assert_close(again["rec2"], masked["rec2"])
+
+
+def test_ensemble_velocity_is_mean_and_total_variance_over_heads() -> None:
+    model = LatentWorldModel(tiny_config(ensemble_size=4))
+    x, u = torch.randn(3, 2), torch.rand(3, 5, 2) * 2 - 1
+    mean, var = model.ensemble_velocity(x, u)
+    f, g = model.dynamics(x)
+    per_head = torch.stack([f[:, k, None] + torch.einsum("bdm,bnm->bnd", g[:, k], u) for k in range(4)])
+    torch.testing.assert_close(mean, per_head.mean(0))
+    torch.testing.assert_close(var, ((per_head - per_head.mean(0)) ** 2).mean(0).sum(-1))
+    single = LatentWorldModel(tiny_config(ensemble_size=1))
+    assert torch.all(single.ensemble_velocity(x, u)[1] == 0)
+
+
+def test_gradients_reach_every_parameter_with_default_architecture() -> None:
+    cfg = LatentWorldModelConfig(  # the shipped architecture on 64x64 images, short sequences
+        device="cpu",
+        input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, 64, 64))},
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
+        dt=0.02,
+        T_pred=2,
+        N_dyn=2,
+        ensemble_size=2,
+    )
+    policy = LatentWorldModelPolicy(cfg)
+    images, actions = random_sequences(cfg, batch=2)
+    loss, logs = policy.forward({IMG: images, "action": actions})
+    loss.backward()
+    assert set(logs) == {"loss_state", "loss_rec1", "loss_rec2", "state_constant_baseline"}
+    assert all(isinstance(v, float) for v in logs.values())
+    for name, p in policy.named_parameters():
+        assert p.grad is not None and torch.isfinite(p.grad).all(), name
+        assert p.grad.abs().sum() > 0, name
+
+
+def test_save_load_round_trip_gives_identical_outputs(tmp_path) -> None:
+    cfg = tiny_config(ensemble_size=2)
+    policy = LatentWorldModelPolicy(cfg).eval()
+    stats = {"observation.state": {"mean": torch.tensor([0.5, -1.0]), "std": torch.tensor([2.0, 0.5])}}
+    pre, post = make_latent_world_model_pre_post_processors(cfg, dataset_stats=stats)
+    policy.save_pretrained(tmp_path)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    loaded = LatentWorldModelPolicy.from_pretrained(tmp_path)
+    pre2 = PolicyProcessorPipeline.from_pretrained(tmp_path, config_filename="policy_preprocessor.json")
+    assert (tmp_path / "model.safetensors").is_file()
+    images, actions = random_sequences(cfg)
+    batch = {IMG: images, "action": actions, "observation.state": torch.randn(3, 5, 2)}
+    b1, b2 = pre(batch), pre2(batch)
+    for key in batch:
+        torch.testing.assert_close(b1[key], b2[key], rtol=0, atol=0)
+    with torch.no_grad():
+        torch.testing.assert_close(policy.forward(b1)[0], loaded.forward(b2)[0], rtol=0, atol=0)
+        x = policy.encode(images[:, 0], torch.zeros(3, 2), torch.zeros(3, 2))
+        torch.testing.assert_close(
+            x, loaded.encode(images[:, 0], torch.zeros(3, 2), torch.zeros(3, 2)), rtol=0, atol=0
+        )
+        torch.testing.assert_close(
+            policy.predict(x, actions[:, :3]), loaded.predict(x, actions[:, :3]), rtol=0, atol=0
+        )
+    assert loaded.config.dt == cfg.dt and loaded.config.ensemble_size == 2
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("latent_dim", 0),
+        ("ensemble_size", 0),
+        ("T_pred", 0),
+        ("N_dyn", 0),
+        ("dt", -0.02),
+        ("ode_method", "leapfrog"),
+        ("ode_substeps", 0),
+        ("image_error", "max"),
+        ("w_state", -1.0),
+        ("activation", "swish2"),
+        ("conv_channels", ()),
+        ("encoder_type", "resnet"),
+        ("num_keypoints", 0),
+        ("normalization_mapping", {"VISUAL": NormalizationMode.MEAN_STD}),
+    ],
+)
+def test_bad_config_values_raise_value_error_naming_them(field: str, value) -> None:
+    with pytest.raises(
+        ValueError, match=field.split("_")[0] if field != "normalization_mapping" else "VISUAL"
+    ):
+        tiny_config(**{field: value})
+
+
+@pytest.mark.parametrize(
+    ("inputs", "outputs", "match"),
+    [
+        (
+            {},
+            {"action": PolicyFeature(FeatureType.ACTION, (2,))},
+            "Missing input feature 'observation.image'",
+        ),
+        (
+            {IMG: PolicyFeature(FeatureType.VISUAL, (3, 9, 8))},
+            {"action": PolicyFeature(FeatureType.ACTION, (2,))},
+            "divisible",
+        ),
+        ({IMG: PolicyFeature(FeatureType.VISUAL, (3, 8, 8))}, {}, "Missing output feature 'action'"),
+        (
+            {IMG: PolicyFeature(FeatureType.VISUAL, (3, 8, 8))},
+            {"action": PolicyFeature(FeatureType.ACTION, (2, 1))},
+            "'action' must have 1 dims",
+        ),
+    ],
+)
+def test_validate_features_names_the_missing_or_misshaped_feature(inputs, outputs, match: str) -> None:
+    cfg = tiny_config(input_features=inputs, output_features=outputs)
+    with pytest.raises(ValueError, match=match) as info:
+        cfg.validate_features()
+    assert "\n" not in str(info.value)
+
+
+def test_dt_comes_from_the_dataset_and_must_match_it(tiny_nav_dataset) -> None:
+    meta = LeRobotDatasetMetadata(tiny_nav_dataset.repo_id, root=tiny_nav_dataset.root)
+    cfg = tiny_config(
+        dt=None,
+        input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, 64, 64))},
+        conv_channels=(4, 4),
+        decoder_channels=(4, 4),
+    )
+    policy = LatentWorldModelPolicy(cfg, dataset_meta=meta)
+    assert policy.config.dt == pytest.approx(1 / 50) and policy.model.dt == pytest.approx(0.02)
+    with pytest.raises(ValueError, match="does not match the dataset's fps 50"):
+        LatentWorldModelPolicy(dataclasses.replace(cfg, dt=0.05), dataset_meta=meta)
+    with pytest.raises(ValueError, match="cannot hold a sequence of 21 frames"):
+        LatentWorldModelPolicy(dataclasses.replace(cfg, dt=None, T_pred=5, N_dyn=4), dataset_meta=meta)
+    with pytest.raises(ValueError, match="needs `dt`"):
+        LatentWorldModelPolicy(dataclasses.replace(cfg, dt=None))
+
+
+def test_it_is_not_an_action_policy_and_rejects_single_frames() -> None:
+    policy = LatentWorldModelPolicy(tiny_config())
+    with pytest.raises(NotImplementedError, match="not an action policy"):
+        policy.select_action({IMG: torch.rand(1, 3, 8, 8)})
+    with pytest.raises(ValueError, match="delta indices"):
+        policy.forward({IMG: torch.rand(2, 3, 8, 8), "action": torch.rand(2, 2)})
+    cfg = policy.config
+    assert cfg.observation_delta_indices == cfg.action_delta_indices == list(range(5))
+    assert cfg.drop_n_last_frames == 4 and cfg.reward_delta_indices is None
+
+
+def test_policy_rejects_a_config_of_another_type() -> None:
+    from idbf_lr.policies.bc_density.configuration_bc_density import BCDensityConfig
+
+    with pytest.raises(ValueError, match="got 'bc_density'"):
+        LatentWorldModelPolicy(BCDensityConfig(device="cpu"))
+
+
+def test_optimizer_preset_is_adamw_at_1e_3() -> None:
+    preset = tiny_config().get_optimizer_preset()
+    assert type(preset).__name__ == "AdamWConfig" and preset.lr == 1e-3
+    assert tiny_config().get_scheduler_preset() is None
+    assert isinstance(LatentWorldModel(tiny_config()).decoder.deconv[-1], nn.Sigmoid)
+
+
+class Constant(nn.Module):
+    """Stands in for a conv stack: always returns the same heat maps."""
+
+    def __init__(self, value: torch.Tensor) -> None:
+        super().__init__()
+        self.value = value
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.value
+
+
+def test_spatial_softmax_keypoint_is_the_expected_position_of_its_heat_map() -> None:
+    enc = SpatialSoftmaxImageEncoder((3, 8, 8), (4,), feature_dim=5, num_keypoints=2)
+    heat = torch.full((1, 2, 4, 4), -1e4)
+    heat[0, 0, 1, 3] = 0.0  # keypoint 0 at row 1, column 3 of the 4x4 map
+    heat[0, 1, 0, 0] = heat[0, 1, 3, 3] = 0.0  # keypoint 1 split between two corners: their mean
+    enc.conv = Constant(heat)
+    grid = torch.linspace(-1, 1, 4)
+    torch.testing.assert_close(
+        enc.keypoints(torch.zeros(1, 3, 8, 8)), torch.tensor([[[grid[3], grid[1]], [0.0, 0.0]]])
+    )
+
+
+def test_spatial_softmax_world_model_trains_and_round_trips(tmp_path) -> None:
+    cfg = tiny_config(encoder_type="spatial_softmax", conv_channels=(4, 4), num_keypoints=3)
+    policy = LatentWorldModelPolicy(cfg)
+    images, actions = random_sequences(cfg)
+    loss, _ = policy.forward({IMG: images, "action": actions})
+    loss.backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.parameters())
+    policy.save_pretrained(tmp_path)
+    loaded = LatentWorldModelPolicy.from_pretrained(tmp_path)
+    with torch.no_grad():
+        torch.testing.assert_close(
+            policy.eval().forward({IMG: images, "action": actions})[0],
+            loaded.forward({IMG: images, "action": actions})[0],
+        )
