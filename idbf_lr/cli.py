@@ -201,6 +201,31 @@ def _cmd_bench(args: argparse.Namespace) -> None:
             benchmark_collection(env, args.episodes, args.episode_length, args.workers) for env in args.envs
         ]
         print(json.dumps(results, indent=2))
+    elif args.what == "train":
+        from idbf_lr.bench.train import benchmark_training
+        from idbf_lr.demo import SHIPPED_POLICIES
+
+        env = args.envs[0] if len(args.envs) == 1 else "nav"
+        repo_id = args.repo_id or f"local/idbf_{env}"
+        bc = str(SHIPPED_POLICIES / env / "bc_density")
+        runs = {
+            "bc_density": {"condition_on": "state", "num_components": 8},
+            "latent_world_model": {"T_pred": 4, "N_dyn": 2, "ensemble_size": 2},
+            "idbf": {
+                "T_pred": 4,
+                "N_dyn": 2,
+                "ensemble_size": 2,
+                "bc_density_path": bc,
+                "threshold_mode": "ratio",
+                "density_threshold": 0.3,
+                "contrastive_steps": 10,
+            },
+        }
+        results = []
+        for policy_type, overrides in runs.items():
+            batch = 256 if policy_type == "bc_density" else 8
+            results.append(benchmark_training(policy_type, repo_id, args.root, batch, args.steps, overrides))
+        print(json.dumps(results, indent=2))
     elif args.what == "filter":
         from idbf_lr.bench.filter import benchmark_filter
         from idbf_lr.demo import shipped_checkpoint
@@ -343,7 +368,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_cmd_demo)
 
     bench = sub.add_parser("bench", help="measure throughput against a baseline in the same run")
-    bench.add_argument("what", choices=["collect", "filter"])
+    bench.add_argument("what", choices=["collect", "filter", "train"])
+    bench.add_argument("--root", help="train bench: dataset folder")
+    bench.add_argument("--repo-id", help="train bench: dataset repo id")
     bench.add_argument("--policy", help="filter bench: idbf checkpoint (default: the shipped one)")
     bench.add_argument("--steps", type=int, default=300, help="filter bench: single-env steps to time")
     bench.add_argument("--envs", nargs="+", default=envs, choices=envs)

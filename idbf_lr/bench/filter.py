@@ -25,8 +25,9 @@ def _observations(env_name: str, count: int, seed: int = 0) -> torch.Tensor:
     return torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float() / 255.0
 
 
-def benchmark_filter(policy_path: str, env_name: str = "nav", steps: int = 300, batch_sizes=(1, 64, 1024),
-                     seed: int = 0) -> dict:
+def benchmark_filter(
+    policy_path: str, env_name: str = "nav", steps: int = 300, batch_sizes=(1, 64, 1024), seed: int = 0
+) -> dict:
     """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` on one thread."""
     from idbf_lr.eval.evaluate import load_idbf
     from idbf_lr.filters.barrier_filter import IDBFQPFilter
@@ -64,8 +65,12 @@ def benchmark_filter(policy_path: str, env_name: str = "nav", steps: int = 300, 
                 repeats = max(3, min(50, 2000 // size))
                 tic = time.perf_counter()
                 for _ in range(repeats):
-                    flt.filter({"observation.image": images}, torch.rand(size, 2, generator=generator) * 2 - 1)
-                result[f"{backend}_env_steps_per_s_batch{size}"] = size * repeats / (time.perf_counter() - tic)
+                    flt.filter(
+                        {"observation.image": images}, torch.rand(size, 2, generator=generator) * 2 - 1
+                    )
+                result[f"{backend}_env_steps_per_s_batch{size}"] = (
+                    size * repeats / (time.perf_counter() - tic)
+                )
 
         piqp = IDBFQPFilter(model, low, high)
         closed = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend="closed_form"))

@@ -263,7 +263,10 @@ class EgoDrivingEnv(gym.Env):
         if options.get("state") is not None:
             self.state = np.asarray(options["state"], dtype=np.float64).reshape(4).copy()
         else:
-            side_start = -self.geometry.centre_half_size + 2 * self.geometry.centre_half_size * self.np_random.integers(4)
+            side_start = (
+                -self.geometry.centre_half_size
+                + 2 * self.geometry.centre_half_size * self.np_random.integers(4)
+            )
             s = side_start + self.np_random.uniform(1.0, 4.0)
             point, tangent = self.geometry.centre_line(s)
             heading = np.arctan2(tangent[1], tangent[0]) + self.np_random.uniform(

@@ -105,12 +105,23 @@ class IDBFPolicy(PreTrainedPolicy):
 
     @staticmethod
     def _adopt_world_model_architecture(config: IDBFConfig) -> dict[str, Tensor]:
-        """Copy the warm-start checkpoint's architecture into `config`; return its world-model weights."""
+        """Copy the warm-start checkpoint's architecture into `config`; return its world-model weights.
+
+        The checkpoint may be a `latent_world_model` or another `idbf` (then only its world model is
+        taken, so a barrier can be retrained with other L_iDBF settings on the same latent space).
+        """
+        from idbf_lr.policies.common import _read_local_config
         from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModelPolicy
 
         path = Path(config.world_model_path)
-        check_checkpoint_type(path, "latent_world_model")
-        source = LatentWorldModelPolicy.from_pretrained(path)
+        raw = _read_local_config(path)
+        if raw is None:
+            raise FileNotFoundError(f"world_model_path {path} has no config.json")
+        if raw.get("type") == "idbf":
+            source = IDBFPolicy.from_pretrained(path)
+        else:
+            check_checkpoint_type(path, "latent_world_model")
+            source = LatentWorldModelPolicy.from_pretrained(path)
         for name in WORLD_MODEL_ARCHITECTURE_FIELDS:
             theirs = getattr(source.config, name)
             if getattr(config, name) != theirs:
