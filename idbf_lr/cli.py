@@ -158,12 +158,14 @@ def _cmd_eval_model(args: argparse.Namespace) -> None:
     raw = _read_local_config(args.policy)
     if raw is None:
         raise FileNotFoundError(f"no checkpoint at {args.policy} (config.json missing)")
-    if raw.get("type") == "idbf":  # its world model part
+    if raw.get("type") == "idbf":  # evaluate its world model part
         from idbf_lr.eval.evaluate import load_idbf
+        from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModelPolicy
 
-        report = evaluate_world_model(
-            load_idbf(args.policy), args.root, repo_id, holdout_fraction=args.holdout_fraction
-        )
+        idbf = load_idbf(args.policy)
+        world_model = LatentWorldModelPolicy(idbf.config)
+        world_model.model = idbf.model
+        report = evaluate_world_model(world_model, args.root, repo_id, holdout_fraction=args.holdout_fraction)
     else:
         report = evaluate_checkpoint(
             args.policy, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction

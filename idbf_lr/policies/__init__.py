@@ -1,4 +1,4 @@
-"""LeRobot policy plugins of idbf-lr: `latent_world_model` and `bc_density`.
+"""LeRobot policy plugins of idbf-lr: `latent_world_model`, `bc_density`, `idbf` and `idbf_reference`.
 
 Where this sits: trainer -> checkpoint. `lerobot-train --policy.discover_packages_path=idbf_lr.policies
 --policy.type=<type>` imports this package (and its direct submodules), which registers both config
@@ -7,6 +7,8 @@ classes with `PreTrainedConfig`; LeRobot's factory then finds `<X>Policy` in `mo
 """
 
 from idbf_lr.policies.bc_density.configuration_bc_density import BCDensityConfig
+from idbf_lr.policies.idbf.configuration_idbf import IDBFConfig
 from idbf_lr.policies.latent_world_model.configuration_latent_world_model import LatentWorldModelConfig
+from idbf_lr.policies.reference.configuration_reference import ReferenceConfig
 
-__all__ = ["BCDensityConfig", "LatentWorldModelConfig"]
+__all__ = ["BCDensityConfig", "IDBFConfig", "LatentWorldModelConfig", "ReferenceConfig"]
