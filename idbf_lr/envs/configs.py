@@ -89,9 +89,21 @@ _FEATURES_MAP = {
 }
 
 
+class _IdbfEnvConfig(EnvConfig):
+    """Shared by both envs: gymnasium ids ``idbf_lr/<task>``, registered by importing ``idbf_lr.envs``."""
+
+    @property
+    def package_name(self) -> str:
+        return "idbf_lr.envs"
+
+    @property
+    def gym_id(self) -> str:
+        return f"idbf_lr/{self.task}"
+
+
 @EnvConfig.register_subclass("idbf_nav")
 @dataclass
-class TopDownNavEnvConfig(EnvConfig):
+class TopDownNavEnvConfig(_IdbfEnvConfig):
     """``--env.type=idbf_nav``: the top-down navigation task, 5 s episodes as in the paper."""
 
     task: str | None = "TopDownNav-v0"
@@ -102,21 +114,13 @@ class TopDownNavEnvConfig(EnvConfig):
     features_map: dict[str, str] = field(default_factory=lambda: dict(_FEATURES_MAP))
 
     @property
-    def package_name(self) -> str:
-        return "idbf_lr.envs"
-
-    @property
-    def gym_id(self) -> str:
-        return f"idbf_lr/{self.task}"
-
-    @property
     def gym_kwargs(self) -> dict:
         return {"max_speed": self.max_speed, "max_episode_steps": self.episode_length}
 
 
 @EnvConfig.register_subclass("idbf_driving")
 @dataclass
-class EgoDrivingEnvConfig(EnvConfig):
+class EgoDrivingEnvConfig(_IdbfEnvConfig):
     """``--env.type=idbf_driving``: the egocentric driving task, 50 s episodes as in the paper."""
 
     task: str | None = "EgoDriving-v0"
@@ -124,14 +128,6 @@ class EgoDrivingEnvConfig(EnvConfig):
     episode_length: int = 1000
     features: dict[str, PolicyFeature] = field(default_factory=lambda: _features(ENV_SPECS["driving"], False))
     features_map: dict[str, str] = field(default_factory=lambda: dict(_FEATURES_MAP))
-
-    @property
-    def package_name(self) -> str:
-        return "idbf_lr.envs"
-
-    @property
-    def gym_id(self) -> str:
-        return f"idbf_lr/{self.task}"
 
     @property
     def gym_kwargs(self) -> dict:

@@ -11,19 +11,10 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-from lerobot.processor import (
-    AddBatchDimensionProcessorStep,
-    DeviceProcessorStep,
-    NormalizerProcessorStep,
-    PolicyAction,
-    PolicyProcessorPipeline,
-    RenameObservationsProcessorStep,
-    UnnormalizerProcessorStep,
-)
-from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
-from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
+from lerobot.processor import PolicyAction, PolicyProcessorPipeline
 
 from idbf_lr.policies.bc_density.configuration_bc_density import BCDensityConfig
+from idbf_lr.policies.processors import make_standard_pre_post_processors
 
 
 def make_bc_density_pre_post_processors(
@@ -33,32 +24,5 @@ def make_bc_density_pre_post_processors(
     PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
     PolicyProcessorPipeline[PolicyAction, PolicyAction],
 ]:
-    """Preprocessor: rename -> add batch dim -> device -> normalize; postprocessor: unnormalize -> cpu."""
-    input_steps = [
-        RenameObservationsProcessorStep(rename_map={}),
-        AddBatchDimensionProcessorStep(),
-        DeviceProcessorStep(device=config.device),
-        NormalizerProcessorStep(
-            features={**config.input_features, **config.output_features},
-            norm_map=config.normalization_mapping,
-            stats=dataset_stats,
-            device=config.device,
-        ),
-    ]
-    output_steps = [
-        UnnormalizerProcessorStep(
-            features=config.output_features, norm_map=config.normalization_mapping, stats=dataset_stats
-        ),
-        DeviceProcessorStep(device="cpu"),
-    ]
-    return (
-        PolicyProcessorPipeline[dict[str, Any], dict[str, Any]](
-            steps=input_steps, name=POLICY_PREPROCESSOR_DEFAULT_NAME
-        ),
-        PolicyProcessorPipeline[PolicyAction, PolicyAction](
-            steps=output_steps,
-            name=POLICY_POSTPROCESSOR_DEFAULT_NAME,
-            to_transition=policy_action_to_transition,
-            to_output=transition_to_policy_action,
-        ),
-    )
+    """Preprocessor: rename -> add batch dim -> device -> normalize (state MEAN_STD); postprocessor: -> cpu."""
+    return make_standard_pre_post_processors(config, dataset_stats=dataset_stats)
