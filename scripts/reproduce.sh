@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reproduce docs/RESULTS.md for one env at the default CPU scale: collect, train, diagnose, evaluate.
 # Usage: bash scripts/reproduce.sh nav|driving [work_dir]
-# nav: ~17 min collection (2 workers), ~2 min BC density... see docs/RESULTS.md for measured times.
+# Run one training at a time (two torch processes on two cores slow each other ~20x). See docs/RESULTS.md.
 set -euo pipefail
 ENV=${1:?usage: reproduce.sh nav|driving [work_dir]}
 WORK=${2:-outputs/reproduce}
@@ -16,8 +16,15 @@ idbf-lr collect --env "$ENV" --episodes "$TEST_EPISODES" --seed 1 \
 idbf-lr train --env "$ENV" --policy bc_density --root "$WORK/data/idbf_$ENV" --output-dir "$WORK/train/${ENV}_bc_density" \
   -- --policy.device=cpu
 BC="$WORK/train/${ENV}_bc_density/checkpoints/$BC_STEP/pretrained_model"
+# World model first on 2-frame sequences at batch 64 (the latent must encode the robot before a barrier can
+# separate anything), then the iDBF warm-started from it.
+idbf-lr train --env "$ENV" --policy latent_world_model --root "$WORK/data/idbf_$ENV" \
+  --output-dir "$WORK/train/${ENV}_world_model" -- --policy.device=cpu --steps=1000 --batch_size=64 \
+  --policy.T_pred=1 --policy.N_dyn=1 --policy.encoder_type=spatial_softmax '--policy.conv_channels=[16,32]' --save_freq=250
 idbf-lr train --env "$ENV" --policy idbf --root "$WORK/data/idbf_$ENV" --output-dir "$WORK/train/${ENV}_idbf" \
-  -- --policy.device=cpu --save_freq=200 --policy.bc_density_path="$BC"
+  -- --policy.device=cpu --steps=1200 --save_freq=200 --policy.num_candidates=32 --policy.density_threshold=0.5 \
+  --policy.w_unsafe=2.0 --policy.bc_density_path="$BC" \
+  --policy.world_model_path="$WORK/train/${ENV}_world_model/checkpoints/last/pretrained_model"
 IDBF="$WORK/train/${ENV}_idbf/checkpoints/last/pretrained_model"
 
 idbf-lr eval-model --env "$ENV" --policy "$BC" --root "$WORK/data/idbf_${ENV}_test" --repo-id "local/idbf_${ENV}_test" \
