@@ -33,7 +33,9 @@ def ship(checkpoint: Path, env: str, kind: str, command: str, data: str, metrics
     size = sum(p.stat().st_size for p in target.iterdir())
     if size > MAX_BYTES:
         raise SystemExit(f"{target} is {size / 1e6:.1f} MB, over the 20 MB limit for shipped policies")
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
     card = [
         f"# idbf-lr {kind} for `{env}`",
         "",
