@@ -238,7 +238,11 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="idbf-lr", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="idbf-lr",
+        description="In-distribution barrier functions for LeRobot policies: collect safe demonstrations, "
+        "train the world model, BC density and iDBF, filter any policy, evaluate and view rollouts.",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     envs = sorted(ENV_SPECS)
 
