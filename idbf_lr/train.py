@@ -23,68 +23,25 @@ from pathlib import Path
 from idbf_lr.eval.barrier import heldout_episodes
 
 # Defaults sized for the 2-core CPU (see docs/RESULTS.md for what they reach and how long they take).
+_WORLD_MODEL = ["--batch_size=8", "--policy.T_pred=4", "--policy.N_dyn=2", "--policy.ensemble_size=2"]
+_WORLD_MODEL_ENV = {
+    "nav": ["--steps=4000", "--policy.latent_dim=3", "--policy.encoder_type=spatial_softmax"],
+    "driving": ["--steps=3000", "--policy.latent_dim=8"],
+}
+_SAMPLER = [
+    "--policy.alpha=5.0",
+    "--policy.threshold_mode=ratio",
+    "--policy.density_threshold=0.3",
+    "--policy.num_candidates=16",
+]
+_SAMPLER_ENV = {"nav": ["--policy.contrastive_steps=10"], "driving": ["--policy.contrastive_steps=5"]}
+_BC = ["--batch_size=256", "--policy.num_components=8", "--policy.condition_on=state"]
+
 POLICY_DEFAULTS: dict[str, dict[str, list[str]]] = {
-    "bc_density": {
-        "nav": [
-            "--steps=1500",
-            "--batch_size=256",
-            "--policy.num_components=8",
-            "--policy.condition_on=state",
-        ],
-        "driving": [
-            "--steps=800",
-            "--batch_size=256",
-            "--policy.num_components=8",
-            "--policy.condition_on=state",
-        ],
-    },
-    "latent_world_model": {
-        "nav": [
-            "--steps=4000",
-            "--batch_size=8",
-            "--policy.T_pred=4",
-            "--policy.N_dyn=2",
-            "--policy.ensemble_size=2",
-            "--policy.latent_dim=3",
-            "--policy.encoder_type=spatial_softmax",
-        ],
-        "driving": [
-            "--steps=3000",
-            "--batch_size=8",
-            "--policy.T_pred=4",
-            "--policy.N_dyn=2",
-            "--policy.ensemble_size=2",
-            "--policy.latent_dim=8",
-        ],
-    },
+    "bc_density": {"nav": ["--steps=1500", *_BC], "driving": ["--steps=800", *_BC]},
+    "latent_world_model": {env: [*_WORLD_MODEL, *extra] for env, extra in _WORLD_MODEL_ENV.items()},
     "idbf": {
-        "nav": [
-            "--steps=4000",
-            "--batch_size=8",
-            "--policy.T_pred=4",
-            "--policy.N_dyn=2",
-            "--policy.ensemble_size=2",
-            "--policy.latent_dim=3",
-            "--policy.encoder_type=spatial_softmax",
-            "--policy.alpha=5.0",
-            "--policy.threshold_mode=ratio",
-            "--policy.density_threshold=0.3",
-            "--policy.contrastive_steps=10",
-            "--policy.num_candidates=16",
-        ],
-        "driving": [
-            "--steps=3000",
-            "--batch_size=8",
-            "--policy.T_pred=4",
-            "--policy.N_dyn=2",
-            "--policy.ensemble_size=2",
-            "--policy.latent_dim=8",
-            "--policy.alpha=5.0",
-            "--policy.threshold_mode=ratio",
-            "--policy.density_threshold=0.3",
-            "--policy.contrastive_steps=5",
-            "--policy.num_candidates=16",
-        ],
+        env: [*_WORLD_MODEL, *extra, *_SAMPLER, *_SAMPLER_ENV[env]] for env, extra in _WORLD_MODEL_ENV.items()
     },
 }
 

@@ -352,3 +352,23 @@ __all__ = [
     "require_feature",
     "require_image_feature",
 ]
+
+
+class CheckedLoadingMixin:
+    """`from_pretrained` with one-line errors for another policy type, mismatched features or weights.
+
+    Put it before `PreTrainedPolicy` in the bases of a policy that declares `config_class` and `name`.
+    """
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any):
+        check_checkpoint_type(pretrained_name_or_path, cls.name)
+        if config is not None and isinstance(config, cls.config_class):
+            features = {**(config.input_features or {}), **(config.output_features or {})}
+            check_checkpoint_features(pretrained_name_or_path, features, config.used_feature_keys)
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        check_state_dict_file(model, model_file)
+        return super()._load_as_safetensor(model, model_file, map_location, strict)

@@ -13,7 +13,6 @@ Notation: B batch, N candidates per state, M components, m action dim.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -24,11 +23,9 @@ from torch import Tensor, nn
 
 from idbf_lr.policies.bc_density.configuration_bc_density import BCDensityConfig
 from idbf_lr.policies.common import (
+    CheckedLoadingMixin,
     as_float,
-    check_checkpoint_features,
-    check_checkpoint_type,
     check_dataset_features,
-    check_state_dict_file,
     make_image_encoder,
     mlp,
 )
@@ -87,7 +84,7 @@ class MixtureDensityNetwork(nn.Module):
         return MixtureParams(logits, means.unflatten(-1, (k, m)), stds.unflatten(-1, (k, m)))
 
 
-class BCDensityPolicy(PreTrainedPolicy):
+class BCDensityPolicy(CheckedLoadingMixin, PreTrainedPolicy):
     """LeRobot wrapper around `MixtureDensityNetwork`; batches come from the preprocessor.
 
     batch[condition_key]: (B, state_dim) MEAN_STD-normalised state or (B, C, H, W) image in [0, 1];
@@ -116,20 +113,6 @@ class BCDensityPolicy(PreTrainedPolicy):
         self.config: BCDensityConfig = config
         self.model = MixtureDensityNetwork(config)
         self.reset()
-
-    @classmethod
-    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any):  # type: ignore[override]
-        """LeRobot's loader plus one-line errors for another policy type or mismatched features."""
-        check_checkpoint_type(pretrained_name_or_path, cls.name)
-        if config is not None and isinstance(config, BCDensityConfig):
-            features = {**(config.input_features or {}), **(config.output_features or {})}
-            check_checkpoint_features(pretrained_name_or_path, features, config.used_feature_keys)
-        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
-
-    @classmethod
-    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):  # type: ignore[override]
-        check_state_dict_file(model, model_file)
-        return super()._load_as_safetensor(model, model_file, map_location, strict)
 
     def get_optim_params(self) -> Any:
         return self.parameters()

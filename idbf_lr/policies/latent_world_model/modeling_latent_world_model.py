@@ -13,7 +13,6 @@ d latent_dim, m action dim; images (C, H, W) in [0, 1]; `dt` in seconds.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -23,12 +22,10 @@ from torch import Tensor, nn
 from torchdiffeq import odeint
 
 from idbf_lr.policies.common import (
+    CheckedLoadingMixin,
     ConvImageDecoder,
     as_float,
-    check_checkpoint_features,
-    check_checkpoint_type,
     check_dataset_features,
-    check_state_dict_file,
     make_activation,
     make_image_encoder,
     masked_mean,
@@ -387,7 +384,7 @@ class LatentWorldModel(nn.Module):
 # --- the LeRobot wrapper --------------------------------------------------------------------------
 
 
-class LatentWorldModelPolicy(PreTrainedPolicy):
+class LatentWorldModelPolicy(CheckedLoadingMixin, PreTrainedPolicy):
     """LeRobot wrapper around `LatentWorldModel`: trained by `lerobot-train`, not an action policy.
 
     `forward(batch)` expects LeRobot sequence batches: batch[image_key] (B, L, C, H, W) in [0, 1],
@@ -417,20 +414,6 @@ class LatentWorldModelPolicy(PreTrainedPolicy):
         self.config: LatentWorldModelConfig = config
         self.model = LatentWorldModel(config)
         self.reset()
-
-    @classmethod
-    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any):  # type: ignore[override]
-        """LeRobot's loader plus one-line errors for another policy type or mismatched features."""
-        check_checkpoint_type(pretrained_name_or_path, cls.name)
-        if config is not None and isinstance(config, LatentWorldModelConfig):
-            features = {**(config.input_features or {}), **(config.output_features or {})}
-            check_checkpoint_features(pretrained_name_or_path, features, config.used_feature_keys)
-        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
-
-    @classmethod
-    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):  # type: ignore[override]
-        check_state_dict_file(model, model_file)
-        return super()._load_as_safetensor(model, model_file, map_location, strict)
 
     def get_optim_params(self) -> Any:
         return self.parameters()
