@@ -93,7 +93,14 @@ def _cmd_train(args: argparse.Namespace) -> None:
     output_dir = args.output_dir or f"outputs/train/{args.env}_{args.policy}"
     extra = [a for a in args.lerobot_args if a != "--"]
     argv = lerobot_train_argv(
-        args.env, args.policy, repo_id, args.root, output_dir, extra, hold_out=args.hold_out
+        args.env,
+        args.policy,
+        repo_id,
+        args.root,
+        output_dir,
+        extra,
+        hold_out=args.hold_out,
+        init_from=args.init_from,
     )
     if args.print_only:
         print(
@@ -299,6 +306,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="leave the last 10 %% of episodes out (slow in LeRobot 0.4.4; prefer a test set "
         "collected with another --seed)",
+    )
+    train.add_argument(
+        "--init-from",
+        help="fine-tune from this checkpoint of the same policy type (keeps its architecture; e.g. a "
+        "world model pre-trained on short sequences, continued with a longer --policy.T_pred)",
     )
     train.add_argument("--print-only", action="store_true", help="print the lerobot-train command and stop")
     train.add_argument("lerobot_args", nargs=argparse.REMAINDER, help="flags passed on to lerobot-train")

@@ -20,7 +20,9 @@ import json
 import sys
 from pathlib import Path
 
+import idbf_lr.policies  # noqa: F401  (registers the policy types with LeRobot)
 from idbf_lr.eval.barrier import heldout_episodes
+from idbf_lr.policies.common import check_checkpoint_type
 
 # Defaults sized for the 2-core CPU (see docs/RESULTS.md for what they reach and how long they take).
 _WORLD_MODEL = ["--batch_size=8", "--policy.T_pred=4", "--policy.N_dyn=2", "--policy.ensemble_size=2"]
@@ -61,17 +63,33 @@ def lerobot_train_argv(
     output_dir: str | Path,
     extra: list[str] | None = None,
     hold_out: bool = False,
+    init_from: str | Path | None = None,
 ) -> list[str]:
-    """The ``lerobot-train`` flags this front would run (later flags override earlier ones)."""
+    """The ``lerobot-train`` flags this front would run (later flags override earlier ones).
+
+    ``init_from``: a checkpoint of the same policy type to fine-tune from (LeRobot's ``--policy.path``):
+    its config (architecture included) is kept, the per-env ``--policy.*`` defaults are not applied,
+    and flags in ``extra`` still override it (for example a longer ``--policy.T_pred``).
+    """
     if policy_type not in POLICY_DEFAULTS:
         raise ValueError(f"unknown policy type {policy_type!r}: choose one of {sorted(POLICY_DEFAULTS)}")
     if env not in POLICY_DEFAULTS[policy_type]:
         raise ValueError(f"unknown env {env!r}: choose one of {sorted(POLICY_DEFAULTS[policy_type])}")
     if not (Path(root) / "meta" / "info.json").exists():
         raise ValueError(f"{root} is not a LeRobotDataset (no meta/info.json)")
+    defaults = POLICY_DEFAULTS[policy_type][env]
+    if init_from is not None:
+        if not (Path(init_from) / "config.json").is_file():
+            raise ValueError(f"--init-from {init_from} is not a checkpoint folder (no config.json)")
+        check_checkpoint_type(init_from, policy_type)
+        # The plugins are imported in this process, so LeRobot resolves the checkpoint's type itself;
+        # LeRobot 0.4.4 would pass --policy.discover_packages_path on to the loaded config and fail.
+        head = [f"--policy.path={init_from}"]
+        defaults = [a for a in defaults if not a.startswith("--policy.")]
+    else:
+        head = ["--policy.discover_packages_path=idbf_lr.policies", f"--policy.type={policy_type}"]
     argv = [
-        "--policy.discover_packages_path=idbf_lr.policies",
-        f"--policy.type={policy_type}",
+        *head,
         f"--dataset.repo_id={repo_id}",
         f"--dataset.root={root}",
         "--dataset.video_backend=pyav",
@@ -81,7 +99,7 @@ def lerobot_train_argv(
         "--save_freq=500",
         "--log_freq=50",
         "--num_workers=1",
-        *POLICY_DEFAULTS[policy_type][env],
+        *defaults,
     ]
     if hold_out:
         argv.append("--dataset.episodes=[" + ",".join(map(str, training_episodes(root))) + "]")

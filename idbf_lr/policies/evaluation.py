@@ -19,7 +19,8 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import PolicyProcessorPipeline
-from lerobot.utils.constants import ACTION, POLICY_PREPROCESSOR_DEFAULT_NAME
+from lerobot.utils.constants import ACTION, OBS_STATE, POLICY_PREPROCESSOR_DEFAULT_NAME
+from torch import Tensor
 
 from idbf_lr.policies.bc_density.modeling_bc_density import BCDensityPolicy
 from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModelPolicy
@@ -97,6 +98,12 @@ def evaluate_world_model(
         latent_pred_error: ||x~_{t+T|t} - x_{t+T}||^2 (mean over heads);
         latent_constant_error: ||x_t - x_{t+T}||^2, the "latent stays constant" baseline;
         latent_error_ratio: latent_pred_error / latent_constant_error (below 1 beats the baseline);
+        mean_frame_image_mse: ||mean frame - I_t||^2, the "draw the average frame" baseline for
+            ae_image_mse (per pixel, at the decoder's resolution);
+        state_readout_r2 (when the dataset has `observation.state`): R^2 of the privileged state
+            predicted from the latent by least squares on [1, x, x x^T] (fitted on half of the held-out
+            frames, scored on the other half; mean over state dimensions; only with enough frames for a
+            well-posed fit). Near 1: the latent encodes the state;
         horizon_s, num_sequences, num_heldout_episodes.
     """
     meta = LeRobotDatasetMetadata(repo_id, root=root)
@@ -132,9 +139,19 @@ def evaluate_world_model(
     )
     sums: dict[str, float] = {}
     count = 0.0
+    pixel_sum = pixel_sq_sum = None
+    frames = 0
+    latents, states = [], []
     for raw in loader:
         batch = preprocessor(raw)
         err = policy.model.multiple_shooting_errors(batch[cfg.image_key], batch[ACTION], image_error="mean")
+        target = policy.model.reconstruction_target(batch[cfg.image_key]).flatten(0, 1)  # (B * L, C, H', W')
+        pixel_sum = target.sum(0) + (0 if pixel_sum is None else pixel_sum)
+        pixel_sq_sum = (target**2).sum(0) + (0 if pixel_sq_sum is None else pixel_sq_sum)
+        frames += target.shape[0]
+        if OBS_STATE in raw:
+            latents.append(err["latents"].flatten(0, 1))
+            states.append(raw[OBS_STATE].flatten(0, 1).float())
         n = float(err["rec2"].shape[0] * err["rec2"].shape[1])  # windows in this batch
         parts = {  # each (B, N_dyn): one value per window
             "ae_image_mse": err["rec2"].mean(-1),
@@ -148,10 +165,31 @@ def evaluate_world_model(
         count += n
     out = {k: v / count for k, v in sums.items()}
     out["latent_error_ratio"] = out["latent_pred_error"] / max(out["latent_constant_error"], 1e-12)
+    mean_frame = pixel_sum / frames
+    out["mean_frame_image_mse"] = float((pixel_sq_sum / frames - mean_frame**2).mean())
+    d = cfg.latent_dim
+    if latents and sum(len(x) for x in latents) >= 6 * (1 + d + d * (d + 1) // 2):  # well-posed fit
+        out["state_readout_r2"] = quadratic_readout_r2(torch.cat(latents), torch.cat(states))
     out["horizon_s"] = cfg.T_pred * float(cfg.dt)
     out["num_sequences"] = float(len(starts))
     out["num_heldout_episodes"] = float(len(held))
     return out
+
+
+def quadratic_readout_r2(latents: Tensor, states: Tensor) -> float:
+    """R^2 of `states` (N, s) from `latents` (N, d) by least squares on [1, x, x x^T].
+
+    Fitted on the even rows, scored on the odd rows; the mean over state dimensions.
+    """
+    upper = torch.triu_indices(latents.shape[1], latents.shape[1])
+    outer = (latents[:, :, None] * latents[:, None, :])[:, upper[0], upper[1]]
+    features = torch.cat([torch.ones_like(latents[:, :1]), latents, outer], dim=1).double()
+    target = states.double()
+    fit, score = slice(0, None, 2), slice(1, None, 2)
+    weights = torch.linalg.lstsq(features[fit], target[fit]).solution
+    residual = ((features[score] @ weights - target[score]) ** 2).mean(0)
+    variance = target[score].var(0, unbiased=False).clamp_min(1e-12)
+    return float((1 - residual / variance).mean())
 
 
 def gaussian_nll(train_actions: np.ndarray, test_actions: np.ndarray, ridge: float = 1e-6) -> float:

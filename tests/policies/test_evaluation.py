@@ -13,6 +13,7 @@ from idbf_lr.policies.evaluation import (
     evaluate_world_model,
     gaussian_nll,
     load_policy,
+    quadratic_readout_r2,
     split_episodes,
 )
 
@@ -47,7 +48,20 @@ def test_world_model_report_on_held_out_episodes(trained_runs, tiny_nav_dataset)
     assert report["latent_error_ratio"] == pytest.approx(
         report["latent_pred_error"] / report["latent_constant_error"]
     )
+    assert 0 < report["mean_frame_image_mse"] < 1
+    assert "state_readout_r2" not in report  # 20 frames: too few for a 10-feature fit
     assert evaluate_checkpoint(ckpt, tiny_nav_dataset.root, tiny_nav_dataset.repo_id) == report
+
+
+def test_quadratic_readout_is_exact_for_a_quadratic_map_and_zero_for_noise() -> None:
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    latents = torch.randn(400, 3, generator=g)
+    states = torch.stack([latents[:, 0] * latents[:, 1] + 2 * latents[:, 2], latents[:, 1] ** 2], dim=1)
+    assert quadratic_readout_r2(latents, states) == pytest.approx(1.0, abs=1e-9)
+    noise = torch.randn(400, 2, generator=g)
+    assert quadratic_readout_r2(latents, noise) < 0.1
 
 
 def test_bc_density_report_compares_with_a_single_gaussian(trained_runs, tiny_nav_dataset) -> None:

@@ -107,6 +107,35 @@ def test_joint_loss_reaches_the_barrier_and_every_world_model_part(monkeypatch):
     assert {"loss_safe", "loss_unsafe", "loss_ascent", "loss_dyn", "kept_fraction"} <= set(logs)
 
 
+def test_frozen_world_model_trains_only_the_barrier(monkeypatch):
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config(num_candidates=4, freeze_world_model=True))
+    monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
+
+    class _FakeBC:
+        class config:  # noqa: N801
+            condition_on = "state"
+
+    monkeypatch.setattr(policy, "bc_density", lambda: (_FakeBC, None))
+    length = policy.config.sequence_length
+    batch = {
+        IMG: torch.rand(2, length, 3, 64, 64),
+        "action": torch.rand(2, length, 2) * 2 - 1,
+        STATE: torch.rand(2, length, 2),
+    }
+    before = {k: v.clone() for k, v in policy.model.state_dict().items()}
+    policy.train()
+    assert not policy.model.training and policy.barrier_net.training
+    loss, logs = policy(batch)
+    loss.backward()
+    assert logs["loss_dyn"] == 0.0
+    assert {id(p) for p in policy.get_optim_params()} == {id(p) for p in policy.barrier_net.parameters()}
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.barrier_net.parameters())
+    assert all(p.grad is None for p in policy.model.parameters())
+    for k, v in policy.model.state_dict().items():
+        torch.testing.assert_close(v, before[k])
+
+
 def test_bad_idbf_values_raise_value_errors_naming_them():
     with pytest.raises(ValueError, match="threshold_mode"):
         tiny_config(threshold_mode="magic")

@@ -293,6 +293,7 @@ def test_save_load_round_trip_gives_identical_outputs(tmp_path) -> None:
         ("conv_channels", ()),
         ("encoder_type", "resnet"),
         ("num_keypoints", 0),
+        ("image_downsample", 0),
         ("normalization_mapping", {"VISUAL": NormalizationMode.MEAN_STD}),
     ],
 )
@@ -411,3 +412,31 @@ def test_spatial_softmax_world_model_trains_and_round_trips(tmp_path) -> None:
             policy.eval().forward({IMG: images, "action": actions})[0],
             loaded.forward({IMG: images, "action": actions})[0],
         )
+
+
+def test_image_downsample_pools_the_encoder_input_and_the_reconstruction_target() -> None:
+    cfg = tiny_config(
+        input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, 16, 16))}, image_downsample=2
+    )
+    assert cfg.image_shape == (3, 16, 16) and cfg.model_image_shape == (3, 8, 8)
+    model = LatentWorldModel(cfg)
+    images, actions = random_sequences(cfg)
+    pooled = torch.nn.functional.avg_pool2d(images.flatten(0, 1), 2).unflatten(0, images.shape[:2])
+    torch.testing.assert_close(model.reconstruction_target(images), pooled)
+    x = model.encode_sequence(images, actions)
+    assert model.decode(x).shape == pooled.shape
+    # The encoder sees the pooled image: a full-resolution image with the same pooled values encodes alike.
+    jittered = images + 0.01 * torch.tensor([[1.0, -1.0], [-1.0, 1.0]]).repeat(8, 8)
+    torch.testing.assert_close(model.encode_sequence(jittered, actions), x)
+    err = model.multiple_shooting_errors(images, actions)
+    expected_rec2 = ((model.decode(x) - pooled) ** 2).flatten(-3).mean(-1)
+    idx = model.window_index()
+    torch.testing.assert_close(err["rec2"], expected_rec2[:, idx])
+
+
+def test_image_downsample_must_divide_the_image_size() -> None:
+    cfg = tiny_config(
+        input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, 12, 12))}, image_downsample=4
+    )
+    with pytest.raises(ValueError, match="divisible by 8"):
+        _ = cfg.image_shape

@@ -21,6 +21,7 @@ THRESHOLD_MODES = ("density", "ratio")
 # World-model fields that define the weights' shapes: copied from a warm-start checkpoint.
 WORLD_MODEL_ARCHITECTURE_FIELDS = (
     "latent_dim",
+    "image_downsample",
     "encoder_type",
     "num_keypoints",
     "conv_channels",
@@ -73,6 +74,9 @@ class IDBFConfig(LatentWorldModelConfig):
     w_unsafe: float = 1.0
     w_ascent: float = 1.0
     w_dyn: float = 1.0  # weight of L_dyn in the joint loss
+    # Two-stage variant: keep the warm-started world model (`world_model_path`) fixed and train B alone
+    # on L_iDBF (no L_dyn; about 3x cheaper per step). The paper trains jointly (False).
+    freeze_world_model: bool = False
     alpha: float = 1.0  # gamma(B) = alpha * B, shared with the filter
 
     # Contrastive sampler.

@@ -99,6 +99,8 @@ class IDBFPolicy(PreTrainedPolicy):
         self.barrier_net = Barrier(config.latent_dim, config.barrier_hidden_dims, config.barrier_activation)
         if warm_start is not None:
             self.model.load_state_dict(warm_start)
+        if config.freeze_world_model:
+            self.model.requires_grad_(False)
         self._bc = None  # (policy, preprocessor), loaded lazily; never saved with this checkpoint
 
     # --- construction helpers ----------------------------------------------------------------------
@@ -160,7 +162,14 @@ class IDBFPolicy(PreTrainedPolicy):
         return self._bc
 
     def get_optim_params(self) -> Any:
-        return self.parameters()
+        return self.barrier_net.parameters() if self.config.freeze_world_model else self.parameters()
+
+    def train(self, mode: bool = True) -> IDBFPolicy:
+        """As nn.Module.train, but a frozen world model stays in eval mode."""
+        super().train(mode)
+        if self.config.freeze_world_model:
+            self.model.eval()
+        return self
 
     def reset(self) -> None:
         """Nothing to clear: a filter keeps the recursive latent (x_prev, u_prev) itself."""
@@ -187,7 +196,7 @@ class IDBFPolicy(PreTrainedPolicy):
         """Latent of a robot at rest: iterate x <- E(I, x, 0) from x = 0; image (B, C, H, W) -> (B, d)."""
         x = image.new_zeros(image.shape[0], self.latent_dim)
         u = image.new_zeros(image.shape[0], self.action_dim)
-        features = self.model.image_encoder(image)
+        features = self.model.image_features(image)
         for _ in range(iterations):
             x = self.model._encode_from_features(features, x, u)
         return x
@@ -256,10 +265,14 @@ class IDBFPolicy(PreTrainedPolicy):
         pads = [batch[k] for k in (f"{cfg.image_key}_is_pad", f"{ACTION}_is_pad") if k in batch]
         if pads:
             valid = ~torch.stack(pads).any(dim=0)
-        errors = self.model.multiple_shooting_errors(images, actions, valid)
-        dyn_loss, dyn_terms = self.model.loss(images, actions, valid, errors=errors)
-
-        latents = errors["latents"]  # (B, L, d), the same encoding L_dyn used
+        if cfg.freeze_world_model:
+            with torch.no_grad():
+                latents = self.model.encode_sequence(images, actions)  # (B, L, d)
+            dyn_loss, dyn_terms = images.new_zeros(()), {}
+        else:
+            errors = self.model.multiple_shooting_errors(images, actions, valid)
+            dyn_loss, dyn_terms = self.model.loss(images, actions, valid, errors=errors)
+            latents = errors["latents"]  # (B, L, d), the same encoding L_dyn used
         keep_rows = valid.flatten() if valid is not None else slice(None)
         x_safe = latents.flatten(0, 1)[keep_rows]
         u_safe = actions.flatten(0, 1)[keep_rows]
@@ -269,7 +282,7 @@ class IDBFPolicy(PreTrainedPolicy):
         x_unsafe, kept_fraction = self.contrastive_samples(x_safe, condition)
 
         b_safe, grad = self.barrier_net.value_and_gradient(x_safe, create_graph=True)
-        f, g = self.model.mean_dynamics(x_safe)
+        f, g = self.model.mean_dynamics(x_safe.detach() if cfg.freeze_world_model else x_safe)
         velocity = f + torch.einsum("ndm,nm->nd", g, u_safe)
         lie = (grad * velocity).sum(-1)
         b_unsafe = self.barrier_net(x_unsafe)
@@ -279,7 +292,7 @@ class IDBFPolicy(PreTrainedPolicy):
         idbf_loss = (
             cfg.w_safe * terms["safe"] + cfg.w_unsafe * terms["unsafe"] + cfg.w_ascent * terms["ascent"]
         )
-        loss = idbf_loss + cfg.w_dyn * dyn_loss
+        loss = idbf_loss if cfg.freeze_world_model else idbf_loss + cfg.w_dyn * dyn_loss
         logs = {
             "loss_dyn": as_float(dyn_loss),
             "loss_idbf": as_float(idbf_loss),

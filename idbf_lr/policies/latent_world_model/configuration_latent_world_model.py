@@ -55,6 +55,10 @@ class LatentWorldModelConfig(PreTrainedConfig):
 
     # Architecture: encoder E(I_k, x_{k-1}, u_{k-1}) -> x_k, decoder D(x) -> I.
     latent_dim: int = 3
+    # Average-pool the camera image by this factor before the encoder; the decoder reconstructs the
+    # pooled image. 2 turns 64 x 64 into 32 x 32: 4x cheaper, and on nav it is what lets a CPU learn
+    # the robot position (see docs/RESULTS.md).
+    image_downsample: int = 1
     encoder_type: str = "conv"  # "conv" (stride-2 convs, flatten) or "spatial_softmax" (keypoints)
     conv_channels: tuple[int, ...] = (
         16,
@@ -101,6 +105,7 @@ class LatentWorldModelConfig(PreTrainedConfig):
             "decoder_hidden_dim": self.decoder_hidden_dim,
             "ode_substeps": self.ode_substeps,
             "num_keypoints": self.num_keypoints,
+            "image_downsample": self.image_downsample,
         }
         for name, value in positive_ints.items():
             if not isinstance(value, int) or value < 1:
@@ -188,9 +193,23 @@ class LatentWorldModelConfig(PreTrainedConfig):
 
     @property
     def image_shape(self) -> tuple[int, int, int]:
-        """(C, H, W) of the camera feature."""
+        """(C, H, W) of the camera feature: what `encode` is given."""
+        c, h, w = require_image_feature(self.input_features, self.image_key, 0)
+        k = self.image_downsample
         halvings = max(encoder_halvings(self.encoder_type, self.conv_channels), len(self.decoder_channels))
-        return require_image_feature(self.input_features, self.image_key, halvings)
+        scale = k * 2**halvings
+        if h % scale or w % scale:
+            raise ValueError(
+                f"Feature '{self.image_key}' {(c, h, w)}: H and W must be divisible by {scale} "
+                f"(image_downsample {k} x 2^{halvings} for the encoder/decoder convs)."
+            )
+        return c, h, w
+
+    @property
+    def model_image_shape(self) -> tuple[int, int, int]:
+        """(C, H / image_downsample, W / image_downsample): what the networks see and the decoder draws."""
+        c, h, w = self.image_shape
+        return c, h // self.image_downsample, w // self.image_downsample
 
     @property
     def action_dim(self) -> int:

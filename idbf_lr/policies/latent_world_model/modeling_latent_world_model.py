@@ -161,7 +161,9 @@ class LatentWorldModel(nn.Module):
         self.latent_dim = config.latent_dim
         self.action_dim = config.action_dim
         self.ensemble_size = config.ensemble_size
-        image_shape = config.image_shape
+        image_shape = config.model_image_shape
+        k = config.image_downsample
+        self.downsample = nn.AvgPool2d(k) if k > 1 else nn.Identity()
         self.image_encoder = make_image_encoder(
             config.encoder_type,
             image_shape,
@@ -198,7 +200,18 @@ class LatentWorldModel(nn.Module):
 
         At the first frame of an episode pass zeros for x_prev and u_prev (as in training).
         """
-        return self._encode_from_features(self.image_encoder(image), x_prev, u_prev)
+        return self._encode_from_features(self.image_features(image), x_prev, u_prev)
+
+    def image_features(self, image: Tensor) -> Tensor:
+        """The CNN part of E: image (N, C, H, W) in [0, 1] -> features (N, image_feature_dim)."""
+        return self.image_encoder(self.downsample(image))
+
+    def reconstruction_target(self, images: Tensor) -> Tensor:
+        """What the decoder is trained to draw: images (..., C, H, W) average-pooled by `image_downsample`."""
+        if self.config.image_downsample == 1:
+            return images
+        pooled = self.downsample(images.reshape(-1, *images.shape[-3:]))
+        return pooled.reshape(*images.shape[:-2], *pooled.shape[-2:])
 
     def _encode_from_features(self, features: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
         return self.encoder_head(torch.cat([features, x_prev, u_prev], dim=-1))
@@ -210,7 +223,7 @@ class LatentWorldModel(nn.Module):
         only the small MLP recursion loops over time.
         """
         b, length = images.shape[:2]
-        features = self.image_encoder(images.flatten(0, 1)).unflatten(0, (b, length))
+        features = self.image_features(images.flatten(0, 1)).unflatten(0, (b, length))
         x = images.new_zeros(b, self.latent_dim)
         u = images.new_zeros(b, self.action_dim)
         latents = []
@@ -221,7 +234,7 @@ class LatentWorldModel(nn.Module):
         return torch.stack(latents, dim=1)
 
     def decode(self, x: Tensor) -> Tensor:
-        """D(x): latents (..., d) -> images (..., C, H, W) in [0, 1]."""
+        """D(x): latents (..., d) -> images (..., C, H', W') in [0, 1], H' = H / image_downsample."""
         lead = x.shape[:-1]
         return self.decoder(x.reshape(-1, self.latent_dim)).unflatten(0, lead)
 
@@ -320,7 +333,8 @@ class LatentWorldModel(nn.Module):
         idx = self.window_index(images.device)  # (N, T+1)
 
         latents = self.encode_sequence(images, actions)  # (B, L, d)
-        recon = self.decode(latents)  # (B, L, C, H, W)
+        recon = self.decode(latents)  # (B, L, C, H', W')
+        images = self.reconstruction_target(images)
 
         x0 = latents[:, idx[:, 0]].reshape(b * n_win, self.latent_dim)
         u_win = actions[:, idx[:, :-1]].reshape(b * n_win, t_pred, self.action_dim)

@@ -1,0 +1,78 @@
+"""`idbf-lr train`: the lerobot-train flags it assembles, its one-line errors, and fine-tuning (--init-from)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from idbf_lr.train import POLICY_DEFAULTS, lerobot_train_argv
+from tests.policies.conftest import offline_env
+
+
+def test_argv_carries_the_plugin_the_dataset_and_the_per_env_defaults(tiny_nav_dataset, tmp_path) -> None:
+    argv = lerobot_train_argv(
+        "nav", "latent_world_model", "local/tiny_nav", tiny_nav_dataset.root, tmp_path / "out", ["--steps=7"]
+    )
+    assert argv[:2] == [
+        "--policy.discover_packages_path=idbf_lr.policies",
+        "--policy.type=latent_world_model",
+    ]
+    assert f"--dataset.root={tiny_nav_dataset.root}" in argv
+    assert all(flag in argv for flag in POLICY_DEFAULTS["latent_world_model"]["nav"])
+    assert argv[-1] == "--steps=7"  # user flags come last, so they win
+
+
+@pytest.mark.parametrize(
+    ("env", "policy", "match"),
+    [("mars", "idbf", "unknown env 'mars'"), ("nav", "diffusion", "unknown policy type 'diffusion'")],
+)
+def test_unknown_env_or_policy_is_named(env, policy, match, tiny_nav_dataset, tmp_path) -> None:
+    with pytest.raises(ValueError, match=match):
+        lerobot_train_argv(env, policy, "local/x", tiny_nav_dataset.root, tmp_path)
+
+
+def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path) -> None:
+    with pytest.raises(ValueError, match="is not a LeRobotDataset"):
+        lerobot_train_argv("nav", "idbf", "local/x", tmp_path, tmp_path / "out")
+
+
+def test_init_from_keeps_the_checkpoint_config_and_checks_its_type(tiny_nav_dataset, tmp_path) -> None:
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    (ckpt / "config.json").write_text(json.dumps({"type": "bc_density"}))
+    argv = lerobot_train_argv(
+        "nav", "bc_density", "local/x", tiny_nav_dataset.root, tmp_path / "o", init_from=ckpt
+    )
+    assert argv[0] == f"--policy.path={ckpt}"
+    assert not any(
+        a.startswith(("--policy.type", "--policy.discover", "--policy.num_components")) for a in argv
+    )
+    assert "--batch_size=256" in argv  # non-policy defaults still apply
+    with pytest.raises(ValueError, match="policy type mismatch"):
+        lerobot_train_argv("nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o", init_from=ckpt)
+    with pytest.raises(ValueError, match="not a checkpoint folder"):
+        lerobot_train_argv(
+            "nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o", init_from=tmp_path
+        )
+
+
+def test_fine_tuning_a_world_model_with_a_longer_horizon(trained_runs, tiny_nav_dataset, tmp_path) -> None:
+    source = trained_runs["latent_world_model"].checkpoint(2)
+    out = tmp_path / "finetune"
+    cmd = [
+        sys.executable, "-m", "idbf_lr.cli", "train", "--env", "nav", "--policy", "latent_world_model",
+        "--root", str(tiny_nav_dataset.root), "--repo-id", tiny_nav_dataset.repo_id, "--output-dir", str(out),
+        "--init-from", str(source), "--",
+        "--policy.T_pred=3", "--policy.N_dyn=1", "--policy.device=cpu", "--steps=1", "--save_freq=1",
+        "--batch_size=2", "--num_workers=0",
+    ]  # fmt: skip
+    result = subprocess.run(cmd, capture_output=True, text=True, env=offline_env(), timeout=300)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    saved = json.loads((out / "checkpoints" / "000001" / "pretrained_model" / "config.json").read_text())
+    original = json.loads((source / "config.json").read_text())
+    assert (saved["T_pred"], saved["N_dyn"]) == (3, 1)
+    # The checkpoint's architecture is kept, not the nav defaults (spatial_softmax encoder).
+    assert saved["encoder_type"] == original["encoder_type"] == "conv"
