@@ -329,7 +329,11 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--steps", type=int, help="steps per episode (default: paper's 5 s / 50 s)")
     evaluation.add_argument("--seed", type=int, default=0)
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
-    evaluation.add_argument("--b0", type=float, help="run-time barrier margin (default 0, the paper)")
+    evaluation.add_argument(
+        "--b0",
+        type=float,
+        help="run-time barrier margin b0 (default: the checkpoint's filter_margin; 0 is the paper)",
+    )
     evaluation.add_argument("--bc-thresholds", type=float, nargs="+")
     evaluation.add_argument("--ensemble-thresholds", type=float, nargs="+")
     evaluation.add_argument("--output-dir", default="outputs/eval")

@@ -9,9 +9,15 @@ Held-out data: the recommended split is a second dataset collected with another 
 leaves the last 10 % of episodes out through ``--dataset.episodes``; LeRobot 0.4.4 then decodes every
 frame once to index the subset (minutes for 300k frames) and samples more slowly, so it is opt-in.
 
-The iDBF defaults below are the *variant* that separated in our runs (density-ratio threshold,
-candidates propagated 10 nav steps / 5 driving steps, alpha 5); the `idbf` config class itself keeps
-the paper's mechanism (density threshold, one step) as its defaults. docs/RESULTS.md reports both.
+Recipe (docs/RESULTS.md has the measured outcome):
+1. ``--policy latent_world_model``: stage 1, autoencoder + one-step dynamics (2-frame sequences);
+2. ``--policy latent_world_model --init-from <stage 1> -- <STAGE_2_WORLD_MODEL flags>``: multi-step dynamics;
+3. ``--policy idbf -- --policy.world_model_path=<stage 2> --policy.bc_density_path=<bc_density>``.
+
+The iDBF defaults below are the *variant* that separated in our runs (B trained on the frozen world
+model, density-ratio threshold, candidates propagated 10 nav steps / 5 driving steps, alpha 5); the
+`idbf` config class itself keeps the paper's mechanism (joint training, density threshold, one step)
+as its defaults. docs/RESULTS.md reports both.
 """
 
 from __future__ import annotations
@@ -25,26 +31,53 @@ from idbf_lr.eval.barrier import heldout_episodes
 from idbf_lr.policies.common import check_checkpoint_type
 
 # Defaults sized for the 2-core CPU (see docs/RESULTS.md for what they reach and how long they take).
-_WORLD_MODEL = ["--batch_size=8", "--policy.T_pred=4", "--policy.N_dyn=2", "--policy.ensemble_size=2"]
-_WORLD_MODEL_ENV = {
-    "nav": ["--steps=4000", "--policy.latent_dim=3", "--policy.encoder_type=spatial_softmax"],
-    "driving": ["--steps=3000", "--policy.latent_dim=8"],
+# World model architecture per env: images pooled to 32 x 32 (`image_downsample=2`) are what let a CPU
+# learn a latent that encodes the robot (nav: a spatial-softmax keypoint encoder).
+_ARCHITECTURE = {
+    "nav": [
+        "--policy.latent_dim=3",
+        "--policy.image_downsample=2",
+        "--policy.encoder_type=spatial_softmax",
+        "--policy.conv_channels=[16,32]",
+        "--policy.decoder_channels=[32,16,8]",
+        "--policy.ensemble_size=2",
+    ],
+    "driving": [
+        "--policy.latent_dim=8",
+        "--policy.image_downsample=2",
+        "--policy.conv_channels=[16,32,32]",
+        "--policy.decoder_channels=[32,16,8]",
+        "--policy.ensemble_size=2",
+    ],
 }
-_SAMPLER = [
+# Stage 1 of the world model: autoencoding with one-step dynamics on 2-frame sequences at batch 64.
+# Stage 2 (`--init-from` the stage-1 checkpoint, see STAGE_2_WORLD_MODEL) trains the multi-step dynamics.
+_WORLD_MODEL = ["--batch_size=64", "--policy.T_pred=1", "--policy.N_dyn=1"]
+_WORLD_MODEL_STEPS = {"nav": "--steps=2500", "driving": "--steps=2500"}
+STAGE_2_WORLD_MODEL = ["--batch_size=16", "--policy.T_pred=4", "--policy.N_dyn=2", "--steps=1500"]
+# The iDBF: B trained on the frozen stage-2 world model (two-stage variant), 9-frame sequences.
+_IDBF = [
+    "--batch_size=32",
+    "--policy.T_pred=4",
+    "--policy.N_dyn=2",
+    "--policy.freeze_world_model=true",
     "--policy.alpha=5.0",
     "--policy.threshold_mode=ratio",
     "--policy.density_threshold=0.3",
     "--policy.num_candidates=16",
 ]
-_SAMPLER_ENV = {"nav": ["--policy.contrastive_steps=10"], "driving": ["--policy.contrastive_steps=5"]}
+_IDBF_ENV = {
+    "nav": ["--steps=2500", "--policy.contrastive_steps=25"],
+    "driving": ["--steps=2500", "--policy.contrastive_steps=5"],
+}
 _BC = ["--batch_size=256", "--policy.num_components=8", "--policy.condition_on=state"]
 
 POLICY_DEFAULTS: dict[str, dict[str, list[str]]] = {
     "bc_density": {"nav": ["--steps=1500", *_BC], "driving": ["--steps=800", *_BC]},
-    "latent_world_model": {env: [*_WORLD_MODEL, *extra] for env, extra in _WORLD_MODEL_ENV.items()},
-    "idbf": {
-        env: [*_WORLD_MODEL, *extra, *_SAMPLER, *_SAMPLER_ENV[env]] for env, extra in _WORLD_MODEL_ENV.items()
+    "latent_world_model": {
+        env: [*_WORLD_MODEL, _WORLD_MODEL_STEPS[env], *arch] for env, arch in _ARCHITECTURE.items()
     },
+    "idbf": {env: [*_IDBF, *_IDBF_ENV[env], *arch] for env, arch in _ARCHITECTURE.items()},
 }
 
 
@@ -77,6 +110,16 @@ def lerobot_train_argv(
         raise ValueError(f"unknown env {env!r}: choose one of {sorted(POLICY_DEFAULTS[policy_type])}")
     if not (Path(root) / "meta" / "info.json").exists():
         raise ValueError(f"{root} is not a LeRobotDataset (no meta/info.json)")
+    user = list(extra or [])
+    frozen = "--policy.freeze_world_model=true" in POLICY_DEFAULTS[policy_type][env] and not any(
+        a.startswith("--policy.freeze_world_model=") and a.split("=", 1)[1].lower() == "false" for a in user
+    )
+    has_world_model = any(a.startswith("--policy.world_model_path=") for a in user)
+    if policy_type == "idbf" and init_from is None and frozen and not has_world_model:
+        raise ValueError(
+            "idbf trains B on a frozen world model by default: pass --policy.world_model_path=<trained "
+            "world model> (or --policy.freeze_world_model=false to train both jointly from scratch)"
+        )
     defaults = POLICY_DEFAULTS[policy_type][env]
     if init_from is not None:
         if not (Path(init_from) / "config.json").is_file():
@@ -103,7 +146,7 @@ def lerobot_train_argv(
     ]
     if hold_out:
         argv.append("--dataset.episodes=[" + ",".join(map(str, training_episodes(root))) + "]")
-    return argv + list(extra or [])
+    return argv + user
 
 
 def run_lerobot_train(argv: list[str]) -> None:

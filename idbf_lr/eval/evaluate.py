@@ -36,7 +36,7 @@ class EvaluationConfig:
     ensemble_thresholds: tuple[float, ...] | None = None
     n_candidates: int = 200
     alpha: float | None = None  # override the checkpoint's gamma slope at run time
-    b0: float | None = None  # run-time margin (0: the paper)
+    b0: float | None = None  # run-time margin; None: the checkpoint's filter_margin (0: the paper)
     batch_size: int = 20
     extra: dict = field(default_factory=dict)
 
@@ -103,9 +103,7 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
 
     reference = reference_policy(config.env)
     low, high = [-1.0, -1.0], [1.0, 1.0]
-    filter_config = SafetyFilterConfig(
-        action_low=low, action_high=high, alpha=config.alpha, b0=config.b0 or 0.0
-    )
+    filter_config = SafetyFilterConfig(action_low=low, action_high=high, alpha=config.alpha, b0=config.b0)
     methods: dict[str, object] = {}
     idbf = (
         load_idbf(config.idbf_path)

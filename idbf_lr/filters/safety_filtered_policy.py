@@ -71,8 +71,8 @@ class SafetyFilterConfig(PreTrainedConfig):
         action_low, action_high: the env's action box, ``(m,)``, env action units (nav: -1 and 1).
         alpha: slope of ``gamma``; ``None`` keeps the barrier model's ``alpha`` (the value it was trained
             with; override only to study the filter).
-        b0: run-time margin of ``gamma(B) = alpha (B - b0)``; 0 is the paper, DESIGN.md's prototype
-            needed about 0.05.
+        b0: run-time margin of ``gamma(B) = alpha (B - b0)``; ``None`` keeps the barrier model's
+            ``filter_margin`` (the margin shipped with the checkpoint; 0 when it has none, as the paper).
         qp: QP settings and the NaN fallback action.
     """
 
@@ -83,7 +83,7 @@ class SafetyFilterConfig(PreTrainedConfig):
     action_high: list[float] | None = None
     # Barrier condition: gamma(B) = alpha (B - b0), alpha from the barrier model unless overridden
     alpha: float | None = None
-    b0: float = 0.0
+    b0: float | None = None
     # Projection
     qp: QPConfig = field(default_factory=QPConfig)
 
@@ -103,9 +103,12 @@ class SafetyFilterConfig(PreTrainedConfig):
         if self.alpha is not None and not self.alpha > 0:
             raise ValueError(f"SafetyFilterConfig.alpha must be > 0 (or None), got {self.alpha}")
 
-    def class_k(self, model_alpha: float) -> ClassK:
-        """``gamma`` of the filter: the model's ``alpha`` (unless overridden) and this config's ``b0``."""
-        return ClassK(alpha=float(model_alpha) if self.alpha is None else self.alpha, b0=self.b0)
+    def class_k(self, model_alpha: float, model_b0: float = 0.0) -> ClassK:
+        """``gamma`` of the filter: the model's ``alpha`` and margin unless this config overrides them."""
+        return ClassK(
+            alpha=float(model_alpha) if self.alpha is None else self.alpha,
+            b0=float(model_b0) if self.b0 is None else self.b0,
+        )
 
     # PreTrainedConfig's abstract surface: the wrapper is evaluated, never trained.
     @property
@@ -179,7 +182,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
             config.action_low,
             config.action_high,
             qp_config=config.qp,
-            class_k=config.class_k(barrier_model.alpha),
+            class_k=config.class_k(barrier_model.alpha, getattr(barrier_model, "filter_margin", 0.0)),
             image_key=config.image_key,
         )
         return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)

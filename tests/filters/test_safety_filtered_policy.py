@@ -80,7 +80,12 @@ def test_config_overrides_of_the_class_k_function_reach_the_filter():
     policy = SafetyFilteredPolicy.from_barrier_model(ConstantPolicy(torch.zeros(2)), model, config(b0=0.2))
     assert policy.action_filter.class_k == ClassK(alpha=3.0, b0=0.2)  # the model's alpha, the config's b0
     policy = SafetyFilteredPolicy.from_barrier_model(ConstantPolicy(torch.zeros(2)), model, config(alpha=0.5))
-    assert policy.action_filter.class_k == ClassK(alpha=0.5, b0=0.0)
+    assert policy.action_filter.class_k == ClassK(alpha=0.5, b0=0.0)  # a model without a margin: 0
+    model.filter_margin = 0.3  # a checkpoint that ships its run-time margin
+    policy = SafetyFilteredPolicy.from_barrier_model(ConstantPolicy(torch.zeros(2)), model, config())
+    assert policy.action_filter.class_k == ClassK(alpha=3.0, b0=0.3)
+    policy = SafetyFilteredPolicy.from_barrier_model(ConstantPolicy(torch.zeros(2)), model, config(b0=0.0))
+    assert policy.action_filter.class_k == ClassK(alpha=3.0, b0=0.0)  # the config still overrides it
 
 
 def test_lerobot_style_loop_under_inference_mode_with_identity_processors():

@@ -76,3 +76,16 @@ def test_fine_tuning_a_world_model_with_a_longer_horizon(trained_runs, tiny_nav_
     assert (saved["T_pred"], saved["N_dyn"]) == (3, 1)
     # The checkpoint's architecture is kept, not the nav defaults (spatial_softmax encoder).
     assert saved["encoder_type"] == original["encoder_type"] == "conv"
+
+
+def test_idbf_on_a_frozen_world_model_needs_one(tiny_nav_dataset, tmp_path) -> None:
+    with pytest.raises(ValueError, match="pass --policy.world_model_path"):
+        lerobot_train_argv("nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o")
+    joint = lerobot_train_argv(
+        "nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o", ["--policy.freeze_world_model=false"]
+    )
+    assert joint[-1] == "--policy.freeze_world_model=false"
+    frozen = lerobot_train_argv(
+        "nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o", ["--policy.world_model_path=/wm"]
+    )
+    assert "--policy.freeze_world_model=true" in frozen

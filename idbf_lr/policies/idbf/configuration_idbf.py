@@ -78,6 +78,9 @@ class IDBFConfig(LatentWorldModelConfig):
     # on L_iDBF (no L_dyn; about 3x cheaper per step). The paper trains jointly (False).
     freeze_world_model: bool = False
     alpha: float = 1.0  # gamma(B) = alpha * B, shared with the filter
+    # Run-time margin b0 the filter uses by default (gamma = alpha (B - b0)); not used in training. 0 is
+    # the paper; set it after training from validation rollouts (docs/RESULTS.md says how we chose ours).
+    filter_margin: float = 0.0
 
     # Contrastive sampler.
     num_candidates: int = 16

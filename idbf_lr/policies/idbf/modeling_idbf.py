@@ -188,6 +188,11 @@ class IDBFPolicy(PreTrainedPolicy):
     def alpha(self) -> float:
         return self.config.alpha
 
+    @property
+    def filter_margin(self) -> float:
+        """The run-time margin b0 recommended with this checkpoint (0: the paper)."""
+        return self.config.filter_margin
+
     def encode(self, image: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
         """image (B, C, H, W) in [0, 1], x_prev (B, d), u_prev (B, m) -> x (B, d)."""
         return self.model.encode(image, x_prev, u_prev)
@@ -230,7 +235,7 @@ class IDBFPolicy(PreTrainedPolicy):
         batch = preprocessor({key: condition})
         log_p = policy.log_prob(batch, candidates)  # (N, n)
         if self.config.threshold_mode == "ratio":
-            mixture = policy.mixture({key: batch[key][: min(256, condition.shape[0])]})
+            mixture = policy.mixture({key: batch[key][: min(128, condition.shape[0])]})
             flat = candidates.reshape(1, -1, candidates.shape[-1]).expand(mixture.logits.shape[0], -1, -1)
             per_state = mixture.log_prob(flat)  # (S, N * n): pi(u | s_j) for every candidate
             log_marginal = torch.logsumexp(per_state, dim=0) - math.log(per_state.shape[0])
