@@ -7,6 +7,7 @@ in one line on stderr (``idbf-lr: error: ...``) and exit status 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
 import sys
@@ -143,21 +144,28 @@ def _cmd_eval_barrier(args: argparse.Namespace) -> None:
     from idbf_lr.eval.barrier import barrier_report
     from idbf_lr.eval.evaluate import load_idbf
 
-    policy = load_idbf(args.policy)
-    if args.bc_density:
-        policy.config.bc_density_path = args.bc_density
-    report = barrier_report(
-        policy,
-        args.repo_id or f"local/idbf_{args.env}",
-        args.root,
-        args.env,
-        seed=args.seed,
-        holdout_fraction=args.holdout_fraction,
-    )
+    with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
+        policy = load_idbf(args.policy)
+        if args.bc_density:
+            policy.config.bc_density_path = args.bc_density
+        report = barrier_report(
+            policy,
+            args.repo_id or f"local/idbf_{args.env}",
+            args.root,
+            args.env,
+            seed=args.seed,
+            holdout_fraction=args.holdout_fraction,
+        )
     print(json.dumps(report, indent=2))
 
 
 def _cmd_eval_model(args: argparse.Namespace) -> None:
+    with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
+        report = _eval_model_report(args)
+    print(json.dumps(report, indent=2))
+
+
+def _eval_model_report(args: argparse.Namespace) -> dict:
     from idbf_lr.policies.common import _read_local_config
     from idbf_lr.policies.evaluation import evaluate_checkpoint, evaluate_world_model
 
@@ -177,7 +185,7 @@ def _cmd_eval_model(args: argparse.Namespace) -> None:
         report = evaluate_checkpoint(
             args.policy, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction
         )
-    print(json.dumps(report, indent=2))
+    return report
 
 
 def _cmd_viz(args: argparse.Namespace) -> None:

@@ -1,6 +1,7 @@
 """Copy a trained checkpoint into policies/<env>/<kind>/ with a model card (data, command, commit, metrics).
 
 Usage: python scripts/ship_policy.py CHECKPOINT_DIR ENV KIND --command "..." --data "..." [--metrics FILE.json]
+       [--filter-margin B0]  (idbf only: the run-time margin the filter uses with this checkpoint)
 Keeps only what from_pretrained needs (config.json, model.safetensors, the processor files) and refuses
 anything over 20 MB, so shipped policies stay small enough for git.
 """
@@ -17,7 +18,15 @@ KEEP = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_
 MAX_BYTES = 20 * 1024 * 1024
 
 
-def ship(checkpoint: Path, env: str, kind: str, command: str, data: str, metrics: dict | None) -> Path:
+def ship(
+    checkpoint: Path,
+    env: str,
+    kind: str,
+    command: str,
+    data: str,
+    metrics: dict | None,
+    filter_margin: float | None = None,
+) -> Path:
     target = Path(__file__).resolve().parents[1] / "policies" / env / kind
     if target.exists():
         shutil.rmtree(target)
@@ -29,6 +38,10 @@ def ship(checkpoint: Path, env: str, kind: str, command: str, data: str, metrics
     for key in ("bc_density_path", "world_model_path"):  # machine-local paths do not ship
         if config.get(key):
             config[key] = None
+    if filter_margin is not None:
+        if config.get("type") != "idbf":
+            raise SystemExit("--filter-margin applies to idbf checkpoints only")
+        config["filter_margin"] = filter_margin
     (target / "config.json").write_text(json.dumps(config, indent=4))
     size = sum(p.stat().st_size for p in target.iterdir())
     if size > MAX_BYTES:
@@ -45,6 +58,7 @@ def ship(checkpoint: Path, env: str, kind: str, command: str, data: str, metrics
         f"- **Training command:** `{command}`",
         f"- **Code commit:** {commit} (training ran on the commit before this card was written)",
         f"- **Size:** {size / 1e6:.2f} MB",
+        *([f"- **Run-time margin b0 (`filter_margin`):** {filter_margin}"] if filter_margin is not None else []),
         "",
         "## Metrics",
         "",
@@ -66,6 +80,9 @@ if __name__ == "__main__":
     parser.add_argument("--command", required=True)
     parser.add_argument("--data", required=True)
     parser.add_argument("--metrics", type=Path)
+    parser.add_argument("--filter-margin", type=float)
     args = parser.parse_args()
     metrics = json.loads(args.metrics.read_text()) if args.metrics else None
-    print(ship(args.checkpoint, args.env, args.kind, args.command, args.data, metrics))
+    print(
+        ship(args.checkpoint, args.env, args.kind, args.command, args.data, metrics, args.filter_margin)
+    )
