@@ -58,7 +58,11 @@ def ship(
         f"- **Training command:** `{command}`",
         f"- **Code commit:** {commit} (training ran on the commit before this card was written)",
         f"- **Size:** {size / 1e6:.2f} MB",
-        *([f"- **Run-time margin b0 (`filter_margin`):** {filter_margin}"] if filter_margin is not None else []),
+        *(
+            [f"- **Run-time margin b0 (`filter_margin`):** {filter_margin}"]
+            if filter_margin is not None
+            else []
+        ),
         "",
         "## Metrics",
         "",
@@ -83,6 +87,4 @@ if __name__ == "__main__":
     parser.add_argument("--filter-margin", type=float)
     args = parser.parse_args()
     metrics = json.loads(args.metrics.read_text()) if args.metrics else None
-    print(
-        ship(args.checkpoint, args.env, args.kind, args.command, args.data, metrics, args.filter_margin)
-    )
+    print(ship(args.checkpoint, args.env, args.kind, args.command, args.data, metrics, args.filter_margin))
