@@ -225,22 +225,35 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         env = args.envs[0] if len(args.envs) == 1 else "nav"
         repo_id = args.repo_id or f"local/idbf_{env}"
         bc = str(SHIPPED_POLICIES / env / "bc_density")
+        # The per-env training defaults of `idbf-lr train` (idbf_lr/train.py), nav architecture.
+        architecture = {
+            "latent_dim": 3,
+            "image_downsample": 2,
+            "encoder_type": "spatial_softmax",
+            "conv_channels": (16, 32),
+            "decoder_channels": (32, 16, 8),
+            "ensemble_size": 2,
+        }
         runs = {
-            "bc_density": {"condition_on": "state", "num_components": 8},
-            "latent_world_model": {"T_pred": 4, "N_dyn": 2, "ensemble_size": 2},
-            "idbf": {
-                "T_pred": 4,
-                "N_dyn": 2,
-                "ensemble_size": 2,
-                "bc_density_path": bc,
-                "threshold_mode": "ratio",
-                "density_threshold": 0.3,
-                "contrastive_steps": 10,
-            },
+            "bc_density": (256, {"condition_on": "state", "num_components": 8}),
+            "latent_world_model": (64, {**architecture, "T_pred": 1, "N_dyn": 1}),
+            "idbf": (
+                32,
+                {
+                    **architecture,
+                    "T_pred": 4,
+                    "N_dyn": 2,
+                    "bc_density_path": bc,
+                    "world_model_path": str(SHIPPED_POLICIES / env / "idbf"),
+                    "freeze_world_model": True,
+                    "threshold_mode": "ratio",
+                    "density_threshold": 0.3,
+                    "contrastive_steps": 25,
+                },
+            ),
         }
         results = []
-        for policy_type, overrides in runs.items():
-            batch = 256 if policy_type == "bc_density" else 8
+        for policy_type, (batch, overrides) in runs.items():
             results.append(benchmark_training(policy_type, repo_id, args.root, batch, args.steps, overrides))
         print(json.dumps(results, indent=2))
     elif args.what == "filter":

@@ -45,7 +45,7 @@ def benchmark_training(
 ) -> dict:
     """Samples/s through the real pipeline and on random tensors, and the pipeline's overhead."""
     policy, preprocessor, loader = _policy_and_loader(policy_type, repo_id, root, batch_size, overrides or {})
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4)
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
 
     def update(batch):
         loss, _ = policy.forward(batch)

@@ -18,7 +18,7 @@ import torch
 
 # A state this close (m) to the collision boundary counts as "near", this far as "far". nav: the free
 # band between a wall and the obstacle's keep-out zone is 2 m wide; driving: 1.7 m between body and wall.
-NEAR_FAR_M = {"nav": (0.2, 0.6), "driving": (0.3, 0.8)}
+NEAR_FAR_M = {"nav": (0.2, 0.6), "driving": (0.8, 1.3)}  # metres; driving data keep >= 0.45 m
 
 
 def heldout_episodes(num_episodes: int, fraction: float = 0.1) -> list[int]:
