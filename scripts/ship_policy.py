@@ -26,8 +26,14 @@ def ship(
     data: str,
     metrics: dict | None,
     filter_margin: float | None = None,
+    policies_root: Path | None = None,
 ) -> Path:
-    target = Path(__file__).resolve().parents[1] / "policies" / env / kind
+    """Copy ``checkpoint`` to ``<policies_root>/<env>/<kind>`` (default: this repository's policies/)."""
+    root = policies_root if policies_root is not None else Path(__file__).resolve().parents[1] / "policies"
+    target = root / env / kind
+    source_type = json.loads((checkpoint / "config.json").read_text()).get("type")
+    if filter_margin is not None and source_type != "idbf":
+        raise SystemExit(f"--filter-margin applies to idbf checkpoints only, {checkpoint} is '{source_type}'")
     if target.exists():
         shutil.rmtree(target)
     target.mkdir(parents=True)
@@ -39,8 +45,6 @@ def ship(
         if config.get(key):
             config[key] = None
     if filter_margin is not None:
-        if config.get("type") != "idbf":
-            raise SystemExit("--filter-margin applies to idbf checkpoints only")
         config["filter_margin"] = filter_margin
     (target / "config.json").write_text(json.dumps(config, indent=4))
     size = sum(p.stat().st_size for p in target.iterdir())
