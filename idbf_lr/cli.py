@@ -221,19 +221,12 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     elif args.what == "train":
         from idbf_lr.bench.train import benchmark_training
         from idbf_lr.demo import SHIPPED_POLICIES
+        from idbf_lr.train import ARCHITECTURE
 
         env = args.envs[0] if len(args.envs) == 1 else "nav"
         repo_id = args.repo_id or f"local/idbf_{env}"
         bc = str(SHIPPED_POLICIES / env / "bc_density")
-        # The per-env training defaults of `idbf-lr train` (idbf_lr/train.py), nav architecture.
-        architecture = {
-            "latent_dim": 3,
-            "image_downsample": 2,
-            "encoder_type": "spatial_softmax",
-            "conv_channels": (16, 32),
-            "decoder_channels": (32, 16, 8),
-            "ensemble_size": 2,
-        }
+        architecture = ARCHITECTURE[env]  # the world model `idbf-lr train` builds for this env
         runs = {
             "bc_density": (256, {"condition_on": "state", "num_components": 8}),
             "latent_world_model": (64, {**architecture, "T_pred": 1, "N_dyn": 1}),

@@ -11,11 +11,12 @@ frame once to index the subset (minutes for 300k frames) and samples more slowly
 
 Recipe (docs/RESULTS.md has the measured outcome):
 1. ``--policy latent_world_model``: stage 1, autoencoder + one-step dynamics (2-frame sequences);
-2. ``--policy latent_world_model --init-from <stage 1> -- <STAGE_2_WORLD_MODEL flags>``: multi-step dynamics;
+2. ``--policy latent_world_model --init-from <stage 1> -- --batch_size=16 --policy.T_pred=4
+   --policy.N_dyn=2 --steps=1500``: multi-step dynamics;
 3. ``--policy idbf -- --policy.world_model_path=<stage 2> --policy.bc_density_path=<bc_density>``.
 
 The iDBF defaults below are the *variant* that separated in our runs (B trained on the frozen world
-model, density-ratio threshold, candidates propagated 10 nav steps / 5 driving steps, alpha 5); the
+model, density-ratio threshold, candidates propagated 25 nav steps / 5 driving steps, alpha 5); the
 `idbf` config class itself keeps the paper's mechanism (joint training, density threshold, one step)
 as its defaults. docs/RESULTS.md reports both.
 """
@@ -31,30 +32,39 @@ from idbf_lr.eval.barrier import heldout_episodes
 from idbf_lr.policies.common import check_checkpoint_type
 
 # Defaults sized for the 2-core CPU (see docs/RESULTS.md for what they reach and how long they take).
-# World model architecture per env: images pooled to 32 x 32 (`image_downsample=2`) are what let a CPU
-# learn a latent that encodes the robot (nav: a spatial-softmax keypoint encoder).
-_ARCHITECTURE = {
-    "nav": [
-        "--policy.latent_dim=3",
-        "--policy.image_downsample=2",
-        "--policy.encoder_type=spatial_softmax",
-        "--policy.conv_channels=[16,32]",
-        "--policy.decoder_channels=[32,16,8]",
-        "--policy.ensemble_size=2",
-    ],
-    "driving": [
-        "--policy.latent_dim=8",
-        "--policy.image_downsample=2",
-        "--policy.conv_channels=[16,32,32]",
-        "--policy.decoder_channels=[32,16,8]",
-        "--policy.ensemble_size=2",
-    ],
+# World model architecture per env (config field -> value): images pooled to 32 x 32
+# (`image_downsample=2`) are what let a CPU learn a latent that encodes the robot (nav: a spatial-softmax
+# keypoint encoder). `idbf-lr bench train` builds its configs from the same table.
+ARCHITECTURE: dict[str, dict[str, object]] = {
+    "nav": {
+        "latent_dim": 3,
+        "image_downsample": 2,
+        "encoder_type": "spatial_softmax",
+        "conv_channels": (16, 32),
+        "decoder_channels": (32, 16, 8),
+        "ensemble_size": 2,
+    },
+    "driving": {
+        "latent_dim": 8,
+        "image_downsample": 2,
+        "conv_channels": (16, 32, 32),
+        "decoder_channels": (32, 16, 8),
+        "ensemble_size": 2,
+    },
 }
+
+
+def _policy_flags(fields: dict[str, object]) -> list[str]:
+    """Config fields as draccus flags: tuples as ``[a,b]`` lists."""
+    fmt = {tuple: lambda v: "[" + ",".join(map(str, v)) + "]"}
+    return [f"--policy.{k}={fmt.get(type(v), str)(v)}" for k, v in fields.items()]
+
+
+_ARCHITECTURE = {env: _policy_flags(fields) for env, fields in ARCHITECTURE.items()}
 # Stage 1 of the world model: autoencoding with one-step dynamics on 2-frame sequences at batch 64.
-# Stage 2 (`--init-from` the stage-1 checkpoint, see STAGE_2_WORLD_MODEL) trains the multi-step dynamics.
+# Stage 2 (`--init-from` the stage-1 checkpoint, flags in the module docstring) trains multi-step dynamics.
 _WORLD_MODEL = ["--batch_size=64", "--policy.T_pred=1", "--policy.N_dyn=1"]
 _WORLD_MODEL_STEPS = {"nav": "--steps=2500", "driving": "--steps=2500"}
-STAGE_2_WORLD_MODEL = ["--batch_size=16", "--policy.T_pred=4", "--policy.N_dyn=2", "--steps=1500"]
 # The iDBF: B trained on the frozen stage-2 world model (two-stage variant), 9-frame sequences.
 _IDBF = [
     "--batch_size=32",
@@ -88,6 +98,12 @@ def training_episodes(root: str | Path) -> list[int]:
     return [e for e in range(info["total_episodes"]) if e not in held_out]
 
 
+def _last_flag(argv: list[str], name: str) -> str | None:
+    """The value of the last ``name=value`` flag in ``argv`` (the one draccus applies), or None."""
+    values = [a.split("=", 1)[1] for a in argv if a.startswith(name + "=")]
+    return values[-1] if values else None
+
+
 def lerobot_train_argv(
     env: str,
     policy_type: str,
@@ -111,16 +127,18 @@ def lerobot_train_argv(
     if not (Path(root) / "meta" / "info.json").exists():
         raise ValueError(f"{root} is not a LeRobotDataset (no meta/info.json)")
     user = list(extra or [])
-    frozen = "--policy.freeze_world_model=true" in POLICY_DEFAULTS[policy_type][env] and not any(
-        a.startswith("--policy.freeze_world_model=") and a.split("=", 1)[1].lower() == "false" for a in user
-    )
-    has_world_model = any(a.startswith("--policy.world_model_path=") for a in user)
-    if policy_type == "idbf" and init_from is None and frozen and not has_world_model:
+    defaults = POLICY_DEFAULTS[policy_type][env]
+    frozen = (_last_flag([*defaults, *user], "--policy.freeze_world_model") or "false").lower() == "true"
+    if (
+        policy_type == "idbf"
+        and init_from is None
+        and frozen
+        and _last_flag(user, "--policy.world_model_path") is None
+    ):
         raise ValueError(
             "idbf trains B on a frozen world model by default: pass --policy.world_model_path=<trained "
             "world model> (or --policy.freeze_world_model=false to train both jointly from scratch)"
         )
-    defaults = POLICY_DEFAULTS[policy_type][env]
     if init_from is not None:
         if not (Path(init_from) / "config.json").is_file():
             raise ValueError(f"--init-from {init_from} is not a checkpoint folder (no config.json)")

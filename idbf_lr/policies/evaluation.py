@@ -139,15 +139,15 @@ def evaluate_world_model(
     )
     sums: dict[str, float] = {}
     count = 0.0
-    pixel_sum = pixel_sq_sum = None
+    pixel_sum = pixel_sq_sum = 0.0
     frames = 0
     latents, states = [], []
     for raw in loader:
         batch = preprocessor(raw)
         err = policy.model.multiple_shooting_errors(batch[cfg.image_key], batch[ACTION], image_error="mean")
         target = policy.model.reconstruction_target(batch[cfg.image_key]).flatten(0, 1)  # (B * L, C, H', W')
-        pixel_sum = target.sum(0) + (0 if pixel_sum is None else pixel_sum)
-        pixel_sq_sum = (target**2).sum(0) + (0 if pixel_sq_sum is None else pixel_sq_sum)
+        pixel_sum = pixel_sum + target.sum(0)
+        pixel_sq_sum = pixel_sq_sum + (target**2).sum(0)
         frames += target.shape[0]
         if OBS_STATE in raw:
             latents.append(err["latents"].flatten(0, 1))

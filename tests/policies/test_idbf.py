@@ -83,9 +83,8 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
     assert not x_unsafe.requires_grad  # detach_contrastive: samples are data for B
 
 
-def test_joint_loss_reaches_the_barrier_and_every_world_model_part(monkeypatch):
-    torch.manual_seed(0)
-    policy = IDBFPolicy(tiny_config(num_candidates=4))
+def keep_every_candidate_batch(policy: IDBFPolicy, monkeypatch) -> dict[str, torch.Tensor]:
+    """Make the BC density keep every candidate (state-conditioned) and return a random sequence batch."""
     monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
 
     class _FakeBC:
@@ -94,11 +93,17 @@ def test_joint_loss_reaches_the_barrier_and_every_world_model_part(monkeypatch):
 
     monkeypatch.setattr(policy, "bc_density", lambda: (_FakeBC, None))
     length = policy.config.sequence_length
-    batch = {
+    return {
         IMG: torch.rand(2, length, 3, 64, 64),
         "action": torch.rand(2, length, 2) * 2 - 1,
         STATE: torch.rand(2, length, 2),
     }
+
+
+def test_joint_loss_reaches_the_barrier_and_every_world_model_part(monkeypatch):
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config(num_candidates=4))
+    batch = keep_every_candidate_batch(policy, monkeypatch)
     loss, logs = policy(batch)
     loss.backward()
     assert logs["kept_fraction"] == 1.0
@@ -110,19 +115,7 @@ def test_joint_loss_reaches_the_barrier_and_every_world_model_part(monkeypatch):
 def test_frozen_world_model_trains_only_the_barrier(monkeypatch):
     torch.manual_seed(0)
     policy = IDBFPolicy(tiny_config(num_candidates=4, freeze_world_model=True))
-    monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
-
-    class _FakeBC:
-        class config:  # noqa: N801
-            condition_on = "state"
-
-    monkeypatch.setattr(policy, "bc_density", lambda: (_FakeBC, None))
-    length = policy.config.sequence_length
-    batch = {
-        IMG: torch.rand(2, length, 3, 64, 64),
-        "action": torch.rand(2, length, 2) * 2 - 1,
-        STATE: torch.rand(2, length, 2),
-    }
+    batch = keep_every_candidate_batch(policy, monkeypatch)
     before = {k: v.clone() for k, v in policy.model.state_dict().items()}
     policy.train()
     assert not policy.model.training and policy.barrier_net.training

@@ -287,7 +287,7 @@ class IDBFPolicy(PreTrainedPolicy):
         x_unsafe, kept_fraction = self.contrastive_samples(x_safe, condition)
 
         b_safe, grad = self.barrier_net.value_and_gradient(x_safe, create_graph=True)
-        f, g = self.model.mean_dynamics(x_safe.detach() if cfg.freeze_world_model else x_safe)
+        f, g = self.model.mean_dynamics(x_safe)
         velocity = f + torch.einsum("ndm,nm->nd", g, u_safe)
         lie = (grad * velocity).sum(-1)
         b_unsafe = self.barrier_net(x_unsafe)
@@ -297,7 +297,7 @@ class IDBFPolicy(PreTrainedPolicy):
         idbf_loss = (
             cfg.w_safe * terms["safe"] + cfg.w_unsafe * terms["unsafe"] + cfg.w_ascent * terms["ascent"]
         )
-        loss = idbf_loss if cfg.freeze_world_model else idbf_loss + cfg.w_dyn * dyn_loss
+        loss = idbf_loss + cfg.w_dyn * dyn_loss  # dyn_loss is 0 with a frozen world model
         logs = {
             "loss_dyn": as_float(dyn_loss),
             "loss_idbf": as_float(idbf_loss),
