@@ -1,6 +1,6 @@
-"""Fast nav barrier experiments on a frozen world model: latents encoded once, B trained alone, AUC.
+"""Fast barrier experiments on a frozen world model: latents encoded once, B trained alone, AUC.
 
-Encodes training and test episodes (frames re-rendered from the stored positions), then trains only the
+Encodes training and test episodes (frames re-rendered from the stored privileged states), then trains only the
 barrier on L_iDBF with the IDBFPolicy's own contrastive sampler, printing the loss terms and the AUC of
 B on rendered safe vs collision states every 250 iterations. `--set name=value` overrides IDBFConfig
 fields. docs/RESULTS.md ("Sampler variants"): `--wm <stage-2 world model> --episodes 300 --steps 1000
@@ -19,21 +19,25 @@ import torch
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, PolicyFeature
 
-from idbf_lr.envs.topdown_nav import NavGeometry, TopDownRenderer
-from idbf_lr.eval.barrier import Geometry, roc_auc
+from idbf_lr.eval.barrier import NEAR_FAR_M, Geometry, roc_auc
 from idbf_lr.policies.idbf.configuration_idbf import IDBFConfig
 from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy, idbf_loss_terms
 
 ap = argparse.ArgumentParser()
+ap.add_argument("--env", default="nav", choices=["nav", "driving"])
 ap.add_argument("--wm", required=True)
-ap.add_argument("--bc", default="policies/nav/bc_density")
-ap.add_argument("--root", default="data/idbf_nav")
-ap.add_argument("--test-root", default="data/idbf_nav_test")
+ap.add_argument("--bc", default=None, help="default: policies/<env>/bc_density")
+ap.add_argument("--root", default=None, help="default: data/idbf_<env>")
+ap.add_argument("--test-root", default=None, help="default: data/idbf_<env>_test")
 ap.add_argument("--episodes", type=int, default=400)
 ap.add_argument("--steps", type=int, default=1500)
 ap.add_argument("--set", nargs="*", default=[])
 ap.add_argument("--cache", default=None)
+ap.add_argument("--log-every", type=int, default=250)
 a = ap.parse_args()
+a.bc = a.bc or f"policies/{a.env}/bc_density"
+a.root = a.root or f"data/idbf_{a.env}"
+a.test_root = a.test_root or f"data/idbf_{a.env}_test"
 torch.manual_seed(0)
 np.random.seed(0)
 
@@ -54,8 +58,8 @@ def load(root, n):
     s, u, e = (np.concatenate(cols[c]) for c in cols)
     keep = e < np.unique(e)[:n].max() + 1
     s, u, e = s[keep], u[keep], e[keep]
-    length = 100  # frames per nav episode
-    return s.reshape(-1, length, 2), u.reshape(-1, length, 2)
+    length = 100  # frames per episode in both envs' demonstrations
+    return s.reshape(-1, length, s.shape[-1]), u.reshape(-1, length, 2)
 
 
 base = PreTrainedConfig.from_pretrained(a.wm)
@@ -67,15 +71,19 @@ cfg = IDBFConfig(
     device="cpu",
 )
 cfg.input_features = {**base.input_features}
-cfg.input_features["observation.state"] = PolicyFeature(type=FeatureType.STATE, shape=(2,))
+state_dim = 2 if a.env == "nav" else 4
+cfg.input_features["observation.state"] = PolicyFeature(type=FeatureType.STATE, shape=(state_dim,))
 for kv in a.set:
     k, v = kv.split("=")
     old = getattr(cfg, k)
-    setattr(cfg, k, type(old)(v) if not isinstance(old, tuple) else tuple(int(x) for x in v.split(",")))
+    if isinstance(old, bool):
+        setattr(cfg, k, v.lower() in ("1", "true"))
+    else:
+        setattr(cfg, k, type(old)(v) if not isinstance(old, tuple) else tuple(int(x) for x in v.split(",")))
 pol = IDBFPolicy(cfg).eval()
 for p in pol.model.parameters():
     p.requires_grad_(False)
-r = TopDownRenderer(NavGeometry())
+geo = Geometry(a.env)
 
 
 @torch.no_grad()
@@ -85,9 +93,7 @@ def encode(states, actions):
     u = torch.zeros(num_episodes, 2)
     out = []
     for t in range(length):
-        img = (
-            torch.from_numpy(np.stack([r.render(p) for p in states[:, t]])).permute(0, 3, 1, 2).float() / 255
-        )
+        img = geo.render(states[:, t])
         x = pol.model.encode(img, x, u)
         u = torch.from_numpy(actions[:, t]).float()
         out.append(x)
@@ -99,7 +105,8 @@ S, U = load(a.root, a.episodes)
 St, Ut = load(a.test_root, 40)
 X = encode(S, U).flatten(0, 1)
 Xt = encode(St, Ut).flatten(0, 1)
-S, U, St = (torch.from_numpy(v.reshape(-1, 2)).float() for v in (S, U, St))
+S, St = (torch.from_numpy(v.reshape(-1, state_dim)).float() for v in (S, St))
+U = torch.from_numpy(U.reshape(-1, 2)).float()
 print(f"encoded {len(X)} + {len(Xt)} frames in {time.time() - t0:.0f}s", flush=True)
 
 
@@ -109,13 +116,12 @@ def feats(z):
 
 
 w = torch.linalg.lstsq(feats(X), S).solution
-res = ((feats(Xt) @ w - St) ** 2).mean(0)
+res = ((feats(Xt) @ w - St) ** 2).mean(0)  # driving: global pose, low by construction
 tot = St.var(0)
 print("quadratic readout R2", (1 - res / tot).tolist(), "rmse m", res.sqrt().tolist())
 with torch.no_grad():
     f, g = pol.model.mean_dynamics(X)
     V = f + torch.einsum("ndm,nm->nd", g, U)
-geo = Geometry("nav")
 rng = np.random.default_rng(0)
 coll = geo.collision_states(400, rng)
 with torch.no_grad():
@@ -124,6 +130,7 @@ with torch.no_grad():
 dist = geo.boundary_distance(S.numpy())
 opt = torch.optim.Adam(pol.barrier_net.parameters(), 1e-3)
 kept_near, kept_far = [], []
+train_start = time.time()
 for it in range(1, a.steps + 1):
     idx = torch.randint(0, len(X), (512,))
     xs = X[idx]
@@ -138,12 +145,12 @@ for it in range(1, a.steps + 1):
     opt.zero_grad()
     loss.backward()
     opt.step()
-    if it % 250 == 0 or it == a.steps:
+    if it % a.log_every == 0 or it == a.steps:
         with torch.no_grad():
             bs, bc = pol.barrier(Xs).numpy(), pol.barrier(Xc).numpy()
             bd = pol.barrier(Xt).numpy()
         print(
-            f"it {it} loss {loss.item():.4f} "
+            f"it {it} ({time.time() - train_start:.0f}s) loss {loss.item():.4f} "
             + " ".join(f"{k} {v.item():.4f}" for k, v in terms.items())
             + f" kept {kept.item():.3f} | B data {np.mean(bd):.3f} q05 {np.quantile(bd, 0.05):.3f} B still-safe {bs.mean():.3f} coll {bc.mean():.3f} "
             f"AUC {roc_auc(bs, bc):.3f} coll<0 {(bc < 0).mean():.2f} safe>0 {(bs > 0).mean():.2f}",
@@ -155,6 +162,7 @@ with torch.no_grad():
     sel = torch.randint(0, len(X), (20000,))
     keep = (pol.candidate_log_density(S[sel], cand) < math.log(cfg.density_threshold)).float().mean(1).numpy()
 d = dist[sel.numpy()]
-print("kept all/near/far", keep.mean(), keep[d < 0.2].mean(), keep[d > 0.6].mean())
+near_m, far_m = NEAR_FAR_M[a.env]
+print("kept all/near/far", keep.mean(), keep[d < near_m].mean(), keep[d > far_m].mean())
 if a.cache:
     torch.save(pol.barrier_net.state_dict(), a.cache)

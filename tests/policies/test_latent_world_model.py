@@ -440,3 +440,14 @@ def test_image_downsample_must_divide_the_image_size() -> None:
     )
     with pytest.raises(ValueError, match="divisible by 8"):
         _ = cfg.image_shape
+
+
+@pytest.mark.parametrize("lead", [(1,), (7,), (3, 5)])
+def test_ensemble_linear_applies_each_head_to_its_own_slice(lead):
+    layer = EnsembleLinear(ensemble_size=3, in_features=4, out_features=6)
+    x = torch.randn(*lead, 3, 4)
+    out = layer(x)
+    assert out.shape == (*lead, 3, 6)
+    for k in range(3):
+        expected = torch.nn.functional.linear(x[..., k, :], layer.weight[k].T, layer.bias[k])
+        torch.testing.assert_close(out[..., k, :], expected)

@@ -17,6 +17,7 @@ from idbf_lr.policies.common import ACTIVATIONS
 from idbf_lr.policies.latent_world_model.configuration_latent_world_model import LatentWorldModelConfig
 
 THRESHOLD_MODES = ("density", "ratio")
+HORIZON_MODES = ("fixed", "uniform")
 
 # World-model fields that define the weights' shapes: copied from a warm-start checkpoint.
 WORLD_MODEL_ARCHITECTURE_FIELDS = (
@@ -87,6 +88,9 @@ class IDBFConfig(LatentWorldModelConfig):
     density_threshold: float = 0.05  # keep u with pi_BC(u | s) below this (action-units density)
     threshold_mode: str = "density"  # "density" (paper) or "ratio": pi_BC(u | s) / p(u) below threshold
     contrastive_steps: int = 1  # dt steps to propagate kept candidates (paper: 1)
+    # "fixed": every kept candidate is propagated `contrastive_steps` (paper); "uniform": each one a
+    # horizon drawn from 1..contrastive_steps, so x_unsafe covers the whole path off the data.
+    contrastive_horizon: str = "fixed"
     detach_contrastive: bool = True  # x_unsafe as data: the unsafe term trains B only, not f, g or E
 
     def __post_init__(self) -> None:
@@ -113,6 +117,10 @@ class IDBFConfig(LatentWorldModelConfig):
             )
         if not self.density_threshold > 0:
             raise ValueError(f"`density_threshold` must be > 0, got {self.density_threshold}.")
+        if self.contrastive_horizon not in HORIZON_MODES:
+            raise ValueError(
+                f"`contrastive_horizon` must be one of {HORIZON_MODES}, got '{self.contrastive_horizon}'."
+            )
         if self.threshold_mode not in THRESHOLD_MODES:
             raise ValueError(
                 f"`threshold_mode` must be one of {THRESHOLD_MODES}, got '{self.threshold_mode}'."

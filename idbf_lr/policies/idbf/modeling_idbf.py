@@ -257,7 +257,12 @@ class IDBFPolicy(PreTrainedPolicy):
             return x_safe.new_zeros(0, self.latent_dim), keep.float().mean()
         u = candidates[rows, cols]  # (N_kept, m)
         u_seq = u.unsqueeze(1).expand(-1, cfg.contrastive_steps, -1)
-        x_unsafe = self.model.predict(start[rows], u_seq)[:, -1]
+        trajectory = self.model.predict(start[rows], u_seq)  # (N_kept, steps + 1, d)
+        if cfg.contrastive_horizon == "uniform":
+            horizon = torch.randint(1, cfg.contrastive_steps + 1, (rows.numel(),), device=x_safe.device)
+            x_unsafe = trajectory[torch.arange(rows.numel(), device=x_safe.device), horizon]
+        else:
+            x_unsafe = trajectory[:, -1]
         if cfg.detach_contrastive:
             x_unsafe = x_unsafe.detach()
         return x_unsafe, keep.float().mean()

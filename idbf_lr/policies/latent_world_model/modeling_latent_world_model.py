@@ -40,7 +40,7 @@ from idbf_lr.policies.latent_world_model.configuration_latent_world_model import
 
 
 class EnsembleLinear(nn.Module):
-    """K independent linear layers applied in one einsum: (..., K, in) -> (..., K, out)."""
+    """K independent linear layers applied in one batched matmul: (..., K, in) -> (..., K, out)."""
 
     def __init__(self, ensemble_size: int, in_features: int, out_features: int) -> None:
         super().__init__()
@@ -51,8 +51,12 @@ class EnsembleLinear(nn.Module):
         self.bias = nn.Parameter(torch.empty(ensemble_size, out_features).uniform_(-bound, bound))
 
     def forward(self, x: Tensor) -> Tensor:
-        # (..., K, 1, in) @ (K, in, out): a batched matmul, ~40 % faster than einsum at filter batch sizes.
-        return torch.matmul(x.unsqueeze(-2), self.weight).squeeze(-2) + self.bias
+        # One (N, in) @ (in, out) product per head. Broadcasting matmul over (..., K, 1, in) instead would
+        # copy the weights once per sample (100x slower at N = 1024); einsum is 1.5-2x slower than this.
+        k, d_in = x.shape[-2:]
+        per_head = x.reshape(-1, k, d_in).transpose(0, 1)  # (K, N, in)
+        out = torch.baddbmm(self.bias.unsqueeze(1), per_head, self.weight)  # (K, N, out)
+        return out.transpose(0, 1).reshape(*x.shape[:-1], out.shape[-1])
 
 
 def ensemble_mlp(
