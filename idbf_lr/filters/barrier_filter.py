@@ -6,14 +6,14 @@ through the ``LatentBarrierModel`` protocol and never trains, saves or loads any
 Each step, for ``B`` envs:
 
 1. ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (``LatentTracker``);
-2. ``B(x_k)``, ``dB/dx`` by autograd, ``f(x_k)``, ``g(x_k)``;
+2. ``B(x_k)``, ``dB/dx`` (closed form where the model offers it, else autograd), ``f(x_k)``, ``g(x_k)``;
 3. the constraint ``dB/dx (f + g u) + gamma(B) >= 0``, i.e. ``a^T u >= b`` with ``a = dB/dx g`` and
    ``b = -(dB/dx f + gamma(B))``;
 4. ``u = argmin ||u - u_ref||^2`` subject to it and the action box (``BarrierQP``);
 5. commit ``(x_k, u)`` as the next step's ``(x_{k-1}, u_{k-1})``.
 
-The gradient is taken inside ``torch.inference_mode(False)`` and ``torch.enable_grad()``, so the filter
-works under LeRobot's ``with torch.inference_mode(): policy.select_action(...)``.
+An autograd gradient is taken inside ``torch.inference_mode(False)`` and ``torch.enable_grad()``, so the
+filter works under LeRobot's ``with torch.inference_mode(): policy.select_action(...)``.
 """
 
 from __future__ import annotations
@@ -46,22 +46,25 @@ class BarrierConstraint(NamedTuple):
 def barrier_constraint(model: LatentBarrierModel, x: torch.Tensor, class_k: ClassK) -> BarrierConstraint:
     """Evaluate ``B``, ``dB/dx``, ``f`` and ``g`` at ``x (B, d)`` and form the QP constraint.
 
-    Works under ``torch.no_grad`` and ``torch.inference_mode``; returns detached tensors.
+    A model with a ``barrier_with_gradient(x) -> (B (B,), dB/dx (B, d))`` method (the ``idbf`` policy: closed
+    form) is asked for both at once; otherwise ``dB/dx`` comes from autograd. Works under
+    ``torch.no_grad`` and ``torch.inference_mode``; returns detached tensors.
     """
     n, d = x.shape
-    with torch.inference_mode(False), torch.enable_grad():
-        x = x.detach().clone().requires_grad_(True)
-        barrier = model.barrier(x)
-        if barrier.shape not in ((n,), (n, 1)):
-            raise ValueError(f"barrier returned shape {tuple(barrier.shape)}, expected ({n},)")
-        barrier = barrier.reshape(n)
-        grad = None
-        if barrier.requires_grad:
-            (grad,) = torch.autograd.grad(barrier.sum(), x, allow_unused=True)
-        if grad is None:  # B does not depend on x
-            grad = torch.zeros_like(x)
+    closed_form = getattr(model, "barrier_with_gradient", None)
+    if closed_form is not None:
+        with torch.no_grad():
+            barrier, grad = closed_form(x.detach())
+            f, g = model.dynamics(x.detach())
+    else:
+        barrier, grad = _barrier_and_autograd_gradient(model, x)
         with torch.no_grad():
             f, g = model.dynamics(x.detach())
+    if barrier.shape not in ((n,), (n, 1)):
+        raise ValueError(f"barrier returned shape {tuple(barrier.shape)}, expected ({n},)")
+    barrier = barrier.reshape(n)
+    if grad.shape != (n, d):
+        raise ValueError(f"barrier gradient has shape {tuple(grad.shape)}, expected ({n}, {d})")
     m = model.action_dim
     if f.shape != (n, d) or g.shape != (n, d, m):
         raise ValueError(
@@ -71,6 +74,21 @@ def barrier_constraint(model: LatentBarrierModel, x: torch.Tensor, class_k: Clas
     lie_f = (grad * f).sum(dim=-1)
     lie_g = torch.bmm(grad.unsqueeze(1), g).squeeze(1)  # (B, 1, d) @ (B, d, m)
     return BarrierConstraint(barrier=barrier, a=lie_g, b=-(lie_f + class_k(barrier)), lie_f=lie_f)
+
+
+def _barrier_and_autograd_gradient(
+    model: LatentBarrierModel, x: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``B(x) (B,)`` or ``(B, 1)`` and ``dB/dx (B, d)`` by autograd, also under ``torch.inference_mode``."""
+    with torch.inference_mode(False), torch.enable_grad():
+        x = x.detach().clone().requires_grad_(True)
+        barrier = model.barrier(x)
+        grad = None
+        if barrier.requires_grad:
+            (grad,) = torch.autograd.grad(barrier.sum(), x, allow_unused=True)
+        if grad is None:  # B does not depend on x
+            grad = torch.zeros_like(x)
+    return barrier.detach(), grad
 
 
 def _to_numpy(t: torch.Tensor) -> np.ndarray:

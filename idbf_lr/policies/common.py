@@ -83,6 +83,51 @@ class ConvImageEncoder(nn.Module):
         return self.head(self.conv(image))
 
 
+def _activation_derivative(activation: nn.Module, pre: Tensor, post: Tensor) -> Tensor:
+    """d act / d pre, elementwise, from the pre-activation `pre` and the activation's output `post`."""
+    if isinstance(activation, nn.Tanh):
+        return 1.0 - post * post
+    if isinstance(activation, nn.ReLU):
+        return (pre > 0).to(pre.dtype)
+    if isinstance(activation, nn.SiLU):
+        sigmoid = torch.sigmoid(pre)
+        return sigmoid * (1.0 + pre * (1.0 - sigmoid))
+    if isinstance(activation, nn.ELU):
+        return torch.where(pre > 0, torch.ones_like(pre), post + activation.alpha)
+    if isinstance(activation, nn.GELU) and activation.approximate == "none":
+        normal = torch.distributions.Normal(0.0, 1.0)
+        return normal.cdf(pre) + pre * torch.exp(normal.log_prob(pre))
+    raise TypeError(f"no closed-form derivative for {type(activation).__name__}")
+
+
+@torch.no_grad()
+def scalar_mlp_value_and_gradient(net: nn.Sequential, x: Tensor) -> tuple[Tensor, Tensor]:
+    """Value (N,) and input gradient (N, in) of a scalar-output `mlp(...)` at x (N, in), without autograd.
+
+    One forward pass that keeps the activations, then the chain rule by hand: a few small matmuls,
+    several times cheaper than `torch.autograd.grad` at the batch sizes of a control loop.
+    """
+    layers = list(net)
+    linears = [layer for layer in layers if isinstance(layer, nn.Linear)]
+    if not linears or linears[-1].out_features != 1:
+        raise ValueError("scalar_mlp_value_and_gradient needs an MLP ending in a Linear(..., 1)")
+    derivatives: list[Tensor] = []
+    h = x
+    i = 0
+    while i < len(layers):
+        h = layers[i](h)
+        if i + 1 < len(layers) and not isinstance(layers[i + 1], nn.Linear):
+            post = layers[i + 1](h)
+            derivatives.append(_activation_derivative(layers[i + 1], h, post))
+            h = post
+            i += 1
+        i += 1
+    grad = linears[-1].weight.expand(x.shape[0], -1)  # (N, hidden_last)
+    for linear, derivative in zip(reversed(linears[:-1]), reversed(derivatives), strict=True):
+        grad = (grad * derivative) @ linear.weight
+    return h.squeeze(-1), grad
+
+
 class SpatialSoftmaxImageEncoder(nn.Module):
     """Keypoint encoder: image (N, C, H, W) in [0, 1] -> feature vector (N, feature_dim).
 

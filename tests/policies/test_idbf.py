@@ -83,6 +83,29 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
     assert not x_unsafe.requires_grad  # detach_contrastive: samples are data for B
 
 
+def test_uniform_horizon_puts_each_sample_on_its_candidates_path(monkeypatch):
+    torch.manual_seed(0)
+    policy = IDBFPolicy(
+        tiny_config(
+            num_candidates=8, contrastive_steps=6, contrastive_horizon="uniform", dynamics_hidden_dims=()
+        )
+    )
+    monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
+    x_safe = torch.randn(4, policy.latent_dim)
+    rng_state = torch.get_rng_state()
+    x_unsafe, _ = policy.contrastive_samples(x_safe, torch.zeros(4, 2))
+    assert x_unsafe.shape == (32, policy.latent_dim)
+    # Every sample is some 1..6-step prediction from its own start; not all share one horizon.
+    torch.set_rng_state(rng_state)  # the sampler's first draw: the candidates
+    candidates = torch.rand(4, 8, 2) * 2 - 1
+    paths = policy.model.predict(
+        x_safe.repeat_interleave(8, 0), candidates.reshape(32, 1, 2).expand(-1, 6, -1)
+    )  # (32, 7, d)
+    distance = (paths[:, 1:] - x_unsafe[:, None]).norm(dim=-1)  # (32, 6)
+    assert torch.all(distance.min(dim=1).values < 1e-5)
+    assert len(set(distance.argmin(dim=1).tolist())) > 1
+
+
 def keep_every_candidate_batch(policy: IDBFPolicy, monkeypatch) -> dict[str, torch.Tensor]:
     """Make the BC density keep every candidate (state-conditioned) and return a random sequence batch."""
     monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))

@@ -17,7 +17,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
-from idbf_lr.policies.common import as_float, check_checkpoint_type, mlp
+from idbf_lr.policies.common import as_float, check_checkpoint_type, mlp, scalar_mlp_value_and_gradient
 from idbf_lr.policies.idbf.configuration_idbf import WORLD_MODEL_ARCHITECTURE_FIELDS, IDBFConfig
 from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModel
 
@@ -63,7 +63,13 @@ class Barrier(nn.Module):
         return self.net(x).squeeze(-1)
 
     def value_and_gradient(self, x: Tensor, create_graph: bool = False) -> tuple[Tensor, Tensor]:
-        """B (N,) and dB/dx (N, d) at x (N, d) by autograd (x may be part of a larger graph)."""
+        """B (N,) and dB/dx (N, d) at x (N, d).
+
+        `create_graph=True` (training: the ascent term differentiates through dB/dx) uses autograd and
+        x may be part of a larger graph; otherwise the chain rule is applied by hand (no graph).
+        """
+        if not create_graph:
+            return scalar_mlp_value_and_gradient(self.net, x.detach())
         with torch.enable_grad():
             if not x.requires_grad:
                 x = x.detach().requires_grad_(True)
@@ -209,6 +215,10 @@ class IDBFPolicy(PreTrainedPolicy):
     def barrier(self, x: Tensor) -> Tensor:
         """B(x): (..., d) -> (...)."""
         return self.barrier_net(x)
+
+    def barrier_with_gradient(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """B (N,) and dB/dx (N, d) at x (N, d) in closed form (the filter's fast path; no autograd)."""
+        return self.barrier_net.value_and_gradient(x)
 
     def mean_dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """f (B, d), g (B, d, m) averaged over the ensemble heads (latent units per second)."""
