@@ -88,18 +88,28 @@ class LatentTracker:
         The image is moved to the encoder's device. A change of batch size starts every env afresh
         (LeRobot's vector envs keep it constant).
         """
-        image = image.to(self.device)
-        n = image.shape[0]
-        if self.x_prev is None or self.u_prev is None or self.x_prev.shape[0] != n:
-            self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=image.dtype, device=image.device)
-            self.u_prev = torch.zeros(n, self.encoder.action_dim, dtype=image.dtype, device=image.device)
+        image, x_prev, u_prev = self.inputs(image)
         with torch.no_grad():
-            x = self.encoder.encode(image, self.x_prev, self.u_prev)
+            x = self.encoder.encode(image, x_prev, u_prev)
+        self.check_latent(x, image.shape[0])
+        return x
+
+    def inputs(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The encoder's inputs: ``image`` on its device, ``x_{k-1} (B, d)``, ``u_{k-1} (B, m)``."""
+        n = image.shape[0]
+        if self.x_prev is not None and self.u_prev is not None and self.x_prev.shape[0] == n:
+            return image.to(self.x_prev.device), self.x_prev, self.u_prev
+        image = image.to(self.device)  # first step (or a new batch size): start from zeros
+        self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=image.dtype, device=image.device)
+        self.u_prev = torch.zeros(n, self.encoder.action_dim, dtype=image.dtype, device=image.device)
+        return image, self.x_prev, self.u_prev
+
+    def check_latent(self, x: torch.Tensor, n: int) -> None:
+        """One-line error when an encoder returns a latent of the wrong shape."""
         if x.shape != (n, self.encoder.latent_dim):
             raise ValueError(
                 f"encode returned shape {tuple(x.shape)}, expected ({n}, {self.encoder.latent_dim})"
             )
-        return x
 
     def commit(self, x: torch.Tensor, u_applied: torch.Tensor, valid: torch.Tensor) -> None:
         """Store ``x_k (B, d)`` where ``valid (B,)`` (else keep ``x_{k-1}``) and the applied ``u_k (B, m)``."""

@@ -34,6 +34,7 @@ ap.add_argument("--steps", type=int, default=1500)
 ap.add_argument("--set", nargs="*", default=[])
 ap.add_argument("--cache", default=None)
 ap.add_argument("--log-every", type=int, default=250)
+ap.add_argument("--save-latents", default=None, help="write the encoded latents to this .pt file")
 a = ap.parse_args()
 a.bc = a.bc or f"policies/{a.env}/bc_density"
 a.root = a.root or f"data/idbf_{a.env}"
@@ -127,7 +128,19 @@ coll = geo.collision_states(400, rng)
 with torch.no_grad():
     Xc = pol.encode_still(geo.render(coll))
     Xs = pol.encode_still(geo.render(St[rng.choice(len(St), 400, replace=False)].numpy()))
+if a.save_latents:
+    torch.save({"X": X, "Xt": Xt, "Xs": Xs, "Xc": Xc, "S": S, "U": U, "V": V}, a.save_latents)
+# Reference: how well the distance to the nearest training latent alone ranks safe above collision states.
+nearest_safe = torch.cdist(Xs, X).min(dim=1).values.numpy()
+nearest_collision = torch.cdist(Xc, X).min(dim=1).values.numpy()
+print(
+    f"nearest-training-latent distance: safe {np.median(nearest_safe):.3f} collision {np.median(nearest_collision):.3f}"
+    f" AUC {roc_auc(-nearest_safe, -nearest_collision):.3f}",
+    flush=True,
+)
 dist = geo.boundary_distance(S.numpy())
+if cfg.normalize_barrier_input:
+    pol.barrier_net.fit_input_normalization(X[torch.randint(0, len(X), (512,))])
 opt = torch.optim.Adam(pol.barrier_net.parameters(), 1e-3)
 kept_near, kept_far = [], []
 train_start = time.time()
@@ -136,6 +149,7 @@ for it in range(1, a.steps + 1):
     xs = X[idx]
     with torch.no_grad():
         xu, kept = pol.contrastive_samples(xs, S[idx])
+        xu = torch.cat([xu, pol.latent_negatives(xs)])
     b, grad = pol.barrier_net.value_and_gradient(xs, create_graph=True)
     lie = (grad * V[idx]).sum(-1)
     terms = idbf_loss_terms(

@@ -106,6 +106,21 @@ def test_uniform_horizon_puts_each_sample_on_its_candidates_path(monkeypatch):
     assert len(set(distance.argmin(dim=1).tolist())) > 1
 
 
+def test_latent_negatives_are_off_the_data_by_the_margin_in_std_units():
+    torch.manual_seed(0)
+    policy = IDBFPolicy(
+        tiny_config(latent_negatives=3, latent_negative_scale=1.0, latent_negative_margin=0.5)
+    )
+    x_safe = torch.randn(200, policy.latent_dim) * torch.linspace(0.1, 3.0, policy.latent_dim) + 2.0
+    negatives = policy.latent_negatives(x_safe)
+    assert 0 < negatives.shape[0] <= 600 and negatives.shape[1] == policy.latent_dim
+    std = x_safe.std(dim=0)
+    nearest = torch.cdist(negatives / std, x_safe / std).min(dim=1).values
+    assert torch.all(nearest > 0.5 - 1e-4)
+    off = IDBFPolicy(tiny_config())  # the paper's default: no latent negatives
+    assert off.latent_negatives(x_safe).shape == (0, off.latent_dim)
+
+
 def keep_every_candidate_batch(policy: IDBFPolicy, monkeypatch) -> dict[str, torch.Tensor]:
     """Make the BC density keep every candidate (state-conditioned) and return a random sequence batch."""
     monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
@@ -150,6 +165,34 @@ def test_frozen_world_model_trains_only_the_barrier(monkeypatch):
     assert all(p.grad is None for p in policy.model.parameters())
     for k, v in policy.model.state_dict().items():
         torch.testing.assert_close(v, before[k])
+
+
+def test_barrier_input_normalization_is_fitted_once_from_the_first_training_batch(monkeypatch):
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config(num_candidates=4, freeze_world_model=True))
+    batch = keep_every_candidate_batch(policy, monkeypatch)
+    barrier = policy.barrier_net
+    assert not barrier.input_normalization_fitted
+    policy.train()
+    policy(batch)
+    with torch.no_grad():
+        latents = policy.model.encode_sequence(batch[IMG], batch["action"]).flatten(0, 1)
+    torch.testing.assert_close(barrier.input_mean, latents.mean(0))
+    torch.testing.assert_close(barrier.input_std, latents.std(0))
+    policy(keep_every_candidate_batch(policy, monkeypatch))  # a second batch does not move them
+    torch.testing.assert_close(barrier.input_mean, latents.mean(0))
+    assert {"barrier_net.input_mean", "barrier_net.input_std"} <= set(policy.state_dict())
+
+
+def test_closed_form_barrier_gradient_includes_the_input_normalization():
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config())
+    policy.barrier_net.fit_input_normalization(torch.randn(50, policy.latent_dim) * 0.05 + 1.0)
+    x = torch.randn(7, policy.latent_dim) * 0.05 + 1.0
+    value, grad = policy.barrier_with_gradient(x)
+    auto_value, auto_grad = policy.barrier_net.value_and_gradient(x, create_graph=True)
+    torch.testing.assert_close(value, auto_value.detach())
+    torch.testing.assert_close(grad, auto_grad.detach())
 
 
 def test_bad_idbf_values_raise_value_errors_naming_them():

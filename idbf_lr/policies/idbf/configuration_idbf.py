@@ -66,6 +66,8 @@ class IDBFConfig(LatentWorldModelConfig):
     # Barrier architecture.
     barrier_hidden_dims: tuple[int, ...] = (64, 64)
     barrier_activation: str = "tanh"  # smooth, so dB/dx is continuous for the QP
+    # B sees (x - mean) / std with the first training batch's latent statistics (saved with the weights).
+    normalize_barrier_input: bool = True
 
     # L_iDBF (paper eq. cbf-loss).
     eps_safe: float = 0.1
@@ -92,6 +94,13 @@ class IDBFConfig(LatentWorldModelConfig):
     # horizon drawn from 1..contrastive_steps, so x_unsafe covers the whole path off the data.
     contrastive_horizon: str = "fixed"
     detach_contrastive: bool = True  # x_unsafe as data: the unsafe term trains B only, not f, g or E
+    # Latent-space negatives (variant, off in the paper): per x_safe, `latent_negatives` points
+    # x_safe + scale * std * eps (std: the batch's per-dimension latent spread), kept as extra x_unsafe when
+    # farther than `latent_negative_margin` (same std units) from every x_safe of the batch. They push B
+    # down off the data manifold in the directions f + g u never reaches.
+    latent_negatives: int = 0
+    latent_negative_scale: float = 0.5
+    latent_negative_margin: float = 0.2
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -111,6 +120,11 @@ class IDBFConfig(LatentWorldModelConfig):
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}.")
+        if self.latent_negatives < 0 or self.latent_negative_scale <= 0 or self.latent_negative_margin < 0:
+            raise ValueError(
+                "`latent_negatives` must be >= 0, `latent_negative_scale` > 0 and `latent_negative_margin` >= 0, "
+                f"got {self.latent_negatives}, {self.latent_negative_scale}, {self.latent_negative_margin}."
+            )
         if self.num_candidates < 1 or self.contrastive_steps < 1:
             raise ValueError(
                 f"`num_candidates` and `contrastive_steps` must be >= 1, got {self.num_candidates}, {self.contrastive_steps}."

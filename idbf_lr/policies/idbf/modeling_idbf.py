@@ -52,15 +52,30 @@ def idbf_loss_terms(
 
 
 class Barrier(nn.Module):
-    """B(x): an MLP (d -> hidden -> 1) with a linear output, so B is not squashed into a plateau."""
+    """B(x) = MLP((x - mean) / std): d -> hidden -> 1, linear output so B is not squashed into a plateau.
+
+    `mean`, `std` (d,) are buffers saved with the weights: identity until `fit_input_normalization` sets
+    them from the first training batch. Latents can be tiny (a std of 0.05 per dimension in driving),
+    and an MLP fed raw latents is then almost linear over the data and cannot bend B around it.
+    """
 
     def __init__(self, latent_dim: int, hidden_dims: tuple[int, ...], activation: str) -> None:
         super().__init__()
         self.net = mlp(latent_dim, hidden_dims, 1, activation)
+        self.register_buffer("input_mean", torch.zeros(latent_dim))
+        self.register_buffer("input_std", torch.ones(latent_dim))
+        self.register_buffer("input_normalization_fitted", torch.zeros((), dtype=torch.bool))
+
+    @torch.no_grad()
+    def fit_input_normalization(self, x: Tensor) -> None:
+        """Set mean and std (clamped to >= 1e-6) from latents x (N, d), N >= 2."""
+        self.input_mean.copy_(x.mean(dim=0))
+        self.input_std.copy_(x.std(dim=0).clamp_min(1e-6))
+        self.input_normalization_fitted.fill_(True)
 
     def forward(self, x: Tensor) -> Tensor:
         """x (..., d) -> B (...)."""
-        return self.net(x).squeeze(-1)
+        return self.net((x - self.input_mean) / self.input_std).squeeze(-1)
 
     def value_and_gradient(self, x: Tensor, create_graph: bool = False) -> tuple[Tensor, Tensor]:
         """B (N,) and dB/dx (N, d) at x (N, d).
@@ -69,7 +84,10 @@ class Barrier(nn.Module):
         x may be part of a larger graph; otherwise the chain rule is applied by hand (no graph).
         """
         if not create_graph:
-            return scalar_mlp_value_and_gradient(self.net, x.detach())
+            value, grad = scalar_mlp_value_and_gradient(
+                self.net, (x.detach() - self.input_mean) / self.input_std
+            )
+            return value, grad / self.input_std
         with torch.enable_grad():
             if not x.requires_grad:
                 x = x.detach().requires_grad_(True)
@@ -277,6 +295,24 @@ class IDBFPolicy(PreTrainedPolicy):
             x_unsafe = x_unsafe.detach()
         return x_unsafe, keep.float().mean()
 
+    @torch.no_grad()
+    def latent_negatives(self, x_safe: Tensor) -> Tensor:
+        """Off-manifold x_unsafe (N_kept, d): noisy copies of x_safe (N, d) far from every x_safe.
+
+        Coordinates are scaled by the batch's per-dimension std, so `latent_negative_scale` and
+        `latent_negative_margin` are in units of the data's own spread.
+        """
+        cfg = self.config
+        if cfg.latent_negatives == 0 or x_safe.shape[0] < 2:
+            return x_safe.new_zeros(0, self.latent_dim)
+        x_safe = x_safe.detach()
+        mean, std = x_safe.mean(dim=0), x_safe.std(dim=0).clamp_min(1e-6)
+        z = (x_safe - mean) / std
+        noisy = z.repeat(cfg.latent_negatives, 1)
+        noisy = noisy + cfg.latent_negative_scale * torch.randn_like(noisy)
+        nearest = torch.cdist(noisy, z).min(dim=1).values  # (N * latent_negatives,)
+        return noisy[nearest > cfg.latent_negative_margin] * std + mean
+
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         """Joint loss w_dyn L_dyn + L_iDBF on a batch of sequences -> (loss, logs of floats)."""
         cfg = self.config
@@ -299,7 +335,12 @@ class IDBFPolicy(PreTrainedPolicy):
         policy, _ = self.bc_density()
         condition = batch[cfg.state_key] if policy.config.condition_on == "state" else images
         condition = condition.flatten(0, 1)[keep_rows]
+        if cfg.normalize_barrier_input and self.training and not self.barrier_net.input_normalization_fitted:
+            self.barrier_net.fit_input_normalization(x_safe.detach())
         x_unsafe, kept_fraction = self.contrastive_samples(x_safe, condition)
+        x_off_manifold = self.latent_negatives(x_safe)
+        if x_off_manifold.numel():
+            x_unsafe = torch.cat([x_unsafe, x_off_manifold])
 
         b_safe, grad = self.barrier_net.value_and_gradient(x_safe, create_graph=True)
         f, g = self.model.mean_dynamics(x_safe)

@@ -1,0 +1,93 @@
+"""The network half of a filter step as a frozen TorchScript graph: encode, B and dB/dx, f and g.
+
+Data flow: the **filter** stage of env -> dataset -> trainer -> checkpoint -> filter -> env. At the
+batch sizes of a control loop the networks cost little arithmetic; most of an eager step is Python
+dispatch over some sixty small tensor ops. ``TracedFilterStep`` traces that part once per input shape
+(``torch.jit.trace`` + ``torch.jit.freeze``, ~0.1 s, no compiler needed) and then runs it in the
+TorchScript interpreter. It needs a model whose ``dB/dx`` needs no autograd: the ``idbf`` policy's
+``barrier_with_gradient``. The frozen graph holds a copy of the weights; it is retraced when any
+parameter or buffer changed in place since (an optimiser step, ``load_state_dict``).
+
+``torch.jit.trace`` is deprecated in torch 2.10 (kept working; its warning is silenced here). The
+alternatives measured on this CPU: ``torch.export``'s module is slower than eager (1.0 vs 0.73 ms) and
+``torch.compile`` matches TorchScript (0.47 ms) after a 40 s compile that needs a C++ compiler.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import torch
+from torch import nn
+
+
+class _StepGraph(nn.Module):
+    """``(image (B, 3, H, W), x_prev (B, d), u_prev (B, m)) -> (x, B(x), dB/dx, f, g)``, all detached."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(
+        self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        x = self.model.encode(image, x_prev, u_prev)
+        barrier, grad = self.model.barrier_with_gradient(x)
+        f, g = self.model.dynamics(x)
+        return x, barrier, grad, f, g
+
+
+class TracedFilterStep:
+    """Callable ``(image, x_prev, u_prev) -> (x (B, d), B (B,), dB/dx (B, d), f (B, d), g (B, d, m))``.
+
+    One frozen graph per (shape, dtype, device) of the inputs; the model must be in eval mode.
+    """
+
+    def __init__(self, model: nn.Module) -> None:
+        if not self.supports(model):
+            raise TypeError(
+                f"{type(model).__name__} cannot be traced: it needs to be an nn.Module with encode, "
+                "barrier_with_gradient and dynamics"
+            )
+        self.model = model
+        self._graphs: dict[tuple, torch.jit.ScriptModule] = {}
+        self._tensors = [*model.parameters(), *model.buffers()]  # listed once: a module walk costs 0.2 ms
+        self._versions = self._weight_versions()
+
+    @staticmethod
+    def supports(model: object) -> bool:
+        """True for an ``nn.Module`` with ``encode``, ``barrier_with_gradient`` and ``dynamics``."""
+        return isinstance(model, nn.Module) and all(
+            callable(getattr(model, name, None)) for name in ("encode", "barrier_with_gradient", "dynamics")
+        )
+
+    def _weight_versions(self) -> tuple[int, ...]:
+        return tuple(t._version for t in self._tensors)
+
+    def __call__(
+        self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        versions = self._weight_versions()
+        if versions != self._versions:  # weights changed in place: the frozen copies are stale
+            self._graphs.clear()
+            self._versions = versions
+        key = (tuple(image.shape), tuple(x_prev.shape), image.dtype, image.device)
+        graph = self._graphs.get(key)
+        with torch.inference_mode(False), torch.no_grad():
+            if graph is None:
+                graph = self._trace(image, x_prev, u_prev)
+                self._graphs[key] = graph
+            return graph(image, x_prev, u_prev)
+
+    def _trace(
+        self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
+    ) -> torch.jit.ScriptModule:
+        if self.model.training:
+            raise RuntimeError("TracedFilterStep needs the model in eval mode (call model.eval())")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", category=torch.jit.TracerWarning)
+            warnings.simplefilter("ignore", category=DeprecationWarning)
+            traced = torch.jit.trace(
+                _StepGraph(self.model).eval(), (image, x_prev, u_prev), check_trace=False
+            )
+            return torch.jit.freeze(traced)
