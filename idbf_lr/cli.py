@@ -255,7 +255,9 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
         env = args.envs[0] if len(args.envs) == 1 else "nav"
         path = args.policy or shipped_checkpoint(env, "idbf")
-        print(json.dumps(benchmark_filter(str(path), env, steps=args.steps), indent=2))
+        with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
+            result = benchmark_filter(str(path), env, steps=args.steps)
+        print(json.dumps(result, indent=2))
 
 
 def build_parser() -> argparse.ArgumentParser:

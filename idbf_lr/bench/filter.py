@@ -42,26 +42,34 @@ def benchmark_filter(
         generator = torch.Generator().manual_seed(seed)
         result: dict = {"env": env_name, "policy": str(policy_path), "threads": 1}
 
-        single = IDBFQPFilter(model, low, high)
-        step_ms, qp_ms, projected = [], [], 0
-        for t in range(steps):
-            batch = {"observation.image": pool[t % len(pool)][None]}
-            u_ref = torch.rand(1, 2, generator=generator) * 2 - 1
-            tic = time.perf_counter()
-            _, diagnostics = single.filter(batch, u_ref)
-            step_ms.append(1000 * (time.perf_counter() - tic))
-            qp_ms.append(1000 * diagnostics.solve_time_s)
-            projected += int(diagnostics.status[0] != 0)
-        result["single_env_step_ms_p50"] = float(np.percentile(step_ms, 50))
-        result["single_env_step_ms_p99"] = float(np.percentile(step_ms, 99))
-        result["single_env_qp_ms_p50"] = float(np.percentile(qp_ms, 50))
-        result["qp_share_of_step"] = float(np.median(np.asarray(qp_ms) / np.asarray(step_ms)))
-        result["single_env_steps_with_active_qp"] = projected / steps
+        # Traced (the default) and eager networks in the same run; each filter warmed up by one step.
+        for trace, suffix in ((True, ""), (False, "_eager")):
+            single = IDBFQPFilter(model, low, high, trace=trace)
+            single.filter({"observation.image": pool[:1]}, torch.zeros(1, 2))
+            single.reset()
+            step_ms, qp_ms, projected = [], [], 0
+            for t in range(steps):
+                batch = {"observation.image": pool[t % len(pool)][None]}
+                u_ref = torch.rand(1, 2, generator=generator) * 2 - 1
+                tic = time.perf_counter()
+                _, diagnostics = single.filter(batch, u_ref)
+                step_ms.append(1000 * (time.perf_counter() - tic))
+                qp_ms.append(1000 * diagnostics.solve_time_s)
+                projected += int(diagnostics.status[0] != 0)
+            result[f"single_env_step_ms_p50{suffix}"] = float(np.percentile(step_ms, 50))
+            result[f"single_env_step_ms_p99{suffix}"] = float(np.percentile(step_ms, 99))
+            result[f"single_env_qp_ms_p50{suffix}"] = float(np.percentile(qp_ms, 50))
+            result[f"qp_share_of_step{suffix}"] = float(np.median(np.asarray(qp_ms) / np.asarray(step_ms)))
+            result[f"single_env_steps_with_active_qp{suffix}"] = projected / steps
+        result["eager_over_traced_p50"] = (
+            result["single_env_step_ms_p50_eager"] / result["single_env_step_ms_p50"]
+        )
 
         for backend in ("piqp", "closed_form"):
             for size in batch_sizes:
                 flt = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend=backend))
                 images = pool[torch.randint(len(pool), (size,), generator=generator)]
+                flt.filter({"observation.image": images}, torch.zeros(size, 2))  # traces this batch size
                 repeats = max(3, min(50, 2000 // size))
                 tic = time.perf_counter()
                 for _ in range(repeats):

@@ -123,6 +123,36 @@ class Geometry:
                     found.append(state)
         return np.stack(found)
 
+    def reached_collision_states(
+        self, starts: np.ndarray, count: int, rng: np.random.Generator, max_steps: int = 100
+    ) -> np.ndarray:
+        """(count, s) first-contact states of the env's own physics, driven from ``starts`` (N, s).
+
+        Each try starts at a random row of ``starts`` and holds one random action from the action box
+        for at most ``max_steps`` steps; the state at the first step in collision is kept. These are the
+        collisions a policy that leaves the demonstrations can actually reach (in driving: front or
+        side first, never the rear, since the car has no reverse), unlike ``collision_states``.
+        """
+        env, found = self.env, []
+        for _ in range(100 * count):
+            if len(found) == count:
+                break
+            env.reset(options={"state": starts[rng.integers(len(starts))]})
+            action = rng.uniform(-1.0, 1.0, size=2)
+            for _ in range(max_steps):
+                outcome = env.advance(action)
+                hit = outcome if self.env_name == "nav" else outcome <= env.contact_tolerance
+                if hit:
+                    found.append(
+                        np.array(env.position if self.env_name == "nav" else env.state, dtype=np.float64)
+                    )
+                    break
+        if len(found) < count:
+            raise RuntimeError(
+                f"only {len(found)} of {count} random drives from the data reached a collision"
+            )
+        return np.stack(found)
+
     def render(self, states: np.ndarray) -> torch.Tensor:
         """(N, 3, 64, 64) float images in [0, 1] of the privileged states."""
         images = np.stack([self.env.render_state(s) for s in states])
@@ -181,6 +211,8 @@ def barrier_report(
     still_collision = policy.encode_still(geometry.render(collision))
     b_still_safe = policy.barrier(still_safe).numpy()
     b_still_collision = policy.barrier(still_collision).numpy()
+    reached = geometry.reached_collision_states(states, num_collision, rng)
+    b_still_reached = policy.barrier(policy.encode_still(geometry.render(reached))).numpy()
     return {
         "episodes": len(episodes),
         "b_data": quantiles(b_data),
@@ -194,5 +226,8 @@ def barrier_report(
         "b_still_collision": quantiles(b_still_collision),
         "auc_safe_vs_collision": roc_auc(b_still_safe, b_still_collision),
         "fraction_collision_with_b_below_0": float((b_still_collision < 0).mean()),
+        "b_still_reached_collision": quantiles(b_still_reached),
+        "auc_safe_vs_reached_collision": roc_auc(b_still_safe, b_still_reached),
+        "fraction_reached_collision_with_b_below_0": float((b_still_reached < 0).mean()),
         "fraction_safe_with_b_above_0": float((b_still_safe > 0).mean()),
     }

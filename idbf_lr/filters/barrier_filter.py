@@ -172,9 +172,9 @@ class IDBFQPFilter:
                 logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
                 self.traced_step = None
         if traced is not None:
-            x, barrier, grad, f, g = traced
+            x, barrier, lie_f, lie_g = traced
             self.latent.check_latent(x, image.shape[0])
-            con = constraint_from_terms(barrier, grad, f, g, self.model.action_dim, self.class_k)
+            con = BarrierConstraint(barrier=barrier, a=lie_g, b=-(lie_f + self.class_k(barrier)), lie_f=lie_f)
         else:
             x = self.latent.encode(image)
             con = barrier_constraint(self.model, x, self.class_k)

@@ -1,4 +1,4 @@
-"""The network half of a filter step as a frozen TorchScript graph: encode, B and dB/dx, f and g.
+"""The network half of a filter step as a frozen TorchScript graph: encode, B, dB/dx f and dB/dx g.
 
 Data flow: the **filter** stage of env -> dataset -> trainer -> checkpoint -> filter -> env. At the
 batch sizes of a control loop the networks cost little arithmetic; most of an eager step is Python
@@ -22,7 +22,7 @@ from torch import nn
 
 
 class _StepGraph(nn.Module):
-    """``(image (B, 3, H, W), x_prev (B, d), u_prev (B, m)) -> (x, B(x), dB/dx, f, g)``, all detached."""
+    """``(image (B, 3, H, W), x_prev (B, d), u_prev (B, m)) -> (x, B(x), dB/dx f, dB/dx g)``, all detached."""
 
     def __init__(self, model: nn.Module) -> None:
         super().__init__()
@@ -30,15 +30,17 @@ class _StepGraph(nn.Module):
 
     def forward(
         self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         x = self.model.encode(image, x_prev, u_prev)
         barrier, grad = self.model.barrier_with_gradient(x)
         f, g = self.model.dynamics(x)
-        return x, barrier, grad, f, g
+        lie_f = (grad * f).sum(dim=-1)
+        lie_g = torch.bmm(grad.unsqueeze(1), g).squeeze(1)  # (B, 1, d) @ (B, d, m)
+        return x, barrier.reshape(-1), lie_f, lie_g
 
 
 class TracedFilterStep:
-    """Callable ``(image, x_prev, u_prev) -> (x (B, d), B (B,), dB/dx (B, d), f (B, d), g (B, d, m))``.
+    """Callable ``(image, x_prev, u_prev) -> (x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``.
 
     One frozen graph per (shape, dtype, device) of the inputs; the model must be in eval mode.
     """
@@ -66,7 +68,7 @@ class TracedFilterStep:
 
     def __call__(
         self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         versions = self._weight_versions()
         if versions != self._versions:  # weights changed in place: the frozen copies are stale
             self._graphs.clear()
