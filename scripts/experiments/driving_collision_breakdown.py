@@ -1,0 +1,58 @@
+"""Which driving collision states does a barrier miss? AUC of B split by how the car touches the wall.
+
+Renders 400 held-out safe states and 400 uniform-heading collision states (`Geometry.collision_states`, the
+set `idbf-lr eval-barrier` calls "collision"), encodes them at rest, and splits the collisions by the
+change of wall distance when the car moves 0.1 m forward: front (< -0.02 m: facing the wall), side
+(within +-0.02 m: parallel to it) and rear (> 0.02 m: facing away). docs/RESULTS.md quotes:
+
+    python scripts/experiments/driving_collision_breakdown.py --policy policies/driving/idbf \
+        --root data/idbf_driving_test --repo-id local/idbf_driving_test
+"""
+
+import argparse
+
+import numpy as np
+import torch
+
+from idbf_lr.eval.barrier import Geometry, heldout_episodes, load_episodes, roc_auc
+from idbf_lr.eval.evaluate import load_idbf
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--policy", required=True, help="idbf checkpoint")
+parser.add_argument("--root", required=True)
+parser.add_argument("--repo-id", required=True)
+parser.add_argument("--episodes", type=int, default=45, help="episodes in the dataset at --root")
+parser.add_argument("--seed", type=int, default=0)
+args = parser.parse_args()
+torch.manual_seed(args.seed)
+rng = np.random.default_rng(args.seed)
+
+policy = load_idbf(args.policy)
+geometry = Geometry("driving")
+episodes = load_episodes(args.repo_id, args.root, heldout_episodes(args.episodes, 1.0)[-40:])
+states = torch.cat([e.states for e in episodes]).numpy()
+collisions = geometry.collision_states(400, rng)
+with torch.no_grad():
+    safe_states = states[rng.choice(len(states), 400, replace=False)]
+    b_safe = policy.barrier(policy.encode_still(geometry.render(safe_states))).numpy()
+    b_collision = policy.barrier(policy.encode_still(geometry.render(collisions))).numpy()
+
+
+def forward_change(state: np.ndarray, step_m: float = 0.1) -> float:
+    ahead = state.copy()
+    ahead[0] += step_m * np.cos(state[2])
+    ahead[1] += step_m * np.sin(state[2])
+    return geometry.env.wall_distance(ahead) - geometry.env.wall_distance(state)
+
+
+change = np.array([forward_change(s) for s in collisions])
+groups = {
+    "all": np.ones(len(change), dtype=bool),
+    "front (facing the wall)": change < -0.02,
+    "side (parallel to it)": np.abs(change) <= 0.02,
+    "rear (facing away)": change > 0.02,
+}
+for name, mask in groups.items():
+    print(
+        f"{name}: n={mask.sum()} AUC {roc_auc(b_safe, b_collision[mask]):.3f} B<0 {(b_collision[mask] < 0).mean():.2f}"
+    )

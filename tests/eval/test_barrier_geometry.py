@@ -1,0 +1,52 @@
+"""The privileged judge of `idbf-lr eval-barrier`: collision states really are collisions, in both envs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from idbf_lr.eval.barrier import Geometry, roc_auc
+
+
+@pytest.fixture(scope="module", params=["nav", "driving"])
+def geometry(request) -> Geometry:
+    return Geometry(request.param)
+
+
+def safe_starts(geometry: Geometry, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Demonstration start states (what held-out episodes would give)."""
+    from idbf_lr.data.collect import make_demonstrator
+
+    demonstrator = make_demonstrator(geometry.env_name)
+    return np.stack([demonstrator.rollout(rng, 2).states[0] for _ in range(count)])
+
+
+def in_collision(geometry: Geometry, states: np.ndarray) -> np.ndarray:
+    if geometry.env_name == "nav":
+        return np.asarray(geometry.env.geometry.in_collision(states))
+    return np.array([geometry.env.wall_distance(s) <= geometry.env.contact_tolerance for s in states])
+
+
+def test_sampled_and_reached_collision_states_are_collisions(geometry):
+    rng = np.random.default_rng(0)
+    starts = safe_starts(geometry, 8, rng)
+    assert not in_collision(geometry, starts).any()
+    sampled = geometry.collision_states(20, rng)
+    reached = geometry.reached_collision_states(starts, 20, rng)
+    assert sampled.shape == reached.shape == (20, starts.shape[1])
+    assert in_collision(geometry, sampled).all()
+    assert in_collision(geometry, reached).all()
+    # Reached by driving: at the boundary, not deep inside it.
+    assert np.all(geometry.boundary_distance(reached) > -0.3)
+
+
+def test_reached_collision_states_name_the_shortfall(geometry):
+    rng = np.random.default_rng(0)
+    with pytest.raises(RuntimeError, match="reached a collision"):
+        geometry.reached_collision_states(safe_starts(geometry, 2, rng), 5, rng, max_steps=1)
+
+
+def test_roc_auc_ranks_and_ties():
+    assert roc_auc(np.array([2.0, 3.0]), np.array([0.0, 1.0])) == 1.0
+    assert roc_auc(np.array([0.0]), np.array([1.0])) == 0.0
+    assert roc_auc(np.array([1.0]), np.array([1.0])) == 0.5
