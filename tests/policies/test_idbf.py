@@ -169,7 +169,7 @@ def test_frozen_world_model_trains_only_the_barrier(monkeypatch):
 
 def test_barrier_input_normalization_is_fitted_once_from_the_first_training_batch(monkeypatch):
     torch.manual_seed(0)
-    policy = IDBFPolicy(tiny_config(num_candidates=4, freeze_world_model=True))
+    policy = IDBFPolicy(tiny_config(num_candidates=4, freeze_world_model=True, normalize_barrier_input=True))
     batch = keep_every_candidate_batch(policy, monkeypatch)
     barrier = policy.barrier_net
     assert not barrier.input_normalization_fitted
@@ -182,6 +182,10 @@ def test_barrier_input_normalization_is_fitted_once_from_the_first_training_batc
     policy(keep_every_candidate_batch(policy, monkeypatch))  # a second batch does not move them
     torch.testing.assert_close(barrier.input_mean, latents.mean(0))
     assert {"barrier_net.input_mean", "barrier_net.input_std"} <= set(policy.state_dict())
+    plain = IDBFPolicy(tiny_config(num_candidates=4, freeze_world_model=True)).train()  # the default: off
+    plain(keep_every_candidate_batch(plain, monkeypatch))
+    assert not plain.barrier_net.input_normalization_fitted
+    torch.testing.assert_close(plain.barrier_net.input_std, torch.ones(plain.latent_dim))
 
 
 def test_closed_form_barrier_gradient_includes_the_input_normalization():

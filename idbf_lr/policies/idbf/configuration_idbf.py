@@ -66,8 +66,10 @@ class IDBFConfig(LatentWorldModelConfig):
     # Barrier architecture.
     barrier_hidden_dims: tuple[int, ...] = (64, 64)
     barrier_activation: str = "tanh"  # smooth, so dB/dx is continuous for the QP
-    # B sees (x - mean) / std with the first training batch's latent statistics (saved with the weights).
-    normalize_barrier_input: bool = True
+    # Variant: B sees (x - mean) / std with the first training batch's latent statistics (saved with the
+    # weights). Off: on driving it separated B on data from B on x_unsafe more but ranked the rendered
+    # collision states worse (AUC 0.55-0.71 vs 0.86; docs/RESULTS.md, session 3).
+    normalize_barrier_input: bool = False
 
     # L_iDBF (paper eq. cbf-loss).
     eps_safe: float = 0.1

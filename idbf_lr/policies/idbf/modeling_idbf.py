@@ -54,9 +54,9 @@ def idbf_loss_terms(
 class Barrier(nn.Module):
     """B(x) = MLP((x - mean) / std): d -> hidden -> 1, linear output so B is not squashed into a plateau.
 
-    `mean`, `std` (d,) are buffers saved with the weights: identity until `fit_input_normalization` sets
-    them from the first training batch. Latents can be tiny (a std of 0.05 per dimension in driving),
-    and an MLP fed raw latents is then almost linear over the data and cannot bend B around it.
+    `mean`, `std` (d,) are buffers saved with the weights: identity unless `fit_input_normalization` sets
+    them (`normalize_barrier_input`: from the first training batch). Latents can be tiny (a std of 0.05
+    per dimension in driving), so an MLP fed raw latents is nearly linear over the data.
     """
 
     def __init__(self, latent_dim: int, hidden_dims: tuple[int, ...], activation: str) -> None:
