@@ -247,7 +247,10 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         }
         results = []
         for policy_type, (batch, overrides) in runs.items():
-            results.append(benchmark_training(policy_type, repo_id, args.root, batch, args.steps, overrides))
+            with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
+                results.append(
+                    benchmark_training(policy_type, repo_id, args.root, batch, args.steps, overrides)
+                )
         print(json.dumps(results, indent=2))
     elif args.what == "filter":
         from idbf_lr.bench.filter import benchmark_filter
