@@ -201,7 +201,7 @@ def barrier_report(
     distance = geometry.boundary_distance(states)
     near_m, far_m = NEAR_FAR_M[env_name]
     near, far = distance < near_m, distance > far_m
-    x_unsafe, _ = policy.contrastive_samples(latents, condition)
+    x_unsafe, _ = policy.contrastive_samples(latents, condition, actions.flatten(0, 1))
     b_contrastive = policy.barrier(x_unsafe).numpy()
 
     still_safe = policy.encode_still(

@@ -148,7 +148,7 @@ for it in range(1, a.steps + 1):
     idx = torch.randint(0, len(X), (512,))
     xs = X[idx]
     with torch.no_grad():
-        xu, kept = pol.contrastive_samples(xs, S[idx])
+        xu, kept = pol.contrastive_samples(xs, S[idx], U[idx])
         xu = torch.cat([xu, pol.latent_negatives(xs)])
     b, grad = pol.barrier_net.value_and_gradient(xs, create_graph=True)
     lie = (grad * V[idx]).sum(-1)

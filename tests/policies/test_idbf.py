@@ -106,6 +106,31 @@ def test_uniform_horizon_puts_each_sample_on_its_candidates_path(monkeypatch):
     assert len(set(distance.argmin(dim=1).tolist())) > 1
 
 
+def test_perturbed_candidates_stay_near_the_demonstrated_action(monkeypatch):
+    torch.manual_seed(0)
+    policy = IDBFPolicy(
+        tiny_config(
+            num_candidates=64, candidate_sampling="perturbed", candidate_noise_std=0.1, contrastive_steps=1
+        )
+    )
+    seen = {}
+
+    def keep_all(condition, candidates):
+        seen["u"] = candidates
+        return torch.full(candidates.shape[:-1], -10.0)
+
+    monkeypatch.setattr(policy, "candidate_log_density", keep_all)
+    u_safe = torch.tensor([[0.5, -0.5], [0.95, 0.0]])
+    x_unsafe, _ = policy.contrastive_samples(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2), u_safe)
+    assert x_unsafe.shape == (128, policy.latent_dim)
+    u = seen["u"]
+    assert u.shape == (2, 64, 2) and u.abs().max() <= 1.0
+    torch.testing.assert_close(u[0].mean(0), u_safe[0], atol=0.05, rtol=0)
+    assert 0.05 < u[0].std(0).min() and u[0].std(0).max() < 0.15
+    with pytest.raises(ValueError, match="u_safe"):
+        policy.contrastive_samples(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2))
+
+
 def test_latent_negatives_are_off_the_data_by_the_margin_in_std_units():
     torch.manual_seed(0)
     policy = IDBFPolicy(
@@ -200,6 +225,10 @@ def test_closed_form_barrier_gradient_includes_the_input_normalization():
 
 
 def test_bad_idbf_values_raise_value_errors_naming_them():
+    with pytest.raises(ValueError, match="candidate_sampling"):
+        tiny_config(candidate_sampling="gaussian")
+    with pytest.raises(ValueError, match="contrastive_horizon"):
+        tiny_config(contrastive_horizon="random")
     with pytest.raises(ValueError, match="threshold_mode"):
         tiny_config(threshold_mode="magic")
     with pytest.raises(ValueError, match="density_threshold"):

@@ -18,6 +18,7 @@ from idbf_lr.policies.latent_world_model.configuration_latent_world_model import
 
 THRESHOLD_MODES = ("density", "ratio")
 HORIZON_MODES = ("fixed", "uniform")
+CANDIDATE_MODES = ("uniform", "perturbed")
 
 # World-model fields that define the weights' shapes: copied from a warm-start checkpoint.
 WORLD_MODEL_ARCHITECTURE_FIELDS = (
@@ -92,6 +93,11 @@ class IDBFConfig(LatentWorldModelConfig):
     density_threshold: float = 0.05  # keep u with pi_BC(u | s) below this (action-units density)
     threshold_mode: str = "density"  # "density" (paper) or "ratio": pi_BC(u | s) / p(u) below threshold
     contrastive_steps: int = 1  # dt steps to propagate kept candidates (paper: 1)
+    # "uniform": candidates uniform in the action box (paper); "perturbed": the demonstrated action plus
+    # Gaussian noise of std `candidate_noise_std` (action units), clipped to the box, so x_unsafe starts
+    # with small deviations from the data (shallow drifts towards the boundary).
+    candidate_sampling: str = "uniform"
+    candidate_noise_std: float = 0.5
     # "fixed": every kept candidate is propagated `contrastive_steps` (paper); "uniform": each one a
     # horizon drawn from 1..contrastive_steps, so x_unsafe covers the whole path off the data.
     contrastive_horizon: str = "fixed"
@@ -133,6 +139,12 @@ class IDBFConfig(LatentWorldModelConfig):
             )
         if not self.density_threshold > 0:
             raise ValueError(f"`density_threshold` must be > 0, got {self.density_threshold}.")
+        if self.candidate_sampling not in CANDIDATE_MODES:
+            raise ValueError(
+                f"`candidate_sampling` must be one of {CANDIDATE_MODES}, got '{self.candidate_sampling}'."
+            )
+        if not self.candidate_noise_std > 0:
+            raise ValueError(f"`candidate_noise_std` must be > 0, got {self.candidate_noise_std}.")
         if self.contrastive_horizon not in HORIZON_MODES:
             raise ValueError(
                 f"`contrastive_horizon` must be one of {HORIZON_MODES}, got '{self.contrastive_horizon}'."

@@ -270,14 +270,23 @@ class IDBFPolicy(PreTrainedPolicy):
             log_p = log_p - log_marginal.reshape(log_p.shape)
         return log_p
 
-    def contrastive_samples(self, x_safe: Tensor, condition: Tensor) -> tuple[Tensor, Tensor]:
+    def contrastive_samples(
+        self, x_safe: Tensor, condition: Tensor, u_safe: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
         """x_unsafe (N_kept, d) from kept low-density candidates, and the kept fraction (scalar).
 
-        x_safe (N, d); condition (N, ...) the BC density's input at the same frames.
+        x_safe (N, d); condition (N, ...) the BC density's input at the same frames; u_safe (N, m) the
+        demonstrated actions (needed by `candidate_sampling="perturbed"`).
         """
         cfg = self.config
         n, m = x_safe.shape[0], self.action_dim
-        candidates = torch.rand(n, cfg.num_candidates, m, device=x_safe.device) * 2.0 - 1.0
+        if cfg.candidate_sampling == "perturbed":
+            if u_safe is None:
+                raise ValueError('candidate_sampling="perturbed" needs the demonstrated actions u_safe')
+            noise = cfg.candidate_noise_std * torch.randn(n, cfg.num_candidates, m, device=x_safe.device)
+            candidates = (u_safe.detach().unsqueeze(1) + noise).clamp(-1.0, 1.0)
+        else:
+            candidates = torch.rand(n, cfg.num_candidates, m, device=x_safe.device) * 2.0 - 1.0
         keep = self.candidate_log_density(condition, candidates) < math.log(cfg.density_threshold)
         start = x_safe.detach() if cfg.detach_contrastive else x_safe
         rows, cols = keep.nonzero(as_tuple=True)
@@ -337,7 +346,7 @@ class IDBFPolicy(PreTrainedPolicy):
         condition = condition.flatten(0, 1)[keep_rows]
         if cfg.normalize_barrier_input and self.training and not self.barrier_net.input_normalization_fitted:
             self.barrier_net.fit_input_normalization(x_safe.detach())
-        x_unsafe, kept_fraction = self.contrastive_samples(x_safe, condition)
+        x_unsafe, kept_fraction = self.contrastive_samples(x_safe, condition, u_safe)
         x_off_manifold = self.latent_negatives(x_safe)
         if x_off_manifold.numel():
             x_unsafe = torch.cat([x_unsafe, x_off_manifold])
