@@ -1,11 +1,12 @@
 """Fast barrier experiments on a frozen world model: latents encoded once, B trained alone, AUC.
 
-Encodes training and test episodes (frames re-rendered from the stored privileged states), then trains only the
-barrier on L_iDBF with the IDBFPolicy's own contrastive sampler, printing the loss terms and the AUC of
-B on rendered safe vs collision states every 250 iterations. `--set name=value` overrides IDBFConfig
-fields. docs/RESULTS.md ("Sampler variants"): `--wm <stage-2 world model> --episodes 300 --steps 1000
---set threshold_mode=ratio density_threshold=0.3 num_candidates=16 contrastive_steps=10 alpha=5.0`
-(and `contrastive_steps=25`).
+Encodes training and test episodes (frames re-rendered from the stored privileged states), then trains
+only the barrier on L_iDBF with the IDBFPolicy's own contrastive sampler, printing the loss terms and the
+AUC of B on rendered safe vs collision states (sampled and reached, as `idbf-lr eval-barrier` does) every
+`--log-every` iterations. `--set name=value` overrides IDBFConfig fields. docs/RESULTS.md ("Sampler
+variants", "Session 3"): `--env nav --wm <stage-2 world model> --episodes 300 --steps 1000 --set
+threshold_mode=ratio density_threshold=0.3 num_candidates=16 contrastive_steps=10 alpha=5.0` (and
+`contrastive_steps=25`), and the driving variants listed there.
 """
 
 import argparse
@@ -125,7 +126,9 @@ with torch.no_grad():
     V = f + torch.einsum("ndm,nm->nd", g, U)
 rng = np.random.default_rng(0)
 coll = geo.collision_states(400, rng)
+reached = geo.reached_collision_states(St.numpy(), 400, rng)
 with torch.no_grad():
+    Xr = pol.encode_still(geo.render(reached))
     Xc = pol.encode_still(geo.render(coll))
     Xs = pol.encode_still(geo.render(St[rng.choice(len(St), 400, replace=False)].numpy()))
 if a.save_latents:
@@ -163,11 +166,13 @@ for it in range(1, a.steps + 1):
         with torch.no_grad():
             bs, bc = pol.barrier(Xs).numpy(), pol.barrier(Xc).numpy()
             bd = pol.barrier(Xt).numpy()
+            br = pol.barrier(Xr).numpy()
         print(
             f"it {it} ({time.time() - train_start:.0f}s) loss {loss.item():.4f} "
             + " ".join(f"{k} {v.item():.4f}" for k, v in terms.items())
             + f" kept {kept.item():.3f} | B data {np.mean(bd):.3f} q05 {np.quantile(bd, 0.05):.3f} B still-safe {bs.mean():.3f} coll {bc.mean():.3f} "
-            f"AUC {roc_auc(bs, bc):.3f} coll<0 {(bc < 0).mean():.2f} safe>0 {(bs > 0).mean():.2f}",
+            f"AUC {roc_auc(bs, bc):.3f} coll<0 {(bc < 0).mean():.2f} safe>0 {(bs > 0).mean():.2f} "
+            f"reached AUC {roc_auc(bs, br):.3f} reached<0 {(br < 0).mean():.2f}",
             flush=True,
         )
 # kept fraction near/far
