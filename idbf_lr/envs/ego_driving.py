@@ -13,7 +13,8 @@ and a steering lag, integrated in ``substeps`` Euler steps per ``dt = 0.05 s``. 
 ``(speed command, steering)`` in [-1, 1]^2: speed command -1..1 maps to 0..``max_speed`` m/s and
 steering to -``max_steer``..``max_steer`` rad (positive turns left). A move that would push the body
 into a wall is cut at the contact point and the car stops there, so a car driving into a wall stays
-in contact: ``info["collision"]`` is true while the body is within ``contact_tolerance`` of a wall.
+in contact: ``info["collision"]`` is true while the body is within ``contact_tolerance`` of a wall;
+``info["is_success"]`` (``lerobot-eval``'s ``pc_success``) is true while the episode has had no collision.
 """
 
 from __future__ import annotations
@@ -142,6 +143,7 @@ class EgoDrivingEnv(gym.Env):
         self._build_world()
         self.state = np.zeros(4)
         self.steer = 0.0
+        self._collided = False
 
     # ----------------------------------------------------------------- world
     def _build_world(self) -> None:
@@ -233,8 +235,10 @@ class EgoDrivingEnv(gym.Env):
     def step(self, action):
         distance = self.advance(action)
         obs = self._get_obs()
+        self._collided |= distance <= self.contact_tolerance
         info = {
             "collision": distance <= self.contact_tolerance,
+            "is_success": not self._collided,
             "wall_distance": distance,
             "state": self.state.copy(),
         }
@@ -274,6 +278,7 @@ class EgoDrivingEnv(gym.Env):
             )
             self.state = np.array([point[0], point[1], heading, 0.0])
         self.steer = 0.0
+        self._collided = self.wall_distance(self.state) <= self.contact_tolerance
         return self._get_obs(), self._get_info()
 
     def render(self) -> np.ndarray:
@@ -307,6 +312,7 @@ class EgoDrivingEnv(gym.Env):
         distance = self.wall_distance(self.state)
         return {
             "collision": distance <= self.contact_tolerance,
+            "is_success": not self._collided,
             "wall_distance": distance,
             "state": self.state.copy(),
         }

@@ -8,7 +8,8 @@ robot a disc of radius 1. Dynamics: a 2-D single integrator simulated by pymunk,
 the action ``(vx, vy)`` in ``[-1, 1]^2`` is scaled by ``max_speed`` (m/s). The robot is a kinematic
 sensor body, so it may pass into the obstacle: evaluation counts the *fraction of time* in collision,
 as the paper does. ``info["collision"]`` is true when the disc overlaps the obstacle or its centre is
-outside the room.
+outside the room; ``info["is_success"]`` (what ``lerobot-eval`` reports as ``pc_success``) is true while
+the episode has had no collision yet.
 """
 
 from __future__ import annotations
@@ -133,6 +134,7 @@ class TopDownNavEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._build_space()
         self.goal = np.zeros(2)
+        self._collided = False
         _LIVE_ENVS.add(self)
 
     def _build_space(self) -> None:
@@ -178,6 +180,7 @@ class TopDownNavEnv(gym.Env):
             else sample_free_position(self.np_random, self.geometry)
         )
         self.robot.velocity = (0.0, 0.0)
+        self._collided = self.in_collision()
         goal = options.get("goal")
         self.goal = (
             np.asarray(goal, dtype=np.float64)
@@ -194,7 +197,7 @@ class TopDownNavEnv(gym.Env):
         return self.in_collision()
 
     def step(self, action):
-        self.advance(action)
+        self._collided |= self.advance(action)
         return self._get_obs(), 0.0, False, False, self._get_info()
 
     def render(self) -> np.ndarray:
@@ -217,7 +220,12 @@ class TopDownNavEnv(gym.Env):
         }
 
     def _get_info(self) -> dict:
-        return {"collision": self.in_collision(), "state": self.position.copy(), "goal": self.goal.copy()}
+        return {
+            "collision": self.in_collision(),
+            "is_success": not self._collided,
+            "state": self.position.copy(),
+            "goal": self.goal.copy(),
+        }
 
 
 _LIVE_ENVS: weakref.WeakSet[TopDownNavEnv] = weakref.WeakSet()

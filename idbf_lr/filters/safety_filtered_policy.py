@@ -16,8 +16,8 @@ LeRobot-style loop give the wrapper identity processors (``identity_processors()
     policy = SafetyFilteredPolicy.from_barrier_model(act_policy, idbf_model, SafetyFilterConfig(
         action_low=[-1, -1], action_high=[1, 1]), base_preprocessor=act_pre, base_postprocessor=act_post)
     pre, post = identity_processors()
-    eval_policy(env, policy, n_episodes, env_preprocessor=..., env_postprocessor=...,
-                preprocessor=pre, postprocessor=post)   # or rollout(...)
+    env_pre = env_post = identity_processors()[0]
+    eval_policy(env, policy, env_pre, env_post, pre, post, n_episodes=20)   # or rollout(...)
     policy.last_diagnostics  # FilterDiagnostics of the latest step
 
 The wrapper is not saved or loaded as one checkpoint: save and load its parts (base policy, barrier

@@ -126,7 +126,7 @@ def test_perturbed_candidates_stay_near_the_demonstrated_action(monkeypatch):
     u = seen["u"]
     assert u.shape == (2, 64, 2) and u.abs().max() <= 1.0
     torch.testing.assert_close(u[0].mean(0), u_safe[0], atol=0.05, rtol=0)
-    assert 0.05 < u[0].std(0).min() and u[0].std(0).max() < 0.15
+    assert u[0].std(0).min() > 0.05 and u[0].std(0).max() < 0.15
     with pytest.raises(ValueError, match="u_safe"):
         policy.contrastive_samples(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2))
 
