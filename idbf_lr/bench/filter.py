@@ -31,6 +31,7 @@ def benchmark_filter(
     """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` on one thread."""
     from idbf_lr.eval.evaluate import load_idbf
     from idbf_lr.filters.barrier_filter import IDBFQPFilter
+    from idbf_lr.filters.class_k import ClassK
     from idbf_lr.filters.qp import QPConfig
 
     threads = torch.get_num_threads()
@@ -40,11 +41,13 @@ def benchmark_filter(
         low, high = [-1.0, -1.0], [1.0, 1.0]
         pool = _observations(env_name, 64, seed)
         generator = torch.Generator().manual_seed(seed)
-        result: dict = {"env": env_name, "policy": str(policy_path), "threads": 1}
+        # The configuration a rollout uses: the checkpoint's alpha and shipped run-time margin b0.
+        class_k = ClassK(alpha=float(model.alpha), b0=float(getattr(model, "filter_margin", 0.0)))
+        result: dict = {"env": env_name, "policy": str(policy_path), "threads": 1, "b0": class_k.b0}
 
         # Traced (the default) and eager networks in the same run; each filter warmed up by one step.
         for trace, suffix in ((True, ""), (False, "_eager")):
-            single = IDBFQPFilter(model, low, high, trace=trace)
+            single = IDBFQPFilter(model, low, high, class_k=class_k, trace=trace)
             single.filter({"observation.image": pool[:1]}, torch.zeros(1, 2))
             single.reset()
             step_ms, qp_ms, projected = [], [], 0
@@ -67,7 +70,7 @@ def benchmark_filter(
 
         for backend in ("piqp", "closed_form"):
             for size in batch_sizes:
-                flt = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend=backend))
+                flt = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend=backend), class_k=class_k)
                 images = pool[torch.randint(len(pool), (size,), generator=generator)]
                 flt.filter({"observation.image": images}, torch.zeros(size, 2))  # traces this batch size
                 repeats = max(3, min(50, 2000 // size))
@@ -80,8 +83,8 @@ def benchmark_filter(
                     size * repeats / (time.perf_counter() - tic)
                 )
 
-        piqp = IDBFQPFilter(model, low, high)
-        closed = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend="closed_form"))
+        piqp = IDBFQPFilter(model, low, high, class_k=class_k)
+        closed = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend="closed_form"), class_k=class_k)
         images = pool[torch.randint(len(pool), (256,), generator=generator)]
         u_ref = torch.rand(256, 2, generator=generator) * 2 - 1
         u_piqp, _ = piqp.filter({"observation.image": images}, u_ref)

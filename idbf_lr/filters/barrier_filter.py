@@ -159,7 +159,8 @@ class IDBFQPFilter:
         image = batch[self.image_key]
         if image.ndim == 3:
             image = image.unsqueeze(0)
-        finite_obs = torch.isfinite(image.sum(dim=(1, 2, 3)))  # a NaN or inf pixel makes its sum non-finite
+        # A NaN or inf pixel makes the image's sum non-finite (summed in float32 so fp16 cannot overflow).
+        finite_obs = torch.isfinite(image.sum(dim=(1, 2, 3), dtype=torch.float32))
         if not bool(finite_obs.all()):  # keep the encoder's input sane; these envs get the fallback
             image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
 

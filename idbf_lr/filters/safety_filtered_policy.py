@@ -74,6 +74,8 @@ class SafetyFilterConfig(PreTrainedConfig):
         b0: run-time margin of ``gamma(B) = alpha (B - b0)``; ``None`` keeps the barrier model's
             ``filter_margin`` (the margin shipped with the checkpoint; 0 when it has none, as the paper).
         qp: QP settings and the NaN fallback action.
+        trace: run the barrier model's networks as one frozen TorchScript graph where it supports it
+            (``TracedFilterStep``; same numbers, faster at small batches); ``False``: eager PyTorch.
     """
 
     device: str | None = "cpu"  # the filter runs on the CPU (PIQP); the base policy keeps its own device
@@ -86,6 +88,7 @@ class SafetyFilterConfig(PreTrainedConfig):
     b0: float | None = None
     # Projection
     qp: QPConfig = field(default_factory=QPConfig)
+    trace: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -184,6 +187,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
             qp_config=config.qp,
             class_k=config.class_k(barrier_model.alpha, getattr(barrier_model, "filter_margin", 0.0)),
             image_key=config.image_key,
+            trace=config.trace,
         )
         return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)
 

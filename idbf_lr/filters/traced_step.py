@@ -6,7 +6,8 @@ dispatch over some sixty small tensor ops. ``TracedFilterStep`` traces that part
 (``torch.jit.trace`` + ``torch.jit.freeze``, ~0.1 s, no compiler needed) and then runs it in the
 TorchScript interpreter. It needs a model whose ``dB/dx`` needs no autograd: the ``idbf`` policy's
 ``barrier_with_gradient``. The frozen graph holds a copy of the weights; it is retraced when any
-parameter or buffer changed in place since (an optimiser step, ``load_state_dict``).
+parameter or buffer changed in place (an optimiser step, ``load_state_dict``) or moved (``.data = ``,
+``.to(device)``). Replacing parameter objects (``load_state_dict(assign=True)``) needs ``refresh()``.
 
 ``torch.jit.trace`` is deprecated in torch 2.10 (kept working; its warning is silenced here). The
 alternatives measured on this CPU: ``torch.export``'s module is slower than eager (1.0 vs 0.73 ms) and
@@ -63,8 +64,16 @@ class TracedFilterStep:
             callable(getattr(model, name, None)) for name in ("encode", "barrier_with_gradient", "dynamics")
         )
 
-    def _weight_versions(self) -> tuple[int, ...]:
-        return tuple(t._version for t in self._tensors)
+    def _weight_versions(self) -> tuple[tuple[int, int], ...]:
+        # In-place updates bump _version; `param.data = ...` and `module.to(...)` move data_ptr.
+        return tuple((t.data_ptr(), t._version) for t in self._tensors)
+
+    def refresh(self) -> None:
+        """Forget every graph and re-list the weights: call after replacing parameter *objects*
+        (``load_state_dict(..., assign=True)``, swapping a submodule), which no version check sees."""
+        self._graphs.clear()
+        self._tensors = [*self.model.parameters(), *self.model.buffers()]
+        self._versions = self._weight_versions()
 
     def __call__(
         self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor

@@ -77,3 +77,33 @@ def test_traced_step_refuses_models_without_a_closed_form_gradient(disc_model):
     model = tiny_idbf().train()
     with pytest.raises(RuntimeError, match="eval mode"):
         TracedFilterStep(model)(torch.rand(1, 3, 64, 64), torch.zeros(1, model.latent_dim), torch.zeros(1, 2))
+
+
+def test_traced_step_follows_moved_weights_and_refresh_sees_replaced_ones():
+    model = tiny_idbf()
+    step = TracedFilterStep(model)
+    image, x, u = torch.rand(1, 3, 64, 64), torch.zeros(1, model.latent_dim), torch.zeros(1, 2)
+    before = step(image, x, u)[1]
+    bias = model.barrier_net.net[-1].bias
+    bias.data = bias.data + 1.0  # new storage, no in-place version bump
+    torch.testing.assert_close(step(image, x, u)[1], before + 1.0)
+    state = {k: v.clone() for k, v in model.state_dict().items()}
+    state["barrier_net.net.2.bias"] = state["barrier_net.net.2.bias"] + 1.0
+    model.load_state_dict(state, assign=True)  # new parameter objects: only refresh() sees them
+    step.refresh()
+    torch.testing.assert_close(step(image, x, u)[1], before + 2.0)
+
+
+def test_traced_filter_flags_nan_observations_and_survives_a_batch_size_change():
+    model = tiny_idbf()
+    flt = IDBFQPFilter(model, [-1, -1], [1, 1])
+    image = torch.rand(3, 3, 64, 64)
+    image[1, 0, 5, 5] = float("nan")
+    u, diagnostics = flt.filter({"observation.image": image}, torch.zeros(3, 2))
+    assert torch.isfinite(u).all()
+    assert diagnostics.status[1] != 0 and diagnostics.status[0] != diagnostics.status[1]
+    u, diagnostics = flt.filter({"observation.image": torch.rand(2, 3, 64, 64)}, torch.zeros(2, 2))
+    assert u.shape == (2, 2) and torch.isfinite(diagnostics.barrier).all()
+    with torch.inference_mode():
+        u, _ = flt.filter({"observation.image": torch.rand(2, 3, 64, 64)}, torch.zeros(2, 2))
+    assert torch.isfinite(u).all()
