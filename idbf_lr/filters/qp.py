@@ -30,6 +30,7 @@ and ``FilterStatus.SOLVER_FAILED``. Wrong *shapes* are programming errors and ra
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
@@ -281,6 +282,7 @@ class BarrierQP:
             raise ValueError(f"action box needs finite low < high, got low={self.low}, high={self.high}")
         self.config = config or QPConfig()
         self.action_dim = self.low.shape[0]
+        self._low_list, self._high_list = self.low.tolist(), self.high.tolist()
         if self.config.backend == "piqp":
             self._hard = _PiqpProblem(self.low, self.high, self.config, with_slack=False)
             self._soft = _PiqpProblem(self.low, self.high, self.config, with_slack=True)
@@ -301,6 +303,10 @@ class BarrierQP:
         """
         start = time.perf_counter()
         u_ref, a, b = self._check_shapes(u_ref, a, b)
+        if u_ref.shape[0] == 1 and (invalid is None or not bool(np.asarray(invalid).reshape(-1)[0])):
+            row_u, row_a, row_b = u_ref[0].tolist(), a[0].tolist(), float(b[0])
+            if all(map(math.isfinite, (*row_u, *row_a, row_b))):
+                return self._solve_one(row_u, row_a, row_b, start)
         low, high = self.low, self.high
         finite = np.isfinite(u_ref).all(axis=1) & np.isfinite(a).all(axis=1) & np.isfinite(b)
         if invalid is not None:
@@ -362,6 +368,49 @@ class BarrierQP:
             margin_before=margin_before,
             margin_after=margin_after,
             slack=slack,
+            solve_time_s=time.perf_counter() - start,
+            n_solves=n_solves,
+        )
+
+    def _solve_one(self, u_ref: list[float], a: list[float], b: float, start: float) -> QPResult:
+        """``solve`` for one env with finite inputs, in Python floats: the same steps as the batched path
+        (clip shortcut, degenerate row, normalisation, feasibility, PIQP or closed form), without ~35 numpy
+        calls on (1, m) arrays that cost more than the PIQP solve itself."""
+        low, high = self._low_list, self._high_list
+        u = [min(max(r, lo), hi) for r, lo, hi in zip(u_ref, low, high, strict=True)]
+        n_solves = 0
+        if sum(ai * ui for ai, ui in zip(a, u, strict=True)) >= b:
+            status = _UNCHANGED if u == u_ref else _PROJECTED
+        else:
+            norm = math.sqrt(sum(ai * ai for ai in a))
+            status = _RELAXED
+            if norm > _TINY_NORM:
+                a_n = [ai / norm for ai in a]
+                b_n = b / norm
+                best_box = sum(
+                    ai * (hi if ai > 0.0 else lo) for ai, lo, hi in zip(a_n, low, high, strict=True)
+                )
+                feasible = best_box >= b_n
+                status = _PROJECTED if feasible else _RELAXED
+                rho = np.array([np.inf if feasible else self.config.slack_penalty])
+                r_np, a_np = np.array([u_ref]), np.array([a_n])
+                if self.config.backend == "closed_form":
+                    x = self._closed_form(r_np, a_np, np.array([b_n]), rho)[0]
+                else:
+                    x = (self._hard if feasible else self._soft).solve(r_np[0], a_np[0], b_n)
+                    n_solves = 1
+                    if x is None:
+                        x = self._closed_form(r_np, a_np, np.array([b_n]), rho)[0]
+                        status = _SOLVER_FAILED
+                u = [min(max(xi, lo), hi) for xi, lo, hi in zip(x.tolist(), low, high, strict=True)]
+        margin_before = sum(ai * ri for ai, ri in zip(a, u_ref, strict=True)) - b
+        margin_after = sum(ai * ui for ai, ui in zip(a, u, strict=True)) - b
+        return QPResult(
+            u=np.array([u]),
+            status=np.array([status], dtype=np.int64),
+            margin_before=np.array([margin_before]),
+            margin_after=np.array([margin_after]),
+            slack=np.array([max(0.0, -margin_after)]),
             solve_time_s=time.perf_counter() - start,
             n_solves=n_solves,
         )

@@ -237,3 +237,29 @@ def test_wrong_shapes_and_bad_settings_raise_value_errors():
         QPConfig(backend="osqp")
     with pytest.raises(ValueError, match="constant"):
         FallbackConfig(mode="constant")
+
+
+@pytest.mark.parametrize("backend", ["piqp", "closed_form"])
+def test_one_env_fast_path_gives_the_batched_answer_field_by_field(backend):
+    rng = np.random.default_rng(3)
+    n = 400
+    low, high = np.array([-1.0, -0.5]), np.array([1.0, 2.0])
+    r = rng.uniform(-2.0, 2.5, (n, 2))
+    a = rng.normal(size=(n, 2))
+    a[:20] = 0.0  # degenerate rows: the constraint does not depend on u
+    b = rng.normal(scale=2.0, size=n)  # admissible, active and infeasible instances
+    qp = BarrierQP(low, high, QPConfig(backend=backend))
+    batched = qp.solve(r, a, b)
+    singles = [qp.solve(r[i : i + 1], a[i : i + 1], b[i : i + 1]) for i in range(n)]
+    np.testing.assert_allclose(np.concatenate([s.u for s in singles]), batched.u, atol=1e-12)
+    np.testing.assert_array_equal(np.concatenate([s.status for s in singles]), batched.status)
+    for field in ("margin_before", "margin_after", "slack"):
+        np.testing.assert_allclose(
+            np.concatenate([getattr(s, field) for s in singles]), getattr(batched, field), atol=1e-12
+        )
+    assert sum(s.n_solves for s in singles) == batched.n_solves
+    assert set(batched.status.tolist()) >= {
+        int(FilterStatus.UNCHANGED),
+        int(FilterStatus.PROJECTED),
+        int(FilterStatus.RELAXED),
+    }
