@@ -148,6 +148,10 @@ def _cmd_eval_barrier(args: argparse.Namespace) -> None:
         policy = load_idbf(args.policy)
         if args.bc_density:
             policy.config.bc_density_path = args.bc_density
+        if not policy.config.bc_density_path:
+            raise ValueError(
+                f"{args.policy} records no bc_density checkpoint (shipped policies do not): pass --bc-density"
+            )
         report = barrier_report(
             policy,
             args.repo_id or f"local/idbf_{args.env}",
@@ -432,7 +436,7 @@ def main(argv: list[str] | None = None) -> None:
 
     try:
         args.func(args)
-    except (CollectionError, HubError, ValueError, FileNotFoundError) as error:
+    except (CollectionError, HubError, ValueError, FileNotFoundError, RuntimeError) as error:
         parser.exit(2, f"idbf-lr: error: {str(error).splitlines()[0]}\n")
 
 

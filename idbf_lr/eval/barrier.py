@@ -196,12 +196,13 @@ def barrier_report(
         torch.from_numpy(states).float() if bc_policy.config.condition_on == "state" else images.flatten(0, 1)
     )
     cfg = policy.config
-    candidates = torch.rand(latents.shape[0], cfg.num_candidates, policy.action_dim) * 2 - 1
+    candidates = policy.draw_candidates(latents.shape[0], actions.flatten(0, 1))
     keep = (policy.candidate_log_density(condition, candidates) < np.log(cfg.density_threshold)).numpy()
     distance = geometry.boundary_distance(states)
     near_m, far_m = NEAR_FAR_M[env_name]
     near, far = distance < near_m, distance > far_m
     x_unsafe, _ = policy.contrastive_samples(latents, condition, actions.flatten(0, 1))
+    x_unsafe = torch.cat([x_unsafe, policy.latent_negatives(latents)])  # empty unless that variant is on
     b_contrastive = policy.barrier(x_unsafe).numpy()
 
     still_safe = policy.encode_still(

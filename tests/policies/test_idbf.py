@@ -255,6 +255,7 @@ def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, tin
         "--policy.T_pred=2",
         "--policy.N_dyn=2",
         "--policy.num_candidates=4",
+        "--policy.log_terms_freq=1",
         f"--dataset.repo_id={tiny_nav_dataset.repo_id}",
         f"--dataset.root={tiny_nav_dataset.root}",
         "--policy.push_to_hub=false",
@@ -268,7 +269,9 @@ def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, tin
         "--num_workers=0",
     ]
     (log,) = run_lerobot_train_sequences([[argv]])[0]
-    assert "kept_fraction" in log or "loss" in log
+    # Each L_iDBF term and the kept fraction reach the console (lerobot-train itself prints only the total).
+    assert "idbf batch 2:" in log
+    assert all(f"{term}:" in log for term in ("loss_safe", "loss_unsafe", "loss_ascent", "kept_fraction"))
     checkpoint = out / "checkpoints" / "000002" / "pretrained_model"
     policy = IDBFPolicy.from_pretrained(checkpoint)
     assert policy.config.ensemble_size == 2  # the warm start's architecture was adopted

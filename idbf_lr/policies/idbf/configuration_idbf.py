@@ -60,6 +60,10 @@ class IDBFConfig(LatentWorldModelConfig):
         }
     )
 
+    # lerobot-train prints only the total loss (the per-term logs go to wandb): every this many training
+    # batches the policy also logs each L_iDBF term and the kept fraction to the console (0: never).
+    log_terms_freq: int = 100
+
     # Checkpoints this one builds on.
     bc_density_path: str | None = None  # frozen bc_density checkpoint (required for training)
     world_model_path: str | None = None  # optional latent_world_model checkpoint to warm-start from

@@ -126,6 +126,7 @@ class IDBFPolicy(PreTrainedPolicy):
         if config.freeze_world_model:
             self.model.requires_grad_(False)
         self._bc = None  # (policy, preprocessor), loaded lazily; never saved with this checkpoint
+        self._training_batches = 0  # for `log_terms_freq`
 
     # --- construction helpers ----------------------------------------------------------------------
 
@@ -263,12 +264,27 @@ class IDBFPolicy(PreTrainedPolicy):
         batch = preprocessor({key: condition})
         log_p = policy.log_prob(batch, candidates)  # (N, n)
         if self.config.threshold_mode == "ratio":
-            mixture = policy.mixture({key: batch[key][: min(128, condition.shape[0])]})
+            rows = torch.randperm(condition.shape[0], device=condition.device)[:128]  # any order of frames
+            mixture = policy.mixture({key: batch[key][rows]})
             flat = candidates.reshape(1, -1, candidates.shape[-1]).expand(mixture.logits.shape[0], -1, -1)
             per_state = mixture.log_prob(flat)  # (S, N * n): pi(u | s_j) for every candidate
             log_marginal = torch.logsumexp(per_state, dim=0) - math.log(per_state.shape[0])
             log_p = log_p - log_marginal.reshape(log_p.shape)
         return log_p
+
+    def draw_candidates(self, n: int, u_safe: Tensor | None = None, device: Any = None) -> Tensor:
+        """(n, num_candidates, m) candidate actions in the [-1, 1] box, as `candidate_sampling` says.
+
+        u_safe (n, m): the demonstrated actions, needed by `candidate_sampling="perturbed"`.
+        """
+        cfg = self.config
+        m = self.action_dim
+        if cfg.candidate_sampling == "perturbed":
+            if u_safe is None:
+                raise ValueError('candidate_sampling="perturbed" needs the demonstrated actions u_safe')
+            noise = cfg.candidate_noise_std * torch.randn(n, cfg.num_candidates, m, device=u_safe.device)
+            return (u_safe.detach().unsqueeze(1) + noise).clamp(-1.0, 1.0)
+        return torch.rand(n, cfg.num_candidates, m, device=device) * 2.0 - 1.0
 
     def contrastive_samples(
         self, x_safe: Tensor, condition: Tensor, u_safe: Tensor | None = None
@@ -279,14 +295,7 @@ class IDBFPolicy(PreTrainedPolicy):
         demonstrated actions (needed by `candidate_sampling="perturbed"`).
         """
         cfg = self.config
-        n, m = x_safe.shape[0], self.action_dim
-        if cfg.candidate_sampling == "perturbed":
-            if u_safe is None:
-                raise ValueError('candidate_sampling="perturbed" needs the demonstrated actions u_safe')
-            noise = cfg.candidate_noise_std * torch.randn(n, cfg.num_candidates, m, device=x_safe.device)
-            candidates = (u_safe.detach().unsqueeze(1) + noise).clamp(-1.0, 1.0)
-        else:
-            candidates = torch.rand(n, cfg.num_candidates, m, device=x_safe.device) * 2.0 - 1.0
+        candidates = self.draw_candidates(x_safe.shape[0], u_safe, x_safe.device)
         keep = self.candidate_log_density(condition, candidates) < math.log(cfg.density_threshold)
         start = x_safe.detach() if cfg.detach_contrastive else x_safe
         rows, cols = keep.nonzero(as_tuple=True)
@@ -372,6 +381,14 @@ class IDBFPolicy(PreTrainedPolicy):
             "b_safe_mean": as_float(b_safe.mean()),
             "b_unsafe_mean": as_float(b_unsafe.mean()) if b_unsafe.numel() else float("nan"),
         }
+        if self.training and cfg.log_terms_freq > 0:
+            self._training_batches += 1
+            if self._training_batches % cfg.log_terms_freq == 0:
+                logging.info(
+                    "idbf batch %d: %s",
+                    self._training_batches,
+                    " ".join(f"{k}:{v:.4g}" for k, v in logs.items() if k != "loss_dyn" or v),
+                )
         return loss, logs
 
     # --- not an action policy ----------------------------------------------------------------------
