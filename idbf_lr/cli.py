@@ -1,7 +1,8 @@
 """The ``idbf-lr`` command: a thin layer over library functions that the tests call directly.
 
-Subcommands: ``collect``, ``push``, ``pull``, ``info``, ``bench``. Every failure a user can fix ends
-in one line on stderr (``idbf-lr: error: ...``) and exit status 2.
+Subcommands: ``collect``, ``push``, ``pull``, ``info``, ``train``, ``eval``, ``eval-barrier``,
+``eval-model``, ``viz``, ``demo`` and ``bench`` (``idbf-lr <cmd> --help``). Every failure a user can fix
+ends in one line on stderr (``idbf-lr: error: ...``) and exit status 2.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import contextlib
 import json
 import signal
 import sys
+import time
 from pathlib import Path
 
 from idbf_lr.envs.configs import ENV_SPECS
@@ -204,6 +206,11 @@ def _cmd_viz(args: argparse.Namespace) -> None:
         idbf_path=args.policy,
     )
     print(json.dumps(outputs, indent=2))
+    if args.rerun == "serve":  # the web viewer lives in this process: keep it up until Ctrl-C
+        print("serving the recording in the Rerun web viewer (the browser tab it opened); Ctrl-C to stop")
+        with contextlib.suppress(KeyboardInterrupt):
+            while True:
+                time.sleep(1.0)
 
 
 def _cmd_demo(args: argparse.Namespace) -> None:

@@ -5,7 +5,8 @@ evaluate trained models through small protocols (``LatentBarrierModel``, callabl
 and never reach back into training, datasets or envs.
 
 Modules, one idea each: ``class_k`` (gamma), ``qp`` (the projection), ``latent`` (model protocol and
-recursive latent), ``barrier_filter`` (iDBF-QP filter), ``baselines`` (sampling filters),
+recursive latent), ``barrier_filter`` (iDBF-QP filter), ``traced_step`` (its networks as one TorchScript
+graph), ``baselines`` (sampling filters),
 ``safety_filtered_policy`` (LeRobot ``PreTrainedPolicy`` wrapper), ``diagnostics``, ``fallback``, ``bench``.
 ``SafetyFilteredPolicy`` is not re-exported here: import it from ``idbf_lr.filters.safety_filtered_policy``
 (it imports LeRobot, which takes seconds; the rest of the package needs only numpy, torch and piqp).

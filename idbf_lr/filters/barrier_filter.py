@@ -1,4 +1,4 @@
-"""The iDBF-QP filter: latent state -> barrier constraint (autograd) -> PIQP projection of u_ref.
+"""The iDBF-QP filter: latent state -> barrier constraint (dB/dx f, dB/dx g) -> PIQP projection of u_ref.
 
 Data flow: env -> dataset -> trainer -> checkpoint -> **filter** -> env. It evaluates a trained model
 through the ``LatentBarrierModel`` protocol and never trains, saves or loads anything.

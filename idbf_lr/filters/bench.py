@@ -1,8 +1,9 @@
 """Latency of the iDBF-QP projection: PIQP per solve against the vectorised closed form.
 
 Data flow: a measuring tool beside the filter stage of env -> dataset -> trainer -> checkpoint -> filter
--> env; it builds random QP instances itself and touches no model, env or dataset. ``idbf-lr bench
-filter`` (wired by the CLI) and tests call ``benchmark_qp``; ``python -m idbf_lr.filters.bench`` prints it.
+-> env; it builds random QP instances itself and touches no model, env or dataset. The tests call
+``benchmark_qp`` and ``python -m idbf_lr.filters.bench`` prints it; ``idbf-lr bench filter`` times the whole
+filter step instead (``idbf_lr.bench.filter``).
 """
 
 from __future__ import annotations

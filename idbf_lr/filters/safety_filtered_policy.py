@@ -191,8 +191,15 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         )
         return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)
 
-    def reset(self) -> None:
-        """Call at every env reset: clears the base policy's queues and the filter's latent state."""
+    def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
+        """Call at every env reset: clears the base policy's queues and the filter's latent state.
+
+        ``env_ids``: only these envs of the batch start afresh in the filter (a vector env that
+        auto-resets one env); the base policy is then left alone, since LeRobot policies reset as a whole.
+        """
+        if env_ids is not None:
+            self.action_filter.reset(env_ids)
+            return
         reset = getattr(self.base_policy, "reset", None)
         if callable(reset):
             reset()

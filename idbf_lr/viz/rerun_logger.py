@@ -1,13 +1,13 @@
 """Live Rerun views of filtered rollouts: camera, B(x_k), u_ref vs u, margin, intervention, QP status.
 
 Data flow: filter diagnostics -> viewer. ``RerunLogger.step`` is meant as ``run_rollouts(on_step=...)``;
-it logs environment 0 of the batch (or all, with ``all_envs``). Entity paths:
+it logs environment 0 of the batch. Entity paths:
 
     camera                      the 64 x 64 observation
     barrier/B                   B(x_k)
     action/u_ref/<dim>, action/u/<dim>
     filter/margin_before, filter/margin_after, filter/intervention, filter/status
-    barrier_field               the nav heat map (image), with ``barrier_field/trajectory``
+    barrier_field               the nav heat map with the B = 0 contour and the trajectories (the PNG)
 """
 
 from __future__ import annotations

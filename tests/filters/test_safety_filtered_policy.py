@@ -75,6 +75,21 @@ def test_reset_resets_the_base_policy_and_the_latent_state():
     assert torch.equal(model.calls[-1][0], torch.zeros(2, 2))
 
 
+def test_reset_of_some_envs_clears_only_their_latent_state():
+    base = ConstantPolicy(torch.tensor([0.0, 0.5]))
+    model = DiscBarrierModel()
+    policy = SafetyFilteredPolicy.from_barrier_model(base, model, config())
+    obs = {"observation.image": position_image([[0.2, 0.2], [0.3, 0.3]])}
+    policy.select_action(obs)
+    policy.reset(env_ids=[1])
+    policy.select_action(obs)
+    x_prev, u_prev = model.calls[-1][0], model.calls[-1][1]
+    assert base.resets == 0
+    assert torch.equal(x_prev[1], torch.zeros(2)) and torch.equal(u_prev[1], torch.zeros(2))
+    assert not torch.equal(x_prev[0], torch.zeros(2))
+    torch.testing.assert_close(u_prev[0], torch.tensor([0.0, 0.5]))
+
+
 def test_config_overrides_of_the_class_k_function_reach_the_filter():
     model = DiscBarrierModel(alpha=3.0)
     policy = SafetyFilteredPolicy.from_barrier_model(ConstantPolicy(torch.zeros(2)), model, config(b0=0.2))

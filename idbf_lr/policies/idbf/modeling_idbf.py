@@ -1,8 +1,9 @@
 """The iDBF: barrier B(x) on the latent state, trained jointly with the latent world model.
 
 Where this sits: dataset -> trainer -> **checkpoint** -> filter. Training needs a frozen
-`bc_density` checkpoint for the contrastive samples; the filter needs only `encode`, `barrier`,
-`mean_dynamics` and `alpha`. This module must not import filters, envs or evaluation code.
+`bc_density` checkpoint for the contrastive samples; the filter needs only `encode`,
+`barrier_with_gradient` (or `barrier`), `dynamics`, `alpha` and `filter_margin`. This module must not
+import filters, envs or evaluation code.
 """
 
 from __future__ import annotations
