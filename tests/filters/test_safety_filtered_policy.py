@@ -118,7 +118,8 @@ def test_lerobot_style_loop_under_inference_mode_with_identity_processors():
     assert policy.last_diagnostics.status.item() == FilterStatus.PROJECTED
 
 
-def test_wraps_a_lerobot_act_policy_with_its_processors():
+def tiny_act(action_mean: tuple[float, float] = (0.0, 0.0)):
+    """A randomly initialised LeRobot ACT policy (no pretrained backbone) and its processors."""
     from lerobot.configs.types import FeatureType, PolicyFeature
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy
@@ -146,9 +147,14 @@ def test_wraps_a_lerobot_act_policy_with_its_processors():
     stats = {
         "observation.image": {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.2)},
         "observation.state": {"mean": torch.zeros(2), "std": torch.ones(2)},
-        "action": {"mean": torch.zeros(2), "std": torch.ones(2)},
+        "action": {"mean": torch.tensor(action_mean), "std": torch.ones(2)},
     }
     pre, post = make_pre_post_processors(act_config, dataset_stats=stats)
+    return act, pre, post
+
+
+def test_wraps_a_lerobot_act_policy_with_its_processors():
+    act, pre, post = tiny_act()
     reference = copy.deepcopy(act)
     wide = SafetyFilterConfig(action_low=[-100.0, -100.0], action_high=[100.0, 100.0])
     policy = SafetyFilteredPolicy.from_barrier_model(act, DiscBarrierModel(), wide, pre, post)
@@ -241,4 +247,30 @@ def test_runs_inside_lerobot_rollout_and_keeps_the_state_safe():
     assert positions.shape[1] == 41
     assert (positions**2).sum(-1).max().item() <= 1.0 + 0.05  # 8-bit pixels quantise the latent
     assert (positions**2).sum(-1)[:, -1].min().item() >= 0.9  # pushed against the boundary, not stuck
+    env.close()
+
+
+def test_act_policy_runs_through_lerobot_rollout_and_the_filter_keeps_it_in_the_disc():
+    from lerobot.scripts.lerobot_eval import rollout
+
+    act, act_pre, act_post = tiny_act(action_mean=(3.0, 0.0))  # u_ref pushes +x, out of the disc
+    policy = SafetyFilteredPolicy.from_barrier_model(act, DiscBarrierModel(), config(), act_pre, act_post)
+    env = gym.vector.SyncVectorEnv([DiscEnv, DiscEnv])
+    pre, post = identity_processors()
+    env_pre, env_post = identity_processors()[0], identity_processors()[0]
+    margins = []  # a^T u_ref - b per env and step: < 0 where u_ref alone would break the barrier condition
+    original = policy.select_action
+
+    def recording_select_action(batch):
+        action = original(batch)
+        margins.extend(policy.last_diagnostics.margin_before.tolist())
+        return action
+
+    policy.select_action = recording_select_action
+    out = rollout(env, policy, env_pre, env_post, pre, post, seeds=[0, 1], return_observations=True)
+    positions = out["observation"]["observation.state"]  # (2, 41, 2)
+    assert positions.shape[1] == 41
+    assert (positions**2).sum(-1).max().item() <= 1.0 + 0.05  # 8-bit pixels quantise the latent
+    assert positions[:, -1, 0].min().item() > 0.8  # driven to the boundary by ACT, held there by the filter
+    assert len(margins) == 2 * 40 and min(margins) < 0.0  # the filter had ACT's actions to correct
     env.close()
