@@ -278,3 +278,36 @@ def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, tin
     assert policy.config.world_model_path is None
     x = policy.encode_still(torch.rand(3, 3, 64, 64))
     assert policy.barrier(x).shape == (3,)
+
+
+@pytest.mark.parametrize("threshold_mode", ["density", "ratio"])
+def test_eval_barrier_report_on_held_out_episodes(trained_runs, tiny_nav_dataset, threshold_mode):
+    """`idbf-lr eval-barrier`'s report: every figure present and in range, with the real BC checkpoint."""
+    import numpy as np
+
+    from idbf_lr.eval.barrier import barrier_report
+
+    torch.manual_seed(0)
+    policy = IDBFPolicy(
+        tiny_config(
+            bc_density_path=str(trained_runs["bc_density"].checkpoint(4)),
+            threshold_mode=threshold_mode,
+            density_threshold=0.5,
+            num_candidates=8,
+        )
+    )
+    report = barrier_report(
+        policy, tiny_nav_dataset.repo_id, tiny_nav_dataset.root, "nav", num_collision=16, holdout_fraction=1.0
+    )
+    assert report["episodes"] == 3
+    assert report["b_data"]["n"] == 60 and report["b_still_collision"]["n"] == 16
+    assert report["b_still_reached_collision"]["n"] == 16
+    for key in ("b_data", "b_still_safe", "b_still_collision", "b_still_reached_collision"):
+        q = report[key]
+        assert q["q5"] <= q["q25"] <= q["q50"] <= q["q75"] <= q["q95"], key
+    for key in ("auc_safe_vs_collision", "auc_safe_vs_reached_collision", "kept_fraction"):
+        assert 0.0 <= report[key] <= 1.0, key
+    # One contrastive sample per kept candidate (60 frames x 8 candidates drawn).
+    assert report["b_contrastive"]["n"] == 0 or np.isfinite(report["b_contrastive"]["mean"])
+    assert report["b_contrastive"].get("n", 0) <= 60 * 8
+    assert report["frames_near"] + report["frames_far"] <= 60
