@@ -74,19 +74,21 @@ def benchmark_filter(
                 images = pool[torch.randint(len(pool), (size,), generator=generator)]
                 flt.filter({"observation.image": images}, torch.zeros(size, 2))  # traces this batch size
                 repeats = max(3, min(50, 2000 // size))
+                qp_s = 0.0
                 tic = time.perf_counter()
                 for _ in range(repeats):
-                    flt.filter(
+                    _, diagnostics = flt.filter(
                         {"observation.image": images}, torch.rand(size, 2, generator=generator) * 2 - 1
                     )
-                result[f"{backend}_env_steps_per_s_batch{size}"] = (
-                    size * repeats / (time.perf_counter() - tic)
-                )
+                    qp_s += diagnostics.solve_time_s
+                elapsed = time.perf_counter() - tic
+                result[f"{backend}_env_steps_per_s_batch{size}"] = size * repeats / elapsed
+                result[f"{backend}_qp_share_batch{size}"] = qp_s / elapsed
 
         piqp = IDBFQPFilter(model, low, high, class_k=class_k)
         closed = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend="closed_form"), class_k=class_k)
         images = pool[torch.randint(len(pool), (256,), generator=generator)]
-        u_ref = torch.rand(256, 2, generator=generator) * 2 - 1
+        u_ref = (torch.rand(256, 2, generator=generator) * 2 - 1).double()  # float64 out: compare to 1e-6
         u_piqp, _ = piqp.filter({"observation.image": images}, u_ref)
         u_closed, _ = closed.filter({"observation.image": images}, u_ref)
         result["piqp_vs_closed_form_max_abs_diff"] = float((u_piqp - u_closed).abs().max())
