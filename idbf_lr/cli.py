@@ -132,8 +132,29 @@ def _cmd_eval(args: argparse.Namespace) -> None:
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
         ensemble_thresholds=tuple(args.ensemble_thresholds) if args.ensemble_thresholds else None,
     )
-    get_env_spec(args.env)
-    results, logs = evaluate(config)
+    spec = get_env_spec(args.env)
+    logger, on_step_for = None, None
+    if args.rerun:  # watch the iDBF method's rollouts (env 0 of each batch) in Rerun
+        from idbf_lr.viz.rerun_logger import RerunLogger
+
+        rrd = Path(args.output_dir) / f"eval_{args.env}.rrd"
+        logger = RerunLogger(
+            f"idbf_lr_eval_{args.env}",
+            mode=args.rerun,
+            path=rrd,
+            action_names=spec.action_names,
+            fps=spec.fps,
+        )
+
+        def on_step_for(name: str):
+            if name != "iDBF":
+                return None
+            logger.new_episode(name)
+            return logger.step
+
+    results, logs = evaluate(config, on_step_for=on_step_for)
+    if logger is not None:
+        logger.close()
     output_dir = save_results(args.output_dir, config, results)
     plot_time_series(logs, output_dir / f"time_series_{args.env}.png", get_env_spec(args.env).dt)
     if args.env == "nav":
@@ -367,6 +388,11 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument("--bc-thresholds", type=float, nargs="+")
     evaluation.add_argument("--ensemble-thresholds", type=float, nargs="+")
     evaluation.add_argument("--output-dir", default="outputs/eval")
+    evaluation.add_argument(
+        "--rerun",
+        choices=["save", "spawn", "serve"],
+        help="also record the iDBF rollouts to Rerun (save: <output-dir>/eval_<env>.rrd)",
+    )
     evaluation.set_defaults(func=_cmd_eval)
 
     eval_barrier = sub.add_parser("eval-barrier", help="does B separate? diagnostics on held-out episodes")

@@ -153,13 +153,18 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
 
 
 def evaluate(
-    config: EvaluationConfig, progress: bool = True
+    config: EvaluationConfig, progress: bool = True, on_step_for=None
 ) -> tuple[dict[str, MethodResult], dict[str, RolloutLog]]:
-    """Run every method on the same ``num_episodes`` seeded episodes; returns results and logs."""
+    """Run every method on the same ``num_episodes`` seeded episodes; returns results and logs.
+
+    ``on_step_for(method_name)`` may return a ``run_rollouts`` ``on_step`` callback for that method (or
+    None), e.g. a ``RerunLogger``'s ``step`` to watch the iDBF rollouts live.
+    """
     torch.manual_seed(config.seed)
     reference = reference_policy(config.env)
     results, logs = {}, {}
     for name, policy in build_methods(config).items():
+        on_step = on_step_for(name) if on_step_for is not None else None
         log = run_rollouts(
             config.env,
             policy,
@@ -169,6 +174,7 @@ def evaluate(
             config.episode_steps,
             batch_size=config.batch_size,
             progress=progress,
+            on_step=on_step,
         )
         logs[name] = log
         results[name] = MethodResult.from_log(name, log, min(config.batch_size, config.num_episodes))

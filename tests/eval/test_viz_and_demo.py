@@ -68,3 +68,34 @@ def test_demo_without_shipped_policies_names_the_missing_checkpoint(monkeypatch,
     monkeypatch.setattr(demo, "SHIPPED_POLICIES", tmp_path)
     with pytest.raises(FileNotFoundError, match="no shipped idbf checkpoint for 'driving'"):
         demo.shipped_checkpoint("driving", "idbf")
+
+
+def test_eval_cli_records_the_idbf_rollouts_to_rerun(tiny_idbf_checkpoint, tmp_path, capsys):
+    import rerun as rr
+
+    from idbf_lr.cli import main
+
+    main(
+        [
+            "eval",
+            "--env",
+            "nav",
+            "--idbf",
+            str(tiny_idbf_checkpoint),
+            "--methods",
+            "pi_ref",
+            "idbf",
+            "--episodes",
+            "1",
+            "--steps",
+            "4",
+            "--output-dir",
+            str(tmp_path),
+            "--rerun",
+            "save",
+        ]
+    )
+    assert "| nav | pi_ref | iDBF |" in capsys.readouterr().out
+    recording = rr.dataframe.load_recording(str(tmp_path / "eval_nav.rrd"))
+    paths = {column.entity_path for column in recording.schema().component_columns()}
+    assert {"/camera", "/barrier/B", "/filter/status"} <= paths
