@@ -4,33 +4,17 @@ from __future__ import annotations
 
 import pytest
 import torch
-from lerobot.configs.types import FeatureType, PolicyFeature
 
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
 from idbf_lr.filters.class_k import ClassK
 from idbf_lr.filters.traced_step import TracedFilterStep
-from idbf_lr.policies.idbf.configuration_idbf import IDBFConfig
 from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
+from tests.tiny_models import tiny_idbf_config
 
 
 def tiny_idbf() -> IDBFPolicy:
     torch.manual_seed(0)
-    config = IDBFConfig(
-        device="cpu",
-        dt=0.02,
-        input_features={
-            "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 64, 64)),
-            "observation.state": PolicyFeature(FeatureType.STATE, (2,)),
-        },
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
-        conv_channels=(4, 8),
-        image_feature_dim=8,
-        encoder_hidden_dims=(8,),
-        decoder_hidden_dim=8,
-        dynamics_hidden_dims=(8,),
-        barrier_hidden_dims=(8,),
-        ensemble_size=2,
-    )
+    config = tiny_idbf_config(conv_channels=(4, 8))
     policy = IDBFPolicy(config).eval()
     policy.barrier_net.fit_input_normalization(torch.randn(20, config.latent_dim))
     return policy

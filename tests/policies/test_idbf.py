@@ -6,35 +6,17 @@ import math
 
 import pytest
 import torch
-from lerobot.configs.types import FeatureType, PolicyFeature
 
 from idbf_lr.policies.idbf.configuration_idbf import IDBFConfig
 from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy, idbf_loss_terms
 from tests.policies.conftest import PLUGIN_ARG, run_lerobot_train_sequences
+from tests.tiny_models import tiny_idbf_config
 
 IMG, STATE = "observation.image", "observation.state"
 
 
 def tiny_config(**overrides) -> IDBFConfig:
-    kwargs = {
-        "device": "cpu",
-        "dt": 0.02,
-        "input_features": {
-            IMG: PolicyFeature(FeatureType.VISUAL, (3, 64, 64)),
-            STATE: PolicyFeature(FeatureType.STATE, (2,)),
-        },
-        "output_features": {"action": PolicyFeature(FeatureType.ACTION, (2,))},
-        "conv_channels": (4, 8, 8, 8),
-        "image_feature_dim": 8,
-        "encoder_hidden_dims": (8,),
-        "decoder_hidden_dim": 8,
-        "dynamics_hidden_dims": (8,),
-        "barrier_hidden_dims": (8,),
-        "T_pred": 2,
-        "N_dyn": 2,
-    }
-    kwargs.update(overrides)
-    return IDBFConfig(**kwargs)
+    return tiny_idbf_config(**{"T_pred": 2, "N_dyn": 2, **overrides})
 
 
 def test_each_idbf_term_matches_a_hand_computation():
