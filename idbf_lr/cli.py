@@ -218,14 +218,15 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
 def _cmd_viz(args: argparse.Namespace) -> None:
     from idbf_lr.demo import run_demo
 
-    outputs = run_demo(
-        args.env,
-        episodes=args.episodes,
-        output_dir=args.output_dir,
-        seed=args.seed,
-        rerun_mode=args.rerun,
-        idbf_path=args.policy,
-    )
+    with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout keeps the results
+        outputs = run_demo(
+            args.env,
+            episodes=args.episodes,
+            output_dir=args.output_dir,
+            seed=args.seed,
+            rerun_mode=args.rerun,
+            idbf_path=args.policy,
+        )
     print(json.dumps(outputs, indent=2))
     if args.rerun == "serve":  # the web viewer lives in this process: keep it up until Ctrl-C
         print("serving the recording in the Rerun web viewer (the browser tab it opened); Ctrl-C to stop")
@@ -237,7 +238,8 @@ def _cmd_viz(args: argparse.Namespace) -> None:
 def _cmd_demo(args: argparse.Namespace) -> None:
     from idbf_lr.demo import run_demo
 
-    outputs = run_demo(args.env, episodes=args.episodes, output_dir=args.output_dir, seed=args.seed)
+    with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout keeps the results
+        outputs = run_demo(args.env, episodes=args.episodes, output_dir=args.output_dir, seed=args.seed)
     print(outputs.pop("table"))
     print(json.dumps(outputs, indent=2))
 
