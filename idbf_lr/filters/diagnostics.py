@@ -68,8 +68,8 @@ class FilterDiagnostics:
 
     @property
     def intervened(self) -> torch.Tensor:
-        """``(B,)`` bool: the applied action differs from u_ref."""
-        return self.status != FilterStatus.UNCHANGED
+        """``(B,)`` bool: the applied action differs from u_ref (NaN in u_ref counts as different)."""
+        return (self.u != self.u_ref).any(dim=-1)
 
     def to_dict(self) -> dict[str, torch.Tensor | float]:
         """Flat dict for logging (Rerun, eval metrics); ``None`` fields are left out."""

@@ -58,6 +58,7 @@ def test_no_admissible_candidate_applies_u_ref_unfiltered():
     assert torch.equal(u, u_ref)
     assert diag.status.tolist() == [FilterStatus.NO_ADMISSIBLE] * 2
     assert diag.intervention.tolist() == [0.0, 0.0]
+    assert diag.intervened.tolist() == [False, False]  # u_ref applied as it is
 
 
 def test_include_reference_keeps_an_admissible_u_ref_unchanged():
