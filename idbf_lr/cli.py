@@ -163,11 +163,24 @@ def _cmd_eval(args: argparse.Namespace) -> None:
     print(f"results, table and plots in {output_dir}")
 
 
+def _env_of_dataset(root: str) -> str:
+    """The env whose privileged state size matches the dataset's ``observation.state`` (nav 2, driving 4)."""
+    info_path = Path(root) / "meta" / "info.json"
+    if not info_path.exists():
+        raise FileNotFoundError(f"no LeRobot dataset at {root} (meta/info.json missing)")
+    shape = json.loads(info_path.read_text())["features"].get("observation.state", {}).get("shape", [None])
+    matches = [name for name, spec in ENV_SPECS.items() if [spec.state_dim] == list(shape)]
+    if len(matches) != 1:
+        raise ValueError(f"cannot tell the env from {root} (observation.state shape {shape}): pass --env")
+    return matches[0]
+
+
 def _cmd_eval_barrier(args: argparse.Namespace) -> None:
     from idbf_lr.eval.barrier import barrier_report
     from idbf_lr.eval.evaluate import load_idbf
 
     with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
+        env = args.env or _env_of_dataset(args.root)
         policy = load_idbf(args.policy)
         if args.bc_density:
             policy.config.bc_density_path = args.bc_density
@@ -177,9 +190,9 @@ def _cmd_eval_barrier(args: argparse.Namespace) -> None:
             )
         report = barrier_report(
             policy,
-            args.repo_id or f"local/idbf_{args.env}",
+            args.repo_id or f"local/idbf_{env}",
             args.root,
-            args.env,
+            env,
             seed=args.seed,
             holdout_fraction=args.holdout_fraction,
         )
@@ -400,7 +413,9 @@ def build_parser() -> argparse.ArgumentParser:
     eval_barrier = sub.add_parser("eval-barrier", help="does B separate? diagnostics on held-out episodes")
     eval_barrier.add_argument("--policy", required=True, help="idbf checkpoint")
     eval_barrier.add_argument("--root", required=True, help="dataset folder")
-    eval_barrier.add_argument("--env", required=True, help=f"one of {envs}")
+    eval_barrier.add_argument(
+        "--env", help=f"one of {envs} (default: told by the dataset's observation.state size)"
+    )
     eval_barrier.add_argument("--repo-id")
     eval_barrier.add_argument("--bc-density", help="override the checkpoint's bc_density_path")
     eval_barrier.add_argument("--seed", type=int, default=0)

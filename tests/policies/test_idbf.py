@@ -293,3 +293,12 @@ def test_eval_barrier_report_on_held_out_episodes(trained_runs, tiny_nav_dataset
     assert report["b_contrastive"]["n"] == 0 or np.isfinite(report["b_contrastive"]["mean"])
     assert report["b_contrastive"].get("n", 0) <= 60 * 8
     assert report["frames_near"] + report["frames_far"] <= 60
+
+
+def test_eval_barrier_tells_the_env_from_the_dataset(tiny_nav_dataset, tiny_driving_dataset, tmp_path):
+    from idbf_lr.cli import _env_of_dataset
+
+    assert _env_of_dataset(str(tiny_nav_dataset.root)) == "nav"
+    assert _env_of_dataset(str(tiny_driving_dataset.root)) == "driving"
+    with pytest.raises(FileNotFoundError, match="meta/info.json"):
+        _env_of_dataset(str(tmp_path))
