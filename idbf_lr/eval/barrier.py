@@ -202,7 +202,6 @@ def barrier_report(
     near_m, far_m = NEAR_FAR_M[env_name]
     near, far = distance < near_m, distance > far_m
     x_unsafe, _ = policy.contrastive_samples(latents, condition, actions.flatten(0, 1))
-    x_unsafe = torch.cat([x_unsafe, policy.latent_negatives(latents)])  # empty unless that variant is on
     b_contrastive = policy.barrier(x_unsafe).numpy()
 
     still_safe = policy.encode_still(

@@ -44,6 +44,13 @@ class BarrierConstraint(NamedTuple):
     b: torch.Tensor
     lie_f: torch.Tensor
 
+    @classmethod
+    def from_lie_derivatives(
+        cls, barrier: torch.Tensor, lie_f: torch.Tensor, lie_g: torch.Tensor, class_k: ClassK
+    ) -> BarrierConstraint:
+        """From ``B (B,)``, ``dB/dx f (B,)`` and ``dB/dx g (B, m)``."""
+        return cls(barrier=barrier, a=lie_g, b=-(lie_f + class_k(barrier)), lie_f=lie_f)
+
 
 def barrier_constraint(model: LatentBarrierModel, x: torch.Tensor, class_k: ClassK) -> BarrierConstraint:
     """Evaluate ``B``, ``dB/dx``, ``f`` and ``g`` at ``x (B, d)`` and form the QP constraint.
@@ -56,11 +63,10 @@ def barrier_constraint(model: LatentBarrierModel, x: torch.Tensor, class_k: Clas
     if closed_form is not None:
         with torch.no_grad():
             barrier, grad = closed_form(x.detach())
-            f, g = model.dynamics(x.detach())
     else:
         barrier, grad = _barrier_and_autograd_gradient(model, x)
-        with torch.no_grad():
-            f, g = model.dynamics(x.detach())
+    with torch.no_grad():
+        f, g = model.dynamics(x.detach())
     return constraint_from_terms(barrier, grad, f, g, model.action_dim, class_k)
 
 
@@ -85,7 +91,7 @@ def constraint_from_terms(
     barrier = barrier.detach()
     lie_f = (grad * f).sum(dim=-1)
     lie_g = torch.bmm(grad.unsqueeze(1), g).squeeze(1)  # (B, 1, d) @ (B, d, m)
-    return BarrierConstraint(barrier=barrier, a=lie_g, b=-(lie_f + class_k(barrier)), lie_f=lie_f)
+    return BarrierConstraint.from_lie_derivatives(barrier, lie_f, lie_g, class_k)
 
 
 def _barrier_and_autograd_gradient(
@@ -175,7 +181,7 @@ class IDBFQPFilter:
         if traced is not None:
             x, barrier, lie_f, lie_g = traced
             self.latent.check_latent(x, image.shape[0])
-            con = BarrierConstraint(barrier=barrier, a=lie_g, b=-(lie_f + self.class_k(barrier)), lie_f=lie_f)
+            con = BarrierConstraint.from_lie_derivatives(barrier, lie_f, lie_g, self.class_k)
         else:
             x = self.latent.encode(image)
             con = barrier_constraint(self.model, x, self.class_k)

@@ -54,8 +54,7 @@ class TracedFilterStep:
             )
         self.model = model
         self._graphs: dict[tuple, torch.jit.ScriptModule] = {}
-        self._tensors = [*model.parameters(), *model.buffers()]  # listed once: a module walk costs 0.2 ms
-        self._versions = self._weight_versions()
+        self.refresh()
 
     @staticmethod
     def supports(model: object) -> bool:
@@ -72,7 +71,7 @@ class TracedFilterStep:
         """Forget every graph and re-list the weights: call after replacing parameter *objects*
         (``load_state_dict(..., assign=True)``, swapping a submodule), which no version check sees."""
         self._graphs.clear()
-        self._tensors = [*self.model.parameters(), *self.model.buffers()]
+        self._tensors = [*self.model.parameters(), *self.model.buffers()]  # a module walk costs 0.2 ms
         self._versions = self._weight_versions()
 
     def __call__(

@@ -111,17 +111,15 @@ def scalar_mlp_value_and_gradient(net: nn.Sequential, x: Tensor) -> tuple[Tensor
     linears = [layer for layer in layers if isinstance(layer, nn.Linear)]
     if not linears or linears[-1].out_features != 1:
         raise ValueError("scalar_mlp_value_and_gradient needs an MLP ending in a Linear(..., 1)")
-    derivatives: list[Tensor] = []
+    derivatives: list[Tensor] = []  # d act / d pre of each hidden layer (mlp alternates Linear, act)
     h = x
-    i = 0
-    while i < len(layers):
-        h = layers[i](h)
-        if i + 1 < len(layers) and not isinstance(layers[i + 1], nn.Linear):
-            post = layers[i + 1](h)
-            derivatives.append(_activation_derivative(layers[i + 1], h, post))
+    for layer in layers:
+        if isinstance(layer, nn.Linear):
+            h = layer(h)
+        else:
+            post = layer(h)
+            derivatives.append(_activation_derivative(layer, h, post))
             h = post
-            i += 1
-        i += 1
     grad = linears[-1].weight.expand(x.shape[0], -1)  # (N, hidden_last)
     for linear, derivative in zip(reversed(linears[:-1]), reversed(derivatives), strict=True):
         grad = (grad * derivative) @ linear.weight

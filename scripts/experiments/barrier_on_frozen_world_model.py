@@ -152,7 +152,6 @@ for it in range(1, a.steps + 1):
     xs = X[idx]
     with torch.no_grad():
         xu, kept = pol.contrastive_samples(xs, S[idx], U[idx])
-        xu = torch.cat([xu, pol.latent_negatives(xs)])
     b, grad = pol.barrier_net.value_and_gradient(xs, create_graph=True)
     lie = (grad * V[idx]).sum(-1)
     terms = idbf_loss_terms(

@@ -74,9 +74,12 @@ class Barrier(nn.Module):
         self.input_std.copy_(x.std(dim=0).clamp_min(1e-6))
         self.input_normalization_fitted.fill_(True)
 
+    def _normalise(self, x: Tensor) -> Tensor:
+        return (x - self.input_mean) / self.input_std
+
     def forward(self, x: Tensor) -> Tensor:
         """x (..., d) -> B (...)."""
-        return self.net((x - self.input_mean) / self.input_std).squeeze(-1)
+        return self.net(self._normalise(x)).squeeze(-1)
 
     def value_and_gradient(self, x: Tensor, create_graph: bool = False) -> tuple[Tensor, Tensor]:
         """B (N,) and dB/dx (N, d) at x (N, d).
@@ -85,9 +88,7 @@ class Barrier(nn.Module):
         x may be part of a larger graph; otherwise the chain rule is applied by hand (no graph).
         """
         if not create_graph:
-            value, grad = scalar_mlp_value_and_gradient(
-                self.net, (x.detach() - self.input_mean) / self.input_std
-            )
+            value, grad = scalar_mlp_value_and_gradient(self.net, self._normalise(x.detach()))
             return value, grad / self.input_std
         with torch.enable_grad():
             if not x.requires_grad:
@@ -293,15 +294,17 @@ class IDBFPolicy(PreTrainedPolicy):
         """x_unsafe (N_kept, d) from kept low-density candidates, and the kept fraction (scalar).
 
         x_safe (N, d); condition (N, ...) the BC density's input at the same frames; u_safe (N, m) the
-        demonstrated actions (needed by `candidate_sampling="perturbed"`).
+        demonstrated actions (needed by `candidate_sampling="perturbed"`). With `latent_negatives` on,
+        the off-manifold samples of `latent_negatives(x_safe)` follow the propagated candidates.
         """
         cfg = self.config
         candidates = self.draw_candidates(x_safe.shape[0], u_safe, x_safe.device)
         keep = self.candidate_log_density(condition, candidates) < math.log(cfg.density_threshold)
         start = x_safe.detach() if cfg.detach_contrastive else x_safe
+        off_manifold = self.latent_negatives(x_safe)  # empty unless that variant is on
         rows, cols = keep.nonzero(as_tuple=True)
         if rows.numel() == 0:
-            return x_safe.new_zeros(0, self.latent_dim), keep.float().mean()
+            return off_manifold, keep.float().mean()
         u = candidates[rows, cols]  # (N_kept, m)
         u_seq = u.unsqueeze(1).expand(-1, cfg.contrastive_steps, -1)
         trajectory = self.model.predict(start[rows], u_seq)  # (N_kept, steps + 1, d)
@@ -312,6 +315,8 @@ class IDBFPolicy(PreTrainedPolicy):
             x_unsafe = trajectory[:, -1]
         if cfg.detach_contrastive:
             x_unsafe = x_unsafe.detach()
+        if off_manifold.numel():
+            x_unsafe = torch.cat([x_unsafe, off_manifold])
         return x_unsafe, keep.float().mean()
 
     @torch.no_grad()
@@ -357,9 +362,6 @@ class IDBFPolicy(PreTrainedPolicy):
         if cfg.normalize_barrier_input and self.training and not self.barrier_net.input_normalization_fitted:
             self.barrier_net.fit_input_normalization(x_safe.detach())
         x_unsafe, kept_fraction = self.contrastive_samples(x_safe, condition, u_safe)
-        x_off_manifold = self.latent_negatives(x_safe)
-        if x_off_manifold.numel():
-            x_unsafe = torch.cat([x_unsafe, x_off_manifold])
 
         b_safe, grad = self.barrier_net.value_and_gradient(x_safe, create_graph=True)
         f, g = self.model.mean_dynamics(x_safe)
