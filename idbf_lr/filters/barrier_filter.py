@@ -124,7 +124,7 @@ class IDBFQPFilter:
             Pass e.g. ``ClassK(alpha=model.alpha, b0=0.05)`` for a run-time margin.
         image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]``.
         trace: run encode, B, dB/dx, f and g as one frozen TorchScript graph (``TracedFilterStep``)
-            when the model supports it (the ``idbf`` policy does); same numbers, about 0.3 ms less per
+            when the model supports it (the ``idbf`` policy does); same numbers, about 0.2 ms less per
             step at batch 1. ``False`` keeps eager PyTorch (autograd models always use it).
     """
 

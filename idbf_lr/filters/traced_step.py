@@ -10,8 +10,9 @@ parameter or buffer changed in place (an optimiser step, ``load_state_dict``) or
 ``.to(device)``). Replacing parameter objects (``load_state_dict(assign=True)``) needs ``refresh()``.
 
 ``torch.jit.trace`` is deprecated in torch 2.10 (kept working; its warning is silenced here). The
-alternatives measured on this CPU: ``torch.export``'s module is slower than eager (1.0 vs 0.73 ms) and
-``torch.compile`` matches TorchScript (0.47 ms) after a 40 s compile that needs a C++ compiler.
+alternatives, timed by ``scripts/experiments/filter_step_profile.py`` (docs/BENCHMARKS.md):
+``torch.export``'s module is slower than eager, ``torch.compile`` a little faster than TorchScript after
+a ~20 s warm-up that needs a C++ compiler.
 """
 
 from __future__ import annotations
