@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from idbf_lr.filters.class_k import ClassK
-from idbf_lr.filters.diagnostics import FilterDiagnostics, normalised_intervention
+from idbf_lr.filters.diagnostics import FilterDiagnostics
 from idbf_lr.filters.latent import LatentBarrierModel, LatentTracker
 from idbf_lr.filters.qp import BarrierQP, QPConfig
 from idbf_lr.filters.traced_step import TracedFilterStep
@@ -147,8 +147,7 @@ class IDBFQPFilter:
         self.image_key = image_key
         self.latent = LatentTracker(model)
         self.networks = (model,) if isinstance(model, torch.nn.Module) else ()
-        self._low = torch.as_tensor(self.qp.low)
-        self._high = torch.as_tensor(self.qp.high)
+        self._half_range = 0.5 * (self.qp.high - self.qp.low)  # normalised_intervention's scale
 
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Start new episodes: all envs, or the listed ones."""
@@ -170,39 +169,42 @@ class IDBFQPFilter:
         if not bool(finite_obs.all()):  # keep the encoder's input sane; these envs get the fallback
             image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
 
-        traced = None
+        # Everything after the networks runs in float64 NumPy: at one env, a dozen torch ops on (1,)
+        # tensors cost more than the QP.
+        values = None  # (B, d + 2 + m): [x | B | dB/dx f | dB/dx g]
         if self.traced_step is not None:
             image, x_prev, u_prev = self.latent.inputs(image)
             try:
-                traced = self.traced_step(image, x_prev, u_prev)
+                packed = self.traced_step.packed(image, x_prev, u_prev)
             except RuntimeError as error:  # a model TorchScript cannot trace: stay eager from now on
                 logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
                 self.traced_step = None
-        if traced is not None:
-            x, barrier, lie_f, lie_g = traced
-            self.latent.check_latent(x, image.shape[0])
-            con = BarrierConstraint.from_lie_derivatives(barrier, lie_f, lie_g, self.class_k)
-        else:
+            else:
+                x = packed[:, : x_prev.shape[1]]
+                self.latent.check_latent(x, image.shape[0])
+                values = _to_numpy(packed)
+        if values is None:
             x = self.latent.encode(image)
-            con = barrier_constraint(self.model, x, self.class_k)
-        finite_x = torch.isfinite(x).all(dim=1).cpu()
-        invalid = ~(finite_obs.cpu() & finite_x)
+            con = barrier_constraint(self.model, x, ClassK())
+            values = _to_numpy(torch.cat([x, con.barrier.reshape(-1, 1), con.lie_f.reshape(-1, 1), con.a], 1))
+        d = x.shape[1]
+        barrier, lie_f, a = values[:, d], values[:, d + 1], values[:, d + 2 :]
+        b = -(lie_f + self.class_k(barrier))
+        invalid = ~(finite_obs.cpu().numpy() & np.isfinite(values[:, :d]).all(axis=1))
 
-        res = self.qp.solve(_to_numpy(u_ref), _to_numpy(con.a), _to_numpy(con.b), invalid=invalid.numpy())
+        u_ref_np = _to_numpy(u_ref)
+        res = self.qp.solve(u_ref_np, a, b, invalid=invalid)
         u = torch.from_numpy(res.u).to(dtype=u_ref.dtype, device=u_ref.device)
-        self.latent.commit(x, u, valid=~invalid)
+        self.latent.commit(x, u, valid=None if not invalid.any() else torch.from_numpy(~invalid))
 
-        u_ref_cpu = u_ref.detach().to("cpu", torch.float64)
-        u_cpu = torch.from_numpy(res.u)
-        barrier = con.barrier.detach().to("cpu", torch.float64).masked_fill(invalid, float("nan"))
         diagnostics = FilterDiagnostics(
-            u_ref=u_ref_cpu,
-            u=u_cpu,
-            intervention=normalised_intervention(u_cpu, u_ref_cpu, self._low, self._high),
+            u_ref=torch.from_numpy(u_ref_np),
+            u=torch.from_numpy(res.u),
+            intervention=torch.from_numpy((((res.u - u_ref_np) / self._half_range) ** 2).sum(axis=1)),
             status=torch.from_numpy(res.status),
             step_time_s=time.perf_counter() - start,
             solve_time_s=res.solve_time_s,
-            barrier=barrier,
+            barrier=torch.from_numpy(np.where(invalid, np.nan, barrier)),
             margin_before=torch.from_numpy(res.margin_before),
             margin_after=torch.from_numpy(res.margin_after),
             slack=torch.from_numpy(res.slack),

@@ -111,11 +111,14 @@ class LatentTracker:
                 f"encode returned shape {tuple(x.shape)}, expected ({n}, {self.encoder.latent_dim})"
             )
 
-    def commit(self, x: torch.Tensor, u_applied: torch.Tensor, valid: torch.Tensor) -> None:
-        """Store ``x_k (B, d)`` where ``valid (B,)`` (else keep ``x_{k-1}``) and the applied ``u_k (B, m)``."""
+    def commit(self, x: torch.Tensor, u_applied: torch.Tensor, valid: torch.Tensor | None = None) -> None:
+        """Store ``x_k (B, d)`` where ``valid (B,)`` (else keep ``x_{k-1}``; ``None``: all valid) and the
+        applied ``u_k (B, m)``."""
         assert self.x_prev is not None
         with torch.inference_mode(False):
-            x = x.detach().clone()
-            keep = valid.to(device=x.device).reshape(-1, 1)
-            self.x_prev = torch.where(keep, x.to(self.x_prev.dtype), self.x_prev.clone())
+            x = x.detach().to(self.x_prev.dtype).clone()
+            if valid is not None:
+                keep = valid.to(device=x.device).reshape(-1, 1)
+                x = torch.where(keep, x, self.x_prev.clone())
+            self.x_prev = x
             self.u_prev = u_applied.detach().clone().to(dtype=self.x_prev.dtype, device=self.x_prev.device)

@@ -24,25 +24,27 @@ from torch import nn
 
 
 class _StepGraph(nn.Module):
-    """``(image (B, 3, H, W), x_prev (B, d), u_prev (B, m)) -> (x, B(x), dB/dx f, dB/dx g)``, all detached."""
+    """``(image (B, 3, H, W), x_prev (B, d), u_prev (B, m)) -> [x | B(x) | dB/dx f | dB/dx g] (B, d + 2 + m)``.
+
+    One packed output, so the filter moves it to NumPy in one conversion.
+    """
 
     def __init__(self, model: nn.Module) -> None:
         super().__init__()
         self.model = model
 
-    def forward(
-        self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
         x = self.model.encode(image, x_prev, u_prev)
         barrier, grad = self.model.barrier_with_gradient(x)
         f, g = self.model.dynamics(x)
-        lie_f = (grad * f).sum(dim=-1)
+        lie_f = (grad * f).sum(dim=-1, keepdim=True)
         lie_g = torch.bmm(grad.unsqueeze(1), g).squeeze(1)  # (B, 1, d) @ (B, d, m)
-        return x, barrier.reshape(-1), lie_f, lie_g
+        return torch.cat([x, barrier.reshape(-1, 1), lie_f, lie_g], dim=1)
 
 
 class TracedFilterStep:
-    """Callable ``(image, x_prev, u_prev) -> (x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``.
+    """Callable ``(image, x_prev, u_prev) -> (x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``; ``packed``
+    returns the same as one ``(B, d + 2 + m)`` tensor.
 
     One frozen graph per (shape, dtype, device) of the inputs; the model must be in eval mode.
     """
@@ -78,6 +80,15 @@ class TracedFilterStep:
     def __call__(
         self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``x (B, d)``, ``B (B,)``, ``dB/dx f (B,)``, ``dB/dx g (B, m)`` (views of ``packed``'s output)."""
+        d = x_prev.shape[1]
+        x, barrier, lie_f, lie_g = torch.split(
+            self.packed(image, x_prev, u_prev), [d, 1, 1, u_prev.shape[1]], dim=1
+        )
+        return x, barrier.squeeze(1), lie_f.squeeze(1), lie_g
+
+    def packed(self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
+        """``[x | B | dB/dx f | dB/dx g]`` as one ``(B, d + 2 + m)`` tensor."""
         versions = self._weight_versions()
         if versions != self._versions:  # weights changed in place: the frozen copies are stale
             self._graphs.clear()

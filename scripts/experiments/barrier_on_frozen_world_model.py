@@ -150,6 +150,7 @@ train_start = time.time()
 for it in range(1, a.steps + 1):
     idx = torch.randint(0, len(X), (512,))
     xs = X[idx]
+    pol.barrier_net.observe(xs)  # the envelope's running statistics, as IDBFPolicy.forward does
     with torch.no_grad():
         xu, kept = pol.contrastive_samples(xs, S[idx], U[idx])
     b, grad = pol.barrier_net.value_and_gradient(xs, create_graph=True)

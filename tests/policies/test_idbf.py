@@ -206,6 +206,47 @@ def test_closed_form_barrier_gradient_includes_the_input_normalization():
     torch.testing.assert_close(grad, auto_grad.detach())
 
 
+def test_barrier_envelope_tracks_the_training_latents_and_bounds_the_safe_set(monkeypatch, tmp_path):
+    torch.manual_seed(0)
+    config = tiny_config(
+        num_candidates=4, freeze_world_model=True, barrier_envelope_weight=0.5, barrier_envelope_momentum=0.5
+    )
+    policy = IDBFPolicy(config).train()
+    barrier = policy.barrier_net
+    first = keep_every_candidate_batch(policy, monkeypatch)
+    policy(first)
+    with torch.no_grad():
+        latents = policy.model.encode_sequence(first[IMG], first["action"]).flatten(0, 1)
+    torch.testing.assert_close(barrier.envelope_mean, latents.mean(0))  # the first batch sets them
+    torch.testing.assert_close(barrier.envelope_covariance, torch.cov(latents.T))
+    barrier.observe(latents + 1.0)  # later batches move them by the momentum
+    torch.testing.assert_close(barrier.envelope_mean, latents.mean(0) + 0.5)
+    torch.testing.assert_close(
+        barrier.envelope_precision @ barrier.envelope_covariance,
+        torch.eye(policy.latent_dim),
+        atol=1e-3,
+        rtol=0,
+    )
+    # The envelope averages the weight over the latents it was fitted on ...
+    fresh = IDBFPolicy(config).barrier_net
+    fresh.observe(latents)
+    penalty, _ = fresh.envelope(latents)
+    assert penalty.mean().item() == pytest.approx(0.5 * (len(latents) - 1) / len(latents), rel=1e-3)
+    # ... and dominates the MLP far from them: B < 0 in every direction.
+    directions = torch.nn.functional.normalize(torch.randn(64, policy.latent_dim), dim=-1)
+    far = barrier.envelope_mean + 1e3 * directions * barrier.envelope_covariance.diagonal().sqrt()
+    assert (policy.barrier(far) < 0).all()
+    value, grad = policy.barrier_with_gradient(far[:5] * 1e-3)  # closed form == autograd, envelope included
+    auto_value, auto_grad = barrier.value_and_gradient(far[:5] * 1e-3, create_graph=True)
+    torch.testing.assert_close(value, auto_value.detach())
+    torch.testing.assert_close(grad, auto_grad.detach())
+    policy.save_pretrained(tmp_path)  # the statistics are saved with the weights
+    reloaded = IDBFPolicy.from_pretrained(tmp_path)
+    torch.testing.assert_close(reloaded.barrier_net.envelope_precision, barrier.envelope_precision)
+    torch.testing.assert_close(reloaded.barrier(far[:5]), policy.barrier(far[:5]))
+    assert "barrier_net.envelope_mean" not in IDBFPolicy(tiny_config()).state_dict()  # default: none
+
+
 def test_bad_idbf_values_raise_value_errors_naming_them():
     with pytest.raises(ValueError, match="candidate_sampling"):
         tiny_config(candidate_sampling="gaussian")
@@ -217,6 +258,10 @@ def test_bad_idbf_values_raise_value_errors_naming_them():
         tiny_config(density_threshold=0.0)
     with pytest.raises(ValueError, match="eps_unsafe"):
         tiny_config(eps_unsafe=-1.0)
+    with pytest.raises(ValueError, match="barrier_envelope_weight"):
+        tiny_config(barrier_envelope_weight=-0.1)
+    with pytest.raises(ValueError, match="barrier_envelope_momentum"):
+        tiny_config(barrier_envelope_momentum=0.0)
 
 
 def test_training_without_a_bc_checkpoint_names_the_missing_flag():

@@ -75,6 +75,11 @@ class IDBFConfig(LatentWorldModelConfig):
     # weights). Off: on driving it separated B on data from B on x_unsafe more but ranked the rendered
     # collision states worse (AUC 0.55-0.71 vs 0.86; docs/RESULTS.md, session 3).
     normalize_barrier_input: bool = False
+    # Variant: B = MLP(x) - w q(x) / d, q the squared Mahalanobis distance to the training latents (running
+    # mean and covariance, momentum below, saved with the weights), so {B >= 0} is bounded and B falls off
+    # the data in every direction. 0: the paper's plain MLP.
+    barrier_envelope_weight: float = 0.0
+    barrier_envelope_momentum: float = 0.01
 
     # L_iDBF (paper eq. cbf-loss).
     eps_safe: float = 0.1
@@ -129,6 +134,7 @@ class IDBFConfig(LatentWorldModelConfig):
             "w_ascent",
             "w_dyn",
             "alpha",
+            "barrier_envelope_weight",
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}.")
@@ -136,6 +142,10 @@ class IDBFConfig(LatentWorldModelConfig):
             raise ValueError(
                 "`latent_negatives` must be >= 0, `latent_negative_scale` > 0 and `latent_negative_margin` >= 0, "
                 f"got {self.latent_negatives}, {self.latent_negative_scale}, {self.latent_negative_margin}."
+            )
+        if not 0 < self.barrier_envelope_momentum <= 1:
+            raise ValueError(
+                f"`barrier_envelope_momentum` must be in (0, 1], got {self.barrier_envelope_momentum}."
             )
         if self.num_candidates < 1 or self.contrastive_steps < 1:
             raise ValueError(

@@ -53,19 +53,38 @@ def idbf_loss_terms(
 
 
 class Barrier(nn.Module):
-    """B(x) = MLP((x - mean) / std): d -> hidden -> 1, linear output so B is not squashed into a plateau.
+    """B(x) = MLP((x - mean) / std) - envelope_weight * q(x) / d: d -> hidden -> 1, linear output.
 
     `mean`, `std` (d,) are buffers saved with the weights: identity unless `fit_input_normalization` sets
     them (`normalize_barrier_input`: from the first training batch). Latents can be tiny (a std of 0.05
     per dimension in driving), so an MLP fed raw latents is nearly linear over the data.
+
+    The envelope (variant, `envelope_weight` > 0) is q(x) = (x - mu)^T Sigma^-1 (x - mu), the squared
+    Mahalanobis distance to the training latents (running mean mu and covariance Sigma, updated by
+    `observe` in training, saved with the weights), divided by d so it averages 1 on the data. An MLP with
+    bounded slope grows at most linearly, so the quadratic makes {B >= 0} bounded: B is negative far from
+    the data in every direction, also those the contrastive samples never reach.
     """
 
-    def __init__(self, latent_dim: int, hidden_dims: tuple[int, ...], activation: str) -> None:
+    def __init__(
+        self,
+        latent_dim: int,
+        hidden_dims: tuple[int, ...],
+        activation: str,
+        envelope_weight: float = 0.0,
+        envelope_momentum: float = 0.01,
+    ) -> None:
         super().__init__()
         self.net = mlp(latent_dim, hidden_dims, 1, activation)
         self.register_buffer("input_mean", torch.zeros(latent_dim))
         self.register_buffer("input_std", torch.ones(latent_dim))
         self.register_buffer("input_normalization_fitted", torch.zeros((), dtype=torch.bool))
+        self.envelope_weight, self.envelope_momentum = envelope_weight, envelope_momentum
+        if envelope_weight > 0:  # only then, so checkpoints without the envelope keep their state dict
+            self.register_buffer("envelope_mean", torch.zeros(latent_dim))
+            self.register_buffer("envelope_covariance", torch.eye(latent_dim))
+            self.register_buffer("envelope_precision", torch.eye(latent_dim))
+            self.register_buffer("envelope_fitted", torch.zeros((), dtype=torch.bool))
 
     @torch.no_grad()
     def fit_input_normalization(self, x: Tensor) -> None:
@@ -74,12 +93,43 @@ class Barrier(nn.Module):
         self.input_std.copy_(x.std(dim=0).clamp_min(1e-6))
         self.input_normalization_fitted.fill_(True)
 
+    @torch.no_grad()
+    def observe(self, x: Tensor) -> None:
+        """Update the envelope's running mean and covariance with training latents x (N, d), N > d.
+
+        The first call sets them; later calls move them by `envelope_momentum`. No-op without an envelope.
+        """
+        if self.envelope_weight <= 0 or x.shape[0] <= x.shape[1]:
+            return
+        x = x.detach().to(self.envelope_mean.dtype)
+        mean, covariance = x.mean(dim=0), torch.cov(x.T)
+        if self.envelope_fitted:
+            m = self.envelope_momentum
+            mean = (1 - m) * self.envelope_mean + m * mean
+            covariance = (1 - m) * self.envelope_covariance + m * covariance
+        self.envelope_mean.copy_(mean)
+        self.envelope_covariance.copy_(covariance)
+        ridge = 1e-6 * covariance.diagonal().mean().clamp_min(1e-12)
+        eye = torch.eye(x.shape[1], dtype=x.dtype, device=x.device)
+        self.envelope_precision.copy_(torch.linalg.inv(covariance + ridge * eye))
+        self.envelope_fitted.fill_(True)
+
+    def envelope(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """Weighted envelope w q(x) / d (...) and its gradient (..., d) at x (..., d)."""
+        centred = x - self.envelope_mean
+        scaled = centred @ self.envelope_precision  # precision is symmetric
+        scale = self.envelope_weight / x.shape[-1]
+        return scale * (scaled * centred).sum(-1), 2.0 * scale * scaled
+
     def _normalise(self, x: Tensor) -> Tensor:
         return (x - self.input_mean) / self.input_std
 
     def forward(self, x: Tensor) -> Tensor:
         """x (..., d) -> B (...)."""
-        return self.net(self._normalise(x)).squeeze(-1)
+        value = self.net(self._normalise(x)).squeeze(-1)
+        if self.envelope_weight > 0:
+            value = value - self.envelope(x)[0]
+        return value
 
     def value_and_gradient(self, x: Tensor, create_graph: bool = False) -> tuple[Tensor, Tensor]:
         """B (N,) and dB/dx (N, d) at x (N, d).
@@ -88,8 +138,13 @@ class Barrier(nn.Module):
         x may be part of a larger graph; otherwise the chain rule is applied by hand (no graph).
         """
         if not create_graph:
-            value, grad = scalar_mlp_value_and_gradient(self.net, self._normalise(x.detach()))
-            return value, grad / self.input_std
+            x = x.detach()
+            value, grad = scalar_mlp_value_and_gradient(self.net, self._normalise(x))
+            grad = grad / self.input_std
+            if self.envelope_weight > 0:
+                penalty, penalty_grad = self.envelope(x)
+                value, grad = value - penalty, grad - penalty_grad
+            return value, grad
         with torch.enable_grad():
             if not x.requires_grad:
                 x = x.detach().requires_grad_(True)
@@ -122,7 +177,13 @@ class IDBFPolicy(PreTrainedPolicy):
         self.config: IDBFConfig = config
         warm_start = self._adopt_world_model_architecture(config) if config.world_model_path else None
         self.model = LatentWorldModel(config)
-        self.barrier_net = Barrier(config.latent_dim, config.barrier_hidden_dims, config.barrier_activation)
+        self.barrier_net = Barrier(
+            config.latent_dim,
+            config.barrier_hidden_dims,
+            config.barrier_activation,
+            envelope_weight=config.barrier_envelope_weight,
+            envelope_momentum=config.barrier_envelope_momentum,
+        )
         if warm_start is not None:
             self.model.load_state_dict(warm_start)
         if config.freeze_world_model:
@@ -361,6 +422,8 @@ class IDBFPolicy(PreTrainedPolicy):
         condition = condition.flatten(0, 1)[keep_rows]
         if cfg.normalize_barrier_input and self.training and not self.barrier_net.input_normalization_fitted:
             self.barrier_net.fit_input_normalization(x_safe.detach())
+        if self.training:
+            self.barrier_net.observe(x_safe)
         x_unsafe, kept_fraction = self.contrastive_samples(x_safe, condition, u_safe)
 
         b_safe, grad = self.barrier_net.value_and_gradient(x_safe, create_graph=True)
