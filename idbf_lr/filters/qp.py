@@ -206,7 +206,7 @@ class _PiqpProblem:
     def __init__(self, low: np.ndarray, high: np.ndarray, config: QPConfig, with_slack: bool) -> None:
         m = low.shape[0]
         n = m + int(with_slack)
-        self._m, self._low, self._high = m, low, high
+        self._m, self._low_list, self._high_list = m, low.tolist(), high.tolist()
         hessian = np.eye(n)
         if with_slack:
             hessian[m, m] = config.slack_penalty
@@ -237,17 +237,23 @@ class _PiqpProblem:
             self._x_u,
         )
 
-    def solve(self, u_ref: np.ndarray, a: np.ndarray, b: float) -> np.ndarray | None:
-        """``(m,)`` optimal u for one env, or None when PIQP does not report PIQP_SOLVED."""
-        m = self._m
-        self._g[0, :m] = a
-        self._h_l[0] = b - a @ u_ref
-        self._x_l[:m] = self._low - u_ref
-        self._x_u[:m] = self._high - u_ref
-        self._solver.update(G=self._g, h_l=self._h_l, x_l=self._x_l, x_u=self._x_u)
+    def solve(
+        self, u_ref: np.ndarray | list[float], a: np.ndarray | list[float], b: float
+    ) -> list[float] | None:
+        """Optimal u (m floats) for one env, or None when PIQP does not report PIQP_SOLVED."""
+        u_ref, a = [float(v) for v in u_ref], [float(v) for v in a]
+        g, x_l, x_u, low, high = self._g, self._x_l, self._x_u, self._low_list, self._high_list
+        shift = 0.0
+        for i in range(self._m):  # element writes into the set-up arrays: no temporaries
+            g[0, i] = a[i]
+            x_l[i] = low[i] - u_ref[i]
+            x_u[i] = high[i] - u_ref[i]
+            shift += a[i] * u_ref[i]
+        self._h_l[0] = b - shift
+        self._solver.update(G=g, h_l=self._h_l, x_l=x_l, x_u=x_u)
         if self._solver.solve() != piqp.Status.PIQP_SOLVED:
             return None
-        return u_ref + self._solver.result.x[:m]
+        return [r + d for r, d in zip(u_ref, self._solver.result.x[: self._m].tolist(), strict=True)]
 
     @property
     def duals(self) -> tuple[float, np.ndarray, np.ndarray]:
@@ -346,7 +352,7 @@ class BarrierQP:
             else:
                 for j, env in enumerate(idx):
                     problem = self._hard if feasible[j] else self._soft
-                    x = problem.solve(u_ref[env], a_n[j], b_n[j])
+                    x = problem.solve(u_ref[env], a_n[j], float(b_n[j]))
                     n_solves += 1
                     if x is None:
                         sl = slice(j, j + 1)
@@ -392,17 +398,18 @@ class BarrierQP:
                 )
                 feasible = best_box >= b_n
                 status = _PROJECTED if feasible else _RELAXED
-                rho = np.array([np.inf if feasible else self.config.slack_penalty])
-                r_np, a_np = np.array([u_ref]), np.array([a_n])
-                if self.config.backend == "closed_form":
-                    x = self._closed_form(r_np, a_np, np.array([b_n]), rho)[0]
-                else:
-                    x = (self._hard if feasible else self._soft).solve(r_np[0], a_np[0], b_n)
+                x = None
+                if self.config.backend == "piqp":
+                    x = (self._hard if feasible else self._soft).solve(u_ref, a_n, b_n)
                     n_solves = 1
                     if x is None:
-                        x = self._closed_form(r_np, a_np, np.array([b_n]), rho)[0]
                         status = _SOLVER_FAILED
-                u = [min(max(xi, lo), hi) for xi, lo, hi in zip(x.tolist(), low, high, strict=True)]
+                if x is None:
+                    rho = np.array([np.inf if feasible else self.config.slack_penalty])
+                    x = self._closed_form(np.array([u_ref]), np.array([a_n]), np.array([b_n]), rho)[
+                        0
+                    ].tolist()
+                u = [min(max(xi, lo), hi) for xi, lo, hi in zip(x, low, high, strict=True)]
         margin_before = sum(ai * ri for ai, ri in zip(a, u_ref, strict=True)) - b
         margin_after = sum(ai * ui for ai, ui in zip(a, u, strict=True)) - b
         return QPResult(
