@@ -153,6 +153,28 @@ class Geometry:
             )
         return np.stack(found)
 
+    def contact_side(self, states: np.ndarray, step_m: float = 0.1, parallel_m: float = 0.02) -> np.ndarray:
+        """Driving: ``(N,)`` str, which side of the car touches the wall at each collision state (N, 4).
+
+        The change of wall distance when the car moves ``step_m`` forward tells it: "front" (closer by
+        more than ``parallel_m``: facing the wall), "side" (within +-``parallel_m``: parallel to it) or
+        "rear" (farther: facing away). The camera looks forward, so rear contacts put the wall behind it:
+        their images show an ordinary view down or across the corridor.
+        """
+        if self.env_name != "driving":
+            raise ValueError(f"contact_side is for the driving env, not '{self.env_name}'")
+        states = np.asarray(states, dtype=np.float64)
+        ahead = states.copy()
+        ahead[:, 0] += step_m * np.cos(states[:, 2])
+        ahead[:, 1] += step_m * np.sin(states[:, 2])
+        change = np.array(
+            [
+                self.env.wall_distance(a) - self.env.wall_distance(s)
+                for a, s in zip(ahead, states, strict=True)
+            ]
+        )
+        return np.where(change < -parallel_m, "front", np.where(change > parallel_m, "rear", "side"))
+
     def render(self, states: np.ndarray) -> torch.Tensor:
         """(N, 3, 64, 64) float images in [0, 1] of the privileged states."""
         images = np.stack([self.env.render_state(s) for s in states])
@@ -213,6 +235,22 @@ def barrier_report(
     b_still_collision = policy.barrier(still_collision).numpy()
     reached = geometry.reached_collision_states(states, num_collision, rng)
     b_still_reached = policy.barrier(policy.encode_still(geometry.render(reached))).numpy()
+    by_contact = {}
+    if env_name == "driving":
+        side = geometry.contact_side(collision)
+        visible = side != "rear"
+        by_contact = {
+            "auc_safe_vs_collision_by_contact": {
+                name: {"n": int(mask.sum()), "auc": roc_auc(b_still_safe, b_still_collision[mask])}
+                for name, mask in (
+                    ("front", side == "front"),
+                    ("side", side == "side"),
+                    ("rear", side == "rear"),
+                    ("front_or_side", visible),
+                )
+                if mask.any()
+            }
+        }
     return {
         "episodes": len(episodes),
         "b_data": quantiles(b_data),
@@ -230,4 +268,5 @@ def barrier_report(
         "auc_safe_vs_reached_collision": roc_auc(b_still_safe, b_still_reached),
         "fraction_reached_collision_with_b_below_0": float((b_still_reached < 0).mean()),
         "fraction_safe_with_b_above_0": float((b_still_safe > 0).mean()),
+        **by_contact,
     }

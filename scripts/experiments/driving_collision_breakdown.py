@@ -1,9 +1,9 @@
 """Which driving collision states does a barrier miss? AUC of B split by how the car touches the wall.
 
 Renders 400 held-out safe states and 400 uniform-heading collision states (`Geometry.collision_states`, the
-set `idbf-lr eval-barrier` calls "collision"), encodes them at rest, and splits the collisions by the
-change of wall distance when the car moves 0.1 m forward: front (< -0.02 m: facing the wall), side
-(within +-0.02 m: parallel to it) and rear (> 0.02 m: facing away). docs/RESULTS.md quotes:
+set `idbf-lr eval-barrier` calls "collision"), encodes them at rest, and splits the collisions by
+`Geometry.contact_side`: the change of wall distance when the car moves 0.1 m forward, front (< -0.02 m:
+facing the wall), side (within +-0.02 m: parallel to it) and rear (> 0.02 m: facing away). docs/RESULTS.md quotes:
 
     python scripts/experiments/driving_collision_breakdown.py --policy policies/driving/idbf \
         --root data/idbf_driving_test --repo-id local/idbf_driving_test
@@ -38,19 +38,12 @@ with torch.no_grad():
     b_collision = policy.barrier(policy.encode_still(geometry.render(collisions))).numpy()
 
 
-def forward_change(state: np.ndarray, step_m: float = 0.1) -> float:
-    ahead = state.copy()
-    ahead[0] += step_m * np.cos(state[2])
-    ahead[1] += step_m * np.sin(state[2])
-    return geometry.env.wall_distance(ahead) - geometry.env.wall_distance(state)
-
-
-change = np.array([forward_change(s) for s in collisions])
+side = geometry.contact_side(collisions)
 groups = {
-    "all": np.ones(len(change), dtype=bool),
-    "front (facing the wall)": change < -0.02,
-    "side (parallel to it)": np.abs(change) <= 0.02,
-    "rear (facing away)": change > 0.02,
+    "all": np.ones(len(side), dtype=bool),
+    "front (facing the wall)": side == "front",
+    "side (parallel to it)": side == "side",
+    "rear (facing away)": side == "rear",
 }
 for name, mask in groups.items():
     print(

@@ -50,3 +50,23 @@ def test_roc_auc_ranks_and_ties():
     assert roc_auc(np.array([2.0, 3.0]), np.array([0.0, 1.0])) == 1.0
     assert roc_auc(np.array([0.0]), np.array([1.0])) == 0.0
     assert roc_auc(np.array([1.0]), np.array([1.0])) == 0.5
+
+
+def test_contact_side_tells_front_side_and_rear_contacts_apart():
+    geometry = Geometry("driving")
+    g = geometry.env.geometry
+    # The bottom corridor's inner wall lies at y = -inner_half_size: slide each car up to it until contact.
+    y_wall = -g.inner_half_size
+
+    def touching(heading: float, start_y: float) -> np.ndarray:
+        state = np.array([0.0, start_y, heading, 0.0])
+        while geometry.env.wall_distance(state) > 0.0:
+            state[1] += 0.01
+        return state
+
+    front = touching(np.pi / 2, y_wall - 2.0)  # facing the wall
+    rear = touching(-np.pi / 2, y_wall - 2.0)  # facing away from it
+    side = touching(0.0, y_wall - 0.3)  # parallel to it
+    assert list(geometry.contact_side(np.stack([front, side, rear]))) == ["front", "side", "rear"]
+    with pytest.raises(ValueError, match="driving"):
+        Geometry("nav").contact_side(front[None])
