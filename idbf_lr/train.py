@@ -16,7 +16,8 @@ Recipe (docs/RESULTS.md has the measured outcome):
 3. ``--policy idbf -- --policy.world_model_path=<stage 2> --policy.bc_density_path=<bc_density>``.
 
 The iDBF defaults below are the *variant* that separated in our runs (B trained on the frozen world
-model, density-ratio threshold, candidates propagated 25 nav steps / 5 driving steps, alpha 5); the
+model, density-ratio threshold, candidates propagated 25 nav steps / 20 driving steps, alpha 5; in
+driving also the Mahalanobis envelope, ``barrier_envelope_weight`` 0.03, and ``eps_unsafe`` 0.3); the
 `idbf` config class itself keeps the paper's mechanism (joint training, density threshold, one step)
 as its defaults. docs/RESULTS.md reports both.
 """
@@ -74,11 +75,17 @@ _IDBF = [
     "--policy.alpha=5.0",
     "--policy.threshold_mode=ratio",
     "--policy.density_threshold=0.3",
-    "--policy.num_candidates=16",
 ]
 _IDBF_ENV = {
-    "nav": ["--steps=2500", "--policy.contrastive_steps=25"],
-    "driving": ["--steps=2500", "--policy.contrastive_steps=5"],
+    "nav": ["--steps=2500", "--policy.num_candidates=16", "--policy.contrastive_steps=25"],
+    # Session 4: the Mahalanobis envelope and a deeper unsafe hinge (AUC 0.954 vs 0.860, docs/RESULTS.md).
+    "driving": [
+        "--steps=1200",
+        "--policy.num_candidates=8",
+        "--policy.contrastive_steps=20",
+        "--policy.barrier_envelope_weight=0.03",
+        "--policy.eps_unsafe=0.3",
+    ],
 }
 _BC = ["--batch_size=256", "--policy.num_components=8", "--policy.condition_on=state"]
 

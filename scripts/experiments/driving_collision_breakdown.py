@@ -23,6 +23,9 @@ parser.add_argument("--root", required=True)
 parser.add_argument("--repo-id", required=True)
 parser.add_argument("--episodes", type=int, default=45, help="episodes in the dataset at --root")
 parser.add_argument("--seed", type=int, default=0)
+parser.add_argument(
+    "--save-grid", help="PNG: the 8 highest-B rear contacts, the 8 lowest-B ones, then 8 safe images (rows)"
+)
 args = parser.parse_args()
 torch.manual_seed(args.seed)
 rng = np.random.default_rng(args.seed)
@@ -34,8 +37,9 @@ states = torch.cat([e.states for e in episodes]).numpy()
 collisions = geometry.collision_states(400, rng)
 with torch.no_grad():
     safe_states = states[rng.choice(len(states), 400, replace=False)]
-    b_safe = policy.barrier(policy.encode_still(geometry.render(safe_states))).numpy()
-    b_collision = policy.barrier(policy.encode_still(geometry.render(collisions))).numpy()
+    safe_images, collision_images = geometry.render(safe_states), geometry.render(collisions)
+    b_safe = policy.barrier(policy.encode_still(safe_images)).numpy()
+    b_collision = policy.barrier(policy.encode_still(collision_images)).numpy()
 
 
 side = geometry.contact_side(collisions)
@@ -49,3 +53,15 @@ for name, mask in groups.items():
     print(
         f"{name}: n={mask.sum()} AUC {roc_auc(b_safe, b_collision[mask]):.3f} B<0 {(b_collision[mask] < 0).mean():.2f}"
     )
+
+if args.save_grid:
+    from PIL import Image
+
+    rear = np.flatnonzero(groups["rear (facing away)"])
+    order = rear[np.argsort(-b_collision[rear])]
+    rows = [collision_images[order[:8]], collision_images[order[-8:]], safe_images[:8]]
+    grid = np.concatenate(
+        [np.concatenate(list(row.permute(0, 2, 3, 1).mul(255).byte().numpy()), axis=1) for row in rows]
+    )
+    Image.fromarray(grid).resize((2 * grid.shape[1], 2 * grid.shape[0]), Image.NEAREST).save(args.save_grid)
+    print(f"highest-B rear contacts {np.round(b_collision[order[:8]], 3).tolist()} -> {args.save_grid}")

@@ -89,3 +89,18 @@ def test_idbf_on_a_frozen_world_model_needs_one(tiny_nav_dataset, tmp_path) -> N
         "nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o", ["--policy.world_model_path=/wm"]
     )
     assert "--policy.freeze_world_model=true" in frozen
+
+
+@pytest.mark.parametrize("policy", sorted(POLICY_DEFAULTS))
+@pytest.mark.parametrize("env", ["nav", "driving"])
+def test_every_default_policy_flag_names_a_config_field(policy, env) -> None:
+    import dataclasses
+
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import idbf_lr.policies  # noqa: F401  (registers the types)
+
+    fields = {f.name for f in dataclasses.fields(PreTrainedConfig.get_choice_class(policy))}
+    flags = POLICY_DEFAULTS[policy][env]
+    named = [f.split("=")[0].removeprefix("--policy.") for f in flags if f.startswith("--policy.")]
+    assert named and not [name for name in named if name not in fields]
