@@ -2,8 +2,8 @@
 
 Where this sits: dataset -> trainer. The datasets mimic what the project's collector writes
 (`observation.image` 64x64 RGB stored as `image`, privileged `observation.state`, `action` in
-[-1, 1]) but hold random content, so tests run in seconds. The lead may swap them for the shared
-collector fixture in `tests/conftest.py`.
+[-1, 1]) but hold random content, so tests run in seconds. Named `random_*` so they do not shadow the
+collector-made `tiny_*_dataset` fixtures of `tests/conftest.py`.
 """
 
 from __future__ import annotations
@@ -71,14 +71,14 @@ def _write_tiny_dataset(
 
 
 @pytest.fixture(scope="session")
-def tiny_nav_dataset(tmp_path_factory: pytest.TempPathFactory) -> TinyDataset:
+def random_nav_dataset(tmp_path_factory: pytest.TempPathFactory) -> TinyDataset:
     """3 episodes x 20 frames, fps 50, state (2,), random 64x64 images and actions in [-1, 1]."""
     root = tmp_path_factory.mktemp("datasets") / "tiny_nav"
     return _write_tiny_dataset(root, "local/tiny_nav", 50, 3, 20, 2, seed=0)
 
 
 @pytest.fixture(scope="session")
-def tiny_driving_dataset(tmp_path_factory: pytest.TempPathFactory) -> TinyDataset:
+def random_driving_dataset(tmp_path_factory: pytest.TempPathFactory) -> TinyDataset:
     """2 episodes x 12 frames, fps 20, state (4,): a second env shape for mismatch tests."""
     root = tmp_path_factory.mktemp("datasets") / "tiny_driving"
     return _write_tiny_dataset(root, "local/tiny_driving", 20, 2, 12, 4, seed=1)
@@ -159,7 +159,7 @@ class TrainRun:
 
 @pytest.fixture(scope="session")
 def trained_runs(
-    tiny_nav_dataset: TinyDataset, tmp_path_factory: pytest.TempPathFactory
+    random_nav_dataset: TinyDataset, tmp_path_factory: pytest.TempPathFactory
 ) -> dict[str, TrainRun]:
     """Per policy type: `lerobot-train` for 2 steps on the tiny nav dataset, then `--resume=true` to 4."""
     base = tmp_path_factory.mktemp("runs")
@@ -169,8 +169,8 @@ def trained_runs(
         train = [
             PLUGIN_ARG,
             *args,
-            f"--dataset.repo_id={tiny_nav_dataset.repo_id}",
-            f"--dataset.root={tiny_nav_dataset.root}",
+            f"--dataset.repo_id={random_nav_dataset.repo_id}",
+            f"--dataset.root={random_nav_dataset.root}",
             "--policy.push_to_hub=false",
             "--policy.device=cpu",
             "--steps=2",

@@ -173,8 +173,8 @@ def test_missing_condition_feature_raises_one_line_error() -> None:
     assert "\n" not in str(info.value)
 
 
-def test_policy_built_for_one_state_size_refuses_a_dataset_with_another(tiny_driving_dataset) -> None:
-    meta = LeRobotDatasetMetadata(tiny_driving_dataset.repo_id, root=tiny_driving_dataset.root)
+def test_policy_built_for_one_state_size_refuses_a_dataset_with_another(random_driving_dataset) -> None:
+    meta = LeRobotDatasetMetadata(random_driving_dataset.repo_id, root=random_driving_dataset.root)
     with pytest.raises(ValueError, match=r"'observation.state' is \(4,\) in the dataset but \(2,\)") as info:
         BCDensityPolicy(
             tiny_config(input_features={STATE: PolicyFeature(FeatureType.STATE, (2,))}), dataset_meta=meta

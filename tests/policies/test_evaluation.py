@@ -37,9 +37,9 @@ def test_gaussian_nll_matches_the_closed_form() -> None:
     assert gaussian_nll(train, test, ridge=0.0) == pytest.approx(expected, rel=1e-9)
 
 
-def test_world_model_report_on_held_out_episodes(trained_runs, tiny_nav_dataset) -> None:
+def test_world_model_report_on_held_out_episodes(trained_runs, random_nav_dataset) -> None:
     ckpt = trained_runs["latent_world_model"].checkpoint(2)
-    report = evaluate_world_model(ckpt, tiny_nav_dataset.root, tiny_nav_dataset.repo_id)
+    report = evaluate_world_model(ckpt, random_nav_dataset.root, random_nav_dataset.repo_id)
     # 1 held-out episode of 20 frames, sequences of 5 frames starting every 4 frames: 0, 4, 8, 12.
     assert report["num_heldout_episodes"] == 1 and report["num_sequences"] == 4
     assert report["horizon_s"] == pytest.approx(2 * 0.02)
@@ -50,7 +50,7 @@ def test_world_model_report_on_held_out_episodes(trained_runs, tiny_nav_dataset)
     )
     assert 0 < report["mean_frame_image_mse"] < 1
     assert "state_readout_r2" not in report  # 20 frames: too few for a 10-feature fit
-    assert evaluate_checkpoint(ckpt, tiny_nav_dataset.root, tiny_nav_dataset.repo_id) == report
+    assert evaluate_checkpoint(ckpt, random_nav_dataset.root, random_nav_dataset.repo_id) == report
 
 
 def test_quadratic_readout_is_exact_for_a_quadratic_map_and_zero_for_noise() -> None:
@@ -64,9 +64,9 @@ def test_quadratic_readout_is_exact_for_a_quadratic_map_and_zero_for_noise() -> 
     assert quadratic_readout_r2(latents, noise) < 0.1
 
 
-def test_bc_density_report_compares_with_a_single_gaussian(trained_runs, tiny_nav_dataset) -> None:
+def test_bc_density_report_compares_with_a_single_gaussian(trained_runs, random_nav_dataset) -> None:
     ckpt = trained_runs["bc_density"].checkpoint(2)
-    report = evaluate_bc_density(ckpt, tiny_nav_dataset.root, tiny_nav_dataset.repo_id)
+    report = evaluate_bc_density(ckpt, random_nav_dataset.root, random_nav_dataset.repo_id)
     assert report["num_heldout_frames"] == 20 and report["num_heldout_episodes"] == 1
     assert report["uniform_nll"] == pytest.approx(2 * math.log(2))
     assert report["nll_gain_vs_gaussian"] == pytest.approx(report["gaussian_nll"] - report["heldout_nll"])
@@ -75,15 +75,15 @@ def test_bc_density_report_compares_with_a_single_gaussian(trained_runs, tiny_na
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     policy, pre = load_policy(ckpt)
-    ds = LeRobotDataset(tiny_nav_dataset.repo_id, root=tiny_nav_dataset.root, episodes=[2])
+    ds = LeRobotDataset(random_nav_dataset.repo_id, root=random_nav_dataset.root, episodes=[2])
     batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=20))))
     with torch.no_grad():
         nll = float(-policy.log_prob(batch, batch["action"].unsqueeze(1)).mean())
     assert report["heldout_nll"] == pytest.approx(nll, rel=1e-5)
 
 
-def test_evaluators_refuse_the_wrong_policy_type(trained_runs, tiny_nav_dataset) -> None:
+def test_evaluators_refuse_the_wrong_policy_type(trained_runs, random_nav_dataset) -> None:
     with pytest.raises(ValueError, match="needs a latent_world_model policy"):
         evaluate_world_model(
-            trained_runs["bc_density"].checkpoint(2), tiny_nav_dataset.root, tiny_nav_dataset.repo_id
+            trained_runs["bc_density"].checkpoint(2), random_nav_dataset.root, random_nav_dataset.repo_id
         )

@@ -270,7 +270,7 @@ def test_training_without_a_bc_checkpoint_names_the_missing_flag():
         policy.bc_density()
 
 
-def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, tiny_nav_dataset, tmp_path):
+def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, random_nav_dataset, tmp_path):
     bc = trained_runs["bc_density"].checkpoint(4)
     world_model = trained_runs["latent_world_model"].checkpoint(4)
     out = tmp_path / "idbf"
@@ -283,8 +283,8 @@ def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, tin
         "--policy.N_dyn=2",
         "--policy.num_candidates=4",
         "--policy.log_terms_freq=1",
-        f"--dataset.repo_id={tiny_nav_dataset.repo_id}",
-        f"--dataset.root={tiny_nav_dataset.root}",
+        f"--dataset.repo_id={random_nav_dataset.repo_id}",
+        f"--dataset.root={random_nav_dataset.root}",
         "--policy.push_to_hub=false",
         "--policy.device=cpu",
         "--steps=2",
@@ -308,7 +308,7 @@ def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, tin
 
 
 @pytest.mark.parametrize("threshold_mode", ["density", "ratio"])
-def test_eval_barrier_report_on_held_out_episodes(trained_runs, tiny_nav_dataset, threshold_mode):
+def test_eval_barrier_report_on_held_out_episodes(trained_runs, random_nav_dataset, threshold_mode):
     """`idbf-lr eval-barrier`'s report: every figure present and in range, with the real BC checkpoint."""
     import numpy as np
 
@@ -324,7 +324,12 @@ def test_eval_barrier_report_on_held_out_episodes(trained_runs, tiny_nav_dataset
         )
     )
     report = barrier_report(
-        policy, tiny_nav_dataset.repo_id, tiny_nav_dataset.root, "nav", num_collision=16, holdout_fraction=1.0
+        policy,
+        random_nav_dataset.repo_id,
+        random_nav_dataset.root,
+        "nav",
+        num_collision=16,
+        holdout_fraction=1.0,
     )
     assert report["episodes"] == 3
     assert report["b_data"]["n"] == 60 and report["b_still_collision"]["n"] == 16
@@ -340,10 +345,10 @@ def test_eval_barrier_report_on_held_out_episodes(trained_runs, tiny_nav_dataset
     assert report["frames_near"] + report["frames_far"] <= 60
 
 
-def test_eval_barrier_tells_the_env_from_the_dataset(tiny_nav_dataset, tiny_driving_dataset, tmp_path):
+def test_eval_barrier_tells_the_env_from_the_dataset(random_nav_dataset, random_driving_dataset, tmp_path):
     from idbf_lr.cli import _env_of_dataset
 
-    assert _env_of_dataset(str(tiny_nav_dataset.root)) == "nav"
-    assert _env_of_dataset(str(tiny_driving_dataset.root)) == "driving"
+    assert _env_of_dataset(str(random_nav_dataset.root)) == "nav"
+    assert _env_of_dataset(str(random_driving_dataset.root)) == "driving"
     with pytest.raises(FileNotFoundError, match="meta/info.json"):
         _env_of_dataset(str(tmp_path))

@@ -332,8 +332,8 @@ def test_validate_features_names_the_missing_or_misshaped_feature(inputs, output
     assert "\n" not in str(info.value)
 
 
-def test_dt_comes_from_the_dataset_and_must_match_it(tiny_nav_dataset) -> None:
-    meta = LeRobotDatasetMetadata(tiny_nav_dataset.repo_id, root=tiny_nav_dataset.root)
+def test_dt_comes_from_the_dataset_and_must_match_it(random_nav_dataset) -> None:
+    meta = LeRobotDatasetMetadata(random_nav_dataset.repo_id, root=random_nav_dataset.root)
     cfg = tiny_config(
         dt=None,
         input_features={IMG: PolicyFeature(FeatureType.VISUAL, (3, 64, 64))},

@@ -60,12 +60,12 @@ def test_loading_a_checkpoint_of_the_other_type_fails_with_one_line_error(
     ],
 )
 def test_a_checkpoint_on_a_mismatched_dataset_fails_with_one_line_error(
-    trained_runs, tiny_driving_dataset, name: str, match: str
+    trained_runs, random_driving_dataset, name: str, match: str
 ) -> None:
     ckpt = trained_runs[name].checkpoint(2)
     cfg = PreTrainedConfig.from_pretrained(ckpt)
     cfg.pretrained_path = ckpt
-    meta = LeRobotDatasetMetadata(tiny_driving_dataset.repo_id, root=tiny_driving_dataset.root)
+    meta = LeRobotDatasetMetadata(random_driving_dataset.repo_id, root=random_driving_dataset.root)
     with pytest.raises(ValueError, match=match) as info:
         make_policy(cfg, ds_meta=meta)
     assert "\n" not in str(info.value)

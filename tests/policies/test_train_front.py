@@ -12,15 +12,20 @@ from idbf_lr.train import POLICY_DEFAULTS, lerobot_train_argv
 from tests.policies.conftest import offline_env
 
 
-def test_argv_carries_the_plugin_the_dataset_and_the_per_env_defaults(tiny_nav_dataset, tmp_path) -> None:
+def test_argv_carries_the_plugin_the_dataset_and_the_per_env_defaults(random_nav_dataset, tmp_path) -> None:
     argv = lerobot_train_argv(
-        "nav", "latent_world_model", "local/tiny_nav", tiny_nav_dataset.root, tmp_path / "out", ["--steps=7"]
+        "nav",
+        "latent_world_model",
+        "local/tiny_nav",
+        random_nav_dataset.root,
+        tmp_path / "out",
+        ["--steps=7"],
     )
     assert argv[:2] == [
         "--policy.discover_packages_path=idbf_lr.policies",
         "--policy.type=latent_world_model",
     ]
-    assert f"--dataset.root={tiny_nav_dataset.root}" in argv
+    assert f"--dataset.root={random_nav_dataset.root}" in argv
     assert all(flag in argv for flag in POLICY_DEFAULTS["latent_world_model"]["nav"])
     assert argv[-1] == "--steps=7"  # user flags come last, so they win
 
@@ -29,9 +34,9 @@ def test_argv_carries_the_plugin_the_dataset_and_the_per_env_defaults(tiny_nav_d
     ("env", "policy", "match"),
     [("mars", "idbf", "unknown env 'mars'"), ("nav", "diffusion", "unknown policy type 'diffusion'")],
 )
-def test_unknown_env_or_policy_is_named(env, policy, match, tiny_nav_dataset, tmp_path) -> None:
+def test_unknown_env_or_policy_is_named(env, policy, match, random_nav_dataset, tmp_path) -> None:
     with pytest.raises(ValueError, match=match):
-        lerobot_train_argv(env, policy, "local/x", tiny_nav_dataset.root, tmp_path)
+        lerobot_train_argv(env, policy, "local/x", random_nav_dataset.root, tmp_path)
 
 
 def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path) -> None:
@@ -39,12 +44,12 @@ def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path) -> None:
         lerobot_train_argv("nav", "idbf", "local/x", tmp_path, tmp_path / "out")
 
 
-def test_init_from_keeps_the_checkpoint_config_and_checks_its_type(tiny_nav_dataset, tmp_path) -> None:
+def test_init_from_keeps_the_checkpoint_config_and_checks_its_type(random_nav_dataset, tmp_path) -> None:
     ckpt = tmp_path / "ckpt"
     ckpt.mkdir()
     (ckpt / "config.json").write_text(json.dumps({"type": "bc_density"}))
     argv = lerobot_train_argv(
-        "nav", "bc_density", "local/x", tiny_nav_dataset.root, tmp_path / "o", init_from=ckpt
+        "nav", "bc_density", "local/x", random_nav_dataset.root, tmp_path / "o", init_from=ckpt
     )
     assert argv[0] == f"--policy.path={ckpt}"
     assert not any(
@@ -52,19 +57,19 @@ def test_init_from_keeps_the_checkpoint_config_and_checks_its_type(tiny_nav_data
     )
     assert "--batch_size=256" in argv  # non-policy defaults still apply
     with pytest.raises(ValueError, match="policy type mismatch"):
-        lerobot_train_argv("nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o", init_from=ckpt)
+        lerobot_train_argv("nav", "idbf", "local/x", random_nav_dataset.root, tmp_path / "o", init_from=ckpt)
     with pytest.raises(ValueError, match="not a checkpoint folder"):
         lerobot_train_argv(
-            "nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o", init_from=tmp_path
+            "nav", "idbf", "local/x", random_nav_dataset.root, tmp_path / "o", init_from=tmp_path
         )
 
 
-def test_fine_tuning_a_world_model_with_a_longer_horizon(trained_runs, tiny_nav_dataset, tmp_path) -> None:
+def test_fine_tuning_a_world_model_with_a_longer_horizon(trained_runs, random_nav_dataset, tmp_path) -> None:
     source = trained_runs["latent_world_model"].checkpoint(2)
     out = tmp_path / "finetune"
     cmd = [
         sys.executable, "-m", "idbf_lr.cli", "train", "--env", "nav", "--policy", "latent_world_model",
-        "--root", str(tiny_nav_dataset.root), "--repo-id", tiny_nav_dataset.repo_id, "--output-dir", str(out),
+        "--root", str(random_nav_dataset.root), "--repo-id", random_nav_dataset.repo_id, "--output-dir", str(out),
         "--init-from", str(source), "--",
         "--policy.T_pred=3", "--policy.N_dyn=1", "--policy.device=cpu", "--steps=1", "--save_freq=1",
         "--batch_size=2", "--num_workers=0",
@@ -78,15 +83,20 @@ def test_fine_tuning_a_world_model_with_a_longer_horizon(trained_runs, tiny_nav_
     assert saved["encoder_type"] == original["encoder_type"] == "conv"
 
 
-def test_idbf_on_a_frozen_world_model_needs_one(tiny_nav_dataset, tmp_path) -> None:
+def test_idbf_on_a_frozen_world_model_needs_one(random_nav_dataset, tmp_path) -> None:
     with pytest.raises(ValueError, match="pass --policy.world_model_path"):
-        lerobot_train_argv("nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o")
+        lerobot_train_argv("nav", "idbf", "local/x", random_nav_dataset.root, tmp_path / "o")
     joint = lerobot_train_argv(
-        "nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o", ["--policy.freeze_world_model=false"]
+        "nav",
+        "idbf",
+        "local/x",
+        random_nav_dataset.root,
+        tmp_path / "o",
+        ["--policy.freeze_world_model=false"],
     )
     assert joint[-1] == "--policy.freeze_world_model=false"
     frozen = lerobot_train_argv(
-        "nav", "idbf", "local/x", tiny_nav_dataset.root, tmp_path / "o", ["--policy.world_model_path=/wm"]
+        "nav", "idbf", "local/x", random_nav_dataset.root, tmp_path / "o", ["--policy.world_model_path=/wm"]
     )
     assert "--policy.freeze_world_model=true" in frozen
 
