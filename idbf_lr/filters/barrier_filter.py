@@ -180,8 +180,12 @@ class IDBFQPFilter:
                 logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
                 self.traced_step = None
             else:
-                x = packed[:, : x_prev.shape[1]]
-                self.latent.check_latent(x, image.shape[0])
+                d, m = x_prev.shape[1], u_prev.shape[1]
+                if packed.shape != (image.shape[0], d + 2 + m):
+                    raise ValueError(
+                        f"traced step returned shape {tuple(packed.shape)}, expected ({image.shape[0]}, {d + 2 + m})"
+                    )
+                x = packed[:, :d]
                 values = _to_numpy(packed)
         if values is None:
             x = self.latent.encode(image)

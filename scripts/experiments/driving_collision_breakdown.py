@@ -50,6 +50,8 @@ groups = {
     "rear (facing away)": side == "rear",
 }
 for name, mask in groups.items():
+    if not mask.any():
+        continue
     print(
         f"{name}: n={mask.sum()} AUC {roc_auc(b_safe, b_collision[mask]):.3f} B<0 {(b_collision[mask] < 0).mean():.2f}"
     )
@@ -59,7 +61,8 @@ if args.save_grid:
 
     rear = np.flatnonzero(groups["rear (facing away)"])
     order = rear[np.argsort(-b_collision[rear])]
-    rows = [collision_images[order[:8]], collision_images[order[-8:]], safe_images[:8]]
+    k = min(8, len(order))
+    rows = [collision_images[order[:k]], collision_images[order[-k:]], safe_images[:k]]
     grid = np.concatenate(
         [np.concatenate(list(row.permute(0, 2, 3, 1).mul(255).byte().numpy()), axis=1) for row in rows]
     )

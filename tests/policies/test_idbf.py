@@ -221,17 +221,17 @@ def test_barrier_envelope_tracks_the_training_latents_and_bounds_the_safe_set(mo
     torch.testing.assert_close(barrier.envelope_covariance, torch.cov(latents.T))
     barrier.observe(latents + 1.0)  # later batches move them by the momentum
     torch.testing.assert_close(barrier.envelope_mean, latents.mean(0) + 0.5)
-    torch.testing.assert_close(
+    torch.testing.assert_close(  # the inverse, up to its small relative ridge
         barrier.envelope_precision @ barrier.envelope_covariance,
         torch.eye(policy.latent_dim),
-        atol=1e-3,
+        atol=1e-2,
         rtol=0,
     )
     # The envelope averages the weight over the latents it was fitted on ...
     fresh = IDBFPolicy(config).barrier_net
     fresh.observe(latents)
     penalty, _ = fresh.envelope(latents)
-    assert penalty.mean().item() == pytest.approx(0.5 * (len(latents) - 1) / len(latents), rel=1e-3)
+    assert penalty.mean().item() == pytest.approx(0.5 * (len(latents) - 1) / len(latents), rel=1e-2)
     # ... and dominates the MLP far from them: B < 0 in every direction.
     directions = torch.nn.functional.normalize(torch.randn(64, policy.latent_dim), dim=-1)
     far = barrier.envelope_mean + 1e3 * directions * barrier.envelope_covariance.diagonal().sqrt()
@@ -245,6 +245,23 @@ def test_barrier_envelope_tracks_the_training_latents_and_bounds_the_safe_set(mo
     torch.testing.assert_close(reloaded.barrier_net.envelope_precision, barrier.envelope_precision)
     torch.testing.assert_close(reloaded.barrier(far[:5]), policy.barrier(far[:5]))
     assert "barrier_net.envelope_mean" not in IDBFPolicy(tiny_config()).state_dict()  # default: none
+    torch.testing.assert_close(barrier.envelope_precision, barrier.envelope_precision.T)
+    before = barrier.envelope_mean.clone()
+    poisoned = latents.clone()
+    poisoned[0] = float("nan")
+    barrier.observe(poisoned)  # non-finite rows are skipped, the statistics stay finite
+    assert torch.isfinite(barrier.envelope_precision).all() and not torch.equal(barrier.envelope_mean, before)
+
+
+def test_an_envelope_config_on_a_checkpoint_without_one_warns(tmp_path, caplog):
+    IDBFPolicy(tiny_config()).save_pretrained(tmp_path)
+    from lerobot.configs.policies import PreTrainedConfig
+
+    config = PreTrainedConfig.from_pretrained(tmp_path)
+    config.barrier_envelope_weight = 0.1
+    with caplog.at_level("WARNING"):
+        IDBFPolicy.from_pretrained(tmp_path, config=config)
+    assert "no fitted envelope statistics" in caplog.text
 
 
 def test_bad_idbf_values_raise_value_errors_naming_them():

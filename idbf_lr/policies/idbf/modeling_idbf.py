@@ -99,19 +99,27 @@ class Barrier(nn.Module):
 
         The first call sets them; later calls move them by `envelope_momentum`. No-op without an envelope.
         """
-        if self.envelope_weight <= 0 or x.shape[0] <= x.shape[1]:
+        if self.envelope_weight <= 0:
             return
-        x = x.detach().to(self.envelope_mean.dtype)
+        x = x.detach()
+        x = x[torch.isfinite(x).all(dim=1)]  # one bad batch must not poison the running statistics
+        if x.shape[0] <= x.shape[1]:
+            return
+        x = x.to(torch.float64)
         mean, covariance = x.mean(dim=0), torch.cov(x.T)
         if self.envelope_fitted:
             m = self.envelope_momentum
-            mean = (1 - m) * self.envelope_mean + m * mean
-            covariance = (1 - m) * self.envelope_covariance + m * covariance
+            mean = (1 - m) * self.envelope_mean.to(torch.float64) + m * mean
+            covariance = (1 - m) * self.envelope_covariance.to(torch.float64) + m * covariance
+        # Ridge relative to the mean variance (absolute floor for constant latents), symmetric inverse.
+        ridge = 1e-5 * covariance.diagonal().mean() + 1e-12
+        eye = torch.eye(x.shape[1], dtype=torch.float64, device=x.device)
+        factor, info = torch.linalg.cholesky_ex(covariance + ridge * eye)
+        precision = torch.cholesky_inverse(factor) if int(info) == 0 else torch.linalg.pinv(covariance)
+        precision = 0.5 * (precision + precision.T)
         self.envelope_mean.copy_(mean)
         self.envelope_covariance.copy_(covariance)
-        ridge = 1e-6 * covariance.diagonal().mean().clamp_min(1e-12)
-        eye = torch.eye(x.shape[1], dtype=x.dtype, device=x.device)
-        self.envelope_precision.copy_(torch.linalg.inv(covariance + ridge * eye))
+        self.envelope_precision.copy_(precision)
         self.envelope_fitted.fill_(True)
 
     def envelope(self, x: Tensor) -> tuple[Tensor, Tensor]:
@@ -478,4 +486,14 @@ class IDBFPolicy(PreTrainedPolicy):
 
             config = PreTrainedConfig.from_pretrained(pretrained_name_or_path)
         config.world_model_path = None  # the checkpoint's own weights replace any warm start
-        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+        policy = super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
+        barrier = policy.barrier_net
+        if barrier.envelope_weight > 0 and not bool(barrier.envelope_fitted):
+            # LeRobot loads non-strictly: a checkpoint saved without the envelope leaves it at identity.
+            logging.warning(
+                "%s: barrier_envelope_weight=%s but the checkpoint holds no fitted envelope statistics; "
+                "B uses an identity envelope",
+                pretrained_name_or_path,
+                barrier.envelope_weight,
+            )
+        return policy
