@@ -152,12 +152,10 @@ for it in range(1, a.steps + 1):
     xs = X[idx]
     pol.barrier_net.observe(xs)  # the envelope's running statistics, as IDBFPolicy.forward does
     with torch.no_grad():
-        xu, kept = pol.contrastive_samples(xs, S[idx], U[idx])
+        xu, margins, kept = pol.contrastive_samples_with_margins(xs, S[idx], U[idx])
     b, grad = pol.barrier_net.value_and_gradient(xs, create_graph=True)
     lie = (grad * V[idx]).sum(-1)
-    terms = idbf_loss_terms(
-        b, pol.barrier_net(xu), lie, cfg.eps_safe, cfg.eps_unsafe, cfg.eps_ascent, cfg.alpha
-    )
+    terms = idbf_loss_terms(b, pol.barrier_net(xu), lie, cfg.eps_safe, margins, cfg.eps_ascent, cfg.alpha)
     loss = cfg.w_safe * terms["safe"] + cfg.w_unsafe * terms["unsafe"] + cfg.w_ascent * terms["ascent"]
     opt.zero_grad()
     loss.backward()

@@ -88,6 +88,43 @@ def test_uniform_horizon_puts_each_sample_on_its_candidates_path(monkeypatch):
     assert len(set(distance.argmin(dim=1).tolist())) > 1
 
 
+def test_graded_targets_ask_b_to_fall_linearly_with_the_steps_off_the_data(monkeypatch):
+    torch.manual_seed(0)
+    steps, eps_safe, eps_unsafe = 6, 0.1, 0.3
+    policy = IDBFPolicy(
+        tiny_config(
+            num_candidates=8,
+            contrastive_steps=steps,
+            contrastive_horizon="uniform",
+            contrastive_target="graded",
+            eps_safe=eps_safe,
+            eps_unsafe=eps_unsafe,
+            dynamics_hidden_dims=(),
+        )
+    )
+    monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
+    x_safe = torch.randn(4, policy.latent_dim)
+    rng_state = torch.get_rng_state()
+    x_unsafe, margins, kept = policy.contrastive_samples_with_margins(x_safe, torch.zeros(4, 2))
+    assert margins.shape == (32,) and kept.item() == 1.0
+    torch.set_rng_state(rng_state)
+    candidates = torch.rand(4, 8, 2) * 2 - 1
+    paths = policy.model.predict(
+        x_safe.repeat_interleave(8, 0), candidates.reshape(32, 1, 2).expand(-1, steps, -1)
+    )
+    k = (paths[:, 1:] - x_unsafe[:, None]).norm(dim=-1).argmin(dim=1) + 1  # each sample's horizon
+    torch.testing.assert_close(margins, (eps_safe + eps_unsafe) * k.float() / steps - eps_safe)
+    # The hinge uses each sample's own margin: B at exactly -margin costs nothing, above it costs.
+    terms = idbf_loss_terms(torch.ones(2), -margins, torch.zeros(2), eps_safe, margins, 0.0, 1.0)
+    assert terms["unsafe"].item() == pytest.approx(0.0, abs=1e-7)
+    terms = idbf_loss_terms(torch.ones(2), -margins + 0.5, torch.zeros(2), eps_safe, margins, 0.0, 1.0)
+    assert terms["unsafe"].item() == pytest.approx(0.5)
+    constant = IDBFPolicy(tiny_config(num_candidates=8, contrastive_steps=steps, eps_unsafe=eps_unsafe))
+    monkeypatch.setattr(constant, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
+    _, margins, _ = constant.contrastive_samples_with_margins(x_safe, torch.zeros(4, 2))
+    torch.testing.assert_close(margins, torch.full((32,), eps_unsafe))  # the paper's default
+
+
 def test_perturbed_candidates_stay_near_the_demonstrated_action(monkeypatch):
     torch.manual_seed(0)
     policy = IDBFPolicy(
@@ -269,6 +306,8 @@ def test_bad_idbf_values_raise_value_errors_naming_them():
         tiny_config(candidate_sampling="gaussian")
     with pytest.raises(ValueError, match="contrastive_horizon"):
         tiny_config(contrastive_horizon="random")
+    with pytest.raises(ValueError, match="contrastive_target"):
+        tiny_config(contrastive_target="steep")
     with pytest.raises(ValueError, match="threshold_mode"):
         tiny_config(threshold_mode="magic")
     with pytest.raises(ValueError, match="density_threshold"):

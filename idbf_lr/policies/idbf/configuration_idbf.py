@@ -18,6 +18,7 @@ from idbf_lr.policies.latent_world_model.configuration_latent_world_model import
 
 THRESHOLD_MODES = ("density", "ratio")
 HORIZON_MODES = ("fixed", "uniform")
+TARGET_MODES = ("constant", "graded")
 CANDIDATE_MODES = ("uniform", "perturbed")
 
 # World-model fields that define the weights' shapes: copied from a warm-start checkpoint.
@@ -110,6 +111,10 @@ class IDBFConfig(LatentWorldModelConfig):
     # "fixed": every kept candidate is propagated `contrastive_steps` (paper); "uniform": each one a
     # horizon drawn from 1..contrastive_steps, so x_unsafe covers the whole path off the data.
     contrastive_horizon: str = "fixed"
+    # "constant": every x_unsafe must reach B <= -eps_unsafe (paper); "graded": a sample k of K steps off
+    # the data must reach B <= eps_safe - (eps_safe + eps_unsafe) k / K, so B declines along off-data
+    # drives (use with contrastive_horizon="uniform") instead of dropping right next to the data.
+    contrastive_target: str = "constant"
     detach_contrastive: bool = True  # x_unsafe as data: the unsafe term trains B only, not f, g or E
     # Latent-space negatives (variant, off in the paper): per x_safe, `latent_negatives` points
     # x_safe + scale * std * eps (std: the batch's per-dimension latent spread), kept as extra x_unsafe when
@@ -159,6 +164,10 @@ class IDBFConfig(LatentWorldModelConfig):
             )
         if not self.candidate_noise_std > 0:
             raise ValueError(f"`candidate_noise_std` must be > 0, got {self.candidate_noise_std}.")
+        if self.contrastive_target not in TARGET_MODES:
+            raise ValueError(
+                f"`contrastive_target` must be one of {TARGET_MODES}, got '{self.contrastive_target}'."
+            )
         if self.contrastive_horizon not in HORIZON_MODES:
             raise ValueError(
                 f"`contrastive_horizon` must be one of {HORIZON_MODES}, got '{self.contrastive_horizon}'."

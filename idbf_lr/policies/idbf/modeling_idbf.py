@@ -33,7 +33,7 @@ def idbf_loss_terms(
     b_unsafe: Tensor,
     lie_derivative: Tensor,
     eps_safe: float,
-    eps_unsafe: float,
+    eps_unsafe: float | Tensor,
     eps_ascent: float,
     alpha: float,
 ) -> dict[str, Tensor]:
@@ -43,6 +43,7 @@ def idbf_loss_terms(
         b_safe: (N_safe,) B(x_safe).
         b_unsafe: (N_unsafe,) B(x_unsafe); empty gives a zero term.
         lie_derivative: (N_safe,) dB/dx (f(x_safe) + g(x_safe) u_safe).
+        eps_unsafe: a float, or (N_unsafe,) per-sample margins (`contrastive_target="graded"`).
     """
     unsafe = hinge(eps_unsafe + b_unsafe).mean() if b_unsafe.numel() else b_safe.new_zeros(())
     return {
@@ -366,27 +367,46 @@ class IDBFPolicy(PreTrainedPolicy):
         demonstrated actions (needed by `candidate_sampling="perturbed"`). With `latent_negatives` on,
         the off-manifold samples of `latent_negatives(x_safe)` follow the propagated candidates.
         """
+        x_unsafe, _, kept_fraction = self.contrastive_samples_with_margins(x_safe, condition, u_safe)
+        return x_unsafe, kept_fraction
+
+    def contrastive_samples_with_margins(
+        self, x_safe: Tensor, condition: Tensor, u_safe: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """`contrastive_samples` plus each sample's unsafe margin (N_kept,): the hinge asks B <= -margin.
+
+        The margin is `eps_unsafe` except with `contrastive_target="graded"`, where a candidate propagated
+        k of K = `contrastive_steps` steps gets (eps_safe + eps_unsafe) k / K - eps_safe: B is asked to
+        fall linearly from eps_safe at the data to -eps_unsafe after K steps off it.
+        """
         cfg = self.config
         candidates = self.draw_candidates(x_safe.shape[0], u_safe, x_safe.device)
         keep = self.candidate_log_density(condition, candidates) < math.log(cfg.density_threshold)
         start = x_safe.detach() if cfg.detach_contrastive else x_safe
         off_manifold = self.latent_negatives(x_safe)  # empty unless that variant is on
+        off_margins = off_manifold.new_full((off_manifold.shape[0],), cfg.eps_unsafe)
         rows, cols = keep.nonzero(as_tuple=True)
         if rows.numel() == 0:
-            return off_manifold, keep.float().mean()
+            return off_manifold, off_margins, keep.float().mean()
         u = candidates[rows, cols]  # (N_kept, m)
         u_seq = u.unsqueeze(1).expand(-1, cfg.contrastive_steps, -1)
         trajectory = self.model.predict(start[rows], u_seq)  # (N_kept, steps + 1, d)
         if cfg.contrastive_horizon == "uniform":
             horizon = torch.randint(1, cfg.contrastive_steps + 1, (rows.numel(),), device=x_safe.device)
-            x_unsafe = trajectory[torch.arange(rows.numel(), device=x_safe.device), horizon]
         else:
-            x_unsafe = trajectory[:, -1]
+            horizon = torch.full((rows.numel(),), cfg.contrastive_steps, device=x_safe.device)
+        x_unsafe = trajectory[torch.arange(rows.numel(), device=x_safe.device), horizon]
+        if cfg.contrastive_target == "graded":
+            fraction = horizon.to(x_unsafe.dtype) / cfg.contrastive_steps
+            margins = (cfg.eps_safe + cfg.eps_unsafe) * fraction - cfg.eps_safe
+        else:
+            margins = x_unsafe.new_full((rows.numel(),), cfg.eps_unsafe)
         if cfg.detach_contrastive:
             x_unsafe = x_unsafe.detach()
         if off_manifold.numel():
             x_unsafe = torch.cat([x_unsafe, off_manifold])
-        return x_unsafe, keep.float().mean()
+            margins = torch.cat([margins, off_margins.to(margins.dtype)])
+        return x_unsafe, margins, keep.float().mean()
 
     @torch.no_grad()
     def latent_negatives(self, x_safe: Tensor) -> Tensor:
@@ -432,7 +452,9 @@ class IDBFPolicy(PreTrainedPolicy):
             self.barrier_net.fit_input_normalization(x_safe.detach())
         if self.training:
             self.barrier_net.observe(x_safe)
-        x_unsafe, kept_fraction = self.contrastive_samples(x_safe, condition, u_safe)
+        x_unsafe, unsafe_margins, kept_fraction = self.contrastive_samples_with_margins(
+            x_safe, condition, u_safe
+        )
 
         b_safe, grad = self.barrier_net.value_and_gradient(x_safe, create_graph=True)
         f, g = self.model.mean_dynamics(x_safe)
@@ -440,7 +462,7 @@ class IDBFPolicy(PreTrainedPolicy):
         lie = (grad * velocity).sum(-1)
         b_unsafe = self.barrier_net(x_unsafe)
         terms = idbf_loss_terms(
-            b_safe, b_unsafe, lie, cfg.eps_safe, cfg.eps_unsafe, cfg.eps_ascent, cfg.alpha
+            b_safe, b_unsafe, lie, cfg.eps_safe, unsafe_margins, cfg.eps_ascent, cfg.alpha
         )
         idbf_loss = (
             cfg.w_safe * terms["safe"] + cfg.w_unsafe * terms["unsafe"] + cfg.w_ascent * terms["ascent"]
