@@ -1,0 +1,108 @@
+"""Does the world model foresee a wall? B along real drives into walls vs along its own predictions.
+
+From random held-out driving states (with their speed), one random action from the action box is held
+for up to `--horizon` steps in the env's own physics, rendering every step, until the first contact.
+The real frames are encoded recursively (x_true_k, as the filter would see them) and, from x_true_0, the
+world model predicts x_pred_k under the same actions. Printed, for drives that end at a wall:
+
+- when B first falls below 0 along the real encodings and along the prediction, in steps before contact;
+- the correlation of the filter's dB/dt = dB/dx (f + g u) at x_true_k with the finite difference
+  (B(x_true_{k+1}) - B(x_true_k)) / dt, i.e. whether the constraint the QP sees has the right sign and size;
+- the same for the change of B n = 1, 5, 10 steps ahead, predicted by the world model from each x_true_k.
+
+    python scripts/experiments/driving_prediction_check.py --policy policies/driving/idbf \
+        --root data/idbf_driving_test --repo-id local/idbf_driving_test
+"""
+
+import argparse
+
+import numpy as np
+import torch
+
+from idbf_lr.eval.barrier import Geometry, heldout_episodes, load_episodes
+from idbf_lr.eval.evaluate import load_idbf
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--policy", required=True, help="idbf checkpoint")
+parser.add_argument("--root", required=True)
+parser.add_argument("--repo-id", required=True)
+parser.add_argument("--episodes", type=int, default=45, help="episodes in the dataset at --root")
+parser.add_argument("--drives", type=int, default=60, help="drives that end at a wall")
+parser.add_argument("--horizon", type=int, default=40, help="steps an action is held at most")
+parser.add_argument("--seed", type=int, default=0)
+args = parser.parse_args()
+torch.manual_seed(args.seed)
+rng = np.random.default_rng(args.seed)
+
+policy = load_idbf(args.policy).eval()
+geometry = Geometry("driving")
+env, dt = geometry.env, float(policy.config.dt)
+states = torch.cat(
+    [e.states for e in load_episodes(args.repo_id, args.root, heldout_episodes(args.episodes, 1.0)[-40:])]
+).numpy()
+
+
+def steps_before_contact(values: np.ndarray, contact: int) -> float:
+    """Steps between the first B < 0 along ``values`` (L,) and the contact at index ``contact``; NaN: never."""
+    below = np.flatnonzero(values < 0)
+    return float(contact - below[0]) if below.size else float("nan")
+
+
+first_below_true, first_below_pred, correlations, slopes = [], [], [], []
+AHEAD = (1, 5, 10)
+ahead_observed: dict[int, list[float]] = {n: [] for n in AHEAD}
+ahead_predicted: dict[int, list[float]] = {n: [] for n in AHEAD}
+tries = 0
+while len(first_below_true) < args.drives and tries < 50 * args.drives:
+    tries += 1
+    env.reset(options={"state": states[rng.integers(len(states))]})
+    action = rng.uniform(-1.0, 1.0, size=2)
+    frames = [env.render()]
+    for _ in range(args.horizon):
+        hit = env.advance(action) <= env.contact_tolerance
+        frames.append(env.render())
+        if hit:
+            break
+    if not hit or len(frames) < 6:  # no wall, or already at one: not a drive into a wall
+        continue
+    images = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).float().div(255.0)[None]
+    u = torch.tensor(action, dtype=torch.float32).expand(1, len(frames), 2)
+    with torch.no_grad():
+        x_true = policy.model.encode_sequence(images, u)[0]  # (L, d)
+        x_pred = policy.model.predict(x_true[:1], u[:, :-1])[0]  # (L, d), index 0 = x_true_0
+        b_true, b_pred = policy.barrier(x_true).numpy(), policy.barrier(x_pred).numpy()
+        b, grad = policy.barrier_with_gradient(x_true[:-1])
+        f, g = policy.dynamics(x_true[:-1])
+        predicted_rate = ((grad * (f + torch.einsum("ndm,m->nd", g, u[0, 0]))).sum(-1)).numpy()
+        for n in AHEAD:  # B change n steps ahead: observed vs predicted from each x_true_k
+            if len(frames) > n:
+                starts = x_true[:-n]
+                ahead = policy.model.predict(starts, u[0, 0].expand(len(starts), n, 2))[:, -1]
+                ahead_observed[n] += (b_true[n:] - b_true[:-n]).tolist()
+                ahead_predicted[n] += (policy.barrier(ahead).numpy() - b_true[:-n]).tolist()
+    observed_rate = np.diff(b_true) / dt
+    first_below_true.append(steps_before_contact(b_true, len(frames) - 1))
+    first_below_pred.append(steps_before_contact(b_pred, len(frames) - 1))
+    if np.std(observed_rate) > 0 and np.std(predicted_rate) > 0:
+        correlations.append(float(np.corrcoef(observed_rate, predicted_rate)[0, 1]))
+    slopes.append(float(np.polyfit(observed_rate, predicted_rate, 1)[0]))
+
+true_lead, pred_lead = np.array(first_below_true), np.array(first_below_pred)
+print(f"{len(true_lead)} drives into a wall (of {tries} tries), horizon {args.horizon} steps of {dt} s")
+for name, lead in (("real encodings", true_lead), ("world-model prediction from x_0", pred_lead)):
+    reached = ~np.isnan(lead)
+    print(
+        f"B < 0 before contact along the {name}: {reached.mean():.0%} of drives, "
+        f"median {np.nanmedian(lead) if reached.any() else float('nan'):.1f} steps before contact"
+    )
+print(
+    f"filter's dB/dt vs observed dB/dt along the real drives: correlation median {np.median(correlations):.2f}, "
+    f"regression slope median {np.median(slopes):.2f} (1 = right size)"
+)
+for n in AHEAD:
+    observed, predicted = np.array(ahead_observed[n]), np.array(ahead_predicted[n])
+    print(
+        f"B change {n} steps ahead, predicted from each real x_k vs observed: correlation "
+        f"{np.corrcoef(observed, predicted)[0, 1]:.2f}, slope {np.polyfit(observed, predicted, 1)[0]:.2f} "
+        f"({len(observed)} pairs)"
+    )
