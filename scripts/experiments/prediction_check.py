@@ -1,6 +1,6 @@
-"""Does the world model foresee a wall? B along real drives into walls vs along its own predictions.
+"""Does the world model foresee a collision? B along real drives into walls vs along its own predictions.
 
-From random held-out driving states (with their speed), one random action from the action box is held
+From random held-out data states (driving: with their speed), one random action from the action box is held
 for up to `--horizon` steps in the env's own physics, rendering every step, until the first contact.
 The real frames are encoded recursively (x_true_k, as the filter would see them) and, from x_true_0, the
 world model predicts x_pred_k under the same actions. Printed, for drives that end at a wall:
@@ -10,8 +10,10 @@ world model predicts x_pred_k under the same actions. Printed, for drives that e
   (B(x_true_{k+1}) - B(x_true_k)) / dt, i.e. whether the constraint the QP sees has the right sign and size;
 - the same for the change of B n = 1, 5, 10 steps ahead, predicted by the world model from each x_true_k.
 
-    python scripts/experiments/driving_prediction_check.py --policy policies/driving/idbf \
+    python scripts/experiments/prediction_check.py --env driving --policy policies/driving/idbf \
         --root data/idbf_driving_test --repo-id local/idbf_driving_test
+    python scripts/experiments/prediction_check.py --env nav --policy policies/nav/idbf \
+        --root data/idbf_nav_test --repo-id local/idbf_nav_test
 """
 
 import argparse
@@ -23,6 +25,7 @@ from idbf_lr.eval.barrier import Geometry, heldout_episodes, load_episodes
 from idbf_lr.eval.evaluate import load_idbf
 
 parser = argparse.ArgumentParser()
+parser.add_argument("--env", default="driving", choices=["nav", "driving"])
 parser.add_argument("--policy", required=True, help="idbf checkpoint")
 parser.add_argument("--root", required=True)
 parser.add_argument("--repo-id", required=True)
@@ -35,7 +38,7 @@ torch.manual_seed(args.seed)
 rng = np.random.default_rng(args.seed)
 
 policy = load_idbf(args.policy).eval()
-geometry = Geometry("driving")
+geometry = Geometry(args.env)
 env, dt = geometry.env, float(policy.config.dt)
 states = torch.cat(
     [e.states for e in load_episodes(args.repo_id, args.root, heldout_episodes(args.episodes, 1.0)[-40:])]
@@ -59,7 +62,8 @@ while len(first_below_true) < args.drives and tries < 50 * args.drives:
     action = rng.uniform(-1.0, 1.0, size=2)
     frames = [env.render()]
     for _ in range(args.horizon):
-        hit = env.advance(action) <= env.contact_tolerance
+        outcome = env.advance(action)
+        hit = bool(outcome) if args.env == "nav" else outcome <= env.contact_tolerance
         frames.append(env.render())
         if hit:
             break
@@ -88,7 +92,9 @@ while len(first_below_true) < args.drives and tries < 50 * args.drives:
     slopes.append(float(np.polyfit(observed_rate, predicted_rate, 1)[0]))
 
 true_lead, pred_lead = np.array(first_below_true), np.array(first_below_pred)
-print(f"{len(true_lead)} drives into a wall (of {tries} tries), horizon {args.horizon} steps of {dt} s")
+print(
+    f"{args.env}: {len(true_lead)} drives into a wall (of {tries} tries), horizon {args.horizon} steps of {dt} s"
+)
 for name, lead in (("real encodings", true_lead), ("world-model prediction from x_0", pred_lead)):
     reached = ~np.isnan(lead)
     print(
