@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from idbf_lr.filters.class_k import ClassK
-from idbf_lr.filters.diagnostics import FilterDiagnostics
+from idbf_lr.filters.diagnostics import FilterDiagnostics, normalised_intervention
 from idbf_lr.filters.latent import LatentBarrierModel, LatentTracker
 from idbf_lr.filters.qp import BarrierQP, QPConfig
 from idbf_lr.filters.traced_step import TracedFilterStep
@@ -55,9 +55,18 @@ class BarrierConstraint(NamedTuple):
 def barrier_constraint(model: LatentBarrierModel, x: torch.Tensor, class_k: ClassK) -> BarrierConstraint:
     """Evaluate ``B``, ``dB/dx``, ``f`` and ``g`` at ``x (B, d)`` and form the QP constraint.
 
+    Works under ``torch.no_grad`` and ``torch.inference_mode``; returns detached tensors.
+    """
+    return BarrierConstraint.from_lie_derivatives(*lie_derivatives(model, x), class_k)
+
+
+def lie_derivatives(
+    model: LatentBarrierModel, x: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``B (B,)``, ``dB/dx f (B,)`` and ``dB/dx g (B, m)`` at ``x (B, d)``, detached; checks the shapes.
+
     A model with a ``barrier_with_gradient(x) -> (B (B,), dB/dx (B, d))`` method (the ``idbf`` policy: closed
-    form) is asked for both at once; otherwise ``dB/dx`` comes from autograd. Works under
-    ``torch.no_grad`` and ``torch.inference_mode``; returns detached tensors.
+    form) is asked for both at once; otherwise ``dB/dx`` comes from autograd.
     """
     closed_form = getattr(model, "barrier_with_gradient", None)
     if closed_form is not None:
@@ -67,31 +76,17 @@ def barrier_constraint(model: LatentBarrierModel, x: torch.Tensor, class_k: Clas
         barrier, grad = _barrier_and_autograd_gradient(model, x)
     with torch.no_grad():
         f, g = model.dynamics(x.detach())
-    return constraint_from_terms(barrier, grad, f, g, model.action_dim, class_k)
-
-
-def constraint_from_terms(
-    barrier: torch.Tensor,
-    grad: torch.Tensor,
-    f: torch.Tensor,
-    g: torch.Tensor,
-    action_dim: int,
-    class_k: ClassK,
-) -> BarrierConstraint:
-    """The constraint from ``B (B,)``, ``dB/dx (B, d)``, ``f (B, d)`` and ``g (B, d, m)``; checks the shapes."""
     n, d = grad.shape
     if barrier.shape not in ((n,), (n, 1)):
         raise ValueError(f"barrier returned shape {tuple(barrier.shape)}, expected ({n},)")
-    barrier = barrier.reshape(n)
-    m = action_dim
+    m = model.action_dim
     if f.shape != (n, d) or g.shape != (n, d, m):
         raise ValueError(
             f"dynamics returned f {tuple(f.shape)}, g {tuple(g.shape)}; expected ({n}, {d}) and ({n}, {d}, {m})"
         )
-    barrier = barrier.detach()
     lie_f = (grad * f).sum(dim=-1)
     lie_g = torch.bmm(grad.unsqueeze(1), g).squeeze(1)  # (B, 1, d) @ (B, d, m)
-    return BarrierConstraint.from_lie_derivatives(barrier, lie_f, lie_g, class_k)
+    return barrier.detach().reshape(n), lie_f, lie_g
 
 
 def _barrier_and_autograd_gradient(
@@ -147,7 +142,6 @@ class IDBFQPFilter:
         self.image_key = image_key
         self.latent = LatentTracker(model)
         self.networks = (model,) if isinstance(model, torch.nn.Module) else ()
-        self._half_range = 0.5 * (self.qp.high - self.qp.low)  # normalised_intervention's scale
 
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Start new episodes: all envs, or the listed ones."""
@@ -180,17 +174,12 @@ class IDBFQPFilter:
                 logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
                 self.traced_step = None
             else:
-                d, m = x_prev.shape[1], u_prev.shape[1]
-                if packed.shape != (image.shape[0], d + 2 + m):
-                    raise ValueError(
-                        f"traced step returned shape {tuple(packed.shape)}, expected ({image.shape[0]}, {d + 2 + m})"
-                    )
-                x = packed[:, :d]
+                x = packed[:, : x_prev.shape[1]]
                 values = _to_numpy(packed)
         if values is None:
             x = self.latent.encode(image)
-            con = barrier_constraint(self.model, x, ClassK())
-            values = _to_numpy(torch.cat([x, con.barrier.reshape(-1, 1), con.lie_f.reshape(-1, 1), con.a], 1))
+            barrier, lie_f, lie_g = lie_derivatives(self.model, x)
+            values = _to_numpy(torch.cat([x, barrier[:, None], lie_f[:, None], lie_g], dim=1))
         d = x.shape[1]
         barrier, lie_f, a = values[:, d], values[:, d + 1], values[:, d + 2 :]
         b = -(lie_f + self.class_k(barrier))
@@ -204,7 +193,9 @@ class IDBFQPFilter:
         diagnostics = FilterDiagnostics(
             u_ref=torch.from_numpy(u_ref_np),
             u=torch.from_numpy(res.u),
-            intervention=torch.from_numpy((((res.u - u_ref_np) / self._half_range) ** 2).sum(axis=1)),
+            intervention=torch.from_numpy(
+                normalised_intervention(res.u, u_ref_np, self.qp.low, self.qp.high)
+            ),
             status=torch.from_numpy(res.status),
             step_time_s=time.perf_counter() - start,
             solve_time_s=res.solve_time_s,

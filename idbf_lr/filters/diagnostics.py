@@ -8,8 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 from enum import IntEnum
+from typing import TypeVar
 
+import numpy as np
 import torch
+
+ArrayT = TypeVar("ArrayT", torch.Tensor, np.ndarray)
 
 
 class FilterStatus(IntEnum):
@@ -79,9 +83,10 @@ class FilterDiagnostics:
         return out
 
 
-def normalised_intervention(
-    u: torch.Tensor, u_ref: torch.Tensor, low: torch.Tensor, high: torch.Tensor
-) -> torch.Tensor:
-    """``(B,)`` ``||u - u_ref||^2`` with each dimension scaled so the box ``[low, high]`` maps to ``[-1, 1]``."""
+def normalised_intervention(u: ArrayT, u_ref: ArrayT, low: ArrayT, high: ArrayT) -> ArrayT:
+    """``(B,)`` ``||u - u_ref||^2`` with each dimension scaled so the box ``[low, high]`` maps to ``[-1, 1]``.
+
+    Tensors or NumPy arrays (all of one kind).
+    """
     half_range = 0.5 * (high - low)
-    return (((u - u_ref) / half_range) ** 2).sum(dim=-1)
+    return (((u - u_ref) / half_range) ** 2).sum(-1)

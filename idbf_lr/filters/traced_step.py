@@ -99,7 +99,13 @@ class TracedFilterStep:
             if graph is None:
                 graph = self._trace(image, x_prev, u_prev)
                 self._graphs[key] = graph
-            return graph(image, x_prev, u_prev)
+            packed = graph(image, x_prev, u_prev)
+        width = x_prev.shape[1] + 2 + u_prev.shape[1]
+        if packed.shape != (image.shape[0], width):
+            raise ValueError(
+                f"traced step returned shape {tuple(packed.shape)}, expected ({image.shape[0]}, {width})"
+            )
+        return packed
 
     def _trace(
         self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor

@@ -61,11 +61,16 @@ def test_wrapper_is_a_pretrained_policy_that_filters_a_plain_callable():
     }
 
 
-def test_reset_resets_the_base_policy_and_the_latent_state():
+def two_env_policy():
+    """A constant base policy filtered with the disc barrier, and an observation of two envs."""
     base = ConstantPolicy(torch.tensor([0.0, 0.5]))
     model = DiscBarrierModel()
     policy = SafetyFilteredPolicy.from_barrier_model(base, model, config())
-    obs = {"observation.image": position_image([[0.2, 0.2], [0.3, 0.3]])}
+    return base, model, policy, {"observation.image": position_image([[0.2, 0.2], [0.3, 0.3]])}
+
+
+def test_reset_resets_the_base_policy_and_the_latent_state():
+    base, model, policy, obs = two_env_policy()
     policy.select_action(obs)
     policy.select_action(obs)
     torch.testing.assert_close(model.calls[-1][1], torch.tensor([[0.0, 0.5], [0.0, 0.5]]))
@@ -76,10 +81,7 @@ def test_reset_resets_the_base_policy_and_the_latent_state():
 
 
 def test_reset_of_some_envs_clears_only_their_latent_state():
-    base = ConstantPolicy(torch.tensor([0.0, 0.5]))
-    model = DiscBarrierModel()
-    policy = SafetyFilteredPolicy.from_barrier_model(base, model, config())
-    obs = {"observation.image": position_image([[0.2, 0.2], [0.3, 0.3]])}
+    base, model, policy, obs = two_env_policy()
     policy.select_action(obs)
     policy.reset(env_ids=[1])
     policy.select_action(obs)
