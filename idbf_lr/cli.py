@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from idbf_lr.envs.configs import ENV_SPECS
+from idbf_lr.envs.spec import ENV_SPECS
 
 
 def _sigterm_as_interrupt(signum, frame):
@@ -24,7 +24,7 @@ def _sigterm_as_interrupt(signum, frame):
 
 def _cmd_collect(args: argparse.Namespace) -> None:
     from idbf_lr.data.collect import CollectionConfig, collect_dataset
-    from idbf_lr.envs.configs import get_env_spec
+    from idbf_lr.envs.spec import get_env_spec
 
     spec = get_env_spec(args.env)
     config = CollectionConfig(
@@ -115,7 +115,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
 
 
 def _cmd_eval(args: argparse.Namespace) -> None:
-    from idbf_lr.envs.configs import get_env_spec
+    from idbf_lr.envs.spec import get_env_spec
     from idbf_lr.eval.evaluate import EvaluationConfig, evaluate, markdown_table, save_results
     from idbf_lr.eval.plots import plot_nav_trajectories, plot_time_series
 
@@ -163,25 +163,14 @@ def _cmd_eval(args: argparse.Namespace) -> None:
     print(f"results, table and plots in {output_dir}")
 
 
-def _env_of_dataset(root: str) -> str:
-    """The env whose privileged state size matches the dataset's ``observation.state`` (nav 2, driving 4)."""
-    info_path = Path(root) / "meta" / "info.json"
-    if not info_path.exists():
-        raise FileNotFoundError(f"no LeRobot dataset at {root} (meta/info.json missing)")
-    shape = json.loads(info_path.read_text())["features"].get("observation.state", {}).get("shape", [None])
-    matches = [name for name, spec in ENV_SPECS.items() if [spec.state_dim] == list(shape)]
-    if len(matches) != 1:
-        raise ValueError(f"cannot tell the env from {root} (observation.state shape {shape}): pass --env")
-    return matches[0]
-
-
 def _cmd_eval_barrier(args: argparse.Namespace) -> None:
+    from idbf_lr.data.collect import env_of_dataset
     from idbf_lr.eval.barrier import barrier_report
-    from idbf_lr.eval.evaluate import load_idbf
+    from idbf_lr.policies.loading import load_policy
 
     with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
-        env = args.env or _env_of_dataset(args.root)
-        policy = load_idbf(args.policy)
+        env = args.env or env_of_dataset(args.root)
+        policy = load_policy(args.policy, "idbf", processors=False).policy
         if args.bc_density:
             policy.config.bc_density_path = args.bc_density
         if not policy.config.bc_density_path:
@@ -206,26 +195,12 @@ def _cmd_eval_model(args: argparse.Namespace) -> None:
 
 
 def _eval_model_report(args: argparse.Namespace) -> dict:
-    from idbf_lr.policies.common import _read_local_config
-    from idbf_lr.policies.evaluation import evaluate_checkpoint, evaluate_world_model
+    from idbf_lr.eval.model_report import evaluate_checkpoint
 
     repo_id = args.repo_id or f"local/idbf_{args.env}"
-    raw = _read_local_config(args.policy)
-    if raw is None:
-        raise FileNotFoundError(f"no checkpoint at {args.policy} (config.json missing)")
-    if raw.get("type") == "idbf":  # evaluate its world model part
-        from idbf_lr.eval.evaluate import load_idbf
-        from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModelPolicy
-
-        idbf = load_idbf(args.policy)
-        world_model = LatentWorldModelPolicy(idbf.config)
-        world_model.model = idbf.model
-        report = evaluate_world_model(world_model, args.root, repo_id, holdout_fraction=args.holdout_fraction)
-    else:
-        report = evaluate_checkpoint(
-            args.policy, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction
-        )
-    return report
+    return evaluate_checkpoint(
+        args.policy, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction
+    )
 
 
 def _cmd_viz(args: argparse.Namespace) -> None:
@@ -266,42 +241,16 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         ]
         print(json.dumps(results, indent=2))
     elif args.what == "train":
-        from idbf_lr.bench.train import benchmark_training
-        from idbf_lr.demo import SHIPPED_POLICIES
-        from idbf_lr.train import ARCHITECTURE
+        from idbf_lr.bench.train import benchmark_recipes
 
         env = args.envs[0] if len(args.envs) == 1 else "nav"
         repo_id = args.repo_id or f"local/idbf_{env}"
-        bc = str(SHIPPED_POLICIES / env / "bc_density")
-        architecture = ARCHITECTURE[env]  # the world model `idbf-lr train` builds for this env
-        runs = {
-            "bc_density": (256, {"condition_on": "state", "num_components": 8}),
-            "latent_world_model": (64, {**architecture, "T_pred": 1, "N_dyn": 1}),
-            "idbf": (
-                32,
-                {
-                    **architecture,
-                    "T_pred": 4,
-                    "N_dyn": 2,
-                    "bc_density_path": bc,
-                    "world_model_path": str(SHIPPED_POLICIES / env / "idbf"),
-                    "freeze_world_model": True,
-                    "threshold_mode": "ratio",
-                    "density_threshold": 0.3,
-                    "contrastive_steps": 25,
-                },
-            ),
-        }
-        results = []
-        for policy_type, (batch, overrides) in runs.items():
-            with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
-                results.append(
-                    benchmark_training(policy_type, repo_id, args.root, batch, args.steps, overrides)
-                )
+        with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
+            results = benchmark_recipes(env, repo_id, args.root, args.steps)
         print(json.dumps(results, indent=2))
     elif args.what == "filter":
         from idbf_lr.bench.filter import benchmark_filter
-        from idbf_lr.demo import shipped_checkpoint
+        from idbf_lr.policies.shipped import shipped_checkpoint
 
         env = args.envs[0] if len(args.envs) == 1 else "nav"
         path = args.policy or shipped_checkpoint(env, "idbf")

@@ -17,16 +17,7 @@ from idbf_lr.eval.evaluate import (
     reference_policy,
 )
 from idbf_lr.eval.rollout import run_rollouts
-
-SHIPPED_POLICIES = Path(__file__).resolve().parents[1] / "policies"
-
-
-def shipped_checkpoint(env: str, kind: str) -> Path:
-    """``policies/<env>/<kind>`` (kind: idbf or bc_density), with a clear error if it is missing."""
-    path = SHIPPED_POLICIES / env / kind
-    if not (path / "config.json").exists():
-        raise FileNotFoundError(f"no shipped {kind} checkpoint for {env!r} at {path} (config.json missing)")
-    return path
+from idbf_lr.policies.shipped import shipped_checkpoint
 
 
 def run_demo(

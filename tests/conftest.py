@@ -1,4 +1,4 @@
-"""Shared fixtures: tiny datasets collected once per test session with the project's own collector."""
+"""Shared fixtures: tiny datasets collected once per test run with the project's own collector."""
 
 from __future__ import annotations
 
@@ -24,13 +24,13 @@ def _collect_tiny(env: str, root: Path) -> Path:
 
 @pytest.fixture(scope="session")
 def tiny_nav_dataset(tmp_path_factory) -> tuple[str, Path]:
-    """(repo_id, root) of 3 nav episodes x 20 steps, collected once per session."""
+    """(repo_id, root) of 3 nav episodes x 20 steps, collected once per test run."""
     root = tmp_path_factory.mktemp("datasets") / "tiny_nav"
     return "local/tiny_nav", _collect_tiny("nav", root)
 
 
 @pytest.fixture(scope="session")
 def tiny_driving_dataset(tmp_path_factory) -> tuple[str, Path]:
-    """(repo_id, root) of 3 driving episodes x 20 steps, collected once per session."""
+    """(repo_id, root) of 3 driving episodes x 20 steps, collected once per test run."""
     root = tmp_path_factory.mktemp("datasets") / "tiny_driving"
     return "local/tiny_driving", _collect_tiny("driving", root)

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from idbf_lr.data.collect import CollectionConfig, collect_dataset, make_demonstrator
+from idbf_lr.data.collect import CollectionConfig, collect_dataset
+from idbf_lr.data.demonstrators import make_demonstrator
 
 
 def raw_step_render_rate(env_name: str, frames: int, episode_length: int = 100, seed: int = 0) -> float:

@@ -12,37 +12,27 @@ import numpy as np
 import torch
 
 
-def _observations(env_name: str, count: int, seed: int = 0) -> torch.Tensor:
-    """(count, 3, 64, 64) float images of random safe states of ``env_name``."""
-    from idbf_lr.data.collect import make_demonstrator
-
-    demonstrator = make_demonstrator(env_name)
-    rng = np.random.default_rng(seed)
-    images = []
-    for _ in range(count):
-        rollout = demonstrator.rollout(rng, 2)
-        images.append(demonstrator.env.render_state(rollout.states[0]))
-    return torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float() / 255.0
-
-
 def benchmark_filter(
     policy_path: str, env_name: str = "nav", steps: int = 300, batch_sizes=(1, 64, 1024), seed: int = 0
 ) -> dict:
     """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` on one thread."""
-    from idbf_lr.eval.evaluate import load_idbf
+    from idbf_lr.certificate.class_k import ClassK
+    from idbf_lr.data.demonstrators import safe_observations
+    from idbf_lr.envs.spec import get_env_spec
     from idbf_lr.filters.barrier_filter import IDBFQPFilter
-    from idbf_lr.filters.class_k import ClassK
     from idbf_lr.filters.qp import QPConfig
+    from idbf_lr.policies.loading import load_policy
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        model = load_idbf(policy_path)
-        low, high = [-1.0, -1.0], [1.0, 1.0]
-        pool = _observations(env_name, 64, seed)
+        model = load_policy(policy_path, "idbf", processors=False).policy
+        spec = get_env_spec(env_name)
+        low, high = list(spec.action_low), list(spec.action_high)
+        pool = safe_observations(env_name, 64, seed)
         generator = torch.Generator().manual_seed(seed)
         # The configuration a rollout uses: the checkpoint's alpha and shipped run-time margin b0.
-        class_k = ClassK(alpha=float(model.alpha), b0=float(getattr(model, "filter_margin", 0.0)))
+        class_k = ClassK(alpha=float(model.alpha), b0=float(model.filter_margin))
         result: dict = {"env": env_name, "policy": str(policy_path), "threads": 1, "b0": class_k.b0}
 
         # Traced (the default) and eager networks in the same run; each filter warmed up by one step.

@@ -79,3 +79,27 @@ def benchmark_training(
         "bare_s_per_step": round(bare / steps, 3),
         "pipeline_overhead": round(1.0 - bare / real, 3),
     }
+
+
+def benchmark_recipes(env: str, repo_id: str, root: str, steps: int = 20) -> list[dict]:
+    """``benchmark_training`` of the three policy types with the shipped recipes of ``env``.
+
+    The idbf run warm-starts from the shipped ``policies/<env>/idbf`` world model and samples with the
+    shipped ``bc_density``, as ``idbf-lr train`` would on a fresh dataset.
+    """
+    from idbf_lr.policies.shipped import shipped_checkpoint
+    from idbf_lr.recipes import recipe
+
+    extra = {
+        "idbf": {
+            "bc_density_path": str(shipped_checkpoint(env, "bc_density")),
+            "world_model_path": str(shipped_checkpoint(env, "idbf")),
+        }
+    }
+    results = []
+    for policy_type in ("bc_density", "latent_world_model", "idbf"):
+        shipped = recipe(policy_type, env)
+        overrides = {**shipped.policy, **extra.get(policy_type, {})}
+        batch = int(shipped.trainer["batch_size"])
+        results.append(benchmark_training(policy_type, repo_id, root, batch, steps, overrides))
+    return results

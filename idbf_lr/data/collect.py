@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from idbf_lr.envs.configs import EnvSpec, get_env_spec
+from idbf_lr.data.demonstrators import make_demonstrator
+from idbf_lr.envs.spec import ENV_SPECS, EnvSpec, get_env_spec
 
 COLLECTION_FILE = "idbf_collection.json"
 SHARD_DONE_FILE = "SHARD_DONE"
@@ -89,23 +90,6 @@ def dataset_features(spec: EnvSpec, videos: bool) -> dict:
         },
         "action": {"dtype": "float32", "shape": (2,), "names": list(spec.action_names)},
     }
-
-
-def make_demonstrator(env_name: str, overrides: dict | None = None):
-    """The env and its demonstrator (nav: random actions; driving: scripted driver)."""
-    from idbf_lr.data.demonstrators import (
-        DrivingDemonstrator,
-        DrivingDemonstratorConfig,
-        NavRandomActionConfig,
-        NavRandomActions,
-    )
-    from idbf_lr.envs.ego_driving import EgoDrivingEnv
-    from idbf_lr.envs.topdown_nav import TopDownNavEnv
-
-    overrides = overrides or {}
-    if env_name == "nav":
-        return NavRandomActions(TopDownNavEnv(), NavRandomActionConfig(**overrides))
-    return DrivingDemonstrator(EgoDrivingEnv(), DrivingDemonstratorConfig(**overrides))
 
 
 def parts_dir(root: Path) -> Path:
@@ -368,3 +352,19 @@ def load_collection_config(root: str | Path) -> CollectionConfig | None:
     """The collection settings stored with a dataset made by ``collect_dataset`` (None if absent)."""
     stored = _read_json(Path(root) / "meta" / COLLECTION_FILE)
     return CollectionConfig(**stored) if stored is not None else None
+
+
+def env_of_dataset(root: str | Path) -> str:
+    """The env a dataset was collected in: recorded by ``collect_dataset``, else told by the size of its
+    ``observation.state`` (nav 2, driving 4)."""
+    info = _read_json(Path(root) / "meta" / "info.json")
+    if info is None:
+        raise FileNotFoundError(f"no LeRobot dataset at {root} (meta/info.json missing)")
+    collection = load_collection_config(root)
+    if collection is not None:
+        return collection.env
+    shape = info["features"].get("observation.state", {}).get("shape", [None])
+    matches = [name for name, spec in ENV_SPECS.items() if [spec.state_dim] == list(shape)]
+    if len(matches) != 1:
+        raise ValueError(f"cannot tell the env from {root} (observation.state shape {shape}): pass --env")
+    return matches[0]

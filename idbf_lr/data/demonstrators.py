@@ -11,8 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from idbf_lr.envs.ego_driving import EgoDrivingEnv
+from idbf_lr.envs.spec import get_env_spec, images_to_tensor
 from idbf_lr.envs.topdown_nav import TopDownNavEnv, sample_free_position
 
 
@@ -154,3 +156,20 @@ class DrivingDemonstrator:
                 return Rollout(states[: t + 2], actions[: t + 1], safe=False)
             states[t + 1] = env.state
         return Rollout(states, actions, safe=True)
+
+
+def make_demonstrator(env_name: str, overrides: dict | None = None) -> NavRandomActions | DrivingDemonstrator:
+    """The env and its demonstrator (nav: random actions; driving: scripted driver)."""
+    get_env_spec(env_name)
+    overrides = overrides or {}
+    if env_name == "nav":
+        return NavRandomActions(TopDownNavEnv(), NavRandomActionConfig(**overrides))
+    return DrivingDemonstrator(EgoDrivingEnv(), DrivingDemonstratorConfig(**overrides))
+
+
+def safe_observations(env_name: str, count: int, seed: int = 0) -> torch.Tensor:
+    """(count, 3, H, W) float images in [0, 1] of random states the demonstrator starts from."""
+    demonstrator = make_demonstrator(env_name)
+    rng = np.random.default_rng(seed)
+    images = [demonstrator.env.render_state(demonstrator.rollout(rng, 2).states[0]) for _ in range(count)]
+    return images_to_tensor(np.stack(images))

@@ -7,13 +7,15 @@ episodes (starts and goals), so differences come from the filter alone.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from idbf_lr.envs.spec import get_env_spec
 from idbf_lr.eval.rollout import RolloutLog, run_rollouts
+from idbf_lr.policies.loading import load_policy
 
 PAPER_THRESHOLDS = {
     "nav": {"bc": (0.32, 0.35, 0.38), "ensemble": (0.0005, 0.001, 0.002)},
@@ -38,7 +40,6 @@ class EvaluationConfig:
     alpha: float | None = None  # override the checkpoint's gamma slope at run time
     b0: float | None = None  # run-time margin; None: the checkpoint's filter_margin (0: the paper)
     batch_size: int = 20
-    extra: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -70,26 +71,6 @@ class MethodResult:
         )
 
 
-def load_idbf(path: str | Path):
-    from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
-
-    if not Path(path, "config.json").exists():
-        raise FileNotFoundError(f"no idbf checkpoint at {path} (config.json missing)")
-    return IDBFPolicy.from_pretrained(path).eval()
-
-
-def load_bc_density(path: str | Path):
-    """(policy, preprocessor) of a bc_density checkpoint."""
-    from lerobot.processor import PolicyProcessorPipeline
-
-    from idbf_lr.policies.bc_density.modeling_bc_density import BCDensityPolicy
-
-    if not Path(path, "config.json").exists():
-        raise FileNotFoundError(f"no bc_density checkpoint at {path} (config.json missing)")
-    policy = BCDensityPolicy.from_pretrained(path).eval()
-    return policy, PolicyProcessorPipeline.from_pretrained(path, config_filename="policy_preprocessor.json")
-
-
 def reference_policy(env: str):
     from idbf_lr.policies.reference import ReferenceConfig, ReferencePolicy
 
@@ -102,11 +83,12 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
     from idbf_lr.filters.safety_filtered_policy import SafetyFilterConfig, SafetyFilteredPolicy
 
     reference = reference_policy(config.env)
-    low, high = [-1.0, -1.0], [1.0, 1.0]
+    spec = get_env_spec(config.env)
+    low, high = list(spec.action_low), list(spec.action_high)
     filter_config = SafetyFilterConfig(action_low=low, action_high=high, alpha=config.alpha, b0=config.b0)
     methods: dict[str, object] = {}
     idbf = (
-        load_idbf(config.idbf_path)
+        load_policy(config.idbf_path, "idbf", processors=False).policy
         if config.idbf_path and {"idbf", "ensemble"} & set(config.methods)
         else None
     )
@@ -121,7 +103,7 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
         elif method == "bc":
             if not config.bc_density_path:
                 raise ValueError("method 'bc' needs --bc-density-path (a state-conditioned bc_density)")
-            bc, bc_pre = load_bc_density(config.bc_density_path)
+            bc, bc_pre, _ = load_policy(config.bc_density_path, "bc_density")
 
             def density(batch, candidates, bc=bc, bc_pre=bc_pre):
                 key = bc.config.condition_key

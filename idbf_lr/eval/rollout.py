@@ -8,7 +8,7 @@ feeds `preprocess_observation` batches to a policy-like object (``select_action(
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -27,7 +27,6 @@ class RolloutLog:
     status: np.ndarray | None = None  # (E, T) FilterStatus codes
     step_time_s: np.ndarray | None = None  # (T,) wall time of the filtered policy call for the batch
     goals: np.ndarray | None = None  # (E, 2) nav goals
-    extra: dict = field(default_factory=dict)
 
     @property
     def collision_rate(self) -> np.ndarray:

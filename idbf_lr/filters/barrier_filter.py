@@ -7,8 +7,7 @@ Each step, for ``B`` envs:
 
 1. ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (``LatentTracker``);
 2. ``B(x_k)``, ``dB/dx`` (closed form where the model offers it, else autograd), ``f(x_k)``, ``g(x_k)``;
-3. the constraint ``dB/dx (f + g u) + gamma(B) >= 0``, i.e. ``a^T u >= b`` with ``a = dB/dx g`` and
-   ``b = -(dB/dx f + gamma(B))``;
+3. the constraint ``dB/dx (f + g u) + gamma(B) >= 0``, i.e. ``a^T u >= b`` (``certificate.lie``);
 4. ``u = argmin ||u - u_ref||^2`` subject to it and the action box (``BarrierQP``);
 5. commit ``(x_k, u)`` as the next step's ``(x_{k-1}, u_{k-1})``.
 
@@ -20,88 +19,17 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import NamedTuple
 
 import numpy as np
 import torch
 
-from idbf_lr.filters.class_k import ClassK
+from idbf_lr.certificate.class_k import ClassK
+from idbf_lr.certificate.lie import evaluate_lie_derivatives, qp_constraint
+from idbf_lr.certificate.protocol import LatentBarrierModel
 from idbf_lr.filters.diagnostics import FilterDiagnostics, normalised_intervention
-from idbf_lr.filters.latent import LatentBarrierModel, LatentTracker
+from idbf_lr.filters.latent import LatentTracker
 from idbf_lr.filters.qp import BarrierQP, QPConfig
 from idbf_lr.filters.traced_step import TracedFilterStep
-
-
-class BarrierConstraint(NamedTuple):
-    """The affine constraint ``a^T u >= b`` at a batch of latent states (all ``(B,)`` or ``(B, m)``).
-
-    ``barrier = B(x)``, ``lie_f = dB/dx f(x)``, ``a = lie_g = dB/dx g(x)`` and
-    ``b = -(lie_f + gamma(B))``.
-    """
-
-    barrier: torch.Tensor
-    a: torch.Tensor
-    b: torch.Tensor
-    lie_f: torch.Tensor
-
-    @classmethod
-    def from_lie_derivatives(
-        cls, barrier: torch.Tensor, lie_f: torch.Tensor, lie_g: torch.Tensor, class_k: ClassK
-    ) -> BarrierConstraint:
-        """From ``B (B,)``, ``dB/dx f (B,)`` and ``dB/dx g (B, m)``."""
-        return cls(barrier=barrier, a=lie_g, b=-(lie_f + class_k(barrier)), lie_f=lie_f)
-
-
-def barrier_constraint(model: LatentBarrierModel, x: torch.Tensor, class_k: ClassK) -> BarrierConstraint:
-    """Evaluate ``B``, ``dB/dx``, ``f`` and ``g`` at ``x (B, d)`` and form the QP constraint.
-
-    Works under ``torch.no_grad`` and ``torch.inference_mode``; returns detached tensors.
-    """
-    return BarrierConstraint.from_lie_derivatives(*lie_derivatives(model, x), class_k)
-
-
-def lie_derivatives(
-    model: LatentBarrierModel, x: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``B (B,)``, ``dB/dx f (B,)`` and ``dB/dx g (B, m)`` at ``x (B, d)``, detached; checks the shapes.
-
-    A model with a ``barrier_with_gradient(x) -> (B (B,), dB/dx (B, d))`` method (the ``idbf`` policy: closed
-    form) is asked for both at once; otherwise ``dB/dx`` comes from autograd.
-    """
-    closed_form = getattr(model, "barrier_with_gradient", None)
-    if closed_form is not None:
-        with torch.no_grad():
-            barrier, grad = closed_form(x.detach())
-    else:
-        barrier, grad = _barrier_and_autograd_gradient(model, x)
-    with torch.no_grad():
-        f, g = model.dynamics(x.detach())
-    n, d = grad.shape
-    if barrier.shape not in ((n,), (n, 1)):
-        raise ValueError(f"barrier returned shape {tuple(barrier.shape)}, expected ({n},)")
-    m = model.action_dim
-    if f.shape != (n, d) or g.shape != (n, d, m):
-        raise ValueError(
-            f"dynamics returned f {tuple(f.shape)}, g {tuple(g.shape)}; expected ({n}, {d}) and ({n}, {d}, {m})"
-        )
-    lie_f = (grad * f).sum(dim=-1)
-    lie_g = torch.bmm(grad.unsqueeze(1), g).squeeze(1)  # (B, 1, d) @ (B, d, m)
-    return barrier.detach().reshape(n), lie_f, lie_g
-
-
-def _barrier_and_autograd_gradient(
-    model: LatentBarrierModel, x: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``B(x) (B,)`` or ``(B, 1)`` and ``dB/dx (B, d)`` by autograd, also under ``torch.inference_mode``."""
-    with torch.inference_mode(False), torch.enable_grad():
-        x = x.detach().clone().requires_grad_(True)
-        barrier = model.barrier(x)
-        grad = None
-        if barrier.requires_grad:
-            (grad,) = torch.autograd.grad(barrier.sum(), x, allow_unused=True)
-        if grad is None:  # B does not depend on x
-            grad = torch.zeros_like(x)
-    return barrier.detach(), grad
 
 
 def _to_numpy(t: torch.Tensor) -> np.ndarray:
@@ -115,8 +43,8 @@ class IDBFQPFilter:
         model: trained barrier model (``LatentBarrierModel``); put it in eval mode.
         action_low, action_high: ``(m,)`` action box, env action units.
         qp_config: QP settings and NaN fallback.
-        class_k: the ``gamma`` of the constraint; default ``ClassK(alpha=model.alpha)`` (no margin).
-            Pass e.g. ``ClassK(alpha=model.alpha, b0=0.05)`` for a run-time margin.
+        class_k: the ``gamma`` of the constraint; default
+            ``ClassK(alpha=model.alpha, b0=model.filter_margin)``, the margin shipped with the model.
         image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]``.
         trace: run encode, B, dB/dx, f and g as one frozen TorchScript graph (``TracedFilterStep``)
             when the model supports it (the ``idbf`` policy does); same numbers, about 0.2 ms less per
@@ -135,7 +63,9 @@ class IDBFQPFilter:
     ) -> None:
         self.model = model
         self.traced_step = TracedFilterStep(model) if trace and TracedFilterStep.supports(model) else None
-        self.class_k = class_k if class_k is not None else ClassK(alpha=float(model.alpha))
+        if class_k is None:
+            class_k = ClassK(alpha=float(model.alpha), b0=float(model.filter_margin))
+        self.class_k = class_k
         self.qp = BarrierQP(action_low, action_high, qp_config)
         if self.qp.action_dim != model.action_dim:
             raise ValueError(f"action box has {self.qp.action_dim} dims, the model {model.action_dim}")
@@ -178,11 +108,11 @@ class IDBFQPFilter:
                 values = _to_numpy(packed)
         if values is None:
             x = self.latent.encode(image)
-            barrier, lie_f, lie_g = lie_derivatives(self.model, x)
+            barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
             values = _to_numpy(torch.cat([x, barrier[:, None], lie_f[:, None], lie_g], dim=1))
         d = x.shape[1]
-        barrier, lie_f, a = values[:, d], values[:, d + 1], values[:, d + 2 :]
-        b = -(lie_f + self.class_k(barrier))
+        barrier = values[:, d]
+        a, b = qp_constraint(barrier, values[:, d + 1], values[:, d + 2 :], self.class_k)
         invalid = ~(finite_obs.cpu().numpy() & np.isfinite(values[:, :d]).all(axis=1))
 
         u_ref_np = _to_numpy(u_ref)
@@ -200,8 +130,8 @@ class IDBFQPFilter:
             step_time_s=time.perf_counter() - start,
             solve_time_s=res.solve_time_s,
             barrier=torch.from_numpy(np.where(invalid, np.nan, barrier)),
-            margin_before=torch.from_numpy(res.margin_before),
-            margin_after=torch.from_numpy(res.margin_after),
+            residual_before=torch.from_numpy(res.residual_before),
+            residual_after=torch.from_numpy(res.residual_after),
             slack=torch.from_numpy(res.slack),
         )
         return u, diagnostics

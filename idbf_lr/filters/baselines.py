@@ -27,9 +27,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from idbf_lr.certificate.protocol import LatentEncoder
 from idbf_lr.filters.diagnostics import FilterDiagnostics, FilterStatus, normalised_intervention
 from idbf_lr.filters.fallback import FallbackConfig, fallback_action
-from idbf_lr.filters.latent import LatentEncoder, LatentTracker
+from idbf_lr.filters.latent import LatentTracker
 
 Batch = dict[str, Any]
 
@@ -83,23 +84,6 @@ def closest_admissible(
     index = dist.argmin(dim=1)
     found = admissible.any(dim=1)
     return torch.where(found, index, 0), found, admissible.sum(dim=1)
-
-
-def ensemble_dynamics_variance(f: torch.Tensor, g: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
-    """Total ensemble variance of ``f + g u`` for each candidate (summed over latent dims).
-
-    Same definition as ``LatentWorldModel.ensemble_velocity``'s ``var``.
-
-    Args:
-        f: ``(E, B, d)`` drift of ``E`` ensemble members.
-        g: ``(E, B, d, m)`` input matrices.
-        candidates: ``(B, N, m)``.
-
-    Returns:
-        ``(B, N)``: ``sum_d Var_e [f_e + g_e u]`` (population variance over members), (latent units/s)^2.
-    """
-    xdot = f.unsqueeze(2) + torch.einsum("ebdm,bnm->ebnd", g, candidates)  # (E, B, N, d)
-    return xdot.var(dim=0, unbiased=False).sum(dim=-1)
 
 
 class SamplingFilter:
@@ -241,7 +225,7 @@ class EnsembleVarianceFilter(SamplingFilter):
     Args:
         encoder: the recursive encoder (``LatentEncoder``).
         variance: ``variance(x (B, d), candidates (B, N, m)) -> (B, N)``, e.g.
-            ``lambda x, c: world_model.ensemble_velocity(x, c)[1]`` or ``ensemble_dynamics_variance``.
+            ``lambda x, c: world_model.ensemble_velocity(x, c)[1]``.
         action_low, action_high, config: see ``SamplingFilter``; ``config.threshold`` is ``delta``.
         image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]``.
         networks: the nn.Modules behind ``encoder`` and ``variance``.

@@ -21,7 +21,7 @@ class FilterStatus(IntEnum):
 
     UNCHANGED = 0  # u_ref was admissible and is returned bit for bit
     PROJECTED = 1  # the QP moved u_ref (constraint and/or action box active)
-    RELAXED = 2  # constraint infeasible inside the box: penalised slack, margin_after < 0
+    RELAXED = 2  # constraint infeasible inside the box: penalised slack, residual_after < 0
     NONFINITE = 3  # NaN/inf in the inputs: the fallback action was applied
     SOLVER_FAILED = 4  # PIQP did not report success: the exact closed-form projection was applied
     SAMPLED = 5  # sampling baseline: the closest admissible candidate was applied
@@ -42,9 +42,10 @@ class FilterDiagnostics:
         solve_time_s: wall time of the QP alone (iDBF) or of candidate scoring and selection
             (sampling baselines), seconds.
         barrier: ``(B,)`` ``B(x_k)`` (iDBF filter).
-        margin_before: ``(B,)`` ``dB/dx (f + g u_ref) + gamma(B)``; >= 0 means u_ref satisfies the constraint.
-        margin_after: ``(B,)`` the same at the applied ``u``.
-        slack: ``(B,)`` constraint violation left after the QP, ``max(0, -margin_after)``.
+        residual_before: ``(B,)`` the barrier condition's residual ``dB/dx (f + g u_ref) + gamma(B)`` (the
+            QP's ``a^T u_ref - b``); >= 0 means u_ref satisfies the constraint.
+        residual_after: ``(B,)`` the same at the applied ``u``.
+        slack: ``(B,)`` constraint violation left after the QP, ``max(0, -residual_after)``.
         n_admissible: ``(B,)`` int64 number of candidates that passed (sampling baselines).
     """
 
@@ -55,8 +56,8 @@ class FilterDiagnostics:
     step_time_s: float = 0.0
     solve_time_s: float = 0.0
     barrier: torch.Tensor | None = None
-    margin_before: torch.Tensor | None = None
-    margin_after: torch.Tensor | None = None
+    residual_before: torch.Tensor | None = None
+    residual_after: torch.Tensor | None = None
     slack: torch.Tensor | None = None
     n_admissible: torch.Tensor | None = None
 

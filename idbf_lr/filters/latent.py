@@ -1,57 +1,16 @@
-"""The barrier-model interface the filters are written against, and the recursive latent state.
+"""The recursive latent state ``x_{k-1}, u_{k-1}`` a filter keeps for each env of a batch.
 
-Data flow: env -> dataset -> trainer -> checkpoint -> **filter** -> env. A trained checkpoint (the
-``idbf`` / ``latent_world_model`` policy types) is adapted to the ``LatentBarrierModel`` protocol below;
-the filters only see this protocol, never a checkpoint, a trainer or a dataset.
+Data flow: env -> dataset -> trainer -> checkpoint -> **filter** -> env. The encoder is seen through the
+``LatentEncoder`` protocol (``idbf_lr.certificate.protocol``), never as a checkpoint or a trainer.
 
-Units: images ``(B, 3, H, W)`` float in ``[0, 1]`` (what ``lerobot``'s ``preprocess_observation`` puts
-under ``"observation.image"``); actions ``(B, m)`` in the *env's* action units, the units of the base
-policy's output after its postprocessor. An adapter for a model trained on normalised actions
-``u_n = (u - c) / s`` folds the map into the dynamics: ``f_env = f - g c / s`` and ``g_env = g / s``
-(still control-affine), so the filter's box and intervention stay in env units.
-
-First step of an episode: ``x_{-1} = 0`` and ``u_{-1} = 0``; the world model must be trained with the same
-convention for the first frame of each window.
+Units and the first-step convention (``x_{-1} = 0``, ``u_{-1} = 0``) are the protocol's.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
-
 import torch
 
-
-@runtime_checkable
-class LatentEncoder(Protocol):
-    """Recursive encoder ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (all the ensemble-variance baseline needs)."""
-
-    latent_dim: int
-    action_dim: int
-
-    def encode(self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
-        """``image (B, 3, H, W)`` in ``[0, 1]``, ``x_prev (B, d)``, ``u_prev (B, m)`` -> ``x (B, d)``."""
-        ...
-
-
-@runtime_checkable
-class LatentBarrierModel(LatentEncoder, Protocol):
-    """What the iDBF-QP filter needs from a trained model: encoder, barrier, control-affine dynamics,
-    and ``alpha``, the slope of ``gamma(B) = alpha B`` the barrier was trained with (the ``idbf`` policy
-    exposes all of these). The filter builds its ``ClassK`` from ``alpha`` so training and filter agree.
-
-    ``barrier`` must treat samples independently (eval mode: no batch statistics, no dropout), because
-    ``dB/dx`` is taken for the whole batch at once as ``grad(B(x).sum(), x)``.
-    """
-
-    alpha: float
-
-    def barrier(self, x: torch.Tensor) -> torch.Tensor:
-        """``x (B, d)`` -> ``B(x) (B,)`` (``(B, 1)`` is accepted); differentiable in ``x``."""
-        ...
-
-    def dynamics(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``x (B, d)`` -> ``f (B, d)``, ``g (B, d, m)`` of ``dx/dt = f(x) + g(x) u`` (latent units per s)."""
-        ...
+from idbf_lr.certificate.protocol import LatentEncoder
 
 
 class LatentTracker:

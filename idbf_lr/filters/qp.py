@@ -30,7 +30,6 @@ and ``FilterStatus.SOLVER_FAILED``. Wrong *shapes* are programming errors and ra
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
@@ -97,17 +96,18 @@ class QPResult:
     Attributes:
         u: ``(N, m)`` filtered actions, inside the box.
         status: ``(N,)`` int64 ``FilterStatus`` codes.
-        margin_before: ``(N,)`` ``a^T u_ref - b`` (NaN for non-finite inputs).
-        margin_after: ``(N,)`` ``a^T u - b``; >= 0 up to solver tolerance unless relaxed.
-        slack: ``(N,)`` ``max(0, -margin_after)``: how far the constraint is violated.
+        residual_before: ``(N,)`` ``a^T u_ref - b`` (NaN for non-finite inputs): >= 0 when ``u_ref`` meets
+            the barrier condition.
+        residual_after: ``(N,)`` ``a^T u - b``; >= 0 up to solver tolerance unless relaxed.
+        slack: ``(N,)`` ``max(0, -residual_after)``: how far the constraint is violated.
         solve_time_s: wall time of the whole ``solve`` call, seconds.
         n_solves: number of PIQP solves (0 for the closed form or when every u_ref was admissible).
     """
 
     u: np.ndarray
     status: np.ndarray
-    margin_before: np.ndarray
-    margin_after: np.ndarray
+    residual_before: np.ndarray
+    residual_after: np.ndarray
     slack: np.ndarray
     solve_time_s: float
     n_solves: int
@@ -193,8 +193,8 @@ def project_halfspace_box(
     return Projection(u=u, multiplier=lam, slack=slack)
 
 
-class _PiqpProblem:
-    """One PIQP DenseSolver for one env's problem, in the shifted variable ``d = u - u_ref``.
+class PiqpProblem:
+    """One PIQP DenseSolver for one env's problem (``BarrierQP`` holds two; the QP bench times one), in the shifted variable ``d = u - u_ref``.
 
     ``min 1/2 ||d||^2 (+ rho/2 s^2)  s.t.  a^T d (+ s) >= b - a^T u_ref,  low - u_ref <= d <= high - u_ref``.
     Shifting keeps the objective at ``1/2 ||u - u_ref||^2`` (PIQP would otherwise drop the constant
@@ -255,12 +255,6 @@ class _PiqpProblem:
             return None
         return [r + d for r, d in zip(u_ref, self._solver.result.x[: self._m].tolist(), strict=True)]
 
-    @property
-    def duals(self) -> tuple[float, np.ndarray, np.ndarray]:
-        """Multipliers of the last solve: constraint ``a^T u >= b`` (>= 0), box lower and upper ``(m,)``."""
-        result, m = self._solver.result, self._m
-        return float(result.z_l[0]), np.array(result.z_bl[:m]), np.array(result.z_bu[:m])
-
 
 class BarrierQP:
     """Batched iDBF-QP projection onto ``{u in [low, high] : a^T u >= b}`` (see the module docstring).
@@ -290,8 +284,8 @@ class BarrierQP:
         self.action_dim = self.low.shape[0]
         self._low_list, self._high_list = self.low.tolist(), self.high.tolist()
         if self.config.backend == "piqp":
-            self._hard = _PiqpProblem(self.low, self.high, self.config, with_slack=False)
-            self._soft = _PiqpProblem(self.low, self.high, self.config, with_slack=True)
+            self._hard = PiqpProblem(self.low, self.high, self.config, with_slack=False)
+            self._soft = PiqpProblem(self.low, self.high, self.config, with_slack=True)
 
     def solve(
         self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray, invalid: np.ndarray | None = None
@@ -309,10 +303,6 @@ class BarrierQP:
         """
         start = time.perf_counter()
         u_ref, a, b = self._check_shapes(u_ref, a, b)
-        if u_ref.shape[0] == 1 and (invalid is None or not bool(np.asarray(invalid).reshape(-1)[0])):
-            row_u, row_a, row_b = u_ref[0].tolist(), a[0].tolist(), float(b[0])
-            if all(map(math.isfinite, (*row_u, *row_a, row_b))):
-                return self._solve_one(row_u, row_a, row_b, start)
         low, high = self.low, self.high
         finite = np.isfinite(u_ref).all(axis=1) & np.isfinite(a).all(axis=1) & np.isfinite(b)
         if invalid is not None:
@@ -326,12 +316,9 @@ class BarrierQP:
 
         # Exact shortcut: if clip(u_ref) meets the constraint it is the optimum (zero multiplier).
         u = np.minimum(np.maximum(u_ref, low), high)
-        admissible = (a * u).sum(axis=1) >= b
-        status = np.where(
-            admissible,
-            np.where((u == u_ref).all(axis=1), _UNCHANGED, _PROJECTED),
-            _PROJECTED,
-        ).astype(np.int64)
+        at_clip = (a * u).sum(axis=1)
+        admissible = at_clip >= b
+        status = np.where(admissible & (u == u_ref).all(axis=1), _UNCHANGED, _PROJECTED)
 
         n_solves = 0
         idx = np.flatnonzero(~admissible)
@@ -350,7 +337,7 @@ class BarrierQP:
             if self.config.backend == "closed_form":
                 u[idx] = self._closed_form(u_ref[idx], a_n, b_n, rho)
             else:
-                for j, env in enumerate(idx):
+                for j, env in enumerate(idx.tolist()):
                     problem = self._hard if feasible[j] else self._soft
                     x = problem.solve(u_ref[env], a_n[j], float(b_n[j]))
                     n_solves += 1
@@ -360,64 +347,20 @@ class BarrierQP:
                         status[env] = _SOLVER_FAILED
                     u[env] = np.minimum(np.maximum(x, low), high)
 
-        margin_before = (a * u_ref).sum(axis=1) - b
-        margin_after = (a * u).sum(axis=1) - b
-        slack = np.maximum(0.0, -margin_after)
+        residual_before = (a * u_ref).sum(axis=1) - b
+        residual_after = (a * u).sum(axis=1) - b if idx.size else at_clip - b
+        slack = np.maximum(0.0, -residual_after)
         if not all_finite:
             bad = ~finite
             u[bad] = fallback_action(u_given[bad], low, high, self.config.fallback)
             status[bad] = _NONFINITE
-            margin_before[bad] = margin_after[bad] = slack[bad] = np.nan
+            residual_before[bad] = residual_after[bad] = slack[bad] = np.nan
         return QPResult(
             u=u,
-            status=status,
-            margin_before=margin_before,
-            margin_after=margin_after,
+            status=status.astype(np.int64, copy=False),
+            residual_before=residual_before,
+            residual_after=residual_after,
             slack=slack,
-            solve_time_s=time.perf_counter() - start,
-            n_solves=n_solves,
-        )
-
-    def _solve_one(self, u_ref: list[float], a: list[float], b: float, start: float) -> QPResult:
-        """``solve`` for one env with finite inputs, in Python floats: the same steps as the batched path
-        (clip shortcut, degenerate row, normalisation, feasibility, PIQP or closed form), without ~35 numpy
-        calls on (1, m) arrays that cost more than the PIQP solve itself."""
-        low, high = self._low_list, self._high_list
-        u = [min(max(r, lo), hi) for r, lo, hi in zip(u_ref, low, high, strict=True)]
-        n_solves = 0
-        if sum(ai * ui for ai, ui in zip(a, u, strict=True)) >= b:
-            status = _UNCHANGED if u == u_ref else _PROJECTED
-        else:
-            norm = math.sqrt(sum(ai * ai for ai in a))
-            status = _RELAXED
-            if norm > _TINY_NORM:
-                a_n = [ai / norm for ai in a]
-                b_n = b / norm
-                best_box = sum(
-                    ai * (hi if ai > 0.0 else lo) for ai, lo, hi in zip(a_n, low, high, strict=True)
-                )
-                feasible = best_box >= b_n
-                status = _PROJECTED if feasible else _RELAXED
-                x = None
-                if self.config.backend == "piqp":
-                    x = (self._hard if feasible else self._soft).solve(u_ref, a_n, b_n)
-                    n_solves = 1
-                    if x is None:
-                        status = _SOLVER_FAILED
-                if x is None:
-                    rho = np.array([np.inf if feasible else self.config.slack_penalty])
-                    x = self._closed_form(np.array([u_ref]), np.array([a_n]), np.array([b_n]), rho)[
-                        0
-                    ].tolist()
-                u = [min(max(xi, lo), hi) for xi, lo, hi in zip(x, low, high, strict=True)]
-        margin_before = sum(ai * ri for ai, ri in zip(a, u_ref, strict=True)) - b
-        margin_after = sum(ai * ui for ai, ui in zip(a, u, strict=True)) - b
-        return QPResult(
-            u=np.array([u]),
-            status=np.array([status], dtype=np.int64),
-            margin_before=np.array([margin_before]),
-            margin_after=np.array([margin_after]),
-            slack=np.array([max(0.0, -margin_after)]),
             solve_time_s=time.perf_counter() - start,
             n_solves=n_solves,
         )

@@ -38,10 +38,10 @@ from lerobot.processor import PolicyProcessorPipeline
 from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 from torch import nn
 
+from idbf_lr.certificate.class_k import ClassK
+from idbf_lr.certificate.protocol import LatentBarrierModel
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
-from idbf_lr.filters.class_k import ClassK
 from idbf_lr.filters.diagnostics import FilterDiagnostics
-from idbf_lr.filters.latent import LatentBarrierModel
 from idbf_lr.filters.qp import QPConfig
 
 Batch = dict[str, Any]
@@ -185,7 +185,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
             config.action_low,
             config.action_high,
             qp_config=config.qp,
-            class_k=config.class_k(barrier_model.alpha, getattr(barrier_model, "filter_margin", 0.0)),
+            class_k=config.class_k(barrier_model.alpha, barrier_model.filter_margin),
             image_key=config.image_key,
             trace=config.trace,
         )

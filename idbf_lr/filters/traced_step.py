@@ -22,8 +22,10 @@ import warnings
 import torch
 from torch import nn
 
+from idbf_lr.certificate.lie import lie_derivatives
 
-class _StepGraph(nn.Module):
+
+class StepGraph(nn.Module):
     """``(image (B, 3, H, W), x_prev (B, d), u_prev (B, m)) -> [x | B(x) | dB/dx f | dB/dx g] (B, d + 2 + m)``.
 
     One packed output, so the filter moves it to NumPy in one conversion.
@@ -37,9 +39,8 @@ class _StepGraph(nn.Module):
         x = self.model.encode(image, x_prev, u_prev)
         barrier, grad = self.model.barrier_with_gradient(x)
         f, g = self.model.dynamics(x)
-        lie_f = (grad * f).sum(dim=-1, keepdim=True)
-        lie_g = torch.bmm(grad.unsqueeze(1), g).squeeze(1)  # (B, 1, d) @ (B, d, m)
-        return torch.cat([x, barrier.reshape(-1, 1), lie_f, lie_g], dim=1)
+        lie_f, lie_g = lie_derivatives(grad, f, g)
+        return torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g], dim=1)
 
 
 class TracedFilterStep:
@@ -115,7 +116,5 @@ class TracedFilterStep:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", category=torch.jit.TracerWarning)
             warnings.simplefilter("ignore", category=DeprecationWarning)
-            traced = torch.jit.trace(
-                _StepGraph(self.model).eval(), (image, x_prev, u_prev), check_trace=False
-            )
+            traced = torch.jit.trace(StepGraph(self.model).eval(), (image, x_prev, u_prev), check_trace=False)
             return torch.jit.freeze(traced)

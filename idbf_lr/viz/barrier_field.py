@@ -31,6 +31,7 @@ def nav_barrier_field(
 
     The grid spans the room plus ``margin`` metres on each side (centres outside the room are unsafe).
     """
+    from idbf_lr.envs.spec import images_to_tensor
     from idbf_lr.envs.topdown_nav import NavGeometry, TopDownRenderer
 
     geometry = NavGeometry()
@@ -41,8 +42,7 @@ def nav_barrier_field(
     values = []
     for start in range(0, len(grid), batch_size):
         images = np.stack([renderer.render(p) for p in grid[start : start + batch_size]])
-        tensor = torch.from_numpy(images).permute(0, 3, 1, 2).float() / 255.0
-        values.append(policy.barrier(policy.encode_still(tensor)).numpy())
+        values.append(policy.barrier(policy.encode_still(images_to_tensor(images))).numpy())
     return BarrierField(xs, ys, np.concatenate(values).reshape(resolution, resolution))
 
 

@@ -6,7 +6,7 @@ it logs environment 0 of the batch. Entity paths:
     camera                      the 64 x 64 observation
     barrier/B                   B(x_k)
     action/u_ref/<dim>, action/u/<dim>
-    filter/margin_before, filter/margin_after, filter/intervention, filter/status
+    filter/residual_before, filter/residual_after, filter/intervention, filter/status
     barrier_field               the nav heat map with the B = 0 contour and the trajectories (the PNG)
 """
 
@@ -69,7 +69,7 @@ class RerunLogger:
             s.log(f"action/u_ref/{name}", rr.Scalars(float(u_ref[0, i])))
         s.log("filter/intervention", rr.Scalars(float(diagnostics.intervention[0])))
         s.log("filter/status", rr.Scalars(float(diagnostics.status[0])))
-        for name in ("barrier", "margin_before", "margin_after"):
+        for name in ("barrier", "residual_before", "residual_after"):
             value = getattr(diagnostics, name)
             if value is not None:
                 path = "barrier/B" if name == "barrier" else f"filter/{name}"

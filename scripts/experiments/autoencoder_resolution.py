@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from idbf_lr.envs.topdown_nav import NavGeometry, TopDownRenderer
+from idbf_lr import images_to_tensor, make_sim_env
 from idbf_lr.policies.common import ConvImageDecoder, SpatialSoftmaxImageEncoder, mlp
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -39,9 +39,8 @@ pos = np.concatenate(
 )
 rng = np.random.default_rng(0)
 pos = pos[rng.choice(len(pos), 12000, replace=False)]
-r = TopDownRenderer(NavGeometry())
-imgs = torch.from_numpy(np.stack([r.render(p) for p in pos])).permute(0, 3, 1, 2).contiguous()
-imgs = F.avg_pool2d(imgs.float() / 255, 2)
+env = make_sim_env("nav")
+imgs = F.avg_pool2d(images_to_tensor(np.stack([env.render_state(p) for p in pos])).contiguous(), 2)
 P = torch.from_numpy(pos).float()
 tr, te = slice(0, 10000), slice(10000, 12000)
 R = 32

@@ -1,8 +1,8 @@
 """Which driving collision states does a barrier miss? AUC of B split by how the car touches the wall.
 
-Renders 400 held-out safe states and 400 uniform-heading collision states (`Geometry.collision_states`, the
+Renders 400 held-out safe states and 400 uniform-heading collision states (`DrivingJudge.collision_states`, the
 set `idbf-lr eval-barrier` calls "collision"), encodes them at rest, and splits the collisions by
-`Geometry.contact_side`: the change of wall distance when the car moves 0.1 m forward, front (< -0.02 m:
+`DrivingJudge.contact_side`: the change of wall distance when the car moves 0.1 m forward, front (< -0.02 m:
 facing the wall), side (within +-0.02 m: parallel to it) and rear (> 0.02 m: facing away). docs/RESULTS.md quotes:
 
     python scripts/experiments/driving_collision_breakdown.py --policy policies/driving/idbf \
@@ -14,8 +14,7 @@ import argparse
 import numpy as np
 import torch
 
-from idbf_lr.eval.barrier import Geometry, heldout_episodes, load_episodes, roc_auc
-from idbf_lr.eval.evaluate import load_idbf
+from idbf_lr import get_judge, load_episodes, load_policy, roc_auc, split_episodes
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--policy", required=True, help="idbf checkpoint")
@@ -30,9 +29,9 @@ args = parser.parse_args()
 torch.manual_seed(args.seed)
 rng = np.random.default_rng(args.seed)
 
-policy = load_idbf(args.policy)
-geometry = Geometry("driving")
-episodes = load_episodes(args.repo_id, args.root, heldout_episodes(args.episodes, 1.0)[-40:])
+policy = load_policy(args.policy, "idbf", processors=False).policy
+geometry = get_judge("driving")
+episodes = load_episodes(args.repo_id, args.root, split_episodes(args.episodes, 1.0).held_out[-40:])
 states = torch.cat([e.states for e in episodes]).numpy()
 collisions = geometry.collision_states(400, rng)
 with torch.no_grad():

@@ -16,9 +16,7 @@ import warnings
 import numpy as np
 import torch
 
-from idbf_lr.bench.filter import _observations
-from idbf_lr.eval.evaluate import load_idbf
-from idbf_lr.filters.traced_step import TracedFilterStep, _StepGraph
+from idbf_lr import StepGraph, TracedFilterStep, load_policy, safe_observations
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--policy", default="policies/nav/idbf")
@@ -38,10 +36,10 @@ def p50_ms(fn, n: int = 1000) -> float:
     return 1e3 * float(np.percentile(times, 50))
 
 
-model = load_idbf(args.policy)
-pool = _observations(args.env, 64)
+model = load_policy(args.policy, "idbf", processors=False).policy
+pool = safe_observations(args.env, 64)
 x_prev, u_prev = torch.zeros(1, model.latent_dim), torch.zeros(1, 2)
-eager = _StepGraph(model).eval()
+eager = StepGraph(model).eval()
 traced = TracedFilterStep(model)
 for size in (1, 8):  # the one-off cost of tracing a new input shape
     tic = time.perf_counter()
@@ -87,10 +85,12 @@ with torch.no_grad():
         inputs = torch.randn(n, heads, weight.shape[1])
         variants = {
             "baddbmm (now)": lambda _, v=inputs: layer(v),
-            "broadcasting matmul (session 2)": lambda _, v=inputs: (
+            "broadcasting matmul (commit 5eb623b)": lambda _, v=inputs: (
                 torch.matmul(v.unsqueeze(-2), weight).squeeze(-2) + bias
             ),
-            "einsum (session 1)": lambda _, v=inputs: torch.einsum("...ki,kio->...ko", v, weight) + bias,
+            "einsum (before commit 5eb623b)": lambda _, v=inputs: (
+                torch.einsum("...ki,kio->...ko", v, weight) + bias
+            ),
         }
         reps = max(5, min(1000, 20000 // n))
         line = ", ".join(f"{k} {1e3 * p50_ms(fn, reps):.1f} us" for k, fn in variants.items())

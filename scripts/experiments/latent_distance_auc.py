@@ -5,7 +5,7 @@ world model, then 400 held-out safe states and 400 sampled driving collision pos
 `idbf-lr eval-barrier` does), and prints the ROC AUC of B and of minus each distance to the training
 latents: Mahalanobis (full covariance), diagonal, nearest neighbour, mean of the 10 nearest; and of
 B - beta * Mahalanobis for a few beta (the post-hoc form of `barrier_envelope_weight`). docs/RESULTS.md
-("Session 4") quotes:
+("A bounded barrier separates driving collisions") quotes:
 
     python scripts/experiments/latent_distance_auc.py --policy policies/driving/idbf
 """
@@ -15,8 +15,7 @@ import argparse
 import numpy as np
 import torch
 
-from idbf_lr.eval.barrier import Geometry, heldout_episodes, load_episodes, roc_auc
-from idbf_lr.eval.evaluate import load_idbf
+from idbf_lr import get_judge, load_episodes, load_policy, roc_auc, split_episodes
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--policy", required=True, help="idbf checkpoint")
@@ -29,10 +28,10 @@ args = parser.parse_args()
 torch.manual_seed(args.seed)
 rng = np.random.default_rng(args.seed)
 
-policy = load_idbf(args.policy)
-geometry = Geometry("driving")
+policy = load_policy(args.policy, "idbf", processors=False).policy
+geometry = get_judge("driving")
 train = load_episodes(args.repo_id, args.root, list(range(0, 200, 2)))
-test = load_episodes(args.test_repo_id, args.test_root, heldout_episodes(45, 1.0)[-40:])
+test = load_episodes(args.test_repo_id, args.test_root, split_episodes(45, 1.0).held_out[-40:])
 with torch.no_grad():
     z_train = policy.model.encode_sequence(
         torch.stack([e.images for e in train]), torch.stack([e.actions for e in train])

@@ -1,7 +1,7 @@
 """Upper bound for a barrier: can a *supervised* probe tell safe from collision states in the latent space?
 
 Diagnostic only (it uses privileged collision labels, which the iDBF never sees). Renders `--count` held-out
-safe states and as many collision states (`Geometry.collision_states`), encodes both "at rest"
+safe states and as many collision states (`EnvJudge.collision_states`), encodes both "at rest"
 (`x <- E(I, x, 0)` five times, as `idbf-lr eval-barrier` does) and fits a small MLP classifier on half of
 them, on three inputs: the world model's latent, the CNN features before the latent head, and raw pixels.
 Prints the held-out ROC AUC of each. docs/RESULTS.md quotes:
@@ -17,9 +17,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import torch
 
-import idbf_lr.policies  # noqa: F401  (registers the policy types)
-from idbf_lr.eval.barrier import Geometry, roc_auc
-from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModelPolicy
+from idbf_lr import get_judge, load_policy, roc_auc
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--env", default="driving", choices=["nav", "driving"])
@@ -31,7 +29,7 @@ args = parser.parse_args()
 torch.manual_seed(args.seed)
 rng = np.random.default_rng(args.seed)
 
-world_model = LatentWorldModelPolicy.from_pretrained(args.wm).eval()
+world_model = load_policy(args.wm, ("latent_world_model", "idbf"), processors=False).policy
 files = sorted(glob.glob(f"{args.test_root}/data/*/*.parquet"))
 states = np.concatenate(
     [
@@ -39,7 +37,7 @@ states = np.concatenate(
         for f in files
     ]
 )
-geometry = Geometry(args.env)
+geometry = get_judge(args.env)
 safe_images = geometry.render(states[rng.choice(len(states), args.count, replace=False)])
 collision_images = geometry.render(geometry.collision_states(args.count, rng))
 
@@ -50,7 +48,7 @@ def encode_still(images: torch.Tensor, iterations: int = 5) -> tuple[torch.Tenso
     x = images.new_zeros(len(images), world_model.config.latent_dim)
     u = images.new_zeros(len(images), world_model.config.action_dim)
     for _ in range(iterations):
-        x = world_model.model._encode_from_features(features, x, u)
+        x = world_model.model.encode_from_features(features, x, u)
     return features.flatten(1), x
 
 

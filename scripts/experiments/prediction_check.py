@@ -21,8 +21,16 @@ import argparse
 import numpy as np
 import torch
 
-from idbf_lr.eval.barrier import Geometry, heldout_episodes, load_episodes
-from idbf_lr.eval.evaluate import load_idbf
+from idbf_lr import (
+    barrier_derivative,
+    evaluate_lie_derivatives,
+    get_env_spec,
+    get_judge,
+    images_to_tensor,
+    load_episodes,
+    load_policy,
+    split_episodes,
+)
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--env", default="driving", choices=["nav", "driving"])
@@ -37,12 +45,11 @@ args = parser.parse_args()
 torch.manual_seed(args.seed)
 rng = np.random.default_rng(args.seed)
 
-policy = load_idbf(args.policy).eval()
-geometry = Geometry(args.env)
-env, dt = geometry.env, float(policy.config.dt)
-states = torch.cat(
-    [e.states for e in load_episodes(args.repo_id, args.root, heldout_episodes(args.episodes, 1.0)[-40:])]
-).numpy()
+policy = load_policy(args.policy, "idbf", processors=False).policy
+judge = get_judge(args.env)
+env, dt, spec = judge.env, float(policy.config.dt), get_env_spec(args.env)
+held_out = split_episodes(args.episodes, 1.0).held_out[-40:]
+states = torch.cat([e.states for e in load_episodes(args.repo_id, args.root, held_out)]).numpy()
 
 
 def steps_before_contact(values: np.ndarray, contact: int) -> float:
@@ -59,25 +66,24 @@ tries = 0
 while len(first_below_true) < args.drives and tries < 50 * args.drives:
     tries += 1
     env.reset(options={"state": states[rng.integers(len(states))]})
-    action = rng.uniform(-1.0, 1.0, size=2)
+    action = rng.uniform(spec.action_low, spec.action_high)
     frames = [env.render()]
     for _ in range(args.horizon):
         outcome = env.advance(action)
-        hit = bool(outcome) if args.env == "nav" else outcome <= env.contact_tolerance
+        hit = judge.is_contact(outcome)
         frames.append(env.render())
         if hit:
             break
     if not hit or len(frames) < 6:  # no wall, or already at one: not a drive into a wall
         continue
-    images = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).float().div(255.0)[None]
+    images = images_to_tensor(np.stack(frames))[None]
     u = torch.tensor(action, dtype=torch.float32).expand(1, len(frames), 2)
     with torch.no_grad():
         x_true = policy.model.encode_sequence(images, u)[0]  # (L, d)
         x_pred = policy.model.predict(x_true[:1], u[:, :-1])[0]  # (L, d), index 0 = x_true_0
         b_true, b_pred = policy.barrier(x_true).numpy(), policy.barrier(x_pred).numpy()
-        b, grad = policy.barrier_with_gradient(x_true[:-1])
-        f, g = policy.dynamics(x_true[:-1])
-        predicted_rate = ((grad * (f + torch.einsum("ndm,m->nd", g, u[0, 0]))).sum(-1)).numpy()
+        _, lie_f, lie_g = evaluate_lie_derivatives(policy, x_true[:-1])
+        predicted_rate = barrier_derivative(lie_f, lie_g, u[0, 1:]).numpy()
         for n in AHEAD:  # B change n steps ahead: observed vs predicted from each x_true_k
             if len(frames) > n:
                 starts = x_true[:-n]

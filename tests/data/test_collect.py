@@ -11,9 +11,9 @@ from idbf_lr.data.collect import (
     CollectionConfig,
     CollectionError,
     collect_dataset,
-    make_demonstrator,
     parts_dir,
 )
+from idbf_lr.data.demonstrators import make_demonstrator
 from tests.conftest import TINY_EPISODES, TINY_LENGTH
 
 

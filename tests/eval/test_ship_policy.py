@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from idbf_lr.eval.evaluate import load_idbf
+from idbf_lr.policies.loading import load_policy
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -30,7 +30,7 @@ def test_shipping_an_idbf_keeps_only_loadable_files_and_records_its_margin(tmp_p
     assert config["filter_margin"] == 0.25
     assert config["world_model_path"] is None and config["bc_density_path"] is None
     assert "b0 (`filter_margin`):** 0.25" in (target / "README.md").read_text()
-    assert load_idbf(target).filter_margin == 0.25
+    assert load_policy(target, "idbf").policy.filter_margin == 0.25
 
 
 def test_a_margin_on_a_non_idbf_checkpoint_is_refused_before_anything_is_written(tmp_path) -> None:

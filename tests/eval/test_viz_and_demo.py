@@ -30,8 +30,8 @@ def test_rerun_recording_holds_the_expected_entity_paths(tiny_idbf_checkpoint, t
         "/barrier/B",
         "/action/u/vx",
         "/action/u_ref/vy",
-        "/filter/margin_before",
-        "/filter/margin_after",
+        "/filter/residual_before",
+        "/filter/residual_after",
         "/filter/intervention",
         "/filter/status",
     }
@@ -41,10 +41,10 @@ def test_rerun_recording_holds_the_expected_entity_paths(tiny_idbf_checkpoint, t
 def test_barrier_field_covers_the_room_and_is_saved_as_png(tiny_idbf_checkpoint, tmp_path):
     from PIL import Image
 
-    from idbf_lr.eval.evaluate import load_idbf
+    from idbf_lr.policies.loading import load_policy
     from idbf_lr.viz.barrier_field import nav_barrier_field, save_barrier_field_png
 
-    field = nav_barrier_field(load_idbf(tiny_idbf_checkpoint), resolution=9)
+    field = nav_barrier_field(load_policy(tiny_idbf_checkpoint, "idbf").policy, resolution=9)
     assert field.values.shape == (9, 9) and np.isfinite(field.values).all()
     assert field.xs[0] < 0 < 10 < field.xs[-1]
     png = save_barrier_field_png(
@@ -63,11 +63,11 @@ def test_demo_writes_table_recording_and_field(tiny_idbf_checkpoint, tmp_path):
 
 
 def test_demo_without_shipped_policies_names_the_missing_checkpoint(monkeypatch, tmp_path):
-    import idbf_lr.demo as demo
+    import idbf_lr.policies.shipped as shipped
 
-    monkeypatch.setattr(demo, "SHIPPED_POLICIES", tmp_path)
+    monkeypatch.setattr(shipped, "SHIPPED_POLICIES", tmp_path)
     with pytest.raises(FileNotFoundError, match="no shipped idbf checkpoint for 'driving'"):
-        demo.shipped_checkpoint("driving", "idbf")
+        shipped.shipped_checkpoint("driving", "idbf")
 
 
 def test_eval_cli_records_the_idbf_rollouts_to_rerun(tiny_idbf_checkpoint, tmp_path, capsys):

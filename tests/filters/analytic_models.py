@@ -29,6 +29,7 @@ class DiscBarrierModel(torch.nn.Module):
 
     latent_dim = 2
     action_dim = 2
+    filter_margin = 0.0
 
     def __init__(self, alpha: float = 1.0) -> None:
         super().__init__()

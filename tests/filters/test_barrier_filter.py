@@ -6,8 +6,8 @@ from __future__ import annotations
 import torch
 from analytic_models import DiscBarrierModel, disc_projection, position_image
 
-from idbf_lr.filters.barrier_filter import IDBFQPFilter, barrier_constraint
-from idbf_lr.filters.class_k import ClassK
+from idbf_lr.certificate.class_k import ClassK
+from idbf_lr.filters.barrier_filter import IDBFQPFilter
 from idbf_lr.filters.diagnostics import FilterStatus
 from idbf_lr.filters.fallback import FallbackConfig
 from idbf_lr.filters.qp import QPConfig
@@ -17,15 +17,6 @@ def make_filter(model, low=(-2.0, -2.0), high=(2.0, 2.0), **kwargs) -> IDBFQPFil
     return IDBFQPFilter(model, list(low), list(high), **kwargs)
 
 
-def test_barrier_constraint_matches_the_analytic_lie_derivatives(disc_model):
-    x = torch.tensor([[0.5, 0.0], [0.3, -0.4]])
-    con = barrier_constraint(disc_model, x, ClassK(alpha=2.0, b0=0.1))
-    torch.testing.assert_close(con.barrier, 1 - (x**2).sum(-1))
-    torch.testing.assert_close(con.a, -2 * x)
-    torch.testing.assert_close(con.b, -2.0 * (1 - (x**2).sum(-1) - 0.1))
-    torch.testing.assert_close(con.lie_f, torch.zeros(2))
-
-
 def test_safe_reference_action_is_returned_unchanged(disc_model):
     flt = make_filter(disc_model)
     u_ref = torch.tensor([[-0.731, 0.1234567]])  # moving inward from (0.5, 0)
@@ -33,7 +24,7 @@ def test_safe_reference_action_is_returned_unchanged(disc_model):
     assert torch.equal(u, u_ref)
     assert diag.status.tolist() == [FilterStatus.UNCHANGED]
     assert diag.intervention.item() == 0.0
-    assert diag.margin_before.item() > 0
+    assert diag.residual_before.item() > 0
 
 
 def test_unsafe_reference_is_projected_onto_the_barrier_condition(disc_model):
@@ -44,7 +35,7 @@ def test_unsafe_reference_is_projected_onto_the_barrier_condition(disc_model):
     x32 = 4.0 * position_image(x)[:, 0, 0, :2].double() - 2.0  # the position as the image stores it
     torch.testing.assert_close(u, disc_projection(x32, u_ref), atol=1e-7, rtol=0)
     assert diag.status.tolist() == [FilterStatus.PROJECTED]
-    assert diag.margin_before.item() < 0 and abs(diag.margin_after.item()) < 1e-7
+    assert diag.residual_before.item() < 0 and abs(diag.residual_after.item()) < 1e-7
     torch.testing.assert_close(diag.intervention, ((u - u_ref) ** 2).sum(-1) / 4.0)  # box half-range 2
 
 
@@ -126,4 +117,4 @@ def test_runtime_margin_b0_tightens_the_constraint():
     u_margin, diag = make_filter(model, class_k=ClassK(alpha=1.0, b0=0.3)).filter(obs, u_ref)
     assert torch.equal(u_loose, u_ref)  # standing still satisfies B >= 0
     assert u_margin[0, 1].item() < 0  # ... but not B >= 0.3: it must move inward
-    assert diag.margin_after.item() > -1e-7
+    assert diag.residual_after.item() > -1e-7

@@ -10,7 +10,6 @@ from idbf_lr.filters.baselines import (
     EnsembleVarianceFilter,
     SamplingConfig,
     closest_admissible,
-    ensemble_dynamics_variance,
 )
 from idbf_lr.filters.diagnostics import FilterStatus
 
@@ -85,17 +84,6 @@ def test_nan_reference_or_nan_score_gives_the_fallback_action():
     u, diag = flt.filter({}, torch.tensor([[float("nan"), 0.0], [0.5, 0.5], [0.5, 0.5]]))
     assert diag.status.tolist() == [FilterStatus.NONFINITE, FilterStatus.NONFINITE, FilterStatus.SAMPLED]
     assert torch.equal(u[:2], torch.zeros(2, 2))
-
-
-def test_ensemble_variance_helper():
-    f = torch.tensor([[[0.0, 0.0]], [[2.0, 0.0]]])  # (E=2, B=1, d=2)
-    g = torch.eye(2).expand(2, 1, 2, 2)
-    candidates = torch.tensor([[[0.0, 0.0], [1.0, 1.0]]])
-    # members differ only in f[0]: variance of (0, 2) is 1 in dim 0, 0 in dim 1 -> total 1 for every u.
-    torch.testing.assert_close(ensemble_dynamics_variance(f, g, candidates), torch.full((1, 2), 1.0))
-    g2 = torch.stack([torch.eye(2), 3 * torch.eye(2)]).unsqueeze(1)
-    var = ensemble_dynamics_variance(torch.zeros(2, 1, 2), g2, candidates)
-    torch.testing.assert_close(var, torch.tensor([[0.0, 2.0]]))  # (u - 3u)^2 / 4 = u^2 per dim
 
 
 def test_ensemble_variance_filter_uses_the_recursive_latent():

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from idbf_lr.filters.bench import benchmark_qp
-from idbf_lr.filters.class_k import ClassK
+from idbf_lr.bench.qp import benchmark_qp
+from idbf_lr.certificate.class_k import ClassK
 
 
 def test_class_k_is_linear_with_margin_for_tensors_and_arrays():

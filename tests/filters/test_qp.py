@@ -10,7 +10,7 @@ import pytest
 
 from idbf_lr.filters.diagnostics import FilterStatus
 from idbf_lr.filters.fallback import FallbackConfig
-from idbf_lr.filters.qp import BarrierQP, QPConfig, _PiqpProblem, project_halfspace_box
+from idbf_lr.filters.qp import BarrierQP, QPConfig, project_halfspace_box
 
 
 def enumerate_active_sets(r, a, b, low, high):
@@ -91,20 +91,6 @@ def test_piqp_and_closed_form_match_active_set_enumeration_on_1000_random_instan
     assert n_active > 700  # most instances really exercised PIQP
 
 
-def test_piqp_solution_satisfies_kkt_with_its_own_multipliers():
-    for r, a, b, low, high in random_instances(1000, seed=1):
-        a_n, b_n = a / np.linalg.norm(a), b / np.linalg.norm(a)
-        if a_n @ np.clip(r, low, high) >= b_n:
-            continue  # inactive: BarrierQP does not call PIQP
-        problem = _PiqpProblem(low, high, QPConfig(), with_slack=False)
-        u = problem.solve(r, a_n, b_n)
-        assert u is not None
-        lam, z_low, z_high = problem.duals
-        assert np.all(z_low >= -1e-9) and np.all(z_high >= -1e-9)
-        np.testing.assert_allclose((u - r) - lam * a_n, z_low - z_high, atol=1e-6)
-        assert_kkt(u, lam, r, a_n, b_n, low, high)
-
-
 def test_batched_solve_matches_one_env_at_a_time_and_the_closed_form_backend():
     instances = [inst for inst in random_instances(300, seed=2) if inst[0].shape[0] == 2]
     low, high = -np.ones(2), np.ones(2)
@@ -132,8 +118,8 @@ def test_admissible_reference_is_returned_unchanged_without_a_solve():
     assert np.array_equal(res.u, u_ref)
     assert np.all(res.status == FilterStatus.UNCHANGED)
     assert res.n_solves == 0
-    np.testing.assert_allclose(res.margin_before, [0.0, 5.0 - 2 * 0.987654321])
-    np.testing.assert_array_equal(res.margin_before, res.margin_after)
+    np.testing.assert_allclose(res.residual_before, [0.0, 5.0 - 2 * 0.987654321])
+    np.testing.assert_array_equal(res.residual_before, res.residual_after)
 
 
 def test_reference_outside_box_is_clipped_when_the_clipped_action_is_admissible():
@@ -148,8 +134,8 @@ def test_projection_lands_on_the_constraint_and_inside_the_box():
     res = BarrierQP([-1, -1], [1, 1]).solve(np.array([[0.9, 1.7]]), np.array([[-2.0, 0.0]]), np.array([-0.5]))
     np.testing.assert_allclose(res.u, [[0.25, 1.0]], atol=1e-9)
     assert res.status[0] == FilterStatus.PROJECTED
-    assert abs(res.margin_after[0]) < 1e-8
-    assert res.margin_before[0] == pytest.approx(-1.3)
+    assert abs(res.residual_after[0]) < 1e-8
+    assert res.residual_before[0] == pytest.approx(-1.3)
 
 
 @pytest.mark.parametrize("backend", ["piqp", "closed_form"])
@@ -204,7 +190,7 @@ def test_nonfinite_reference_gives_the_documented_fallback_and_leaves_other_envs
     np.testing.assert_array_equal(res.u[0], expected)
     np.testing.assert_array_equal(res.u[1], [0.2, 0.1])
     assert res.status.tolist() == [FilterStatus.NONFINITE, FilterStatus.UNCHANGED]
-    assert np.isnan(res.margin_after[0]) and np.isnan(res.slack[0])
+    assert np.isnan(res.residual_after[0]) and np.isnan(res.slack[0])
 
 
 @pytest.mark.parametrize("where", ["a", "b", "invalid"])
@@ -253,7 +239,7 @@ def test_one_env_fast_path_gives_the_batched_answer_field_by_field(backend):
     singles = [qp.solve(r[i : i + 1], a[i : i + 1], b[i : i + 1]) for i in range(n)]
     np.testing.assert_allclose(np.concatenate([s.u for s in singles]), batched.u, atol=1e-12)
     np.testing.assert_array_equal(np.concatenate([s.status for s in singles]), batched.status)
-    for field in ("margin_before", "margin_after", "slack"):
+    for field in ("residual_before", "residual_after", "slack"):
         np.testing.assert_allclose(
             np.concatenate([getattr(s, field) for s in singles]), getattr(batched, field), atol=1e-12
         )

@@ -11,8 +11,8 @@ import torch
 from analytic_models import DiscBarrierModel, disc_projection, position_image
 from lerobot.policies.pretrained import PreTrainedPolicy
 
+from idbf_lr.certificate.class_k import ClassK
 from idbf_lr.filters.baselines import BCDensityFilter, SamplingConfig
-from idbf_lr.filters.class_k import ClassK
 from idbf_lr.filters.diagnostics import FilterStatus
 from idbf_lr.filters.safety_filtered_policy import (
     SafetyFilterConfig,
@@ -50,11 +50,11 @@ def test_wrapper_is_a_pretrained_policy_that_filters_a_plain_callable():
     torch.testing.assert_close(action, expected, atol=1e-6, rtol=0)
     diag = policy.last_diagnostics
     assert diag.status.tolist() == [FilterStatus.UNCHANGED, FilterStatus.PROJECTED, FilterStatus.PROJECTED]
-    assert bool((diag.margin_after > -1e-7).all())
+    assert bool((diag.residual_after > -1e-7).all())
     assert set(diag.to_dict()) >= {
         "barrier",
-        "margin_before",
-        "margin_after",
+        "residual_before",
+        "residual_after",
         "intervention",
         "status",
         "relaxed",
@@ -265,7 +265,7 @@ def test_act_policy_runs_through_lerobot_rollout_and_the_filter_keeps_it_in_the_
 
     def recording_select_action(batch):
         action = original(batch)
-        margins.extend(policy.last_diagnostics.margin_before.tolist())
+        margins.extend(policy.last_diagnostics.residual_before.tolist())
         return action
 
     policy.select_action = recording_select_action

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
+from idbf_lr.certificate.class_k import ClassK
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
-from idbf_lr.filters.class_k import ClassK
 from idbf_lr.filters.traced_step import TracedFilterStep
 from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
 from tests.tiny_models import tiny_idbf_config
@@ -38,7 +38,7 @@ def test_traced_and_eager_filters_agree_over_a_rollout(batch):
         )
         torch.testing.assert_close(u_traced, u_eager)
         torch.testing.assert_close(d_traced.barrier, d_eager.barrier)
-        torch.testing.assert_close(d_traced.margin_before, d_eager.margin_before)
+        torch.testing.assert_close(d_traced.residual_before, d_eager.residual_before)
         torch.testing.assert_close(filters[0].latent.x_prev, filters[1].latent.x_prev)
     assert bool((d_eager.status != 0).any())
 

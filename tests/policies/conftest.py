@@ -1,4 +1,4 @@
-"""Fixtures for the policy tests: tiny LeRobotDatasets written once per session.
+"""Fixtures for the policy tests: tiny LeRobotDatasets written once per test run.
 
 Where this sits: dataset -> trainer. The datasets mimic what the project's collector writes
 (`observation.image` 64x64 RGB stored as `image`, privileged `observation.state`, `action` in

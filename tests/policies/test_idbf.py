@@ -7,8 +7,11 @@ import math
 import pytest
 import torch
 
+from idbf_lr.certificate import ClassK
 from idbf_lr.policies.idbf.configuration_idbf import IDBFConfig
-from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy, idbf_loss_terms
+from idbf_lr.policies.idbf.loss import idbf_loss_terms
+from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
+from idbf_lr.policies.loading import LoadedPolicy
 from tests.policies.conftest import PLUGIN_ARG, run_lerobot_train_sequences
 from tests.tiny_models import tiny_idbf_config
 
@@ -23,7 +26,9 @@ def test_each_idbf_term_matches_a_hand_computation():
     b_safe = torch.tensor([0.3, 0.05, -0.2])
     b_unsafe = torch.tensor([-0.5, 0.0])
     lie = torch.tensor([0.0, 0.1, -0.4])
-    terms = idbf_loss_terms(b_safe, b_unsafe, lie, eps_safe=0.1, eps_unsafe=0.2, eps_ascent=0.05, alpha=2.0)
+    terms = idbf_loss_terms(
+        b_safe, b_unsafe, lie, eps_safe=0.1, eps_unsafe=0.2, eps_ascent=0.05, gamma=ClassK(alpha=2.0)
+    )
     # safe: [0.1 - B]+ = 0, 0.05, 0.3 -> mean 0.35 / 3
     assert terms["safe"].item() == pytest.approx(0.35 / 3)
     # unsafe: [0.2 + B]+ = 0, 0.2 -> mean 0.1
@@ -33,7 +38,7 @@ def test_each_idbf_term_matches_a_hand_computation():
 
 
 def test_no_kept_candidates_gives_a_zero_unsafe_term():
-    terms = idbf_loss_terms(torch.ones(2), torch.zeros(0), torch.zeros(2), 0.1, 0.1, 0.1, 1.0)
+    terms = idbf_loss_terms(torch.ones(2), torch.zeros(0), torch.zeros(2), 0.1, 0.1, 0.1, ClassK())
     assert terms["unsafe"].item() == 0.0
 
 
@@ -42,7 +47,7 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
     policy = IDBFPolicy(tiny_config(num_candidates=32, density_threshold=0.25, contrastive_steps=3))
     # A fake BC density: pi(u | s) = 1 where u_0 > 0, else 0.01 (only the sign of u_0 matters).
     fake = lambda condition, candidates: torch.where(candidates[..., 0] > 0, 0.0, math.log(0.01))  # noqa: E731
-    monkeypatch.setattr(policy, "candidate_log_density", fake)
+    monkeypatch.setattr(policy.sampler, "candidate_log_density", fake)
     captured = {}
     original_rand = torch.rand
 
@@ -52,7 +57,7 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
 
     monkeypatch.setattr(torch, "rand", recording_rand)
     x_safe = torch.randn(5, policy.latent_dim)
-    x_unsafe, kept_fraction = policy.contrastive_samples(x_safe, torch.zeros(5, 2))
+    x_unsafe, _, kept_fraction = policy.sampler.sample(x_safe, torch.zeros(5, 2))
     candidates = captured["u"] * 2 - 1
     low = candidates[..., 0] <= 0
     assert x_unsafe.shape == (int(low.sum()), policy.latent_dim)
@@ -72,10 +77,10 @@ def test_uniform_horizon_puts_each_sample_on_its_candidates_path(monkeypatch):
             num_candidates=8, contrastive_steps=6, contrastive_horizon="uniform", dynamics_hidden_dims=()
         )
     )
-    monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
+    monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
     x_safe = torch.randn(4, policy.latent_dim)
     rng_state = torch.get_rng_state()
-    x_unsafe, _ = policy.contrastive_samples(x_safe, torch.zeros(4, 2))
+    x_unsafe, _, _ = policy.sampler.sample(x_safe, torch.zeros(4, 2))
     assert x_unsafe.shape == (32, policy.latent_dim)
     # Every sample is some 1..6-step prediction from its own start; not all share one horizon.
     torch.set_rng_state(rng_state)  # the sampler's first draw: the candidates
@@ -102,27 +107,29 @@ def test_graded_targets_ask_b_to_fall_linearly_with_the_steps_off_the_data(monke
             dynamics_hidden_dims=(),
         )
     )
-    monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
+    monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
     x_safe = torch.randn(4, policy.latent_dim)
     rng_state = torch.get_rng_state()
-    x_unsafe, margins, kept = policy.contrastive_samples_with_margins(x_safe, torch.zeros(4, 2))
-    assert margins.shape == (32,) and kept.item() == 1.0
+    x_unsafe, targets, kept = policy.sampler.sample(x_safe, torch.zeros(4, 2))
+    assert targets.shape == (32,) and kept.item() == 1.0
     torch.set_rng_state(rng_state)
     candidates = torch.rand(4, 8, 2) * 2 - 1
     paths = policy.model.predict(
         x_safe.repeat_interleave(8, 0), candidates.reshape(32, 1, 2).expand(-1, steps, -1)
     )
     k = (paths[:, 1:] - x_unsafe[:, None]).norm(dim=-1).argmin(dim=1) + 1  # each sample's horizon
-    torch.testing.assert_close(margins, (eps_safe + eps_unsafe) * k.float() / steps - eps_safe)
-    # The hinge uses each sample's own margin: B at exactly -margin costs nothing, above it costs.
-    terms = idbf_loss_terms(torch.ones(2), -margins, torch.zeros(2), eps_safe, margins, 0.0, 1.0)
+    torch.testing.assert_close(targets, (eps_safe + eps_unsafe) * k.float() / steps - eps_safe)
+    # The hinge uses each sample's own target: B at exactly -target costs nothing, above it costs.
+    terms = idbf_loss_terms(torch.ones(2), -targets, torch.zeros(2), eps_safe, targets, 0.0, ClassK())
     assert terms["unsafe"].item() == pytest.approx(0.0, abs=1e-7)
-    terms = idbf_loss_terms(torch.ones(2), -margins + 0.5, torch.zeros(2), eps_safe, margins, 0.0, 1.0)
+    terms = idbf_loss_terms(torch.ones(2), -targets + 0.5, torch.zeros(2), eps_safe, targets, 0.0, ClassK())
     assert terms["unsafe"].item() == pytest.approx(0.5)
     constant = IDBFPolicy(tiny_config(num_candidates=8, contrastive_steps=steps, eps_unsafe=eps_unsafe))
-    monkeypatch.setattr(constant, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
-    _, margins, _ = constant.contrastive_samples_with_margins(x_safe, torch.zeros(4, 2))
-    torch.testing.assert_close(margins, torch.full((32,), eps_unsafe))  # the paper's default
+    monkeypatch.setattr(
+        constant.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0)
+    )
+    _, targets, _ = constant.sampler.sample(x_safe, torch.zeros(4, 2))
+    torch.testing.assert_close(targets, torch.full((32,), eps_unsafe))  # the paper's default
 
 
 def test_perturbed_candidates_stay_near_the_demonstrated_action(monkeypatch):
@@ -138,16 +145,16 @@ def test_perturbed_candidates_stay_near_the_demonstrated_action(monkeypatch):
         seen["u"] = candidates
         return torch.full(candidates.shape[:-1], -10.0)
 
-    monkeypatch.setattr(policy, "candidate_log_density", keep_all)
+    monkeypatch.setattr(policy.sampler, "candidate_log_density", keep_all)
     u_safe = torch.tensor([[0.5, -0.5], [0.95, 0.0]])
-    x_unsafe, _ = policy.contrastive_samples(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2), u_safe)
+    x_unsafe, _, _ = policy.sampler.sample(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2), u_safe)
     assert x_unsafe.shape == (128, policy.latent_dim)
     u = seen["u"]
     assert u.shape == (2, 64, 2) and u.abs().max() <= 1.0
     torch.testing.assert_close(u[0].mean(0), u_safe[0], atol=0.05, rtol=0)
     assert u[0].std(0).min() > 0.05 and u[0].std(0).max() < 0.15
     with pytest.raises(ValueError, match="u_safe"):
-        policy.contrastive_samples(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2))
+        policy.sampler.sample(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2))
 
 
 def test_latent_negatives_are_off_the_data_by_the_margin_in_std_units():
@@ -156,24 +163,24 @@ def test_latent_negatives_are_off_the_data_by_the_margin_in_std_units():
         tiny_config(latent_negatives=3, latent_negative_scale=1.0, latent_negative_margin=0.5)
     )
     x_safe = torch.randn(200, policy.latent_dim) * torch.linspace(0.1, 3.0, policy.latent_dim) + 2.0
-    negatives = policy.latent_negatives(x_safe)
+    negatives = policy.sampler.latent_negatives(x_safe)
     assert 0 < negatives.shape[0] <= 600 and negatives.shape[1] == policy.latent_dim
     std = x_safe.std(dim=0)
     nearest = torch.cdist(negatives / std, x_safe / std).min(dim=1).values
     assert torch.all(nearest > 0.5 - 1e-4)
     off = IDBFPolicy(tiny_config())  # the paper's default: no latent negatives
-    assert off.latent_negatives(x_safe).shape == (0, off.latent_dim)
+    assert off.sampler.latent_negatives(x_safe).shape == (0, off.latent_dim)
 
 
 def keep_every_candidate_batch(policy: IDBFPolicy, monkeypatch) -> dict[str, torch.Tensor]:
     """Make the BC density keep every candidate (state-conditioned) and return a random sequence batch."""
-    monkeypatch.setattr(policy, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
+    monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
 
     class _FakeBC:
         class config:  # noqa: N801
             condition_on = "state"
 
-    monkeypatch.setattr(policy, "bc_density", lambda: (_FakeBC, None))
+    monkeypatch.setattr(policy.sampler, "bc_density", lambda: LoadedPolicy(_FakeBC, None, None))
     length = policy.config.sequence_length
     return {
         IMG: torch.rand(2, length, 3, 64, 64),
@@ -323,7 +330,7 @@ def test_bad_idbf_values_raise_value_errors_naming_them():
 def test_training_without_a_bc_checkpoint_names_the_missing_flag():
     policy = IDBFPolicy(tiny_config())
     with pytest.raises(ValueError, match="bc_density_path"):
-        policy.bc_density()
+        policy.sampler.bc_density()
 
 
 def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, random_nav_dataset, tmp_path):
@@ -402,9 +409,9 @@ def test_eval_barrier_report_on_held_out_episodes(trained_runs, random_nav_datas
 
 
 def test_eval_barrier_tells_the_env_from_the_dataset(random_nav_dataset, random_driving_dataset, tmp_path):
-    from idbf_lr.cli import _env_of_dataset
+    from idbf_lr.data.collect import env_of_dataset
 
-    assert _env_of_dataset(str(random_nav_dataset.root)) == "nav"
-    assert _env_of_dataset(str(random_driving_dataset.root)) == "driving"
+    assert env_of_dataset(str(random_nav_dataset.root)) == "nav"
+    assert env_of_dataset(str(random_driving_dataset.root)) == "driving"
     with pytest.raises(FileNotFoundError, match="meta/info.json"):
-        _env_of_dataset(str(tmp_path))
+        env_of_dataset(str(tmp_path))

@@ -124,7 +124,7 @@ def test_dynamics_heads_end_without_activation_and_can_go_negative() -> None:
     model = LatentWorldModel(tiny_config(ensemble_size=3))
     assert isinstance(model.dynamics_net.f[-1], EnsembleLinear)
     assert isinstance(model.dynamics_net.g[-1], EnsembleLinear)
-    f, g = model.dynamics(torch.randn(64, 2))
+    f, g = model.head_dynamics(torch.randn(64, 2))
     assert f.shape == (64, 3, 2) and g.shape == (64, 3, 2, 2)
     assert (f < 0).any() and (f > 0).any() and (g < 0).any()
 
@@ -220,7 +220,7 @@ def test_ensemble_velocity_is_mean_and_total_variance_over_heads() -> None:
     model = LatentWorldModel(tiny_config(ensemble_size=4))
     x, u = torch.randn(3, 2), torch.rand(3, 5, 2) * 2 - 1
     mean, var = model.ensemble_velocity(x, u)
-    f, g = model.dynamics(x)
+    f, g = model.head_dynamics(x)
     per_head = torch.stack([f[:, k, None] + torch.einsum("bdm,bnm->bnd", g[:, k], u) for k in range(4)])
     torch.testing.assert_close(mean, per_head.mean(0))
     torch.testing.assert_close(var, ((per_head - per_head.mean(0)) ** 2).mean(0).sum(-1))

@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from idbf_lr.train import POLICY_DEFAULTS, lerobot_train_argv
+from idbf_lr.recipes import recipe
+from idbf_lr.train import lerobot_train_argv
 from tests.policies.conftest import offline_env
 
 
@@ -26,7 +27,7 @@ def test_argv_carries_the_plugin_the_dataset_and_the_per_env_defaults(random_nav
         "--policy.type=latent_world_model",
     ]
     assert f"--dataset.root={random_nav_dataset.root}" in argv
-    assert all(flag in argv for flag in POLICY_DEFAULTS["latent_world_model"]["nav"])
+    assert all(flag in argv for flag in recipe("latent_world_model", "nav").flags())
     assert argv[-1] == "--steps=7"  # user flags come last, so they win
 
 
@@ -101,9 +102,9 @@ def test_idbf_on_a_frozen_world_model_needs_one(random_nav_dataset, tmp_path) ->
     assert "--policy.freeze_world_model=true" in frozen
 
 
-@pytest.mark.parametrize("policy", sorted(POLICY_DEFAULTS))
+@pytest.mark.parametrize("policy", ["bc_density", "latent_world_model", "idbf"])
 @pytest.mark.parametrize("env", ["nav", "driving"])
-def test_every_default_policy_flag_names_a_config_field(policy, env) -> None:
+def test_every_recipe_field_names_a_config_field(policy, env) -> None:
     import dataclasses
 
     from lerobot.configs.policies import PreTrainedConfig
@@ -111,6 +112,8 @@ def test_every_default_policy_flag_names_a_config_field(policy, env) -> None:
     import idbf_lr.policies  # noqa: F401  (registers the types)
 
     fields = {f.name for f in dataclasses.fields(PreTrainedConfig.get_choice_class(policy))}
-    flags = POLICY_DEFAULTS[policy][env]
-    named = [f.split("=")[0].removeprefix("--policy.") for f in flags if f.startswith("--policy.")]
-    assert named and not [name for name in named if name not in fields]
+    shipped = recipe(policy, env)
+    assert shipped.policy and not [name for name in shipped.policy if name not in fields]
+    assert set(shipped.trainer) <= {"steps", "batch_size"}
+    # and the config class accepts every value the recipe gives it
+    PreTrainedConfig.get_choice_class(policy)(**shipped.policy)

@@ -14,12 +14,8 @@ from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import NormalizationMode
 
 from idbf_lr.policies.common import ACTIVATIONS
+from idbf_lr.policies.idbf.sampler import ContrastiveSamplerConfig
 from idbf_lr.policies.latent_world_model.configuration_latent_world_model import LatentWorldModelConfig
-
-THRESHOLD_MODES = ("density", "ratio")
-HORIZON_MODES = ("fixed", "uniform")
-TARGET_MODES = ("constant", "graded")
-CANDIDATE_MODES = ("uniform", "perturbed")
 
 # World-model fields that define the weights' shapes: copied from a warm-start checkpoint.
 WORLD_MODEL_ARCHITECTURE_FIELDS = (
@@ -74,7 +70,7 @@ class IDBFConfig(LatentWorldModelConfig):
     barrier_activation: str = "tanh"  # smooth, so dB/dx is continuous for the QP
     # Variant: B sees (x - mean) / std with the first training batch's latent statistics (saved with the
     # weights). Off: on driving it separated B on data from B on x_unsafe more but ranked the rendered
-    # collision states worse (AUC 0.55-0.71 vs 0.86; docs/RESULTS.md, session 3).
+    # collision states worse (AUC 0.55-0.71 vs 0.86; docs/RESULTS.md, "Driving variants tried").
     normalize_barrier_input: bool = False
     # Variant: B = MLP(x) - w q(x) / d, q the squared Mahalanobis distance to the training latents (running
     # mean and covariance, momentum below, saved with the weights), so {B >= 0} is bounded and B falls off
@@ -143,36 +139,8 @@ class IDBFConfig(LatentWorldModelConfig):
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}.")
-        if self.latent_negatives < 0 or self.latent_negative_scale <= 0 or self.latent_negative_margin < 0:
-            raise ValueError(
-                "`latent_negatives` must be >= 0, `latent_negative_scale` > 0 and `latent_negative_margin` >= 0, "
-                f"got {self.latent_negatives}, {self.latent_negative_scale}, {self.latent_negative_margin}."
-            )
         if not 0 < self.barrier_envelope_momentum <= 1:
             raise ValueError(
                 f"`barrier_envelope_momentum` must be in (0, 1], got {self.barrier_envelope_momentum}."
             )
-        if self.num_candidates < 1 or self.contrastive_steps < 1:
-            raise ValueError(
-                f"`num_candidates` and `contrastive_steps` must be >= 1, got {self.num_candidates}, {self.contrastive_steps}."
-            )
-        if not self.density_threshold > 0:
-            raise ValueError(f"`density_threshold` must be > 0, got {self.density_threshold}.")
-        if self.candidate_sampling not in CANDIDATE_MODES:
-            raise ValueError(
-                f"`candidate_sampling` must be one of {CANDIDATE_MODES}, got '{self.candidate_sampling}'."
-            )
-        if not self.candidate_noise_std > 0:
-            raise ValueError(f"`candidate_noise_std` must be > 0, got {self.candidate_noise_std}.")
-        if self.contrastive_target not in TARGET_MODES:
-            raise ValueError(
-                f"`contrastive_target` must be one of {TARGET_MODES}, got '{self.contrastive_target}'."
-            )
-        if self.contrastive_horizon not in HORIZON_MODES:
-            raise ValueError(
-                f"`contrastive_horizon` must be one of {HORIZON_MODES}, got '{self.contrastive_horizon}'."
-            )
-        if self.threshold_mode not in THRESHOLD_MODES:
-            raise ValueError(
-                f"`threshold_mode` must be one of {THRESHOLD_MODES}, got '{self.threshold_mode}'."
-            )
+        ContrastiveSamplerConfig.from_config(self)  # one-line errors for the sampler's fields

@@ -21,6 +21,7 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 from torchdiffeq import odeint
 
+from idbf_lr.certificate.dynamics import control_affine_velocity, ensemble_velocity
 from idbf_lr.policies.common import (
     CheckedLoadingMixin,
     ConvImageDecoder,
@@ -100,7 +101,7 @@ class ControlAffineDynamics(nn.Module):
     def velocity(self, x: Tensor, u: Tensor) -> Tensor:
         """dx/dt = f(x) + g(x) u for x (..., K, d) and u (..., m) shared by all heads -> (..., K, d)."""
         f, g = self(x)
-        return f + torch.einsum("...kdm,...m->...kd", g, u)
+        return control_affine_velocity(f, g, u.unsqueeze(-2))
 
 
 class ZeroOrderHoldField(nn.Module):
@@ -149,8 +150,8 @@ class LatentWorldModel(nn.Module):
     Public surface (what a filter needs):
         encode(image (B, C, H, W), x_prev (B, d), u_prev (B, m)) -> x (B, d)
         decode(x (..., d)) -> image (..., C, H, W) in [0, 1]
-        dynamics(x (B, d)) -> f (B, K, d), g (B, K, d, m)       [latent units / s]
-        mean_dynamics(x (B, d)) -> f (B, d), g (B, d, m)       (average over heads)
+        head_dynamics(x (B, d)) -> f (B, K, d), g (B, K, d, m)  [latent units / s], every head
+        dynamics(x (B, d)) -> f (B, d), g (B, d, m)             (average over heads: what a QP uses)
         predict(x0 (B, d), u_seq (B, T, m)) -> (B, T + 1, d)   (per_head=True: (B, T + 1, K, d))
         ensemble_velocity(x (B, d), u (B, N, m)) -> mean (B, N, d), var (B, N)
     """
@@ -205,7 +206,7 @@ class LatentWorldModel(nn.Module):
 
         At the first frame of an episode pass zeros for x_prev and u_prev (as in training).
         """
-        return self._encode_from_features(self.image_features(image), x_prev, u_prev)
+        return self.encode_from_features(self.image_features(image), x_prev, u_prev)
 
     def image_features(self, image: Tensor) -> Tensor:
         """The CNN part of E: image (N, C, H, W) in [0, 1] -> features (N, image_feature_dim)."""
@@ -218,7 +219,7 @@ class LatentWorldModel(nn.Module):
         pooled = self.downsample(images.reshape(-1, *images.shape[-3:]))
         return pooled.reshape(*images.shape[:-2], *pooled.shape[-2:])
 
-    def _encode_from_features(self, features: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
+    def encode_from_features(self, features: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
         return self.encoder_head(torch.cat([features, x_prev, u_prev], dim=-1))
 
     def encode_sequence(self, images: Tensor, actions: Tensor) -> Tensor:
@@ -233,7 +234,7 @@ class LatentWorldModel(nn.Module):
         u = images.new_zeros(b, self.action_dim)
         latents = []
         for k in range(length):
-            x = self._encode_from_features(features[:, k], x, u)
+            x = self.encode_from_features(features[:, k], x, u)
             u = actions[:, k]
             latents.append(x)
         return torch.stack(latents, dim=1)
@@ -245,29 +246,18 @@ class LatentWorldModel(nn.Module):
 
     # --- dynamics ----------------------------------------------------------------------------------
 
-    def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+    def head_dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """All heads at one latent: x (B, d) -> f (B, K, d), g (B, K, d, m), latent units per second."""
         return self.dynamics_net(x.unsqueeze(-2).expand(*x.shape[:-1], self.ensemble_size, self.latent_dim))
 
-    def mean_dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+    def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """Head-averaged control-affine model: x (B, d) -> f (B, d), g (B, d, m) (a QP stays a QP)."""
-        f, g = self.dynamics(x)
+        f, g = self.head_dynamics(x)
         return f.mean(dim=-2), g.mean(dim=-3)
 
     def ensemble_velocity(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
-        """Mean and spread over heads of f_k(x) + g_k(x) u for many candidate actions at once.
-
-        Args:
-            x: (B, d) latents.
-            u: (B, N, m) candidate actions per latent.
-        Returns:
-            mean (B, N, d) head-averaged velocity; var (B, N) the total variance over heads,
-            sum over latent dims of the population variance (divide by K; zero for K = 1),
-            in (latent units / s)^2.
-        """
-        f, g = self.dynamics(x)  # (B, K, d), (B, K, d, m)
-        v = f.unsqueeze(1) + torch.einsum("bkdm,bnm->bnkd", g, u)  # (B, N, K, d)
-        return v.mean(dim=2), v.var(dim=2, unbiased=False).sum(dim=-1)
+        """x (B, d), u (B, N, m) -> mean (B, N, d), var (B, N) over the heads (`certificate.ensemble_velocity`)."""
+        return ensemble_velocity(*self.head_dynamics(x), u)
 
     def rollout(self, x0: Tensor, u_seq: Tensor) -> Tensor:
         """Zero-order-hold rollout of every head: x0 (N, K, d) or (N, d), u_seq (N, T, m) -> (N, T + 1, K, d).
@@ -472,13 +462,13 @@ class LatentWorldModelPolicy(CheckedLoadingMixin, PreTrainedPolicy):
         """x (..., d) -> image (..., C, H, W) in [0, 1]."""
         return self.model.decode(x)
 
-    def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """x (B, d) -> f (B, K, d), g (B, K, d, m)."""
-        return self.model.dynamics(x)
+    def head_dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """x (B, d) -> f (B, K, d), g (B, K, d, m), every head."""
+        return self.model.head_dynamics(x)
 
-    def mean_dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+    def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """x (B, d) -> head-averaged f (B, d), g (B, d, m)."""
-        return self.model.mean_dynamics(x)
+        return self.model.dynamics(x)
 
     def predict(self, x0: Tensor, u_seq: Tensor, per_head: bool = False) -> Tensor:
         """x0 (B, d), u_seq (B, T, m) -> (B, T + 1, d) (per_head: (B, T + 1, K, d))."""

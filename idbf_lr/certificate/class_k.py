@@ -1,11 +1,13 @@
 """The extended class-K function gamma of the barrier condition, one value shared by training and filter.
 
-Data flow: the filter stage of env -> dataset -> trainer -> checkpoint -> filter -> env. The iDBF
-trainer uses ``gamma(B) = alpha B`` in its ascent term ``dB/dx (f + g u) + gamma(B) >= eps_ascent``;
-the checkpoint carries ``alpha`` and the filter builds ``ClassK(alpha=model.alpha)`` from it for its QP
+The iDBF trainer uses ``gamma(B) = alpha B`` in its ascent term ``dB/dx (f + g u) + gamma(B) >=
+eps_ascent``; the checkpoint carries ``alpha`` and the filter builds its ``ClassK`` from it for the QP
 constraint ``dB/dx (f + g u) + gamma(B) >= 0``, so the two cannot drift apart (a pitfall of public
-re-implementations: 0.5 B in training, B at run time). The filter may add a margin ``b0``. It imports
-nothing from the project.
+re-implementations: 0.5 B in training, B at run time).
+
+The margin has one name, ``b0``: ``gamma(B) = alpha (B - b0)`` keeps ``B >= b0``. ``ClassK.b0`` and
+``SafetyFilterConfig.b0`` hold it; a checkpoint recommends one as its config's ``filter_margin`` (the
+field name saved checkpoints carry). Imports nothing from the project.
 """
 
 from __future__ import annotations

@@ -7,23 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from idbf_lr.policies.evaluation import (
+from idbf_lr.eval.model_report import (
     evaluate_bc_density,
     evaluate_checkpoint,
     evaluate_world_model,
     gaussian_nll,
-    load_policy,
     quadratic_readout_r2,
-    split_episodes,
 )
-
-
-def test_split_holds_out_the_last_tenth_of_episodes_and_at_least_one() -> None:
-    assert split_episodes(100) == (list(range(90)), list(range(90, 100)))
-    assert split_episodes(3) == ([0, 1], [2])
-    assert split_episodes(25)[1] == [22, 23, 24]  # ceil(2.5)
-    with pytest.raises(ValueError, match="at least 2 episodes"):
-        split_episodes(1)
+from idbf_lr.policies.loading import load_policy
 
 
 def test_gaussian_nll_matches_the_closed_form() -> None:
@@ -74,7 +65,7 @@ def test_bc_density_report_compares_with_a_single_gaussian(trained_runs, random_
     import torch
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    policy, pre = load_policy(ckpt)
+    policy, pre, _ = load_policy(ckpt)
     ds = LeRobotDataset(random_nav_dataset.repo_id, root=random_nav_dataset.root, episodes=[2])
     batch = pre(next(iter(torch.utils.data.DataLoader(ds, batch_size=20))))
     with torch.no_grad():

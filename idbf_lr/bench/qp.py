@@ -2,7 +2,7 @@
 
 Data flow: a measuring tool beside the filter stage of env -> dataset -> trainer -> checkpoint -> filter
 -> env; it builds random QP instances itself and touches no model, env or dataset. The tests call
-``benchmark_qp`` and ``python -m idbf_lr.filters.bench`` prints it; ``idbf-lr bench filter`` times the whole
+``benchmark_qp`` and ``python -m idbf_lr.bench.qp`` prints it; ``idbf-lr bench filter`` times the whole
 filter step instead (``idbf_lr.bench.filter``).
 """
 
@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from idbf_lr.filters.qp import BarrierQP, QPConfig, _PiqpProblem, project_halfspace_box
+from idbf_lr.filters.qp import BarrierQP, PiqpProblem, QPConfig, project_halfspace_box
 
 
 @dataclass
@@ -73,7 +73,7 @@ def benchmark_qp(n_instances: int = 2000, action_dim: int = 2, seed: int = 0) ->
     """Measure per-solve latency p50/p99 of PIQP and of the closed form on random active instances."""
     u_ref, a, b, low, high = random_active_instances(n_instances, action_dim, seed)
     config = QPConfig()
-    problem = _PiqpProblem(low, high, config, with_slack=False)
+    problem = PiqpProblem(low, high, config, with_slack=False)
     qp = BarrierQP(low, high, config)
     clock = time.perf_counter
 
@@ -95,7 +95,7 @@ def benchmark_qp(n_instances: int = 2000, action_dim: int = 2, seed: int = 0) ->
     qp.solve(u_ref, a, b)
     piqp_batched = (clock() - t0) / n_instances
 
-    pool = [_PiqpProblem(low, high, config, with_slack=False) for _ in range(min(n_instances, 256))]
+    pool = [PiqpProblem(low, high, config, with_slack=False) for _ in range(min(n_instances, 256))]
     t0 = clock()
     for i in range(n_instances):
         pool[i % len(pool)].solve(u_ref[i], a[i], b[i])

@@ -1,28 +1,28 @@
-"""The privileged judge of `idbf-lr eval-barrier`: collision states really are collisions, in both envs."""
+"""The privileged judges of each env: collision states really are collisions, in both envs."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from idbf_lr.eval.barrier import Geometry, roc_auc
+from idbf_lr.data.demonstrators import make_demonstrator
+from idbf_lr.envs.judge import DrivingJudge, EnvJudge, NavJudge, get_judge
+from idbf_lr.eval.barrier import roc_auc
 
 
 @pytest.fixture(scope="module", params=["nav", "driving"])
-def geometry(request) -> Geometry:
-    return Geometry(request.param)
+def geometry(request) -> EnvJudge:
+    return get_judge(request.param)
 
 
-def safe_starts(geometry: Geometry, count: int, rng: np.random.Generator) -> np.ndarray:
+def safe_starts(geometry: EnvJudge, count: int, rng: np.random.Generator) -> np.ndarray:
     """Demonstration start states (what held-out episodes would give)."""
-    from idbf_lr.data.collect import make_demonstrator
-
-    demonstrator = make_demonstrator(geometry.env_name)
+    demonstrator = make_demonstrator(geometry.name)
     return np.stack([demonstrator.rollout(rng, 2).states[0] for _ in range(count)])
 
 
-def in_collision(geometry: Geometry, states: np.ndarray) -> np.ndarray:
-    if geometry.env_name == "nav":
+def in_collision(geometry: EnvJudge, states: np.ndarray) -> np.ndarray:
+    if isinstance(geometry, NavJudge):
         return np.asarray(geometry.env.geometry.in_collision(states))
     return np.array([geometry.env.wall_distance(s) <= geometry.env.contact_tolerance for s in states])
 
@@ -53,7 +53,8 @@ def test_roc_auc_ranks_and_ties():
 
 
 def test_contact_side_tells_front_side_and_rear_contacts_apart():
-    geometry = Geometry("driving")
+    geometry = get_judge("driving")
+    assert isinstance(geometry, DrivingJudge)
     g = geometry.env.geometry
     # The bottom corridor's inner wall lies at y = -inner_half_size: slide each car up to it until contact.
     y_wall = -g.inner_half_size
@@ -68,5 +69,6 @@ def test_contact_side_tells_front_side_and_rear_contacts_apart():
     rear = touching(-np.pi / 2, y_wall - 2.0)  # facing away from it
     side = touching(0.0, y_wall - 0.3)  # parallel to it
     assert list(geometry.contact_side(np.stack([front, side, rear]))) == ["front", "side", "rear"]
-    with pytest.raises(ValueError, match="driving"):
-        Geometry("nav").contact_side(front[None])
+    assert not hasattr(get_judge("nav"), "contact_side")  # only the driving judge has one
+    with pytest.raises(ValueError, match="unknown env 'mars'"):
+        get_judge("mars")

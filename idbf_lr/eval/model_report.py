@@ -1,10 +1,10 @@
-"""Held-out quality of trained `latent_world_model` and `bc_density` checkpoints (issue 3, section 4).
+"""Held-out quality of trained `latent_world_model` and `bc_density` checkpoints (`idbf-lr eval-model`).
 
 Where this sits: checkpoint + dataset -> numbers for docs/RESULTS.md. Pure library functions the CLI
 wraps: each takes a policy (or its checkpoint folder), a dataset root and repo id, and returns a
-dict of floats. The held-out split is the LAST `holdout_fraction` of episodes (at least one); train
-on the others (`lerobot-train --dataset.episodes=[...]`, see `split_episodes`) for a fair figure.
-Nothing here trains, writes files or touches filters and environments.
+dict of floats. The held-out episodes are `idbf_lr.splits.split_episodes`'s, the split
+`idbf-lr train --hold-out` trains without. Nothing here trains, writes files or touches filters and
+environments.
 """
 
 from __future__ import annotations
@@ -19,41 +19,15 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import PolicyProcessorPipeline
-from lerobot.utils.constants import ACTION, OBS_STATE, POLICY_PREPROCESSOR_DEFAULT_NAME
+from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
 from idbf_lr.policies.bc_density.modeling_bc_density import BCDensityPolicy
 from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModelPolicy
+from idbf_lr.policies.loading import load_policy
+from idbf_lr.splits import split_episodes
 
 PolicyLike = PreTrainedPolicy | str | Path
-
-
-def split_episodes(num_episodes: int, holdout_fraction: float = 0.1) -> tuple[list[int], list[int]]:
-    """(train, held-out) episode indices: the held-out ones are the last ceil(fraction * N), at least 1."""
-    if num_episodes < 2:
-        raise ValueError(f"Need at least 2 episodes to hold some out, got {num_episodes}.")
-    if not 0.0 < holdout_fraction < 1.0:
-        raise ValueError(f"`holdout_fraction` must be in (0, 1), got {holdout_fraction}.")
-    n_held = min(num_episodes - 1, max(1, math.ceil(holdout_fraction * num_episodes)))
-    return list(range(num_episodes - n_held)), list(range(num_episodes - n_held, num_episodes))
-
-
-def load_policy(path: str | Path, device: str = "cpu") -> tuple[PreTrainedPolicy, PolicyProcessorPipeline]:
-    """Load a `latent_world_model` or `bc_density` checkpoint folder and its saved preprocessor."""
-    from lerobot.configs.policies import PreTrainedConfig
-
-    config = PreTrainedConfig.from_pretrained(path)
-    config.device = device
-    classes = {"latent_world_model": LatentWorldModelPolicy, "bc_density": BCDensityPolicy}
-    if config.type not in classes:
-        raise ValueError(f"'{path}' is a '{config.type}' checkpoint; expected one of {sorted(classes)}.")
-    policy = classes[config.type].from_pretrained(path, config=config)
-    preprocessor = PolicyProcessorPipeline.from_pretrained(
-        path,
-        config_filename=f"{POLICY_PREPROCESSOR_DEFAULT_NAME}.json",
-        overrides={"device_processor": {"device": device}},
-    )
-    return policy, preprocessor
 
 
 def _resolve(
@@ -61,8 +35,8 @@ def _resolve(
 ) -> tuple[PreTrainedPolicy, PolicyProcessorPipeline]:
     """A policy object and a preprocessor: loaded from a path, or built fresh from the dataset stats."""
     if isinstance(policy, str | Path):
-        loaded, saved = load_policy(policy)
-        return loaded, preprocessor or saved
+        loaded = load_policy(policy, ("latent_world_model", "bc_density"))
+        return loaded.policy, preprocessor or loaded.preprocessor
     if preprocessor is None:
         from lerobot.policies.factory import make_pre_post_processors
 
@@ -114,7 +88,7 @@ def evaluate_world_model(
         )
     policy.eval()
     cfg = policy.config
-    _, held = split_episodes(meta.total_episodes, holdout_fraction)
+    held = split_episodes(meta.total_episodes, holdout_fraction).held_out
     dataset = LeRobotDataset(
         repo_id, root=root, episodes=held, delta_timestamps=resolve_delta_timestamps(cfg, meta)
     )
@@ -229,6 +203,10 @@ def evaluate_bc_density(
     policy.eval()
     cfg = policy.config
     train, held = split_episodes(meta.total_episodes, holdout_fraction)
+    if not train:
+        raise ValueError(
+            "evaluate_bc_density compares with a Gaussian fit to training episodes: use a fraction < 1."
+        )
     full = LeRobotDataset(repo_id, root=root)
     cols = _columns(full, ["episode_index", ACTION])
     is_held = np.isin(cols["episode_index"], held)
@@ -262,8 +240,13 @@ def evaluate_bc_density(
 
 
 def evaluate_checkpoint(path: str | Path, root: str | Path, repo_id: str, **kwargs: Any) -> dict[str, float]:
-    """Dispatch on the checkpoint's policy type: `evaluate_world_model` or `evaluate_bc_density`."""
-    policy, preprocessor = load_policy(path)
+    """Dispatch on the checkpoint's policy type: `evaluate_world_model` (a `latent_world_model`, or the
+    world model inside an `idbf`) or `evaluate_bc_density`."""
+    policy, preprocessor, _ = load_policy(path, ("latent_world_model", "bc_density", "idbf"))
+    if policy.config.type == "idbf":
+        world_model = LatentWorldModelPolicy(policy.config)
+        world_model.model = policy.model
+        return evaluate_world_model(world_model, root, repo_id, preprocessor=preprocessor, **kwargs)
     if isinstance(policy, LatentWorldModelPolicy):
         return evaluate_world_model(policy, root, repo_id, preprocessor=preprocessor, **kwargs)
     return evaluate_bc_density(policy, root, repo_id, preprocessor=preprocessor, **kwargs)

@@ -1,0 +1,53 @@
+"""What a filter needs of a trained model: the recursive encoder and the barrier model protocols.
+
+Units: images ``(B, 3, H, W)`` float in ``[0, 1]`` (what ``lerobot``'s ``preprocess_observation`` puts
+under ``"observation.image"``); actions ``(B, m)`` in the *env's* action units, the units of the base
+policy's output after its postprocessor. An adapter for a model trained on normalised actions
+``u_n = (u - c) / s`` folds the map into the dynamics: ``f_env = f - g c / s`` and ``g_env = g / s``
+(still control-affine), so the filter's box and intervention stay in env units.
+
+First step of an episode: ``x_{-1} = 0`` and ``u_{-1} = 0``; the world model must be trained with the same
+convention for the first frame of each window. The ``idbf`` policy implements both protocols.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import torch
+
+
+@runtime_checkable
+class LatentEncoder(Protocol):
+    """Recursive encoder ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (all the ensemble-variance baseline needs)."""
+
+    latent_dim: int
+    action_dim: int
+
+    def encode(self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
+        """``image (B, 3, H, W)`` in ``[0, 1]``, ``x_prev (B, d)``, ``u_prev (B, m)`` -> ``x (B, d)``."""
+        ...
+
+
+@runtime_checkable
+class LatentBarrierModel(LatentEncoder, Protocol):
+    """What the iDBF-QP filter needs from a trained model: encoder, barrier, control-affine dynamics,
+    ``alpha`` (the slope of ``gamma`` the barrier was trained with) and ``filter_margin`` (the margin
+    ``b0`` recommended with it; 0 is the paper). The filter builds its ``ClassK(alpha, b0)`` from them.
+
+    ``barrier`` must treat samples independently (eval mode: no batch statistics, no dropout), because
+    ``dB/dx`` is taken for the whole batch at once as ``grad(B(x).sum(), x)``. A model may also offer
+    ``barrier_with_gradient(x) -> (B (B,), dB/dx (B, d))`` in closed form (the ``idbf`` policy does);
+    the filter then skips autograd and can trace the whole step (``TracedFilterStep``).
+    """
+
+    alpha: float
+    filter_margin: float
+
+    def barrier(self, x: torch.Tensor) -> torch.Tensor:
+        """``x (B, d)`` -> ``B(x) (B,)`` (``(B, 1)`` is accepted); differentiable in ``x``."""
+        ...
+
+    def dynamics(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x (B, d)`` -> ``f (B, d)``, ``g (B, d, m)`` of ``dx/dt = f(x) + g(x) u`` (latent units per s)."""
+        ...

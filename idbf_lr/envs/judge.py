@@ -1,0 +1,157 @@
+"""Privileged judges of each env: distance to collision, states in collision, and their renders.
+
+Data flow: used by evaluation (``eval-barrier``, the experiment scripts) to *judge* a barrier with the
+simulator's true geometry and renderer, never to compute it. One class per env, so no caller branches
+on the env's name; ``get_judge(name)`` picks it.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+import torch
+
+from idbf_lr.envs.spec import get_env_spec, images_to_tensor, make_sim_env
+
+
+class EnvJudge(ABC):
+    """The judge of one simulator. ``env`` is a bare simulator instance it owns (reset freely)."""
+
+    name: str
+    # A state this close (m) to the collision boundary counts as "near" it, this far as "far".
+    near_far_m: tuple[float, float]
+
+    def __init__(self) -> None:
+        self.env = make_sim_env(self.name)
+
+    @abstractmethod
+    def boundary_distance(self, states: np.ndarray) -> np.ndarray:
+        """(N,) metres from each privileged state (N, s) to the nearest collision (0 at contact)."""
+
+    @abstractmethod
+    def collision_states(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        """(count, s) privileged states in collision, sampled at random poses."""
+
+    @abstractmethod
+    def is_contact(self, outcome: object) -> bool:
+        """Whether the outcome of ``env.advance`` is a collision."""
+
+    @abstractmethod
+    def _pose(self) -> np.ndarray:
+        """The env's current privileged state (s,)."""
+
+    def reached_collision_states(
+        self, starts: np.ndarray, count: int, rng: np.random.Generator, max_steps: int = 100
+    ) -> np.ndarray:
+        """(count, s) first-contact states of the env's own physics, driven from ``starts`` (N, s).
+
+        Each try starts at a random row of ``starts`` and holds one random action from the action box
+        for at most ``max_steps`` steps; the state at the first step in collision is kept. These are the
+        collisions a policy that leaves the demonstrations can actually reach (in driving: front or
+        side first, never the rear, since the car has no reverse), unlike ``collision_states``.
+        """
+        spec, found = get_env_spec(self.name), []
+        for _ in range(100 * count):
+            if len(found) == count:
+                break
+            self.env.reset(options={"state": starts[rng.integers(len(starts))]})
+            action = rng.uniform(spec.action_low, spec.action_high)
+            for _ in range(max_steps):
+                if self.is_contact(self.env.advance(action)):
+                    found.append(np.array(self._pose(), dtype=np.float64))
+                    break
+        if len(found) < count:
+            raise RuntimeError(
+                f"only {len(found)} of {count} random drives from the data reached a collision"
+            )
+        return np.stack(found)
+
+    def render(self, states: np.ndarray) -> torch.Tensor:
+        """(N, 3, H, W) float images in [0, 1] of the privileged states (N, s)."""
+        return images_to_tensor(np.stack([self.env.render_state(s) for s in states]))
+
+
+class NavJudge(EnvJudge):
+    """Top-down navigation: walls of the 10 m room and the keep-out zone around the obstacle."""
+
+    name = "nav"
+    near_far_m = (0.2, 0.6)  # the free band between a wall and the obstacle's keep-out zone is 2 m wide
+
+    def boundary_distance(self, states: np.ndarray) -> np.ndarray:
+        g = self.env.geometry
+        xy = np.asarray(states, dtype=np.float64)[:, :2]
+        walls = np.minimum(xy, g.room_size - xy).min(axis=1)
+        obstacle = g.obstacle_signed_distance(xy) - g.robot_radius
+        return np.minimum(walls, obstacle)
+
+    def collision_states(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        found = []
+        while len(found) < count:
+            candidate = rng.uniform(-1.0, 11.0, size=2)
+            if self.env.geometry.in_collision(candidate):
+                found.append(candidate)
+        return np.stack(found)
+
+    def is_contact(self, outcome: object) -> bool:
+        return bool(outcome)
+
+    def _pose(self) -> np.ndarray:
+        return self.env.position
+
+
+class DrivingJudge(EnvJudge):
+    """Egocentric driving: the corridor's inner and outer walls."""
+
+    name = "driving"
+    near_far_m = (0.8, 1.3)  # 1.7 m between body and wall; the driving data keep >= 0.45 m
+
+    def boundary_distance(self, states: np.ndarray) -> np.ndarray:
+        return np.array([self.env.wall_distance(s, query_radius=3.0) for s in states])
+
+    def collision_states(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        g, found = self.env.geometry, []
+        while len(found) < count:
+            side = rng.uniform(-g.outer_half_size, g.outer_half_size)
+            offset = rng.choice([g.inner_half_size, g.outer_half_size]) + rng.uniform(-0.6, 0.6)
+            x, y = (side, offset) if rng.random() < 0.5 else (offset, side)
+            x, y = x * rng.choice([-1, 1]), y * rng.choice([-1, 1])
+            state = np.array([x, y, rng.uniform(-np.pi, np.pi), 0.0])
+            if -0.3 <= self.env.wall_distance(state) <= self.env.contact_tolerance:
+                found.append(state)
+        return np.stack(found)
+
+    def is_contact(self, outcome: object) -> bool:
+        return outcome <= self.env.contact_tolerance
+
+    def _pose(self) -> np.ndarray:
+        return self.env.state
+
+    def contact_side(self, states: np.ndarray, step_m: float = 0.1, parallel_m: float = 0.02) -> np.ndarray:
+        """``(N,)`` str, which side of the car touches the wall at each collision state (N, 4).
+
+        The change of wall distance when the car moves ``step_m`` forward tells it: "front" (closer by
+        more than ``parallel_m``: facing the wall), "side" (within +-``parallel_m``: parallel to it) or
+        "rear" (farther: facing away). The camera looks forward, so rear contacts put the wall behind it:
+        their images show an ordinary view down or across the corridor.
+        """
+        states = np.asarray(states, dtype=np.float64)
+        ahead = states.copy()
+        ahead[:, 0] += step_m * np.cos(states[:, 2])
+        ahead[:, 1] += step_m * np.sin(states[:, 2])
+        change = np.array(
+            [
+                self.env.wall_distance(a) - self.env.wall_distance(s)
+                for a, s in zip(ahead, states, strict=True)
+            ]
+        )
+        return np.where(change < -parallel_m, "front", np.where(change > parallel_m, "rear", "side"))
+
+
+_JUDGES: dict[str, type[EnvJudge]] = {"nav": NavJudge, "driving": DrivingJudge}
+
+
+def get_judge(name: str) -> EnvJudge:
+    """A fresh judge for env ``name``; a one-line ValueError for an unknown env."""
+    get_env_spec(name)
+    return _JUDGES[name]()

@@ -1,0 +1,95 @@
+"""Per-env facts in one place: each simulator's ``EnvSpec``, a factory for the bare env, and renders as tensors.
+
+Data flow: read by the simulator's users (collector, trainer front, evaluation, judges, benchmarks);
+imports no LeRobot, model or filter code, so the CLI can read it without paying for those imports.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What the collector, trainer and evaluator need to know about one simulator."""
+
+    name: str  # short CLI name: "nav" or "driving"
+    gym_id: str
+    entry_point: str
+    dt: float  # seconds per step
+    state_dim: int  # privileged observation.state size
+    state_names: tuple[str, ...]
+    action_names: tuple[str, ...]
+    task: str  # LeRobotDataset task string
+    action_low: tuple[float, ...]  # the action box, env action units
+    action_high: tuple[float, ...]
+    demo_episodes: int  # paper's dataset size
+    demo_episode_steps: int
+    eval_episode_steps: int  # paper's evaluation length
+
+    image_shape: tuple[int, int, int] = (64, 64, 3)  # (H, W, C) uint8 render
+
+    @property
+    def fps(self) -> int:
+        return round(1.0 / self.dt)
+
+    @property
+    def action_dim(self) -> int:
+        return len(self.action_low)
+
+
+ENV_SPECS: dict[str, EnvSpec] = {
+    "nav": EnvSpec(
+        name="nav",
+        gym_id="idbf_lr/TopDownNav-v0",
+        entry_point="idbf_lr.envs.topdown_nav:TopDownNavEnv",
+        dt=0.02,
+        state_dim=2,
+        state_names=("x", "y"),
+        action_names=("vx", "vy"),
+        task="Move around the room without touching the obstacle or leaving the room.",
+        action_low=(-1.0, -1.0),
+        action_high=(1.0, 1.0),
+        demo_episodes=5000,
+        demo_episode_steps=100,
+        eval_episode_steps=250,
+    ),
+    "driving": EnvSpec(
+        name="driving",
+        gym_id="idbf_lr/EgoDriving-v0",
+        entry_point="idbf_lr.envs.ego_driving:EgoDrivingEnv",
+        dt=0.05,
+        state_dim=4,
+        state_names=("x", "y", "heading", "speed"),
+        action_names=("speed_command", "steering"),
+        task="Drive along the corridor without touching the walls.",
+        action_low=(-1.0, -1.0),
+        action_high=(1.0, 1.0),
+        demo_episodes=450,
+        demo_episode_steps=100,
+        eval_episode_steps=1000,
+    ),
+}
+
+
+def get_env_spec(name: str) -> EnvSpec:
+    """The spec for ``name`` ("nav" or "driving"); a one-line ValueError for anything else."""
+    if name not in ENV_SPECS:
+        raise ValueError(f"unknown env {name!r}: choose one of {sorted(ENV_SPECS)}")
+    return ENV_SPECS[name]
+
+
+def make_sim_env(name: str, **kwargs: Any):
+    """The bare simulator of env ``name`` (``TopDownNavEnv`` or ``EgoDrivingEnv``), built with ``kwargs``."""
+    module, _, cls = get_env_spec(name).entry_point.partition(":")
+    return getattr(importlib.import_module(module), cls)(**kwargs)
+
+
+def images_to_tensor(images: np.ndarray) -> torch.Tensor:
+    """Renders ``(..., H, W, 3)`` uint8 -> ``(..., 3, H, W)`` float32 in ``[0, 1]``, the policies' input."""
+    return torch.from_numpy(np.ascontiguousarray(images)).movedim(-1, -3).float() / 255.0

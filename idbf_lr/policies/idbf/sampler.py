@@ -1,0 +1,232 @@
+"""The contrastive sampler: latent states x_unsafe just off the demonstrations, where B must be negative.
+
+Where this sits: the trainer's side of dataset -> trainer -> checkpoint. Per safe latent x_safe it draws
+candidate actions, keeps those the frozen BC density finds unlikely at that state (pi_BC(u | s) below a
+threshold, or its ratio to the action marginal), and propagates each kept one through the world
+model's learned f + g u (paper: one dt; variants: longer horizons, graded targets, latent negatives).
+The BC density is a separate ``bc_density`` checkpoint, loaded on first use and never saved with the
+iDBF.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import torch
+from torch import Tensor
+
+if TYPE_CHECKING:
+    from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModel
+
+THRESHOLD_MODES = ("density", "ratio")
+HORIZON_MODES = ("fixed", "uniform")
+TARGET_MODES = ("constant", "graded")
+CANDIDATE_MODES = ("uniform", "perturbed")
+
+
+@dataclass(frozen=True)
+class ContrastiveSamplerConfig:
+    """How x_unsafe is made: the fields of the same names on ``IDBFConfig`` (defaults and docs there and in
+    the README), read off it by ``from_config``.
+
+    ``eps_safe`` and ``eps_unsafe`` set the targets ``B(x_unsafe) <= -target`` the samples get.
+    """
+
+    num_candidates: int
+    density_threshold: float
+    threshold_mode: str
+    contrastive_steps: int
+    candidate_sampling: str
+    candidate_noise_std: float
+    contrastive_horizon: str
+    contrastive_target: str
+    detach_contrastive: bool
+    latent_negatives: int
+    latent_negative_scale: float
+    latent_negative_margin: float
+    eps_safe: float
+    eps_unsafe: float
+
+    def __post_init__(self) -> None:
+        if self.latent_negatives < 0 or self.latent_negative_scale <= 0 or self.latent_negative_margin < 0:
+            raise ValueError(
+                "`latent_negatives` must be >= 0, `latent_negative_scale` > 0 and `latent_negative_margin` >= 0, "
+                f"got {self.latent_negatives}, {self.latent_negative_scale}, {self.latent_negative_margin}."
+            )
+        if self.num_candidates < 1 or self.contrastive_steps < 1:
+            raise ValueError(
+                f"`num_candidates` and `contrastive_steps` must be >= 1, got {self.num_candidates}, {self.contrastive_steps}."
+            )
+        if not self.density_threshold > 0:
+            raise ValueError(f"`density_threshold` must be > 0, got {self.density_threshold}.")
+        if not self.candidate_noise_std > 0:
+            raise ValueError(f"`candidate_noise_std` must be > 0, got {self.candidate_noise_std}.")
+        for name, allowed in (
+            ("candidate_sampling", CANDIDATE_MODES),
+            ("contrastive_target", TARGET_MODES),
+            ("contrastive_horizon", HORIZON_MODES),
+            ("threshold_mode", THRESHOLD_MODES),
+        ):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"`{name}` must be one of {allowed}, got '{getattr(self, name)}'.")
+
+    @classmethod
+    def from_config(cls, config: Any) -> ContrastiveSamplerConfig:
+        """The sampler's fields read off a config that has them (an ``IDBFConfig``)."""
+        return cls(**{f.name: getattr(config, f.name) for f in fields(cls)})
+
+
+class ContrastiveSamples(NamedTuple):
+    """``x_unsafe (N_kept, d)``, each sample's hinge target ``(N_kept,)`` (B is asked to reach
+    ``<= -target``) and the fraction of candidates the density kept (scalar tensor)."""
+
+    x_unsafe: Tensor
+    targets: Tensor
+    kept_fraction: Tensor
+
+
+class ContrastiveSampler:
+    """Makes x_unsafe for L_iDBF from safe latents, a frozen BC density and the world model's dynamics.
+
+    Args:
+        config: ``ContrastiveSamplerConfig``.
+        world_model: the ``LatentWorldModel`` whose ``predict`` propagates the kept candidates.
+        action_dim: ``m``; candidates live in the box ``[-1, 1]^m``.
+        bc_density_path: the frozen ``bc_density`` checkpoint, loaded on first use.
+        device: where the BC density runs.
+    """
+
+    def __init__(
+        self,
+        config: ContrastiveSamplerConfig,
+        world_model: LatentWorldModel,
+        action_dim: int,
+        bc_density_path: str | Path | None,
+        device: str = "cpu",
+    ) -> None:
+        self.config = config
+        self.world_model = world_model
+        self.action_dim = action_dim
+        self.bc_density_path = bc_density_path
+        self.device = device
+        self._bc = None
+
+    def bc_density(self):
+        """``LoadedPolicy`` of the frozen BC density (weights without gradients)."""
+        if self._bc is None:
+            from idbf_lr.policies.loading import load_policy
+
+            if not self.bc_density_path:
+                raise ValueError("idbf training needs --policy.bc_density_path=<bc_density checkpoint>.")
+            if not Path(self.bc_density_path).exists():
+                raise FileNotFoundError(f"bc_density checkpoint not found: {self.bc_density_path}")
+            loaded = load_policy(self.bc_density_path, "bc_density", device=self.device)
+            loaded.policy.requires_grad_(False)
+            self._bc = loaded
+        return self._bc
+
+    def condition(self, state: Tensor | None, image: Tensor) -> Tensor:
+        """The BC density's input: the privileged ``state`` or the ``image``, as its checkpoint says."""
+        if self.bc_density().policy.config.condition_on != "state":
+            return image
+        if state is None:
+            raise ValueError(
+                f"the BC density at {self.bc_density_path} is state-conditioned: the batch needs the state"
+            )
+        return state
+
+    @torch.no_grad()
+    def candidate_log_density(self, condition: Tensor, candidates: Tensor) -> Tensor:
+        """log pi_BC(u | s) (or log of the ratio to the batch's action marginal) for candidates (N, n, m).
+
+        `condition` is (N, s) raw state or (N, C, H, W) image, matching the BC checkpoint.
+        """
+        policy, preprocessor, _ = self.bc_density()
+        key = policy.config.condition_key
+        batch = preprocessor({key: condition})
+        log_p = policy.log_prob(batch, candidates)  # (N, n)
+        if self.config.threshold_mode == "ratio":
+            rows = torch.randperm(condition.shape[0], device=condition.device)[:128]  # any order of frames
+            mixture = policy.mixture({key: batch[key][rows]})
+            flat = candidates.reshape(1, -1, candidates.shape[-1]).expand(mixture.logits.shape[0], -1, -1)
+            per_state = mixture.log_prob(flat)  # (S, N * n): pi(u | s_j) for every candidate
+            log_marginal = torch.logsumexp(per_state, dim=0) - math.log(per_state.shape[0])
+            log_p = log_p - log_marginal.reshape(log_p.shape)
+        return log_p
+
+    def keep(self, condition: Tensor, candidates: Tensor) -> Tensor:
+        """(N, n) bool: the candidates the density threshold keeps as unlikely."""
+        return self.candidate_log_density(condition, candidates) < math.log(self.config.density_threshold)
+
+    def draw_candidates(self, n: int, u_safe: Tensor | None = None, device: Any = None) -> Tensor:
+        """(n, num_candidates, m) candidate actions in the [-1, 1] box, as `candidate_sampling` says.
+
+        u_safe (n, m): the demonstrated actions, needed by `candidate_sampling="perturbed"`.
+        """
+        cfg, m = self.config, self.action_dim
+        if cfg.candidate_sampling == "perturbed":
+            if u_safe is None:
+                raise ValueError('candidate_sampling="perturbed" needs the demonstrated actions u_safe')
+            noise = cfg.candidate_noise_std * torch.randn(n, cfg.num_candidates, m, device=u_safe.device)
+            return (u_safe.detach().unsqueeze(1) + noise).clamp(-1.0, 1.0)
+        return torch.rand(n, cfg.num_candidates, m, device=device) * 2.0 - 1.0
+
+    def sample(self, x_safe: Tensor, condition: Tensor, u_safe: Tensor | None = None) -> ContrastiveSamples:
+        """Contrastive samples for safe latents x_safe (N, d).
+
+        condition (N, ...) is the BC density's input at the same frames; u_safe (N, m) the demonstrated
+        actions (needed by `candidate_sampling="perturbed"`). Targets are `eps_unsafe` except with
+        `contrastive_target="graded"`, where a candidate propagated k of K = `contrastive_steps` steps
+        gets (eps_safe + eps_unsafe) k / K - eps_safe: B is asked to fall linearly from eps_safe at the
+        data to -eps_unsafe after K steps off it. With `latent_negatives` on, the off-manifold samples
+        of `latent_negatives(x_safe)` follow the propagated candidates.
+        """
+        cfg = self.config
+        candidates = self.draw_candidates(x_safe.shape[0], u_safe, x_safe.device)
+        keep = self.keep(condition, candidates)
+        start = x_safe.detach() if cfg.detach_contrastive else x_safe
+        off_manifold = self.latent_negatives(x_safe)  # empty unless that variant is on
+        off_targets = off_manifold.new_full((off_manifold.shape[0],), cfg.eps_unsafe)
+        rows, cols = keep.nonzero(as_tuple=True)
+        if rows.numel() == 0:
+            return ContrastiveSamples(off_manifold, off_targets, keep.float().mean())
+        u = candidates[rows, cols]  # (N_kept, m)
+        u_seq = u.unsqueeze(1).expand(-1, cfg.contrastive_steps, -1)
+        trajectory = self.world_model.predict(start[rows], u_seq)  # (N_kept, steps + 1, d)
+        if cfg.contrastive_horizon == "uniform":
+            horizon = torch.randint(1, cfg.contrastive_steps + 1, (rows.numel(),), device=x_safe.device)
+        else:
+            horizon = torch.full((rows.numel(),), cfg.contrastive_steps, device=x_safe.device)
+        x_unsafe = trajectory[torch.arange(rows.numel(), device=x_safe.device), horizon]
+        if cfg.contrastive_target == "graded":
+            fraction = horizon.to(x_unsafe.dtype) / cfg.contrastive_steps
+            targets = (cfg.eps_safe + cfg.eps_unsafe) * fraction - cfg.eps_safe
+        else:
+            targets = x_unsafe.new_full((rows.numel(),), cfg.eps_unsafe)
+        if cfg.detach_contrastive:
+            x_unsafe = x_unsafe.detach()
+        if off_manifold.numel():
+            x_unsafe = torch.cat([x_unsafe, off_manifold])
+            targets = torch.cat([targets, off_targets.to(targets.dtype)])
+        return ContrastiveSamples(x_unsafe, targets, keep.float().mean())
+
+    @torch.no_grad()
+    def latent_negatives(self, x_safe: Tensor) -> Tensor:
+        """Off-manifold x_unsafe (N_kept, d): noisy copies of x_safe (N, d) far from every x_safe.
+
+        Coordinates are scaled by the batch's per-dimension std, so `latent_negative_scale` and
+        `latent_negative_margin` are in units of the data's own spread.
+        """
+        cfg = self.config
+        if cfg.latent_negatives == 0 or x_safe.shape[0] < 2:
+            return x_safe.new_zeros(0, x_safe.shape[1])
+        x_safe = x_safe.detach()
+        mean, std = x_safe.mean(dim=0), x_safe.std(dim=0).clamp_min(1e-6)
+        z = (x_safe - mean) / std
+        noisy = z.repeat(cfg.latent_negatives, 1)
+        noisy = noisy + cfg.latent_negative_scale * torch.randn_like(noisy)
+        nearest = torch.cdist(noisy, z).min(dim=1).values  # (N * latent_negatives,)
+        return noisy[nearest > cfg.latent_negative_margin] * std + mean

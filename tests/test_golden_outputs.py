@@ -1,0 +1,114 @@
+"""The shipped filters and the iDBF loss give the numbers they gave when ``tests/golden`` was recorded.
+
+``tests/golden/shipped_outputs.npz`` holds, per env, a fixed set of rendered observations (2 envs x 24
+steps of demonstrator rollouts), reference actions, and what the shipped ``policies/<env>/idbf`` filter
+returned for them (u, B, QP status, residual; traced and eager), the two sampling baselines' actions,
+and the idbf training loss on a fixed batch of three 9-frame sequences. It was recorded at commit
+8dd033b, before the barrier maths moved to ``idbf_lr.certificate``; any refactor must keep it to 1e-6.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from idbf_lr import (
+    BCDensityFilter,
+    ClassK,
+    EnsembleVarianceFilter,
+    IDBFQPFilter,
+    SamplingConfig,
+    images_to_tensor,
+    load_policy,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+GOLDEN = np.load(REPO / "tests" / "golden" / "shipped_outputs.npz")
+STEPS, ENVS = 24, 2
+TOL = 1e-6
+
+
+def shipped(env: str, kind: str):
+    return load_policy(REPO / "policies" / env / kind, kind)
+
+
+def observations(env: str) -> torch.Tensor:
+    """(T, B, 3, 64, 64) float images in [0, 1] of the first two recorded rollouts."""
+    images = GOLDEN[f"{env}_images"][:ENVS]  # (B, T, 64, 64, 3) uint8
+    return torch.stack([images_to_tensor(images[:, t]) for t in range(STEPS)])
+
+
+@pytest.fixture(scope="module", params=["nav", "driving"])
+def env(request) -> str:
+    return request.param
+
+
+@pytest.mark.parametrize("trace", [True, False])
+def test_shipped_idbf_filter_outputs_are_unchanged(env, trace):
+    idbf = shipped(env, "idbf").policy
+    flt = IDBFQPFilter(idbf, [-1, -1], [1, 1], trace=trace)  # the checkpoint's alpha and margin b0
+    assert flt.class_k == ClassK(alpha=idbf.alpha, b0=idbf.filter_margin)
+    images, u_ref = observations(env), torch.from_numpy(GOLDEN[f"{env}_u_ref"])
+    tag = f"{env}_filter_{{}}_trace{int(trace)}"
+    for t in range(STEPS):
+        u, diagnostics = flt.filter({"observation.image": images[t]}, u_ref[t])
+        np.testing.assert_allclose(u.numpy(), GOLDEN[tag.format("u")][t], atol=TOL, rtol=0)
+        np.testing.assert_allclose(diagnostics.barrier.numpy(), GOLDEN[tag.format("B")][t], atol=TOL, rtol=0)
+        np.testing.assert_array_equal(diagnostics.status.numpy(), GOLDEN[tag.format("status")][t])
+        np.testing.assert_allclose(
+            diagnostics.residual_before.numpy(), GOLDEN[tag.format("residual")][t], atol=TOL, rtol=0
+        )
+
+
+def test_sampling_baselines_pick_the_same_actions(env):
+    idbf = shipped(env, "idbf").policy
+    bc, bc_pre, _ = shipped(env, "bc_density")
+    ensemble = EnsembleVarianceFilter(
+        idbf,
+        lambda x, c: idbf.ensemble_velocity(x, c)[1],
+        [-1, -1],
+        [1, 1],
+        SamplingConfig(threshold=0.001, n_candidates=50, seed=0),
+    )
+    density = BCDensityFilter(
+        lambda batch, c: bc.density(bc_pre({"observation.state": batch["observation.state"]}), c),
+        [-1, -1],
+        [1, 1],
+        SamplingConfig(threshold=0.35, n_candidates=50, seed=0),
+    )
+    images, u_ref = observations(env), torch.from_numpy(GOLDEN[f"{env}_u_ref"])
+    states = torch.from_numpy(GOLDEN[f"{env}_states"][:ENVS]).transpose(0, 1)  # (T, B, s)
+    for t in range(STEPS):
+        u_ens = ensemble.filter({"observation.image": images[t]}, u_ref[t])[0]
+        u_bc = density.filter({"observation.state": states[t]}, u_ref[t])[0]
+        np.testing.assert_allclose(u_ens.numpy(), GOLDEN[f"{env}_ensemble_u"][t], atol=TOL, rtol=0)
+        np.testing.assert_allclose(u_bc.numpy(), GOLDEN[f"{env}_bc_u"][t], atol=TOL, rtol=0)
+
+
+@pytest.mark.parametrize(
+    ("frozen", "active"), [(True, False), (False, False), (True, True)], ids=["frozen", "joint", "all-active"]
+)
+def test_idbf_loss_on_a_fixed_batch_is_unchanged(env, frozen, active):
+    idbf = shipped(env, "idbf").policy
+    idbf.config.bc_density_path = str(REPO / "policies" / env / "bc_density")
+    idbf.config.freeze_world_model = frozen
+    if active:  # every hinge active, so the Lie derivative enters the loss
+        idbf.config.eps_safe, idbf.config.eps_ascent = 1.0, 10.0
+    images = GOLDEN[f"{env}_images"][2:5, :9]  # (3, 9, 64, 64, 3)
+    batch = {
+        "observation.image": torch.stack([images_to_tensor(seq) for seq in images]),
+        "action": torch.from_numpy(GOLDEN[f"{env}_actions"][2:5, :9]),
+        "observation.state": torch.from_numpy(GOLDEN[f"{env}_states"][2:5, :9]),
+    }
+    idbf.train()
+    torch.manual_seed(0)
+    loss, logs = idbf.forward(batch)
+    tag = f"{env}_loss_frozen{int(frozen)}_active{int(active)}"
+    assert float(loss.detach()) == pytest.approx(float(GOLDEN[tag]), abs=TOL)
+    recorded = {k[len(tag) + 5 :]: float(GOLDEN[k]) for k in GOLDEN.files if k.startswith(tag + "_log_")}
+    assert set(logs) == set(recorded)
+    for key, value in recorded.items():
+        assert logs[key] == pytest.approx(value, abs=TOL, nan_ok=True), key
