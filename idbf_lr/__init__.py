@@ -54,6 +54,7 @@ _EXPORTS: dict[str, str] = {
     "get_judge": "idbf_lr.envs.judge",
     "images_to_tensor": "idbf_lr.envs.spec",
     "split_episodes": "idbf_lr.splits",
+    "FrameCachedDataset": "idbf_lr.data.frame_cache",
     "make_demonstrator": "idbf_lr.data.demonstrators",
     "safe_observations": "idbf_lr.data.demonstrators",
     "recipe": "idbf_lr.recipes",

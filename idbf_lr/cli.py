@@ -104,6 +104,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
         extra,
         hold_out=args.hold_out,
         init_from=args.init_from,
+        frame_cache=args.frame_cache,
     )
     if args.print_only:
         print(
@@ -111,7 +112,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
             + " ".join(a if "episodes=" not in a else "--dataset.episodes=[...]" for a in argv)
         )
         return
-    run_lerobot_train(argv)
+    run_lerobot_train(argv, frame_cache=args.frame_cache, frame_cache_dir=args.frame_cache_dir)
 
 
 def _cmd_eval(args: argparse.Namespace) -> None:
@@ -326,6 +327,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--init-from",
         help="fine-tune from this checkpoint of the same policy type (keeps its architecture; e.g. a "
         "world model pre-trained on short sequences, continued with a longer --policy.T_pred)",
+    )
+    train.add_argument(
+        "--frame-cache",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="serve training from the dataset's decoded frame store, built once (--no-frame-cache: "
+        "plain lerobot-train, decoding PNG/video frames for every sample)",
+    )
+    train.add_argument(
+        "--frame-cache-dir",
+        help="where frame stores live (default $IDBF_LR_CACHE/frames or ~/.cache/idbf_lr/frames)",
     )
     train.add_argument("--print-only", action="store_true", help="print the lerobot-train command and stop")
     train.add_argument("lerobot_args", nargs=argparse.REMAINDER, help="flags passed on to lerobot-train")

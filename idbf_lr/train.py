@@ -14,9 +14,12 @@ The per-env defaults are ``idbf_lr.recipes`` (the stages and the variants the sh
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import idbf_lr.policies  # noqa: F401  (registers the policy types with LeRobot)
 from idbf_lr.policies.common import check_checkpoint_type
@@ -45,12 +48,18 @@ def lerobot_train_argv(
     extra: list[str] | None = None,
     hold_out: bool = False,
     init_from: str | Path | None = None,
+    frame_cache: bool = True,
 ) -> list[str]:
     """The ``lerobot-train`` flags this front would run (later flags override earlier ones).
 
     ``init_from``: a checkpoint of the same policy type to fine-tune from (LeRobot's ``--policy.path``):
     its config (architecture included) is kept, the per-env ``--policy.*`` defaults are not applied,
     and flags in ``extra`` still override it (for example a longer ``--policy.T_pred``).
+
+    ``frame_cache``: the run will read the frame store (``run_lerobot_train(frame_cache=True)``), so the
+    DataLoader works in the trainer's process (``--num_workers=0``): a cached batch takes ~10 ms, less
+    than a worker process competing with the trainer's threads costs on 2 cores (docs/BENCHMARKS.md).
+    Plain decoding keeps one worker. Pass ``--num_workers=N`` after ``--`` on a bigger machine.
     """
     shipped = recipe(policy_type, env)
     if not (Path(root) / "meta" / "info.json").exists():
@@ -88,7 +97,7 @@ def lerobot_train_argv(
         f"--output_dir={output_dir}",
         "--save_freq=500",
         "--log_freq=50",
-        "--num_workers=1",
+        f"--num_workers={0 if frame_cache else 1}",
         *defaults,
     ]
     if hold_out:
@@ -96,13 +105,57 @@ def lerobot_train_argv(
     return argv + user
 
 
-def run_lerobot_train(argv: list[str]) -> None:
-    """Run LeRobot's trainer in this process with ``argv`` (what the ``lerobot-train`` script does)."""
+@contextlib.contextmanager
+def frame_cached_training(cache_dir: str | Path | None = None) -> Iterator[None]:
+    """While active, LeRobot's trainer reads its dataset through a ``FrameCachedDataset``.
+
+    LeRobot 0.4.4 offers no supported way to choose the training dataset's class: ``DatasetConfig`` has
+    no type field, the policy's processors run on batches the DataLoader already decoded, and
+    ``lerobot_*`` plugins register policies, envs and processor steps only. So ``idbf-lr train``, which
+    runs LeRobot's trainer in its own process, hands it a dataset factory at the one seam it has:
+    ``lerobot.scripts.lerobot_train.make_dataset``, wrapped (LeRobot still builds the dataset, with its
+    episodes, delta timestamps, transforms and stats) and restored on exit. ``lerobot-train`` run
+    directly is never affected. Streaming datasets are passed through unchanged. For this package's
+    policy types the items hold only the keys ``forward`` reads (the config's ``batch_keys``).
+    """
+    from lerobot.scripts import lerobot_train
+
+    from idbf_lr.data.frame_cache import FrameCachedDataset
+
+    original = getattr(lerobot_train, "make_dataset", None)
+    if original is None:
+        raise RuntimeError(
+            "this LeRobot version's lerobot_train has no make_dataset to wrap: run with --no-frame-cache"
+        )
+
+    def make_dataset(cfg: Any) -> Any:  # cfg: LeRobot's TrainPipelineConfig
+        dataset = original(cfg)
+        if cfg.dataset.streaming:
+            return dataset
+        keys = getattr(cfg.policy, "batch_keys", None)  # this package's policy types say what they read
+        return FrameCachedDataset(dataset, cache_dir, keys=keys)
+
+    lerobot_train.make_dataset = make_dataset
+    try:
+        yield
+    finally:
+        lerobot_train.make_dataset = original
+
+
+def run_lerobot_train(
+    argv: list[str], frame_cache: bool = True, frame_cache_dir: str | Path | None = None
+) -> None:
+    """Run LeRobot's trainer in this process with ``argv`` (what the ``lerobot-train`` script does).
+
+    ``frame_cache``: serve the dataset from its decoded frame store (``idbf_lr.data.frame_cache``; the
+    store is built on first use, with a progress bar). ``False`` is plain ``lerobot-train``.
+    """
     from lerobot.scripts.lerobot_train import main
 
     saved = sys.argv
     sys.argv = ["lerobot-train", *argv]
     try:
-        main()
+        with frame_cached_training(frame_cache_dir) if frame_cache else contextlib.nullcontext():
+            main()
     finally:
         sys.argv = saved

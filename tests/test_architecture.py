@@ -23,7 +23,12 @@ ALLOWED: dict[str, set[str]] = {
     "idbf_lr.filters": {"idbf_lr.certificate"},
     "idbf_lr.policies": {"idbf_lr.certificate"},
     "idbf_lr.viz": {"idbf_lr.envs"},
-    "idbf_lr.train": {"idbf_lr.policies", "idbf_lr.recipes", "idbf_lr.splits"},
+    "idbf_lr.train": {
+        "idbf_lr.data",
+        "idbf_lr.policies",
+        "idbf_lr.recipes",
+        "idbf_lr.splits",
+    },  # data: frame store
     "idbf_lr.eval": {
         "idbf_lr.certificate",
         "idbf_lr.envs",

@@ -131,6 +131,11 @@ class BCDensityConfig(PreTrainedConfig):
         return (self.condition_key, ACTION)
 
     @property
+    def batch_keys(self) -> tuple[str, ...]:
+        """The batch keys ``forward`` reads (a training dataset may serve only these)."""
+        return (self.condition_key, ACTION)
+
+    @property
     def condition_shape(self) -> tuple[int, ...]:
         """(state_dim,) or (C, H, W)."""
         if self.condition_on == "state":

@@ -120,6 +120,11 @@ class IDBFConfig(LatentWorldModelConfig):
     latent_negative_scale: float = 0.5
     latent_negative_margin: float = 0.2
 
+    @property
+    def batch_keys(self) -> tuple[str, ...]:
+        """The batch keys ``forward`` reads: the world model's and the BC density's condition (state)."""
+        return (self.image_key, "action", self.state_key)
+
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.barrier_activation not in ACTIVATIONS:

@@ -192,6 +192,12 @@ class LatentWorldModelConfig(PreTrainedConfig):
         return (self.image_key, ACTION)
 
     @property
+    def batch_keys(self) -> tuple[str, ...]:
+        """The batch keys ``forward`` reads besides their ``_is_pad`` masks (a training dataset may serve
+        only these)."""
+        return (self.image_key, ACTION)
+
+    @property
     def image_shape(self) -> tuple[int, int, int]:
         """(C, H, W) of the camera feature: what `encode` is given."""
         c, h, w = require_image_feature(self.input_features, self.image_key, 0)
