@@ -28,6 +28,7 @@ _EXPORTS: dict[str, str] = {
     "BarrierQP": "idbf_lr.filters.qp",
     "QPConfig": "idbf_lr.filters.qp",
     "FallbackConfig": "idbf_lr.filters.fallback",
+    "OutOfDistributionConfig": "idbf_lr.filters.fallback",
     "FilterDiagnostics": "idbf_lr.filters.diagnostics",
     "FilterStatus": "idbf_lr.filters.diagnostics",
     # the barrier maths

@@ -20,6 +20,7 @@ from idbf_lr import (
     ClassK,
     EnsembleVarianceFilter,
     IDBFQPFilter,
+    OutOfDistributionConfig,
     SamplingConfig,
     images_to_tensor,
     load_policy,
@@ -49,7 +50,8 @@ def env(request) -> str:
 @pytest.mark.parametrize("trace", [True, False])
 def test_shipped_idbf_filter_outputs_are_unchanged(env, trace):
     idbf = shipped(env, "idbf").policy
-    flt = IDBFQPFilter(idbf, [-1, -1], [1, 1], trace=trace)  # the checkpoint's alpha and margin b0
+    # The checkpoint's alpha and margin b0; no out-of-distribution fallback (added after the recording).
+    flt = IDBFQPFilter(idbf, [-1, -1], [1, 1], trace=trace, ood=OutOfDistributionConfig.off())
     assert flt.class_k == ClassK(alpha=idbf.alpha, b0=idbf.filter_margin)
     images, u_ref = observations(env), torch.from_numpy(GOLDEN[f"{env}_u_ref"])
     tag = f"{env}_filter_{{}}_trace{int(trace)}"

@@ -38,7 +38,8 @@ class LatentBarrierModel(LatentEncoder, Protocol):
     ``barrier`` must treat samples independently (eval mode: no batch statistics, no dropout), because
     ``dB/dx`` is taken for the whole batch at once as ``grad(B(x).sum(), x)``. A model may also offer
     ``barrier_with_gradient(x) -> (B (B,), dB/dx (B, d))`` in closed form (the ``idbf`` policy does);
-    the filter then skips autograd and can trace the whole step (``TracedFilterStep``).
+    the filter then skips autograd and can trace the whole step (``TracedFilterStep``), and
+    ``image_shape`` ``(C, H, W)``, against which the filter checks every observation.
     """
 
     alpha: float

@@ -32,6 +32,8 @@ class EnvSpec:
     demo_episode_steps: int
     eval_episode_steps: int  # paper's evaluation length
 
+    # What a filter applies when it cannot trust its inputs; NaN holds that dimension at its last value.
+    fallback_action: tuple[float, ...] = (0.0, 0.0)
     image_shape: tuple[int, int, int] = (64, 64, 3)  # (H, W, C) uint8 render
 
     @property
@@ -70,6 +72,7 @@ ENV_SPECS: dict[str, EnvSpec] = {
         task="Drive along the corridor without touching the walls.",
         action_low=(-1.0, -1.0),
         action_high=(1.0, 1.0),
+        fallback_action=(-1.0, float("nan")),  # brake: speed command at its minimum, steering held
         demo_episodes=450,
         demo_episode_steps=100,
         eval_episode_steps=1000,

@@ -39,6 +39,7 @@ class EvaluationConfig:
     n_candidates: int = 200
     alpha: float | None = None  # override the checkpoint's gamma slope at run time
     b0: float | None = None  # run-time margin; None: the checkpoint's filter_margin (0: the paper)
+    ood: bool = True  # out-of-distribution fallback (OutOfDistributionConfig()); False: the paper's filter
     batch_size: int = 20
 
 
@@ -80,12 +81,21 @@ def reference_policy(env: str):
 def build_methods(config: EvaluationConfig) -> dict[str, object]:
     """Name -> policy-like object (``select_action``, ``reset``, ``last_diagnostics``) for each method."""
     from idbf_lr.filters.baselines import BCDensityFilter, EnsembleVarianceFilter, SamplingConfig
+    from idbf_lr.filters.fallback import FallbackConfig, OutOfDistributionConfig
+    from idbf_lr.filters.qp import QPConfig
     from idbf_lr.filters.safety_filtered_policy import SafetyFilterConfig, SafetyFilteredPolicy
 
     reference = reference_policy(config.env)
     spec = get_env_spec(config.env)
     low, high = list(spec.action_low), list(spec.action_high)
-    filter_config = SafetyFilterConfig(action_low=low, action_high=high, alpha=config.alpha, b0=config.b0)
+    filter_config = SafetyFilterConfig(
+        action_low=low,
+        action_high=high,
+        alpha=config.alpha,
+        b0=config.b0,
+        qp=QPConfig(fallback=FallbackConfig(mode="constant", action=spec.fallback_action)),
+        ood=OutOfDistributionConfig() if config.ood else OutOfDistributionConfig.off(),
+    )
     methods: dict[str, object] = {}
     idbf = (
         load_policy(config.idbf_path, "idbf", processors=False).policy

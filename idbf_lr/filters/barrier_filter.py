@@ -26,10 +26,16 @@ import torch
 from idbf_lr.certificate.class_k import ClassK
 from idbf_lr.certificate.lie import evaluate_lie_derivatives, qp_constraint
 from idbf_lr.certificate.protocol import LatentBarrierModel
-from idbf_lr.filters.diagnostics import FilterDiagnostics, normalised_intervention
+from idbf_lr.filters.diagnostics import FilterDiagnostics, FilterStatus, normalised_intervention
+from idbf_lr.filters.fallback import OutOfDistributionConfig, fallback_action
 from idbf_lr.filters.latent import LatentTracker
-from idbf_lr.filters.qp import BarrierQP, QPConfig
-from idbf_lr.filters.traced_step import TracedFilterStep
+from idbf_lr.filters.qp import BarrierQP, QPConfig, QPResult
+from idbf_lr.filters.traced_step import TracedFilterStep, TracingError
+
+_RELAXED = int(FilterStatus.RELAXED)
+_OOD_OBSERVATION = int(FilterStatus.OOD_OBSERVATION)
+_BELOW_FLOOR = int(FilterStatus.BELOW_FLOOR)
+_INFEASIBLE = int(FilterStatus.INFEASIBLE)
 
 
 def _to_numpy(t: torch.Tensor) -> np.ndarray:
@@ -49,6 +55,14 @@ class IDBFQPFilter:
         trace: run encode, B, dB/dx, f and g as one frozen TorchScript graph (``TracedFilterStep``)
             when the model supports it (the ``idbf`` policy does); same numbers, about 0.2 ms less per
             step at batch 1. ``False`` keeps eager PyTorch (autograd models always use it).
+        ood: when to apply ``qp_config.fallback`` instead of the QP's action (default: a constant or
+            out-of-range image, B below 0, an infeasible constraint); ``OutOfDistributionConfig.off()``
+            is the filter as the paper states it.
+
+    Out of distribution the filter applies the fallback action (``qp_config.fallback``; default zero:
+    stop) and flags the env with ``OOD_OBSERVATION``, ``BELOW_FLOOR`` or ``INFEASIBLE``: far from the data
+    B and dB/dx mean nothing, and following them at full speed is worse than doing nothing. A latent
+    encoded from an image unlike the data is not kept for the next step.
     """
 
     def __init__(
@@ -60,8 +74,10 @@ class IDBFQPFilter:
         class_k: ClassK | None = None,
         image_key: str = "observation.image",
         trace: bool = True,
+        ood: OutOfDistributionConfig | None = None,
     ) -> None:
         self.model = model
+        self.ood = ood if ood is not None else OutOfDistributionConfig()
         self.traced_step = TracedFilterStep(model) if trace and TracedFilterStep.supports(model) else None
         if class_k is None:
             class_k = ClassK(alpha=float(model.alpha), b0=float(model.filter_margin))
@@ -85,13 +101,12 @@ class IDBFQPFilter:
         ``u`` has ``u_ref``'s dtype and device. Never raises on NaN/inf values (see ``QPConfig.fallback``).
         """
         start = time.perf_counter()
-        image = batch[self.image_key]
-        if image.ndim == 3:
-            image = image.unsqueeze(0)
+        image = self._checked_image(batch)
         # A NaN or inf pixel makes the image's sum non-finite (summed in float32 so fp16 cannot overflow).
         finite_obs = torch.isfinite(image.sum(dim=(1, 2, 3), dtype=torch.float32))
         if not bool(finite_obs.all()):  # keep the encoder's input sane; these envs get the fallback
             image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
+        unlike_data = self._unlike_data(image) & finite_obs.cpu().numpy()
 
         # Everything after the networks runs in float64 NumPy: at one env, a dozen torch ops on (1,)
         # tensors cost more than the QP.
@@ -100,7 +115,7 @@ class IDBFQPFilter:
             image, x_prev, u_prev = self.latent.inputs(image)
             try:
                 packed = self.traced_step.packed(image, x_prev, u_prev)
-            except RuntimeError as error:  # a model TorchScript cannot trace: stay eager from now on
+            except TracingError as error:  # a model TorchScript cannot trace: stay eager from now on
                 logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
                 self.traced_step = None
             else:
@@ -117,8 +132,10 @@ class IDBFQPFilter:
 
         u_ref_np = _to_numpy(u_ref)
         res = self.qp.solve(u_ref_np, a, b, invalid=invalid)
+        self._fall_back_out_of_distribution(res, barrier, a, b, u_ref_np, unlike_data, invalid)
         u = torch.from_numpy(res.u).to(dtype=u_ref.dtype, device=u_ref.device)
-        self.latent.commit(x, u, valid=None if not invalid.any() else torch.from_numpy(~invalid))
+        keep = ~(invalid | unlike_data)
+        self.latent.commit(x, u, valid=None if keep.all() else torch.from_numpy(keep))
 
         diagnostics = FilterDiagnostics(
             u_ref=torch.from_numpy(u_ref_np),
@@ -135,3 +152,73 @@ class IDBFQPFilter:
             slack=torch.from_numpy(res.slack),
         )
         return u, diagnostics
+
+    def _checked_image(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``batch[image_key]`` as ``(B, C, H, W)``; a one-line ValueError for a missing key or a wrong shape."""
+        if self.image_key not in batch:
+            raise ValueError(f"observation has no '{self.image_key}' (keys: {sorted(batch)})")
+        image = torch.as_tensor(batch[self.image_key])
+        if image.ndim == 3:
+            image = image.unsqueeze(0)
+        expected = tuple(getattr(self.model, "image_shape", ()) or ())
+        if image.ndim != 4 or (expected and tuple(image.shape[1:]) != expected):
+            want = f"(B, {', '.join(map(str, expected))})" if expected else "(B, C, H, W)"
+            hint = (
+                " (channels last? permute to (B, C, H, W))"
+                if image.ndim == 4 and image.shape[-1] in (1, 3, 4)
+                else ""
+            )
+            raise ValueError(f"'{self.image_key}' must have shape {want}, got {tuple(image.shape)}{hint}")
+        return image
+
+    def _unlike_data(self, image: torch.Tensor) -> np.ndarray:
+        """``(B,)`` bool: constant images (dead camera) or pixels outside the data's range."""
+        ood, flags = self.ood, np.zeros(image.shape[0], dtype=bool)
+        if ood.image_range is None and ood.min_image_std is None:
+            return flags
+        with torch.no_grad():
+            flat = image.reshape(image.shape[0], -1).float()
+            if ood.image_range is not None:
+                low, high = torch.aminmax(flat, dim=1)
+                flags |= (
+                    ((low < ood.image_range[0] - 1e-3) | (high > ood.image_range[1] + 1e-3)).cpu().numpy()
+                )
+            if ood.min_image_std is not None:
+                flags |= (flat.std(dim=1) < ood.min_image_std).cpu().numpy()
+        return flags
+
+    def _fall_back_out_of_distribution(
+        self,
+        res: QPResult,
+        barrier: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        u_ref: np.ndarray,
+        unlike_data: np.ndarray,
+        invalid: np.ndarray,
+    ) -> None:
+        """Overwrite ``res`` in place where the filter should not trust the QP (see the class docstring)."""
+        ood = self.ood
+        usable = ~invalid
+        status = res.status
+        reasons = [(unlike_data & usable, _OOD_OBSERVATION)]
+        if ood.barrier_floor is not None:
+            reasons.append((usable & (barrier < ood.barrier_floor), _BELOW_FLOOR))
+        if ood.on_infeasible == "fallback":
+            reasons.append((usable & (status == _RELAXED), _INFEASIBLE))
+        fallback = np.zeros_like(usable)
+        for mask, code in reasons:
+            new = mask & ~fallback
+            status[new] = code
+            fallback |= new
+        if not fallback.any():
+            return
+        previous = self.latent.u_prev
+        u_prev = (
+            None if previous is None or previous.shape[0] != len(fallback) else _to_numpy(previous)[fallback]
+        )
+        res.u[fallback] = fallback_action(
+            u_ref[fallback], self.qp.low, self.qp.high, self.qp.config.fallback, u_prev
+        )
+        res.residual_after[fallback] = (a[fallback] * res.u[fallback]).sum(axis=1) - b[fallback]
+        res.slack[fallback] = np.maximum(0.0, -res.residual_after[fallback])

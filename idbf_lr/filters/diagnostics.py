@@ -26,6 +26,10 @@ class FilterStatus(IntEnum):
     SOLVER_FAILED = 4  # PIQP did not report success: the exact closed-form projection was applied
     SAMPLED = 5  # sampling baseline: the closest admissible candidate was applied
     NO_ADMISSIBLE = 6  # sampling baseline: no candidate passed, u_ref applied unfiltered
+    # Out of distribution (iDBF filter, ``OutOfDistributionConfig``): the fallback action was applied.
+    OOD_OBSERVATION = 7  # the image is unlike the data: constant (dead camera) or pixels outside [0, 1]
+    BELOW_FLOOR = 8  # B(x) below the floor: the state is off the data, where dB/dx means nothing
+    INFEASIBLE = 9  # no action in the box meets the barrier condition (instead of a relaxed QP)
 
 
 @dataclass

@@ -42,6 +42,7 @@ from idbf_lr.certificate.class_k import ClassK
 from idbf_lr.certificate.protocol import LatentBarrierModel
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
 from idbf_lr.filters.diagnostics import FilterDiagnostics
+from idbf_lr.filters.fallback import OutOfDistributionConfig
 from idbf_lr.filters.qp import QPConfig
 
 Batch = dict[str, Any]
@@ -73,7 +74,9 @@ class SafetyFilterConfig(PreTrainedConfig):
             with; override only to study the filter).
         b0: run-time margin of ``gamma(B) = alpha (B - b0)``; ``None`` keeps the barrier model's
             ``filter_margin`` (the margin shipped with the checkpoint; 0 when it has none, as the paper).
-        qp: QP settings and the NaN fallback action.
+        qp: QP settings and the fallback action (for NaN inputs and out of distribution).
+        ood: when the iDBF filter applies the fallback instead of the QP (``OutOfDistributionConfig``;
+            default: a dead or out-of-range image, B < 0, an infeasible constraint).
         trace: run the barrier model's networks as one frozen TorchScript graph where it supports it
             (``TracedFilterStep``; same numbers, faster at small batches); ``False``: eager PyTorch.
     """
@@ -88,6 +91,7 @@ class SafetyFilterConfig(PreTrainedConfig):
     b0: float | None = None
     # Projection
     qp: QPConfig = field(default_factory=QPConfig)
+    ood: OutOfDistributionConfig = field(default_factory=OutOfDistributionConfig)
     trace: bool = True
 
     def __post_init__(self) -> None:
@@ -188,6 +192,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
             class_k=config.class_k(barrier_model.alpha, barrier_model.filter_margin),
             image_key=config.image_key,
             trace=config.trace,
+            ood=config.ood,
         )
         return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)
 

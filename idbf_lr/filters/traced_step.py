@@ -25,6 +25,10 @@ from torch import nn
 from idbf_lr.certificate.lie import lie_derivatives
 
 
+class TracingError(RuntimeError):
+    """``torch.jit.trace`` could not trace the model (not raised for bad inputs to a traced graph)."""
+
+
 class StepGraph(nn.Module):
     """``(image (B, 3, H, W), x_prev (B, d), u_prev (B, m)) -> [x | B(x) | dB/dx f | dB/dx g] (B, d + 2 + m)``.
 
@@ -98,7 +102,10 @@ class TracedFilterStep:
         graph = self._graphs.get(key)
         with torch.inference_mode(False), torch.no_grad():
             if graph is None:
-                graph = self._trace(image, x_prev, u_prev)
+                try:
+                    graph = self._trace(image, x_prev, u_prev)
+                except (RuntimeError, TypeError) as error:
+                    raise TracingError(str(error).splitlines()[0] if str(error) else repr(error)) from error
                 self._graphs[key] = graph
             packed = graph(image, x_prev, u_prev)
         width = x_prev.shape[1] + 2 + u_prev.shape[1]

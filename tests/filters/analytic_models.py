@@ -16,7 +16,9 @@ IMAGE_SHAPE = (3, 8, 8)
 def position_image(positions: torch.Tensor) -> torch.Tensor:
     """``(B, 2)`` positions -> ``(B, 3, 8, 8)`` images in ``[0, 1]`` that encode them."""
     positions = torch.as_tensor(positions, dtype=torch.float32).reshape(-1, 2)
-    image = torch.full((positions.shape[0], *IMAGE_SHAPE), 0.5)
+    # A fixed texture, so the image looks like a camera's (not constant) to the out-of-distribution check.
+    texture = torch.linspace(0.2, 0.8, IMAGE_SHAPE[0] * IMAGE_SHAPE[1] * IMAGE_SHAPE[2]).reshape(IMAGE_SHAPE)
+    image = texture.expand(positions.shape[0], *IMAGE_SHAPE).clone()
     image[:, 0, 0, :2] = (positions + 2.0) / 4.0
     return image
 

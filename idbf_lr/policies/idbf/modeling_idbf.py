@@ -142,6 +142,11 @@ class IDBFPolicy(PreTrainedPolicy):
         return self.config.action_dim
 
     @property
+    def image_shape(self) -> tuple[int, int, int]:
+        """(C, H, W) of the images ``encode`` takes: the filter checks observations against it."""
+        return self.config.image_shape
+
+    @property
     def alpha(self) -> float:
         return self.config.alpha
 

@@ -1,0 +1,126 @@
+"""Out of distribution the iDBF filter applies its fallback, flagged, instead of following B's gradient."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from idbf_lr import (
+    ClassK,
+    FallbackConfig,
+    FilterStatus,
+    IDBFQPFilter,
+    OutOfDistributionConfig,
+    QPConfig,
+    load_policy,
+)
+from idbf_lr.filters.fallback import fallback_action
+from tests.filters.analytic_models import DiscBarrierModel, position_image
+from tests.test_golden_outputs import REPO, observations
+
+
+def disc_filter(**kwargs) -> IDBFQPFilter:
+    return IDBFQPFilter(DiscBarrierModel(), [-1.0, -1.0], [1.0, 1.0], **kwargs)
+
+
+def test_outside_the_safe_set_the_filter_stops_instead_of_following_the_gradient():
+    # B = 1 - ||x||^2 = -1.25 at (1.5, 0): off the data, where a learned B's gradient means nothing.
+    u_ref = torch.tensor([[1.0, 0.0]])
+    image = {"observation.image": position_image([[1.5, 0.0]])}
+    projected_u, projected = disc_filter(ood=OutOfDistributionConfig.off()).filter(image, u_ref)
+    assert projected.status.tolist() == [FilterStatus.PROJECTED] and projected_u[0, 0] < -0.4
+    u, diagnostics = disc_filter().filter(image, u_ref)
+    assert diagnostics.status.tolist() == [FilterStatus.BELOW_FLOOR]
+    assert torch.equal(u, torch.zeros(1, 2)) and diagnostics.intervened.item()
+    assert diagnostics.barrier.item() == pytest.approx(-1.25)
+    _, lower_floor = disc_filter(ood=OutOfDistributionConfig(barrier_floor=-2.0)).filter(image, u_ref)
+    assert lower_floor.status.tolist() == [FilterStatus.PROJECTED]
+
+
+def test_an_infeasible_constraint_gets_the_fallback_not_a_relaxed_action():
+    # Keep B >= 0.5 at x = (0.9, 0) (B = 0.19) with speeds of at most 0.1: no action in the box can.
+    image = {"observation.image": position_image([[0.9, 0.0]])}
+    u_ref = torch.tensor([[0.1, 0.1]])
+    kwargs = {"class_k": ClassK(alpha=1.0, b0=0.5)}
+    box = ([-0.1, -0.1], [0.1, 0.1])
+    relaxed_u, relaxed = IDBFQPFilter(
+        DiscBarrierModel(), *box, ood=OutOfDistributionConfig.off(), **kwargs
+    ).filter(image, u_ref)
+    assert relaxed.status.tolist() == [FilterStatus.RELAXED] and relaxed_u[0, 0] == -0.1  # the box corner
+    u, diagnostics = IDBFQPFilter(DiscBarrierModel(), *box, **kwargs).filter(image, u_ref)
+    assert diagnostics.status.tolist() == [FilterStatus.INFEASIBLE]
+    assert torch.equal(u, torch.zeros(1, 2))
+    assert diagnostics.slack.item() > 0  # the fallback does not meet the condition either: reported
+
+
+@pytest.mark.parametrize(
+    "image",
+    [torch.zeros(1, 3, 8, 8), torch.ones(1, 3, 8, 8), position_image([[0.1, 0.2]]) * 255.0],
+    ids=["black", "white", "0-255"],
+)
+def test_a_dead_camera_or_unscaled_image_gets_the_fallback_on_every_step(image):
+    flt = disc_filter()
+    for _ in range(3):
+        u, diagnostics = flt.filter({"observation.image": image}, torch.tensor([[0.3, -0.2]]))
+        assert diagnostics.status.tolist() == [FilterStatus.OOD_OBSERVATION]
+        assert torch.equal(u, torch.zeros(1, 2))
+    # The latent from those frames is not kept: the next good frame starts from the last good state.
+    good = position_image([[0.1, 0.2]])
+    u, diagnostics = flt.filter({"observation.image": good}, torch.tensor([[0.3, -0.2]]))
+    assert diagnostics.status.tolist() == [FilterStatus.UNCHANGED]
+
+
+def test_the_shipped_nav_filter_stops_for_a_dead_camera():
+    idbf = load_policy(REPO / "policies" / "nav" / "idbf", "idbf").policy
+    flt = IDBFQPFilter(idbf, [-1, -1], [1, 1])
+    for image in (torch.zeros(1, 3, 64, 64), torch.ones(1, 3, 64, 64), observations("nav")[0][:1] * 255):
+        for _ in range(2):
+            u, diagnostics = flt.filter({"observation.image": image}, torch.tensor([[1.0, -1.0]]))
+            assert diagnostics.status.tolist() == [FilterStatus.OOD_OBSERVATION]
+            assert torch.equal(u, torch.zeros(1, 2))
+
+
+@pytest.mark.parametrize(
+    ("shape", "match"),
+    [
+        ((1, 1, 32, 32), r"must have shape \(B, 3, 64, 64\), got \(1, 1, 32, 32\)"),
+        ((1, 64, 64, 3), "channels last"),
+        ((1, 4, 64, 64), r"got \(1, 4, 64, 64\)"),
+    ],
+)
+def test_a_wrong_image_shape_is_one_line_and_the_traced_graph_survives(shape, match):
+    idbf = load_policy(REPO / "policies" / "nav" / "idbf", "idbf").policy
+    flt = IDBFQPFilter(idbf, [-1, -1], [1, 1])
+    good = observations("nav")[0][:1]
+    flt.filter({"observation.image": good}, torch.zeros(1, 2))
+    with pytest.raises(ValueError, match=match) as error:
+        flt.filter({"observation.image": torch.rand(*shape)}, torch.zeros(1, 2))
+    assert len(str(error.value).splitlines()) == 1
+    assert flt.traced_step is not None
+    _, diagnostics = flt.filter({"observation.image": good}, torch.zeros(1, 2))
+    assert flt.traced_step is not None and math.isfinite(diagnostics.barrier.item())
+    with pytest.raises(ValueError, match="has no 'observation.image'"):
+        flt.filter({"pixels": good}, torch.zeros(1, 2))
+
+
+def test_the_driving_fallback_brakes_and_holds_the_steering():
+    config = FallbackConfig(mode="constant", action=(-1.0, float("nan")))
+    u = fallback_action(
+        np.zeros((2, 2)),
+        np.array([-1.0, -1.0]),
+        np.array([1.0, 1.0]),
+        config,
+        np.array([[0.5, 0.3], [0.1, -0.7]]),
+    )
+    np.testing.assert_array_equal(u, [[-1.0, 0.3], [-1.0, -0.7]])
+    np.testing.assert_array_equal(
+        fallback_action(np.zeros((1, 2)), -np.ones(2), np.ones(2), config), [[-1.0, 0.0]]
+    )  # first step of an episode: nothing to hold, 0
+    flt = IDBFQPFilter(DiscBarrierModel(), [-1.0, -1.0], [1.0, 1.0], qp_config=QPConfig(fallback=config))
+    flt.filter({"observation.image": position_image([[0.1, 0.0]])}, torch.tensor([[0.2, 0.4]]))
+    u, diagnostics = flt.filter({"observation.image": torch.zeros(1, 3, 8, 8)}, torch.tensor([[0.2, 0.9]]))
+    assert diagnostics.status.tolist() == [FilterStatus.OOD_OBSERVATION]
+    torch.testing.assert_close(u, torch.tensor([[-1.0, 0.4]]))
