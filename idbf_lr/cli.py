@@ -115,21 +115,49 @@ def _cmd_train(args: argparse.Namespace) -> None:
     run_lerobot_train(argv, frame_cache=args.frame_cache, frame_cache_dir=args.frame_cache_dir)
 
 
+def _cmd_robust_suite(args: argparse.Namespace) -> None:
+    from idbf_lr.eval.robust import RobustSuiteConfig, markdown_table, run_robust_suite, save_robust_suite
+    from idbf_lr.policies.shipped import shipped_checkpoint
+
+    if args.env != "nav":
+        raise ValueError(
+            f"the robust suite is for nav (its adversarial references are nav's), not {args.env!r}"
+        )
+    config = RobustSuiteConfig(
+        idbf_path=str(args.idbf or shipped_checkpoint("nav", "idbf")),
+        random_episodes=args.episodes if args.episodes is not None else 100,
+        seed=args.seed if args.seed is not None else 5000,
+        episode_steps=args.steps or 250,
+        b0=args.b0,
+        alpha=args.alpha,
+        ood=args.ood,
+    )
+    with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout keeps the table
+        result = run_robust_suite(config)
+    output_dir = save_robust_suite(args.output_dir, result)
+    print(markdown_table(result))
+    print(f"per-episode records in {output_dir / 'robust_nav.json'}")
+
+
 def _cmd_eval(args: argparse.Namespace) -> None:
     from idbf_lr.envs.spec import get_env_spec
     from idbf_lr.eval.evaluate import EvaluationConfig, evaluate, markdown_table, save_results
     from idbf_lr.eval.plots import plot_nav_trajectories, plot_time_series
 
+    if args.suite == "robust":
+        _cmd_robust_suite(args)
+        return
     config = EvaluationConfig(
         env=args.env,
         idbf_path=args.idbf,
         bc_density_path=args.bc_density,
         methods=tuple(args.methods),
-        num_episodes=args.episodes,
+        num_episodes=args.episodes if args.episodes is not None else 20,
         episode_steps=args.steps,
-        seed=args.seed,
+        seed=args.seed if args.seed is not None else 0,
         alpha=args.alpha,
         b0=args.b0,
+        ood=args.ood,
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
         ensemble_thresholds=tuple(args.ensemble_thresholds) if args.ensemble_thresholds else None,
     )
@@ -352,9 +380,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--bc-density", help="state-conditioned bc_density checkpoint for the BC baseline"
     )
     evaluation.add_argument("--methods", nargs="+", default=["pi_ref", "idbf", "bc", "ensemble"])
-    evaluation.add_argument("--episodes", type=int, default=20)
+    evaluation.add_argument(
+        "--suite",
+        choices=["table1", "robust"],
+        default="table1",
+        help="table1: the paper's protocol; robust (nav): 100+ episodes on a fresh seed block, adversarial "
+        "full-speed references, goals reached, the worst episode (idbf_lr/eval/robust.py)",
+    )
+    evaluation.add_argument("--episodes", type=int, help="episodes (default: table1 20, robust 100 random)")
     evaluation.add_argument("--steps", type=int, help="steps per episode (default: paper's 5 s / 50 s)")
-    evaluation.add_argument("--seed", type=int, default=0)
+    evaluation.add_argument("--seed", type=int, help="first episode seed (default: table1 0, robust 5000)")
+    evaluation.add_argument(
+        "--ood",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the iDBF filter's out-of-distribution fallback (--no-ood: the paper's filter, relaxed QP)",
+    )
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
     evaluation.add_argument(
         "--b0",

@@ -42,6 +42,12 @@ class NavGeometry:
         inside = np.minimum(np.max(q, axis=-1), 0.0)
         return outside + inside
 
+    def distance_outside_room(self, positions: np.ndarray) -> np.ndarray:
+        """``(...,)`` metres from each centre ``(..., 2)`` to the room square (0 inside it)."""
+        positions = np.asarray(positions, dtype=np.float64)
+        beyond = np.maximum(0.0, np.maximum(-positions, positions - self.room_size))
+        return np.linalg.norm(beyond, axis=-1)
+
     def in_collision(self, positions: np.ndarray) -> np.ndarray:
         """``(...,)`` bool: the disc at each centre ``(..., 2)`` overlaps the obstacle or leaves the room."""
         positions = np.asarray(positions, dtype=np.float64)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -16,6 +17,9 @@ import torch
 from idbf_lr.envs.spec import get_env_spec
 from idbf_lr.eval.rollout import RolloutLog, run_rollouts
 from idbf_lr.policies.loading import load_policy
+
+if TYPE_CHECKING:
+    from idbf_lr.filters.safety_filtered_policy import SafetyFilterConfig
 
 PAPER_THRESHOLDS = {
     "nav": {"bc": (0.32, 0.35, 0.38), "ensemble": (0.0005, 0.001, 0.002)},
@@ -78,24 +82,33 @@ def reference_policy(env: str):
     return ReferencePolicy(ReferenceConfig(task=env, device="cpu"))
 
 
+def safety_filter_config(env: str, alpha: float | None, b0: float | None, ood: bool) -> SafetyFilterConfig:
+    """The iDBF filter's settings for ``env``: its action box and fallback action, the run-time overrides
+    of alpha and b0 (``None``: the checkpoint's) and the out-of-distribution fallback on or off."""
+    from idbf_lr.filters.fallback import FallbackConfig, OutOfDistributionConfig
+    from idbf_lr.filters.qp import QPConfig
+    from idbf_lr.filters.safety_filtered_policy import SafetyFilterConfig
+
+    spec = get_env_spec(env)
+    return SafetyFilterConfig(
+        action_low=list(spec.action_low),
+        action_high=list(spec.action_high),
+        alpha=alpha,
+        b0=b0,
+        qp=QPConfig(fallback=FallbackConfig(mode="constant", action=spec.fallback_action)),
+        ood=OutOfDistributionConfig() if ood else OutOfDistributionConfig.off(),
+    )
+
+
 def build_methods(config: EvaluationConfig) -> dict[str, object]:
     """Name -> policy-like object (``select_action``, ``reset``, ``last_diagnostics``) for each method."""
     from idbf_lr.filters.baselines import BCDensityFilter, EnsembleVarianceFilter, SamplingConfig
-    from idbf_lr.filters.fallback import FallbackConfig, OutOfDistributionConfig
-    from idbf_lr.filters.qp import QPConfig
-    from idbf_lr.filters.safety_filtered_policy import SafetyFilterConfig, SafetyFilteredPolicy
+    from idbf_lr.filters.safety_filtered_policy import SafetyFilteredPolicy
 
     reference = reference_policy(config.env)
     spec = get_env_spec(config.env)
     low, high = list(spec.action_low), list(spec.action_high)
-    filter_config = SafetyFilterConfig(
-        action_low=low,
-        action_high=high,
-        alpha=config.alpha,
-        b0=config.b0,
-        qp=QPConfig(fallback=FallbackConfig(mode="constant", action=spec.fallback_action)),
-        ood=OutOfDistributionConfig() if config.ood else OutOfDistributionConfig.off(),
-    )
+    filter_config = safety_filter_config(config.env, config.alpha, config.b0, config.ood)
     methods: dict[str, object] = {}
     idbf = (
         load_policy(config.idbf_path, "idbf", processors=False).policy
