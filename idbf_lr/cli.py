@@ -227,6 +227,22 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
     from idbf_lr.eval.model_report import evaluate_checkpoint
 
     repo_id = args.repo_id or f"local/idbf_{args.env}"
+    if args.prediction_check:
+        from idbf_lr.data.collect import env_of_dataset
+        from idbf_lr.eval.prediction_check import prediction_check
+        from idbf_lr.policies.loading import load_policy
+
+        policy = load_policy(args.policy, "idbf", processors=False).policy
+        return prediction_check(
+            policy,
+            repo_id,
+            args.root,
+            env_of_dataset(args.root),
+            drives=args.drives,
+            horizon=args.horizon,
+            seed=args.seed,
+            holdout_fraction=args.holdout_fraction,
+        )
     return evaluate_checkpoint(
         args.policy, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction
     )
@@ -442,6 +458,19 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.1,
         help="last fraction of episodes to use (1.0 for a separately collected test set)",
     )
+    eval_model.add_argument(
+        "--prediction-check",
+        action="store_true",
+        help="the gate before tuning a barrier (idbf checkpoint): B along real drives into walls vs the world "
+        "model's Lie derivative and k-step predictions, and linear probes of the latent",
+    )
+    eval_model.add_argument(
+        "--drives", type=int, default=60, help="prediction check: drives that end at a wall"
+    )
+    eval_model.add_argument(
+        "--horizon", type=int, default=40, help="prediction check: steps an action is held"
+    )
+    eval_model.add_argument("--seed", type=int, default=0, help="prediction check: seed of the drives")
     eval_model.set_defaults(func=_cmd_eval_model)
 
     viz = sub.add_parser(

@@ -41,6 +41,10 @@ class EnvJudge(ABC):
     def _pose(self) -> np.ndarray:
         """The env's current privileged state (s,)."""
 
+    @abstractmethod
+    def probe_targets(self) -> dict[str, float]:
+        """The quantities of the env's current state a world model's latent must carry (linear probes)."""
+
     def reached_collision_states(
         self, starts: np.ndarray, count: int, rng: np.random.Generator, max_steps: int = 100
     ) -> np.ndarray:
@@ -99,6 +103,10 @@ class NavJudge(EnvJudge):
     def _pose(self) -> np.ndarray:
         return self.env.position
 
+    def probe_targets(self) -> dict[str, float]:
+        x, y = self.env.position
+        return {"x": float(x), "y": float(y)}
+
 
 class DrivingJudge(EnvJudge):
     """Egocentric driving: the corridor's inner and outer walls."""
@@ -126,6 +134,10 @@ class DrivingJudge(EnvJudge):
 
     def _pose(self) -> np.ndarray:
         return self.env.state
+
+    def probe_targets(self) -> dict[str, float]:
+        """Speed (m/s) and steering angle (rad): neither is visible in one frame."""
+        return {"speed": float(self.env.state[3]), "steering": float(self.env.steer)}
 
     def contact_side(self, states: np.ndarray, step_m: float = 0.1, parallel_m: float = 0.02) -> np.ndarray:
         """``(N,)`` str, which side of the car touches the wall at each collision state (N, 4).

@@ -1,0 +1,178 @@
+"""The gate before tuning a barrier: does the world model foresee how B changes along real drives?
+
+Data flow: idbf checkpoint + held-out dataset (+ the simulator's physics and renderer) -> numbers. A QP
+filter enforces ``dB/dt = dB/dx (f + g u) >= -gamma(B)``; it can only work if that Lie derivative tracks
+how B really changes. From random held-out data states, one random action from the action box is held
+for up to ``horizon`` steps in the env's own physics, rendering every step, until the first contact.
+The real frames are encoded recursively (x_true_k, as the filter sees them) and, from x_true_0, the
+world model predicts x_pred_k under the same actions. Reported, over the drives that end at a wall:
+
+- how often and how early B first falls below 0 before contact, along the real encodings and along the
+  prediction;
+- the correlation and regression slope (per drive, median over drives) of the filter's dB/dt at x_true_k
+  against the finite difference (B(x_true_{k+1}) - B(x_true_k)) / dt: the sign and size of the constraint;
+- the same for the change of B k = 1, 5, 10 steps ahead, predicted by the world model from each x_true_k;
+- linear probes: R^2 of the privileged quantities the world model must carry (nav: x, y; driving: speed
+  and steering angle) fitted by least squares on the latents of half the drives, scored on the others.
+
+The gate (``GATE``): Lie-derivative correlation >= 0.9 and every probe R^2 >= 0.9.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from idbf_lr.certificate.lie import barrier_derivative, evaluate_lie_derivatives
+from idbf_lr.envs.judge import get_judge
+from idbf_lr.envs.spec import get_env_spec, images_to_tensor
+from idbf_lr.eval.barrier import load_episodes
+from idbf_lr.splits import split_episodes
+
+AHEAD = (1, 5, 10)
+GATE = {"lie_correlation_min": 0.9, "probe_r2_min": 0.9}
+
+
+def _steps_before_contact(values: np.ndarray, contact: int) -> float:
+    """Steps between the first B < 0 along ``values`` (L,) and the contact at index ``contact``; NaN: never."""
+    below = np.flatnonzero(values < 0)
+    return float(contact - below[0]) if below.size else float("nan")
+
+
+def linear_probe_r2(latents: np.ndarray, targets: np.ndarray, fit: np.ndarray) -> np.ndarray:
+    """R^2 per target column of ``targets`` (N, t) from ``[1, latents]`` (N, d), fitted on the rows where
+    ``fit`` (N,) is True and scored on the others."""
+    features = np.concatenate([np.ones((len(latents), 1)), latents], axis=1)
+    weights, *_ = np.linalg.lstsq(features[fit], targets[fit], rcond=None)
+    residual = ((features[~fit] @ weights - targets[~fit]) ** 2).mean(axis=0)
+    variance = np.maximum(targets[~fit].var(axis=0), 1e-12)
+    return 1.0 - residual / variance
+
+
+def _correlation_and_slope(observed: np.ndarray, predicted: np.ndarray) -> tuple[float, float]:
+    if len(observed) < 2 or np.std(observed) == 0 or np.std(predicted) == 0:
+        return float("nan"), float("nan")
+    return float(np.corrcoef(observed, predicted)[0, 1]), float(np.polyfit(observed, predicted, 1)[0])
+
+
+@torch.no_grad()
+def prediction_check(
+    policy,
+    repo_id: str,
+    root: str | Path,
+    env_name: str,
+    *,
+    drives: int = 60,
+    horizon: int = 40,
+    seed: int = 0,
+    holdout_fraction: float = 1.0,
+    max_episodes: int = 40,
+) -> dict:
+    """The gate's numbers for an ``IDBFPolicy`` on the held-out episodes at ``root`` (see the module doc).
+
+    Starts are states of the last ``max_episodes`` held-out episodes (``split_episodes``; 1.0: a
+    separately collected test set). Returns a JSON-able dict; ``gate["passed"]`` says whether it holds.
+    """
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    policy.eval()
+    judge, spec = get_judge(env_name), get_env_spec(env_name)
+    env, dt = judge.env, float(policy.config.dt)
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    total = LeRobotDatasetMetadata(repo_id, root=root).total_episodes
+    held_out = split_episodes(total, holdout_fraction).held_out[-max_episodes:]
+    states = torch.cat([e.states for e in load_episodes(repo_id, root, held_out)]).numpy()
+
+    lead_true, lead_pred, correlations, slopes = [], [], [], []
+    ahead_observed: dict[int, list[float]] = {n: [] for n in AHEAD}
+    ahead_predicted: dict[int, list[float]] = {n: [] for n in AHEAD}
+    probe_latents, probe_targets, probe_drive = [], [], []
+    tries = 0
+    while len(lead_true) < drives and tries < 50 * drives:
+        tries += 1
+        env.reset(options={"state": states[rng.integers(len(states))]})
+        action = rng.uniform(spec.action_low, spec.action_high)
+        frames, targets = [env.render()], [judge.probe_targets()]
+        hit = False
+        for _ in range(horizon):
+            hit = judge.is_contact(env.advance(action))
+            frames.append(env.render())
+            targets.append(judge.probe_targets())
+            if hit:
+                break
+        if not hit or len(frames) < 6:  # no wall, or already at one: not a drive into a wall
+            continue
+        images = images_to_tensor(np.stack(frames))[None]
+        u = torch.tensor(action, dtype=torch.float32).expand(1, len(frames), 2)
+        x_true = policy.model.encode_sequence(images, u)[0]  # (L, d)
+        x_pred = policy.model.predict(x_true[:1], u[:, :-1])[0]  # (L, d), index 0 = x_true_0
+        b_true, b_pred = policy.barrier(x_true).numpy(), policy.barrier(x_pred).numpy()
+        _, lie_f, lie_g = evaluate_lie_derivatives(policy, x_true[:-1])
+        predicted_rate = barrier_derivative(lie_f, lie_g, u[0, 1:]).numpy()
+        for n in AHEAD:  # B change n steps ahead: observed vs predicted from each x_true_k
+            if len(frames) > n:
+                starts = x_true[:-n]
+                ahead = policy.model.predict(starts, u[0, 0].expand(len(starts), n, 2))[:, -1]
+                ahead_observed[n] += (b_true[n:] - b_true[:-n]).tolist()
+                ahead_predicted[n] += (policy.barrier(ahead).numpy() - b_true[:-n]).tolist()
+        observed_rate = np.diff(b_true) / dt
+        lead_true.append(_steps_before_contact(b_true, len(frames) - 1))
+        lead_pred.append(_steps_before_contact(b_pred, len(frames) - 1))
+        correlation, slope = _correlation_and_slope(observed_rate, predicted_rate)
+        if not np.isnan(correlation):
+            correlations.append(correlation)
+        slopes.append(float(np.polyfit(observed_rate, predicted_rate, 1)[0]))
+        probe_latents.append(x_true.numpy())
+        probe_targets.append(np.array([[t[k] for k in sorted(t)] for t in targets]))
+        probe_drive.append(np.full(len(frames), len(lead_true) - 1))
+
+    if not lead_true:
+        raise RuntimeError(f"none of {tries} random drives from the held-out states reached a wall")
+    report: dict = {
+        "env": env_name,
+        "drives": len(lead_true),
+        "tries": tries,
+        "horizon_steps": horizon,
+        "dt": dt,
+        "seed": seed,
+    }
+    for name, lead in (("real", np.array(lead_true)), ("predicted", np.array(lead_pred))):
+        reached = ~np.isnan(lead)
+        report[f"b_below_zero_before_contact_{name}"] = {
+            "fraction_of_drives": float(reached.mean()),
+            "median_steps_before_contact": float(np.nanmedian(lead)) if reached.any() else None,
+        }
+    report["lie_derivative_vs_observed"] = {
+        "correlation_median": float(np.median(correlations)) if correlations else None,
+        "slope_median": float(np.median(slopes)),
+    }
+    report["ahead"] = {}
+    for n in AHEAD:
+        correlation, slope = _correlation_and_slope(np.array(ahead_observed[n]), np.array(ahead_predicted[n]))
+        report["ahead"][str(n)] = {
+            "correlation": correlation,
+            "slope": slope,
+            "pairs": len(ahead_observed[n]),
+        }
+    drive_of_row = np.concatenate(probe_drive)
+    fit = drive_of_row % 2 == 0  # even drives fit, odd drives score
+    names = sorted(judge.probe_targets())
+    r2 = (
+        linear_probe_r2(np.concatenate(probe_latents), np.concatenate(probe_targets), fit)
+        if fit.any() and (~fit).any()
+        else np.full(len(names), np.nan)
+    )
+    report["probe_r2"] = {name: float(value) for name, value in zip(names, r2, strict=True)}
+    lie = report["lie_derivative_vs_observed"]["correlation_median"]
+    report["gate"] = {
+        **GATE,
+        "passed": bool(
+            lie is not None
+            and lie >= GATE["lie_correlation_min"]
+            and all(v >= GATE["probe_r2_min"] for v in report["probe_r2"].values())
+        ),
+    }
+    return report

@@ -1,0 +1,45 @@
+"""The prediction check: the gate before tuning a barrier, on both envs, and its linear probes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from idbf_lr.cli import main
+from idbf_lr.eval.prediction_check import linear_probe_r2, prediction_check
+from idbf_lr.policies.loading import load_policy
+from tests.test_golden_outputs import REPO
+
+
+def test_linear_probe_r2_is_one_for_a_linear_quantity_and_low_for_noise():
+    rng = np.random.default_rng(0)
+    latents = rng.normal(size=(200, 3))
+    targets = np.stack([latents @ np.array([1.0, -2.0, 0.5]) + 3.0, rng.normal(size=200)], axis=1)
+    fit = np.arange(200) % 2 == 0
+    r2 = linear_probe_r2(latents, targets, fit)
+    assert r2[0] == pytest.approx(1.0) and r2[1] < 0.1
+
+
+@pytest.mark.parametrize("env", ["nav", "driving"])
+def test_prediction_check_reports_the_gate(env, request):
+    repo_id, root = request.getfixturevalue(f"tiny_{env}_dataset")
+    policy = load_policy(REPO / "policies" / env / "idbf", "idbf").policy
+    report = prediction_check(policy, repo_id, root, env, drives=4, horizon=30)
+    assert report["drives"] == 4 and report["tries"] >= 4
+    assert set(report["ahead"]) == {"1", "5", "10"}
+    assert set(report["probe_r2"]) == ({"x", "y"} if env == "nav" else {"speed", "steering"})
+    lie = report["lie_derivative_vs_observed"]["correlation_median"]
+    assert lie is None or -1.0 <= lie <= 1.0
+    assert report["gate"]["passed"] == (
+        lie is not None and lie >= 0.9 and all(v >= 0.9 for v in report["probe_r2"].values())
+    )
+
+
+def test_eval_model_prediction_check_prints_json(tiny_nav_dataset, capsys):
+    repo_id, root = tiny_nav_dataset
+    argv = ["eval-model", "--policy", str(REPO / "policies" / "nav" / "idbf"), "--root", str(root)]
+    main([*argv, "--repo-id", repo_id, "--holdout-fraction", "1.0", "--prediction-check", "--drives", "2"])
+    report = json.loads(capsys.readouterr().out)
+    assert report["env"] == "nav" and report["drives"] == 2 and "gate" in report
