@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from idbf_lr import __version__
 from idbf_lr.envs.spec import ENV_SPECS
 
 
@@ -226,6 +227,8 @@ def _cmd_eval_model(args: argparse.Namespace) -> None:
 def _eval_model_report(args: argparse.Namespace) -> dict:
     from idbf_lr.eval.model_report import evaluate_checkpoint
 
+    if not (Path(args.root) / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"no LeRobot dataset at {args.root} (meta/info.json missing)")
     repo_id = args.repo_id or f"local/idbf_{args.env}"
     if args.prediction_check:
         from idbf_lr.data.collect import env_of_dataset
@@ -304,13 +307,37 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         print(json.dumps(result, indent=2))
 
 
+class _ShowDefaults(argparse.HelpFormatter):
+    """Help that names each option's default, where it has one worth naming."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        default = action.default
+        if default is None or default is False or default == argparse.SUPPRESS or not action.option_strings:
+            return action.help
+        return f"{action.help or ''} (default: %(default)s)".strip()
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value}")
+    return value
+
+
+class _CommandParser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", _ShowDefaults)
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="idbf-lr",
         description="In-distribution barrier functions for LeRobot policies: collect safe demonstrations, "
         "train the world model, BC density and iDBF, filter any policy, evaluate and view rollouts.",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--version", action="version", version=f"idbf-lr {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_CommandParser)
     envs = sorted(ENV_SPECS)
 
     collect = sub.add_parser("collect", help="collect safe demonstrations into a LeRobotDataset")
@@ -319,7 +346,7 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--episode-length", type=int, help="steps per episode (paper: 100)")
     collect.add_argument("--repo-id", help="dataset repo id, e.g. me/idbf_nav (default local/idbf_<env>)")
     collect.add_argument("--root", help="dataset folder (default data/<repo id>)")
-    collect.add_argument("--seed", type=int, default=0)
+    collect.add_argument("--seed", type=int, default=0, help="seed of the first shard (same seed: same data)")
     collect.add_argument(
         "--resume", action="store_true", help="continue an interrupted or smaller collection"
     )
@@ -334,21 +361,21 @@ def build_parser() -> argparse.ArgumentParser:
     collect.set_defaults(func=_cmd_collect)
 
     info = sub.add_parser("info", help="print episodes, frames, features and fps of a dataset")
-    info.add_argument("--root", required=True)
+    info.add_argument("--root", required=True, help="dataset folder")
     info.set_defaults(func=_cmd_info)
 
     push = sub.add_parser("push", help="upload a dataset to the Hugging Face hub")
-    push.add_argument("--repo-id", required=True)
-    push.add_argument("--root", required=True)
-    push.add_argument("--private", action="store_true")
-    push.add_argument("--branch")
+    push.add_argument("--repo-id", required=True, help="hub dataset repo, e.g. me/idbf_nav")
+    push.add_argument("--root", required=True, help="the local LeRobotDataset folder to upload")
+    push.add_argument("--private", action="store_true", help="create the hub repo as private")
+    push.add_argument("--branch", help="hub branch to push to (none: main)")
     push.add_argument("--no-videos", action="store_true", help="skip the videos/ folder")
     push.set_defaults(func=_cmd_push)
 
     pull = sub.add_parser("pull", help="download a dataset from the Hugging Face hub")
-    pull.add_argument("--repo-id", required=True)
+    pull.add_argument("--repo-id", required=True, help="hub dataset repo, e.g. me/idbf_nav")
     pull.add_argument("--root", required=True, help="new folder to download into")
-    pull.add_argument("--revision")
+    pull.add_argument("--revision", help="branch, tag or commit on the hub (none: main)")
     pull.add_argument("--force", action="store_true", help="replace an existing --root")
     pull.set_defaults(func=_cmd_pull)
 
@@ -395,7 +422,12 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument(
         "--bc-density", help="state-conditioned bc_density checkpoint for the BC baseline"
     )
-    evaluation.add_argument("--methods", nargs="+", default=["pi_ref", "idbf", "bc", "ensemble"])
+    evaluation.add_argument(
+        "--methods",
+        nargs="+",
+        default=["pi_ref", "idbf", "bc", "ensemble"],
+        help="table1: the methods to run",
+    )
     evaluation.add_argument(
         "--suite",
         choices=["table1", "robust"],
@@ -403,7 +435,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="table1: the paper's protocol; robust (nav): 100+ episodes on a fresh seed block, adversarial "
         "full-speed references, goals reached, the worst episode (idbf_lr/eval/robust.py)",
     )
-    evaluation.add_argument("--episodes", type=int, help="episodes (default: table1 20, robust 100 random)")
+    evaluation.add_argument(
+        "--episodes", type=_positive_int, help="episodes (default: table1 20, robust 100 random)"
+    )
     evaluation.add_argument("--steps", type=int, help="steps per episode (default: paper's 5 s / 50 s)")
     evaluation.add_argument("--seed", type=int, help="first episode seed (default: table1 0, robust 5000)")
     evaluation.add_argument(
@@ -418,9 +452,16 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         help="run-time barrier margin b0 (default: the checkpoint's filter_margin; 0 is the paper)",
     )
-    evaluation.add_argument("--bc-thresholds", type=float, nargs="+")
-    evaluation.add_argument("--ensemble-thresholds", type=float, nargs="+")
-    evaluation.add_argument("--output-dir", default="outputs/eval")
+    evaluation.add_argument(
+        "--bc-thresholds", type=float, nargs="+", help="BC density thresholds p (none: the paper's)"
+    )
+    evaluation.add_argument(
+        "--ensemble-thresholds",
+        type=float,
+        nargs="+",
+        help="ensemble variance thresholds (none: the paper's)",
+    )
+    evaluation.add_argument("--output-dir", default="outputs/eval", help="where tables, JSON and plots go")
     evaluation.add_argument(
         "--rerun",
         choices=["save", "spawn", "serve"],
@@ -434,9 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
     eval_barrier.add_argument(
         "--env", help=f"one of {envs} (default: told by the dataset's observation.state size)"
     )
-    eval_barrier.add_argument("--repo-id")
+    eval_barrier.add_argument("--repo-id", help="dataset repo id (none: local/idbf_<env>)")
     eval_barrier.add_argument("--bc-density", help="override the checkpoint's bc_density_path")
-    eval_barrier.add_argument("--seed", type=int, default=0)
+    eval_barrier.add_argument("--seed", type=int, default=0, help="seed of the sampled collision states")
     eval_barrier.add_argument(
         "--holdout-fraction",
         type=float,
@@ -451,7 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     eval_model.add_argument("--root", required=True, help="dataset folder")
     eval_model.add_argument("--env", default="nav", help=f"one of {envs} (for the default repo id)")
-    eval_model.add_argument("--repo-id")
+    eval_model.add_argument("--repo-id", help="dataset repo id (none: local/idbf_<env>)")
     eval_model.add_argument(
         "--holdout-fraction",
         type=float,
@@ -478,30 +519,32 @@ def build_parser() -> argparse.ArgumentParser:
     )
     viz.add_argument("--env", default="nav", help=f"one of {envs}")
     viz.add_argument("--policy", help="idbf checkpoint (default: the shipped one)")
-    viz.add_argument("--rerun", choices=["spawn", "save", "serve"], default="spawn")
-    viz.add_argument("--episodes", type=int, default=2)
-    viz.add_argument("--seed", type=int, default=0)
-    viz.add_argument("--output-dir", default="outputs/viz")
+    viz.add_argument(
+        "--rerun", choices=["spawn", "save", "serve"], default="spawn", help="how to show the recording"
+    )
+    viz.add_argument("--episodes", type=_positive_int, default=2, help="episodes to record")
+    viz.add_argument("--seed", type=int, default=0, help="first episode seed")
+    viz.add_argument("--output-dir", default="outputs/viz", help="where the .rrd goes (save)")
     viz.set_defaults(func=_cmd_viz)
 
     demo = sub.add_parser(
         "demo", help="the shipped policies: filtered vs unfiltered, table, .rrd, barrier field"
     )
     demo.add_argument("--env", default="nav", help=f"one of {envs}")
-    demo.add_argument("--episodes", type=int, default=4)
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--output-dir", default="outputs/demo")
+    demo.add_argument("--episodes", type=_positive_int, default=4, help="episodes per method")
+    demo.add_argument("--seed", type=int, default=0, help="first episode seed")
+    demo.add_argument("--output-dir", default="outputs/demo", help="where the table, .rrd and picture go")
     demo.set_defaults(func=_cmd_demo)
 
     bench = sub.add_parser("bench", help="measure throughput against a baseline in the same run")
-    bench.add_argument("what", choices=["collect", "filter", "train"])
+    bench.add_argument("what", choices=["collect", "filter", "train"], help="what to time")
     bench.add_argument("--root", help="train bench: dataset folder")
     bench.add_argument("--repo-id", help="train bench: dataset repo id")
     bench.add_argument("--policy", help="filter bench: idbf checkpoint (default: the shipped one)")
     bench.add_argument("--steps", type=int, default=300, help="filter bench: single-env steps to time")
-    bench.add_argument("--envs", nargs="+", default=envs, choices=envs)
-    bench.add_argument("--episodes", type=int, default=20)
-    bench.add_argument("--episode-length", type=int, default=100)
+    bench.add_argument("--envs", nargs="+", default=envs, choices=envs, help="envs to time")
+    bench.add_argument("--episodes", type=int, default=20, help="collect bench: episodes per run")
+    bench.add_argument("--episode-length", type=int, default=100, help="collect bench: steps per episode")
     bench.add_argument(
         "--workers", type=int, default=2, help="also measure collection with this many workers"
     )

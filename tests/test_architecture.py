@@ -95,7 +95,11 @@ def test_no_private_name_is_imported_or_reached_across_modules(folder):
     problems = []
     for _, path, tree in modules(folder):
         for module, names, line in project_imports(tree):
-            problems += [f"{path.relative_to(REPO)}:{line} imports {n}" for n in names if n.startswith("_")]
+            problems += [
+                f"{path.relative_to(REPO)}:{line} imports {n}"
+                for n in names
+                if n.startswith("_") and not (n.startswith("__") and n.endswith("__"))
+            ]
             if any(p.startswith("_") and not p.startswith("__") for p in module.split(".")):
                 problems.append(f"{path.relative_to(REPO)}:{line} imports {module}")
         if folder == "tests":

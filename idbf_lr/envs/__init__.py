@@ -1,18 +1,33 @@
 """The paper's two simulators as gymnasium envs, registered on import.
 
 ``import idbf_lr.envs`` registers ``idbf_lr/TopDownNav-v0`` and ``idbf_lr/EgoDriving-v0`` with
-gymnasium and the matching ``EnvConfig`` subclasses (``idbf_nav``, ``idbf_driving``) with LeRobot,
-so ``lerobot-eval --env.discover_packages_path=idbf_lr.envs --env.type=idbf_nav`` can build them.
+gymnasium; the matching LeRobot ``EnvConfig`` subclasses (``idbf_nav``, ``idbf_driving``) register when
+``idbf_lr.envs.configs`` is imported: by ``lerobot-eval --env.discover_packages_path=idbf_lr.envs`` (LeRobot
+imports a plugin's submodules), or by the first use of ``TopDownNavEnvConfig`` / ``EgoDrivingEnvConfig``
+from here. Importing this package costs neither LeRobot nor torch (the CLI's ``--help`` reads the specs).
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 from gymnasium.envs.registration import register, registry
 
-from idbf_lr.envs.configs import EgoDrivingEnvConfig, TopDownNavEnvConfig
 from idbf_lr.envs.spec import ENV_SPECS, EnvSpec, get_env_spec, images_to_tensor, make_sim_env
 
 for _spec in ENV_SPECS.values():
     if _spec.gym_id not in registry:
         register(id=_spec.gym_id, entry_point=_spec.entry_point, max_episode_steps=_spec.eval_episode_steps)
+
+_CONFIGS = ("EgoDrivingEnvConfig", "TopDownNavEnvConfig")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _CONFIGS:
+        return getattr(importlib.import_module("idbf_lr.envs.configs"), name)
+    raise AttributeError(f"module 'idbf_lr.envs' has no attribute {name!r}")
+
 
 __all__ = [
     "ENV_SPECS",

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass(frozen=True)
@@ -95,4 +97,6 @@ def make_sim_env(name: str, **kwargs: Any):
 
 def images_to_tensor(images: np.ndarray) -> torch.Tensor:
     """Renders ``(..., H, W, 3)`` uint8 -> ``(..., 3, H, W)`` float32 in ``[0, 1]``, the policies' input."""
+    import torch
+
     return torch.from_numpy(np.ascontiguousarray(images)).movedim(-1, -3).float() / 255.0

@@ -1,0 +1,42 @@
+"""The `idbf-lr` command itself: light to start, honest help, one-line errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from idbf_lr import __version__
+from idbf_lr.cli import build_parser, main
+
+
+def test_the_cli_starts_without_torch_or_lerobot():
+    code = "import sys, idbf_lr.cli; print(sorted(m for m in ('torch', 'lerobot') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"  # so `idbf-lr --help` takes a fraction of a second, not seconds
+
+
+def test_version_and_defaults_in_help(capsys):
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert capsys.readouterr().out.strip() == f"idbf-lr {__version__}"
+    demo = build_parser()._subparsers._group_actions[0].choices["demo"].format_help()
+    assert "episodes per method (default: 4)" in demo and "(default: 0)" in demo
+    push = build_parser()._subparsers._group_actions[0].choices["push"].format_help()
+    assert "hub dataset repo" in push and "(default: None)" not in push
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["demo", "--episodes", "0"], "must be a positive integer, got 0"),
+        (["eval-model", "--policy", "policies/nav/idbf", "--root", "/no/such/dataset"], "no LeRobot dataset"),
+    ],
+)
+def test_bad_input_is_one_line(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if "pybullet build time" not in line]
+    assert message in err[-1] and err[-1].startswith("idbf-lr")
