@@ -41,7 +41,7 @@ def ship(
         if path.name in KEEP or (path.name.startswith("policy_") and path.suffix == ".safetensors"):
             shutil.copy2(path, target / path.name)
     config = json.loads((target / "config.json").read_text())
-    for key in ("bc_density_path", "world_model_path"):  # machine-local paths do not ship
+    for key in ("bc_density_path", "world_model_path", "pretrained_path"):  # machine-local paths do not ship
         if config.get(key):
             config[key] = None
     if filter_margin is not None:

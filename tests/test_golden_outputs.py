@@ -5,6 +5,8 @@ steps of demonstrator rollouts), reference actions, and what the shipped ``polic
 returned for them (u, B, QP status, residual; traced and eager), the two sampling baselines' actions,
 and the idbf training loss on a fixed batch of three 9-frame sequences. It was recorded at commit
 8dd033b, before the barrier maths moved to ``idbf_lr.certificate``; any refactor must keep it to 1e-6.
+The nav outputs were re-recorded (``python -m tests.golden.record nav``, which reproduces the driving
+recording bit for bit) when the nav idbf was re-shipped on 2026-12-15; the inputs never change.
 """
 
 from __future__ import annotations

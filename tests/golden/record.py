@@ -1,0 +1,96 @@
+"""Re-record the outputs in ``shipped_outputs.npz`` for the policies shipped now (inputs are kept).
+
+Run only when a shipped policy changes on purpose, for that env, and say so in the commit:
+
+    python -m tests.golden.record nav
+
+It computes exactly what ``tests/test_golden_outputs.py`` compares: the iDBF filter (traced and eager,
+no out-of-distribution fallback), the two sampling baselines and the idbf loss on the fixed batch.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import torch
+
+from idbf_lr import (
+    BCDensityFilter,
+    EnsembleVarianceFilter,
+    IDBFQPFilter,
+    OutOfDistributionConfig,
+    SamplingConfig,
+    images_to_tensor,
+)
+from tests.test_golden_outputs import ENVS, GOLDEN, REPO, STEPS, observations, shipped
+
+
+def record(env: str) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    images, u_ref = observations(env), torch.from_numpy(GOLDEN[f"{env}_u_ref"])
+    for trace in (True, False):
+        idbf = shipped(env, "idbf").policy
+        flt = IDBFQPFilter(idbf, [-1, -1], [1, 1], trace=trace, ood=OutOfDistributionConfig.off())
+        rows = {"u": [], "B": [], "status": [], "residual": []}
+        for t in range(STEPS):
+            u, d = flt.filter({"observation.image": images[t]}, u_ref[t])
+            rows["u"].append(u.numpy())
+            rows["B"].append(d.barrier.numpy())
+            rows["status"].append(d.status.numpy())
+            rows["residual"].append(d.residual_before.numpy())
+        for name, values in rows.items():
+            out[f"{env}_filter_{name}_trace{int(trace)}"] = np.stack(values)
+    idbf = shipped(env, "idbf").policy
+    bc, bc_pre, _ = shipped(env, "bc_density")
+    ensemble = EnsembleVarianceFilter(
+        idbf,
+        lambda x, c: idbf.ensemble_velocity(x, c)[1],
+        [-1, -1],
+        [1, 1],
+        SamplingConfig(threshold=0.001, n_candidates=50, seed=0),
+    )
+    density = BCDensityFilter(
+        lambda batch, c: bc.density(bc_pre({"observation.state": batch["observation.state"]}), c),
+        [-1, -1],
+        [1, 1],
+        SamplingConfig(threshold=0.35, n_candidates=50, seed=0),
+    )
+    states = torch.from_numpy(GOLDEN[f"{env}_states"][:ENVS]).transpose(0, 1)
+    u_ens, u_bc = [], []
+    for t in range(STEPS):
+        u_ens.append(ensemble.filter({"observation.image": images[t]}, u_ref[t])[0].numpy())
+        u_bc.append(density.filter({"observation.state": states[t]}, u_ref[t])[0].numpy())
+    out[f"{env}_ensemble_u"], out[f"{env}_bc_u"] = np.stack(u_ens), np.stack(u_bc)
+    sequences = GOLDEN[f"{env}_images"][2:5, :9]
+    batch = {
+        "observation.image": torch.stack([images_to_tensor(seq) for seq in sequences]),
+        "action": torch.from_numpy(GOLDEN[f"{env}_actions"][2:5, :9]),
+        "observation.state": torch.from_numpy(GOLDEN[f"{env}_states"][2:5, :9]),
+    }
+    for frozen, active in ((True, False), (False, False), (True, True)):
+        idbf = shipped(env, "idbf").policy
+        idbf.config.bc_density_path = str(REPO / "policies" / env / "bc_density")
+        idbf.config.freeze_world_model = frozen
+        if active:
+            idbf.config.eps_safe, idbf.config.eps_ascent = 1.0, 10.0
+        idbf.train()
+        torch.manual_seed(0)
+        loss, logs = idbf.forward(batch)
+        tag = f"{env}_loss_frozen{int(frozen)}_active{int(active)}"
+        out[tag] = np.array(float(loss.detach()))
+        for key, value in logs.items():
+            out[f"{tag}_log_{key}"] = np.array(value)
+    return out
+
+
+if __name__ == "__main__":
+    torch.set_num_threads(1)
+    data = {key: GOLDEN[key] for key in GOLDEN.files}
+    for env in sys.argv[1:]:
+        stale = [key for key in data if key.startswith(f"{env}_loss_")]
+        for key in stale:
+            del data[key]
+        data.update(record(env))
+    np.savez_compressed(REPO / "tests" / "golden" / "shipped_outputs.npz", **data)
+    print("re-recorded", sys.argv[1:])
