@@ -67,7 +67,8 @@ def test_shipped_idbf_filter_outputs_are_unchanged(env, trace):
         )
 
 
-def test_sampling_baselines_pick_the_same_actions(env):
+def baseline_filters(env: str) -> tuple[EnsembleVarianceFilter, BCDensityFilter]:
+    """The two sampling baselines of the recording, on the shipped checkpoints of ``env``."""
     idbf = shipped(env, "idbf").policy
     bc, bc_pre, _ = shipped(env, "bc_density")
     ensemble = EnsembleVarianceFilter(
@@ -83,6 +84,21 @@ def test_sampling_baselines_pick_the_same_actions(env):
         [1, 1],
         SamplingConfig(threshold=0.35, n_candidates=50, seed=0),
     )
+    return ensemble, density
+
+
+def loss_batch(env: str) -> dict[str, torch.Tensor]:
+    """The fixed training batch: three 9-frame sequences of the recorded rollouts."""
+    images = GOLDEN[f"{env}_images"][2:5, :9]  # (3, 9, 64, 64, 3)
+    return {
+        "observation.image": torch.stack([images_to_tensor(seq) for seq in images]),
+        "action": torch.from_numpy(GOLDEN[f"{env}_actions"][2:5, :9]),
+        "observation.state": torch.from_numpy(GOLDEN[f"{env}_states"][2:5, :9]),
+    }
+
+
+def test_sampling_baselines_pick_the_same_actions(env):
+    ensemble, density = baseline_filters(env)
     images, u_ref = observations(env), torch.from_numpy(GOLDEN[f"{env}_u_ref"])
     states = torch.from_numpy(GOLDEN[f"{env}_states"][:ENVS]).transpose(0, 1)  # (T, B, s)
     for t in range(STEPS):
@@ -101,12 +117,7 @@ def test_idbf_loss_on_a_fixed_batch_is_unchanged(env, frozen, active):
     idbf.config.freeze_world_model = frozen
     if active:  # every hinge active, so the Lie derivative enters the loss
         idbf.config.eps_safe, idbf.config.eps_ascent = 1.0, 10.0
-    images = GOLDEN[f"{env}_images"][2:5, :9]  # (3, 9, 64, 64, 3)
-    batch = {
-        "observation.image": torch.stack([images_to_tensor(seq) for seq in images]),
-        "action": torch.from_numpy(GOLDEN[f"{env}_actions"][2:5, :9]),
-        "observation.state": torch.from_numpy(GOLDEN[f"{env}_states"][2:5, :9]),
-    }
+    batch = loss_batch(env)
     idbf.train()
     torch.manual_seed(0)
     loss, logs = idbf.forward(batch)

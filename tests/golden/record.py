@@ -16,14 +16,19 @@ import numpy as np
 import torch
 
 from idbf_lr import (
-    BCDensityFilter,
-    EnsembleVarianceFilter,
     IDBFQPFilter,
     OutOfDistributionConfig,
-    SamplingConfig,
-    images_to_tensor,
 )
-from tests.test_golden_outputs import ENVS, GOLDEN, REPO, STEPS, observations, shipped
+from tests.test_golden_outputs import (
+    ENVS,
+    GOLDEN,
+    REPO,
+    STEPS,
+    baseline_filters,
+    loss_batch,
+    observations,
+    shipped,
+)
 
 
 def record(env: str) -> dict[str, np.ndarray]:
@@ -41,33 +46,14 @@ def record(env: str) -> dict[str, np.ndarray]:
             rows["residual"].append(d.residual_before.numpy())
         for name, values in rows.items():
             out[f"{env}_filter_{name}_trace{int(trace)}"] = np.stack(values)
-    idbf = shipped(env, "idbf").policy
-    bc, bc_pre, _ = shipped(env, "bc_density")
-    ensemble = EnsembleVarianceFilter(
-        idbf,
-        lambda x, c: idbf.ensemble_velocity(x, c)[1],
-        [-1, -1],
-        [1, 1],
-        SamplingConfig(threshold=0.001, n_candidates=50, seed=0),
-    )
-    density = BCDensityFilter(
-        lambda batch, c: bc.density(bc_pre({"observation.state": batch["observation.state"]}), c),
-        [-1, -1],
-        [1, 1],
-        SamplingConfig(threshold=0.35, n_candidates=50, seed=0),
-    )
+    ensemble, density = baseline_filters(env)
     states = torch.from_numpy(GOLDEN[f"{env}_states"][:ENVS]).transpose(0, 1)
     u_ens, u_bc = [], []
     for t in range(STEPS):
         u_ens.append(ensemble.filter({"observation.image": images[t]}, u_ref[t])[0].numpy())
         u_bc.append(density.filter({"observation.state": states[t]}, u_ref[t])[0].numpy())
     out[f"{env}_ensemble_u"], out[f"{env}_bc_u"] = np.stack(u_ens), np.stack(u_bc)
-    sequences = GOLDEN[f"{env}_images"][2:5, :9]
-    batch = {
-        "observation.image": torch.stack([images_to_tensor(seq) for seq in sequences]),
-        "action": torch.from_numpy(GOLDEN[f"{env}_actions"][2:5, :9]),
-        "observation.state": torch.from_numpy(GOLDEN[f"{env}_states"][2:5, :9]),
-    }
+    batch = loss_batch(env)
     for frozen, active in ((True, False), (False, False), (True, True)):
         idbf = shipped(env, "idbf").policy
         idbf.config.bc_density_path = str(REPO / "policies" / env / "bc_density")
