@@ -20,7 +20,8 @@ ALLOWED: dict[str, set[str]] = {
     "idbf_lr.splits": set(),
     "idbf_lr.recipes": {"idbf_lr.envs"},
     "idbf_lr.data": {"idbf_lr.envs"},
-    "idbf_lr.filters": {"idbf_lr.certificate"},
+    # filters -> policies: only SafetyFilteredPolicy.from_pretrained, which loads its two saved parts.
+    "idbf_lr.filters": {"idbf_lr.certificate", "idbf_lr.policies"},
     "idbf_lr.policies": {"idbf_lr.certificate"},
     "idbf_lr.viz": {"idbf_lr.envs"},
     "idbf_lr.train": {

@@ -31,7 +31,7 @@ class FallbackConfig:
         action: the constant action, shape ``(m,)``, env action units; only for ``mode="constant"``.
     """
 
-    mode: FallbackMode = "zero"
+    mode: str = "zero"  # FallbackMode (a str, so a saved SafetyFilterConfig loads back)
     action: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
@@ -103,7 +103,7 @@ class OutOfDistributionConfig:
     """
 
     barrier_floor: float | None = 0.0
-    on_infeasible: OnInfeasible = "fallback"
+    on_infeasible: str = "fallback"  # OnInfeasible (a str, so a saved SafetyFilterConfig loads back)
     image_range: tuple[float, float] | None = (0.0, 1.0)
     min_image_std: float | None = 1e-3
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import piqp
@@ -68,12 +68,13 @@ class QPConfig:
         fallback: the action applied when inputs are NaN/inf.
     """
 
-    backend: Literal["piqp", "closed_form"] = "piqp"
+    backend: str = "piqp"  # "piqp" | "closed_form" (a str, so a saved SafetyFilterConfig loads back)
     eps_abs: float = 1e-9
     eps_duality_gap: float = 1e-14
     max_iter: int = 100
     slack_penalty: float = 1e6
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
+    """The action applied for NaN/inf inputs and out of distribution (draccus reads this docstring)."""
 
     def __post_init__(self) -> None:
         if self.backend not in ("piqp", "closed_form"):

@@ -20,14 +20,19 @@ LeRobot-style loop give the wrapper identity processors (``identity_processors()
     eval_policy(env, policy, env_pre, env_post, pre, post, n_episodes=20)   # or rollout(...)
     policy.last_diagnostics  # FilterDiagnostics of the latest step
 
-The wrapper is not saved or loaded as one checkpoint: save and load its parts (base policy, barrier
-model) with their own ``save_pretrained`` / ``from_pretrained``.
+``save_pretrained(folder)`` writes one checkpoint of the whole filtered policy: its ``config.json`` (a
+``SafetyFilterConfig`` that points at ``base_policy/`` and ``barrier/``), the base policy with its processors
+under ``base_policy/`` and the barrier model under ``barrier/``, each a checkpoint of its own;
+``SafetyFilteredPolicy.from_pretrained(folder)`` puts them back together. Both parts must be LeRobot
+``PreTrainedPolicy`` objects and the filter the iDBF-QP (the sampling baselines are not saved).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import torch
@@ -46,6 +51,7 @@ from idbf_lr.filters.fallback import OutOfDistributionConfig
 from idbf_lr.filters.qp import QPConfig
 
 Batch = dict[str, Any]
+BASE_POLICY_DIR, BARRIER_DIR = "base_policy", "barrier"  # the parts of a saved filtered policy
 
 
 class ActionFilter(Protocol):
@@ -79,6 +85,8 @@ class SafetyFilterConfig(PreTrainedConfig):
             default: a dead or out-of-range image, B < 0, an infeasible constraint).
         trace: run the barrier model's networks as one frozen TorchScript graph where it supports it
             (``TracedFilterStep``; same numbers, faster at small batches); ``False``: eager PyTorch.
+        base_policy_path, barrier_model_path: in a saved filtered policy, the folders (relative to it)
+            of its two parts; ``None`` in a config built in Python.
     """
 
     device: str | None = "cpu"  # the filter runs on the CPU (PIQP); the base policy keeps its own device
@@ -93,6 +101,9 @@ class SafetyFilterConfig(PreTrainedConfig):
     qp: QPConfig = field(default_factory=QPConfig)
     ood: OutOfDistributionConfig = field(default_factory=OutOfDistributionConfig)
     trace: bool = True
+    # Where a saved filtered policy keeps its parts (set by save_pretrained).
+    base_policy_path: str | None = None
+    barrier_model_path: str | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -195,6 +206,51 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
             ood=config.ood,
         )
         return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)
+
+    def _save_pretrained(self, save_directory: Path) -> None:
+        """The config (pointing at ``base_policy/`` and ``barrier/``) and each part as its own checkpoint."""
+        barrier = getattr(self.action_filter, "model", None)
+        if not isinstance(self.action_filter, IDBFQPFilter) or not isinstance(barrier, PreTrainedPolicy):
+            raise ValueError(
+                "only an iDBF-QP filter of a PreTrainedPolicy barrier model (an idbf) can be saved"
+            )
+        if not isinstance(self.base_policy, PreTrainedPolicy):
+            raise ValueError(
+                "the base policy must be a LeRobot PreTrainedPolicy to be saved, not a plain callable"
+            )
+        save_directory = Path(save_directory)
+        config = dataclasses.replace(
+            self.config, base_policy_path=BASE_POLICY_DIR, barrier_model_path=BARRIER_DIR
+        )
+        config.save_pretrained(save_directory)
+        self.base_policy.save_pretrained(save_directory / BASE_POLICY_DIR)
+        for processor in (self.base_preprocessor, self.base_postprocessor):
+            if callable(getattr(processor, "save_pretrained", None)):  # a LeRobot processor pipeline
+                processor.save_pretrained(save_directory / BASE_POLICY_DIR)
+        barrier.save_pretrained(save_directory / BARRIER_DIR)
+
+    @classmethod
+    def from_pretrained(  # type: ignore[override]
+        cls, pretrained_name_or_path: str | Path, *, config: SafetyFilterConfig | None = None, **kwargs: Any
+    ) -> SafetyFilteredPolicy:
+        """A filtered policy saved by ``save_pretrained``: its config, base policy (with its processors) and
+        barrier model, loaded from the folder's ``base_policy/`` and ``barrier/``."""
+        from idbf_lr.policies.loading import load_policy  # filters never import policies at module level
+
+        path = Path(pretrained_name_or_path)
+        if config is None:
+            config = PreTrainedConfig.from_pretrained(path)
+        if not isinstance(config, SafetyFilterConfig):
+            raise ValueError(
+                f"'{path}' holds a '{getattr(config, 'type', '?')}' policy, not 'safety_filtered'"
+            )
+        if not (config.base_policy_path and config.barrier_model_path):
+            raise ValueError(
+                f"'{path}' names no base_policy_path / barrier_model_path: save it with save_pretrained"
+            )
+        base = load_policy(path / config.base_policy_path, device=config.device or "cpu")
+        barrier = load_policy(path / config.barrier_model_path, processors=False).policy
+        return cls.from_barrier_model(base.policy, barrier, config, base.preprocessor, base.postprocessor)
 
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Call at every env reset: clears the base policy's queues and the filter's latent state.
