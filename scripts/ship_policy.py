@@ -15,6 +15,10 @@ import subprocess
 from pathlib import Path
 
 KEEP = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
+DESCRIPTIONS = {
+    "idbf": "in-distribution barrier function (latent world model + barrier) for the iDBF-QP safety filter",
+    "bc_density": "mixture-density behaviour-cloning model of the demonstrations (the iDBF's contrastive sampler)",
+}
 MAX_BYTES = 20 * 1024 * 1024
 
 
@@ -54,6 +58,7 @@ def ship(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
     card = [
+        *card_metadata(kind, env),
         f"# idbf-lr {kind} for `{env}`",
         "",
         f"A `{config.get('type')}` LeRobot policy plugin of idbf-lr (load with `from_pretrained` on this folder).",
@@ -78,6 +83,31 @@ def ship(
     ]
     (target / "README.md").write_text("\n".join(card) + "\n")
     return target
+
+
+def card_metadata(kind: str, env: str) -> list[str]:
+    """The Hugging Face hub model-card header (YAML) of a shipped policy: license, library, tags."""
+    return [
+        "---",
+        "license: apache-2.0",
+        "library_name: lerobot",
+        "pipeline_tag: robotics",
+        "tags:",
+        *(
+            f"- {tag}"
+            for tag in ("lerobot", "idbf-lr", "safety-filter", "in-distribution-barrier-function", kind, env)
+        ),
+        f"model_description: {DESCRIPTIONS.get(kind, kind)}",
+        "---",
+        "",
+    ]
+
+
+def add_card_metadata(card: Path, kind: str, env: str) -> None:
+    """Give an existing model card the hub header (no-op when it has one)."""
+    text = card.read_text()
+    if not text.startswith("---"):
+        card.write_text("\n".join(card_metadata(kind, env)) + "\n" + text)
 
 
 if __name__ == "__main__":

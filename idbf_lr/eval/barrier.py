@@ -21,18 +21,12 @@ from idbf_lr.splits import split_episodes
 
 
 def roc_auc(positive: np.ndarray, negative: np.ndarray) -> float:
-    """P(score of a random positive > score of a random negative), ties counting half (Mann-Whitney)."""
+    """P(score of a random positive > score of a random negative), ties counting half (Mann-Whitney U)."""
+    from scipy.stats import mannwhitneyu
+
     positive, negative = np.asarray(positive, dtype=np.float64), np.asarray(negative, dtype=np.float64)
-    scores = np.concatenate([positive, negative])
-    order = scores.argsort(kind="mergesort")
-    ranks = np.empty_like(order, dtype=np.float64)
-    ranks[order] = np.arange(1, scores.size + 1)
-    for value in np.unique(scores):  # average ranks of ties
-        tied = scores == value
-        if tied.sum() > 1:
-            ranks[tied] = ranks[tied].mean()
-    rank_sum = ranks[: positive.size].sum()
-    return float((rank_sum - positive.size * (positive.size + 1) / 2) / (positive.size * negative.size))
+    statistic = mannwhitneyu(positive, negative, alternative="two-sided", method="asymptotic").statistic
+    return float(statistic / (positive.size * negative.size))
 
 
 def quantiles(values: np.ndarray) -> dict[str, float]:

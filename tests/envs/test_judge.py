@@ -72,3 +72,10 @@ def test_contact_side_tells_front_side_and_rear_contacts_apart():
     assert not hasattr(get_judge("nav"), "contact_side")  # only the driving judge has one
     with pytest.raises(ValueError, match="unknown env 'mars'"):
         get_judge("mars")
+
+
+def test_roc_auc_equals_the_pairwise_count_with_ties():
+    rng = np.random.default_rng(0)
+    positive, negative = np.round(rng.normal(1, 1, 300), 1), np.round(rng.normal(0, 1, 200), 1)
+    pairs = (positive[:, None] > negative[None]).sum() + 0.5 * (positive[:, None] == negative[None]).sum()
+    assert roc_auc(positive, negative) == pytest.approx(pairs / (300 * 200), abs=1e-12)

@@ -38,3 +38,13 @@ def test_a_margin_on_a_non_idbf_checkpoint_is_refused_before_anything_is_written
     with pytest.raises(SystemExit, match="idbf checkpoints only"):
         ship(REPO / "policies" / "nav" / "bc_density", "nav", "bc_density", "c", "d", None, 0.1, tmp_path)
     assert not (tmp_path / "nav").exists()
+
+
+@pytest.mark.parametrize("folder", ["nav/idbf", "nav/bc_density", "driving/idbf", "driving/bc_density"])
+def test_shipped_model_cards_carry_hub_metadata(folder) -> None:
+    from huggingface_hub import ModelCard
+
+    card = ModelCard.load(REPO / "policies" / folder / "README.md")
+    assert card.data.license == "apache-2.0" and card.data.library_name == "lerobot"
+    assert {"lerobot", "idbf-lr", *folder.split("/")} <= set(card.data.tags)
+    assert json.loads((REPO / "policies" / folder / "config.json").read_text())["pretrained_path"] is None
