@@ -64,7 +64,7 @@ def run_demo(
             on_step=logger.step if name == "iDBF" else None,
         )
         logs[name], results[name] = log, MethodResult.from_log(name, log, episodes)
-    outputs = {"rrd": str(rrd)} if rerun_mode == "save" else {"rerun": rerun_mode}  # no file when live
+    outputs = {"rrd": str(rrd)} if logger.mode == "save" else {"rerun": logger.mode}  # no file when live
     outputs["table"] = markdown_table(env, results)
     if env == "nav":
         from idbf_lr.viz.barrier_field import nav_barrier_field, save_barrier_field_png

@@ -12,9 +12,19 @@ it logs environment 0 of the batch. Entity paths:
 
 from __future__ import annotations
 
+import logging
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
+
+
+def headless() -> bool:
+    """True on a Linux machine without an X or Wayland display (a spawned viewer would fail there)."""
+    return sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    )
 
 
 class RerunLogger:
@@ -34,6 +44,14 @@ class RerunLogger:
             raise ValueError(f"rerun mode must be 'spawn', 'save' or 'serve', got {mode!r}")
         if mode == "save" and path is None:
             raise ValueError("rerun mode 'save' needs a path for the .rrd file")
+        if mode == "spawn" and headless():
+            if path is None:
+                raise ValueError(
+                    "no display to spawn a Rerun viewer on: use mode 'save' (with a path) or 'serve'"
+                )
+            logging.warning("no display to spawn a Rerun viewer on: saving the recording to %s instead", path)
+            mode = "save"
+        self.mode = mode
         self.rr = rr
         self.stream = rr.RecordingStream(application_id)
         if mode == "spawn":

@@ -99,3 +99,18 @@ def test_eval_cli_records_the_idbf_rollouts_to_rerun(tiny_idbf_checkpoint, tmp_p
     recording = rr.dataframe.load_recording(str(tmp_path / "eval_nav.rrd"))
     paths = {column.entity_path for column in recording.schema().component_columns()}
     assert {"/camera", "/barrier/B", "/filter/status"} <= paths
+
+
+def test_spawning_a_viewer_without_a_display_saves_the_recording_instead(monkeypatch, tmp_path):
+    from idbf_lr.viz.rerun_logger import RerunLogger
+
+    monkeypatch.setattr("sys.platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    logger = RerunLogger("idbf_lr_test", mode="spawn", path=tmp_path / "live.rrd")
+    assert logger.mode == "save"
+    logger.new_episode("test")
+    logger.close()
+    assert (tmp_path / "live.rrd").stat().st_size > 0
+    with pytest.raises(ValueError, match="no display"):
+        RerunLogger("idbf_lr_test", mode="spawn")
