@@ -13,6 +13,7 @@ import json
 import signal
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 from idbf_lr import __version__
@@ -51,21 +52,31 @@ def _cmd_collect(args: argparse.Namespace) -> None:
 
 
 def dataset_summary(root: str | Path) -> dict:
-    """Episodes, frames, fps, features and collection settings of the LeRobotDataset at ``root``."""
+    """Env, episodes, frames, fps, features and collection settings of the LeRobotDataset at ``root``
+    (read through LeRobot's ``LeRobotDatasetMetadata``, offline)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from idbf_lr.data.collect import env_of_dataset, load_collection_config
+
     root = Path(root)
-    info_path = root / "meta" / "info.json"
-    if not info_path.exists():
+    if not (root / "meta" / "info.json").exists():
         raise ValueError(f"{root} is not a LeRobotDataset (no meta/info.json)")
-    info = json.loads(info_path.read_text())
-    collection = root / "meta" / "idbf_collection.json"
+    with contextlib.redirect_stdout(sys.stderr):
+        meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
+    collection = load_collection_config(root)
+    try:
+        env = env_of_dataset(root)
+    except ValueError:
+        env = None
     return {
         "root": str(root),
-        "codebase_version": info.get("codebase_version"),
-        "episodes": info["total_episodes"],
-        "frames": info["total_frames"],
-        "fps": info["fps"],
-        "features": {k: {"dtype": v["dtype"], "shape": v["shape"]} for k, v in info["features"].items()},
-        "collection": json.loads(collection.read_text()) if collection.exists() else None,
+        "env": env,
+        "codebase_version": meta.info.get("codebase_version"),
+        "episodes": meta.total_episodes,
+        "frames": meta.total_frames,
+        "fps": meta.fps,
+        "features": {k: {"dtype": v["dtype"], "shape": list(v["shape"])} for k, v in meta.features.items()},
+        "collection": asdict(collection) if collection is not None else None,
     }
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from idbf_lr.envs.judge import DrivingJudge, get_judge
 from idbf_lr.splits import split_episodes
@@ -57,7 +58,7 @@ def load_episodes(repo_id: str, root: str | Path, episodes: list[int]) -> list[E
     dataset = LeRobotDataset(repo_id, root=root, episodes=episodes, video_backend="pyav")
     index = np.asarray(dataset.hf_dataset["episode_index"])
     out = []
-    for episode in episodes:
+    for episode in tqdm(episodes, desc="loading episodes", leave=False):
         rows = np.nonzero(index == episode)[0]
         frames = [dataset[int(i)] for i in rows]
         out.append(

@@ -201,7 +201,13 @@ def markdown_table(env: str, results: dict[str, MethodResult]) -> str:
         + " | ".join(f"{r.intervention_mean:.1f} +- {r.intervention_std:.1f}" for r in results.values())
         + " |"
     )
-    return "\n".join([header, rule, collision, intervention])
+    episodes = sorted({len(r.collision_rate) for r in results.values()})
+    caption = (
+        f"{'/'.join(map(str, episodes))} episodes per method, mean +- std over episodes; collision rate = % of "
+        "the time in collision; cumulative intervention = sum over steps of ||u_t - pi_ref(x_t)||^2, each action "
+        "dimension normalised to [-1, 1]"
+    )
+    return "\n".join([header, rule, collision, intervention, "", caption])
 
 
 def save_results(output_dir: str | Path, config: EvaluationConfig, results: dict[str, MethodResult]) -> Path:

@@ -123,7 +123,9 @@ def test_resume_extends_a_finished_dataset_to_more_episodes(tmp_path):
     grown = _load("local/grow", root)
     assert grown.num_episodes == 6
     np.testing.assert_array_equal(_actions(grown), _actions(_load("local/direct", direct)))
-    assert dataset_summary(root)["collection"]["episodes"] == 6
+    summary = dataset_summary(root)
+    assert summary["collection"]["episodes"] == 6 and summary["env"] == "nav"
+    assert summary["episodes"] == 6 and summary["features"]["action"]["shape"] == [2]
 
 
 def test_two_workers_give_the_same_dataset_as_one(tmp_path):

@@ -47,6 +47,9 @@ def test_evaluate_runs_every_method_and_writes_the_table(tiny_idbf_checkpoint, t
     assert results["Ens d=1e+09"].intervention_mean > 0.0
     table = markdown_table("nav", results)
     assert table.splitlines()[0].startswith("| nav | pi_ref | iDBF |") and "collision rate (%)" in table
+    assert (
+        f"{config.num_episodes} episodes per method, mean +- std" in table
+    )  # the caption says what it shows
     out = save_results(tmp_path, config, results)
     payload = json.loads((out / "results_nav.json").read_text())
     assert payload["results"]["iDBF"]["collision_rate"] == results["iDBF"].collision_rate
