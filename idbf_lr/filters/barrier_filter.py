@@ -174,17 +174,15 @@ class IDBFQPFilter:
     def _unlike_data(self, image: torch.Tensor) -> np.ndarray:
         """``(B,)`` bool: constant images (dead camera) or pixels outside the data's range."""
         ood, flags = self.ood, np.zeros(image.shape[0], dtype=bool)
-        if ood.image_range is None and ood.min_image_std is None:
+        if ood.image_range is None and ood.min_image_contrast is None:
             return flags
-        with torch.no_grad():
-            flat = image.reshape(image.shape[0], -1).float()
-            if ood.image_range is not None:
-                low, high = torch.aminmax(flat, dim=1)
-                flags |= (
-                    ((low < ood.image_range[0] - 1e-3) | (high > ood.image_range[1] + 1e-3)).cpu().numpy()
-                )
-            if ood.min_image_std is not None:
-                flags |= (flat.std(dim=1) < ood.min_image_std).cpu().numpy()
+        # NumPy on the CPU image: ~10 us, where torch reductions cost ~70 us at batch 1.
+        flat = image.detach().reshape(image.shape[0], -1).to("cpu", torch.float32).numpy()
+        low, high = flat.min(axis=1), flat.max(axis=1)
+        if ood.image_range is not None:
+            flags |= (low < ood.image_range[0] - 1e-3) | (high > ood.image_range[1] + 1e-3)
+        if ood.min_image_contrast is not None:
+            flags |= high - low < ood.min_image_contrast
         return flags
 
     def _fall_back_out_of_distribution(

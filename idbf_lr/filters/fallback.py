@@ -98,14 +98,15 @@ class OutOfDistributionConfig:
             slack-relaxed QP (``FilterStatus.RELAXED``; what the filter did before).
         image_range: pixels outside ``[lo - 1e-3, hi + 1e-3]`` (an image left in 0..255, say) make the
             observation unlike the data (``FilterStatus.OOD_OBSERVATION``). ``None`` never.
-        min_image_std: an image whose pixel standard deviation is below this is constant: a dead,
-            covered or saturated camera (``FilterStatus.OOD_OBSERVATION``). ``None`` never.
+        min_image_contrast: an image whose brightest and darkest pixel differ by less than this is
+            constant: a dead, covered or saturated camera (``FilterStatus.OOD_OBSERVATION``). ``None``
+            never.
     """
 
     barrier_floor: float | None = 0.0
     on_infeasible: str = "fallback"  # OnInfeasible (a str, so a saved SafetyFilterConfig loads back)
     image_range: tuple[float, float] | None = (0.0, 1.0)
-    min_image_std: float | None = 1e-3
+    min_image_contrast: float | None = 1e-3
 
     def __post_init__(self) -> None:
         if self.on_infeasible not in ("fallback", "relax"):
@@ -118,4 +119,4 @@ class OutOfDistributionConfig:
     @classmethod
     def off(cls) -> OutOfDistributionConfig:
         """No out-of-distribution fallback: the filter as the paper states it (relaxed QP when infeasible)."""
-        return cls(barrier_floor=None, on_infeasible="relax", image_range=None, min_image_std=None)
+        return cls(barrier_floor=None, on_infeasible="relax", image_range=None, min_image_contrast=None)
