@@ -185,6 +185,7 @@ def _cmd_eval(args: argparse.Namespace) -> None:
             path=rrd,
             action_names=spec.action_names,
             fps=spec.fps,
+            env=args.env,
         )
 
         def on_step_for(name: str):

@@ -49,7 +49,12 @@ def run_demo(
     reference = reference_policy(env)
     rrd = output_dir / f"demo_{env}.rrd"
     logger = RerunLogger(
-        f"idbf_lr_demo_{env}", mode=rerun_mode, path=rrd, action_names=spec.action_names, fps=spec.fps
+        f"idbf_lr_demo_{env}",
+        mode=rerun_mode,
+        path=rrd,
+        action_names=spec.action_names,
+        fps=spec.fps,
+        env=env,
     )
     results, logs = {}, {}
     for name, policy in methods.items():
@@ -61,7 +66,7 @@ def run_demo(
             episodes,
             seed,
             batch_size=episodes,
-            on_step=logger.step if name == "iDBF" else None,
+            on_step=logger.step,  # pi_ref's rollouts too: the world view shows both
         )
         logs[name], results[name] = log, MethodResult.from_log(name, log, episodes)
     outputs = {"rrd": str(rrd)} if logger.mode == "save" else {"rerun": logger.mode}  # no file when live
@@ -77,6 +82,7 @@ def run_demo(
             goals=logs["iDBF"].goals,
         )
         logger.log_barrier_field(png)
+        logger.log_barrier_field_values(field)
         outputs["barrier_field_png"] = str(png)
     logger.close()
     outputs["seconds"] = round(time.perf_counter() - start, 1)

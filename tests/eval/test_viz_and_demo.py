@@ -114,3 +114,40 @@ def test_spawning_a_viewer_without_a_display_saves_the_recording_instead(monkeyp
     assert (tmp_path / "live.rrd").stat().st_size > 0
     with pytest.raises(ValueError, match="no display"):
         RerunLogger("idbf_lr_test", mode="spawn")
+
+
+def test_nav_recording_has_a_world_every_env_and_a_global_frame_timeline(tiny_idbf_checkpoint, tmp_path):
+    import rerun as rr
+
+    from idbf_lr.eval.evaluate import EvaluationConfig, build_methods, reference_policy
+    from idbf_lr.eval.rollout import run_rollouts
+    from idbf_lr.policies.loading import load_policy
+    from idbf_lr.viz.barrier_field import nav_barrier_field
+    from idbf_lr.viz.rerun_logger import RerunLogger
+
+    methods = build_methods(
+        EvaluationConfig(env="nav", idbf_path=str(tiny_idbf_checkpoint), methods=("pi_ref", "idbf"))
+    )
+    logger = RerunLogger(mode="save", path=tmp_path / "world.rrd", action_names=("vx", "vy"), env="nav")
+    for name, policy in methods.items():
+        logger.new_episode(name)
+        run_rollouts(
+            "nav",
+            policy,
+            reference_policy("nav"),
+            2,
+            episode_steps=4,
+            batch_size=2,
+            progress=False,
+            on_step=logger.step,
+        )
+    logger.log_barrier_field_values(
+        nav_barrier_field(load_policy(tiny_idbf_checkpoint, "idbf").policy, resolution=9)
+    )
+    logger.close()
+    assert logger.frame == 8  # both methods' steps, one after the other
+    recording = rr.dataframe.load_recording(str(tmp_path / "world.rrd"))
+    paths = {column.entity_path for column in recording.schema().component_columns()}
+    assert {"/world/room", "/world/obstacle", "/world/pi_ref/robots", "/world/iDBF/robots"} <= paths
+    assert {"/barrier/all_envs", "/barrier_field/values"} <= paths
+    assert "frame" in {column.name for column in recording.schema().index_columns()}
