@@ -9,8 +9,9 @@ so batches and methods logged one after the other never share rows). Entity path
     action/u_ref/<dim>, action/u/<dim>        env 0, env action units
     filter/residual_before, filter/residual_after, filter/intervention, filter/status      env 0
     world/room, world/obstacle  (nav) the room and the obstacle, metres, drawn with y up
-    world/<method>/robots       (nav) every env's robot (radius 1 m), coloured by the filter's status:
-                                green u_ref kept, orange projected, red fallback or relaxed
+    world/<method>/episode_<k>/robot, .../path   (nav) one entity per episode: the robot (radius 1 m),
+                                coloured by the filter's status (green u_ref kept, orange projected, red
+                                fallback or relaxed), and its path so far
     world/barrier_field/zero    (nav) the B = 0 contour of a barrier field; barrier_field/values the field
     barrier_field               the nav heat map picture (the PNG the demo also writes)
 
@@ -75,6 +76,7 @@ class RerunLogger:
         self.episode = 0
         self.frame = 0
         self.method = "rollout"
+        self.first_episode, self.paths = 0, []  # the method's episode counter and the current batch's paths
         self.env = env
         self.stream.send_blueprint(self._blueprint())
         if env == "nav":
@@ -123,10 +125,29 @@ class RerunLogger:
             static=True,
         )
 
+    def _log_robots(self, t: int, positions: np.ndarray, status: np.ndarray | None) -> None:
+        """Each env's robot (radius 1 m, coloured by status) and its path so far, one entity per episode:
+        ``world/<method>/episode_<k>`` with k counting the method's episodes across batches."""
+        rr = self.rr
+        if t == 0:  # run_rollouts starts a new batch of episodes
+            self.first_episode += len(self.paths)
+            self.paths = [[] for _ in positions]
+        colors = np.tile([40, 170, 60], (len(positions), 1))
+        if status is not None:
+            colors[status == 1] = [240, 150, 30]
+            colors[status >= 2] = [220, 40, 40]
+        for i, (position, color) in enumerate(zip(self._world_xy(positions), colors, strict=True)):
+            path = f"world/{self.method}/episode_{self.first_episode + i}"
+            self.paths[i].append(position)
+            self.stream.log(f"{path}/robot", rr.Points2D([position], radii=1.0, colors=[color]))
+            if len(self.paths[i]) > 1:
+                self.stream.log(f"{path}/path", rr.LineStrips2D([np.stack(self.paths[i])], colors=[color]))
+
     def new_episode(self, label: str) -> None:
         """Start the rollouts of ``label`` (a method name): an event, and their own world entity."""
         self.episode += 1
         self.method = label.replace(" ", "_")
+        self.first_episode, self.paths = 0, []
         self.stream.log("events", self.rr.TextLog(f"episode {self.episode}: {label}"))
 
     def step(self, t: int, batch: dict, u, diagnostics) -> None:
@@ -137,14 +158,8 @@ class RerunLogger:
         s.set_time("time", duration=t * self.dt)
         state = batch.get("observation.state")
         if self.env == "nav" and state is not None:
-            status = None if diagnostics is None else diagnostics.status.numpy()
-            colors = np.tile([40, 170, 60], (len(state), 1))
-            if status is not None:
-                colors[status == 1] = [240, 150, 30]
-                colors[status >= 2] = [220, 40, 40]
-            s.log(
-                f"world/{self.method}/robots",
-                rr.Points2D(self._world_xy(np.asarray(state)[:, :2]), radii=1.0, colors=colors),
+            self._log_robots(
+                t, np.asarray(state)[:, :2], None if diagnostics is None else diagnostics.status.numpy()
             )
         image = batch.get("observation.image")
         if image is not None:

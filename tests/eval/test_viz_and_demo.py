@@ -148,6 +148,14 @@ def test_nav_recording_has_a_world_every_env_and_a_global_frame_timeline(tiny_id
     assert logger.frame == 8  # both methods' steps, one after the other
     recording = rr.dataframe.load_recording(str(tmp_path / "world.rrd"))
     paths = {column.entity_path for column in recording.schema().component_columns()}
-    assert {"/world/room", "/world/obstacle", "/world/pi_ref/robots", "/world/iDBF/robots"} <= paths
+    assert {"/world/room", "/world/obstacle"} <= paths
+    archetypes = {
+        (c.entity_path, str(c.archetype).rsplit(".", 1)[-1]) for c in recording.schema().component_columns()
+    }
+    assert {("/world/room", "Boxes2D"), ("/world/iDBF/episode_1/robot", "Points2D")} <= archetypes
+    assert ("/world/pi_ref/episode_0/path", "LineStrips2D") in archetypes
+    for method in ("pi_ref", "iDBF"):  # one entity per episode: 2 episodes of each method
+        assert {f"/world/{method}/episode_{k}/robot" for k in (0, 1)} <= paths
+        assert {f"/world/{method}/episode_{k}/path" for k in (0, 1)} <= paths
     assert {"/barrier/all_envs", "/barrier_field/values"} <= paths
     assert "frame" in {column.name for column in recording.schema().index_columns()}
