@@ -305,9 +305,15 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
         env = args.envs[0] if len(args.envs) == 1 else "nav"
         repo_id = args.repo_id or f"local/idbf_{env}"
+        if not args.root or not (Path(args.root) / "meta" / "info.json").is_file():
+            raise FileNotFoundError(f"bench train needs --root with a LeRobot dataset (got {args.root})")
         with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
             results = benchmark_recipes(env, repo_id, args.root, args.steps)
         print(json.dumps(results, indent=2))
+    elif args.what == "cli":
+        from idbf_lr.bench.cli import benchmark_cli
+
+        print(json.dumps(benchmark_cli(), indent=2))
     elif args.what == "filter":
         from idbf_lr.bench.filter import benchmark_filter
         from idbf_lr.policies.shipped import shipped_checkpoint
@@ -549,7 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_cmd_demo)
 
     bench = sub.add_parser("bench", help="measure throughput against a baseline in the same run")
-    bench.add_argument("what", choices=["collect", "filter", "train"], help="what to time")
+    bench.add_argument("what", choices=["cli", "collect", "filter", "train"], help="what to time")
     bench.add_argument("--root", help="train bench: dataset folder")
     bench.add_argument("--repo-id", help="train bench: dataset repo id")
     bench.add_argument("--policy", help="filter bench: idbf checkpoint (default: the shipped one)")

@@ -32,6 +32,17 @@ def test_version_and_defaults_in_help(capsys):
     [
         (["demo", "--episodes", "0"], "must be a positive integer, got 0"),
         (["eval-model", "--policy", "policies/nav/idbf", "--root", "/no/such/dataset"], "no LeRobot dataset"),
+        (["info", "--root", "/no/such/dataset"], "is not a LeRobotDataset"),
+        (
+            ["eval-barrier", "--policy", "policies/nav/idbf", "--root", "/no/such/dataset"],
+            "no LeRobot dataset",
+        ),
+        (
+            ["train", "--env", "nav", "--policy", "idbf", "--root", "/no/such/dataset"],
+            "is not a LeRobotDataset",
+        ),
+        (["bench", "train", "--envs", "nav"], "bench train needs --root"),
+        (["viz", "--episodes", "0"], "must be a positive integer"),
     ],
 )
 def test_bad_input_is_one_line(argv, message, capsys):
@@ -40,3 +51,11 @@ def test_bad_input_is_one_line(argv, message, capsys):
     assert exit_info.value.code == 2
     err = [line for line in capsys.readouterr().err.strip().splitlines() if "pybullet build time" not in line]
     assert message in err[-1] and err[-1].startswith("idbf-lr")
+
+
+def test_bench_cli_times_help_against_a_bare_interpreter():
+    from idbf_lr.bench.cli import benchmark_cli
+
+    result = benchmark_cli(runs=1)
+    assert result["help_s"] > 0 and result["python_pass_s"] > 0
+    assert result["help_over_pass"] > 0 and result["runs"] == 1  # a ratio to read, not a timing to pass
