@@ -20,6 +20,7 @@ def benchmark_filter(
     from idbf_lr.data.demonstrators import safe_observations
     from idbf_lr.envs.spec import get_env_spec
     from idbf_lr.filters.barrier_filter import IDBFQPFilter
+    from idbf_lr.filters.fallback import OutOfDistributionConfig
     from idbf_lr.filters.qp import QPConfig
     from idbf_lr.policies.loading import load_policy
 
@@ -36,8 +37,14 @@ def benchmark_filter(
         result: dict = {"env": env_name, "policy": str(policy_path), "threads": 1, "b0": class_k.b0}
 
         # Traced (the default) and eager networks in the same run; each filter warmed up by one step.
-        for trace, suffix in ((True, ""), (False, "_eager")):
-            single = IDBFQPFilter(model, low, high, class_k=class_k, trace=trace)
+        # And the traced filter without its out-of-distribution checks, for their cost.
+        variants = (
+            (True, None, ""),
+            (False, None, "_eager"),
+            (True, OutOfDistributionConfig.off(), "_no_ood"),
+        )
+        for trace, ood, suffix in variants:
+            single = IDBFQPFilter(model, low, high, class_k=class_k, trace=trace, ood=ood)
             single.filter({"observation.image": pool[:1]}, torch.zeros(1, 2))
             single.reset()
             step_ms, qp_ms, projected = [], [], 0
@@ -56,6 +63,9 @@ def benchmark_filter(
             result[f"single_env_steps_with_active_qp{suffix}"] = projected / steps
         result["eager_over_traced_p50"] = (
             result["single_env_step_ms_p50_eager"] / result["single_env_step_ms_p50"]
+        )
+        result["ood_checks_ms_p50"] = (
+            result["single_env_step_ms_p50"] - result["single_env_step_ms_p50_no_ood"]
         )
 
         for backend in ("piqp", "closed_form"):

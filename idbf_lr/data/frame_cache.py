@@ -291,6 +291,7 @@ class FrameCachedDataset(torch.utils.data.Dataset):
             if values.dtype == object:  # list features (state, action): one (N, k) array
                 values = np.stack(values)
             self.columns[name] = values
+        self.served = {k: v for k, v in self.columns.items() if self.keys is None or k in self.keys}
         absolute = self.columns["index"].astype(np.int64)
         self.row_of = np.full(int(absolute.max()) + 1 if absolute.size else 0, -1, dtype=np.int64)
         self.row_of[absolute] = np.arange(absolute.size)
@@ -321,12 +322,7 @@ class FrameCachedDataset(torch.utils.data.Dataset):
         """The items at ``indices`` (positions in this dataset), as ``[self[i] for i in indices]``."""
         rows = np.asarray(indices, dtype=np.int64)
         absolute = self.columns["index"][rows].astype(np.int64)
-        served = (
-            self.columns
-            if self.keys is None
-            else {k: self.columns[k] for k in self.keys if k in self.columns}
-        )
-        batch: dict[str, np.ndarray] = {key: values[rows] for key, values in served.items()}
+        batch: dict[str, np.ndarray] = {key: values[rows] for key, values in self.served.items()}
         frames = dict.fromkeys(self.cameras, absolute)
         if self.dataset.delta_indices is not None:
             episode = self.columns["episode_index"][rows].astype(np.int64)

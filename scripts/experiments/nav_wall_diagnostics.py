@@ -7,7 +7,9 @@ For robots at rest near each wall of the room (`encode_still`, as `idbf-lr eval-
    and its predicted latent motion over 5 full-speed steps outward from 1 m (is the world model symmetric?);
 3. the BC density ratio pi_BC(u | s) / p(u) of the full-speed outward and inward action 0.5 m from each
    wall: the contrastive sampler keeps a candidate as x_unsafe only where it is below
-   `density_threshold` (0.3 in the nav recipe).
+   `density_threshold` (0.3 in the nav recipe until 2026-12-15, 0.6 since);
+4. the BC density pi_BC(u | s) itself, outward / inward at full and half speed, 0.5 m and 4.5 m from
+   each wall.
 
 docs/RESULTS.md ("Nav robustness suite") quotes:
 
@@ -95,3 +97,27 @@ for line in (2.5, 5.0, 7.5):
         outward[axis] = sign
         inward = [-v for v in outward]
         print(f"   {wall:6s} wall at {line}: out {ratio(state, outward):.2f}, in {ratio(state, inward):.2f}")
+
+
+print("4. BC density pi(u | s) of outward / inward actions, full and half speed")
+
+
+@torch.no_grad()
+def density(state: list[float], action: list[float]) -> float:
+    u = torch.tensor([[action]], dtype=torch.float32)
+    return float(bc.density(bc_pre({"observation.state": torch.tensor([state])}), u))
+
+
+for distance in (0.5, 4.5):
+    for wall, (axis, sign) in walls.items():
+        edge = 0.0 if sign < 0 else 10.0
+        state = [5.0, 5.0]
+        state[axis] = edge - sign * distance
+        shown = []
+        for speed in (1.0, 0.5):
+            outward = [0.0, 0.0]
+            outward[axis] = sign * speed
+            shown.append(
+                f"speed {speed}: out {density(state, outward):.3f} in {density(state, [-v for v in outward]):.3f}"
+            )
+        print(f"   {wall:6s} wall, {distance} m in (line at 5): " + ", ".join(shown))

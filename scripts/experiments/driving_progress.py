@@ -1,0 +1,53 @@
+"""Does the driving filter keep driving? Collisions, distance driven and time parked of Table 1's episodes.
+
+Runs the iDBF-QP of a driving checkpoint on Table 1's episodes (seed 0, 20 episodes of 50 s) with the
+out-of-distribution fallback on and off, and prints per setting: the collision rate, the distance driven
+(sum of speed x dt), the fraction of the time below 0.5 m/s, and the filter's status counts.
+docs/RESULTS.md quotes:
+
+    python scripts/experiments/driving_progress.py --idbf policies/driving/idbf
+"""
+
+import argparse
+
+import numpy as np
+import torch
+
+from idbf_lr import EvaluationConfig, FilterStatus, get_env_spec, run_rollouts
+from idbf_lr.eval.evaluate import build_methods, reference_policy
+
+parser = argparse.ArgumentParser()
+parser.add_argument("--idbf", default="policies/driving/idbf")
+parser.add_argument("--episodes", type=int, default=20)
+parser.add_argument("--seed", type=int, default=0)
+args = parser.parse_args()
+dt = get_env_spec("driving").dt
+
+for ood in (True, False):
+    config = EvaluationConfig(
+        env="driving",
+        idbf_path=args.idbf,
+        methods=("idbf",),
+        num_episodes=args.episodes,
+        seed=args.seed,
+        ood=ood,
+    )
+    torch.manual_seed(args.seed)
+    policy = build_methods(config)["iDBF"]
+    log = run_rollouts(
+        "driving",
+        policy,
+        reference_policy("driving"),
+        args.episodes,
+        args.seed,
+        batch_size=args.episodes,
+        progress=False,
+    )
+    speed = log.states[..., 3]
+    driven = (speed * dt).sum(axis=1)
+    counts = np.bincount(log.status.ravel(), minlength=len(FilterStatus))
+    statuses = {FilterStatus(i).name: int(n) for i, n in enumerate(counts) if n}
+    print(
+        f"fallback {'on ' if ood else 'off'}: collisions {log.collision_rate.mean():.2f} %, distance driven "
+        f"{driven.mean():.1f} m (min {driven.min():.1f}), time below 0.5 m/s {(speed < 0.5).mean():.0%}, {statuses}"
+    )
