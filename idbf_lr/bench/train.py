@@ -67,6 +67,14 @@ def benchmark_training(
         loss.backward()
         optimizer.step()
 
+    def seconds_per_step(next_batch) -> float:
+        """Mean wall time of ``update(next_batch())`` over at least ``steps`` calls and ``min_seconds``."""
+        count, start = 0, time.perf_counter()
+        while count < steps or time.perf_counter() - start < min_seconds:
+            update(next_batch())
+            count += 1
+        return (time.perf_counter() - start) / count
+
     def time_pipeline(source, num_workers: int) -> tuple[float, dict]:
         loader = torch.utils.data.DataLoader(
             source, batch_size=batch_size, shuffle=True, num_workers=num_workers, drop_last=True
@@ -74,15 +82,16 @@ def benchmark_training(
         iterator = iter(loader)
         template = preprocessor(next(iterator))
         update(template)  # warm-up
-        count, start = 0, time.perf_counter()
-        while count < steps or time.perf_counter() - start < min_seconds:
+
+        def next_batch() -> dict:
+            nonlocal iterator
             batch = next(iterator, None)
             if batch is None:  # a fast pipeline on a small dataset: start another epoch
                 iterator = iter(loader)
-                continue
-            update(preprocessor(batch))
-            count += 1
-        return (time.perf_counter() - start) / count, template
+                batch = next(iterator)
+            return preprocessor(batch)
+
+        return seconds_per_step(next_batch), template
 
     tic = time.perf_counter()
     cached = FrameCachedDataset(
@@ -99,11 +108,7 @@ def benchmark_training(
             return value
         return torch.rand_like(value) * 2 - 1 if value.shape[-1] == 2 else torch.rand_like(value)
 
-    count, start = 0, time.perf_counter()
-    while count < steps or time.perf_counter() - start < min_seconds:
-        update({k: random_like(v) for k, v in template.items()})
-        count += 1
-    bare_s = (time.perf_counter() - start) / count
+    bare_s = seconds_per_step(lambda: {k: random_like(v) for k, v in template.items()})
     default = cached_workers[0]
     out: dict[str, Any] = {
         "policy": policy_type,
