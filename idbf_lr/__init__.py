@@ -2,7 +2,7 @@
 
 The public API, importable from the top level (loaded on first use, so ``import idbf_lr`` stays cheap)::
 
-    from idbf_lr import SafetyFilteredPolicy, SafetyFilterConfig, IDBFPolicy, load_policy
+    from idbf_lr import SafetyFilteredPolicy, SafetyFilteredConfig, IDBFPolicy, load_policy
 
 Everything not listed in ``__all__`` may move between releases.
 """
@@ -12,13 +12,16 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 _EXPORTS: dict[str, str] = {
     # filtering a policy
-    "SafetyFilteredPolicy": "idbf_lr.filters.safety_filtered_policy",
-    "SafetyFilterConfig": "idbf_lr.filters.safety_filtered_policy",
-    "identity_processors": "idbf_lr.filters.safety_filtered_policy",
+    "SafetyFilteredPolicy": "idbf_lr.filters.modeling_safety_filtered",
+    "SafetyFilteredConfig": "idbf_lr.filters.configuration_safety_filtered",
+    "identity_processors": "idbf_lr.filters.processor_safety_filtered",
+    "IDBFSafetyFilterStep": "idbf_lr.filters.processor_safety_filtered",
+    "with_safety_filter": "idbf_lr.filters.processor_safety_filtered",
+    "wrap_policy": "idbf_lr.wrap",
     "IDBFQPFilter": "idbf_lr.filters.barrier_filter",
     "TracedFilterStep": "idbf_lr.filters.traced_step",
     "StepGraph": "idbf_lr.filters.traced_step",

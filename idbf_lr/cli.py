@@ -247,7 +247,7 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
         from idbf_lr.eval.prediction_check import prediction_check
         from idbf_lr.policies.loading import load_policy
 
-        policy = load_policy(args.policy, "idbf", processors=False).policy
+        policy = load_policy(args.policy, ("idbf", "latent_world_model"), processors=False).policy
         return prediction_check(
             policy,
             repo_id,
@@ -257,10 +257,27 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
             horizon=args.horizon,
             seed=args.seed,
             holdout_fraction=args.holdout_fraction,
+            warmup=args.warmup,
         )
     return evaluate_checkpoint(
         args.policy, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction
     )
+
+
+def _cmd_wrap(args: argparse.Namespace) -> None:
+    from idbf_lr.wrap import wrap_policy
+
+    with contextlib.redirect_stdout(sys.stderr):
+        output = wrap_policy(
+            args.base,
+            args.idbf,
+            args.output_dir,
+            env=args.env,
+            b0=args.b0,
+            ood=args.ood,
+            link_idbf=args.link_idbf,
+        )
+    print(f"wrote the filtered policy to {output} (load it with lerobot-eval --policy.path={output})")
 
 
 def _cmd_viz(args: argparse.Namespace) -> None:
@@ -520,8 +537,9 @@ def build_parser() -> argparse.ArgumentParser:
     eval_model.add_argument(
         "--prediction-check",
         action="store_true",
-        help="the gate before tuning a barrier (idbf checkpoint): B along real drives into walls vs the world "
-        "model's Lie derivative and k-step predictions, and linear probes of the latent",
+        help="the gate before tuning a barrier (idbf or latent_world_model checkpoint): B along real drives "
+        "into walls vs the world model's Lie derivative and k-step predictions (idbf), the latent's velocity "
+        "vs its finite difference and linear probes of the latent (both)",
     )
     eval_model.add_argument(
         "--drives", type=int, default=60, help="prediction check: drives that end at a wall"
@@ -530,7 +548,42 @@ def build_parser() -> argparse.ArgumentParser:
         "--horizon", type=int, default=40, help="prediction check: steps an action is held"
     )
     eval_model.add_argument("--seed", type=int, default=0, help="prediction check: seed of the drives")
+    eval_model.add_argument(
+        "--warmup",
+        type=int,
+        default=0,
+        help="prediction check: real frames before each drive's start encoded first (the tracker's history)",
+    )
     eval_model.set_defaults(func=_cmd_eval_model)
+
+    wrap = sub.add_parser(
+        "wrap",
+        help="one safety_filtered checkpoint from a saved LeRobot policy and an idbf (for lerobot-eval)",
+    )
+    wrap.add_argument(
+        "--base",
+        required=True,
+        help="the policy to filter: a saved LeRobot policy folder, a hub repo id, or idbf_reference (pi_ref of --env)",
+    )
+    wrap.add_argument("--idbf", required=True, help="the idbf checkpoint (folder or hub repo id)")
+    wrap.add_argument("--output-dir", required=True, help="where the filtered checkpoint is written")
+    wrap.add_argument(
+        "--env",
+        help=f"one of {envs}: its action box and fallback action (default: the barrier's [-1, 1] box, stop)",
+    )
+    wrap.add_argument("--b0", type=float, help="run-time margin (default: the idbf checkpoint's)")
+    wrap.add_argument(
+        "--ood",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="out-of-distribution fallback (--no-ood: the paper's filter)",
+    )
+    wrap.add_argument(
+        "--link-idbf",
+        action="store_true",
+        help="record the idbf folder relative to the output instead of copying it (push_to_hub still copies)",
+    )
+    wrap.set_defaults(func=_cmd_wrap)
 
     viz = sub.add_parser(
         "viz", help="filtered rollouts live in Rerun (spawned viewer, .rrd file or web viewer)"

@@ -81,12 +81,12 @@ def lerobot_train_argv(
         if not (Path(init_from) / "config.json").is_file():
             raise ValueError(f"--init-from {init_from} is not a checkpoint folder (no config.json)")
         check_checkpoint_type(init_from, policy_type)
-        # The plugins are imported in this process, so LeRobot resolves the checkpoint's type itself;
-        # LeRobot 0.4.4 would pass --policy.discover_packages_path on to the loaded config and fail.
         head = [f"--policy.path={init_from}"]
         defaults = shipped.flags(include_policy=False)
     else:
-        head = ["--policy.discover_packages_path=idbf_lr.policies", f"--policy.type={policy_type}"]
+        head = [
+            f"--policy.type={policy_type}"
+        ]  # LeRobot finds the type through the lerobot_policy_idbf plugin
     argv = [
         *head,
         f"--dataset.repo_id={repo_id}",

@@ -19,6 +19,11 @@ class _Ref:
 
 
 @dataclass
+class _RepoUrl:
+    repo_id: str
+
+
+@dataclass
 class _Refs:
     branches: list = field(default_factory=list)
     tags: list = field(default_factory=list)
@@ -46,6 +51,7 @@ class FakeHub:
         self.calls.append("create_repo")
         self.repo_dir(repo_id).mkdir(parents=True, exist_ok=True)
         self.tags.setdefault(repo_id, set())
+        return _RepoUrl(repo_id)
 
     def create_branch(self, repo_id, branch, **_):
         self.calls.append("create_branch")
@@ -102,6 +108,12 @@ class FakeHub:
     ):
         self.calls.append("snapshot_download")
         source = self.repo_dir(repo_id)
+        if not source.is_dir():
+            from huggingface_hub.errors import RepositoryNotFoundError
+
+            raise RepositoryNotFoundError(f"404 Client Error: repository {repo_id} not found")
+        if local_dir is None:  # the hub's cache
+            local_dir = self.store.parent / "hub_cache" / repo_id
         files = [p.relative_to(source).as_posix() for p in source.rglob("*") if p.is_file()]
         for rel in filter_repo_objects(files, allow_patterns=allow_patterns, ignore_patterns=ignore_patterns):
             target = Path(local_dir) / rel
@@ -111,13 +123,19 @@ class FakeHub:
 
     def install(self, monkeypatch) -> FakeHub:
         """Route LeRobot's and huggingface_hub's client calls here for the rest of the test."""
+        import huggingface_hub
+        import huggingface_hub.hub_mixin
         import huggingface_hub.repocard
         import lerobot.datasets.lerobot_dataset as lerobot_dataset
         import lerobot.datasets.utils as lerobot_utils
+        import lerobot.utils.hub as lerobot_hub
 
         monkeypatch.setattr(lerobot_dataset, "HfApi", lambda *a, **k: self)
         monkeypatch.setattr(lerobot_utils, "HfApi", lambda *a, **k: self)
         monkeypatch.setattr(lerobot_dataset, "snapshot_download", self.snapshot_download)
+        monkeypatch.setattr(huggingface_hub.hub_mixin, "HfApi", lambda *a, **k: self)
+        monkeypatch.setattr(lerobot_hub, "HfApi", lambda *a, **k: self)  # push_to_hub of policies, configs
+        monkeypatch.setattr(huggingface_hub, "snapshot_download", self.snapshot_download)
         monkeypatch.setattr(huggingface_hub.repocard, "upload_file", self.upload_file)
         monkeypatch.setattr(huggingface_hub.repocard.RepoCard, "validate", _validate_card_locally)
         return self

@@ -20,7 +20,7 @@ ALLOWED: dict[str, set[str]] = {
     "idbf_lr.splits": set(),
     "idbf_lr.recipes": {"idbf_lr.envs"},
     "idbf_lr.data": {"idbf_lr.envs"},
-    # filters -> policies: only SafetyFilteredPolicy.from_pretrained, which loads its two saved parts.
+    # filters -> policies: only to load saved parts (SafetyFilteredPolicy.from_pretrained, the processor step).
     "idbf_lr.filters": {"idbf_lr.certificate", "idbf_lr.policies"},
     "idbf_lr.policies": {"idbf_lr.certificate"},
     "idbf_lr.viz": {"idbf_lr.envs"},
@@ -37,6 +37,7 @@ ALLOWED: dict[str, set[str]] = {
         "idbf_lr.policies",
         "idbf_lr.splits",
     },
+    "idbf_lr.wrap": {"idbf_lr.envs", "idbf_lr.filters", "idbf_lr.policies"},
     "idbf_lr.demo": {"idbf_lr.envs", "idbf_lr.eval", "idbf_lr.policies", "idbf_lr.viz"},
     "idbf_lr.bench": {
         "idbf_lr.certificate",

@@ -6,7 +6,7 @@ constraint ``dB/dx (f + g u) + gamma(B) >= 0``, so the two cannot drift apart (a
 re-implementations: 0.5 B in training, B at run time).
 
 The margin has one name, ``b0``: ``gamma(B) = alpha (B - b0)`` keeps ``B >= b0``. ``ClassK.b0`` and
-``SafetyFilterConfig.b0`` hold it; a checkpoint recommends one as its config's ``filter_margin`` (the
+``SafetyFilteredConfig.b0`` hold it; a checkpoint recommends one as its config's ``filter_margin`` (the
 field name saved checkpoints carry). Imports nothing from the project.
 """
 

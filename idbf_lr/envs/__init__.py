@@ -2,8 +2,8 @@
 
 ``import idbf_lr.envs`` registers ``idbf_lr/TopDownNav-v0`` and ``idbf_lr/EgoDriving-v0`` with
 gymnasium; the matching LeRobot ``EnvConfig`` subclasses (``idbf_nav``, ``idbf_driving``) register when
-``idbf_lr.envs.configs`` is imported: by ``lerobot-eval --env.discover_packages_path=idbf_lr.envs`` (LeRobot
-imports a plugin's submodules), or by the first use of ``TopDownNavEnvConfig`` / ``EgoDrivingEnvConfig``
+``idbf_lr.envs.configs`` is imported: by LeRobot's plugin discovery (the ``lerobot_policy_idbf``
+distribution), or by the first use of ``TopDownNavEnvConfig`` / ``EgoDrivingEnvConfig``
 from here. Importing this package costs neither LeRobot nor torch (the CLI's ``--help`` reads the specs).
 """
 

@@ -19,7 +19,7 @@ from idbf_lr.eval.rollout import RolloutLog, run_rollouts
 from idbf_lr.policies.loading import load_policy
 
 if TYPE_CHECKING:
-    from idbf_lr.filters.safety_filtered_policy import SafetyFilterConfig
+    from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
 
 PAPER_THRESHOLDS = {
     "nav": {"bc": (0.32, 0.35, 0.38), "ensemble": (0.0005, 0.001, 0.002)},
@@ -82,15 +82,15 @@ def reference_policy(env: str):
     return ReferencePolicy(ReferenceConfig(task=env, device="cpu"))
 
 
-def safety_filter_config(env: str, alpha: float | None, b0: float | None, ood: bool) -> SafetyFilterConfig:
+def safety_filter_config(env: str, alpha: float | None, b0: float | None, ood: bool) -> SafetyFilteredConfig:
     """The iDBF filter's settings for ``env``: its action box and fallback action, the run-time overrides
     of alpha and b0 (``None``: the checkpoint's) and the out-of-distribution fallback on or off."""
+    from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
     from idbf_lr.filters.fallback import FallbackConfig, OutOfDistributionConfig
     from idbf_lr.filters.qp import QPConfig
-    from idbf_lr.filters.safety_filtered_policy import SafetyFilterConfig
 
     spec = get_env_spec(env)
-    return SafetyFilterConfig(
+    return SafetyFilteredConfig(
         action_low=list(spec.action_low),
         action_high=list(spec.action_high),
         alpha=alpha,
@@ -103,7 +103,7 @@ def safety_filter_config(env: str, alpha: float | None, b0: float | None, ood: b
 def build_methods(config: EvaluationConfig) -> dict[str, object]:
     """Name -> policy-like object (``select_action``, ``reset``, ``last_diagnostics``) for each method."""
     from idbf_lr.filters.baselines import BCDensityFilter, EnsembleVarianceFilter, SamplingConfig
-    from idbf_lr.filters.safety_filtered_policy import SafetyFilteredPolicy
+    from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
 
     reference = reference_policy(config.env)
     spec = get_env_spec(config.env)

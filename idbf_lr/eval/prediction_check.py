@@ -13,9 +13,18 @@ world model predicts x_pred_k under the same actions. Reported, over the drives 
   against the finite difference (B(x_true_{k+1}) - B(x_true_k)) / dt: the sign and size of the constraint;
 - the same for the change of B k = 1, 5, 10 steps ahead, predicted by the world model from each x_true_k;
 - linear probes: R^2 of the privileged quantities the world model must carry (nav: x, y; driving: speed
-  and steering angle) fitted by least squares on the latents of half the drives, scored on the others.
+  and steering angle) fitted by least squares on the latents of half the drives, scored on the others;
+- the barrier-free form of the Lie test: the correlation (per drive, over steps and latent dimensions,
+  median over drives) of the world model's velocity f(x) + g(x) u at x_true_k against the finite
+  difference (x_true_{k+1} - x_true_k) / dt. If it holds, every smooth B's Lie derivative follows.
 
-The gate (``GATE``): Lie-derivative correlation >= 0.9 and every probe R^2 >= 0.9.
+The checked policy is an iDBF (all of the above) or a bare latent world model (probes and latent
+velocity only: the gate for a world model before any barrier is trained on it). ``warmup`` real frames
+of the data episode before the start state are encoded first, as the filter's tracker would have seen
+them (0: the drive's first frame is encoded from zeros, as in the figures of commit 9e09c5f).
+
+The gate (``GATE``): Lie-derivative correlation (world model: latent-velocity correlation) >= 0.9 and
+every probe R^2 >= 0.9.
 """
 
 from __future__ import annotations
@@ -57,6 +66,37 @@ def _correlation_and_slope(observed: np.ndarray, predicted: np.ndarray) -> tuple
     return float(np.corrcoef(observed, predicted)[0, 1]), float(np.polyfit(observed, predicted, 1)[0])
 
 
+def _barrier_figures(
+    lead_true: list[float],
+    lead_pred: list[float],
+    correlations: list[float],
+    slopes: list[float],
+    ahead_observed: dict[int, list[float]],
+    ahead_predicted: dict[int, list[float]],
+) -> dict:
+    """The iDBF half of the report: B below zero before contact, the Lie derivative, B changes ahead."""
+    out: dict = {}
+    for name, lead in (("real", np.array(lead_true)), ("predicted", np.array(lead_pred))):
+        reached = ~np.isnan(lead)
+        out[f"b_below_zero_before_contact_{name}"] = {
+            "fraction_of_drives": float(reached.mean()),
+            "median_steps_before_contact": float(np.nanmedian(lead)) if reached.any() else None,
+        }
+    out["lie_derivative_vs_observed"] = {
+        "correlation_median": float(np.median(correlations)) if correlations else None,
+        "slope_median": float(np.median(slopes)),
+    }
+    out["ahead"] = {}
+    for n in AHEAD:
+        correlation, slope = _correlation_and_slope(np.array(ahead_observed[n]), np.array(ahead_predicted[n]))
+        out["ahead"][str(n)] = {
+            "correlation": correlation,
+            "slope": slope,
+            "pairs": len(ahead_observed[n]),
+        }
+    return out
+
+
 @torch.no_grad()
 def prediction_check(
     policy,
@@ -69,31 +109,42 @@ def prediction_check(
     seed: int = 0,
     holdout_fraction: float = 1.0,
     max_episodes: int = 40,
+    warmup: int = 0,
 ) -> dict:
-    """The gate's numbers for an ``IDBFPolicy`` on the held-out episodes at ``root`` (see the module doc).
+    """The gate's numbers for an ``IDBFPolicy`` or a ``LatentWorldModelPolicy`` on the held-out episodes
+    at ``root`` (see the module doc).
 
     Starts are states of the last ``max_episodes`` held-out episodes (``split_episodes``; 1.0: a
-    separately collected test set). Returns a JSON-able dict; ``gate["passed"]`` says whether it holds.
+    separately collected test set), at least ``warmup`` frames into their episode. Returns a JSON-able
+    dict; ``gate["passed"]`` says whether it holds.
     """
+    if warmup < 0:
+        raise ValueError(f"warmup must be >= 0 frames, got {warmup}")
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     policy.eval()
+    has_barrier = hasattr(policy, "barrier")
     judge, spec = get_judge(env_name), get_env_spec(env_name)
     env, dt = judge.env, float(policy.config.dt)
+    world_model = policy.model
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     total = LeRobotDatasetMetadata(repo_id, root=root).total_episodes
     held_out = split_episodes(total, holdout_fraction).held_out[-max_episodes:]
-    states = torch.cat([e.states for e in load_episodes(repo_id, root, held_out)]).numpy()
+    episodes = [e for e in load_episodes(repo_id, root, held_out) if len(e.states) > warmup]
+    if not episodes:
+        raise ValueError(f"no held-out episode is longer than the warm-up of {warmup} frames")
+    starts = [(e, i) for e in episodes for i in range(warmup, len(e.states))]
 
-    lead_true, lead_pred, correlations, slopes = [], [], [], []
+    lead_true, lead_pred, correlations, slopes, velocity_correlations = [], [], [], [], []
     ahead_observed: dict[int, list[float]] = {n: [] for n in AHEAD}
     ahead_predicted: dict[int, list[float]] = {n: [] for n in AHEAD}
     probe_latents, probe_targets, probe_drive = [], [], []
     tries = 0
-    while len(lead_true) < drives and tries < 50 * drives:
+    while len(velocity_correlations) < drives and tries < 50 * drives:
         tries += 1
-        env.reset(options={"state": states[rng.integers(len(states))]})
+        episode, start = starts[rng.integers(len(starts))]
+        env.reset(options={"state": episode.states[start].numpy()})
         action = rng.uniform(spec.action_low, spec.action_high)
         frames, targets = [env.render()], [judge.probe_targets()]
         hit = False
@@ -106,16 +157,31 @@ def prediction_check(
         if not hit or len(frames) < 6:  # no wall, or already at one: not a drive into a wall
             continue
         images = images_to_tensor(np.stack(frames))[None]
-        u = torch.tensor(action, dtype=torch.float32).expand(1, len(frames), 2)
-        x_true = policy.model.encode_sequence(images, u)[0]  # (L, d)
-        x_pred = policy.model.predict(x_true[:1], u[:, :-1])[0]  # (L, d), index 0 = x_true_0
+        u = torch.tensor(action, dtype=torch.float32).expand(1, len(frames), len(action))
+        history_images = episode.images[start - warmup : start].to(images.dtype)[None]
+        history_actions = episode.actions[start - warmup : start].to(u.dtype)[None]
+        x_true = world_model.encode_sequence(
+            torch.cat([history_images, images], dim=1), torch.cat([history_actions, u], dim=1)
+        )[0, warmup:]  # (L, d), the drive's frames only
+        velocity = world_model.ensemble_velocity(x_true[:-1], u[0, 1:, None])[0][:, 0]  # (L - 1, d)
+        finite_difference = torch.diff(x_true, dim=0) / dt
+        velocity_correlation, _ = _correlation_and_slope(
+            finite_difference.flatten().numpy(), velocity.flatten().numpy()
+        )
+        probe_latents.append(x_true.numpy())
+        probe_targets.append(np.array([[t[k] for k in sorted(t)] for t in targets]))
+        probe_drive.append(np.full(len(frames), len(velocity_correlations)))
+        velocity_correlations.append(velocity_correlation)
+        if not has_barrier:
+            continue
+        x_pred = world_model.predict(x_true[:1], u[:, :-1])[0]  # (L, d), index 0 = x_true_0
         b_true, b_pred = policy.barrier(x_true).numpy(), policy.barrier(x_pred).numpy()
         _, lie_f, lie_g = evaluate_lie_derivatives(policy, x_true[:-1])
         predicted_rate = barrier_derivative(lie_f, lie_g, u[0, 1:]).numpy()
         for n in AHEAD:  # B change n steps ahead: observed vs predicted from each x_true_k
             if len(frames) > n:
-                starts = x_true[:-n]
-                ahead = policy.model.predict(starts, u[0, 0].expand(len(starts), n, 2))[:, -1]
+                origins = x_true[:-n]
+                ahead = world_model.predict(origins, u[0, 0].expand(len(origins), n, u.shape[-1]))[:, -1]
                 ahead_observed[n] += (b_true[n:] - b_true[:-n]).tolist()
                 ahead_predicted[n] += (policy.barrier(ahead).numpy() - b_true[:-n]).tolist()
         observed_rate = np.diff(b_true) / dt
@@ -125,38 +191,27 @@ def prediction_check(
         if not np.isnan(correlation):
             correlations.append(correlation)
         slopes.append(float(np.polyfit(observed_rate, predicted_rate, 1)[0]))
-        probe_latents.append(x_true.numpy())
-        probe_targets.append(np.array([[t[k] for k in sorted(t)] for t in targets]))
-        probe_drive.append(np.full(len(frames), len(lead_true) - 1))
 
-    if not lead_true:
+    if not velocity_correlations:
         raise RuntimeError(f"none of {tries} random drives from the held-out states reached a wall")
     report: dict = {
         "env": env_name,
-        "drives": len(lead_true),
+        "checked": "idbf" if has_barrier else "world_model",
+        "drives": len(velocity_correlations),
         "tries": tries,
         "horizon_steps": horizon,
+        "warmup_frames": warmup,
         "dt": dt,
         "seed": seed,
     }
-    for name, lead in (("real", np.array(lead_true)), ("predicted", np.array(lead_pred))):
-        reached = ~np.isnan(lead)
-        report[f"b_below_zero_before_contact_{name}"] = {
-            "fraction_of_drives": float(reached.mean()),
-            "median_steps_before_contact": float(np.nanmedian(lead)) if reached.any() else None,
-        }
-    report["lie_derivative_vs_observed"] = {
-        "correlation_median": float(np.median(correlations)) if correlations else None,
-        "slope_median": float(np.median(slopes)),
+    finite = [c for c in velocity_correlations if not np.isnan(c)]
+    report["latent_velocity_vs_observed"] = {
+        "correlation_median": float(np.median(finite)) if finite else None
     }
-    report["ahead"] = {}
-    for n in AHEAD:
-        correlation, slope = _correlation_and_slope(np.array(ahead_observed[n]), np.array(ahead_predicted[n]))
-        report["ahead"][str(n)] = {
-            "correlation": correlation,
-            "slope": slope,
-            "pairs": len(ahead_observed[n]),
-        }
+    if has_barrier:
+        report.update(
+            _barrier_figures(lead_true, lead_pred, correlations, slopes, ahead_observed, ahead_predicted)
+        )
     drive_of_row = np.concatenate(probe_drive)
     fit = drive_of_row % 2 == 0  # even drives fit, odd drives score
     names = sorted(judge.probe_targets())
@@ -166,7 +221,9 @@ def prediction_check(
         else np.full(len(names), np.nan)
     )
     report["probe_r2"] = {name: float(value) for name, value in zip(names, r2, strict=True)}
-    lie = report["lie_derivative_vs_observed"]["correlation_median"]
+    lie = report["lie_derivative_vs_observed" if has_barrier else "latent_velocity_vs_observed"][
+        "correlation_median"
+    ]
     report["gate"] = {
         **GATE,
         "passed": bool(

@@ -6,9 +6,10 @@ and never reach back into training, datasets or envs.
 
 Modules, one idea each: ``qp`` (the projection), ``latent`` (the recursive latent state), ``barrier_filter``
 (iDBF-QP filter), ``traced_step`` (its networks as one TorchScript graph), ``baselines`` (sampling filters),
-``safety_filtered_policy`` (LeRobot ``PreTrainedPolicy`` wrapper), ``diagnostics``, ``fallback``. The maths
+``{configuration,modeling,processor}_safety_filtered`` (the LeRobot policy type ``safety_filtered`` that
+wraps any policy), ``diagnostics``, ``fallback``. The maths
 they enforce (gamma, Lie derivatives, the model protocols) lives in ``idbf_lr.certificate``.
-``SafetyFilteredPolicy`` is not re-exported here: import it from ``idbf_lr.filters.safety_filtered_policy``
+``SafetyFilteredPolicy`` is not re-exported here: import it from ``idbf_lr.filters.modeling_safety_filtered``
 (it imports LeRobot, which takes seconds; the rest of the package needs only numpy, torch and piqp).
 """
 

@@ -31,7 +31,7 @@ class FallbackConfig:
         action: the constant action, shape ``(m,)``, env action units; only for ``mode="constant"``.
     """
 
-    mode: str = "zero"  # FallbackMode (a str, so a saved SafetyFilterConfig loads back)
+    mode: str = "zero"  # FallbackMode (a str, so a saved SafetyFilteredConfig loads back)
     action: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
@@ -104,7 +104,7 @@ class OutOfDistributionConfig:
     """
 
     barrier_floor: float | None = 0.0
-    on_infeasible: str = "fallback"  # OnInfeasible (a str, so a saved SafetyFilterConfig loads back)
+    on_infeasible: str = "fallback"  # OnInfeasible (a str, so a saved SafetyFilteredConfig loads back)
     image_range: tuple[float, float] | None = (0.0, 1.0)
     min_image_contrast: float | None = 1e-3
 

@@ -68,7 +68,7 @@ class QPConfig:
         fallback: the action applied when inputs are NaN/inf.
     """
 
-    backend: str = "piqp"  # "piqp" | "closed_form" (a str, so a saved SafetyFilterConfig loads back)
+    backend: str = "piqp"  # "piqp" | "closed_form" (a str, so a saved SafetyFilteredConfig loads back)
     eps_abs: float = 1e-9
     eps_duality_gap: float = 1e-14
     max_iter: int = 100

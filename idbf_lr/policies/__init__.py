@@ -1,8 +1,8 @@
 """LeRobot policy plugins of idbf-lr: `latent_world_model`, `bc_density`, `idbf` and `idbf_reference`.
 
-Where this sits: trainer -> checkpoint. `lerobot-train --policy.discover_packages_path=idbf_lr.policies
---policy.type=<type>` imports this package (and its direct submodules), which registers both config
-classes with `PreTrainedConfig`; LeRobot's factory then finds `<X>Policy` in `modeling_<type>` and
+Where this sits: trainer -> checkpoint. LeRobot's plugin discovery imports this package through the
+`lerobot_policy_idbf` distribution (so `lerobot-train --policy.type=<type>` needs no flag), which registers
+the config classes with `PreTrainedConfig`; LeRobot's factory then finds `<X>Policy` in `modeling_<type>` and
 `make_<type>_pre_post_processors` in `processor_<type>` by naming convention.
 """
 

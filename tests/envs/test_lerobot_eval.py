@@ -11,7 +11,7 @@ def test_lerobot_eval_policy_finishes_episodes_and_reports_success(env_name):
     from lerobot.scripts.lerobot_eval import eval_policy
 
     from idbf_lr.envs import EgoDrivingEnvConfig, TopDownNavEnvConfig
-    from idbf_lr.filters.safety_filtered_policy import identity_processors
+    from idbf_lr.filters.processor_safety_filtered import identity_processors
     from idbf_lr.policies.reference import ReferenceConfig, ReferencePolicy
 
     env_config = (TopDownNavEnvConfig if env_name == "nav" else EgoDrivingEnvConfig)(episode_length=12)

@@ -43,3 +43,31 @@ def test_eval_model_prediction_check_prints_json(tiny_nav_dataset, capsys):
     main([*argv, "--repo-id", repo_id, "--holdout-fraction", "1.0", "--prediction-check", "--drives", "2"])
     report = json.loads(capsys.readouterr().out)
     assert report["env"] == "nav" and report["drives"] == 2 and "gate" in report
+
+
+def test_prediction_check_of_a_bare_world_model_with_warmup(tiny_driving_dataset):
+    """The world model's own gate (before any barrier): latent velocity and probes, history encoded first."""
+    repo_id, root = tiny_driving_dataset
+    idbf = load_policy(REPO / "policies" / "driving" / "idbf", "idbf").policy
+
+    class WorldModelOnly:  # what a latent_world_model checkpoint offers: no barrier
+        config, model = idbf.config, idbf.model
+
+        def eval(self):
+            return self
+
+    report = prediction_check(WorldModelOnly(), repo_id, root, "driving", drives=3, horizon=30, warmup=5)
+    assert report["checked"] == "world_model" and report["warmup_frames"] == 5
+    assert "lie_derivative_vs_observed" not in report and "ahead" not in report
+    velocity = report["latent_velocity_vs_observed"]["correlation_median"]
+    assert velocity is not None and -1.0 <= velocity <= 1.0
+    assert report["gate"]["passed"] == (
+        velocity >= 0.9 and all(v >= 0.9 for v in report["probe_r2"].values())
+    )
+
+
+def test_prediction_check_refuses_a_warmup_longer_than_every_episode(tiny_nav_dataset):
+    repo_id, root = tiny_nav_dataset
+    policy = load_policy(REPO / "policies" / "nav" / "idbf", "idbf").policy
+    with pytest.raises(ValueError, match="warm-up of 10000 frames"):
+        prediction_check(policy, repo_id, root, "nav", drives=1, warmup=10000)

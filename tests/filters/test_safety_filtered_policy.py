@@ -13,12 +13,10 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 
 from idbf_lr.certificate.class_k import ClassK
 from idbf_lr.filters.baselines import BCDensityFilter, SamplingConfig
+from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
 from idbf_lr.filters.diagnostics import FilterStatus
-from idbf_lr.filters.safety_filtered_policy import (
-    SafetyFilterConfig,
-    SafetyFilteredPolicy,
-    identity_processors,
-)
+from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
+from idbf_lr.filters.processor_safety_filtered import identity_processors
 
 
 class ConstantPolicy:
@@ -35,8 +33,8 @@ class ConstantPolicy:
         self.resets += 1
 
 
-def config(**kwargs) -> SafetyFilterConfig:
-    return SafetyFilterConfig(action_low=[-1.0, -1.0], action_high=[1.0, 1.0], **kwargs)
+def config(**kwargs) -> SafetyFilteredConfig:
+    return SafetyFilteredConfig(action_low=[-1.0, -1.0], action_high=[1.0, 1.0], **kwargs)
 
 
 def test_wrapper_is_a_pretrained_policy_that_filters_a_plain_callable():
@@ -158,7 +156,7 @@ def tiny_act(action_mean: tuple[float, float] = (0.0, 0.0)):
 def test_wraps_a_lerobot_act_policy_with_its_processors():
     act, pre, post = tiny_act()
     reference = copy.deepcopy(act)
-    wide = SafetyFilterConfig(action_low=[-100.0, -100.0], action_high=[100.0, 100.0])
+    wide = SafetyFilteredConfig(action_low=[-100.0, -100.0], action_high=[100.0, 100.0])
     policy = SafetyFilteredPolicy.from_barrier_model(act, DiscBarrierModel(), wide, pre, post)
     batch = {
         "observation.image": position_image([[0.0, 0.0], [0.1, 0.0]]),
@@ -195,10 +193,10 @@ def test_training_entry_points_and_missing_box_fail_with_clear_errors():
         policy.forward({})
     with pytest.raises(ValueError, match="action_low"):
         SafetyFilteredPolicy.from_barrier_model(
-            ConstantPolicy(torch.zeros(2)), DiscBarrierModel(), SafetyFilterConfig()
+            ConstantPolicy(torch.zeros(2)), DiscBarrierModel(), SafetyFilteredConfig()
         )
     with pytest.raises(ValueError, match="action_low < action_high"):
-        SafetyFilterConfig(action_low=[1.0], action_high=[-1.0])
+        SafetyFilteredConfig(action_low=[1.0], action_high=[-1.0])
 
 
 class DiscEnv(gym.Env):

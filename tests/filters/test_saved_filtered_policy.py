@@ -8,12 +8,12 @@ import pytest
 import torch
 from lerobot.configs.policies import PreTrainedConfig
 
-from idbf_lr import ReferenceConfig, ReferencePolicy, SafetyFilterConfig, SafetyFilteredPolicy, load_policy
+from idbf_lr import ReferenceConfig, ReferencePolicy, SafetyFilteredConfig, SafetyFilteredPolicy, load_policy
 from idbf_lr.eval.evaluate import safety_filter_config
 from tests.test_golden_outputs import GOLDEN, REPO, observations
 
 
-def filtered(config: SafetyFilterConfig | None = None) -> SafetyFilteredPolicy:
+def filtered(config: SafetyFilteredConfig | None = None) -> SafetyFilteredPolicy:
     idbf = load_policy(REPO / "policies" / "nav" / "idbf", "idbf").policy
     base = ReferencePolicy(ReferenceConfig(task="nav", device="cpu"))
     return SafetyFilteredPolicy.from_barrier_model(
@@ -37,7 +37,7 @@ def test_save_and_load_round_trip(tmp_path):
     assert saved["type"] == "safety_filtered" and saved["b0"] == 0.1
     assert saved["base_policy_path"] == "base_policy" and saved["barrier_model_path"] == "barrier"
     assert (tmp_path / "barrier" / "model.safetensors").is_file()
-    assert isinstance(PreTrainedConfig.from_pretrained(tmp_path), SafetyFilterConfig)
+    assert isinstance(PreTrainedConfig.from_pretrained(tmp_path), SafetyFilteredConfig)
     loaded = SafetyFilteredPolicy.from_pretrained(tmp_path)
     assert loaded.config.qp.fallback == policy.config.qp.fallback and loaded.config.ood == policy.config.ood
     for t in range(5):
@@ -48,10 +48,10 @@ def test_save_and_load_round_trip(tmp_path):
 def test_what_cannot_be_saved_or_loaded_says_so(tmp_path):
     idbf = load_policy(REPO / "policies" / "nav" / "idbf", "idbf").policy
     plain = SafetyFilteredPolicy.from_barrier_model(
-        lambda b: torch.zeros(1, 2), idbf, SafetyFilterConfig(action_low=[-1, -1], action_high=[1, 1])
+        lambda b: torch.zeros(1, 2), idbf, SafetyFilteredConfig(action_low=[-1, -1], action_high=[1, 1])
     )
     with pytest.raises(ValueError, match="plain callable"):
         plain.save_pretrained(tmp_path / "plain")
-    SafetyFilterConfig(action_low=[-1, -1], action_high=[1, 1]).save_pretrained(tmp_path)
+    SafetyFilteredConfig(action_low=[-1, -1], action_high=[1, 1]).save_pretrained(tmp_path)
     with pytest.raises(ValueError, match="save it with save_pretrained"):
         SafetyFilteredPolicy.from_pretrained(tmp_path)

@@ -87,10 +87,10 @@ def random_driving_dataset(tmp_path_factory: pytest.TempPathFactory) -> TinyData
 # --- lerobot-train runs ---------------------------------------------------------------------------
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-PLUGIN_ARG = "--policy.discover_packages_path=idbf_lr.policies"
 
 # Runs LeRobot's own `lerobot-train` entry point (lerobot.scripts.lerobot_train:main, what the console
-# script calls) once per argv list in ONE fresh process, so a train run and its resume pay for the
+# script calls) once per argv list in ONE fresh process, with no plugin flag (LeRobot's own discovery finds the
+# lerobot_policy_idbf distribution), so a train run and its resume pay for the
 # ~10 s of imports once. Each run's output starts with a "=== run i" marker line.
 _DRIVER = """
 import json, sys
@@ -167,7 +167,6 @@ def trained_runs(
     for name, args in TRAIN_ARGS.items():
         out = base / name
         train = [
-            PLUGIN_ARG,
             *args,
             f"--dataset.repo_id={random_nav_dataset.repo_id}",
             f"--dataset.root={random_nav_dataset.root}",
@@ -181,7 +180,7 @@ def trained_runs(
             "--num_workers=0",
         ]
         config = out / "checkpoints" / "000002" / "pretrained_model" / "train_config.json"
-        resume = [PLUGIN_ARG, f"--config_path={config}", "--resume=true", "--steps=4"]
+        resume = [f"--config_path={config}", "--resume=true", "--steps=4"]
         sequences.append([train, resume])
     logs = run_lerobot_train_sequences(sequences)
     return {

@@ -12,7 +12,7 @@ from idbf_lr.policies.idbf.configuration_idbf import IDBFConfig
 from idbf_lr.policies.idbf.loss import idbf_loss_terms
 from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
 from idbf_lr.policies.loading import LoadedPolicy
-from tests.policies.conftest import PLUGIN_ARG, run_lerobot_train_sequences
+from tests.policies.conftest import run_lerobot_train_sequences
 from tests.tiny_models import tiny_idbf_config
 
 IMG, STATE = "observation.image", "observation.state"
@@ -338,7 +338,6 @@ def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, ran
     world_model = trained_runs["latent_world_model"].checkpoint(4)
     out = tmp_path / "idbf"
     argv = [
-        PLUGIN_ARG,
         "--policy.type=idbf",
         f"--policy.bc_density_path={bc}",
         f"--policy.world_model_path={world_model}",

@@ -451,3 +451,24 @@ def test_ensemble_linear_applies_each_head_to_its_own_slice(lead):
     for k in range(3):
         expected = torch.nn.functional.linear(x[..., k, :], layer.weight[k].T, layer.bias[k])
         torch.testing.assert_close(out[..., k, :], expected)
+
+
+def test_warmup_frames_are_encoded_but_left_out_of_the_loss():
+    """With warmup_frames w the windows start at frame w; frames before it only shape the encoder's history."""
+    torch.manual_seed(0)
+    config = tiny_config(warmup_frames=3)
+    assert config.sequence_length == 3 + 2 * 2 + 1 and config.observation_delta_indices == list(range(8))
+    model = LatentWorldModel(config)
+    assert model.window_index()[:, 0].tolist() == [3, 5]
+    images, actions = random_sequences(config)
+    errors = model.multiple_shooting_errors(images, actions)
+    latents = errors["latents"]
+    # The loss's targets are the encodings of the window frames, which carry the warm-up's history.
+    reference = model.encode_sequence(images, actions)
+    assert torch.allclose(errors["constant"][:, 0, 1], ((reference[:, 3] - reference[:, 4]) ** 2).sum(-1))
+    assert latents.shape[1] == 8
+    # A shorter sequence (no warm-up) is refused with the expected length named.
+    with pytest.raises(ValueError, match="Expected sequences of 8 frames"):
+        model.multiple_shooting_errors(images[:, 3:], actions[:, 3:])
+    with pytest.raises(ValueError, match="warmup_frames"):
+        tiny_config(warmup_frames=-1)

@@ -22,10 +22,9 @@ def test_argv_carries_the_plugin_the_dataset_and_the_per_env_defaults(random_nav
         tmp_path / "out",
         ["--steps=7"],
     )
-    assert argv[:2] == [
-        "--policy.discover_packages_path=idbf_lr.policies",
-        "--policy.type=latent_world_model",
-    ]
+    assert (
+        argv[0] == "--policy.type=latent_world_model"
+    )  # no plugin flag: LeRobot discovers lerobot_policy_idbf
     assert f"--dataset.root={random_nav_dataset.root}" in argv
     assert all(flag in argv for flag in recipe("latent_world_model", "nav").flags())
     assert argv[-1] == "--steps=7"  # user flags come last, so they win

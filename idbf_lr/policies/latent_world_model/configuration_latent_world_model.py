@@ -34,8 +34,9 @@ class LatentWorldModelConfig(PreTrainedConfig):
 
     Shapes: images (C, H, W) in [0, 1] (64 x 64 RGB by default), latent x (latent_dim,), action
     u (m,) in the dataset's units (the project's collectors store [-1, 1]). Time: `dt` seconds per
-    frame; a training sample is a sequence of `sequence_length = N_dyn * T_pred + 1` frames split
-    into `N_dyn` windows of `T_pred` steps that share their end frames (paper eq. dynamics-loss).
+    frame; a training sample is a sequence of `sequence_length = warmup_frames + N_dyn * T_pred + 1`
+    frames: `warmup_frames` that are only encoded (the recursive encoder's history), then `N_dyn`
+    windows of `T_pred` steps that share their end frames (paper eq. dynamics-loss).
     """
 
     # Inputs / outputs.
@@ -52,6 +53,9 @@ class LatentWorldModelConfig(PreTrainedConfig):
     dt: float | None = None  # seconds per frame; None = 1 / fps of the training dataset
     T_pred: int = 5  # prediction horizon of each shooting window, in frames
     N_dyn: int = 4  # shooting windows per sampled sequence
+    # Frames encoded before the first window and left out of the loss, so that every window starts from
+    # a latent with history, as a filter's tracker has at run time (0: the paper's loss).
+    warmup_frames: int = 0
 
     # Architecture: encoder E(I_k, x_{k-1}, u_{k-1}) -> x_k, decoder D(x) -> I.
     latent_dim: int = 3
@@ -110,6 +114,8 @@ class LatentWorldModelConfig(PreTrainedConfig):
         for name, value in positive_ints.items():
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}.")
+        if not isinstance(self.warmup_frames, int) or self.warmup_frames < 0:
+            raise ValueError(f"`warmup_frames` must be an integer >= 0, got {self.warmup_frames!r}.")
         for name, dims in {
             "conv_channels": self.conv_channels,
             "decoder_channels": self.decoder_channels,
@@ -152,8 +158,8 @@ class LatentWorldModelConfig(PreTrainedConfig):
 
     @property
     def sequence_length(self) -> int:
-        """Frames per training sample: N_dyn * T_pred + 1."""
-        return self.N_dyn * self.T_pred + 1
+        """Frames per training sample: warmup_frames + N_dyn * T_pred + 1."""
+        return self.warmup_frames + self.N_dyn * self.T_pred + 1
 
     @property
     def drop_n_last_frames(self) -> int:

@@ -6,7 +6,7 @@ shooting loss); `LatentWorldModelPolicy` is the thin LeRobot wrapper that `lerob
 and `from_pretrained` loads. Filters use `encode`, `dynamics`, `predict`, `decode` and
 `ensemble_velocity`; nothing here reaches into filters, environments or the CLI.
 
-Notation and units: B batch, L = N_dyn * T_pred + 1 frames per sequence, K ensemble heads,
+Notation and units: B batch, L = warmup_frames + N_dyn * T_pred + 1 frames per sequence, K ensemble heads,
 d latent_dim, m action dim; images (C, H, W) in [0, 1]; `dt` in seconds.
 """
 
@@ -295,9 +295,10 @@ class LatentWorldModel(nn.Module):
     # --- loss --------------------------------------------------------------------------------------
 
     def window_index(self, device: torch.device | None = None) -> Tensor:
-        """Frame index of window j, step k: (N_dyn, T_pred + 1), t_j = j * T_pred (windows share ends)."""
+        """Frame index of window j, step k: (N_dyn, T_pred + 1), t_j = warmup_frames + j * T_pred (windows
+        share ends)."""
         cfg = self.config
-        starts = torch.arange(cfg.N_dyn, device=device) * cfg.T_pred
+        starts = cfg.warmup_frames + torch.arange(cfg.N_dyn, device=device) * cfg.T_pred
         return starts[:, None] + torch.arange(cfg.T_pred + 1, device=device)[None, :]
 
     def multiple_shooting_errors(
@@ -306,7 +307,7 @@ class LatentWorldModel(nn.Module):
         """Per-term errors of the paper's L_dyn, before weighting and averaging.
 
         Args:
-            images: (B, L, C, H, W) in [0, 1], L = N_dyn * T_pred + 1.
+            images: (B, L, C, H, W) in [0, 1], L = warmup_frames + N_dyn * T_pred + 1.
             actions: (B, L, m); actions[:, t] is applied from frame t to t + 1.
             valid: optional (B, L) bool, False on padded frames.
             image_error: "mean" (per-pixel MSE) or "sum" over C*H*W; default from the config.
@@ -321,7 +322,8 @@ class LatentWorldModel(nn.Module):
         b, length = images.shape[:2]
         if length != cfg.sequence_length:
             raise ValueError(
-                f"Expected sequences of {cfg.sequence_length} frames (N_dyn * T_pred + 1), got {length}."
+                f"Expected sequences of {cfg.sequence_length} frames (warmup_frames + N_dyn * T_pred + 1), "
+                f"got {length}."
             )
         reduce = image_error or cfg.image_error
         n_win, t_pred = cfg.N_dyn, cfg.T_pred
@@ -506,5 +508,5 @@ def _check_against_dataset(config: LatentWorldModelConfig, dataset_meta: Any) ->
         if shortest < config.sequence_length:
             raise ValueError(
                 f"Episodes as short as {shortest} frames cannot hold a sequence of {config.sequence_length} frames "
-                f"(N_dyn * T_pred + 1); lower --policy.N_dyn or --policy.T_pred."
+                f"(warmup_frames + N_dyn * T_pred + 1); lower --policy.warmup_frames, N_dyn or T_pred."
             )

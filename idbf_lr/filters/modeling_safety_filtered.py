@@ -4,54 +4,56 @@ Data flow: the last stage of env -> dataset -> trainer -> checkpoint -> **filter
 base policy and an ``ActionFilter`` (``IDBFQPFilter`` or a sampling baseline) built from trained
 models; it never trains, and it does not reach back into datasets or training code.
 
-It is a real ``PreTrainedPolicy`` (``select_action``, ``reset``), so LeRobot's rollout/eval code accepts
-it (``lerobot.scripts.lerobot_eval.eval_policy`` checks ``isinstance(policy, PreTrainedPolicy)``).
+It is a real ``PreTrainedPolicy`` (``select_action``, ``reset``) of type ``safety_filtered``, laid out as
+LeRobot's factory expects (``configuration_/modeling_/processor_safety_filtered.py``), so
+``lerobot-eval --policy.path=<saved filtered policy>`` and LeRobot's rollout code run it.
 
 Observations and actions: the wrapper takes the observation batch *as the env gives it* (after
 ``lerobot.envs.utils.preprocess_observation``: the image under ``"observation.image"``, ``(B, 3, H, W)``
 float in ``[0, 1]``) and returns actions in *env units*. The base policy's own processors run inside
-the wrapper: ``u_ref = base_postprocessor(base.select_action(base_preprocessor(batch)))``. So in a
-LeRobot-style loop give the wrapper identity processors (``identity_processors()``)::
+the wrapper: ``u_ref = base_postprocessor(base.select_action(base_preprocessor(batch)))``; the wrapper's
+own processors (``make_safety_filtered_pre_post_processors``) only rename nothing and place tensors::
 
-    policy = SafetyFilteredPolicy.from_barrier_model(act_policy, idbf_model, SafetyFilterConfig(
+    policy = SafetyFilteredPolicy.from_barrier_model(act_policy, idbf_model, SafetyFilteredConfig(
         action_low=[-1, -1], action_high=[1, 1]), base_preprocessor=act_pre, base_postprocessor=act_post)
     pre, post = identity_processors()
     env_pre = env_post = identity_processors()[0]
     eval_policy(env, policy, env_pre, env_post, pre, post, n_episodes=20)   # or rollout(...)
     policy.last_diagnostics  # FilterDiagnostics of the latest step
+    policy.episode_statistics  # steps, interventions and status counts since the last reset
 
 ``save_pretrained(folder)`` writes one checkpoint of the whole filtered policy: its ``config.json`` (a
-``SafetyFilterConfig`` that points at ``base_policy/`` and ``barrier/``), the base policy with its processors
-under ``base_policy/`` and the barrier model under ``barrier/``, each a checkpoint of its own;
-``SafetyFilteredPolicy.from_pretrained(folder)`` puts them back together. Both parts must be LeRobot
-``PreTrainedPolicy`` objects and the filter the iDBF-QP (the sampling baselines are not saved).
+``SafetyFilteredConfig`` that points at ``base_policy/`` and ``barrier/``), the wrapper's processor JSON,
+the base policy with its processors under ``base_policy/`` and the barrier model under ``barrier/``, each
+a checkpoint of its own; ``SafetyFilteredPolicy.from_pretrained(folder or hub id)`` puts them back
+together (a part may also be a hub repo id). Both parts must be LeRobot ``PreTrainedPolicy`` objects and
+the filter the iDBF-QP (the sampling baselines are not saved).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
+import weakref
+from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
 import torch
 from lerobot.configs.policies import PreTrainedConfig
-from lerobot.optim.optimizers import OptimizerConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.processor import PolicyProcessorPipeline
-from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 from torch import nn
 
-from idbf_lr.certificate.class_k import ClassK
 from idbf_lr.certificate.protocol import LatentBarrierModel
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
-from idbf_lr.filters.diagnostics import FilterDiagnostics
-from idbf_lr.filters.fallback import OutOfDistributionConfig
-from idbf_lr.filters.qp import QPConfig
+from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
+from idbf_lr.filters.diagnostics import FilterDiagnostics, FilterStatus
+from idbf_lr.filters.processor_safety_filtered import make_safety_filtered_pre_post_processors
 
 Batch = dict[str, Any]
 BASE_POLICY_DIR, BARRIER_DIR = "base_policy", "barrier"  # the parts of a saved filtered policy
+logger = logging.getLogger(__name__)
 
 
 class ActionFilter(Protocol):
@@ -68,94 +70,39 @@ class ActionFilter(Protocol):
         ...
 
 
-@PreTrainedConfig.register_subclass("safety_filtered")
-@dataclass
-class SafetyFilterConfig(PreTrainedConfig):
-    """Configuration of ``SafetyFilteredPolicy`` and of the iDBF-QP filter it builds.
+def resolve_checkpoint(reference: str | Path, relative_to: Path | None = None) -> Path:
+    """The local folder of a checkpoint named by ``reference``.
 
-    Attributes:
-        image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]`` fed to the encoder.
-        action_low, action_high: the env's action box, ``(m,)``, env action units (nav: -1 and 1).
-        alpha: slope of ``gamma``; ``None`` keeps the barrier model's ``alpha`` (the value it was trained
-            with; override only to study the filter).
-        b0: run-time margin of ``gamma(B) = alpha (B - b0)``; ``None`` keeps the barrier model's
-            ``filter_margin`` (the margin shipped with the checkpoint; 0 when it has none, as the paper).
-        qp: QP settings and the fallback action (for NaN inputs and out of distribution).
-        ood: when the iDBF filter applies the fallback instead of the QP (``OutOfDistributionConfig``;
-            default: a dead or out-of-range image, B < 0, an infeasible constraint).
-        trace: run the barrier model's networks as one frozen TorchScript graph where it supports it
-            (``TracedFilterStep``; same numbers, faster at small batches); ``False``: eager PyTorch.
-        base_policy_path, barrier_model_path: in a saved filtered policy, the folders (relative to it)
-            of its two parts; ``None`` in a config built in Python.
+    ``reference`` is a folder (relative to ``relative_to`` when given, else to the working directory) or,
+    when no such folder exists, a hub repo id (``owner/name``), downloaded with ``snapshot_download``.
+
+    Raises:
+        FileNotFoundError: neither a folder with a ``config.json`` nor a repo id.
     """
+    for candidate in ([relative_to / reference] if relative_to is not None else []) + [Path(reference)]:
+        if (candidate / "config.json").is_file():
+            return candidate
+    text = str(reference)
+    if text.count("/") == 1 and not text.startswith((".", "/")) and not Path(text).exists():
+        import huggingface_hub
+        from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled
 
-    device: str | None = "cpu"  # the filter runs on the CPU (PIQP); the base policy keeps its own device
-    # Inputs / outputs
-    image_key: str = "observation.image"
-    action_low: list[float] | None = None
-    action_high: list[float] | None = None
-    # Barrier condition: gamma(B) = alpha (B - b0), alpha from the barrier model unless overridden
-    alpha: float | None = None
-    b0: float | None = None
-    # Projection
-    qp: QPConfig = field(default_factory=QPConfig)
-    ood: OutOfDistributionConfig = field(default_factory=OutOfDistributionConfig)
-    trace: bool = True
-    # Where a saved filtered policy keeps its parts (set by save_pretrained).
-    base_policy_path: str | None = None
-    barrier_model_path: str | None = None
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.action_low is not None or self.action_high is not None:
-            low, high = self.action_low, self.action_high
-            if (
-                low is None
-                or high is None
-                or len(low) != len(high)
-                or not all(lo < hi for lo, hi in zip(low, high, strict=True))
-            ):
-                raise ValueError(
-                    f"SafetyFilterConfig needs action_low < action_high of equal length, got {low} and {high}"
-                )
-        if self.alpha is not None and not self.alpha > 0:
-            raise ValueError(f"SafetyFilterConfig.alpha must be > 0 (or None), got {self.alpha}")
-
-    def class_k(self, model_alpha: float, model_b0: float = 0.0) -> ClassK:
-        """``gamma`` of the filter: the model's ``alpha`` and margin unless this config overrides them."""
-        return ClassK(
-            alpha=float(model_alpha) if self.alpha is None else self.alpha,
-            b0=float(model_b0) if self.b0 is None else self.b0,
-        )
-
-    # PreTrainedConfig's abstract surface: the wrapper is evaluated, never trained.
-    @property
-    def observation_delta_indices(self) -> None:
-        return None
-
-    @property
-    def action_delta_indices(self) -> None:
-        return None
-
-    @property
-    def reward_delta_indices(self) -> None:
-        return None
-
-    def get_optimizer_preset(self) -> OptimizerConfig:
-        raise NotImplementedError("SafetyFilteredPolicy is not trained; train the base policy and the iDBF.")
-
-    def get_scheduler_preset(self) -> None:
-        return None
-
-    def validate_features(self) -> None:
-        return None
+        try:
+            return Path(huggingface_hub.snapshot_download(repo_id=text))
+        except (HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled) as error:
+            first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            raise FileNotFoundError(
+                f"no checkpoint at {reference}: no such folder, and the hub gave none ({first_line})"
+            ) from error
+    where = f" (relative to {relative_to})" if relative_to is not None else ""
+    raise FileNotFoundError(f"no checkpoint at {reference}{where}: config.json missing and not a hub repo id")
 
 
 class SafetyFilteredPolicy(PreTrainedPolicy):
     """A base policy whose actions pass through an ``ActionFilter`` before reaching the env.
 
     Args:
-        config: ``SafetyFilterConfig``.
+        config: ``SafetyFilteredConfig``.
         base_policy: a LeRobot ``PreTrainedPolicy`` (its ``select_action`` is called) or any callable
             ``batch -> (B, m) action``.
         action_filter: the filter (``IDBFQPFilter``, ``BCDensityFilter``, ``EnsembleVarianceFilter``).
@@ -163,12 +110,12 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
             ``make_pre_post_processors``); identity when None.
     """
 
-    config_class = SafetyFilterConfig
+    config_class = SafetyFilteredConfig
     name = "safety_filtered"
 
     def __init__(
         self,
-        config: SafetyFilterConfig,
+        config: SafetyFilteredConfig,
         base_policy: PreTrainedPolicy | Callable[[Batch], torch.Tensor],
         action_filter: ActionFilter,
         base_preprocessor: Callable[[Batch], Batch] | None = None,
@@ -182,19 +129,22 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         self.base_preprocessor = base_preprocessor
         self.base_postprocessor = base_postprocessor
         self.last_diagnostics: FilterDiagnostics | None = None
+        self.episode_statistics: dict[str, Any] = _empty_statistics()
+        # Loops such as lerobot-eval never reset after their last batch: log it when the policy goes away.
+        weakref.finalize(self, _log_statistics, self.episode_statistics, config.log_statistics)
 
     @classmethod
     def from_barrier_model(
         cls,
         base_policy: PreTrainedPolicy | Callable[[Batch], torch.Tensor],
         barrier_model: LatentBarrierModel,
-        config: SafetyFilterConfig,
+        config: SafetyFilteredConfig,
         base_preprocessor: Callable[[Batch], Batch] | None = None,
         base_postprocessor: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> SafetyFilteredPolicy:
         """The paper's setting: ``base_policy`` filtered by the iDBF-QP of ``barrier_model``."""
         if config.action_low is None or config.action_high is None:
-            raise ValueError("SafetyFilterConfig.action_low/action_high (the env's action box) must be set")
+            raise ValueError("SafetyFilteredConfig.action_low/action_high (the env's action box) must be set")
         action_filter = IDBFQPFilter(
             barrier_model,
             config.action_low,
@@ -208,7 +158,8 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)
 
     def _save_pretrained(self, save_directory: Path) -> None:
-        """The config (pointing at ``base_policy/`` and ``barrier/``) and each part as its own checkpoint."""
+        """The config (pointing at ``base_policy/`` and ``barrier/``), the wrapper's processors and each part
+        as its own checkpoint."""
         barrier = getattr(self.action_filter, "model", None)
         if not isinstance(self.action_filter, IDBFQPFilter) or not isinstance(barrier, PreTrainedPolicy):
             raise ValueError(
@@ -220,9 +171,14 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
             )
         save_directory = Path(save_directory)
         config = dataclasses.replace(
-            self.config, base_policy_path=BASE_POLICY_DIR, barrier_model_path=BARRIER_DIR
+            self.config,
+            base_policy_path=BASE_POLICY_DIR,
+            barrier_model_path=BARRIER_DIR,
+            pretrained_path=None,
         )
         config.save_pretrained(save_directory)
+        for pipeline in make_safety_filtered_pre_post_processors(config):
+            pipeline.save_pretrained(save_directory)
         self.base_policy.save_pretrained(save_directory / BASE_POLICY_DIR)
         for processor in (self.base_preprocessor, self.base_postprocessor):
             if callable(getattr(processor, "save_pretrained", None)):  # a LeRobot processor pipeline
@@ -231,26 +187,34 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
 
     @classmethod
     def from_pretrained(  # type: ignore[override]
-        cls, pretrained_name_or_path: str | Path, *, config: SafetyFilterConfig | None = None, **kwargs: Any
+        cls,
+        pretrained_name_or_path: str | Path,
+        *,
+        config: SafetyFilteredConfig | None = None,
+        **kwargs: Any,
     ) -> SafetyFilteredPolicy:
-        """A filtered policy saved by ``save_pretrained``: its config, base policy (with its processors) and
-        barrier model, loaded from the folder's ``base_policy/`` and ``barrier/``."""
+        """A filtered policy saved by ``save_pretrained`` (a folder or a hub repo id): its config, base
+        policy (with its processors) and barrier model. ``config``: the saved config with overrides (what
+        ``lerobot-eval --policy.path=... --policy.b0=...`` passes); default: the saved one."""
         from idbf_lr.policies.loading import load_policy  # filters never import policies at module level
 
-        path = Path(pretrained_name_or_path)
+        path = resolve_checkpoint(pretrained_name_or_path)
         if config is None:
             config = PreTrainedConfig.from_pretrained(path)
-        if not isinstance(config, SafetyFilterConfig):
+        if not isinstance(config, SafetyFilteredConfig):
             raise ValueError(
-                f"'{path}' holds a '{getattr(config, 'type', '?')}' policy, not 'safety_filtered'"
+                f"'{pretrained_name_or_path}' holds a '{getattr(config, 'type', '?')}' policy, not 'safety_filtered'"
             )
         if not (config.base_policy_path and config.barrier_model_path):
             raise ValueError(
-                f"'{path}' names no base_policy_path / barrier_model_path: save it with save_pretrained"
+                f"'{pretrained_name_or_path}' names no base_policy_path / barrier_model_path: save it with "
+                "save_pretrained or `idbf-lr wrap`"
             )
-        base = load_policy(path / config.base_policy_path, device=config.device or "cpu")
-        barrier = load_policy(path / config.barrier_model_path, processors=False).policy
-        return cls.from_barrier_model(base.policy, barrier, config, base.preprocessor, base.postprocessor)
+        base = load_policy(resolve_checkpoint(config.base_policy_path, path), device=config.device or "cpu")
+        barrier = load_policy(resolve_checkpoint(config.barrier_model_path, path), "idbf", processors=False)
+        return cls.from_barrier_model(
+            base.policy, barrier.policy, config, base.preprocessor, base.postprocessor
+        )
 
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Call at every env reset: clears the base policy's queues and the filter's latent state.
@@ -261,10 +225,17 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         if env_ids is not None:
             self.action_filter.reset(env_ids)
             return
+        self._log_episode_statistics()
         reset = getattr(self.base_policy, "reset", None)
         if callable(reset):
             reset()
         self.action_filter.reset()
+
+    def _log_episode_statistics(self) -> None:
+        """One INFO line per batch of episodes (what ``lerobot-eval`` users read: its loop keeps no policy
+        info), then start counting afresh (in place: the finalizer holds the same dict)."""
+        _log_statistics(self.episode_statistics, self.config.log_statistics)
+        self.episode_statistics.update(_empty_statistics())
 
     def reference_action(self, batch: Batch) -> torch.Tensor:
         """The base policy's action ``u_ref (B, m)`` in env units."""
@@ -281,6 +252,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         u_ref = self.reference_action(batch)
         u, diagnostics = self.action_filter.filter(batch, u_ref)
         self.last_diagnostics = diagnostics
+        _count(self.episode_statistics, diagnostics)
         return u, diagnostics
 
     def select_action(self, batch: Batch, **kwargs: Any) -> torch.Tensor:
@@ -297,13 +269,32 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         raise NotImplementedError("SafetyFilteredPolicy is not trained; train the base policy and the iDBF")
 
 
-def identity_processors() -> tuple[PolicyProcessorPipeline, PolicyProcessorPipeline]:
-    """Pre/post processors that pass the batch and the action through, for LeRobot's rollout loops."""
-    pre = PolicyProcessorPipeline(steps=[], name="safety_filter_preprocessor")
-    post = PolicyProcessorPipeline(
-        steps=[],
-        name="safety_filter_postprocessor",
-        to_transition=policy_action_to_transition,
-        to_output=transition_to_policy_action,
+def _log_statistics(stats: dict[str, Any], enabled: bool) -> None:
+    """Log ``episode_statistics`` as one line, if any step was taken since the last one."""
+    if not (enabled and stats["env_steps"]):
+        return
+    share = 100.0 * stats["intervened"] / stats["env_steps"]
+    statuses = ", ".join(f"{name} {count}" for name, count in sorted(stats["status_counts"].items()))
+    logger.info(
+        "safety filter: %d env steps, action changed on %d (%.1f %%), summed intervention %.2f; %s",
+        stats["env_steps"],
+        stats["intervened"],
+        share,
+        stats["intervention_sum"],
+        statuses,
     )
-    return pre, post
+    stats["env_steps"] = 0
+
+
+def _empty_statistics() -> dict[str, Any]:
+    return {"env_steps": 0, "intervened": 0, "intervention_sum": 0.0, "status_counts": Counter()}
+
+
+def _count(stats: dict[str, Any], diagnostics: FilterDiagnostics) -> None:
+    """Add one filter step of a batch to the running ``episode_statistics``."""
+    stats["env_steps"] += int(diagnostics.status.numel())
+    stats["intervened"] += int(diagnostics.intervened.sum())
+    finite = diagnostics.intervention[torch.isfinite(diagnostics.intervention)]
+    stats["intervention_sum"] += float(finite.sum())
+    for code in diagnostics.status.tolist():
+        stats["status_counts"][FilterStatus(int(code)).name] += 1

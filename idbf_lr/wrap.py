@@ -1,0 +1,103 @@
+"""``idbf-lr wrap``: one ``safety_filtered`` checkpoint from any saved LeRobot policy and an iDBF.
+
+Data flow: checkpoint (base policy) + checkpoint (idbf) -> **one filtered checkpoint** -> ``lerobot-eval
+--policy.path``, ``SafetyFilteredPolicy.from_pretrained``, the hub. The filter's action box and fallback come
+from ``env`` when it is given (an ``EnvSpec``), else from the barrier (``[-1, 1]^m``, the box it was trained
+in, and a zero-action fallback).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from idbf_lr.envs.spec import get_env_spec
+
+REFERENCE_BASE = "idbf_reference"  # --base for the paper's pi_ref of --env (a policy type with no weights)
+
+
+def wrap_policy(
+    base: str,
+    idbf: str,
+    output_dir: str | Path,
+    *,
+    env: str | None = None,
+    b0: float | None = None,
+    ood: bool = True,
+    link_idbf: bool = False,
+) -> Path:
+    """Write the filtered policy ``base`` + iDBF-QP of ``idbf`` to ``output_dir`` and return the folder.
+
+    Args:
+        base: a saved LeRobot policy (folder or hub repo id) or ``"idbf_reference"`` (pi_ref of ``env``).
+        idbf: an idbf checkpoint (folder or hub repo id).
+        env: ``nav`` or ``driving``: its action box and fallback action (``None``: the barrier's box, stop).
+        b0: the run-time margin (``None``: the idbf checkpoint's ``filter_margin``).
+        ood: the out-of-distribution fallback on (default) or off (the paper's filter).
+        link_idbf: record the idbf folder's path relative to ``output_dir`` instead of copying it into
+            ``barrier/`` (how the shipped filtered policies share the shipped idbf; ``push_to_hub`` still
+            uploads a copy).
+
+    Raises:
+        ValueError: the base policy's action dimension differs from the barrier's, or ``base`` is
+            ``idbf_reference`` without ``env``.
+        FileNotFoundError: a checkpoint is missing.
+    """
+    from lerobot.configs.policies import PreTrainedConfig
+
+    from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
+    from idbf_lr.filters.fallback import FallbackConfig, OutOfDistributionConfig
+    from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy, resolve_checkpoint
+    from idbf_lr.filters.qp import QPConfig
+    from idbf_lr.policies.loading import LoadedPolicy, load_policy
+    from idbf_lr.policies.reference import ReferenceConfig, ReferencePolicy
+
+    spec = get_env_spec(env) if env is not None else None  # an unknown env fails before any loading
+    if base == REFERENCE_BASE and env is None:
+        raise ValueError(f"--base {REFERENCE_BASE} is the reference controller of an env: pass --env")
+    barrier = load_policy(resolve_checkpoint(idbf), "idbf", processors=False).policy
+    m = int(barrier.config.action_dim)
+    if base == REFERENCE_BASE:
+        loaded = LoadedPolicy(ReferencePolicy(ReferenceConfig(task=env, device="cpu")), None, None)
+    else:
+        loaded = load_policy(resolve_checkpoint(base))
+    base_dim = _action_dim(loaded.policy)
+    if base_dim is not None and base_dim != m:
+        raise ValueError(f"the base policy acts in {base_dim} dims, the barrier ({idbf}) in {m}")
+    if spec is not None:
+        if spec.action_dim != m:
+            raise ValueError(f"env {env} has {spec.action_dim}-dim actions, the barrier ({idbf}) {m}")
+        low, high, fallback = list(spec.action_low), list(spec.action_high), spec.fallback_action
+    else:
+        low, high, fallback = [-1.0] * m, [1.0] * m, None
+    config = SafetyFilteredConfig(
+        action_low=low,
+        action_high=high,
+        b0=b0,
+        qp=QPConfig(fallback=FallbackConfig(mode="constant", action=tuple(fallback)))
+        if fallback is not None
+        else QPConfig(),
+        ood=OutOfDistributionConfig() if ood else OutOfDistributionConfig.off(),
+        input_features={**(loaded.policy.config.input_features or {}), **barrier.config.input_features},
+        output_features=dict(barrier.config.output_features),
+    )
+    policy = SafetyFilteredPolicy.from_barrier_model(
+        loaded.policy, barrier, config, loaded.preprocessor, loaded.postprocessor
+    )
+    output = Path(output_dir)
+    policy.save_pretrained(output)
+    if link_idbf:
+        import dataclasses
+        import os
+        import shutil
+
+        relative = os.path.relpath(resolve_checkpoint(idbf).resolve(), output.resolve())
+        saved = PreTrainedConfig.from_pretrained(output)
+        dataclasses.replace(saved, barrier_model_path=relative).save_pretrained(output)
+        shutil.rmtree(output / "barrier")
+    return output
+
+
+def _action_dim(policy) -> int | None:
+    features = getattr(policy.config, "output_features", None) or {}
+    action = features.get("action")
+    return int(action.shape[0]) if action is not None else None
