@@ -208,11 +208,11 @@ def _cmd_eval(args: argparse.Namespace) -> None:
 def _cmd_eval_barrier(args: argparse.Namespace) -> None:
     from idbf_lr.data.collect import env_of_dataset
     from idbf_lr.eval.barrier import barrier_report
-    from idbf_lr.policies.loading import load_policy
+    from idbf_lr.eval.checkpoints import load_for_env
 
     with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
         env = args.env or env_of_dataset(args.root)
-        policy = load_policy(args.policy, "idbf", processors=False).policy
+        policy = load_for_env(args.policy, "idbf", env, processors=False).policy
         if args.bc_density:
             policy.config.bc_density_path = args.bc_density
         if not policy.config.bc_density_path:
@@ -244,15 +244,16 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
     repo_id = args.repo_id or f"local/idbf_{args.env}"
     if args.prediction_check:
         from idbf_lr.data.collect import env_of_dataset
+        from idbf_lr.eval.checkpoints import load_for_env
         from idbf_lr.eval.prediction_check import prediction_check
-        from idbf_lr.policies.loading import load_policy
 
-        policy = load_policy(args.policy, ("idbf", "latent_world_model"), processors=False).policy
+        env = env_of_dataset(args.root)
+        policy = load_for_env(args.policy, ("idbf", "latent_world_model"), env, processors=False).policy
         return prediction_check(
             policy,
             repo_id,
             args.root,
-            env_of_dataset(args.root),
+            env,
             drives=args.drives,
             horizon=args.horizon,
             seed=args.seed,

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 
 from idbf_lr.envs.spec import get_env_spec
+from idbf_lr.eval.checkpoints import load_for_env
 from idbf_lr.eval.rollout import RolloutLog, run_rollouts
-from idbf_lr.policies.loading import load_policy
 
 if TYPE_CHECKING:
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
@@ -111,7 +111,7 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
     filter_config = safety_filter_config(config.env, config.alpha, config.b0, config.ood)
     methods: dict[str, object] = {}
     idbf = (
-        load_policy(config.idbf_path, "idbf", processors=False).policy
+        load_for_env(config.idbf_path, "idbf", config.env, processors=False).policy
         if config.idbf_path and {"idbf", "ensemble"} & set(config.methods)
         else None
     )
@@ -121,12 +121,16 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
             methods["pi_ref"] = reference
         elif method == "idbf":
             if idbf is None:
-                raise ValueError("method 'idbf' needs --idbf-path")
+                raise ValueError(
+                    "method 'idbf' needs an idbf checkpoint: pass --idbf (EvaluationConfig.idbf_path)"
+                )
             methods["iDBF"] = SafetyFilteredPolicy.from_barrier_model(reference, idbf, filter_config)
         elif method == "bc":
             if not config.bc_density_path:
-                raise ValueError("method 'bc' needs --bc-density-path (a state-conditioned bc_density)")
-            bc, bc_pre, _ = load_policy(config.bc_density_path, "bc_density")
+                raise ValueError(
+                    "method 'bc' needs a state-conditioned bc_density: pass --bc-density (EvaluationConfig.bc_density_path)"
+                )
+            bc, bc_pre, _ = load_for_env(config.bc_density_path, "bc_density", config.env)
 
             def density(batch, candidates, bc=bc, bc_pre=bc_pre):
                 key = bc.config.condition_key
@@ -139,7 +143,9 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
                 )
         elif method == "ensemble":
             if idbf is None:
-                raise ValueError("method 'ensemble' needs --idbf-path (its dynamics heads are the ensemble)")
+                raise ValueError(
+                    "method 'ensemble' needs an idbf checkpoint (its dynamics heads are the ensemble): pass --idbf"
+                )
             if idbf.config.ensemble_size < 2:
                 raise ValueError(
                     f"ensemble baseline needs ensemble_size >= 2, the checkpoint has {idbf.config.ensemble_size}"

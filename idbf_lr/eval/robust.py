@@ -139,11 +139,11 @@ def suite_episodes(config: RobustSuiteConfig, geometry: NavGeometry | None = Non
 
 def build_filtered_policy(config: RobustSuiteConfig, base):
     """The iDBF-QP filter of ``config.idbf_path`` around ``base`` (a callable batch -> u_ref)."""
+    from idbf_lr.eval.checkpoints import load_for_env
     from idbf_lr.eval.evaluate import safety_filter_config
     from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
-    from idbf_lr.policies.loading import load_policy
 
-    idbf = load_policy(config.idbf_path, "idbf", processors=False).policy
+    idbf = load_for_env(config.idbf_path, "idbf", "nav", processors=False).policy
     return SafetyFilteredPolicy.from_barrier_model(
         base, idbf, safety_filter_config("nav", config.alpha, config.b0, config.ood)
     )

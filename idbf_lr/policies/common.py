@@ -275,6 +275,17 @@ def _read_local_config(pretrained_name_or_path: str | Path) -> dict[str, Any] | 
     return None
 
 
+def check_checkpoint_exists(pretrained_name_or_path: str | Path, policy_type: str) -> None:
+    """Raise a one-line FileNotFoundError for a local path with no ``config.json``.
+
+    A name of the form ``owner/name`` that is not a local folder is left to the hub.
+    """
+    text = str(pretrained_name_or_path)
+    looks_local = Path(text).is_absolute() or text.startswith(".") or text.count("/") != 1
+    if looks_local and not (Path(text) / "config.json").is_file():
+        raise FileNotFoundError(f"no {policy_type} checkpoint at {text} (config.json missing)")
+
+
 def check_checkpoint_type(pretrained_name_or_path: str | Path, expected_type: str) -> None:
     """Raise a one-line ValueError if a local checkpoint holds another policy type."""
     raw = _read_local_config(pretrained_name_or_path)
@@ -341,11 +352,19 @@ def check_dataset_features(
         raise ValueError(f"The {policy_type} policy does not fit dataset '{repo}': {'; '.join(problems)}.")
 
 
+def safetensors_shapes(model_file: str | os.PathLike[str]) -> dict[str, tuple[int, ...]]:
+    """Tensor name -> shape of a safetensors file; a one-line ValueError if it cannot be read."""
+    try:
+        with safe_open(str(model_file), framework="pt") as f:
+            return {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}  # noqa: SIM118 (safe_open API)
+    except Exception as error:  # safetensors raises its own SafetensorError (truncated or not safetensors)
+        raise ValueError(f"'{model_file}' is not a readable safetensors file ({error})") from error
+
+
 def check_state_dict_file(model: nn.Module, model_file: str | os.PathLike[str]) -> None:
     """Raise a one-line ValueError if a safetensors file's tensors do not fit `model` exactly."""
     expected = {k: tuple(v.shape) for k, v in model.state_dict().items()}
-    with safe_open(str(model_file), framework="pt") as f:
-        found = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}  # noqa: SIM118 (safe_open API)
+    found = safetensors_shapes(model_file)
     missing = sorted(set(expected) - set(found))
     unexpected = sorted(set(found) - set(expected))
     wrong = [k for k in sorted(set(expected) & set(found)) if expected[k] != found[k]]
@@ -387,6 +406,8 @@ __all__ = [
     "check_checkpoint_type",
     "check_dataset_features",
     "check_state_dict_file",
+    "check_checkpoint_exists",
+    "safetensors_shapes",
     "encoder_halvings",
     "make_activation",
     "make_image_encoder",
@@ -405,6 +426,7 @@ class CheckedLoadingMixin:
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any):
+        check_checkpoint_exists(pretrained_name_or_path, cls.name)
         check_checkpoint_type(pretrained_name_or_path, cls.name)
         if config is not None and isinstance(config, cls.config_class):
             features = {**(config.input_features or {}), **(config.output_features or {})}

@@ -21,7 +21,12 @@ from torch import Tensor
 
 from idbf_lr.certificate.class_k import ClassK
 from idbf_lr.certificate.lie import barrier_derivative, lie_derivatives
-from idbf_lr.policies.common import as_float, check_checkpoint_type
+from idbf_lr.policies.common import (
+    as_float,
+    check_checkpoint_exists,
+    check_checkpoint_type,
+    safetensors_shapes,
+)
 from idbf_lr.policies.idbf.barrier import Barrier
 from idbf_lr.policies.idbf.configuration_idbf import WORLD_MODEL_ARCHITECTURE_FIELDS, IDBFConfig
 from idbf_lr.policies.idbf.loss import idbf_loss_terms
@@ -261,7 +266,8 @@ class IDBFPolicy(PreTrainedPolicy):
 
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any):  # type: ignore[override]
-        """LeRobot's loader, with a one-line error for a checkpoint of another policy type."""
+        """LeRobot's loader, with one-line errors for a missing folder, another policy type or bad weights."""
+        check_checkpoint_exists(pretrained_name_or_path, cls.name)
         check_checkpoint_type(pretrained_name_or_path, cls.name)
         if config is None:
             from lerobot.configs.policies import PreTrainedConfig
@@ -279,3 +285,8 @@ class IDBFPolicy(PreTrainedPolicy):
                 barrier.envelope_weight,
             )
         return policy
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        safetensors_shapes(model_file)  # a truncated or foreign file: one line (loading stays non-strict)
+        return super()._load_as_safetensor(model, model_file, map_location, strict)
