@@ -104,8 +104,9 @@ def _cmd_pull(args: argparse.Namespace) -> None:
 def _cmd_train(args: argparse.Namespace) -> None:
     from idbf_lr.train import lerobot_train_argv, run_lerobot_train
 
-    repo_id = args.repo_id or f"local/idbf_{args.env}"
-    output_dir = args.output_dir or f"outputs/train/{args.env}_{args.policy}"
+    name = args.env or Path(args.root).name  # a dataset of your own: named by its folder
+    repo_id = args.repo_id or (f"local/idbf_{args.env}" if args.env else f"local/{name}")
+    output_dir = args.output_dir or f"outputs/train/{name}_{args.policy}"
     extra = [a for a in args.lerobot_args if a != "--"]
     argv = lerobot_train_argv(
         args.env,
@@ -117,6 +118,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
         hold_out=args.hold_out,
         init_from=args.init_from,
         frame_cache=args.frame_cache,
+        image_key=args.image_key,
     )
     if args.print_only:
         print(
@@ -419,11 +421,22 @@ def build_parser() -> argparse.ArgumentParser:
         "train",
         help="train a policy type with LeRobot's trainer (per-env defaults; extra lerobot flags after --)",
     )
-    train.add_argument("--env", required=True, help=f"one of {envs}")
+    train.add_argument(
+        "--env",
+        help=f"one of {envs} (the shipped recipes); leave out for a dataset of your own: camera, image size "
+        "and action box then come from its metadata and stats",
+    )
     train.add_argument("--policy", required=True, help="bc_density, latent_world_model or idbf")
     train.add_argument("--root", required=True, help="dataset folder")
-    train.add_argument("--repo-id", help="dataset repo id (default local/idbf_<env>)")
-    train.add_argument("--output-dir", help="lerobot output dir (default outputs/train/<env>_<policy>)")
+    train.add_argument(
+        "--image-key", help="without --env: the camera to learn from (default: the dataset's only one)"
+    )
+    train.add_argument(
+        "--repo-id", help="dataset repo id (default local/idbf_<env>, or local/<root folder name>)"
+    )
+    train.add_argument(
+        "--output-dir", help="lerobot output dir (default outputs/train/<env or root folder name>_<policy>)"
+    )
     train.add_argument(
         "--hold-out",
         action="store_true",

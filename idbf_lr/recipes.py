@@ -123,3 +123,36 @@ def recipe(policy_type: str, env: str) -> Recipe:
         raise ValueError(f"unknown policy type {policy_type!r}: choose one of {sorted(POLICY_TYPES)}")
     get_env_spec(env)
     return RECIPES[policy_type, env]
+
+
+def dataset_recipe(policy_type: str, spec) -> Recipe:
+    """The recipe for a dataset of the user's own (``idbf-lr train`` without ``--env``).
+
+    ``spec``: a ``idbf_lr.data.dataset_spec.DatasetSpec`` (image key and ``(C, H, W)``, action box, state
+    key). The networks are the driving recipe's (a conv encoder, an 8-D latent), the image pooled to at
+    most 48 px; the iDBF records the dataset's action box; the BC density conditions on the state when the
+    dataset has one, else on the image.
+    """
+    if policy_type not in POLICY_TYPES:
+        raise ValueError(f"unknown policy type {policy_type!r}: choose one of {sorted(POLICY_TYPES)}")
+    _, h, w = spec.image_shape
+    architecture = dict(ARCHITECTURE["driving"])
+    halvings = len(architecture["decoder_channels"])
+    fits = [k for k in (1, 2, 4, 8) if h % (k * 2**halvings) == 0 and w % (k * 2**halvings) == 0]
+    if not fits:
+        raise ValueError(
+            f"camera {spec.image_key} is {h} x {w}: H and W must be multiples of {2**halvings} for the networks"
+        )
+    small = [k for k in fits if max(h, w) // k <= 48]
+    architecture["image_downsample"] = small[0] if small else fits[-1]
+    architecture["image_key"] = spec.image_key
+    box = {"action_low": tuple(spec.action_low), "action_high": tuple(spec.action_high)}
+    driving = RECIPES[policy_type, "driving"]
+    if policy_type == "bc_density":
+        condition = {"condition_on": "state"} if spec.state_key else {"condition_on": "image"}
+        policy = {**driving.policy, **condition, "image_key": spec.image_key}
+    elif policy_type == "latent_world_model":
+        policy = {**driving.policy, **architecture}
+    else:
+        policy = {**driving.policy, **architecture, **box}
+    return Recipe(policy_type, "dataset", dict(driving.trainer), policy)

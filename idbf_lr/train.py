@@ -23,7 +23,7 @@ from typing import Any
 
 import idbf_lr.policies  # noqa: F401  (registers the policy types with LeRobot)
 from idbf_lr.policies.common import check_checkpoint_type
-from idbf_lr.recipes import recipe
+from idbf_lr.recipes import dataset_recipe, recipe
 from idbf_lr.splits import split_episodes
 
 
@@ -40,7 +40,7 @@ def _last_flag(argv: list[str], name: str) -> str | None:
 
 
 def lerobot_train_argv(
-    env: str,
+    env: str | None,
     policy_type: str,
     repo_id: str,
     root: str | Path,
@@ -49,8 +49,13 @@ def lerobot_train_argv(
     hold_out: bool = False,
     init_from: str | Path | None = None,
     frame_cache: bool = True,
+    image_key: str | None = None,
 ) -> list[str]:
     """The ``lerobot-train`` flags this front would run (later flags override earlier ones).
+
+    ``env``: ``nav`` or ``driving`` (the shipped recipes), or ``None`` for a dataset of the user's own: the
+    recipe then comes from the dataset's metadata and stats (``recipes.dataset_recipe``: its camera, chosen
+    by ``image_key`` when it has several, its image size and its action box).
 
     ``init_from``: a checkpoint of the same policy type to fine-tune from (LeRobot's ``--policy.path``):
     its config (architecture included) is kept, the per-env ``--policy.*`` defaults are not applied,
@@ -61,9 +66,16 @@ def lerobot_train_argv(
     than a worker process competing with the trainer's threads costs on 2 cores (docs/BENCHMARKS.md).
     Plain decoding keeps one worker. Pass ``--num_workers=N`` after ``--`` on a bigger machine.
     """
-    shipped = recipe(policy_type, env)
     if not (Path(root) / "meta" / "info.json").exists():
         raise ValueError(f"{root} is not a LeRobotDataset (no meta/info.json)")
+    if env is None:
+        from idbf_lr.data.dataset_spec import dataset_spec
+
+        shipped = dataset_recipe(policy_type, dataset_spec(repo_id, root, image_key))
+    else:
+        if image_key is not None:
+            raise ValueError("--image-key is for datasets of your own (without --env)")
+        shipped = recipe(policy_type, env)
     user = list(extra or [])
     defaults = shipped.flags()
     frozen = (_last_flag([*defaults, *user], "--policy.freeze_world_model") or "false").lower() == "true"

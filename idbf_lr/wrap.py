@@ -2,8 +2,8 @@
 
 Data flow: checkpoint (base policy) + checkpoint (idbf) -> **one filtered checkpoint** -> ``lerobot-eval
 --policy.path``, ``SafetyFilteredPolicy.from_pretrained``, the hub. The filter's action box and fallback come
-from ``env`` when it is given (an ``EnvSpec``), else from the barrier (``[-1, 1]^m``, the box it was trained
-in, and a zero-action fallback).
+from ``env`` when it is given (an ``EnvSpec``), else from the barrier (the action box it was trained in,
+``IDBFConfig.action_box``, and a zero-action fallback clipped to it).
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ def wrap_policy(
     Args:
         base: a saved LeRobot policy (folder or hub repo id) or ``"idbf_reference"`` (pi_ref of ``env``).
         idbf: an idbf checkpoint (folder or hub repo id).
-        env: ``nav`` or ``driving``: its action box and fallback action (``None``: the barrier's box, stop).
+        env: ``nav`` or ``driving``: its action box and fallback action (``None``: the barrier's box and a
+            zero action).
         b0: the run-time margin (``None``: the idbf checkpoint's ``filter_margin``).
         ood: the out-of-distribution fallback on (default) or off (the paper's filter).
         link_idbf: record the idbf folder's path relative to ``output_dir`` instead of copying it into
@@ -68,8 +69,9 @@ def wrap_policy(
             raise ValueError(f"env {env} has {spec.action_dim}-dim actions, the barrier ({idbf}) {m}")
         low, high, fallback = list(spec.action_low), list(spec.action_high), spec.fallback_action
     else:
-        low, high, fallback = [-1.0] * m, [1.0] * m, None
+        (low, high), fallback = barrier.config.action_box, None
     config = SafetyFilteredConfig(
+        image_key=barrier.config.image_key,
         action_low=low,
         action_high=high,
         b0=b0,

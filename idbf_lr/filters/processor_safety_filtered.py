@@ -65,10 +65,10 @@ class IDBFSafetyFilterStep(ProcessorStep):
 
     Attributes:
         barrier_path: the idbf checkpoint, a folder or a hub repo id.
-        action_low, action_high: the action box ``(m,)``; ``None``: ``[-1, 1]^m``, the box the barrier was
-            trained in.
+        action_low, action_high: the action box ``(m,)``; ``None``: the box the barrier was trained in
+            (``IDBFConfig.action_box``).
         b0: run-time margin; ``None``: the checkpoint's ``filter_margin``.
-        image_key: observation key of the camera image.
+        image_key: observation key of the camera image; ``None``: the barrier's (``IDBFConfig.image_key``).
         fallback_action: the action ``(m,)`` applied out of distribution and on NaN inputs, clipped to the
             box (NaN entries: hold that dimension of u_ref); ``None``: zero (a stop).
         ood: apply the fallback out of distribution (dead image, B below the floor, infeasible).
@@ -79,7 +79,7 @@ class IDBFSafetyFilterStep(ProcessorStep):
     action_low: list[float] | None = None
     action_high: list[float] | None = None
     b0: float | None = None
-    image_key: str = "observation.image"
+    image_key: str | None = None
     fallback_action: list[float] | None = None
     ood: bool = True
     device: str = "cpu"
@@ -103,8 +103,9 @@ class IDBFSafetyFilterStep(ProcessorStep):
 
             barrier = load_policy(resolve_checkpoint(self.barrier_path), "idbf", self.device, False).policy
             m = int(barrier.config.action_dim)
-            low = self.action_low if self.action_low is not None else [-1.0] * m
-            high = self.action_high if self.action_high is not None else [1.0] * m
+            box_low, box_high = barrier.config.action_box
+            low = self.action_low if self.action_low is not None else box_low
+            high = self.action_high if self.action_high is not None else box_high
             if len(low) != m or len(high) != m:
                 raise ValueError(
                     f"action box of {len(low)} dims for a barrier trained on {m}-dim actions ({self.barrier_path})"
@@ -122,7 +123,7 @@ class IDBFSafetyFilterStep(ProcessorStep):
                     alpha=float(barrier.alpha),
                     b0=float(barrier.filter_margin if self.b0 is None else self.b0),
                 ),
-                image_key=self.image_key,
+                image_key=self.image_key or barrier.config.image_key,
                 ood=OutOfDistributionConfig() if self.ood else OutOfDistributionConfig.off(),
             )
         return self._filter
@@ -130,18 +131,19 @@ class IDBFSafetyFilterStep(ProcessorStep):
     def __call__(self, transition: EnvTransition) -> EnvTransition:
         observation = transition.get(TransitionKey.OBSERVATION)
         action = transition.get(TransitionKey.ACTION)
-        if not isinstance(observation, dict) or self.image_key not in observation:
+        image_key = self.action_filter.image_key
+        if not isinstance(observation, dict) or image_key not in observation:
             raise ValueError(
-                f"{SAFETY_FILTER_STEP} needs the observation with '{self.image_key}' in the transition: call the "
+                f"{SAFETY_FILTER_STEP} needs the observation with '{image_key}' in the transition: call the "
                 "filtered postprocessor with (action, observation) (see with_safety_filter)"
             )
         if not isinstance(action, torch.Tensor):
             raise ValueError(
                 f"{SAFETY_FILTER_STEP} filters tensor actions (B, m), got {type(action).__name__}"
             )
-        image = observation[self.image_key]
+        image = observation[image_key]
         unbatched = action.ndim == 1
-        batch = {self.image_key: image.unsqueeze(0) if image.ndim == 3 else image}
+        batch = {image_key: image.unsqueeze(0) if image.ndim == 3 else image}
         u_ref = action.unsqueeze(0) if unbatched else action
         u, diagnostics = self.action_filter.filter(batch, u_ref.detach().to("cpu", torch.float32))
         self.last_diagnostics = diagnostics

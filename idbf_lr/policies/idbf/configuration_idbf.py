@@ -94,6 +94,12 @@ class IDBFConfig(LatentWorldModelConfig):
     # the paper; set it after training from validation rollouts (docs/RESULTS.md says how we chose ours).
     filter_margin: float = 0.0
 
+    # The action box (m,) each, dataset action units, that candidates are drawn from and a filter built
+    # from this checkpoint clips to; None: [-1, 1]^m (what the project's collectors store). `idbf-lr train`
+    # on a dataset of its own (no --env) records the dataset's action min and max here.
+    action_low: list[float] | None = None
+    action_high: list[float] | None = None
+
     # Contrastive sampler.
     num_candidates: int = 16
     density_threshold: float = 0.05  # keep u with pi_BC(u | s) below this (action-units density)
@@ -122,8 +128,18 @@ class IDBFConfig(LatentWorldModelConfig):
 
     @property
     def batch_keys(self) -> tuple[str, ...]:
-        """The batch keys ``forward`` reads: the world model's and the BC density's condition (state)."""
-        return (self.image_key, "action", self.state_key)
+        """The batch keys ``forward`` reads: the world model's and the BC density's condition (the state,
+        when the policy has that feature)."""
+        with_state = self.state_key in (self.input_features or {})
+        return (self.image_key, "action", self.state_key) if with_state else (self.image_key, "action")
+
+    @property
+    def action_box(self) -> tuple[list[float], list[float]]:
+        """(low, high), each (m,): ``action_low`` / ``action_high``, or [-1, 1]^m."""
+        m = self.action_dim
+        if self.action_low is None:
+            return [-1.0] * m, [1.0] * m
+        return list(self.action_low), list(self.action_high)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -149,3 +165,11 @@ class IDBFConfig(LatentWorldModelConfig):
                 f"`barrier_envelope_momentum` must be in (0, 1], got {self.barrier_envelope_momentum}."
             )
         ContrastiveSamplerConfig.from_config(self)  # one-line errors for the sampler's fields
+        low, high = self.action_low, self.action_high
+        if (low is None) != (high is None) or (
+            low is not None
+            and (len(low) != len(high) or not all(lo < hi for lo, hi in zip(low, high, strict=True)))
+        ):
+            raise ValueError(
+                f"`action_low` and `action_high` must both be None or of equal length with low < high, got {low} and {high}."
+            )

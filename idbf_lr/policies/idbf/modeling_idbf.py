@@ -115,6 +115,7 @@ class IDBFPolicy(PreTrainedPolicy):
                 cfg.action_dim,
                 cfg.bc_density_path,
                 device=cfg.device or "cpu",
+                action_box=None if cfg.action_low is None else cfg.action_box,
             )
         return self._sampler
 

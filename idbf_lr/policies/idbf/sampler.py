@@ -94,9 +94,10 @@ class ContrastiveSampler:
     Args:
         config: ``ContrastiveSamplerConfig``.
         world_model: the ``LatentWorldModel`` whose ``predict`` propagates the kept candidates.
-        action_dim: ``m``; candidates live in the box ``[-1, 1]^m``.
+        action_dim: ``m``.
         bc_density_path: the frozen ``bc_density`` checkpoint, loaded on first use.
         device: where the BC density runs.
+        action_box: (low, high), each (m,), the box candidates live in; ``None``: ``[-1, 1]^m``.
     """
 
     def __init__(
@@ -106,10 +107,14 @@ class ContrastiveSampler:
         action_dim: int,
         bc_density_path: str | Path | None,
         device: str = "cpu",
+        action_box: tuple[list[float], list[float]] | None = None,
     ) -> None:
         self.config = config
         self.world_model = world_model
         self.action_dim = action_dim
+        self.action_box = (
+            None if action_box is None else tuple(torch.tensor(b, dtype=torch.float32) for b in action_box)
+        )
         self.bc_density_path = bc_density_path
         self.device = device
         self._bc = None
@@ -162,7 +167,7 @@ class ContrastiveSampler:
         return self.candidate_log_density(condition, candidates) < math.log(self.config.density_threshold)
 
     def draw_candidates(self, n: int, u_safe: Tensor | None = None, device: Any = None) -> Tensor:
-        """(n, num_candidates, m) candidate actions in the [-1, 1] box, as `candidate_sampling` says.
+        """(n, num_candidates, m) candidate actions in the action box, as `candidate_sampling` says.
 
         u_safe (n, m): the demonstrated actions, needed by `candidate_sampling="perturbed"`.
         """
@@ -171,8 +176,14 @@ class ContrastiveSampler:
             if u_safe is None:
                 raise ValueError('candidate_sampling="perturbed" needs the demonstrated actions u_safe')
             noise = cfg.candidate_noise_std * torch.randn(n, cfg.num_candidates, m, device=u_safe.device)
-            return (u_safe.detach().unsqueeze(1) + noise).clamp(-1.0, 1.0)
-        return torch.rand(n, cfg.num_candidates, m, device=device) * 2.0 - 1.0
+            if self.action_box is None:
+                return (u_safe.detach().unsqueeze(1) + noise).clamp(-1.0, 1.0)
+            low, high = (b.to(u_safe.device) for b in self.action_box)
+            return torch.maximum(torch.minimum(u_safe.detach().unsqueeze(1) + noise, high), low)
+        if self.action_box is None:
+            return torch.rand(n, cfg.num_candidates, m, device=device) * 2.0 - 1.0
+        low, high = (b.to(device) for b in self.action_box)
+        return low + torch.rand(n, cfg.num_candidates, m, device=device) * (high - low)
 
     def sample(self, x_safe: Tensor, condition: Tensor, u_safe: Tensor | None = None) -> ContrastiveSamples:
         """Contrastive samples for safe latents x_safe (N, d).

@@ -1,0 +1,147 @@
+"""Bring your own dataset: a LeRobotDataset with another camera key, image size and action dimension goes
+through train (no --env) -> wrap -> a filtered rollout on a toy env built here."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from idbf_lr.cli import main
+
+IMAGE_KEY, SIZE, ACTION_DIM, BOX = "observation.images.front", 96, 4, 2.0
+
+
+def render(position: np.ndarray) -> np.ndarray:
+    """(96, 96, 3) uint8: a bright square at ``position`` (2,) in [0, 1]^2 on a dark floor."""
+    image = np.full((SIZE, SIZE, 3), 30, dtype=np.uint8)
+    row, col = (np.clip(position, 0.0, 1.0) * (SIZE - 12)).astype(int)
+    image[row : row + 12, col : col + 12] = (250, 200, 40)
+    return image
+
+
+def step(position: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """The toy env's dynamics: dimensions 0-1 push, 2-3 pull, 0.01 per unit of action per frame."""
+    return np.clip(position + 0.01 * (action[:2] - action[2:]), 0.0, 1.0)
+
+
+@pytest.fixture(scope="module")
+def own_dataset(tmp_path_factory):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("own") / "front_camera"
+    features = {
+        IMAGE_KEY: {"dtype": "image", "shape": (SIZE, SIZE, 3), "names": ["height", "width", "channels"]},
+        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
+    }
+    dataset = LeRobotDataset.create("me/front_camera", 20, features, root=root, use_videos=False)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        position = rng.uniform(0.3, 0.7, size=2)
+        for _ in range(24):
+            action = rng.uniform(-BOX, BOX, size=ACTION_DIM).astype(np.float32)
+            dataset.add_frame({IMAGE_KEY: render(position), "action": action, "task": "toy"})
+            position = step(position, action)
+        dataset.save_episode()
+    dataset.finalize()
+    return root
+
+
+def train(policy: str, root, out, *extra: str) -> str:
+    main(
+        [
+            "train",
+            "--policy",
+            policy,
+            "--root",
+            str(root),
+            "--repo-id",
+            "me/front_camera",
+            "--output-dir",
+            str(out),
+            "--",
+            "--steps=2",
+            "--save_freq=2",
+            "--batch_size=4",
+            "--policy.device=cpu",
+            *extra,
+        ]
+    )
+    return str(out / "checkpoints" / "000002" / "pretrained_model")
+
+
+def test_train_wrap_and_filter_on_a_dataset_of_your_own(own_dataset, tmp_path, capsys):
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    from idbf_lr import ReferenceConfig, ReferencePolicy, SafetyFilteredPolicy, load_policy
+
+    world_model = train("latent_world_model", own_dataset, tmp_path / "wm")
+    bc = train("bc_density", own_dataset, tmp_path / "bc")
+    idbf = train(
+        "idbf",
+        own_dataset,
+        tmp_path / "idbf",
+        f"--policy.world_model_path={world_model}",
+        f"--policy.bc_density_path={bc}",
+        "--policy.T_pred=2",
+        "--policy.N_dyn=1",
+    )
+    barrier = load_policy(idbf, "idbf").policy
+    assert barrier.config.image_key == IMAGE_KEY
+    assert barrier.config.image_shape == (3, SIZE, SIZE) and barrier.config.action_dim == ACTION_DIM
+    low, high = barrier.config.action_box  # the dataset's action min and max
+    assert all(-BOX <= lo < -1.5 for lo in low) and all(1.5 < hi <= BOX for hi in high)
+
+    # Any saved LeRobot policy acting in 4 dims can be wrapped; here a fixed controller.
+    base_config = ReferenceConfig(task="nav", device="cpu")
+    base_config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}
+    base = ReferencePolicy(base_config)
+    base.save_pretrained(tmp_path / "base")
+    main(["wrap", "--base", str(tmp_path / "base"), "--idbf", idbf, "--output-dir", str(tmp_path / "safe")])
+    policy = SafetyFilteredPolicy.from_pretrained(tmp_path / "safe")
+    assert policy.config.action_low == list(low) and policy.config.action_high == list(high)
+
+    # The rollout's reference pushes beyond the box on purpose; the loaded filter is kept as it is.
+    policy = SafetyFilteredPolicy(
+        policy.config, lambda batch: torch.full((1, ACTION_DIM), 5.0), policy.action_filter
+    )
+    position = np.array([0.5, 0.5])
+    policy.reset()
+    for _ in range(10):
+        image = torch.from_numpy(render(position)).permute(2, 0, 1).float().div(255.0)[None]
+        action = policy.select_action({IMAGE_KEY: image})
+        assert action.shape == (1, ACTION_DIM)
+        assert (action >= torch.tensor(low) - 1e-6).all() and (action <= torch.tensor(high) + 1e-6).all()
+        position = step(position, action[0].numpy())
+    assert policy.episode_statistics["env_steps"] == 10 and policy.last_diagnostics.barrier.shape == (1,)
+
+
+def test_a_dataset_with_several_cameras_needs_image_key(own_dataset, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(
+            [
+                "train",
+                "--policy",
+                "latent_world_model",
+                "--root",
+                str(own_dataset),
+                "--image-key",
+                "observation.images.wrist",
+                "--print-only",
+            ]
+        )
+    assert "has no camera 'observation.images.wrist'" in capsys.readouterr().err
+    main(
+        [
+            "train",
+            "--policy",
+            "idbf",
+            "--root",
+            str(own_dataset),
+            "--print-only",
+            "--",
+            "--policy.world_model_path=x",
+        ]
+    )
+    command = capsys.readouterr().out
+    assert f"--policy.image_key={IMAGE_KEY}" in command and "--policy.action_low=[" in command
