@@ -28,7 +28,8 @@ def run_demo(
     rerun_mode: str = "save",
     idbf_path: str | Path | None = None,
 ) -> dict:
-    """pi_ref vs iDBF-QP on ``episodes`` seeded episodes; writes table, .rrd and (nav) barrier field."""
+    """pi_ref vs iDBF-QP on ``episodes`` seeded episodes; writes table, .rrd and a picture (nav: the barrier
+    field with the iDBF paths; driving: both methods' paths seen from above)."""
     from idbf_lr.envs import get_env_spec
     from idbf_lr.viz.rerun_logger import RerunLogger
 
@@ -56,6 +57,7 @@ def run_demo(
         fps=spec.fps,
         env=env,
     )
+    logger.set_margin(methods["iDBF"].action_filter.class_k.b0)
     results, logs = {}, {}
     for name, policy in methods.items():
         logger.new_episode(name)
@@ -82,8 +84,17 @@ def run_demo(
             goals=logs["iDBF"].goals,
         )
         logger.log_barrier_field(png)
-        logger.log_barrier_field_values(field)
+        logger.log_barrier_field_values(field, b0=methods["iDBF"].action_filter.class_k.b0)
         outputs["barrier_field_png"] = str(png)
+    else:
+        from idbf_lr.viz.runs_plot import save_driving_runs_png
+
+        png = save_driving_runs_png(
+            {name: log.states[..., :2] for name, log in logs.items()},
+            {name: log.collision for name, log in logs.items()},
+            output_dir / "runs_driving.png",
+        )
+        outputs["runs_png"] = str(png)
     logger.close()
     outputs["seconds"] = round(time.perf_counter() - start, 1)
     (output_dir / f"table_{env}.md").write_text(outputs["table"] + "\n")

@@ -159,3 +159,71 @@ def test_nav_recording_has_a_world_every_env_and_a_global_frame_timeline(tiny_id
         assert {f"/world/{method}/episode_{k}/path" for k in (0, 1)} <= paths
     assert {"/barrier/all_envs", "/barrier_field/values"} <= paths
     assert "frame" in {column.name for column in recording.schema().index_columns()}
+
+
+def test_nav_barrier_field_is_a_coloured_image_in_the_world_with_its_zero_and_margin_contours(
+    tiny_idbf_checkpoint, tmp_path
+):
+    import rerun as rr
+
+    from idbf_lr.policies.loading import load_policy
+    from idbf_lr.viz.barrier_field import nav_barrier_field
+    from idbf_lr.viz.rerun_logger import RerunLogger
+
+    field = nav_barrier_field(load_policy(tiny_idbf_checkpoint, "idbf").policy, resolution=9)
+    between = float(np.quantile(field.values, 0.5))  # a level the field surely crosses
+    logger = RerunLogger(mode="save", path=tmp_path / "field.rrd", env="nav")
+    logger.log_barrier_field_values(field, b0=between)
+    logger.close()
+    recording = rr.dataframe.load_recording(str(tmp_path / "field.rrd"))
+    archetypes = {
+        (c.entity_path, str(c.archetype).rsplit(".", 1)[-1]) for c in recording.schema().component_columns()
+    }
+    assert {
+        ("/world/barrier_field/heat", "Image"),
+        ("/world/barrier_field/heat", "Transform3D"),
+    } <= archetypes
+    assert ("/world/barrier_field/margin", "LineStrips2D") in archetypes
+
+
+def test_driving_recording_has_the_corridor_and_each_car_with_its_heading(tmp_path):
+    import rerun as rr
+
+    from idbf_lr.eval.evaluate import reference_policy
+    from idbf_lr.eval.rollout import run_rollouts
+    from idbf_lr.viz.rerun_logger import RerunLogger
+
+    logger = RerunLogger(
+        mode="save", path=tmp_path / "drive.rrd", action_names=("speed", "steer"), env="driving"
+    )
+    logger.set_margin(0.1)
+    logger.new_episode("pi_ref")
+    policy = reference_policy("driving")
+    run_rollouts(
+        "driving", policy, policy, 2, episode_steps=3, batch_size=2, progress=False, on_step=logger.step
+    )
+    logger.close()
+    recording = rr.dataframe.load_recording(str(tmp_path / "drive.rrd"))
+    archetypes = {
+        (c.entity_path, str(c.archetype).rsplit(".", 1)[-1]) for c in recording.schema().component_columns()
+    }
+    assert {("/world/corridor/outer", "Boxes2D"), ("/world/corridor/inner", "Boxes2D")} <= archetypes
+    for k in (0, 1):
+        assert {
+            (f"/world/pi_ref/episode_{k}/robot", "Points2D"),
+            (f"/world/pi_ref/episode_{k}/heading", "Arrows2D"),
+            (f"/world/pi_ref/episode_{k}/path", "LineStrips2D"),
+        } <= archetypes
+
+
+def test_driving_runs_picture_marks_each_method(tmp_path):
+    from PIL import Image
+
+    from idbf_lr.viz.runs_plot import save_driving_runs_png
+
+    t = np.linspace(0.0, 1.0, 20)
+    paths = {"pi_ref": np.stack([np.stack([15 + t, t * 10], -1)] * 2), "iDBF": np.zeros((2, 20, 2)) + 15}
+    collisions = {"pi_ref": np.tile(t > 0.5, (2, 1)), "iDBF": np.zeros((2, 20), bool)}
+    png = save_driving_runs_png(paths, collisions, tmp_path / "runs.png")
+    width, height = Image.open(png).size
+    assert width > 1.5 * height  # one panel per method, side by side
