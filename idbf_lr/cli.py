@@ -94,6 +94,14 @@ def _cmd_push(args: argparse.Namespace) -> None:
     )
 
 
+def _cmd_push_policy(args: argparse.Namespace) -> None:
+    from idbf_lr.publish import push_policy
+
+    with contextlib.redirect_stdout(sys.stderr):
+        url = push_policy(args.path, args.repo_id, private=args.private, branch=args.branch)
+    print(url)
+
+
 def _cmd_pull(args: argparse.Namespace) -> None:
     from idbf_lr.data.hub import pull_dataset
 
@@ -409,6 +417,20 @@ def build_parser() -> argparse.ArgumentParser:
     push.add_argument("--branch", help="hub branch to push to (none: main)")
     push.add_argument("--no-videos", action="store_true", help="skip the videos/ folder")
     push.set_defaults(func=_cmd_push)
+
+    push_policy = sub.add_parser(
+        "push-policy",
+        help="upload a saved policy (idbf, bc_density, a filtered policy, any LeRobot policy) to the hub",
+    )
+    push_policy.add_argument(
+        "--path", required=True, help="the checkpoint folder, e.g. policies/nav/filtered_reference"
+    )
+    push_policy.add_argument(
+        "--repo-id", required=True, help="hub model repo, e.g. me/nav_filtered_reference"
+    )
+    push_policy.add_argument("--private", action="store_true", help="create the hub repo as private")
+    push_policy.add_argument("--branch", help="hub branch to push to (none: main)")
+    push_policy.set_defaults(func=_cmd_push_policy)
 
     pull = sub.add_parser("pull", help="download a dataset from the Hugging Face hub")
     pull.add_argument("--repo-id", required=True, help="hub dataset repo, e.g. me/idbf_nav")

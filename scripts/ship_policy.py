@@ -14,11 +14,9 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from idbf_lr.policies.cards import card_data, write_card
+
 KEEP = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
-DESCRIPTIONS = {
-    "idbf": "in-distribution barrier function (latent world model + barrier) for the iDBF-QP safety filter",
-    "bc_density": "mixture-density behaviour-cloning model of the demonstrations (the iDBF's contrastive sampler)",
-}
 MAX_BYTES = 20 * 1024 * 1024
 
 
@@ -58,7 +56,6 @@ def ship(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
     card = [
-        *card_metadata(kind, env),
         f"# idbf-lr {kind} for `{env}`",
         "",
         f"A `{config.get('type')}` LeRobot policy plugin of idbf-lr (load with `from_pretrained` on this folder).",
@@ -81,33 +78,8 @@ def ship(
         "",
         "See docs/RESULTS.md for how these were measured and what they mean.",
     ]
-    (target / "README.md").write_text("\n".join(card) + "\n")
+    write_card(target, card_data(kind, env, [f"local/idbf_{env}"]), "\n".join(card))
     return target
-
-
-def card_metadata(kind: str, env: str) -> list[str]:
-    """The Hugging Face hub model-card header (YAML) of a shipped policy: license, library, tags."""
-    return [
-        "---",
-        "license: apache-2.0",
-        "library_name: lerobot",
-        "pipeline_tag: robotics",
-        "tags:",
-        *(
-            f"- {tag}"
-            for tag in ("lerobot", "idbf-lr", "safety-filter", "in-distribution-barrier-function", kind, env)
-        ),
-        f"model_description: {DESCRIPTIONS.get(kind, kind)}",
-        "---",
-        "",
-    ]
-
-
-def add_card_metadata(card: Path, kind: str, env: str) -> None:
-    """Give an existing model card the hub header (no-op when it has one)."""
-    text = card.read_text()
-    if not text.startswith("---"):
-        card.write_text("\n".join(card_metadata(kind, env)) + "\n" + text)
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ class FakeHub:
         self.tags.setdefault(repo_id, set())
         return _RepoUrl(repo_id)
 
-    def create_branch(self, repo_id, branch, **_):
+    def create_branch(self, repo_id, branch, **_):  # noqa: D102
         self.calls.append("create_branch")
 
     def upload_folder(
@@ -136,6 +136,7 @@ class FakeHub:
         monkeypatch.setattr(huggingface_hub.hub_mixin, "HfApi", lambda *a, **k: self)
         monkeypatch.setattr(lerobot_hub, "HfApi", lambda *a, **k: self)  # push_to_hub of policies, configs
         monkeypatch.setattr(huggingface_hub, "snapshot_download", self.snapshot_download)
+        monkeypatch.setattr(huggingface_hub, "HfApi", lambda *a, **k: self)  # idbf-lr push-policy
         monkeypatch.setattr(huggingface_hub.repocard, "upload_file", self.upload_file)
         monkeypatch.setattr(huggingface_hub.repocard.RepoCard, "validate", _validate_card_locally)
         return self

@@ -38,6 +38,7 @@ ALLOWED: dict[str, set[str]] = {
         "idbf_lr.splits",
     },
     "idbf_lr.wrap": {"idbf_lr.envs", "idbf_lr.filters", "idbf_lr.policies"},
+    "idbf_lr.publish": {"idbf_lr.filters", "idbf_lr.policies"},
     "idbf_lr.demo": {"idbf_lr.envs", "idbf_lr.eval", "idbf_lr.policies", "idbf_lr.viz"},
     "idbf_lr.bench": {
         "idbf_lr.certificate",

@@ -40,11 +40,70 @@ def test_a_margin_on_a_non_idbf_checkpoint_is_refused_before_anything_is_written
     assert not (tmp_path / "nav").exists()
 
 
-@pytest.mark.parametrize("folder", ["nav/idbf", "nav/bc_density", "driving/idbf", "driving/bc_density"])
+SHIPPED = sorted(
+    p.parent.relative_to(REPO / "policies").as_posix() for p in (REPO / "policies").glob("*/*/config.json")
+)
+
+
+def test_every_shipped_policy_is_listed() -> None:
+    assert {"nav/idbf", "nav/bc_density", "nav/filtered_reference", "driving/idbf"} <= set(SHIPPED)
+
+
+@pytest.mark.parametrize("folder", SHIPPED)
 def test_shipped_model_cards_carry_hub_metadata(folder) -> None:
     from huggingface_hub import ModelCard
 
     card = ModelCard.load(REPO / "policies" / folder / "README.md")
     assert card.data.license == "apache-2.0" and card.data.library_name == "lerobot"
-    assert {"lerobot", "idbf-lr", *folder.split("/")} <= set(card.data.tags)
+    assert card.data.pipeline_tag == "robotics"
+    assert {"lerobot", "idbf-lr", folder.split("/")[0]} <= set(card.data.tags)
+    assert card.data.datasets and all(d.startswith("local/idbf_") for d in card.data.datasets)
+    assert card.data.eval_results and all(isinstance(r.metric_value, float) for r in card.data.eval_results)
+    assert "Metrics {}" not in card.text and "```json\n{}\n```" not in card.text
     assert json.loads((REPO / "policies" / folder / "config.json").read_text())["pretrained_path"] is None
+
+
+def test_no_shipped_file_names_a_path_on_the_machine_it_was_made_on() -> None:
+    suspicious = ("/work/", "/tmp/", "/root/", "/home/", "/Users/", "outputs/train", "C:\\")
+    found = [
+        f"{path.relative_to(REPO)}: {marker}"
+        for path in (REPO / "policies").rglob("*")
+        if path.is_file() and path.suffix in (".json", ".md")
+        for marker in suspicious
+        if marker in path.read_text()
+    ]
+    assert not found, found
+
+
+def test_the_wheel_holds_every_shipped_policy(tmp_path) -> None:
+    """A non-editable install must run the demo: the shipped checkpoints are package data."""
+    import subprocess
+    import sys
+    import zipfile
+
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            str(REPO),
+            "-w",
+            str(tmp_path),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = tmp_path.glob("lerobot_policy_idbf-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for folder in SHIPPED:
+        for name in ("config.json", "README.md"):
+            assert f"idbf_lr/shipped_policies/{folder}/{name}" in names, (folder, name)
+        weights = (
+            "base_policy/model.safetensors" if folder.endswith("filtered_reference") else "model.safetensors"
+        )
+        assert f"idbf_lr/shipped_policies/{folder}/{weights}" in names
+    assert "lerobot_policy_idbf/__init__.py" in names

@@ -237,3 +237,26 @@ def test_the_processor_step_filters_a_lerobot_policy_pipeline_and_saves_with_it(
         filtered_post((torch.zeros(2, 2), {}))
     with pytest.raises(ValueError, match="barrier_path"):
         IDBFSafetyFilterStep()
+
+
+@pytest.mark.parametrize("folder", ["nav/filtered_reference", "nav/idbf"])
+def test_push_policy_uploads_what_from_pretrained_reads_back_and_the_card(
+    folder, tmp_path, capsys, monkeypatch
+):
+    from huggingface_hub import ModelCard
+
+    hub = FakeHub(tmp_path / "hub").install(monkeypatch)
+    main(["push-policy", "--path", str(REPO / "policies" / folder), "--repo-id", "me/pushed"])
+    assert capsys.readouterr().out.strip() == "https://huggingface.co/me/pushed"
+    repo = hub.repo_dir("me/pushed")
+    assert ModelCard.load(repo / "README.md").data.library_name == "lerobot"
+    assert (repo / "config.json").is_file() and (repo / "policy_preprocessor.json").is_file()
+    if folder.endswith("filtered_reference"):  # the linked iDBF is uploaded as a copy
+        assert (repo / "barrier" / "model.safetensors").is_file()
+        loaded = SafetyFilteredPolicy.from_pretrained("me/pushed")
+        assert loaded.select_action(nav_batch(0)).shape == (2, 2)
+    else:
+        assert (
+            load_policy(repo, "idbf").policy.filter_margin
+            == load_policy(REPO / "policies" / folder, "idbf").policy.filter_margin
+        )
