@@ -19,7 +19,12 @@ import torch
 
 @runtime_checkable
 class LatentEncoder(Protocol):
-    """Recursive encoder ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (all the ensemble-variance baseline needs)."""
+    """Recursive encoder ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (all the ensemble-variance baseline needs).
+
+    An encoder that also reads the previous frame says so with ``uses_previous_image = True`` and takes
+    ``encode(image, x_prev, u_prev, previous_image)`` (``None`` at an episode's first frame); filters then
+    keep I_{k-1} and run it eagerly (no traced graph).
+    """
 
     latent_dim: int
     action_dim: int

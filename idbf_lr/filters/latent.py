@@ -24,6 +24,10 @@ class LatentTracker:
         self.encoder = encoder
         self.x_prev: torch.Tensor | None = None  # (B, d)
         self.u_prev: torch.Tensor | None = None  # (B, m)
+        # I_{k-1} (B, C, H, W) for encoders that read it (``uses_previous_image``); None: no previous frame.
+        self.uses_previous_image = bool(getattr(encoder, "uses_previous_image", False))
+        self.image_prev: torch.Tensor | None = None
+        self._image: torch.Tensor | None = None  # the frame of the step being filtered
 
     @property
     def device(self) -> torch.device:
@@ -36,10 +40,12 @@ class LatentTracker:
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Forget the state: of all envs (``env_ids=None``) or of the listed ones (zeros again)."""
         if env_ids is None or self.x_prev is None or self.u_prev is None:
-            self.x_prev = self.u_prev = None
+            self.x_prev = self.u_prev = self.image_prev = None
             return
         self.x_prev[env_ids] = 0.0
         self.u_prev[env_ids] = 0.0
+        if self.image_prev is not None:
+            self.image_prev[env_ids] = float("nan")  # no previous frame: the next step has no motion
 
     def encode(self, image: torch.Tensor) -> torch.Tensor:
         """``x_k (B, d)`` from ``image (B, 3, H, W)`` and the stored state (zeros at the first step).
@@ -49,7 +55,14 @@ class LatentTracker:
         """
         image, x_prev, u_prev = self.inputs(image)
         with torch.no_grad():
-            x = self.encoder.encode(image, x_prev, u_prev)
+            if self.uses_previous_image:
+                self._image = image
+                previous = self.image_prev if self.image_prev is not None else image
+                # A NaN previous frame marks an env that just started: it has no motion yet.
+                fresh = torch.isnan(previous.flatten(1)[:, 0]).reshape(-1, 1, 1, 1)
+                x = self.encoder.encode(image, x_prev, u_prev, torch.where(fresh, image, previous))
+            else:
+                x = self.encoder.encode(image, x_prev, u_prev)
         self.check_latent(x, image.shape[0])
         return x
 
@@ -59,6 +72,7 @@ class LatentTracker:
         if self.x_prev is not None and self.u_prev is not None and self.x_prev.shape[0] == n:
             return image.to(self.x_prev.device), self.x_prev, self.u_prev
         image = image.to(self.device)  # first step (or a new batch size): start from zeros
+        self.image_prev = None
         self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=image.dtype, device=image.device)
         self.u_prev = torch.zeros(n, self.encoder.action_dim, dtype=image.dtype, device=image.device)
         return image, self.x_prev, self.u_prev
@@ -81,3 +95,9 @@ class LatentTracker:
                 x = torch.where(keep, x, self.x_prev.clone())
             self.x_prev = x
             self.u_prev = u_applied.detach().clone().to(dtype=self.x_prev.dtype, device=self.x_prev.device)
+            if self.uses_previous_image and self._image is not None:
+                image = self._image.detach().clone()
+                if valid is not None and self.image_prev is not None:
+                    keep = valid.to(device=image.device).reshape(-1, 1, 1, 1)
+                    image = torch.where(keep, image, self.image_prev)
+                self.image_prev = image

@@ -66,9 +66,14 @@ class TracedFilterStep:
 
     @staticmethod
     def supports(model: object) -> bool:
-        """True for an ``nn.Module`` with ``encode``, ``barrier_with_gradient`` and ``dynamics``."""
-        return isinstance(model, nn.Module) and all(
-            callable(getattr(model, name, None)) for name in ("encode", "barrier_with_gradient", "dynamics")
+        """True for an ``nn.Module`` with ``encode``, ``barrier_with_gradient`` and ``dynamics`` whose encoder
+        reads only the current frame (``uses_previous_image`` false: the graph has no I_{k-1} input)."""
+        return (
+            isinstance(model, nn.Module)
+            and not getattr(model, "uses_previous_image", False)
+            and all(
+                callable(getattr(model, n, None)) for n in ("encode", "barrier_with_gradient", "dynamics")
+            )
         )
 
     def _weight_versions(self) -> tuple[tuple[int, int], ...]:

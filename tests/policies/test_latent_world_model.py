@@ -472,3 +472,26 @@ def test_warmup_frames_are_encoded_but_left_out_of_the_loss():
         model.multiple_shooting_errors(images[:, 3:], actions[:, 3:])
     with pytest.raises(ValueError, match="warmup_frames"):
         tiny_config(warmup_frames=-1)
+
+
+def test_frame_difference_encoder_sees_motion_and_a_filter_tracker_reproduces_training():
+    """With frame_difference the CNN reads [I_k, I_k - I_{k-1}]; the filter's tracker keeps I_{k-1} and
+    gets the same latents as encode_sequence, also after one env of the batch restarts."""
+    from idbf_lr.filters.latent import LatentTracker
+
+    torch.manual_seed(0)
+    config = tiny_config(frame_difference=True)
+    policy = LatentWorldModelPolicy(config).eval()
+    images, actions = random_sequences(config, batch=2)
+    expected = policy.model.encode_sequence(images, actions)
+    still = policy.model.encode_sequence(images[:, :1].expand_as(images).contiguous(), actions)
+    assert not torch.allclose(expected[:, 1], still[:, 1])  # motion changes the latent
+    tracker = LatentTracker(policy.model)
+    assert tracker.uses_previous_image
+    for k in range(images.shape[1]):
+        x = tracker.encode(images[:, k])
+        torch.testing.assert_close(x, expected[:, k])
+        tracker.commit(x, actions[:, k])
+    tracker.reset([1])  # env 1 starts a new episode on the same sequence
+    x = tracker.encode(images[:, 0])
+    torch.testing.assert_close(x[1], expected[1, 0])

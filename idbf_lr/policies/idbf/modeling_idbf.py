@@ -161,9 +161,17 @@ class IDBFPolicy(PreTrainedPolicy):
         """The run-time margin b0 recommended with this checkpoint (0: the paper)."""
         return self.config.filter_margin
 
-    def encode(self, image: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
-        """image (B, C, H, W) in [0, 1], x_prev (B, d), u_prev (B, m) -> x (B, d)."""
-        return self.model.encode(image, x_prev, u_prev)
+    @property
+    def uses_previous_image(self) -> bool:
+        """True when ``encode`` also reads I_{k-1} (a ``frame_difference`` world model)."""
+        return self.model.uses_previous_image
+
+    def encode(
+        self, image: Tensor, x_prev: Tensor, u_prev: Tensor, previous_image: Tensor | None = None
+    ) -> Tensor:
+        """image (B, C, H, W) in [0, 1], x_prev (B, d), u_prev (B, m) -> x (B, d); ``previous_image``
+        I_{k-1} (B, C, H, W) for a ``frame_difference`` world model (``None``: no motion)."""
+        return self.model.encode(image, x_prev, u_prev, previous_image)
 
     def encode_still(self, image: Tensor, iterations: int = 5) -> Tensor:
         """Latent of a robot at rest: iterate x <- E(I, x, 0) from x = 0; image (B, C, H, W) -> (B, d)."""

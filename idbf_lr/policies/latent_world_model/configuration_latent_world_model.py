@@ -59,6 +59,9 @@ class LatentWorldModelConfig(PreTrainedConfig):
 
     # Architecture: encoder E(I_k, x_{k-1}, u_{k-1}) -> x_k, decoder D(x) -> I.
     latent_dim: int = 3
+    # Variant (off in the paper): the encoder's CNN also sees the frame difference I_k - I_{k-1} (zero at an
+    # episode's first frame), so motion (speed, turn rate) is visible in one step, not only through x_{k-1}.
+    frame_difference: bool = False
     # Average-pool the camera image by this factor before the encoder; the decoder reconstructs the
     # pooled image. 2 turns 64 x 64 into 32 x 32: 4x cheaper, and on nav it is what lets a CPU learn
     # the robot position (see docs/RESULTS.md).

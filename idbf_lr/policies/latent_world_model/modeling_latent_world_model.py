@@ -170,9 +170,11 @@ class LatentWorldModel(nn.Module):
         image_shape = config.model_image_shape
         k = config.image_downsample
         self.downsample = nn.AvgPool2d(k) if k > 1 else nn.Identity()
+        self.uses_previous_image = bool(config.frame_difference)
+        c, h, w = image_shape
         self.image_encoder = make_image_encoder(
             config.encoder_type,
-            image_shape,
+            (2 * c, h, w) if self.uses_previous_image else image_shape,
             config.conv_channels,
             config.image_feature_dim,
             config.num_keypoints,
@@ -201,16 +203,25 @@ class LatentWorldModel(nn.Module):
 
     # --- encoder / decoder -------------------------------------------------------------------------
 
-    def encode(self, image: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
+    def encode(
+        self, image: Tensor, x_prev: Tensor, u_prev: Tensor, previous_image: Tensor | None = None
+    ) -> Tensor:
         """x_k = E(I_k, x_{k-1}, u_{k-1}): image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> (B, d).
 
         At the first frame of an episode pass zeros for x_prev and u_prev (as in training).
+        ``previous_image`` (B, C, H, W): I_{k-1}, read when ``frame_difference`` is on (``uses_previous_image``);
+        ``None`` (an episode's first frame) counts as ``image`` itself.
         """
-        return self.encode_from_features(self.image_features(image), x_prev, u_prev)
+        return self.encode_from_features(self.image_features(image, previous_image), x_prev, u_prev)
 
-    def image_features(self, image: Tensor) -> Tensor:
-        """The CNN part of E: image (N, C, H, W) in [0, 1] -> features (N, image_feature_dim)."""
-        return self.image_encoder(self.downsample(image))
+    def image_features(self, image: Tensor, previous_image: Tensor | None = None) -> Tensor:
+        """The CNN part of E: image (N, C, H, W) in [0, 1] -> features (N, image_feature_dim); with
+        ``frame_difference`` the CNN sees [I_k, I_k - I_{k-1}] (``previous_image`` None: no motion)."""
+        pooled = self.downsample(image)
+        if not self.uses_previous_image:
+            return self.image_encoder(pooled)
+        previous = pooled if previous_image is None else self.downsample(previous_image)
+        return self.image_encoder(torch.cat([pooled, pooled - previous], dim=-3))
 
     def reconstruction_target(self, images: Tensor) -> Tensor:
         """What the decoder is trained to draw: images (..., C, H, W) average-pooled by `image_downsample`."""
@@ -229,7 +240,10 @@ class LatentWorldModel(nn.Module):
         only the small MLP recursion loops over time.
         """
         b, length = images.shape[:2]
-        features = self.image_features(images.flatten(0, 1)).unflatten(0, (b, length))
+        previous = torch.cat([images[:, :1], images[:, :-1]], dim=1) if self.uses_previous_image else None
+        features = self.image_features(
+            images.flatten(0, 1), None if previous is None else previous.flatten(0, 1)
+        ).unflatten(0, (b, length))
         x = images.new_zeros(b, self.latent_dim)
         u = images.new_zeros(b, self.action_dim)
         latents = []
@@ -456,9 +470,16 @@ class LatentWorldModelPolicy(CheckedLoadingMixin, PreTrainedPolicy):
 
     # --- what filters use (delegates to the model) ------------------------------------------------
 
-    def encode(self, image: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
+    @property
+    def uses_previous_image(self) -> bool:
+        """True when ``encode`` also reads I_{k-1} (``frame_difference``): a filter's tracker keeps it."""
+        return self.model.uses_previous_image
+
+    def encode(
+        self, image: Tensor, x_prev: Tensor, u_prev: Tensor, previous_image: Tensor | None = None
+    ) -> Tensor:
         """image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> x (B, d). See `LatentWorldModel.encode`."""
-        return self.model.encode(image, x_prev, u_prev)
+        return self.model.encode(image, x_prev, u_prev, previous_image)
 
     def decode(self, x: Tensor) -> Tensor:
         """x (..., d) -> image (..., C, H, W) in [0, 1]."""
