@@ -145,6 +145,18 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         """The paper's setting: ``base_policy`` filtered by the iDBF-QP of ``barrier_model``."""
         if config.action_low is None or config.action_high is None:
             raise ValueError("SafetyFilteredConfig.action_low/action_high (the env's action box) must be set")
+        m = len(config.action_low)
+        base_features = getattr(getattr(base_policy, "config", None), "output_features", None) or {}
+        base_action = base_features.get("action")
+        if base_action is not None and tuple(base_action.shape) != (m,):
+            raise ValueError(
+                f"the base policy acts in {tuple(base_action.shape)}, the filter's action box has {m} dims"
+            )
+        barrier_dim = getattr(barrier_model, "action_dim", m)
+        if barrier_dim != m:
+            raise ValueError(
+                f"the barrier model was trained on {barrier_dim}-dim actions, the action box has {m}"
+            )
         action_filter = IDBFQPFilter(
             barrier_model,
             config.action_low,

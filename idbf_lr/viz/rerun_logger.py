@@ -84,13 +84,14 @@ class RerunLogger:
         self.first_episode, self.paths = 0, []  # the method's episode counter and the current batch's paths
         self.env = env
         self.margin: float | None = None  # b0, drawn as a line next to B once set_margin is called
-        self.stream.send_blueprint(self._blueprint())
+        self.stream.send_blueprint(self.blueprint())
         if env == "nav":
             self._log_nav_world()
         elif env == "driving":
             self._log_driving_world()
 
-    def _blueprint(self):
+    def blueprint(self):
+        """The default layout: camera and world view; B (with its 0 and b0 lines), u_ref vs u, the filter."""
         import rerun.blueprint as rrb
 
         views = [rrb.Spatial2DView(origin="/camera", name="camera")]

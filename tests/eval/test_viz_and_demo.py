@@ -227,3 +227,33 @@ def test_driving_runs_picture_marks_each_method(tmp_path):
     png = save_driving_runs_png(paths, collisions, tmp_path / "runs.png")
     width, height = Image.open(png).size
     assert width > 1.5 * height  # one panel per method, side by side
+
+
+def _views(container) -> list:
+    """Every view of a blueprint container, depth first."""
+    import rerun.blueprint as rrb
+
+    found = []
+    for item in container.contents:
+        found += [item] if isinstance(item, rrb.View) else _views(item)
+    return found
+
+
+@pytest.mark.parametrize("env", ["nav", "driving"])
+def test_the_recording_is_sent_a_blueprint_with_camera_world_and_series(env, tmp_path, monkeypatch):
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    from idbf_lr.viz.rerun_logger import RerunLogger
+
+    sent = []
+    monkeypatch.setattr(
+        rr.RecordingStream, "send_blueprint", lambda self, blueprint, **k: sent.append(blueprint)
+    )
+    logger = RerunLogger(mode="save", path=tmp_path / "b.rrd", env=env)
+    logger.close()
+    (blueprint,) = sent
+    views = _views(blueprint.root_container)
+    spatial = {v.origin for v in views if isinstance(v, rrb.Spatial2DView)}
+    series = {v.origin for v in views if isinstance(v, rrb.TimeSeriesView)}
+    assert spatial == {"/camera", "/world"} and series == {"/barrier", "/action", "/filter"}

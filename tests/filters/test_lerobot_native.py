@@ -260,3 +260,19 @@ def test_push_policy_uploads_what_from_pretrained_reads_back_and_the_card(
             load_policy(repo, "idbf").policy.filter_margin
             == load_policy(REPO / "policies" / folder, "idbf").policy.filter_margin
         )
+
+
+def test_a_base_policy_or_barrier_of_another_action_dimension_is_refused():
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    idbf = load_policy(REPO / "policies/nav/idbf", "idbf").policy
+    config = ReferenceConfig(task="nav", device="cpu")
+    config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (3,))}
+    with pytest.raises(ValueError, match=r"base policy acts in \(3,\)"):
+        SafetyFilteredPolicy.from_barrier_model(
+            ReferencePolicy(config), idbf, safety_filter_config("nav", None, None, True)
+        )
+    box = safety_filter_config("nav", None, None, True)
+    box.action_low, box.action_high = [-1.0] * 3, [1.0] * 3
+    with pytest.raises(ValueError, match="trained on 2-dim actions"):
+        SafetyFilteredPolicy.from_barrier_model(lambda b: torch.zeros(1, 3), idbf, box)
