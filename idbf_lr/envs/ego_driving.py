@@ -121,6 +121,7 @@ class EgoDrivingEnv(gym.Env):
         contact_tolerance: float = 0.02,
         initial_heading_noise: float = 0.1,
         render_mode: str | None = "rgb_array",
+        floor_marking_spacing: float = 0.0,
     ):
         super().__init__()
         if dt <= 0 or max_speed <= 0 or substeps < 1:
@@ -131,6 +132,9 @@ class EgoDrivingEnv(gym.Env):
         self.contact_tolerance = contact_tolerance
         self.initial_heading_noise = initial_heading_noise
         self.render_mode = render_mode
+        if floor_marking_spacing < 0:
+            raise ValueError(f"floor_marking_spacing must be >= 0 m, got {floor_marking_spacing}")
+        self.floor_marking_spacing = floor_marking_spacing
         self.geometry = CorridorGeometry()
         self.observation_space = spaces.Dict(
             {
@@ -153,6 +157,8 @@ class EgoDrivingEnv(gym.Env):
             pybullet.GEOM_BOX, halfExtents=[20, 20, 0.01], rgbaColor=[0.35, 0.35, 0.35, 1]
         )
         c.createMultiBody(0, floor, floor_visual, basePosition=[0, 0, -0.01])
+        if self.floor_marking_spacing > 0:
+            self._lay_floor_markings()
         self._walls = []
         outer, t = g.outer_half_size, g.wall_thickness
         long_half = outer + t
@@ -175,6 +181,28 @@ class EgoDrivingEnv(gym.Env):
         half = [g.car_length / 2, g.car_width / 2, g.car_height / 2]
         self._car = self._box([0, -g.centre_half_size, half[2]], half, [0.95, 0.95, 0.95, 1], mass=1.0)
         c.setGravity(0, 0, 0)
+
+    def _lay_floor_markings(self) -> None:
+        """Light stripes across the corridor every ``floor_marking_spacing`` metres along the centre-line:
+        visual only (no collision shape), so that driving forward changes the camera image (on the plain
+        floor between plain walls it does not)."""
+        c, g = self._client, self.geometry
+        spacing = self.floor_marking_spacing
+        stripe = c.createVisualShape(
+            pybullet.GEOM_BOX, halfExtents=[0.15, 0.5 * g.width, 0.002], rgbaColor=[0.75, 0.75, 0.72, 1]
+        )
+        arcs = np.arange(0.5 * spacing, g.perimeter, spacing)
+        points, tangents = g.centre_line(arcs)
+        corner = np.abs(points).min(axis=1) > g.centre_half_size - 0.5 * g.width  # inside a corner square
+        for point, tangent in zip(points[~corner], tangents[~corner], strict=True):
+            yaw = float(np.arctan2(tangent[1], tangent[0]))
+            c.createMultiBody(
+                0,
+                -1,
+                stripe,
+                basePosition=[float(point[0]), float(point[1]), 0.0],
+                baseOrientation=c.getQuaternionFromEuler([0, 0, yaw]),
+            )
 
     def _box(self, position, half_extents, rgba, mass: float = 0.0) -> int:
         c = self._client
