@@ -13,7 +13,8 @@ world model predicts x_pred_k under the same actions. Reported, over the drives 
   against the finite difference (B(x_true_{k+1}) - B(x_true_k)) / dt: the sign and size of the constraint;
 - the same for the change of B k = 1, 5, 10 steps ahead, predicted by the world model from each x_true_k;
 - linear probes: R^2 of the privileged quantities the world model must carry (nav: x, y; driving: speed
-  and steering angle) fitted by least squares on the latents of half the drives, scored on the others;
+  and steering angle) fitted by least squares on the latents of half the drives, scored on the others
+  (and, as a diagnostic outside the gate, the same with quadratic features of the latent);
 - the barrier-free form of the Lie test: the correlation (per drive, over steps and latent dimensions,
   median over drives) of the world model's velocity f(x) + g(x) u at x_true_k against the finite
   difference (x_true_{k+1} - x_true_k) / dt. If it holds, every smooth B's Lie derivative follows.
@@ -58,6 +59,12 @@ def linear_probe_r2(latents: np.ndarray, targets: np.ndarray, fit: np.ndarray) -
     residual = ((features[~fit] @ weights - targets[~fit]) ** 2).mean(axis=0)
     variance = np.maximum(targets[~fit].var(axis=0), 1e-12)
     return 1.0 - residual / variance
+
+
+def quadratic_features(latents: np.ndarray) -> np.ndarray:
+    """(N, d) -> (N, d + d (d + 1) / 2): the latents and every product x_i x_j (i <= j)."""
+    i, j = np.triu_indices(latents.shape[1])
+    return np.concatenate([latents, latents[:, i] * latents[:, j]], axis=1)
 
 
 def _correlation_and_slope(observed: np.ndarray, predicted: np.ndarray) -> tuple[float, float]:
@@ -221,6 +228,11 @@ def prediction_check(
         else np.full(len(names), np.nan)
     )
     report["probe_r2"] = {name: float(value) for name, value in zip(names, r2, strict=True)}
+    if fit.any() and (~fit).any():  # diagnostic, not the gate: is the quantity there, if not linearly?
+        quadratic = linear_probe_r2(
+            quadratic_features(np.concatenate(probe_latents)), np.concatenate(probe_targets), fit
+        )
+        report["probe_r2_quadratic"] = {name: float(v) for name, v in zip(names, quadratic, strict=True)}
     lie = report["lie_derivative_vs_observed" if has_barrier else "latent_velocity_vs_observed"][
         "correlation_median"
     ]
