@@ -180,6 +180,8 @@ def _cmd_eval(args: argparse.Namespace) -> None:
         alpha=args.alpha,
         b0=args.b0,
         ood=args.ood,
+        constraint=args.constraint,
+        horizon_steps=args.horizon_steps,
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
         ensemble_thresholds=tuple(args.ensemble_thresholds) if args.ensemble_thresholds else None,
     )
@@ -516,6 +518,16 @@ def build_parser() -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="the iDBF filter's out-of-distribution fallback (--no-ood: the paper's filter, relaxed QP)",
+    )
+    evaluation.add_argument(
+        "--constraint",
+        choices=["lie", "k_step"],
+        default="lie",
+        help="the iDBF condition: lie (paper, dB/dt >= -gamma(B)) or k_step (B after --horizon-steps of the "
+        "world model's prediction, linearised in u)",
+    )
+    evaluation.add_argument(
+        "--horizon-steps", type=int, default=10, help="k of --constraint k_step (steps of dt)"
     )
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
     evaluation.add_argument(

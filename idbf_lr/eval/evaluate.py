@@ -44,6 +44,10 @@ class EvaluationConfig:
     alpha: float | None = None  # override the checkpoint's gamma slope at run time
     b0: float | None = None  # run-time margin; None: the checkpoint's filter_margin (0: the paper)
     ood: bool = True  # out-of-distribution fallback (OutOfDistributionConfig()); False: the paper's filter
+    constraint: str = (
+        "lie"  # the iDBF filter's condition: "lie" (paper) or "k_step" (discrete, k steps ahead)
+    )
+    horizon_steps: int = 10  # k of the "k_step" constraint
     batch_size: int = 20
 
 
@@ -82,7 +86,14 @@ def reference_policy(env: str):
     return ReferencePolicy(ReferenceConfig(task=env, device="cpu"))
 
 
-def safety_filter_config(env: str, alpha: float | None, b0: float | None, ood: bool) -> SafetyFilteredConfig:
+def safety_filter_config(
+    env: str,
+    alpha: float | None,
+    b0: float | None,
+    ood: bool,
+    constraint: str = "lie",
+    horizon_steps: int = 10,
+) -> SafetyFilteredConfig:
     """The iDBF filter's settings for ``env``: its action box and fallback action, the run-time overrides
     of alpha and b0 (``None``: the checkpoint's) and the out-of-distribution fallback on or off."""
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
@@ -97,6 +108,8 @@ def safety_filter_config(env: str, alpha: float | None, b0: float | None, ood: b
         b0=b0,
         qp=QPConfig(fallback=FallbackConfig(mode="constant", action=spec.fallback_action)),
         ood=OutOfDistributionConfig() if ood else OutOfDistributionConfig.off(),
+        constraint=constraint,
+        horizon_steps=horizon_steps,
     )
 
 
@@ -108,7 +121,9 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
     reference = reference_policy(config.env)
     spec = get_env_spec(config.env)
     low, high = list(spec.action_low), list(spec.action_high)
-    filter_config = safety_filter_config(config.env, config.alpha, config.b0, config.ood)
+    filter_config = safety_filter_config(
+        config.env, config.alpha, config.b0, config.ood, config.constraint, config.horizon_steps
+    )
     methods: dict[str, object] = {}
     idbf = (
         load_for_env(config.idbf_path, "idbf", config.env, processors=False).policy

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from idbf_lr.certificate.class_k import ClassK
+from idbf_lr.certificate.k_step import k_step_constraint
 from idbf_lr.certificate.lie import evaluate_lie_derivatives, qp_constraint
 from idbf_lr.certificate.protocol import LatentBarrierModel
 from idbf_lr.filters.diagnostics import FilterDiagnostics, FilterStatus, normalised_intervention
@@ -36,6 +37,9 @@ _RELAXED = int(FilterStatus.RELAXED)
 _OOD_OBSERVATION = int(FilterStatus.OOD_OBSERVATION)
 _BELOW_FLOOR = int(FilterStatus.BELOW_FLOOR)
 _INFEASIBLE = int(FilterStatus.INFEASIBLE)
+
+
+CONSTRAINTS = ("lie", "k_step")
 
 
 def _to_numpy(t: torch.Tensor) -> np.ndarray:
@@ -58,6 +62,10 @@ class IDBFQPFilter:
         ood: when to apply ``qp_config.fallback`` instead of the QP's action (default: a constant or
             out-of-range image, B below 0, an infeasible constraint); ``OutOfDistributionConfig.off()``
             is the filter as the paper states it.
+        constraint: ``"lie"``, the paper's ``dB/dx (f + g u) >= -gamma(B)``, or ``"k_step"``, the
+            discrete condition on the world model's ``horizon_steps``-step prediction, linearised at u_ref
+            (``idbf_lr.certificate.k_step``; eager, needs the model's ``predict`` and ``dt``).
+        horizon_steps: k of the ``"k_step"`` constraint.
 
     Out of distribution the filter applies the fallback action (``qp_config.fallback``; default zero:
     stop) and flags the env with ``OOD_OBSERVATION``, ``BELOW_FLOOR`` or ``INFEASIBLE``: far from the data
@@ -75,10 +83,24 @@ class IDBFQPFilter:
         image_key: str = "observation.image",
         trace: bool = True,
         ood: OutOfDistributionConfig | None = None,
+        constraint: str = "lie",
+        horizon_steps: int = 10,
     ) -> None:
+        if constraint not in CONSTRAINTS:
+            raise ValueError(f"constraint must be one of {CONSTRAINTS}, got {constraint!r}")
+        if constraint == "k_step" and not (
+            callable(getattr(model, "predict", None)) and hasattr(model, "dt")
+        ):
+            raise ValueError(
+                "the k_step constraint needs a model with predict(x0, u_seq) and dt (a world model)"
+            )
+        if horizon_steps < 1:
+            raise ValueError(f"horizon_steps must be >= 1, got {horizon_steps}")
         self.model = model
+        self.constraint, self.horizon_steps = constraint, horizon_steps
         self.ood = ood if ood is not None else OutOfDistributionConfig()
-        self.traced_step = TracedFilterStep(model) if trace and TracedFilterStep.supports(model) else None
+        traceable = trace and constraint == "lie" and TracedFilterStep.supports(model)
+        self.traced_step = TracedFilterStep(model) if traceable else None
         if class_k is None:
             class_k = ClassK(alpha=float(model.alpha), b0=float(model.filter_margin))
         self.class_k = class_k
@@ -127,7 +149,14 @@ class IDBFQPFilter:
             values = _to_numpy(torch.cat([x, barrier[:, None], lie_f[:, None], lie_g], dim=1))
         d = x.shape[1]
         barrier = values[:, d]
-        a, b = qp_constraint(barrier, values[:, d + 1], values[:, d + 2 :], self.class_k)
+        if self.constraint == "lie":
+            a, b = qp_constraint(barrier, values[:, d + 1], values[:, d + 2 :], self.class_k)
+        else:
+            u_model = torch.nan_to_num(u_ref.detach().to(x.device, x.dtype))
+            a_k, b_k, _ = k_step_constraint(
+                self.model, x, u_model, self.horizon_steps, float(self.model.dt), self.class_k
+            )
+            a, b = _to_numpy(a_k), _to_numpy(b_k)
         invalid = ~(finite_obs.cpu().numpy() & np.isfinite(values[:, :d]).all(axis=1))
 
         u_ref_np = _to_numpy(u_ref)

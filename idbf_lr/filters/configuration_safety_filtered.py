@@ -34,6 +34,10 @@ class SafetyFilteredConfig(PreTrainedConfig):
         qp: QP settings and the fallback action (for NaN inputs and out of distribution).
         ood: when the iDBF filter applies the fallback instead of the QP (``OutOfDistributionConfig``;
             default: a dead or out-of-range image, B < 0, an infeasible constraint).
+        constraint: ``"lie"`` (the paper's continuous-time condition) or ``"k_step"`` (the discrete condition
+            on the world model's ``horizon_steps``-step prediction, linearised at u_ref; see
+            ``idbf_lr.certificate.k_step``).
+        horizon_steps: k of the ``"k_step"`` constraint.
         trace: run the barrier model's networks as one frozen TorchScript graph where it supports it
             (``TracedFilterStep``; same numbers, faster at small batches); ``False``: eager PyTorch.
         base_policy_path, barrier_model_path: in a saved filtered policy, its two parts: folders relative
@@ -54,6 +58,8 @@ class SafetyFilteredConfig(PreTrainedConfig):
     # Projection
     qp: QPConfig = field(default_factory=QPConfig)
     ood: OutOfDistributionConfig = field(default_factory=OutOfDistributionConfig)
+    constraint: str = "lie"
+    horizon_steps: int = 10
     trace: bool = True
     # Where a saved filtered policy keeps its parts (set by save_pretrained).
     base_policy_path: str | None = None

@@ -166,6 +166,8 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
             image_key=config.image_key,
             trace=config.trace,
             ood=config.ood,
+            constraint=config.constraint,
+            horizon_steps=config.horizon_steps,
         )
         return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)
 

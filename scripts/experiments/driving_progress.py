@@ -6,6 +6,7 @@ out-of-distribution fallback on and off, and prints per setting: the collision r
 docs/RESULTS.md quotes:
 
     python scripts/experiments/driving_progress.py --idbf policies/driving/idbf
+    python scripts/experiments/driving_progress.py --constraint k_step --horizon-steps 10 --seed 1000
 """
 
 import argparse
@@ -20,10 +21,14 @@ parser = argparse.ArgumentParser()
 parser.add_argument("--idbf", default="policies/driving/idbf")
 parser.add_argument("--episodes", type=int, default=20)
 parser.add_argument("--seed", type=int, default=0)
+parser.add_argument("--constraint", default="lie", help="lie (paper) or k_step")
+parser.add_argument("--horizon-steps", type=int, default=10)
+parser.add_argument("--b0", type=float, help="run-time margin (default: the checkpoint's)")
+parser.add_argument("--fallback", choices=["both", "on", "off"], default="both")
 args = parser.parse_args()
 dt = get_env_spec("driving").dt
 
-for ood in (True, False):
+for ood in {"both": (True, False), "on": (True,), "off": (False,)}[args.fallback]:
     config = EvaluationConfig(
         env="driving",
         idbf_path=args.idbf,
@@ -31,6 +36,9 @@ for ood in (True, False):
         num_episodes=args.episodes,
         seed=args.seed,
         ood=ood,
+        constraint=args.constraint,
+        horizon_steps=args.horizon_steps,
+        b0=args.b0,
     )
     torch.manual_seed(args.seed)
     policy = build_methods(config)["iDBF"]
@@ -47,7 +55,9 @@ for ood in (True, False):
     driven = (speed * dt).sum(axis=1)
     counts = np.bincount(log.status.ravel(), minlength=len(FilterStatus))
     statuses = {FilterStatus(i).name: int(n) for i, n in enumerate(counts) if n}
+    intervention = log.intervention
     print(
-        f"fallback {'on ' if ood else 'off'}: collisions {log.collision_rate.mean():.2f} %, distance driven "
+        f"{args.constraint} (k {args.horizon_steps}), b0 {args.b0}, fallback {'on ' if ood else 'off'}: "
+        f"intervention {intervention.mean():.1f}, collisions {log.collision_rate.mean():.2f} %, distance driven "
         f"{driven.mean():.1f} m (min {driven.min():.1f}), time below 0.5 m/s {(speed < 0.5).mean():.0%}, {statuses}"
     )

@@ -157,6 +157,15 @@ class IDBFPolicy(PreTrainedPolicy):
         return self.config.alpha
 
     @property
+    def dt(self) -> float:
+        """Seconds per world-model step (one dataset frame)."""
+        return self.model.dt
+
+    def predict(self, x0: Tensor, u_seq: Tensor, per_head: bool = False) -> Tensor:
+        """The world model's zero-order-hold prediction: x0 (B, d), u_seq (B, T, m) -> (B, T + 1, d)."""
+        return self.model.predict(x0, u_seq, per_head=per_head)
+
+    @property
     def filter_margin(self) -> float:
         """The run-time margin b0 recommended with this checkpoint (0: the paper)."""
         return self.config.filter_margin
