@@ -59,3 +59,16 @@ def test_bench_cli_times_help_against_a_bare_interpreter():
     result = benchmark_cli(runs=1)
     assert result["help_s"] > 0 and result["python_pass_s"] > 0
     assert result["help_over_pass"] > 0 and result["runs"] == 1  # a ratio to read, not a timing to pass
+
+
+def test_every_flag_of_every_command_has_help_text():
+    parser = build_parser()
+    commands = parser._subparsers._group_actions[0].choices
+    missing = [
+        f"{name} {action.dest}"
+        for name, command in commands.items()
+        for action in command._actions
+        if action.dest != "help" and not action.help
+    ]
+    assert not missing, missing
+    assert {"wrap", "push-policy", "train", "eval", "eval-model"} <= set(commands)
