@@ -24,6 +24,20 @@ def _sigterm_as_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+def _env_options(pairs: list[str] | None) -> dict:
+    """``["name=value", ...]`` -> {name: value} with numbers parsed (one-line error otherwise)."""
+    options = {}
+    for pair in pairs or []:
+        name, sep, value = pair.partition("=")
+        if not sep or not name:
+            raise ValueError(f"--env-option takes name=value, got {pair!r}")
+        try:
+            options[name] = json.loads(value)
+        except json.JSONDecodeError:
+            options[name] = value
+    return options
+
+
 def _cmd_collect(args: argparse.Namespace) -> None:
     from idbf_lr.data.collect import CollectionConfig, collect_dataset
     from idbf_lr.envs.spec import get_env_spec
@@ -36,6 +50,7 @@ def _cmd_collect(args: argparse.Namespace) -> None:
         seed=args.seed,
         videos=args.videos,
         shard_size=args.shard_size,
+        env_options=_env_options(args.env_option),
     )
     repo_id = args.repo_id or f"local/idbf_{args.env}"
     root = Path(args.root) if args.root else Path("data") / repo_id.replace("/", "__")
@@ -255,11 +270,12 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
         raise FileNotFoundError(f"no LeRobot dataset at {args.root} (meta/info.json missing)")
     repo_id = args.repo_id or f"local/idbf_{args.env}"
     if args.prediction_check:
-        from idbf_lr.data.collect import env_of_dataset
+        from idbf_lr.data.collect import env_of_dataset, load_collection_config
         from idbf_lr.eval.checkpoints import load_for_env
         from idbf_lr.eval.prediction_check import prediction_check
 
         env = env_of_dataset(args.root)
+        collection = load_collection_config(args.root)
         policy = load_for_env(args.policy, ("idbf", "latent_world_model"), env, processors=False).policy
         return prediction_check(
             policy,
@@ -271,6 +287,7 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
             seed=args.seed,
             holdout_fraction=args.holdout_fraction,
             warmup=args.warmup,
+            env_options=collection.env_options if collection is not None else None,
         )
     return evaluate_checkpoint(
         args.policy, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction
@@ -403,6 +420,13 @@ def build_parser() -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         default=False,
         help="store frames as AV1 video (smaller) instead of PNG images",
+    )
+    collect.add_argument(
+        "--env-option",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a keyword argument of the simulator, recorded with the dataset (e.g. driving's "
+        "floor_marking_spacing=1.0: light stripes across the floor every metre); repeatable",
     )
     collect.add_argument("--workers", type=int, default=1, help="processes collecting shards in parallel")
     collect.add_argument("--shard-size", type=int, default=100, help="episodes per resumable shard")

@@ -50,6 +50,9 @@ class CollectionConfig:
     videos: bool = False
     shard_size: int = 100
     demonstrator: dict = field(default_factory=dict)  # overrides of the env's demonstrator config
+    # Keyword arguments of the simulator (e.g. driving's floor_marking_spacing); evaluations that read the
+    # dataset (the prediction check) build their env with the same.
+    env_options: dict = field(default_factory=dict)
     format_version: int = FORMAT_VERSION
 
     def __post_init__(self):
@@ -124,7 +127,7 @@ def collect_shard(config: CollectionConfig, repo_id: str, root: Path, shard: int
     datasets.disable_progress_bars()
     spec = get_env_spec(config.env)
     shard_root = _shard_root(root, shard)
-    demonstrator = make_demonstrator(config.env, config.demonstrator)
+    demonstrator = make_demonstrator(config.env, config.demonstrator, config.env_options)
     rng = np.random.default_rng([config.seed, shard])
     done = _valid_partial_shard(shard_root) if shard_root.exists() else None
     rejected = 0

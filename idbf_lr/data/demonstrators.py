@@ -158,13 +158,19 @@ class DrivingDemonstrator:
         return Rollout(states, actions, safe=True)
 
 
-def make_demonstrator(env_name: str, overrides: dict | None = None) -> NavRandomActions | DrivingDemonstrator:
-    """The env and its demonstrator (nav: random actions; driving: scripted driver)."""
+def make_demonstrator(
+    env_name: str, overrides: dict | None = None, env_options: dict | None = None
+) -> NavRandomActions | DrivingDemonstrator:
+    """The env (built with ``env_options``) and its demonstrator (nav: random actions; driving: scripted)."""
     get_env_spec(env_name)
-    overrides = overrides or {}
+    overrides, env_options = overrides or {}, env_options or {}
+    try:
+        env = (TopDownNavEnv if env_name == "nav" else EgoDrivingEnv)(**env_options)
+    except TypeError as error:
+        raise ValueError(f"bad env option for {env_name}: {error}") from error
     if env_name == "nav":
-        return NavRandomActions(TopDownNavEnv(), NavRandomActionConfig(**overrides))
-    return DrivingDemonstrator(EgoDrivingEnv(), DrivingDemonstratorConfig(**overrides))
+        return NavRandomActions(env, NavRandomActionConfig(**overrides))
+    return DrivingDemonstrator(env, DrivingDemonstratorConfig(**overrides))
 
 
 def safe_observations(env_name: str, count: int, seed: int = 0) -> torch.Tensor:

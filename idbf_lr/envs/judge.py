@@ -8,6 +8,7 @@ on the env's name; ``get_judge(name)`` picks it.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from typing import Any
 
 import numpy as np
 import torch
@@ -22,8 +23,8 @@ class EnvJudge(ABC):
     # A state this close (m) to the collision boundary counts as "near" it, this far as "far".
     near_far_m: tuple[float, float]
 
-    def __init__(self) -> None:
-        self.env = make_sim_env(self.name)
+    def __init__(self, **env_options: Any) -> None:
+        self.env = make_sim_env(self.name, **env_options)
 
     @abstractmethod
     def boundary_distance(self, states: np.ndarray) -> np.ndarray:
@@ -163,7 +164,8 @@ class DrivingJudge(EnvJudge):
 _JUDGES: dict[str, type[EnvJudge]] = {"nav": NavJudge, "driving": DrivingJudge}
 
 
-def get_judge(name: str) -> EnvJudge:
-    """A fresh judge for env ``name``; a one-line ValueError for an unknown env."""
+def get_judge(name: str, **env_options: Any) -> EnvJudge:
+    """A fresh judge for env ``name`` (its simulator built with ``env_options``); a one-line ValueError for an
+    unknown env."""
     get_env_spec(name)
-    return _JUDGES[name]()
+    return _JUDGES[name](**env_options)

@@ -117,13 +117,15 @@ def prediction_check(
     holdout_fraction: float = 1.0,
     max_episodes: int = 40,
     warmup: int = 0,
+    env_options: dict | None = None,
 ) -> dict:
     """The gate's numbers for an ``IDBFPolicy`` or a ``LatentWorldModelPolicy`` on the held-out episodes
     at ``root`` (see the module doc).
 
     Starts are states of the last ``max_episodes`` held-out episodes (``split_episodes``; 1.0: a
-    separately collected test set), at least ``warmup`` frames into their episode. Returns a JSON-able
-    dict; ``gate["passed"]`` says whether it holds.
+    separately collected test set), at least ``warmup`` frames into their episode. ``env_options``: the
+    simulator's keyword arguments (``eval-model`` passes the ones recorded with the dataset). Returns a
+    JSON-able dict; ``gate["passed"]`` says whether it holds.
     """
     if warmup < 0:
         raise ValueError(f"warmup must be >= 0 frames, got {warmup}")
@@ -131,7 +133,7 @@ def prediction_check(
     rng = np.random.default_rng(seed)
     policy.eval()
     has_barrier = hasattr(policy, "barrier")
-    judge, spec = get_judge(env_name), get_env_spec(env_name)
+    judge, spec = get_judge(env_name, **(env_options or {})), get_env_spec(env_name)
     env, dt = judge.env, float(policy.config.dt)
     world_model = policy.model
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
@@ -208,6 +210,7 @@ def prediction_check(
         "tries": tries,
         "horizon_steps": horizon,
         "warmup_frames": warmup,
+        "env_options": dict(env_options or {}),
         "dt": dt,
         "seed": seed,
     }

@@ -28,3 +28,66 @@ def test_forward_motion_is_invisible_on_the_plain_floor_and_visible_with_marking
     assert plain.wall_distance() == marked.wall_distance()
     with pytest.raises(ValueError, match="floor_marking_spacing"):
         EgoDrivingEnv(floor_marking_spacing=-1.0)
+
+
+def test_env_options_are_recorded_with_the_data_and_used_by_the_prediction_check(tmp_path, capsys):
+    import json
+
+    from idbf_lr.cli import main
+    from idbf_lr.data.collect import load_collection_config
+    from tests.test_golden_outputs import REPO
+
+    root = tmp_path / "marked"
+    main(
+        [
+            "collect",
+            "--env",
+            "driving",
+            "--episodes",
+            "2",
+            "--episode-length",
+            "30",
+            "--seed",
+            "1",
+            "--root",
+            str(root),
+            "--repo-id",
+            "local/marked",
+            "--env-option",
+            "floor_marking_spacing=1.0",
+        ]
+    )
+    assert load_collection_config(root).env_options == {"floor_marking_spacing": 1.0}
+    capsys.readouterr()
+    main(
+        [
+            "eval-model",
+            "--policy",
+            str(REPO / "policies" / "driving" / "idbf"),
+            "--root",
+            str(root),
+            "--repo-id",
+            "local/marked",
+            "--holdout-fraction",
+            "1.0",
+            "--prediction-check",
+            "--drives",
+            "1",
+        ]
+    )
+    report = json.loads(capsys.readouterr().out)
+    assert report["env_options"] == {"floor_marking_spacing": 1.0}
+    with pytest.raises(SystemExit):
+        main(
+            [
+                "collect",
+                "--env",
+                "driving",
+                "--episodes",
+                "1",
+                "--root",
+                str(tmp_path / "bad"),
+                "--env-option",
+                "paint",
+            ]
+        )
