@@ -197,6 +197,7 @@ def _cmd_eval(args: argparse.Namespace) -> None:
         ood=args.ood,
         constraint=args.constraint,
         horizon_steps=args.horizon_steps,
+        env_options=_env_options(args.env_option),
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
         ensemble_thresholds=tuple(args.ensemble_thresholds) if args.ensemble_thresholds else None,
     )
@@ -552,6 +553,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluation.add_argument(
         "--horizon-steps", type=int, default=10, help="k of --constraint k_step (steps of dt)"
+    )
+    evaluation.add_argument(
+        "--env-option",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a simulator option, as the data were collected with (e.g. driving's floor_marking_spacing=1.0)",
     )
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
     evaluation.add_argument(

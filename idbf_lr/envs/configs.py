@@ -70,9 +70,11 @@ class EgoDrivingEnvConfig(_IdbfEnvConfig):
     task: str | None = "EgoDriving-v0"
     fps: int = ENV_SPECS["driving"].fps
     episode_length: int = ENV_SPECS["driving"].eval_episode_steps
+    # Light stripes across the floor every this many metres (0: the plain floor); see EgoDrivingEnv.
+    floor_marking_spacing: float = 0.0
     features: dict[str, PolicyFeature] = field(default_factory=lambda: _features(ENV_SPECS["driving"], False))
     features_map: dict[str, str] = field(default_factory=lambda: dict(_FEATURES_MAP))
 
     @property
     def gym_kwargs(self) -> dict:
-        return {"max_episode_steps": self.episode_length}
+        return {"max_episode_steps": self.episode_length, "floor_marking_spacing": self.floor_marking_spacing}

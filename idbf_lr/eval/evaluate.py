@@ -7,7 +7,7 @@ episodes (starts and goals), so differences come from the filter alone.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -44,10 +44,10 @@ class EvaluationConfig:
     alpha: float | None = None  # override the checkpoint's gamma slope at run time
     b0: float | None = None  # run-time margin; None: the checkpoint's filter_margin (0: the paper)
     ood: bool = True  # out-of-distribution fallback (OutOfDistributionConfig()); False: the paper's filter
-    constraint: str = (
-        "lie"  # the iDBF filter's condition: "lie" (paper) or "k_step" (discrete, k steps ahead)
-    )
+    # The iDBF filter's condition: "lie" (paper) or "k_step" (discrete, k steps ahead).
+    constraint: str = "lie"
     horizon_steps: int = 10  # k of the "k_step" constraint
+    env_options: dict = field(default_factory=dict)  # simulator options, e.g. {"floor_marking_spacing": 1.0}
     batch_size: int = 20
 
 
@@ -201,6 +201,7 @@ def evaluate(
             batch_size=config.batch_size,
             progress=progress,
             on_step=on_step,
+            env_options=config.env_options,
         )
         logs[name] = log
         results[name] = MethodResult.from_log(name, log, min(config.batch_size, config.num_episodes))

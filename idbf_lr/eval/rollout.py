@@ -39,8 +39,11 @@ class RolloutLog:
         return ((self.actions - self.reference) ** 2).sum(axis=(1, 2))
 
 
-def make_vector_env(env_name: str, num_envs: int, episode_steps: int | None = None):
-    """LeRobot's SyncVectorEnv for ``env_name`` ("nav" | "driving"), built from our EnvConfig."""
+def make_vector_env(
+    env_name: str, num_envs: int, episode_steps: int | None = None, env_options: dict | None = None
+):
+    """LeRobot's SyncVectorEnv for ``env_name`` ("nav" | "driving"), built from our EnvConfig with the
+    simulator options ``env_options`` (fields of that EnvConfig, e.g. driving's ``floor_marking_spacing``)."""
     from lerobot.envs.factory import make_env
 
     from idbf_lr.envs import EgoDrivingEnvConfig, TopDownNavEnvConfig, get_env_spec
@@ -48,6 +51,10 @@ def make_vector_env(env_name: str, num_envs: int, episode_steps: int | None = No
     spec = get_env_spec(env_name)
     config = TopDownNavEnvConfig() if env_name == "nav" else EgoDrivingEnvConfig()
     config.episode_length = episode_steps or spec.eval_episode_steps
+    for name, value in (env_options or {}).items():
+        if name in ("episode_length", "features", "features_map", "task") or not hasattr(config, name):
+            raise ValueError(f"unknown env option {name!r} for {env_name}")
+        setattr(config, name, value)
     return next(iter(make_env(config, n_envs=num_envs)[config.type].values()))
 
 
@@ -62,13 +69,14 @@ def run_rollouts(
     batch_size: int = 20,
     progress: bool = True,
     on_step=None,
+    env_options: dict | None = None,
 ) -> RolloutLog:
     """Run ``num_episodes`` episodes of ``policy`` (batched ``batch_size`` at a time) and log them.
 
     ``reference`` is pi_ref (``select_action(batch)``), evaluated at every observation for the
     intervention metric; ``policy`` may be ``reference`` itself. Episode ``i`` is reset with seed
     ``seed + i`` so every method sees the same starts and goals. ``on_step(step, batch, u, diag)``
-    is called after each step (e.g. for Rerun).
+    is called after each step (e.g. for Rerun). ``env_options``: simulator options (``make_vector_env``).
     """
     from lerobot.envs.utils import preprocess_observation
 
@@ -78,7 +86,7 @@ def run_rollouts(
     logs = []
     for start in range(0, num_episodes, batch_size):
         count = min(batch_size, num_episodes - start)
-        env = make_vector_env(env_name, count, steps)
+        env = make_vector_env(env_name, count, steps, env_options)
         obs, _ = env.reset(seed=[seed + start + i for i in range(count)])
         policy.reset()
         record = {k: [] for k in ("states", "actions", "reference", "collision", "barrier", "status", "time")}
