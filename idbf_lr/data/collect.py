@@ -27,7 +27,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from idbf_lr.data.demonstrators import make_demonstrator
-from idbf_lr.envs.spec import ENV_SPECS, EnvSpec, get_env_spec
+from idbf_lr.envs.spec import ENV_SPECS, EnvSpec, check_env_options, get_env_spec
 
 COLLECTION_FILE = "idbf_collection.json"
 SHARD_DONE_FILE = "SHARD_DONE"
@@ -57,6 +57,10 @@ class CollectionConfig:
 
     def __post_init__(self):
         get_env_spec(self.env)
+        try:
+            check_env_options(self.env, self.env_options)  # before any folder is made
+        except ValueError as error:
+            raise CollectionError(str(error)) from error
         if self.episodes <= 0:
             raise CollectionError(f"--episodes must be a positive integer, got {self.episodes}")
         if self.episode_length <= 1:

@@ -164,10 +164,7 @@ def make_demonstrator(
     """The env (built with ``env_options``) and its demonstrator (nav: random actions; driving: scripted)."""
     get_env_spec(env_name)
     overrides, env_options = overrides or {}, env_options or {}
-    try:
-        env = (TopDownNavEnv if env_name == "nav" else EgoDrivingEnv)(**env_options)
-    except TypeError as error:
-        raise ValueError(f"bad env option for {env_name}: {error}") from error
+    env = (TopDownNavEnv if env_name == "nav" else EgoDrivingEnv)(**env_options)
     if env_name == "nav":
         return NavRandomActions(env, NavRandomActionConfig(**overrides))
     return DrivingDemonstrator(env, DrivingDemonstratorConfig(**overrides))

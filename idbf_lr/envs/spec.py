@@ -89,6 +89,17 @@ def get_env_spec(name: str) -> EnvSpec:
     return ENV_SPECS[name]
 
 
+def check_env_options(name: str, options: dict) -> None:
+    """A one-line ValueError if ``options`` are not keyword arguments of env ``name``'s simulator."""
+    import inspect
+
+    module, _, cls = get_env_spec(name).entry_point.partition(":")
+    accepted = inspect.signature(getattr(importlib.import_module(module), cls)).parameters
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        raise ValueError(f"unknown env option {unknown[0]!r} for {name}")
+
+
 def make_sim_env(name: str, **kwargs: Any):
     """The bare simulator of env ``name`` (``TopDownNavEnv`` or ``EgoDrivingEnv``), built with ``kwargs``."""
     module, _, cls = get_env_spec(name).entry_point.partition(":")

@@ -103,3 +103,24 @@ def test_evaluation_envs_take_the_same_options():
         vec.close()
     with pytest.raises(ValueError, match="unknown env option 'paint'"):
         make_vector_env("driving", 1, 5, {"paint": 1})
+
+
+def test_an_unknown_env_option_is_refused_before_anything_is_written(tmp_path, capsys):
+    from idbf_lr.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(
+            [
+                "collect",
+                "--env",
+                "driving",
+                "--episodes",
+                "1",
+                "--root",
+                str(tmp_path / "d"),
+                "--env-option",
+                "paint=1",
+            ]
+        )
+    assert exit_info.value.code == 2 and "unknown env option 'paint' for driving" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
