@@ -38,6 +38,17 @@ def _env_options(pairs: list[str] | None) -> dict:
     return options
 
 
+def _add_env_option_flag(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--env-option NAME=VALUE`` (repeatable), read by ``_env_options``."""
+    parser.add_argument(
+        "--env-option",
+        action="append",
+        metavar="NAME=VALUE",
+        help=f"{what} (e.g. driving's floor_marking_spacing=1.0: light stripes across the floor every "
+        "metre); repeatable",
+    )
+
+
 def _cmd_collect(args: argparse.Namespace) -> None:
     from idbf_lr.data.collect import CollectionConfig, collect_dataset
     from idbf_lr.envs.spec import get_env_spec
@@ -422,13 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=False,
         help="store frames as AV1 video (smaller) instead of PNG images",
     )
-    collect.add_argument(
-        "--env-option",
-        action="append",
-        metavar="NAME=VALUE",
-        help="a keyword argument of the simulator, recorded with the dataset (e.g. driving's "
-        "floor_marking_spacing=1.0: light stripes across the floor every metre); repeatable",
-    )
+    _add_env_option_flag(collect, "a keyword argument of the simulator, recorded with the dataset")
     collect.add_argument("--workers", type=int, default=1, help="processes collecting shards in parallel")
     collect.add_argument("--shard-size", type=int, default=100, help="episodes per resumable shard")
     collect.set_defaults(func=_cmd_collect)
@@ -554,12 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation.add_argument(
         "--horizon-steps", type=int, default=10, help="k of --constraint k_step (steps of dt)"
     )
-    evaluation.add_argument(
-        "--env-option",
-        action="append",
-        metavar="NAME=VALUE",
-        help="a simulator option, as the data were collected with (e.g. driving's floor_marking_spacing=1.0)",
-    )
+    _add_env_option_flag(evaluation, "a simulator option, as the data were collected with")
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
     evaluation.add_argument(
         "--b0",

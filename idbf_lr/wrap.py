@@ -8,6 +8,9 @@ from ``env`` when it is given (an ``EnvSpec``), else from the barrier (the actio
 
 from __future__ import annotations
 
+import dataclasses
+import os
+import shutil
 from pathlib import Path
 
 from idbf_lr.envs.spec import get_env_spec
@@ -47,15 +50,16 @@ def wrap_policy(
 
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
     from idbf_lr.filters.fallback import FallbackConfig, OutOfDistributionConfig
-    from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy, resolve_checkpoint
+    from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
     from idbf_lr.filters.qp import QPConfig
-    from idbf_lr.policies.loading import LoadedPolicy, load_policy
+    from idbf_lr.policies.loading import LoadedPolicy, load_policy, resolve_checkpoint
     from idbf_lr.policies.reference import ReferenceConfig, ReferencePolicy
 
     spec = get_env_spec(env) if env is not None else None  # an unknown env fails before any loading
     if base == REFERENCE_BASE and env is None:
         raise ValueError(f"--base {REFERENCE_BASE} is the reference controller of an env: pass --env")
-    barrier = load_policy(resolve_checkpoint(idbf), "idbf", processors=False).policy
+    idbf_folder = resolve_checkpoint(idbf)
+    barrier = load_policy(idbf_folder, "idbf", processors=False).policy
     m = int(barrier.config.action_dim)
     if base == REFERENCE_BASE:
         loaded = LoadedPolicy(ReferencePolicy(ReferenceConfig(task=env, device="cpu")), None, None)
@@ -88,11 +92,7 @@ def wrap_policy(
     output = Path(output_dir)
     policy.save_pretrained(output)
     if link_idbf:
-        import dataclasses
-        import os
-        import shutil
-
-        relative = os.path.relpath(resolve_checkpoint(idbf).resolve(), output.resolve())
+        relative = os.path.relpath(idbf_folder.resolve(), output.resolve())
         saved = PreTrainedConfig.from_pretrained(output)
         dataclasses.replace(saved, barrier_model_path=relative).save_pretrained(output)
         shutil.rmtree(output / "barrier")

@@ -70,34 +70,6 @@ class ActionFilter(Protocol):
         ...
 
 
-def resolve_checkpoint(reference: str | Path, relative_to: Path | None = None) -> Path:
-    """The local folder of a checkpoint named by ``reference``.
-
-    ``reference`` is a folder (relative to ``relative_to`` when given, else to the working directory) or,
-    when no such folder exists, a hub repo id (``owner/name``), downloaded with ``snapshot_download``.
-
-    Raises:
-        FileNotFoundError: neither a folder with a ``config.json`` nor a repo id.
-    """
-    for candidate in ([relative_to / reference] if relative_to is not None else []) + [Path(reference)]:
-        if (candidate / "config.json").is_file():
-            return candidate
-    text = str(reference)
-    if text.count("/") == 1 and not text.startswith((".", "/")) and not Path(text).exists():
-        import huggingface_hub
-        from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled
-
-        try:
-            return Path(huggingface_hub.snapshot_download(repo_id=text))
-        except (HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled) as error:
-            first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-            raise FileNotFoundError(
-                f"no checkpoint at {reference}: no such folder, and the hub gave none ({first_line})"
-            ) from error
-    where = f" (relative to {relative_to})" if relative_to is not None else ""
-    raise FileNotFoundError(f"no checkpoint at {reference}{where}: config.json missing and not a hub repo id")
-
-
 class SafetyFilteredPolicy(PreTrainedPolicy):
     """A base policy whose actions pass through an ``ActionFilter`` before reaching the env.
 
@@ -210,7 +182,8 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         """A filtered policy saved by ``save_pretrained`` (a folder or a hub repo id): its config, base
         policy (with its processors) and barrier model. ``config``: the saved config with overrides (what
         ``lerobot-eval --policy.path=... --policy.b0=...`` passes); default: the saved one."""
-        from idbf_lr.policies.loading import load_policy  # filters never import policies at module level
+        # filters never import policies at module level
+        from idbf_lr.policies.loading import load_policy, resolve_checkpoint
 
         path = resolve_checkpoint(pretrained_name_or_path)
         if config is None:
@@ -297,7 +270,6 @@ def _log_statistics(stats: dict[str, Any], enabled: bool) -> None:
         stats["intervention_sum"],
         statuses,
     )
-    stats["env_steps"] = 0
 
 
 def _empty_statistics() -> dict[str, Any]:

@@ -18,7 +18,7 @@ LeRobot policy:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import torch
@@ -98,8 +98,10 @@ class IDBFSafetyFilterStep(ProcessorStep):
     def action_filter(self) -> IDBFQPFilter:
         """The iDBF-QP filter, built from ``barrier_path`` on first use."""
         if self._filter is None:
-            from idbf_lr.filters.modeling_safety_filtered import resolve_checkpoint
-            from idbf_lr.policies.loading import load_policy  # filters import policies only to load parts
+            from idbf_lr.policies.loading import (  # filters -> policies: loading
+                load_policy,
+                resolve_checkpoint,
+            )
 
             barrier = load_policy(resolve_checkpoint(self.barrier_path), "idbf", self.device, False).policy
             m = int(barrier.config.action_dim)
@@ -159,16 +161,7 @@ class IDBFSafetyFilterStep(ProcessorStep):
             self._filter.reset()
 
     def get_config(self) -> dict[str, Any]:
-        return {
-            "barrier_path": self.barrier_path,
-            "action_low": self.action_low,
-            "action_high": self.action_high,
-            "b0": self.b0,
-            "image_key": self.image_key,
-            "fallback_action": self.fallback_action,
-            "ood": self.ood,
-            "device": self.device,
-        }
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.init}
 
     def transform_features(self, features: dict) -> dict:
         return features  # the action keeps its shape and meaning

@@ -275,14 +275,18 @@ def _read_local_config(pretrained_name_or_path: str | Path) -> dict[str, Any] | 
     return None
 
 
+def looks_like_hub_repo_id(text: str) -> bool:
+    """True for ``owner/name``: one slash, neither absolute nor starting with ``.`` (``./x``, ``../x``)."""
+    return not Path(text).is_absolute() and not text.startswith(".") and text.count("/") == 1
+
+
 def check_checkpoint_exists(pretrained_name_or_path: str | Path, policy_type: str) -> None:
     """Raise a one-line FileNotFoundError for a local path with no ``config.json``.
 
     A name of the form ``owner/name`` that is not a local folder is left to the hub.
     """
     text = str(pretrained_name_or_path)
-    looks_local = Path(text).is_absolute() or text.startswith(".") or text.count("/") != 1
-    if looks_local and not (Path(text) / "config.json").is_file():
+    if not looks_like_hub_repo_id(text) and not (Path(text) / "config.json").is_file():
         raise FileNotFoundError(f"no {policy_type} checkpoint at {text} (config.json missing)")
 
 
@@ -407,6 +411,7 @@ __all__ = [
     "check_dataset_features",
     "check_state_dict_file",
     "check_checkpoint_exists",
+    "looks_like_hub_repo_id",
     "safetensors_shapes",
     "encoder_halvings",
     "make_activation",

@@ -15,6 +15,8 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import PolicyProcessorPipeline
 from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
 
+from idbf_lr.policies.common import looks_like_hub_repo_id
+
 
 class LoadedPolicy(NamedTuple):
     """A policy in eval mode and the processors saved next to it (``None`` where the folder has none)."""
@@ -96,3 +98,31 @@ def load_policy(
                 to_output=transition_to_policy_action,
             )
     return LoadedPolicy(policy, pre, post)
+
+
+def resolve_checkpoint(reference: str | Path, relative_to: Path | None = None) -> Path:
+    """The local folder of a checkpoint named by ``reference``.
+
+    ``reference`` is a folder (relative to ``relative_to`` when given, else to the working directory) or,
+    when no such folder exists, a hub repo id (``owner/name``), downloaded with ``snapshot_download``.
+
+    Raises:
+        FileNotFoundError: neither a folder with a ``config.json`` nor a repo id.
+    """
+    for candidate in ([relative_to / reference] if relative_to is not None else []) + [Path(reference)]:
+        if (candidate / "config.json").is_file():
+            return candidate
+    text = str(reference)
+    if looks_like_hub_repo_id(text) and not Path(text).exists():
+        import huggingface_hub
+        from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled
+
+        try:
+            return Path(huggingface_hub.snapshot_download(repo_id=text))
+        except (HfHubHTTPError, LocalEntryNotFoundError, OfflineModeIsEnabled) as error:
+            first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            raise FileNotFoundError(
+                f"no checkpoint at {reference}: no such folder, and the hub gave none ({first_line})"
+            ) from error
+    where = f" (relative to {relative_to})" if relative_to is not None else ""
+    raise FileNotFoundError(f"no checkpoint at {reference}{where}: config.json missing and not a hub repo id")
