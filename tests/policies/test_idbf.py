@@ -57,7 +57,7 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
 
     monkeypatch.setattr(torch, "rand", recording_rand)
     x_safe = torch.randn(5, policy.latent_dim)
-    x_unsafe, _, kept_fraction = policy.sampler.sample(x_safe, torch.zeros(5, 2))
+    x_unsafe, _, kept_fraction, _ = policy.sampler.sample(x_safe, torch.zeros(5, 2))
     candidates = captured["u"] * 2 - 1
     low = candidates[..., 0] <= 0
     assert x_unsafe.shape == (int(low.sum()), policy.latent_dim)
@@ -70,6 +70,55 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
     assert not x_unsafe.requires_grad  # detach_contrastive: samples are data for B
 
 
+def test_support_test_drops_candidates_that_land_back_on_the_data(monkeypatch):
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config(num_candidates=16, support_margin=0.5, contrastive_steps=2))
+    monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -50.0))
+
+    def fake_predict(x0, u_seq):  # u_0 > 0 leaves the data by 100 latent units, u_0 <= 0 stays put
+        away = (u_seq[:, :1, :1] > 0).float() * 100.0
+        steps = torch.arange(u_seq.shape[1] + 1, dtype=x0.dtype).view(1, -1, 1)
+        return x0.unsqueeze(1) + away * steps / u_seq.shape[1]
+
+    monkeypatch.setattr(policy.sampler.world_model, "predict", fake_predict)
+    captured = {}
+    original_rand = torch.rand
+
+    def recording_rand(*shape, **kwargs):
+        captured["u"] = original_rand(*shape, **kwargs)
+        return captured["u"]
+
+    monkeypatch.setattr(torch, "rand", recording_rand)
+    x_safe = torch.randn(6, policy.latent_dim)
+    samples = policy.sampler.sample(x_safe, torch.zeros(6, 2))
+    leaves = captured["u"][..., 0] * 2 - 1 > 0
+    assert samples.x_unsafe.shape[0] == int(leaves.sum())
+    assert (samples.x_unsafe - x_safe.mean(0)).norm(dim=1).min() > 50  # only the far ones
+    assert samples.kept_fraction.item() == 1.0
+    assert samples.support_fraction.item() == pytest.approx(leaves.float().mean().item())
+    # Off by default (the paper): every kept candidate is an x_unsafe.
+    plain = IDBFPolicy(tiny_config(num_candidates=16, contrastive_steps=2))
+    monkeypatch.setattr(plain.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -50.0))
+    assert plain.sampler.sample(x_safe, torch.zeros(6, 2)).x_unsafe.shape[0] == 6 * 16
+
+
+def test_support_bank_keeps_the_latest_latents_and_scales_by_their_spread():
+    from idbf_lr.policies.idbf.sampler import LatentSupportBank
+
+    bank = LatentSupportBank(size=4)
+    bank.add(torch.tensor([[0.0, 0.0], [100.0, 0.0]]))
+    bank.add(torch.tensor([[0.0, 2.0], [0.0, -2.0], [2.0, 0.0]]))
+    latest = torch.tensor([[100.0, 0.0], [0.0, 2.0], [0.0, -2.0], [2.0, 0.0]])
+    torch.testing.assert_close(bank.latents, latest)  # the oldest (0, 0) was dropped
+    query = torch.tensor([[0.0, 2.0], [0.0, 6.0]])
+    mean, std = latest.mean(0), latest.std(0)
+    expected = torch.cdist((query - mean) / std, (latest - mean) / std).min(1).values
+    torch.testing.assert_close(bank.distance(query), expected)
+    assert bank.distance(query)[0].item() == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(ValueError, match="support_margin"):
+        tiny_config(support_margin=-1.0)
+
+
 def test_uniform_horizon_puts_each_sample_on_its_candidates_path(monkeypatch):
     torch.manual_seed(0)
     policy = IDBFPolicy(
@@ -80,7 +129,7 @@ def test_uniform_horizon_puts_each_sample_on_its_candidates_path(monkeypatch):
     monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
     x_safe = torch.randn(4, policy.latent_dim)
     rng_state = torch.get_rng_state()
-    x_unsafe, _, _ = policy.sampler.sample(x_safe, torch.zeros(4, 2))
+    x_unsafe, *_ = policy.sampler.sample(x_safe, torch.zeros(4, 2))
     assert x_unsafe.shape == (32, policy.latent_dim)
     # Every sample is some 1..6-step prediction from its own start; not all share one horizon.
     torch.set_rng_state(rng_state)  # the sampler's first draw: the candidates
@@ -110,7 +159,7 @@ def test_graded_targets_ask_b_to_fall_linearly_with_the_steps_off_the_data(monke
     monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
     x_safe = torch.randn(4, policy.latent_dim)
     rng_state = torch.get_rng_state()
-    x_unsafe, targets, kept = policy.sampler.sample(x_safe, torch.zeros(4, 2))
+    x_unsafe, targets, kept, _ = policy.sampler.sample(x_safe, torch.zeros(4, 2))
     assert targets.shape == (32,) and kept.item() == 1.0
     torch.set_rng_state(rng_state)
     candidates = torch.rand(4, 8, 2) * 2 - 1
@@ -128,7 +177,7 @@ def test_graded_targets_ask_b_to_fall_linearly_with_the_steps_off_the_data(monke
     monkeypatch.setattr(
         constant.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0)
     )
-    _, targets, _ = constant.sampler.sample(x_safe, torch.zeros(4, 2))
+    _, targets, *_ = constant.sampler.sample(x_safe, torch.zeros(4, 2))
     torch.testing.assert_close(targets, torch.full((32,), eps_unsafe))  # the paper's default
 
 
@@ -147,7 +196,7 @@ def test_perturbed_candidates_stay_near_the_demonstrated_action(monkeypatch):
 
     monkeypatch.setattr(policy.sampler, "candidate_log_density", keep_all)
     u_safe = torch.tensor([[0.5, -0.5], [0.95, 0.0]])
-    x_unsafe, _, _ = policy.sampler.sample(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2), u_safe)
+    x_unsafe, *_ = policy.sampler.sample(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2), u_safe)
     assert x_unsafe.shape == (128, policy.latent_dim)
     u = seen["u"]
     assert u.shape == (2, 64, 2) and u.abs().max() <= 1.0

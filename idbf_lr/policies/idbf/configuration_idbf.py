@@ -125,6 +125,13 @@ class IDBFConfig(LatentWorldModelConfig):
     latent_negatives: int = 0
     latent_negative_scale: float = 0.5
     latent_negative_margin: float = 0.2
+    # Support test (variant, off in the paper: 0): a propagated candidate stays an x_unsafe only if it
+    # lands farther than `support_margin` (in units of the latents' per-dimension std) from every one of
+    # the last `support_bank_size` safe latents. An unlikely action that brings the state back onto the
+    # data (full speed into the room's interior) is not a way out of distribution; without the test its
+    # x_unsafe sits among the x_safe and drags B down inside the data.
+    support_margin: float = 0.0
+    support_bank_size: int = 8192
 
     @property
     def batch_keys(self) -> tuple[str, ...]:

@@ -257,6 +257,7 @@ class IDBFPolicy(PreTrainedPolicy):
             **{f"loss_{k}": as_float(v) for k, v in terms.items()},
             **{f"dyn_{k}": as_float(v) for k, v in dyn_terms.items()},
             "kept_fraction": as_float(samples.kept_fraction),
+            "support_fraction": as_float(samples.support_fraction),
             "b_safe_mean": as_float(b_safe.mean()),
             "b_unsafe_mean": as_float(b_unsafe.mean()) if b_unsafe.numel() else float("nan"),
         }

@@ -47,6 +47,8 @@ class ContrastiveSamplerConfig:
     latent_negatives: int
     latent_negative_scale: float
     latent_negative_margin: float
+    support_margin: float
+    support_bank_size: int
     eps_safe: float
     eps_unsafe: float
 
@@ -55,6 +57,11 @@ class ContrastiveSamplerConfig:
             raise ValueError(
                 "`latent_negatives` must be >= 0, `latent_negative_scale` > 0 and `latent_negative_margin` >= 0, "
                 f"got {self.latent_negatives}, {self.latent_negative_scale}, {self.latent_negative_margin}."
+            )
+        if self.support_margin < 0 or self.support_bank_size < 1:
+            raise ValueError(
+                "`support_margin` must be >= 0 and `support_bank_size` >= 1, "
+                f"got {self.support_margin}, {self.support_bank_size}."
             )
         if self.num_candidates < 1 or self.contrastive_steps < 1:
             raise ValueError(
@@ -81,11 +88,13 @@ class ContrastiveSamplerConfig:
 
 class ContrastiveSamples(NamedTuple):
     """``x_unsafe (N_kept, d)``, each sample's hinge target ``(N_kept,)`` (B is asked to reach
-    ``<= -target``) and the fraction of candidates the density kept (scalar tensor)."""
+    ``<= -target``), the fraction of candidates the density kept and the fraction of those the support
+    test kept (scalar tensors; 1 when ``support_margin`` is 0)."""
 
     x_unsafe: Tensor
     targets: Tensor
     kept_fraction: Tensor
+    support_fraction: Tensor
 
 
 class ContrastiveSampler:
@@ -118,6 +127,7 @@ class ContrastiveSampler:
         self.bc_density_path = bc_density_path
         self.device = device
         self._bc = None
+        self.support_bank = LatentSupportBank(config.support_bank_size)
 
     def bc_density(self):
         """``LoadedPolicy`` of the frozen BC density (weights without gradients)."""
@@ -202,8 +212,9 @@ class ContrastiveSampler:
         off_manifold = self.latent_negatives(x_safe)  # empty unless that variant is on
         off_targets = off_manifold.new_full((off_manifold.shape[0],), cfg.eps_unsafe)
         rows, cols = keep.nonzero(as_tuple=True)
+        one = keep.new_ones((), dtype=torch.float32)
         if rows.numel() == 0:
-            return ContrastiveSamples(off_manifold, off_targets, keep.float().mean())
+            return ContrastiveSamples(off_manifold, off_targets, keep.float().mean(), one)
         u = candidates[rows, cols]  # (N_kept, m)
         u_seq = u.unsqueeze(1).expand(-1, cfg.contrastive_steps, -1)
         trajectory = self.world_model.predict(start[rows], u_seq)  # (N_kept, steps + 1, d)
@@ -219,10 +230,16 @@ class ContrastiveSampler:
             targets = x_unsafe.new_full((rows.numel(),), cfg.eps_unsafe)
         if cfg.detach_contrastive:
             x_unsafe = x_unsafe.detach()
+        support_fraction = one
+        if cfg.support_margin > 0:
+            self.support_bank.add(x_safe)
+            outside = self.support_bank.distance(x_unsafe) > cfg.support_margin
+            support_fraction = outside.float().mean()
+            x_unsafe, targets = x_unsafe[outside], targets[outside]
         if off_manifold.numel():
             x_unsafe = torch.cat([x_unsafe, off_manifold])
             targets = torch.cat([targets, off_targets.to(targets.dtype)])
-        return ContrastiveSamples(x_unsafe, targets, keep.float().mean())
+        return ContrastiveSamples(x_unsafe, targets, keep.float().mean(), support_fraction)
 
     @torch.no_grad()
     def latent_negatives(self, x_safe: Tensor) -> Tensor:
@@ -241,3 +258,37 @@ class ContrastiveSampler:
         noisy = noisy + cfg.latent_negative_scale * torch.randn_like(noisy)
         nearest = torch.cdist(noisy, z).min(dim=1).values  # (N * latent_negatives,)
         return noisy[nearest > cfg.latent_negative_margin] * std + mean
+
+
+class LatentSupportBank:
+    """The data's support in latent space: the most recent ``size`` safe latents (FIFO, detached).
+
+    ``distance(x)`` is the distance from each x (N, d) to its nearest bank latent, with coordinates
+    scaled by the bank's per-dimension std, so a margin is in units of the data's own spread. Not saved
+    with the weights: it refills from the first batches of every run.
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.latents: Tensor | None = None
+
+    @torch.no_grad()
+    def add(self, x_safe: Tensor) -> None:
+        """Append x_safe (N, d), dropping the oldest latents beyond ``size``."""
+        x_safe = x_safe.detach()
+        bank = x_safe if self.latents is None else torch.cat([self.latents.to(x_safe.device), x_safe])
+        self.latents = bank[-self.size :]
+
+    @torch.no_grad()
+    def distance(self, x: Tensor, chunk: int = 4096) -> Tensor:
+        """(N,) std-scaled distance from each row of x (N, d) to the nearest bank latent."""
+        if self.latents is None:
+            raise RuntimeError("LatentSupportBank.distance before any latent was added")
+        bank = self.latents.to(x.device)
+        mean = bank.mean(dim=0)
+        std = bank.std(dim=0).clamp_min(1e-6) if bank.shape[0] > 1 else torch.ones_like(mean)
+        bank_z = (bank - mean) / std
+        x_z = (x.detach() - mean) / std
+        if x_z.shape[0] == 0:
+            return x_z.new_zeros(0)
+        return torch.cat([torch.cdist(part, bank_z).min(dim=1).values for part in x_z.split(chunk)])
