@@ -42,6 +42,10 @@ class EnvJudge(ABC):
     def _pose(self) -> np.ndarray:
         """The env's current privileged state (s,)."""
 
+    def observed_state(self) -> np.ndarray:
+        """(s,) float32: the state the env reports as ``agent_pos`` (the dataset's ``observation.state``)."""
+        return np.asarray(self._pose(), dtype=np.float32).copy()
+
     @abstractmethod
     def probe_targets(self) -> dict[str, float]:
         """The quantities of the env's current state a world model's latent must carry (linear probes)."""

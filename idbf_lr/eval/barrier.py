@@ -100,7 +100,9 @@ def barrier_report(
     images = torch.stack([e.images for e in episodes])  # (E, T, 3, H, W)
     actions = torch.stack([e.actions for e in episodes])
     states = torch.cat([e.states for e in episodes]).numpy()
-    latents = policy.model.encode_sequence(images, actions).flatten(0, 1)  # (E*T, d)
+    latents = policy.model.encode_sequence(
+        images, actions, torch.stack([e.states for e in episodes])
+    ).flatten(0, 1)  # (E*T, d)
     b_data = policy.barrier(latents).numpy()
 
     sampler = policy.sampler
@@ -113,15 +115,16 @@ def barrier_report(
     x_unsafe = sampler.sample(latents, condition, actions.flatten(0, 1)).x_unsafe
     b_contrastive = policy.barrier(x_unsafe).numpy()
 
-    still_safe = policy.encode_still(
-        judge.render(states[rng.choice(len(states), size=min(len(states), 400), replace=False)])
-    )
+    def still(poses: np.ndarray) -> torch.Tensor:  # rendered poses (N, s) encoded at rest
+        return policy.encode_still(judge.render(poses), state=torch.from_numpy(poses).float())
+
+    still_safe = still(states[rng.choice(len(states), size=min(len(states), 400), replace=False)])
     collision = judge.collision_states(num_collision, rng)
-    still_collision = policy.encode_still(judge.render(collision))
+    still_collision = still(collision)
     b_still_safe = policy.barrier(still_safe).numpy()
     b_still_collision = policy.barrier(still_collision).numpy()
     reached = judge.reached_collision_states(states, num_collision, rng)
-    b_still_reached = policy.barrier(policy.encode_still(judge.render(reached))).numpy()
+    b_still_reached = policy.barrier(still(reached)).numpy()
     by_contact = {}
     if isinstance(judge, DrivingJudge):
         side = judge.contact_side(collision)

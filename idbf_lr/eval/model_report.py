@@ -118,7 +118,9 @@ def evaluate_world_model(
     latents, states = [], []
     for raw in loader:
         batch = preprocessor(raw)
-        err = policy.model.multiple_shooting_errors(batch[cfg.image_key], batch[ACTION], image_error="mean")
+        err = policy.model.multiple_shooting_errors(
+            batch[cfg.image_key], batch[ACTION], image_error="mean", states=batch.get(cfg.state_key)
+        )
         target = policy.model.reconstruction_target(batch[cfg.image_key]).flatten(0, 1)  # (B * L, C, H', W')
         pixel_sum = pixel_sum + target.sum(0)
         pixel_sq_sum = pixel_sq_sum + (target**2).sum(0)

@@ -155,12 +155,13 @@ def prediction_check(
         episode, start = starts[rng.integers(len(starts))]
         env.reset(options={"state": episode.states[start].numpy()})
         action = rng.uniform(spec.action_low, spec.action_high)
-        frames, targets = [env.render()], [judge.probe_targets()]
+        frames, targets, states = [env.render()], [judge.probe_targets()], [judge.observed_state()]
         hit = False
         for _ in range(horizon):
             hit = judge.is_contact(env.advance(action))
             frames.append(env.render())
             targets.append(judge.probe_targets())
+            states.append(judge.observed_state())
             if hit:
                 break
         if not hit or len(frames) < 6:  # no wall, or already at one: not a drive into a wall
@@ -169,8 +170,12 @@ def prediction_check(
         u = torch.tensor(action, dtype=torch.float32).expand(1, len(frames), len(action))
         history_images = episode.images[start - warmup : start].to(images.dtype)[None]
         history_actions = episode.actions[start - warmup : start].to(u.dtype)[None]
+        history_states = episode.states[start - warmup : start].to(u.dtype)[None]
+        drive_states = torch.from_numpy(np.stack(states))[None].to(u.dtype)
         x_true = world_model.encode_sequence(
-            torch.cat([history_images, images], dim=1), torch.cat([history_actions, u], dim=1)
+            torch.cat([history_images, images], dim=1),
+            torch.cat([history_actions, u], dim=1),
+            torch.cat([history_states, drive_states], dim=1),
         )[0, warmup:]  # (L, d), the drive's frames only
         velocity = world_model.ensemble_velocity(x_true[:-1], u[0, 1:, None])[0][:, 0]  # (L - 1, d)
         finite_difference = torch.diff(x_true, dim=0) / dt

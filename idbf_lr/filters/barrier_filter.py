@@ -144,7 +144,7 @@ class IDBFQPFilter:
                 x = packed[:, : x_prev.shape[1]]
                 values = _to_numpy(packed)
         if values is None:
-            x = self.latent.encode(image)
+            x = self.latent.encode(image, self.latent.observed_state(batch))
             barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
             values = _to_numpy(torch.cat([x, barrier[:, None], lie_f[:, None], lie_g], dim=1))
         d = x.shape[1]

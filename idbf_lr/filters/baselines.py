@@ -261,7 +261,7 @@ class EnsembleVarianceFilter(SamplingFilter):
         finite_obs = torch.isfinite(image).flatten(1).all(dim=1)
         if not bool(finite_obs.all()):
             image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
-        x = self.latent.encode(image)
+        x = self.latent.encode(image, self.latent.observed_state(batch))
         self._x, self._x_valid = x, (finite_obs & torch.isfinite(x).all(dim=1)).cpu()
         with torch.no_grad():
             variance = torch.as_tensor(self.variance(x, candidates.to(dtype=x.dtype, device=x.device)))

@@ -20,14 +20,17 @@ class LatentTracker:
     actually applied. Envs whose step was not finite keep their last finite latent.
     """
 
-    def __init__(self, encoder: LatentEncoder) -> None:
+    def __init__(self, encoder: LatentEncoder, state_key: str = "observation.state") -> None:
         self.encoder = encoder
+        self.state_key = state_key
         self.x_prev: torch.Tensor | None = None  # (B, d)
         self.u_prev: torch.Tensor | None = None  # (B, m)
         # I_{k-1} (B, C, H, W) for encoders that read it (``uses_previous_image``); None: no previous frame.
         self.uses_previous_image = bool(getattr(encoder, "uses_previous_image", False))
         self.image_prev: torch.Tensor | None = None
         self._image: torch.Tensor | None = None  # the frame of the step being filtered
+        # Encoders with proprioception (``uses_proprio``) also read the raw state s_k of the step.
+        self.uses_proprio = bool(getattr(encoder, "uses_proprio", False))
 
     @property
     def device(self) -> torch.device:
@@ -47,24 +50,41 @@ class LatentTracker:
         if self.image_prev is not None:
             self.image_prev[env_ids] = float("nan")  # no previous frame: the next step has no motion
 
-    def encode(self, image: torch.Tensor) -> torch.Tensor:
+    def encode(self, image: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         """``x_k (B, d)`` from ``image (B, 3, H, W)`` and the stored state (zeros at the first step).
 
         The image is moved to the encoder's device. A change of batch size starts every env afresh
-        (LeRobot's vector envs keep it constant).
+        (LeRobot's vector envs keep it constant). ``state (B, s)``: the raw observed state, passed on to
+        an encoder with proprioception (``uses_proprio``).
         """
         image, x_prev, u_prev = self.inputs(image)
+        extra = {}
+        if self.uses_proprio:
+            extra["state"] = None if state is None else state.to(device=image.device, dtype=image.dtype)
         with torch.no_grad():
             if self.uses_previous_image:
                 self._image = image
                 previous = self.image_prev if self.image_prev is not None else image
                 # A NaN previous frame marks an env that just started: it has no motion yet.
                 fresh = torch.isnan(previous.flatten(1)[:, 0]).reshape(-1, 1, 1, 1)
-                x = self.encoder.encode(image, x_prev, u_prev, torch.where(fresh, image, previous))
+                x = self.encoder.encode(image, x_prev, u_prev, torch.where(fresh, image, previous), **extra)
             else:
-                x = self.encoder.encode(image, x_prev, u_prev)
+                x = self.encoder.encode(image, x_prev, u_prev, **extra)
         self.check_latent(x, image.shape[0])
         return x
+
+    def observed_state(self, batch: dict) -> torch.Tensor | None:
+        """``batch[state_key] (B, s)`` for an encoder with proprioception, else None; a one-line error when
+        such an encoder's observation has no state."""
+        if not self.uses_proprio:
+            return None
+        if self.state_key not in batch:
+            raise ValueError(
+                f"this world model's encoder reads '{self.state_key}' (proprio_state_indices), which the "
+                f"observation lacks (keys: {sorted(batch)})"
+            )
+        state = torch.as_tensor(batch[self.state_key])
+        return state.unsqueeze(0) if state.ndim == 1 else state
 
     def inputs(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The encoder's inputs: ``image`` on its device, ``x_{k-1} (B, d)``, ``u_{k-1} (B, m)``."""

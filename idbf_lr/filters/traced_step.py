@@ -67,10 +67,12 @@ class TracedFilterStep:
     @staticmethod
     def supports(model: object) -> bool:
         """True for an ``nn.Module`` with ``encode``, ``barrier_with_gradient`` and ``dynamics`` whose encoder
-        reads only the current frame (``uses_previous_image`` false: the graph has no I_{k-1} input)."""
+        reads only the current frame (``uses_previous_image`` and ``uses_proprio`` false: the graph has no
+        I_{k-1} or state input)."""
         return (
             isinstance(model, nn.Module)
             and not getattr(model, "uses_previous_image", False)
+            and not getattr(model, "uses_proprio", False)
             and all(
                 callable(getattr(model, n, None)) for n in ("encode", "barrier_with_gradient", "dynamics")
             )

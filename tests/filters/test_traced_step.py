@@ -91,3 +91,20 @@ def test_traced_filter_flags_nan_observations_and_survives_a_batch_size_change()
     with torch.inference_mode():
         u, _ = flt.filter({"observation.image": torch.rand(2, 3, 64, 64)}, torch.zeros(2, 2))
     assert torch.isfinite(u).all()
+
+
+def test_a_proprio_idbf_filters_eagerly_on_the_observed_state():
+    """An iDBF whose encoder reads the state (proprio_state_indices): the filter passes the observation's
+    state to it, eagerly (the traced graph has no state input), and names the missing key otherwise."""
+    torch.manual_seed(0)
+    model = IDBFPolicy(tiny_idbf_config(conv_channels=(4, 8), proprio_state_indices=(1,))).eval()
+    barrier_filter = IDBFQPFilter(model, [-1, -1], [1, 1], class_k=ClassK(alpha=1.0, b0=10.0))
+    assert barrier_filter.traced_step is None
+    image, u_ref = torch.rand(2, 3, 64, 64), torch.zeros(2, 2)
+    speeds = torch.tensor([[0.0, 0.0], [0.0, 3.0]])
+    _, diagnostics = barrier_filter.filter({"observation.image": image, "observation.state": speeds}, u_ref)
+    expected = model.barrier(model.encode(image, torch.zeros(2, model.latent_dim), torch.zeros(2, 2), state=speeds))
+    torch.testing.assert_close(diagnostics.barrier, expected.double(), atol=1e-5, rtol=1e-5)
+    barrier_filter.reset()
+    with pytest.raises(ValueError, match="reads 'observation.state'.*lacks"):
+        barrier_filter.filter({"observation.image": image}, u_ref)

@@ -495,3 +495,65 @@ def test_frame_difference_encoder_sees_motion_and_a_filter_tracker_reproduces_tr
     tracker.reset([1])  # env 1 starts a new episode on the same sequence
     x = tracker.encode(images[:, 0])
     torch.testing.assert_close(x[1], expected[1, 0])
+
+
+def test_proprio_encoder_reads_only_the_chosen_state_entries_and_a_tracker_reproduces_training():
+    """proprio_state_indices=(1,): the encoder reads state[..., 1] (a speedometer), not state[..., 0]
+    (the pose); training's encode_sequence and the filter's tracker give the same latents."""
+    from idbf_lr.filters.latent import LatentTracker
+
+    torch.manual_seed(0)
+    config = tiny_config(proprio_state_indices=(1,))
+    policy = LatentWorldModelPolicy(config).eval()
+    assert policy.uses_proprio and config.batch_keys == (IMG, "observation.state", "action")
+    images, actions = random_sequences(config, batch=2)
+    states = torch.randn(2, config.sequence_length, 2)
+    expected = policy.model.encode_sequence(images, actions, states)
+    other_pose = states.clone()
+    other_pose[..., 0] += 5.0
+    torch.testing.assert_close(policy.model.encode_sequence(images, actions, other_pose), expected)
+    other_speed = states.clone()
+    other_speed[..., 1] += 5.0
+    assert not torch.allclose(policy.model.encode_sequence(images, actions, other_speed), expected)
+
+    tracker = LatentTracker(policy.model)
+    for k in range(images.shape[1]):
+        state = tracker.observed_state({IMG: images[:, k], "observation.state": states[:, k]})
+        x = tracker.encode(images[:, k], state)
+        torch.testing.assert_close(x, expected[:, k])
+        tracker.commit(x, actions[:, k])
+    with pytest.raises(ValueError, match="observation.state.*proprio_state_indices"):
+        tracker.observed_state({IMG: images[:, 0]})
+    with pytest.raises(ValueError, match="proprio_state_indices"):
+        policy.model.encode_sequence(images, actions)
+    with pytest.raises(ValueError, match=r"shape \(B=2, s > 1\)"):
+        policy.model.encode_sequence(images, actions, states[..., :1])
+
+
+def test_proprio_world_model_trains_on_the_batch_state_and_round_trips(tmp_path) -> None:
+    torch.manual_seed(0)
+    config = tiny_config(proprio_state_indices=(0, 1))
+    policy = LatentWorldModelPolicy(config)
+    images, actions = random_sequences(config)
+    states = torch.randn(images.shape[0], config.sequence_length, 2)
+    loss, _ = policy.forward({IMG: images, "action": actions, "observation.state": states})
+    loss.backward()
+    grads = policy.model.encoder_head[0].weight.grad  # columns: [features | proprio | x_prev | u_prev]
+    width = config.image_feature_dim
+    assert grads[:, width : width + 2].abs().sum() > 0  # the state reaches the encoder
+    policy.save_pretrained(tmp_path)
+    loaded = LatentWorldModelPolicy.from_pretrained(tmp_path).eval()
+    policy.eval()
+    assert loaded.config.proprio_state_indices == (0, 1)
+    torch.testing.assert_close(
+        loaded.model.encode_sequence(images, actions, states), policy.model.encode_sequence(images, actions, states)
+    )
+
+
+@pytest.mark.parametrize(
+    ("indices", "match"),
+    [((2,), r"out of range for 'observation.state' of shape \(2,\)"), ((1, 1), "distinct"), ((-1,), "distinct")],
+)
+def test_bad_proprio_indices_raise_one_line(indices, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        LatentWorldModelPolicy(tiny_config(proprio_state_indices=indices))

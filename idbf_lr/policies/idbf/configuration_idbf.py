@@ -8,10 +8,9 @@ the filter reads `alpha` (gamma(B) = alpha * B) from here, so training and run t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from lerobot.configs.policies import PreTrainedConfig
-from lerobot.configs.types import NormalizationMode
 
 from idbf_lr.policies.common import ACTIVATIONS
 from idbf_lr.policies.idbf.sampler import ContrastiveSamplerConfig
@@ -47,15 +46,9 @@ class IDBFConfig(LatentWorldModelConfig):
     pi_BC(u | s) < `density_threshold`, propagated `contrastive_steps` x dt through f + g u (paper: 1).
     """
 
-    # Inputs / outputs (the state is only the BC density's condition, never the barrier's input).
-    state_key: str = "observation.state"
-    normalization_mapping: dict[str, NormalizationMode] = field(
-        default_factory=lambda: {
-            "VISUAL": NormalizationMode.IDENTITY,
-            "STATE": NormalizationMode.IDENTITY,  # raw; the BC checkpoint's own preprocessor normalises
-            "ACTION": NormalizationMode.IDENTITY,
-        }
-    )
+    # Inputs / outputs: the world model's (the raw state is the BC density's condition, whose checkpoint
+    # normalises it itself, and the encoder's proprioception if `proprio_state_indices` is set; never the
+    # barrier's input).
 
     # lerobot-train prints only the total loss (the per-term logs go to wandb): every this many training
     # batches the policy also logs each L_iDBF term and the kept fraction to the console (0: never).

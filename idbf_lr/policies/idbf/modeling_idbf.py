@@ -175,20 +175,34 @@ class IDBFPolicy(PreTrainedPolicy):
         """True when ``encode`` also reads I_{k-1} (a ``frame_difference`` world model)."""
         return self.model.uses_previous_image
 
+    @property
+    def uses_proprio(self) -> bool:
+        """True when ``encode`` also reads entries of the raw state (``proprio_state_indices``)."""
+        return self.model.uses_proprio
+
     def encode(
-        self, image: Tensor, x_prev: Tensor, u_prev: Tensor, previous_image: Tensor | None = None
+        self,
+        image: Tensor,
+        x_prev: Tensor,
+        u_prev: Tensor,
+        previous_image: Tensor | None = None,
+        state: Tensor | None = None,
     ) -> Tensor:
         """image (B, C, H, W) in [0, 1], x_prev (B, d), u_prev (B, m) -> x (B, d); ``previous_image``
-        I_{k-1} (B, C, H, W) for a ``frame_difference`` world model (``None``: no motion)."""
-        return self.model.encode(image, x_prev, u_prev, previous_image)
+        I_{k-1} (B, C, H, W) for a ``frame_difference`` world model (``None``: no motion); ``state``
+        (B, s) raw, for a world model with ``proprio_state_indices``."""
+        return self.model.encode(image, x_prev, u_prev, previous_image, state)
 
-    def encode_still(self, image: Tensor, iterations: int = 5) -> Tensor:
-        """Latent of a robot at rest: iterate x <- E(I, x, 0) from x = 0; image (B, C, H, W) -> (B, d)."""
+    def encode_still(self, image: Tensor, iterations: int = 5, state: Tensor | None = None) -> Tensor:
+        """Latent of a robot at rest: iterate x <- E(I, x, 0) from x = 0; image (B, C, H, W) -> (B, d).
+
+        ``state`` (B, s): the raw state at rest, for a world model with ``proprio_state_indices``."""
         x = image.new_zeros(image.shape[0], self.latent_dim)
         u = image.new_zeros(image.shape[0], self.action_dim)
         features = self.model.image_features(image)
+        proprio = self.model.proprio(state, image.shape[0])
         for _ in range(iterations):
-            x = self.model.encode_from_features(features, x, u)
+            x = self.model.encode_from_features(features, x, u, proprio)
         return x
 
     def barrier(self, x: Tensor) -> Tensor:
@@ -212,17 +226,17 @@ class IDBFPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
         """Joint loss w_dyn L_dyn + L_iDBF on a batch of sequences -> (loss, logs of floats)."""
         cfg = self.config
-        images, actions = batch[cfg.image_key], batch[ACTION]
+        images, actions, states = batch[cfg.image_key], batch[ACTION], batch.get(cfg.state_key)
         valid = None
         pads = [batch[k] for k in (f"{cfg.image_key}_is_pad", f"{ACTION}_is_pad") if k in batch]
         if pads:
             valid = ~torch.stack(pads).any(dim=0)
         if cfg.freeze_world_model:
             with torch.no_grad():
-                latents = self.model.encode_sequence(images, actions)  # (B, L, d)
+                latents = self.model.encode_sequence(images, actions, states)  # (B, L, d)
             dyn_loss, dyn_terms = images.new_zeros(()), {}
         else:
-            errors = self.model.multiple_shooting_errors(images, actions, valid)
+            errors = self.model.multiple_shooting_errors(images, actions, valid, states=states)
             dyn_loss, dyn_terms = self.model.loss(images, actions, valid, errors=errors)
             latents = errors["latents"]  # (B, L, d), the same encoding L_dyn used
         keep_rows = valid.flatten() if valid is not None else slice(None)

@@ -41,10 +41,11 @@ class LatentWorldModelConfig(PreTrainedConfig):
 
     # Inputs / outputs.
     image_key: str = "observation.image"
+    state_key: str = "observation.state"
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             "VISUAL": NormalizationMode.IDENTITY,  # images stay in [0, 1]: they are the decoder target
-            "STATE": NormalizationMode.MEAN_STD,  # not used by the model; kept for a uniform pipeline
+            "STATE": NormalizationMode.IDENTITY,  # raw, as a filter receives it from the env
             "ACTION": NormalizationMode.IDENTITY,  # actions are already in [-1, 1]
         }
     )
@@ -62,6 +63,11 @@ class LatentWorldModelConfig(PreTrainedConfig):
     # Variant (off in the paper): the encoder's CNN also sees the frame difference I_k - I_{k-1} (zero at an
     # episode's first frame), so motion (speed, turn rate) is visible in one step, not only through x_{k-1}.
     frame_difference: bool = False
+    # Variant (off in the paper: empty): indices of `state_key` the encoder also reads, raw, as
+    # proprioception, E(I_k, s_k, x_{k-1}, u_{k-1}): the robot's own sensors, such as a car's speedometer
+    # (driving's state is (x, y, heading, speed): (3,)). Never the pose: that is what the latent must learn
+    # from the camera. A filter then needs the same state in its observation.
+    proprio_state_indices: tuple[int, ...] = ()
     # Average-pool the camera image by this factor before the encoder; the decoder reconstructs the
     # pooled image. 2 turns 64 x 64 into 32 x 32: 4x cheaper, and on nav it is what lets a CPU learn
     # the robot position (see docs/RESULTS.md).
@@ -117,6 +123,12 @@ class LatentWorldModelConfig(PreTrainedConfig):
         for name, value in positive_ints.items():
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"`{name}` must be an integer >= 1, got {value!r}.")
+        if any(not isinstance(i, int) or i < 0 for i in self.proprio_state_indices) or len(
+            set(self.proprio_state_indices)
+        ) != len(self.proprio_state_indices):
+            raise ValueError(
+                f"`proprio_state_indices` must be distinct integers >= 0, got {tuple(self.proprio_state_indices)}."
+            )
         if not isinstance(self.warmup_frames, int) or self.warmup_frames < 0:
             raise ValueError(f"`warmup_frames` must be an integer >= 0, got {self.warmup_frames!r}.")
         for name, dims in {
@@ -196,15 +208,20 @@ class LatentWorldModelConfig(PreTrainedConfig):
     # --- features ----------------------------------------------------------------------------------
 
     @property
+    def uses_proprio(self) -> bool:
+        """True when the encoder also reads ``proprio_state_indices`` of the state."""
+        return len(self.proprio_state_indices) > 0
+
+    @property
     def used_feature_keys(self) -> tuple[str, ...]:
         """The dataset features the model consumes (compared when loading a checkpoint)."""
-        return (self.image_key, ACTION)
+        return (self.image_key, self.state_key, ACTION) if self.uses_proprio else (self.image_key, ACTION)
 
     @property
     def batch_keys(self) -> tuple[str, ...]:
         """The batch keys ``forward`` reads besides their ``_is_pad`` masks (a training dataset may serve
         only these)."""
-        return (self.image_key, ACTION)
+        return (self.image_key, self.state_key, ACTION) if self.uses_proprio else (self.image_key, ACTION)
 
     @property
     def image_shape(self) -> tuple[int, int, int]:
@@ -233,7 +250,26 @@ class LatentWorldModelConfig(PreTrainedConfig):
             require_feature(self.output_features, ACTION, FeatureType.ACTION, "output", ndim=1).shape[0]
         )
 
+    @property
+    def proprio_dim(self) -> int:
+        """p, the number of state entries the encoder reads (0 without proprioception)."""
+        if not self.uses_proprio:
+            return 0
+        state = (self.input_features or {}).get(self.state_key)
+        if state is None:
+            raise ValueError(
+                f"`proprio_state_indices` {tuple(self.proprio_state_indices)} needs the state feature "
+                f"'{self.state_key}', which the dataset does not have."
+            )
+        if max(self.proprio_state_indices) >= state.shape[0]:
+            raise ValueError(
+                f"`proprio_state_indices` {tuple(self.proprio_state_indices)} out of range for "
+                f"'{self.state_key}' of shape {tuple(state.shape)}."
+            )
+        return len(self.proprio_state_indices)
+
     def validate_features(self) -> None:
-        """Raise a one-line ValueError if the image or action feature is missing or badly shaped."""
+        """Raise a one-line ValueError if the image, action or proprioceptive state is missing or badly shaped."""
         _ = self.image_shape
         _ = self.action_dim
+        _ = self.proprio_dim

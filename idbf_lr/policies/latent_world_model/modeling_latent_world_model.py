@@ -171,6 +171,8 @@ class LatentWorldModel(nn.Module):
         k = config.image_downsample
         self.downsample = nn.AvgPool2d(k) if k > 1 else nn.Identity()
         self.uses_previous_image = bool(config.frame_difference)
+        self.proprio_indices = tuple(config.proprio_state_indices)
+        self.proprio_dim = config.proprio_dim
         c, h, w = image_shape
         self.image_encoder = make_image_encoder(
             config.encoder_type,
@@ -181,7 +183,7 @@ class LatentWorldModel(nn.Module):
             config.activation,
         )
         self.encoder_head = mlp(
-            config.image_feature_dim + config.latent_dim + self.action_dim,
+            config.image_feature_dim + self.proprio_dim + config.latent_dim + self.action_dim,
             config.encoder_hidden_dims,
             config.latent_dim,
             config.activation,
@@ -204,15 +206,46 @@ class LatentWorldModel(nn.Module):
     # --- encoder / decoder -------------------------------------------------------------------------
 
     def encode(
-        self, image: Tensor, x_prev: Tensor, u_prev: Tensor, previous_image: Tensor | None = None
+        self,
+        image: Tensor,
+        x_prev: Tensor,
+        u_prev: Tensor,
+        previous_image: Tensor | None = None,
+        state: Tensor | None = None,
     ) -> Tensor:
         """x_k = E(I_k, x_{k-1}, u_{k-1}): image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> (B, d).
 
         At the first frame of an episode pass zeros for x_prev and u_prev (as in training).
         ``previous_image`` (B, C, H, W): I_{k-1}, read when ``frame_difference`` is on (``uses_previous_image``);
-        ``None`` (an episode's first frame) counts as ``image`` itself.
+        ``None`` (an episode's first frame) counts as ``image`` itself. ``state`` (B, s): the raw state
+        s_k, read (its ``proprio_state_indices``) when ``uses_proprio``.
         """
-        return self.encode_from_features(self.image_features(image, previous_image), x_prev, u_prev)
+        features = self.image_features(image, previous_image)
+        return self.encode_from_features(features, x_prev, u_prev, self.proprio(state, features.shape[0]))
+
+    @property
+    def uses_proprio(self) -> bool:
+        """True when the encoder also reads entries of the state (``proprio_state_indices``)."""
+        return self.proprio_dim > 0
+
+    def proprio(self, state: Tensor | None, batch: int | None = None) -> Tensor | None:
+        """The encoder's proprioceptive input: state (..., s) -> (..., p), or None without proprioception.
+
+        A one-line ValueError when the model needs the state and gets none or one too short."""
+        if not self.uses_proprio:
+            return None
+        key = self.config.state_key
+        if state is None:
+            raise ValueError(
+                f"this world model's encoder reads '{key}' entries {self.proprio_indices} (proprio_state_indices): "
+                "pass the state"
+            )
+        if state.shape[-1] <= max(self.proprio_indices) or (batch is not None and state.shape[0] != batch):
+            raise ValueError(
+                f"'{key}' must have shape (B={batch}, s > {max(self.proprio_indices)}) for proprio_state_indices "
+                f"{self.proprio_indices}, got {tuple(state.shape)}"
+            )
+        return state[..., list(self.proprio_indices)]
 
     def image_features(self, image: Tensor, previous_image: Tensor | None = None) -> Tensor:
         """The CNN part of E: image (N, C, H, W) in [0, 1] -> features (N, image_feature_dim); with
@@ -230,25 +263,31 @@ class LatentWorldModel(nn.Module):
         pooled = self.downsample(images.reshape(-1, *images.shape[-3:]))
         return pooled.reshape(*images.shape[:-2], *pooled.shape[-2:])
 
-    def encode_from_features(self, features: Tensor, x_prev: Tensor, u_prev: Tensor) -> Tensor:
-        return self.encoder_head(torch.cat([features, x_prev, u_prev], dim=-1))
+    def encode_from_features(
+        self, features: Tensor, x_prev: Tensor, u_prev: Tensor, proprio: Tensor | None = None
+    ) -> Tensor:
+        """The MLP part of E: features (B, F), [proprio (B, p)], x_prev (B, d), u_prev (B, m) -> x (B, d)."""
+        parts = [features, x_prev, u_prev] if proprio is None else [features, proprio, x_prev, u_prev]
+        return self.encoder_head(torch.cat(parts, dim=-1))
 
-    def encode_sequence(self, images: Tensor, actions: Tensor) -> Tensor:
+    def encode_sequence(self, images: Tensor, actions: Tensor, states: Tensor | None = None) -> Tensor:
         """Recursively encode a sequence from zeros: images (B, L, C, H, W), actions (B, L, m) -> (B, L, d).
 
         x_0 = E(I_0, 0, 0) and x_k = E(I_k, x_{k-1}, u_{k-1}); the CNN runs once on all B * L images,
-        only the small MLP recursion loops over time.
+        only the small MLP recursion loops over time. ``states`` (B, L, s): the raw states, read when
+        ``uses_proprio``.
         """
         b, length = images.shape[:2]
         previous = torch.cat([images[:, :1], images[:, :-1]], dim=1) if self.uses_previous_image else None
         features = self.image_features(
             images.flatten(0, 1), None if previous is None else previous.flatten(0, 1)
         ).unflatten(0, (b, length))
+        proprio = self.proprio(states, b)
         x = images.new_zeros(b, self.latent_dim)
         u = images.new_zeros(b, self.action_dim)
         latents = []
         for k in range(length):
-            x = self.encode_from_features(features[:, k], x, u)
+            x = self.encode_from_features(features[:, k], x, u, None if proprio is None else proprio[:, k])
             u = actions[:, k]
             latents.append(x)
         return torch.stack(latents, dim=1)
@@ -316,7 +355,12 @@ class LatentWorldModel(nn.Module):
         return starts[:, None] + torch.arange(cfg.T_pred + 1, device=device)[None, :]
 
     def multiple_shooting_errors(
-        self, images: Tensor, actions: Tensor, valid: Tensor | None = None, image_error: str | None = None
+        self,
+        images: Tensor,
+        actions: Tensor,
+        valid: Tensor | None = None,
+        image_error: str | None = None,
+        states: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """Per-term errors of the paper's L_dyn, before weighting and averaging.
 
@@ -325,6 +369,7 @@ class LatentWorldModel(nn.Module):
             actions: (B, L, m); actions[:, t] is applied from frame t to t + 1.
             valid: optional (B, L) bool, False on padded frames.
             image_error: "mean" (per-pixel MSE) or "sum" over C*H*W; default from the config.
+            states: (B, L, s) raw states, read when ``uses_proprio``.
         Returns (j window, k step, K heads):
             state (B, N_dyn, T_pred+1, K): ||x~_{t_j+k|t_j} - x_{t_j+k}||^2 (sum over latent dims);
             rec1 (B, N_dyn, T_pred+1, K): image error of D(x~_{t_j+k|t_j});
@@ -343,7 +388,7 @@ class LatentWorldModel(nn.Module):
         n_win, t_pred = cfg.N_dyn, cfg.T_pred
         idx = self.window_index(images.device)  # (N, T+1)
 
-        latents = self.encode_sequence(images, actions)  # (B, L, d)
+        latents = self.encode_sequence(images, actions, states)  # (B, L, d)
         recon = self.decode(latents)  # (B, L, C, H', W')
         images = self.reconstruction_target(images)
 
@@ -386,6 +431,7 @@ class LatentWorldModel(nn.Module):
         actions: Tensor,
         valid: Tensor | None = None,
         errors: dict[str, Tensor] | None = None,
+        states: Tensor | None = None,
     ) -> tuple[Tensor, dict[str, Tensor]]:
         """L_dyn = mean over batch of 1/(N_dyn (T_pred+1)) sum_j sum_k [w_state e_state + w_rec1 e_rec1 + w_rec2 e_rec2].
 
@@ -393,7 +439,11 @@ class LatentWorldModel(nn.Module):
         Shapes as in `multiple_shooting_errors`. Returns (scalar loss, the three unweighted terms).
         `errors`: the output of `multiple_shooting_errors` on the same inputs, if already computed.
         """
-        err = errors if errors is not None else self.multiple_shooting_errors(images, actions, valid)
+        err = (
+            errors
+            if errors is not None
+            else self.multiple_shooting_errors(images, actions, valid, states=states)
+        )
         mask = err["mask"]
         terms = {
             "state": masked_mean(err["state"].mean(-1), mask),
@@ -459,7 +509,7 @@ class LatentWorldModelPolicy(CheckedLoadingMixin, PreTrainedPolicy):
         pads = [batch[k] for k in (f"{key}_is_pad", f"{ACTION}_is_pad") if k in batch]
         if pads:
             valid = ~torch.stack(pads).any(dim=0)
-        loss, terms = self.model.loss(images, actions, valid)
+        loss, terms = self.model.loss(images, actions, valid, states=batch.get(self.config.state_key))
         logs = {
             "loss_state": as_float(terms["state"]),
             "loss_rec1": as_float(terms["rec1"]),
@@ -475,11 +525,21 @@ class LatentWorldModelPolicy(CheckedLoadingMixin, PreTrainedPolicy):
         """True when ``encode`` also reads I_{k-1} (``frame_difference``): a filter's tracker keeps it."""
         return self.model.uses_previous_image
 
+    @property
+    def uses_proprio(self) -> bool:
+        """True when ``encode`` also reads entries of the raw state (``proprio_state_indices``)."""
+        return self.model.uses_proprio
+
     def encode(
-        self, image: Tensor, x_prev: Tensor, u_prev: Tensor, previous_image: Tensor | None = None
+        self,
+        image: Tensor,
+        x_prev: Tensor,
+        u_prev: Tensor,
+        previous_image: Tensor | None = None,
+        state: Tensor | None = None,
     ) -> Tensor:
         """image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> x (B, d). See `LatentWorldModel.encode`."""
-        return self.model.encode(image, x_prev, u_prev, previous_image)
+        return self.model.encode(image, x_prev, u_prev, previous_image, state)
 
     def decode(self, x: Tensor) -> Tensor:
         """x (..., d) -> image (..., C, H, W) in [0, 1]."""
