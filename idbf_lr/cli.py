@@ -24,13 +24,13 @@ def _sigterm_as_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def _env_options(pairs: list[str] | None) -> dict:
+def _env_options(pairs: list[str] | None, flag: str = "--env-option") -> dict:
     """``["name=value", ...]`` -> {name: value} with numbers parsed (one-line error otherwise)."""
     options = {}
     for pair in pairs or []:
         name, sep, value = pair.partition("=")
         if not sep or not name:
-            raise ValueError(f"--env-option takes name=value, got {pair!r}")
+            raise ValueError(f"{flag} takes name=value, got {pair!r}")
         try:
             options[name] = json.loads(value)
         except json.JSONDecodeError:
@@ -62,6 +62,7 @@ def _cmd_collect(args: argparse.Namespace) -> None:
         videos=args.videos,
         shard_size=args.shard_size,
         env_options=_env_options(args.env_option),
+        demonstrator=_env_options(args.demonstrator_option, "--demonstrator-option"),
     )
     repo_id = args.repo_id or f"local/idbf_{args.env}"
     root = Path(args.root) if args.root else Path("data") / repo_id.replace("/", "__")
@@ -434,6 +435,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="store frames as AV1 video (smaller) instead of PNG images",
     )
     _add_env_option_flag(collect, "a keyword argument of the simulator, recorded with the dataset")
+    collect.add_argument(
+        "--demonstrator-option",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a field of the env's demonstrator config, recorded with the dataset (e.g. driving's "
+        "steering_noise=0.3: more varied steering; idbf_lr/data/demonstrators.py); repeatable",
+    )
     collect.add_argument("--workers", type=int, default=1, help="processes collecting shards in parallel")
     collect.add_argument("--shard-size", type=int, default=100, help="episodes per resumable shard")
     collect.set_defaults(func=_cmd_collect)

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from idbf_lr.data.demonstrators import make_demonstrator
+from idbf_lr.data.demonstrators import check_demonstrator_options, make_demonstrator
 from idbf_lr.envs.spec import ENV_SPECS, EnvSpec, check_env_options, get_env_spec
 
 COLLECTION_FILE = "idbf_collection.json"
@@ -59,6 +59,7 @@ class CollectionConfig:
         get_env_spec(self.env)
         try:
             check_env_options(self.env, self.env_options)  # before any folder is made
+            check_demonstrator_options(self.env, self.demonstrator)
         except ValueError as error:
             raise CollectionError(str(error)) from error
         if self.episodes <= 0:

@@ -8,7 +8,7 @@ in the dataclass configs below and are stored with every dataset.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import torch
@@ -156,6 +156,20 @@ class DrivingDemonstrator:
                 return Rollout(states[: t + 2], actions[: t + 1], safe=False)
             states[t + 1] = env.state
         return Rollout(states, actions, safe=True)
+
+
+def check_demonstrator_options(env_name: str, overrides: dict) -> None:
+    """A one-line ValueError if ``overrides`` are not fields of env ``env_name``'s demonstrator config."""
+    get_env_spec(env_name)
+    config_class = NavRandomActionConfig if env_name == "nav" else DrivingDemonstratorConfig
+    accepted = {f.name for f in fields(config_class)}
+    unknown = sorted(set(overrides) - accepted)
+    if unknown:
+        raise ValueError(
+            f"unknown demonstrator option {unknown[0]!r} for {env_name} (fields of {config_class.__name__}: "
+            f"{', '.join(sorted(accepted))})"
+        )
+    config_class(**overrides)  # its own range checks
 
 
 def make_demonstrator(

@@ -257,3 +257,36 @@ def test_lerobot_dataset_viz_writes_an_rrd(tiny_nav_dataset, tmp_path):
         command, check=True, capture_output=True, env={**os.environ, "HF_HUB_OFFLINE": "1"}, timeout=300
     )
     assert list(tmp_path.glob("*.rrd"))
+
+
+def test_demonstrator_options_change_the_actions_and_are_recorded(tmp_path):
+    root = tmp_path / "noisy"
+    main(
+        ["collect", "--env", "driving", "--episodes", "2", "--episode-length", "20", "--root", str(root),
+         "--repo-id", "local/noisy", "--demonstrator-option", "steering_noise=0.4"]
+    )  # fmt: skip
+    recorded = json.loads((root / "meta" / "idbf_collection.json").read_text())
+    assert recorded["demonstrator"] == {"steering_noise": 0.4}
+    noisy = _actions(_load("local/noisy", root))
+    plain_root = tmp_path / "plain"
+    main(["collect", "--env", "driving", "--episodes", "2", "--episode-length", "20", "--root", str(plain_root),
+          "--repo-id", "local/plain"])  # fmt: skip
+    plain = _actions(_load("local/plain", plain_root))
+    # White steering noise of std 0.4 instead of 0.08: the step-to-step steering changes grow.
+    assert np.diff(noisy[:, 1]).std() > 2 * np.diff(plain[:, 1]).std()
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        ("wobble=1", "unknown demonstrator option 'wobble' for driving"),
+        ("steering_noise", "takes name=value"),
+    ],
+)
+def test_a_bad_demonstrator_option_is_refused_before_anything_is_written(capsys, tmp_path, option, message):
+    error = _cli_error(
+        capsys,
+        ["collect", "--env", "driving", "--episodes", "1", "--root", str(tmp_path / "d"),
+         "--demonstrator-option", option],
+    )  # fmt: skip
+    assert message in error and list(tmp_path.iterdir()) == []

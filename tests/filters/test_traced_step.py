@@ -103,7 +103,9 @@ def test_a_proprio_idbf_filters_eagerly_on_the_observed_state():
     image, u_ref = torch.rand(2, 3, 64, 64), torch.zeros(2, 2)
     speeds = torch.tensor([[0.0, 0.0], [0.0, 3.0]])
     _, diagnostics = barrier_filter.filter({"observation.image": image, "observation.state": speeds}, u_ref)
-    expected = model.barrier(model.encode(image, torch.zeros(2, model.latent_dim), torch.zeros(2, 2), state=speeds))
+    expected = model.barrier(
+        model.encode(image, torch.zeros(2, model.latent_dim), torch.zeros(2, 2), state=speeds)
+    )
     torch.testing.assert_close(diagnostics.barrier, expected.double(), atol=1e-5, rtol=1e-5)
     barrier_filter.reset()
     with pytest.raises(ValueError, match="reads 'observation.state'.*lacks"):

@@ -546,13 +546,18 @@ def test_proprio_world_model_trains_on_the_batch_state_and_round_trips(tmp_path)
     policy.eval()
     assert loaded.config.proprio_state_indices == (0, 1)
     torch.testing.assert_close(
-        loaded.model.encode_sequence(images, actions, states), policy.model.encode_sequence(images, actions, states)
+        loaded.model.encode_sequence(images, actions, states),
+        policy.model.encode_sequence(images, actions, states),
     )
 
 
 @pytest.mark.parametrize(
     ("indices", "match"),
-    [((2,), r"out of range for 'observation.state' of shape \(2,\)"), ((1, 1), "distinct"), ((-1,), "distinct")],
+    [
+        ((2,), r"out of range for 'observation.state' of shape \(2,\)"),
+        ((1, 1), "distinct"),
+        ((-1,), "distinct"),
+    ],
 )
 def test_bad_proprio_indices_raise_one_line(indices, match) -> None:
     with pytest.raises(ValueError, match=match):
