@@ -17,7 +17,10 @@ world model predicts x_pred_k under the same actions. Reported, over the drives 
   (and, as a diagnostic outside the gate, the same with quadratic features of the latent);
 - the barrier-free form of the Lie test: the correlation (per drive, over steps and latent dimensions,
   median over drives) of the world model's velocity f(x) + g(x) u at x_true_k against the finite
-  difference (x_true_{k+1} - x_true_k) / dt. If it holds, every smooth B's Lie derivative follows.
+  difference (x_true_{k+1} - x_true_k) / dt. If it holds, every smooth B's Lie derivative follows;
+  ``latent_ahead`` (a diagnostic outside the gate) pools the same comparison over n = 1, 5, 10 steps:
+  predicted against observed latent displacement, which tells frame-to-frame encoder jitter (low at 1,
+  high at 10) from dynamics that are wrong at every scale.
 
 The checked policy is an iDBF (all of the above) or a bare latent world model (probes and latent
 velocity only: the gate for a world model before any barrier is trained on it). ``warmup`` real frames
@@ -71,6 +74,13 @@ def _correlation_and_slope(observed: np.ndarray, predicted: np.ndarray) -> tuple
     if len(observed) < 2 or np.std(observed) == 0 or np.std(predicted) == 0:
         return float("nan"), float("nan")
     return float(np.corrcoef(observed, predicted)[0, 1]), float(np.polyfit(observed, predicted, 1)[0])
+
+
+def _pooled_correlation(observed: list[np.ndarray], predicted: list[np.ndarray]) -> dict:
+    """Correlation and slope of predicted against observed changes, pooled over drives."""
+    obs, pred = np.concatenate(observed), np.concatenate(predicted)
+    correlation, slope = _correlation_and_slope(obs, pred)
+    return {"correlation": correlation, "slope": slope, "values": int(obs.size)}
 
 
 def _barrier_figures(
@@ -148,6 +158,8 @@ def prediction_check(
     lead_true, lead_pred, correlations, slopes, velocity_correlations = [], [], [], [], []
     ahead_observed: dict[int, list[float]] = {n: [] for n in AHEAD}
     ahead_predicted: dict[int, list[float]] = {n: [] for n in AHEAD}
+    latent_ahead_observed: dict[int, list[np.ndarray]] = {n: [] for n in AHEAD}
+    latent_ahead_predicted: dict[int, list[np.ndarray]] = {n: [] for n in AHEAD}
     probe_latents, probe_targets, probe_drive = [], [], []
     tries = 0
     while len(velocity_correlations) < drives and tries < 50 * drives:
@@ -186,18 +198,24 @@ def prediction_check(
         probe_targets.append(np.array([[t[k] for k in sorted(t)] for t in targets]))
         probe_drive.append(np.full(len(frames), len(velocity_correlations)))
         velocity_correlations.append(velocity_correlation)
+        ahead_latents = {}  # n -> x_pred n steps ahead of each x_true_k under the drive's action
+        for n in AHEAD:
+            if len(frames) > n:
+                origins = x_true[:-n]
+                ahead_latents[n] = world_model.predict(origins, u[0, 0].expand(len(origins), n, u.shape[-1]))[
+                    :, -1
+                ]
+                latent_ahead_observed[n].append((x_true[n:] - origins).flatten().numpy())
+                latent_ahead_predicted[n].append((ahead_latents[n] - origins).flatten().numpy())
         if not has_barrier:
             continue
         x_pred = world_model.predict(x_true[:1], u[:, :-1])[0]  # (L, d), index 0 = x_true_0
         b_true, b_pred = policy.barrier(x_true).numpy(), policy.barrier(x_pred).numpy()
         _, lie_f, lie_g = evaluate_lie_derivatives(policy, x_true[:-1])
         predicted_rate = barrier_derivative(lie_f, lie_g, u[0, 1:]).numpy()
-        for n in AHEAD:  # B change n steps ahead: observed vs predicted from each x_true_k
-            if len(frames) > n:
-                origins = x_true[:-n]
-                ahead = world_model.predict(origins, u[0, 0].expand(len(origins), n, u.shape[-1]))[:, -1]
-                ahead_observed[n] += (b_true[n:] - b_true[:-n]).tolist()
-                ahead_predicted[n] += (policy.barrier(ahead).numpy() - b_true[:-n]).tolist()
+        for n, ahead in ahead_latents.items():  # B change n steps ahead: observed vs predicted
+            ahead_observed[n] += (b_true[n:] - b_true[:-n]).tolist()
+            ahead_predicted[n] += (policy.barrier(ahead).numpy() - b_true[:-n]).tolist()
         observed_rate = np.diff(b_true) / dt
         lead_true.append(_steps_before_contact(b_true, len(frames) - 1))
         lead_pred.append(_steps_before_contact(b_pred, len(frames) - 1))
@@ -222,6 +240,11 @@ def prediction_check(
     finite = [c for c in velocity_correlations if not np.isnan(c)]
     report["latent_velocity_vs_observed"] = {
         "correlation_median": float(np.median(finite)) if finite else None
+    }
+    report["latent_ahead"] = {  # diagnostic, not the gate: the same test over n steps instead of one dt
+        str(n): _pooled_correlation(latent_ahead_observed[n], latent_ahead_predicted[n])
+        for n in AHEAD
+        if latent_ahead_observed[n]
     }
     if has_barrier:
         report.update(

@@ -28,7 +28,9 @@ def test_prediction_check_reports_the_gate(env, request):
     policy = load_policy(REPO / "policies" / env / "idbf", "idbf").policy
     report = prediction_check(policy, repo_id, root, env, drives=4, horizon=30)
     assert report["drives"] == 4 and report["tries"] >= 4
-    assert set(report["ahead"]) == {"1", "5", "10"}
+    assert set(report["ahead"]) == {"1", "5", "10"} and set(report["latent_ahead"]) == {"1", "5", "10"}
+    if env == "nav":  # the nav world model passes the gate: it foresees where the latent goes
+        assert report["latent_ahead"]["5"]["correlation"] > 0.8
     assert set(report["probe_r2"]) == ({"x", "y"} if env == "nav" else {"speed", "steering"})
     lie = report["lie_derivative_vs_observed"]["correlation_median"]
     assert lie is None or -1.0 <= lie <= 1.0
@@ -59,6 +61,11 @@ def test_prediction_check_of_a_bare_world_model_with_warmup(tiny_driving_dataset
     report = prediction_check(WorldModelOnly(), repo_id, root, "driving", drives=3, horizon=30, warmup=5)
     assert report["checked"] == "world_model" and report["warmup_frames"] == 5
     assert "lie_derivative_vs_observed" not in report and "ahead" not in report
+    for n in ("1", "5", "10"):
+        assert (
+            -1.0 <= report["latent_ahead"][n]["correlation"] <= 1.0
+            and report["latent_ahead"][n]["values"] > 0
+        )
     velocity = report["latent_velocity_vs_observed"]["correlation_median"]
     assert velocity is not None and -1.0 <= velocity <= 1.0
     assert report["gate"]["passed"] == (
@@ -71,3 +78,14 @@ def test_prediction_check_refuses_a_warmup_longer_than_every_episode(tiny_nav_da
     policy = load_policy(REPO / "policies" / "nav" / "idbf", "idbf").policy
     with pytest.raises(ValueError, match="warm-up of 10000 frames"):
         prediction_check(policy, repo_id, root, "nav", drives=1, warmup=10000)
+
+
+def test_pooled_correlation_of_exact_predictions_is_one_with_slope_one():
+    from idbf_lr.eval.prediction_check import _pooled_correlation
+
+    observed = [np.array([0.0, 1.0, 2.0]), np.array([-1.0, 0.5])]
+    exact = _pooled_correlation(observed, observed)
+    assert exact["correlation"] == pytest.approx(1.0) and exact["slope"] == pytest.approx(1.0)
+    assert exact["values"] == 5
+    halved = _pooled_correlation(observed, [0.5 * o for o in observed])
+    assert halved["correlation"] == pytest.approx(1.0) and halved["slope"] == pytest.approx(0.5)
