@@ -31,10 +31,13 @@ from idbf_lr.policies.idbf.barrier import Barrier
 from idbf_lr.policies.idbf.configuration_idbf import WORLD_MODEL_ARCHITECTURE_FIELDS, IDBFConfig
 from idbf_lr.policies.idbf.loss import idbf_loss_terms
 from idbf_lr.policies.idbf.sampler import ContrastiveSampler, ContrastiveSamplerConfig
-from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModel
+from idbf_lr.policies.latent_world_model.modeling_latent_world_model import (
+    LatentWorldModel,
+    WorldModelSurface,
+)
 
 
-class IDBFPolicy(PreTrainedPolicy):
+class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
     """LeRobot wrapper: `forward(batch)` returns L_iDBF + w_dyn L_dyn; the filter uses the methods below.
 
     Batches are LeRobot sequences: batch[image_key] (B, L, C, H, W) in [0, 1], batch["action"] (B, L, m),
@@ -161,37 +164,10 @@ class IDBFPolicy(PreTrainedPolicy):
         """Seconds per world-model step (one dataset frame)."""
         return self.model.dt
 
-    def predict(self, x0: Tensor, u_seq: Tensor, per_head: bool = False) -> Tensor:
-        """The world model's zero-order-hold prediction: x0 (B, d), u_seq (B, T, m) -> (B, T + 1, d)."""
-        return self.model.predict(x0, u_seq, per_head=per_head)
-
     @property
     def filter_margin(self) -> float:
         """The run-time margin b0 recommended with this checkpoint (0: the paper)."""
         return self.config.filter_margin
-
-    @property
-    def uses_previous_image(self) -> bool:
-        """True when ``encode`` also reads I_{k-1} (a ``frame_difference`` world model)."""
-        return self.model.uses_previous_image
-
-    @property
-    def uses_proprio(self) -> bool:
-        """True when ``encode`` also reads entries of the raw state (``proprio_state_indices``)."""
-        return self.model.uses_proprio
-
-    def encode(
-        self,
-        image: Tensor,
-        x_prev: Tensor,
-        u_prev: Tensor,
-        previous_image: Tensor | None = None,
-        state: Tensor | None = None,
-    ) -> Tensor:
-        """image (B, C, H, W) in [0, 1], x_prev (B, d), u_prev (B, m) -> x (B, d); ``previous_image``
-        I_{k-1} (B, C, H, W) for a ``frame_difference`` world model (``None``: no motion); ``state``
-        (B, s) raw, for a world model with ``proprio_state_indices``."""
-        return self.model.encode(image, x_prev, u_prev, previous_image, state)
 
     def encode_still(self, image: Tensor, iterations: int = 5, state: Tensor | None = None) -> Tensor:
         """Latent of a robot at rest: iterate x <- E(I, x, 0) from x = 0; image (B, C, H, W) -> (B, d).
@@ -212,14 +188,6 @@ class IDBFPolicy(PreTrainedPolicy):
     def barrier_with_gradient(self, x: Tensor) -> tuple[Tensor, Tensor]:
         """B (N,) and dB/dx (N, d) at x (N, d) in closed form (the filter's fast path; no autograd)."""
         return self.barrier_net.value_and_gradient(x)
-
-    def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """Head-averaged f (B, d), g (B, d, m): the control-affine model the QP uses."""
-        return self.model.dynamics(x)
-
-    def ensemble_velocity(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
-        """x (B, d), u (B, N, m) -> mean (B, N, d), var (B, N) over the dynamics heads."""
-        return self.model.ensemble_velocity(x, u)
 
     # --- training ----------------------------------------------------------------------------------
 

@@ -459,7 +459,55 @@ class LatentWorldModel(nn.Module):
 # --- the LeRobot wrapper --------------------------------------------------------------------------
 
 
-class LatentWorldModelPolicy(CheckedLoadingMixin, PreTrainedPolicy):
+class WorldModelSurface:
+    """What a filter and the evaluations use of a policy that holds a ``LatentWorldModel`` as ``self.model``:
+    the recursive encoder, the decoder and the dynamics, delegated (``LatentWorldModelPolicy``, ``IDBFPolicy``)."""
+
+    model: LatentWorldModel
+
+    @property
+    def uses_previous_image(self) -> bool:
+        """True when ``encode`` also reads I_{k-1} (``frame_difference``): a filter's tracker keeps it."""
+        return self.model.uses_previous_image
+
+    @property
+    def uses_proprio(self) -> bool:
+        """True when ``encode`` also reads entries of the raw state (``proprio_state_indices``)."""
+        return self.model.uses_proprio
+
+    def encode(
+        self,
+        image: Tensor,
+        x_prev: Tensor,
+        u_prev: Tensor,
+        previous_image: Tensor | None = None,
+        state: Tensor | None = None,
+    ) -> Tensor:
+        """image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> x (B, d). See `LatentWorldModel.encode`."""
+        return self.model.encode(image, x_prev, u_prev, previous_image, state)
+
+    def decode(self, x: Tensor) -> Tensor:
+        """x (..., d) -> image (..., C, H, W) in [0, 1]."""
+        return self.model.decode(x)
+
+    def head_dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """x (B, d) -> f (B, K, d), g (B, K, d, m), every head."""
+        return self.model.head_dynamics(x)
+
+    def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
+        """x (B, d) -> head-averaged f (B, d), g (B, d, m)."""
+        return self.model.dynamics(x)
+
+    def predict(self, x0: Tensor, u_seq: Tensor, per_head: bool = False) -> Tensor:
+        """x0 (B, d), u_seq (B, T, m) -> (B, T + 1, d) (per_head: (B, T + 1, K, d))."""
+        return self.model.predict(x0, u_seq, per_head=per_head)
+
+    def ensemble_velocity(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
+        """x (B, d), u (B, N, m) -> mean (B, N, d), var (B, N)."""
+        return self.model.ensemble_velocity(x, u)
+
+
+class LatentWorldModelPolicy(CheckedLoadingMixin, WorldModelSurface, PreTrainedPolicy):
     """LeRobot wrapper around `LatentWorldModel`: trained by `lerobot-train`, not an action policy.
 
     `forward(batch)` expects LeRobot sequence batches: batch[image_key] (B, L, C, H, W) in [0, 1],
@@ -517,49 +565,6 @@ class LatentWorldModelPolicy(CheckedLoadingMixin, PreTrainedPolicy):
             "state_constant_baseline": as_float(terms["constant_baseline"]),  # ||x_t - x_{t+k}||^2
         }
         return loss, logs
-
-    # --- what filters use (delegates to the model) ------------------------------------------------
-
-    @property
-    def uses_previous_image(self) -> bool:
-        """True when ``encode`` also reads I_{k-1} (``frame_difference``): a filter's tracker keeps it."""
-        return self.model.uses_previous_image
-
-    @property
-    def uses_proprio(self) -> bool:
-        """True when ``encode`` also reads entries of the raw state (``proprio_state_indices``)."""
-        return self.model.uses_proprio
-
-    def encode(
-        self,
-        image: Tensor,
-        x_prev: Tensor,
-        u_prev: Tensor,
-        previous_image: Tensor | None = None,
-        state: Tensor | None = None,
-    ) -> Tensor:
-        """image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> x (B, d). See `LatentWorldModel.encode`."""
-        return self.model.encode(image, x_prev, u_prev, previous_image, state)
-
-    def decode(self, x: Tensor) -> Tensor:
-        """x (..., d) -> image (..., C, H, W) in [0, 1]."""
-        return self.model.decode(x)
-
-    def head_dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """x (B, d) -> f (B, K, d), g (B, K, d, m), every head."""
-        return self.model.head_dynamics(x)
-
-    def dynamics(self, x: Tensor) -> tuple[Tensor, Tensor]:
-        """x (B, d) -> head-averaged f (B, d), g (B, d, m)."""
-        return self.model.dynamics(x)
-
-    def predict(self, x0: Tensor, u_seq: Tensor, per_head: bool = False) -> Tensor:
-        """x0 (B, d), u_seq (B, T, m) -> (B, T + 1, d) (per_head: (B, T + 1, K, d))."""
-        return self.model.predict(x0, u_seq, per_head=per_head)
-
-    def ensemble_velocity(self, x: Tensor, u: Tensor) -> tuple[Tensor, Tensor]:
-        """x (B, d), u (B, N, m) -> mean (B, N, d), var (B, N)."""
-        return self.model.ensemble_velocity(x, u)
 
     # --- not an action policy ---------------------------------------------------------------------
 
