@@ -19,10 +19,10 @@ DATASETS = {
 TABLE1 = {"nav": "Table 1 nav (20 episodes, seed 0)", "driving": "Table 1 driving (20 episodes, seed 0)"}
 HEADLINE = {
     ("nav", "idbf"): [
-        Metric("auc_safe_vs_collision", 0.984, "local/idbf_nav_test"),
+        Metric("auc_safe_vs_collision", 0.986, "local/idbf_nav_test"),
         Metric("table1_collision_rate_percent", 0.0, TABLE1["nav"]),
-        Metric("table1_intervention", 83.7, TABLE1["nav"]),
-        Metric("robust_suite_goals_reached_percent", 78.3, "nav robustness suite (seeds 5000+)"),
+        Metric("table1_intervention", 66.0, TABLE1["nav"]),
+        Metric("robust_suite_goals_reached_percent", 87.0, "nav robustness suite (seeds 5000+)"),
     ],
     ("driving", "idbf"): [
         Metric("auc_safe_vs_collision", 0.860, "local/idbf_driving_test"),
@@ -33,7 +33,7 @@ HEADLINE = {
     ("driving", "bc_density"): [Metric("held_out_nll", -0.760, "local/idbf_driving (last 10 % of episodes)")],
     ("nav", "filtered_reference"): [
         Metric("table1_collision_rate_percent", 0.0, TABLE1["nav"]),
-        Metric("table1_intervention", 83.7, TABLE1["nav"]),
+        Metric("table1_intervention", 66.0, TABLE1["nav"]),
     ],
     ("driving", "filtered_reference"): [
         Metric("table1_collision_rate_percent", 4.26, TABLE1["driving"] + ", out-of-distribution fallback"),
