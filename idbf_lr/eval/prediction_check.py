@@ -76,7 +76,7 @@ def _correlation_and_slope(observed: np.ndarray, predicted: np.ndarray) -> tuple
     return float(np.corrcoef(observed, predicted)[0, 1]), float(np.polyfit(observed, predicted, 1)[0])
 
 
-def _pooled_correlation(observed: list[np.ndarray], predicted: list[np.ndarray]) -> dict:
+def pooled_correlation(observed: list[np.ndarray], predicted: list[np.ndarray]) -> dict:
     """Correlation and slope of predicted against observed changes, pooled over drives."""
     obs, pred = np.concatenate(observed), np.concatenate(predicted)
     correlation, slope = _correlation_and_slope(obs, pred)
@@ -242,7 +242,7 @@ def prediction_check(
         "correlation_median": float(np.median(finite)) if finite else None
     }
     report["latent_ahead"] = {  # diagnostic, not the gate: the same test over n steps instead of one dt
-        str(n): _pooled_correlation(latent_ahead_observed[n], latent_ahead_predicted[n])
+        str(n): pooled_correlation(latent_ahead_observed[n], latent_ahead_predicted[n])
         for n in AHEAD
         if latent_ahead_observed[n]
     }

@@ -80,12 +80,12 @@ def test_prediction_check_refuses_a_warmup_longer_than_every_episode(tiny_nav_da
         prediction_check(policy, repo_id, root, "nav", drives=1, warmup=10000)
 
 
-def test_pooled_correlation_of_exact_predictions_is_one_with_slope_one():
-    from idbf_lr.eval.prediction_check import _pooled_correlation
+def testpooled_correlation_of_exact_predictions_is_one_with_slope_one():
+    from idbf_lr.eval.prediction_check import pooled_correlation
 
     observed = [np.array([0.0, 1.0, 2.0]), np.array([-1.0, 0.5])]
-    exact = _pooled_correlation(observed, observed)
+    exact = pooled_correlation(observed, observed)
     assert exact["correlation"] == pytest.approx(1.0) and exact["slope"] == pytest.approx(1.0)
     assert exact["values"] == 5
-    halved = _pooled_correlation(observed, [0.5 * o for o in observed])
+    halved = pooled_correlation(observed, [0.5 * o for o in observed])
     assert halved["correlation"] == pytest.approx(1.0) and halved["slope"] == pytest.approx(0.5)
