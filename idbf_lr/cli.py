@@ -24,7 +24,7 @@ def _sigterm_as_interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def _env_options(pairs: list[str] | None, flag: str = "--env-option") -> dict:
+def _name_values(pairs: list[str] | None, flag: str = "--env-option") -> dict:
     """``["name=value", ...]`` -> {name: value} with numbers parsed (one-line error otherwise)."""
     options = {}
     for pair in pairs or []:
@@ -39,7 +39,7 @@ def _env_options(pairs: list[str] | None, flag: str = "--env-option") -> dict:
 
 
 def _add_env_option_flag(parser: argparse.ArgumentParser, what: str) -> None:
-    """``--env-option NAME=VALUE`` (repeatable), read by ``_env_options``."""
+    """``--env-option NAME=VALUE`` (repeatable), read by ``_name_values``."""
     parser.add_argument(
         "--env-option",
         action="append",
@@ -61,8 +61,8 @@ def _cmd_collect(args: argparse.Namespace) -> None:
         seed=args.seed,
         videos=args.videos,
         shard_size=args.shard_size,
-        env_options=_env_options(args.env_option),
-        demonstrator=_env_options(args.demonstrator_option, "--demonstrator-option"),
+        env_options=_name_values(args.env_option),
+        demonstrator=_name_values(args.demonstrator_option, "--demonstrator-option"),
     )
     repo_id = args.repo_id or f"local/idbf_{args.env}"
     root = Path(args.root) if args.root else Path("data") / repo_id.replace("/", "__")
@@ -209,7 +209,7 @@ def _cmd_eval(args: argparse.Namespace) -> None:
         ood=args.ood,
         constraint=args.constraint,
         horizon_steps=args.horizon_steps,
-        env_options=_env_options(args.env_option),
+        env_options=_name_values(args.env_option),
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
         ensemble_thresholds=tuple(args.ensemble_thresholds) if args.ensemble_thresholds else None,
     )

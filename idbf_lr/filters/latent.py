@@ -20,9 +20,12 @@ class LatentTracker:
     actually applied. Envs whose step was not finite keep their last finite latent.
     """
 
-    def __init__(self, encoder: LatentEncoder, state_key: str = "observation.state") -> None:
+    def __init__(self, encoder: LatentEncoder, state_key: str | None = None) -> None:
         self.encoder = encoder
-        self.state_key = state_key
+        # Where an encoder with proprioception finds the state: its config's ``state_key`` by default.
+        self.state_key = state_key or getattr(
+            getattr(encoder, "config", None), "state_key", "observation.state"
+        )
         self.x_prev: torch.Tensor | None = None  # (B, d)
         self.u_prev: torch.Tensor | None = None  # (B, m)
         # I_{k-1} (B, C, H, W) for encoders that read it (``uses_previous_image``); None: no previous frame.

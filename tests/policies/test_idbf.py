@@ -42,12 +42,8 @@ def test_no_kept_candidates_gives_a_zero_unsafe_term():
     assert terms["unsafe"].item() == 0.0
 
 
-def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatch):
-    torch.manual_seed(0)
-    policy = IDBFPolicy(tiny_config(num_candidates=32, density_threshold=0.25, contrastive_steps=3))
-    # A fake BC density: pi(u | s) = 1 where u_0 > 0, else 0.01 (only the sign of u_0 matters).
-    fake = lambda condition, candidates: torch.where(candidates[..., 0] > 0, 0.0, math.log(0.01))  # noqa: E731
-    monkeypatch.setattr(policy.sampler, "candidate_log_density", fake)
+def record_rand(monkeypatch) -> dict:
+    """Patch torch.rand to keep its last draw under ``["u"]`` (the sampler's uniform candidates in [0, 1))."""
     captured = {}
     original_rand = torch.rand
 
@@ -56,6 +52,16 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
         return captured["u"]
 
     monkeypatch.setattr(torch, "rand", recording_rand)
+    return captured
+
+
+def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatch):
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config(num_candidates=32, density_threshold=0.25, contrastive_steps=3))
+    # A fake BC density: pi(u | s) = 1 where u_0 > 0, else 0.01 (only the sign of u_0 matters).
+    fake = lambda condition, candidates: torch.where(candidates[..., 0] > 0, 0.0, math.log(0.01))  # noqa: E731
+    monkeypatch.setattr(policy.sampler, "candidate_log_density", fake)
+    captured = record_rand(monkeypatch)
     x_safe = torch.randn(5, policy.latent_dim)
     x_unsafe, _, kept_fraction, _ = policy.sampler.sample(x_safe, torch.zeros(5, 2))
     candidates = captured["u"] * 2 - 1
@@ -81,14 +87,7 @@ def test_support_test_drops_candidates_that_land_back_on_the_data(monkeypatch):
         return x0.unsqueeze(1) + away * steps / u_seq.shape[1]
 
     monkeypatch.setattr(policy.sampler.world_model, "predict", fake_predict)
-    captured = {}
-    original_rand = torch.rand
-
-    def recording_rand(*shape, **kwargs):
-        captured["u"] = original_rand(*shape, **kwargs)
-        return captured["u"]
-
-    monkeypatch.setattr(torch, "rand", recording_rand)
+    captured = record_rand(monkeypatch)
     x_safe = torch.randn(6, policy.latent_dim)
     samples = policy.sampler.sample(x_safe, torch.zeros(6, 2))
     leaves = captured["u"][..., 0] * 2 - 1 > 0

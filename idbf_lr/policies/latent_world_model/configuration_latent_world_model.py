@@ -65,7 +65,7 @@ class LatentWorldModelConfig(PreTrainedConfig):
     frame_difference: bool = False
     # Variant (off in the paper: empty): indices of `state_key` the encoder also reads, raw, as
     # proprioception, E(I_k, s_k, x_{k-1}, u_{k-1}): the robot's own sensors, such as a car's speedometer
-    # (driving's state is (x, y, heading, speed): (3,)). Never the pose: that is what the latent must learn
+    # (driving's state is (x, y, heading, speed): [3]). Never the pose: that is what the latent must learn
     # from the camera. A filter then needs the same state in its observation.
     proprio_state_indices: tuple[int, ...] = ()
     # Average-pool the camera image by this factor before the encoder; the decoder reconstructs the
