@@ -12,17 +12,17 @@ from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
 from tests.tiny_models import tiny_idbf_config
 
 
-def tiny_idbf() -> IDBFPolicy:
+def tiny_idbf(**overrides) -> IDBFPolicy:
     torch.manual_seed(0)
-    config = tiny_idbf_config(conv_channels=(4, 8))
+    config = tiny_idbf_config(conv_channels=(4, 8), **overrides)
     policy = IDBFPolicy(config).eval()
     policy.barrier_net.fit_input_normalization(torch.randn(20, config.latent_dim))
     return policy
 
 
-@pytest.mark.parametrize("batch", [1, 5])
-def test_traced_and_eager_filters_agree_over_a_rollout(batch):
-    model = tiny_idbf()
+@pytest.mark.parametrize(("batch", "encoder_prior"), [(1, "none"), (5, "none"), (5, "dynamics")])
+def test_traced_and_eager_filters_agree_over_a_rollout(batch, encoder_prior):
+    model = tiny_idbf(encoder_prior=encoder_prior)
     # b0 = 10 makes the constraint bind, so the QP projects and the numbers matter.
     filters = [
         IDBFQPFilter(model, [-1, -1], [1, 1], class_k=ClassK(alpha=1.0, b0=10.0), trace=trace)

@@ -289,6 +289,8 @@ def test_save_load_round_trip_gives_identical_outputs(tmp_path) -> None:
         ("ode_substeps", 0),
         ("image_error", "max"),
         ("w_state", -1.0),
+        ("w_one_step", -0.5),
+        ("encoder_prior", "kalman"),
         ("activation", "swish2"),
         ("conv_channels", ()),
         ("encoder_type", "resnet"),
@@ -562,3 +564,72 @@ def test_proprio_world_model_trains_on_the_batch_state_and_round_trips(tmp_path)
 def test_bad_proprio_indices_raise_one_line(indices, match) -> None:
     with pytest.raises(ValueError, match=match):
         LatentWorldModelPolicy(tiny_config(proprio_state_indices=indices))
+
+
+def test_dynamics_prior_encoder_adds_its_correction_to_one_ode_step_and_a_tracker_reproduces_training():
+    """encoder_prior "dynamics": x_k = Phi(x_{k-1}, u_{k-1}) + E(I_k, Phi(...), u_{k-1}); the one-step error
+    it reports is exactly the size of each correction, and the filter's tracker gets the same latents."""
+    from idbf_lr.filters.latent import LatentTracker
+
+    torch.manual_seed(0)
+    config = tiny_config(encoder_prior="dynamics", dynamics_hidden_dims=(), ensemble_size=2)
+    policy = LatentWorldModelPolicy(config).eval()
+    model = policy.model
+    set_linear_dynamics(model, torch.tensor([[0.0, 1.0], [-1.0, 0.0]]), torch.eye(2))
+    images, actions = random_sequences(config, batch=2)
+    latents, priors = model.encode_sequence_and_priors(images, actions)
+    features = model.image_features(images.flatten(0, 1)).unflatten(0, images.shape[:2])
+    for k in range(1, images.shape[1]):
+        phi = closed_form_step(
+            torch.tensor([[0.0, 1.0], [-1.0, 0.0]]), torch.eye(2), latents[:, k - 1], actions[:, k - 1], 0.1
+        )
+        torch.testing.assert_close(priors[:, k], phi, atol=1e-5, rtol=1e-4)  # rk4 step of the ODE
+        correction = model.encoder_head(torch.cat([features[:, k], priors[:, k], actions[:, k - 1]], dim=-1))
+        torch.testing.assert_close(latents[:, k], priors[:, k] + correction)
+    errors = model.multiple_shooting_errors(images, actions)
+    torch.testing.assert_close(errors["one_step"], ((latents - priors) ** 2).sum(-1))
+    assert not errors["one_step_mask"][:, 0].any() and errors["one_step_mask"][:, 1:].all()
+    tracker = LatentTracker(model)
+    for k in range(images.shape[1]):
+        x = tracker.encode(images[:, k])
+        torch.testing.assert_close(x, latents[:, k])
+        tracker.commit(x, actions[:, k])
+
+
+def test_one_step_weight_adds_the_one_step_error_after_the_warmup_and_trains_the_dynamics():
+    """w_one_step > 0 adds w * mean ||x_k - Phi(x_{k-1}, u_{k-1})||^2 over frames after the warm-up; its
+    gradient reaches the dynamics (also with the paper's free encoder) and the term is logged."""
+    torch.manual_seed(0)
+    images, actions = None, None
+    for prior in ("none", "dynamics"):
+        base = LatentWorldModelPolicy(tiny_config(encoder_prior=prior, warmup_frames=2))
+        weighted = LatentWorldModelPolicy(tiny_config(encoder_prior=prior, warmup_frames=2, w_one_step=3.0))
+        weighted.load_state_dict(base.state_dict())
+        if images is None:
+            images, actions = random_sequences(base.config)
+        errors = weighted.model.multiple_shooting_errors(images, actions)
+        mask = errors["one_step_mask"]
+        assert not mask[:, :3].any() and mask[:, 3:].all()  # frames 0..warmup are not predicted steps
+        expected = errors["one_step"][:, 3:].mean()
+        loss_base, _ = base.model.loss(images, actions)
+        loss, terms = weighted.model.loss(images, actions)
+        torch.testing.assert_close(terms["one_step"], expected)
+        torch.testing.assert_close(loss, loss_base + 3.0 * expected)
+        _, logs = weighted.forward({IMG: images, "action": actions})
+        assert logs["loss_one_step"] == pytest.approx(float(expected.detach()))
+    weighted.zero_grad()
+    terms["one_step"].backward()
+    assert weighted.model.dynamics_net.f[0].weight.grad.abs().sum() > 0
+
+
+def test_dynamics_prior_world_model_round_trips(tmp_path) -> None:
+    torch.manual_seed(0)
+    policy = LatentWorldModelPolicy(tiny_config(encoder_prior="dynamics", w_one_step=1.0))
+    images, actions = random_sequences(policy.config)
+    policy.save_pretrained(tmp_path)
+    loaded = LatentWorldModelPolicy.from_pretrained(tmp_path).eval()
+    policy.eval()
+    assert loaded.config.encoder_prior == "dynamics" and loaded.config.w_one_step == 1.0
+    torch.testing.assert_close(
+        loaded.model.encode_sequence(images, actions), policy.model.encode_sequence(images, actions)
+    )

@@ -24,6 +24,7 @@ from idbf_lr.policies.common import (
 )
 
 FIXED_STEP_METHODS = ("euler", "midpoint", "heun2", "heun3", "rk4")
+ENCODER_PRIORS = ("none", "dynamics")
 ADAPTIVE_METHODS = ("dopri5", "dopri8", "bosh3", "fehlberg2", "adaptive_heun")
 
 
@@ -68,6 +69,12 @@ class LatentWorldModelConfig(PreTrainedConfig):
     # (driving's state is (x, y, heading, speed): [3]). Never the pose: that is what the latent must learn
     # from the camera. A filter then needs the same state in its observation.
     proprio_state_indices: tuple[int, ...] = ()
+    # How E uses x_{k-1} and u_{k-1}. "none" (the paper): x_k = E(I_k, x_{k-1}, u_{k-1}), a free MLP.
+    # "dynamics" (predict, then correct, as a Kalman filter or an RSSM posterior does): the prior
+    # x~_k = Phi(x_{k-1}, u_{k-1}) is one zero-order-hold step of the latent ODE and E only adds a correction,
+    # x_k = x~_k + E(I_k, x~_k, u_{k-1}); with `w_one_step` the corrections are kept small, so the encoded
+    # latents move the way f + g u says they do.
+    encoder_prior: str = "none"
     # Average-pool the camera image by this factor before the encoder; the decoder reconstructs the
     # pooled image. 2 turns 64 x 64 into 32 x 32: 4x cheaper, and on nav it is what lets a CPU learn
     # the robot position (see docs/RESULTS.md).
@@ -100,6 +107,9 @@ class LatentWorldModelConfig(PreTrainedConfig):
     w_state: float = 1.0
     w_rec1: float = 1.0
     w_rec2: float = 1.0
+    # Variant (0 in the paper): weight of the one-step error ||x_k - Phi(x_{k-1}, u_{k-1})||^2 on every frame
+    # after the warm-up (with encoder_prior "dynamics": the size of the encoder's corrections).
+    w_one_step: float = 0.0
     image_error: str = "mean"  # ||I~ - I||^2 as "mean" (per-pixel MSE) or "sum" over C*H*W
 
     # Training presets.
@@ -149,7 +159,9 @@ class LatentWorldModelConfig(PreTrainedConfig):
             )
         if not (self.ode_rtol > 0 and self.ode_atol > 0):
             raise ValueError(f"`ode_rtol`/`ode_atol` must be > 0, got {self.ode_rtol}/{self.ode_atol}.")
-        for name in ("w_state", "w_rec1", "w_rec2"):
+        if self.encoder_prior not in ENCODER_PRIORS:
+            raise ValueError(f"`encoder_prior` must be one of {ENCODER_PRIORS}, got '{self.encoder_prior}'.")
+        for name in ("w_state", "w_rec1", "w_rec2", "w_one_step"):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}.")
         if self.image_error not in ("mean", "sum"):

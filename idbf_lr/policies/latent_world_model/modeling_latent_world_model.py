@@ -263,12 +263,35 @@ class LatentWorldModel(nn.Module):
         pooled = self.downsample(images.reshape(-1, *images.shape[-3:]))
         return pooled.reshape(*images.shape[:-2], *pooled.shape[-2:])
 
+    @property
+    def uses_dynamics_prior(self) -> bool:
+        """True when E predicts with the latent ODE and corrects (``encoder_prior`` "dynamics")."""
+        return self.config.encoder_prior == "dynamics"
+
+    def one_step(self, x: Tensor, u: Tensor) -> Tensor:
+        """Phi(x, u): one zero-order-hold step of ``dt`` seconds, averaged over the heads: x (B, d), u (B, m) -> (B, d)."""
+        cfg = self.config
+        heads = x.unsqueeze(-2).expand(*x.shape[:-1], self.ensemble_size, self.latent_dim)
+        step = zoh_step(
+            self.dynamics_net, heads, u, self.dt, cfg.ode_method, cfg.ode_substeps, cfg.ode_rtol, cfg.ode_atol
+        )
+        return step.mean(dim=-2)
+
     def encode_from_features(
         self, features: Tensor, x_prev: Tensor, u_prev: Tensor, proprio: Tensor | None = None
     ) -> Tensor:
         """The MLP part of E: features (B, F), [proprio (B, p)], x_prev (B, d), u_prev (B, m) -> x (B, d)."""
-        parts = [features, x_prev, u_prev] if proprio is None else [features, proprio, x_prev, u_prev]
-        return self.encoder_head(torch.cat(parts, dim=-1))
+        return self._encode_step(features, x_prev, u_prev, proprio)[0]
+
+    def _encode_step(
+        self, features: Tensor, x_prev: Tensor, u_prev: Tensor, proprio: Tensor | None
+    ) -> tuple[Tensor, Tensor | None]:
+        """(x_k (B, d), prior x~_k (B, d) or None without a dynamics prior)."""
+        prior = self.one_step(x_prev, u_prev) if self.uses_dynamics_prior else None
+        base = x_prev if prior is None else prior
+        parts = [features, base, u_prev] if proprio is None else [features, proprio, base, u_prev]
+        out = self.encoder_head(torch.cat(parts, dim=-1))
+        return (out, None) if prior is None else (prior + out, prior)
 
     def encode_sequence(self, images: Tensor, actions: Tensor, states: Tensor | None = None) -> Tensor:
         """Recursively encode a sequence from zeros: images (B, L, C, H, W), actions (B, L, m) -> (B, L, d).
@@ -277,6 +300,13 @@ class LatentWorldModel(nn.Module):
         only the small MLP recursion loops over time. ``states`` (B, L, s): the raw states, read when
         ``uses_proprio``.
         """
+        return self.encode_sequence_and_priors(images, actions, states)[0]
+
+    def encode_sequence_and_priors(
+        self, images: Tensor, actions: Tensor, states: Tensor | None = None
+    ) -> tuple[Tensor, Tensor | None]:
+        """`encode_sequence` and, with a dynamics prior, the priors x~_k = Phi(x_{k-1}, u_{k-1}) (B, L, d)
+        it corrected (index 0: Phi(0, 0)); None without one."""
         b, length = images.shape[:2]
         previous = torch.cat([images[:, :1], images[:, :-1]], dim=1) if self.uses_previous_image else None
         features = self.image_features(
@@ -285,12 +315,13 @@ class LatentWorldModel(nn.Module):
         proprio = self.proprio(states, b)
         x = images.new_zeros(b, self.latent_dim)
         u = images.new_zeros(b, self.action_dim)
-        latents = []
+        latents, priors = [], []
         for k in range(length):
-            x = self.encode_from_features(features[:, k], x, u, None if proprio is None else proprio[:, k])
+            x, prior = self._encode_step(features[:, k], x, u, None if proprio is None else proprio[:, k])
             u = actions[:, k]
             latents.append(x)
-        return torch.stack(latents, dim=1)
+            priors.append(prior)
+        return torch.stack(latents, dim=1), (None if priors[0] is None else torch.stack(priors, dim=1))
 
     def decode(self, x: Tensor) -> Tensor:
         """D(x): latents (..., d) -> images (..., C, H', W') in [0, 1], H' = H / image_downsample."""
@@ -375,7 +406,9 @@ class LatentWorldModel(nn.Module):
             rec1 (B, N_dyn, T_pred+1, K): image error of D(x~_{t_j+k|t_j});
             rec2 (B, N_dyn, T_pred+1): image error of D(x_{t_j+k}) (plain autoencoding);
             constant (B, N_dyn, T_pred+1): ||x_{t_j} - x_{t_j+k}||^2, the "latent stays constant" baseline;
-            mask (B, N_dyn, T_pred+1): True where frame t_j + k is real (all True without `valid`).
+            mask (B, N_dyn, T_pred+1): True where frame t_j + k is real (all True without `valid`);
+            one_step (B, L), one_step_mask (B, L): ||x_k - Phi(x_{k-1}, u_{k-1})||^2 and the frames it counts
+                on (after the warm-up, both frames real); only with a dynamics prior or ``w_one_step`` > 0.
         """
         cfg = self.config
         b, length = images.shape[:2]
@@ -388,7 +421,17 @@ class LatentWorldModel(nn.Module):
         n_win, t_pred = cfg.N_dyn, cfg.T_pred
         idx = self.window_index(images.device)  # (N, T+1)
 
-        latents = self.encode_sequence(images, actions, states)  # (B, L, d)
+        latents, priors = self.encode_sequence_and_priors(images, actions, states)  # (B, L, d)
+        if priors is None and cfg.w_one_step > 0:
+            priors = torch.cat(
+                [
+                    latents[:, :1],
+                    self.one_step(latents[:, :-1].flatten(0, 1), actions[:, :-1].flatten(0, 1)).unflatten(
+                        0, (b, length - 1)
+                    ),
+                ],
+                dim=1,
+            )
         recon = self.decode(latents)  # (B, L, C, H', W')
         images = self.reconstruction_target(images)
 
@@ -416,7 +459,15 @@ class LatentWorldModel(nn.Module):
             if valid is None
             else valid[:, idx]
         )
-        return {
+        errors = {}
+        if priors is not None:
+            # Frames after the warm-up whose predecessor is real: the one-step error of every such frame.
+            step_mask = torch.zeros(b, length, dtype=torch.bool, device=images.device)
+            step_mask[:, cfg.warmup_frames + 1 :] = True
+            if valid is not None:
+                step_mask[:, 1:] &= valid[:, 1:] & valid[:, :-1]
+            errors = {"one_step": ((latents - priors) ** 2).sum(-1), "one_step_mask": step_mask}
+        return errors | {
             "state": ((pred - target.unsqueeze(3)) ** 2).sum(-1),
             "rec1": img_err(pred_images, frames.unsqueeze(3)),
             "rec2": img_err(recon[:, idx], frames),
@@ -433,7 +484,8 @@ class LatentWorldModel(nn.Module):
         errors: dict[str, Tensor] | None = None,
         states: Tensor | None = None,
     ) -> tuple[Tensor, dict[str, Tensor]]:
-        """L_dyn = mean over batch of 1/(N_dyn (T_pred+1)) sum_j sum_k [w_state e_state + w_rec1 e_rec1 + w_rec2 e_rec2].
+        """L_dyn = mean over batch of 1/(N_dyn (T_pred+1)) sum_j sum_k [w_state e_state + w_rec1 e_rec1 + w_rec2 e_rec2]
+        (+ w_one_step times the mean one-step error, when it is computed).
 
         Head errors are averaged over the K heads; padded frames (valid False) are left out of the mean.
         Shapes as in `multiple_shooting_errors`. Returns (scalar loss, the three unweighted terms).
@@ -453,6 +505,9 @@ class LatentWorldModel(nn.Module):
         }
         cfg = self.config
         total = cfg.w_state * terms["state"] + cfg.w_rec1 * terms["rec1"] + cfg.w_rec2 * terms["rec2"]
+        if "one_step" in err:
+            terms["one_step"] = masked_mean(err["one_step"], err["one_step_mask"])
+            total = total + cfg.w_one_step * terms["one_step"]
         return total, terms
 
 
@@ -564,6 +619,8 @@ class LatentWorldModelPolicy(CheckedLoadingMixin, WorldModelSurface, PreTrainedP
             "loss_rec2": as_float(terms["rec2"]),
             "state_constant_baseline": as_float(terms["constant_baseline"]),  # ||x_t - x_{t+k}||^2
         }
+        if "one_step" in terms:
+            logs["loss_one_step"] = as_float(terms["one_step"])
         return loss, logs
 
     # --- not an action policy ---------------------------------------------------------------------
