@@ -633,3 +633,43 @@ def test_dynamics_prior_world_model_round_trips(tmp_path) -> None:
     torch.testing.assert_close(
         loaded.model.encode_sequence(images, actions), policy.model.encode_sequence(images, actions)
     )
+
+
+@pytest.mark.parametrize("encoder_prior", ["none", "dynamics"])
+def test_proprio_in_latent_makes_the_first_coordinates_the_measured_state(encoder_prior) -> None:
+    """With proprio_in_latent, x_k[:, :p] is the chosen state entries as measured, the rest is encoded, and
+    the filter's tracker and a saved copy give the same latents."""
+    from idbf_lr.filters.latent import LatentTracker
+
+    torch.manual_seed(0)
+    config = tiny_config(
+        latent_dim=3, proprio_state_indices=(1,), proprio_in_latent=True, encoder_prior=encoder_prior
+    )
+    policy = LatentWorldModelPolicy(config).eval()
+    images, actions = random_sequences(config, batch=2)
+    states = torch.randn(2, config.sequence_length, 2)
+    latents = policy.model.encode_sequence(images, actions, states)
+    assert latents.shape == (2, config.sequence_length, 3)
+    torch.testing.assert_close(latents[..., 0], states[..., 1])
+    other = states.clone()
+    other[..., 1] += 1.0
+    assert not torch.allclose(policy.model.encode_sequence(images, actions, other)[..., 1:], latents[..., 1:])
+    tracker = LatentTracker(policy.model)
+    for k in range(images.shape[1]):
+        x = tracker.encode(images[:, k], states[:, k])
+        torch.testing.assert_close(x, latents[:, k])
+        tracker.commit(x, actions[:, k])
+    loss, _ = policy.model.loss(images, actions, states=states)
+    assert torch.isfinite(loss)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        ({"proprio_in_latent": True}, "proprio_in_latent"),
+        ({"proprio_in_latent": True, "proprio_state_indices": (0, 1)}, "latent_dim 2"),
+    ],
+)
+def test_proprio_in_latent_needs_state_entries_and_room_in_the_latent(overrides, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        tiny_config(**overrides)

@@ -69,6 +69,10 @@ class LatentWorldModelConfig(PreTrainedConfig):
     # (driving's state is (x, y, heading, speed): [3]). Never the pose: that is what the latent must learn
     # from the camera. A filter then needs the same state in its observation.
     proprio_state_indices: tuple[int, ...] = ()
+    # Variant (off in the paper): the first p latent coordinates ARE those state entries, as measured
+    # (x_k = [s_k[proprio_state_indices], z_k], E outputs only z_k), so the dynamics must predict the
+    # measured quantity itself (the car's speed) and every probe of it is exact.
+    proprio_in_latent: bool = False
     # How E uses x_{k-1} and u_{k-1}. "none" (the paper): x_k = E(I_k, x_{k-1}, u_{k-1}), a free MLP.
     # "dynamics" (predict, then correct, as a Kalman filter or an RSSM posterior does): the prior
     # x~_k = Phi(x_{k-1}, u_{k-1}) is one zero-order-hold step of the latent ODE and E only adds a correction,
@@ -138,6 +142,11 @@ class LatentWorldModelConfig(PreTrainedConfig):
         ) != len(self.proprio_state_indices):
             raise ValueError(
                 f"`proprio_state_indices` must be distinct integers >= 0, got {tuple(self.proprio_state_indices)}."
+            )
+        if self.proprio_in_latent and not (0 < len(self.proprio_state_indices) < self.latent_dim):
+            raise ValueError(
+                f"`proprio_in_latent` needs 1 <= len(proprio_state_indices) < latent_dim, got "
+                f"{len(self.proprio_state_indices)} entries and latent_dim {self.latent_dim}."
             )
         if not isinstance(self.warmup_frames, int) or self.warmup_frames < 0:
             raise ValueError(f"`warmup_frames` must be an integer >= 0, got {self.warmup_frames!r}.")

@@ -182,10 +182,12 @@ class LatentWorldModel(nn.Module):
             config.num_keypoints,
             config.activation,
         )
+        # With proprio_in_latent the first proprio_dim coordinates are the measured state; E outputs the rest.
+        self.measured_dim = self.proprio_dim if config.proprio_in_latent else 0
         self.encoder_head = mlp(
             config.image_feature_dim + self.proprio_dim + config.latent_dim + self.action_dim,
             config.encoder_hidden_dims,
-            config.latent_dim,
+            config.latent_dim - self.measured_dim,
             config.activation,
         )
         self.decoder = ConvImageDecoder(
@@ -286,12 +288,16 @@ class LatentWorldModel(nn.Module):
     def _encode_step(
         self, features: Tensor, x_prev: Tensor, u_prev: Tensor, proprio: Tensor | None
     ) -> tuple[Tensor, Tensor | None]:
-        """(x_k (B, d), prior x~_k (B, d) or None without a dynamics prior)."""
+        """(x_k (B, d), prior x~_k (B, d) or None without a dynamics prior); with ``proprio_in_latent``
+        x_k[:, :p] is ``proprio`` itself and only x_k[:, p:] is encoded (and corrected)."""
         prior = self.one_step(x_prev, u_prev) if self.uses_dynamics_prior else None
         base = x_prev if prior is None else prior
         parts = [features, base, u_prev] if proprio is None else [features, proprio, base, u_prev]
         out = self.encoder_head(torch.cat(parts, dim=-1))
-        return (out, None) if prior is None else (prior + out, prior)
+        if prior is not None:
+            out = prior[..., self.measured_dim :] + out
+        x = torch.cat([proprio, out], dim=-1) if self.measured_dim else out
+        return x, prior
 
     def encode_sequence(self, images: Tensor, actions: Tensor, states: Tensor | None = None) -> Tensor:
         """Recursively encode a sequence from zeros: images (B, L, C, H, W), actions (B, L, m) -> (B, L, d).
