@@ -462,3 +462,39 @@ def test_eval_barrier_tells_the_env_from_the_dataset(random_nav_dataset, random_
     assert env_of_dataset(str(random_driving_dataset.root)) == "driving"
     with pytest.raises(FileNotFoundError, match="meta/info.json"):
         env_of_dataset(str(tmp_path))
+
+
+def test_an_idbf_on_a_world_model_checkpoint_adopts_how_its_encoder_reads_and_recurses(tmp_path):
+    """world_model_path: the barrier's policy takes the world model's encoder variant (proprioception, the
+    dynamics prior) and weights, so it encodes exactly as the world model does."""
+    from idbf_lr.policies.latent_world_model.modeling_latent_world_model import LatentWorldModelPolicy
+    from tests.policies.test_latent_world_model import tiny_config as tiny_world_model_config
+
+    torch.manual_seed(0)
+    variant = {
+        "proprio_state_indices": (1,),
+        "proprio_in_latent": True,
+        "encoder_prior": "dynamics",
+        "latent_dim": 3,
+        "dt": 0.02,
+    }
+    world_model = LatentWorldModelPolicy(tiny_world_model_config(**variant)).eval()
+    world_model.save_pretrained(tmp_path)
+    features = dict(world_model.config.input_features)
+    idbf = IDBFPolicy(
+        tiny_config(
+            world_model_path=str(tmp_path),
+            input_features=features,
+            conv_channels=world_model.config.conv_channels,
+            decoder_channels=world_model.config.decoder_channels,
+        )
+    ).eval()
+    for name, value in variant.items():
+        assert getattr(idbf.config, name) == value
+    images = torch.rand(2, 4, 3, 8, 8)
+    actions = torch.rand(2, 4, 2) * 2 - 1
+    states = torch.randn(2, 4, 2)
+    torch.testing.assert_close(
+        idbf.model.encode_sequence(images, actions, states),
+        world_model.model.encode_sequence(images, actions, states),
+    )

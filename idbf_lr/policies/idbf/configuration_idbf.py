@@ -31,6 +31,16 @@ WORLD_MODEL_ARCHITECTURE_FIELDS = (
     "ensemble_size",
     "dynamics_hidden_dims",
     "dynamics_activation",
+    # What the encoder reads and how it recurses: a barrier must see the latents its world model made.
+    "frame_difference",
+    "state_key",
+    "proprio_state_indices",
+    "proprio_in_latent",
+    "encoder_prior",
+    "ode_method",
+    "ode_substeps",
+    "ode_rtol",
+    "ode_atol",
 )
 
 
