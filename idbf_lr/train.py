@@ -145,6 +145,8 @@ def frame_cached_training(cache_dir: str | Path | None = None) -> Iterator[None]
         if cfg.dataset.streaming:
             return dataset
         keys = getattr(cfg.policy, "batch_keys", None)  # this package's policy types say what they read
+        if keys is not None:
+            keys = [k for k in keys if k in dataset.meta.features]
         return FrameCachedDataset(dataset, cache_dir, keys=keys)
 
     lerobot_train.make_dataset = make_dataset

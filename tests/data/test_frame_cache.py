@@ -173,3 +173,32 @@ def test_features_a_policy_does_not_read_are_left_out(tiny_nav_dataset, tmp_path
     assert torch.equal(images["observation.image"], expected["observation.image"])
     with pytest.raises(ValueError, match="not in the dataset"):
         FrameCachedDataset(plain, cache_dir=tmp_path, keys=["observation.images.wrist"])
+
+
+def test_training_serves_an_idbf_the_state_before_its_features_are_known(
+    tiny_nav_dataset, tmp_path, monkeypatch
+):
+    """LeRobot's trainer builds the dataset before it fills the policy's features in: an idbf (whose BC
+    density or proprioceptive encoder reads the state) still gets the state, and a key the dataset lacks
+    is left out rather than refused."""
+    from types import SimpleNamespace
+
+    from lerobot.scripts import lerobot_train
+
+    from idbf_lr.policies.idbf.configuration_idbf import IDBFConfig
+    from idbf_lr.train import frame_cached_training
+
+    repo_id, root = tiny_nav_dataset
+    plain = sequence_dataset(repo_id, root)
+    monkeypatch.setattr(lerobot_train, "make_dataset", lambda cfg: plain)
+    idbf = IDBFConfig(device="cpu")
+    assert not idbf.input_features  # as at the trainer's make_dataset
+    asks_for_more = SimpleNamespace(batch_keys=("observation.image", "action", "observation.speed"))
+    with frame_cached_training(tmp_path):
+        served = [
+            lerobot_train.make_dataset(SimpleNamespace(dataset=SimpleNamespace(streaming=False), policy=p))[3]
+            for p in (idbf, asks_for_more)
+        ]
+    assert {"observation.image", "observation.state", "action"} <= set(served[0])
+    assert torch.equal(served[0]["observation.state"], plain[3]["observation.state"])
+    assert "observation.state" not in served[1] and "observation.image" in served[1]

@@ -139,9 +139,9 @@ class IDBFConfig(LatentWorldModelConfig):
     @property
     def batch_keys(self) -> tuple[str, ...]:
         """The batch keys ``forward`` reads: the world model's and the BC density's condition (the state,
-        when the policy has that feature)."""
-        with_state = self.state_key in (self.input_features or {})
-        return (self.image_key, "action", self.state_key) if with_state else (self.image_key, "action")
+        which a dataset without one leaves out: ``idbf-lr train`` serves only the keys a dataset has). Not
+        the policy's features: the trainer builds the dataset before it fills them in."""
+        return (self.image_key, "action", self.state_key)
 
     @property
     def action_box(self) -> tuple[list[float], list[float]]:
