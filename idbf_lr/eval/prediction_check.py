@@ -27,6 +27,13 @@ velocity only: the gate for a world model before any barrier is trained on it). 
 of the data episode before the start state are encoded first, as the filter's tracker would have seen
 them (0: the drive's first frame is encoded from zeros, as in the figures of commit 9e09c5f).
 
+All the correlations and k-step changes are over the approach: every step of a drive but its last one,
+into the wall. A contact is a collision, not dynamics: the driving env cuts the move at the contact point
+and stops the car (its speed drops to 0 within one step), which no control-affine model foresees, and
+that one step can outweigh the rest of the drive (with the speed a latent coordinate in m/s, it takes the
+latent-velocity correlation from 0.93 to 0.24; docs/RESULTS.md). The ``..._through_contact`` entries keep it
+(the definition before 2026-12-16).
+
 The gate (``GATE``): Lie-derivative correlation (world model: latent-velocity correlation) >= 0.9 and
 every probe R^2 >= 0.9.
 """
@@ -70,6 +77,21 @@ def quadratic_features(latents: np.ndarray) -> np.ndarray:
     return np.concatenate([latents, latents[:, i] * latents[:, j]], axis=1)
 
 
+def latent_velocity_correlation(x_true: np.ndarray, velocity: np.ndarray, dt: float) -> tuple[float, float]:
+    """The latent-velocity test of one drive: x_true (L, d) encoded latents, velocity (L - 1, d) the model's
+    f + g u at x_true[:-1] (latent units / s), dt (s) -> (correlation over the approach, i.e. all steps but
+    the last one, into the wall; the same with that step), over steps and latent dimensions."""
+    finite_difference = np.diff(x_true, axis=0) / dt
+    approach, _ = _correlation_and_slope(finite_difference[:-1].ravel(), velocity[:-1].ravel())
+    through_contact, _ = _correlation_and_slope(finite_difference.ravel(), velocity.ravel())
+    return approach, through_contact
+
+
+def _nan_median(values: list[float]) -> float | None:
+    finite = [v for v in values if not np.isnan(v)]
+    return float(np.median(finite)) if finite else None
+
+
 def _correlation_and_slope(observed: np.ndarray, predicted: np.ndarray) -> tuple[float, float]:
     if len(observed) < 2 or np.std(observed) == 0 or np.std(predicted) == 0:
         return float("nan"), float("nan")
@@ -101,7 +123,7 @@ def _barrier_figures(
         }
     out["lie_derivative_vs_observed"] = {
         "correlation_median": float(np.median(correlations)) if correlations else None,
-        "slope_median": float(np.median(slopes)),
+        "slope_median": float(np.median(slopes)) if slopes else None,
     }
     out["ahead"] = {}
     for n in AHEAD:
@@ -156,6 +178,8 @@ def prediction_check(
     starts = [(e, i) for e in episodes for i in range(warmup, len(e.states))]
 
     lead_true, lead_pred, correlations, slopes, velocity_correlations = [], [], [], [], []
+    velocity_through_contact: list[float] = []  # the same tests with the step into the wall
+    lie_through_contact: list[float] = []
     ahead_observed: dict[int, list[float]] = {n: [] for n in AHEAD}
     ahead_predicted: dict[int, list[float]] = {n: [] for n in AHEAD}
     latent_ahead_observed: dict[int, list[np.ndarray]] = {n: [] for n in AHEAD}
@@ -190,22 +214,22 @@ def prediction_check(
             torch.cat([history_states, drive_states], dim=1),
         )[0, warmup:]  # (L, d), the drive's frames only
         velocity = world_model.ensemble_velocity(x_true[:-1], u[0, 1:, None])[0][:, 0]  # (L - 1, d)
-        finite_difference = torch.diff(x_true, dim=0) / dt
-        velocity_correlation, _ = _correlation_and_slope(
-            finite_difference.flatten().numpy(), velocity.flatten().numpy()
+        velocity_correlation, through_contact = latent_velocity_correlation(
+            x_true.numpy(), velocity.numpy(), dt
         )
+        velocity_through_contact.append(through_contact)
         probe_latents.append(x_true.numpy())
         probe_targets.append(np.array([[t[k] for k in sorted(t)] for t in targets]))
         probe_drive.append(np.full(len(frames), len(velocity_correlations)))
         velocity_correlations.append(velocity_correlation)
         ahead_latents = {}  # n -> x_pred n steps ahead of each x_true_k under the drive's action
-        for n in AHEAD:
-            if len(frames) > n:
-                origins = x_true[:-n]
+        for n in AHEAD:  # windows that end before the contact frame
+            if len(frames) > n + 1:
+                origins = x_true[: -n - 1]
                 ahead_latents[n] = world_model.predict(origins, u[0, 0].expand(len(origins), n, u.shape[-1]))[
                     :, -1
                 ]
-                latent_ahead_observed[n].append((x_true[n:] - origins).flatten().numpy())
+                latent_ahead_observed[n].append((x_true[n:-1] - origins).flatten().numpy())
                 latent_ahead_predicted[n].append((ahead_latents[n] - origins).flatten().numpy())
         if not has_barrier:
             continue
@@ -214,15 +238,16 @@ def prediction_check(
         _, lie_f, lie_g = evaluate_lie_derivatives(policy, x_true[:-1])
         predicted_rate = barrier_derivative(lie_f, lie_g, u[0, 1:]).numpy()
         for n, ahead in ahead_latents.items():  # B change n steps ahead: observed vs predicted
-            ahead_observed[n] += (b_true[n:] - b_true[:-n]).tolist()
-            ahead_predicted[n] += (policy.barrier(ahead).numpy() - b_true[:-n]).tolist()
+            ahead_observed[n] += (b_true[n:-1] - b_true[: -n - 1]).tolist()
+            ahead_predicted[n] += (policy.barrier(ahead).numpy() - b_true[: -n - 1]).tolist()
         observed_rate = np.diff(b_true) / dt
         lead_true.append(_steps_before_contact(b_true, len(frames) - 1))
         lead_pred.append(_steps_before_contact(b_pred, len(frames) - 1))
-        correlation, slope = _correlation_and_slope(observed_rate, predicted_rate)
+        correlation, slope = _correlation_and_slope(observed_rate[:-1], predicted_rate[:-1])
         if not np.isnan(correlation):
             correlations.append(correlation)
-        slopes.append(float(np.polyfit(observed_rate, predicted_rate, 1)[0]))
+            slopes.append(slope)
+        lie_through_contact.append(_correlation_and_slope(observed_rate, predicted_rate)[0])
 
     if not velocity_correlations:
         raise RuntimeError(f"none of {tries} random drives from the held-out states reached a wall")
@@ -239,7 +264,8 @@ def prediction_check(
     }
     finite = [c for c in velocity_correlations if not np.isnan(c)]
     report["latent_velocity_vs_observed"] = {
-        "correlation_median": float(np.median(finite)) if finite else None
+        "correlation_median": float(np.median(finite)) if finite else None,
+        "correlation_median_through_contact": _nan_median(velocity_through_contact),
     }
     report["latent_ahead"] = {  # diagnostic, not the gate: the same test over n steps instead of one dt
         str(n): pooled_correlation(latent_ahead_observed[n], latent_ahead_predicted[n])
@@ -249,6 +275,9 @@ def prediction_check(
     if has_barrier:
         report.update(
             _barrier_figures(lead_true, lead_pred, correlations, slopes, ahead_observed, ahead_predicted)
+        )
+        report["lie_derivative_vs_observed"]["correlation_median_through_contact"] = _nan_median(
+            lie_through_contact
         )
     drive_of_row = np.concatenate(probe_drive)
     fit = drive_of_row % 2 == 0  # even drives fit, odd drives score

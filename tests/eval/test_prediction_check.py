@@ -89,3 +89,18 @@ def testpooled_correlation_of_exact_predictions_is_one_with_slope_one():
     assert exact["values"] == 5
     halved = pooled_correlation(observed, [0.5 * o for o in observed])
     assert halved["correlation"] == pytest.approx(1.0) and halved["slope"] == pytest.approx(0.5)
+
+
+def test_the_latent_velocity_test_scores_the_approach_not_the_step_into_the_wall():
+    """A model that foresees the drive exactly scores 1 on the approach; the step into the wall (the car
+    stopped at the contact point: a jump no smooth model follows) is reported apart."""
+    from idbf_lr.eval.prediction_check import latent_velocity_correlation
+
+    dt = 0.05
+    rng = np.random.default_rng(0)
+    velocity = rng.normal(size=(12, 3))  # f + g u along the drive, varying
+    x_true = np.concatenate([np.zeros((1, 3)), np.cumsum(velocity * dt, axis=0)])
+    x_true[-1] = x_true[-2] - 5.0 * velocity[-1] * dt  # the contact: a jump back, not f + g u
+    approach, through_contact = latent_velocity_correlation(x_true, velocity, dt)
+    assert approach == pytest.approx(1.0)
+    assert through_contact < 0.8
