@@ -95,6 +95,13 @@ class DrivingDemonstratorConfig:
     speed_noise: float = 0.05
     initial_heading_noise: float = 0.3  # rad
     wall_margin: float = 0.3  # m
+    # Fraction of rollouts that start at rest and accelerate (the others start at their target speed), so
+    # the data hold the standing start every evaluation episode begins with.
+    rest_start_fraction: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.rest_start_fraction <= 1.0:
+            raise ValueError(f"rest_start_fraction must be in [0, 1], got {self.rest_start_fraction}")
 
 
 class DrivingDemonstrator:
@@ -131,8 +138,11 @@ class DrivingDemonstrator:
             -cfg.initial_heading_noise, cfg.initial_heading_noise
         )
         target_speed = float(np.clip(rng.normal(cfg.speed_mean, cfg.speed_std), cfg.min_speed, cfg.max_speed))
+        # Drawn only when asked for, so collections without rest starts keep their random stream.
+        at_rest = cfg.rest_start_fraction > 0 and rng.uniform() < cfg.rest_start_fraction
         env.reset(
-            seed=int(rng.integers(2**31)), options={"state": [start[0], start[1], heading, target_speed]}
+            seed=int(rng.integers(2**31)),
+            options={"state": [start[0], start[1], heading, 0.0 if at_rest else target_speed]},
         )
         states = np.empty((steps + 1, 4))
         actions = np.empty((steps, 2), dtype=np.float32)

@@ -281,6 +281,7 @@ def test_demonstrator_options_change_the_actions_and_are_recorded(tmp_path):
     [
         ("wobble=1", "unknown demonstrator option 'wobble' for driving"),
         ("steering_noise", "takes name=value"),
+        ("rest_start_fraction=1.5", "rest_start_fraction must be in [0, 1]"),
     ],
 )
 def test_a_bad_demonstrator_option_is_refused_before_anything_is_written(capsys, tmp_path, option, message):
@@ -290,3 +291,20 @@ def test_a_bad_demonstrator_option_is_refused_before_anything_is_written(capsys,
          "--demonstrator-option", option],
     )  # fmt: skip
     assert message in error and list(tmp_path.iterdir()) == []
+
+
+def test_rest_starts_begin_at_standstill_accelerate_and_leave_other_rollouts_unchanged():
+    """rest_start_fraction 1: every driving rollout starts at 0 m/s and speeds up; the default (0) draws no
+    extra random numbers, so its rollouts are the ones collected before the option existed."""
+    rest = make_demonstrator("driving", {"rest_start_fraction": 1.0})
+    rollout = rest.rollout(np.random.default_rng(3), 30)
+    speeds = rollout.states[:, 3]
+    assert speeds[0] == 0.0 and speeds[-1] > 1.0 and np.all(np.diff(speeds[:10]) > 0)
+    default, explicit_zero = (
+        make_demonstrator("driving"),
+        make_demonstrator("driving", {"rest_start_fraction": 0.0}),
+    )
+    a = default.rollout(np.random.default_rng(3), 10)
+    b = explicit_zero.rollout(np.random.default_rng(3), 10)
+    assert a.states[0, 3] > 1.0
+    np.testing.assert_array_equal(a.actions, b.actions)
