@@ -70,7 +70,7 @@ def run_demo(
             batch_size=episodes,
             on_step=logger.step,  # pi_ref's rollouts too: the world view shows both
         )
-        logs[name], results[name] = log, MethodResult.from_log(name, log, episodes)
+        logs[name], results[name] = log, MethodResult.from_log(name, log, episodes, env)
     outputs = {"rrd": str(rrd)} if logger.mode == "save" else {"rerun": logger.mode}  # no file when live
     outputs["table"] = markdown_table(env, results)
     if env == "nav":

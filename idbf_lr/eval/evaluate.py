@@ -16,6 +16,7 @@ import torch
 
 from idbf_lr.envs.spec import get_env_spec
 from idbf_lr.eval.checkpoints import load_for_env
+from idbf_lr.eval.driving_progress import driving_progress
 from idbf_lr.eval.rollout import RolloutLog, run_rollouts
 
 if TYPE_CHECKING:
@@ -63,11 +64,26 @@ class MethodResult:
     step_time_ms_p50: float
     collision_rate: list[float]
     intervention: list[float]
+    # Driving only (`idbf_lr.eval.driving_progress`), per episode: does the car keep driving?
+    distance_m: list[float] | None = None
+    longest_stop_s: list[float] | None = None
+    parked: list[bool] | None = None
+    straight_unchanged: list[float] | None = None  # NaN: no straight step in that episode
 
     @classmethod
-    def from_log(cls, name: str, log: RolloutLog, num_envs: int) -> MethodResult:
+    def from_log(cls, name: str, log: RolloutLog, num_envs: int, env: str | None = None) -> MethodResult:
+        """``env`` "driving" adds the progress figures."""
         rates, interventions = log.collision_rate, log.intervention
         per_env_ms = 1000.0 * np.median(log.step_time_s) / max(1, num_envs)
+        progress = {}
+        if env == "driving":
+            figures = driving_progress(log.states, log.actions, log.reference, get_env_spec("driving").dt)
+            progress = {
+                "distance_m": figures.distance_m.tolist(),
+                "longest_stop_s": figures.longest_stop_s.tolist(),
+                "parked": figures.parked.tolist(),
+                "straight_unchanged": figures.straight_unchanged.tolist(),
+            }
         return cls(
             name,
             float(rates.mean()),
@@ -77,6 +93,7 @@ class MethodResult:
             float(per_env_ms),
             rates.tolist(),
             interventions.tolist(),
+            **progress,
         )
 
 
@@ -204,7 +221,9 @@ def evaluate(
             env_options=config.env_options,
         )
         logs[name] = log
-        results[name] = MethodResult.from_log(name, log, min(config.batch_size, config.num_episodes))
+        results[name] = MethodResult.from_log(
+            name, log, min(config.batch_size, config.num_episodes), config.env
+        )
     return results, logs
 
 
@@ -223,13 +242,33 @@ def markdown_table(env: str, results: dict[str, MethodResult]) -> str:
         + " | ".join(f"{r.intervention_mean:.1f} +- {r.intervention_std:.1f}" for r in results.values())
         + " |"
     )
+    rows = [header, rule, collision, intervention]
+    if all(r.distance_m is not None for r in results.values()):
+        rows += [
+            "| distance along the centre-line (m), mean / worst | "
+            + " | ".join(
+                f"{np.mean(r.distance_m):.1f} / {np.min(r.distance_m):.1f}" for r in results.values()
+            )
+            + " |",
+            "| episodes parked (below 0.5 m/s for > 2 s) | "
+            + " | ".join(f"{int(np.sum(r.parked))} of {len(r.parked)}" for r in results.values())
+            + " |",
+            "| u_ref kept on straight stretches (%) | "
+            + " | ".join(_percent(r.straight_unchanged) for r in results.values())
+            + " |",
+        ]
     episodes = sorted({len(r.collision_rate) for r in results.values()})
     caption = (
         f"{'/'.join(map(str, episodes))} episodes per method, mean +- std over episodes; collision rate = % of "
         "the time in collision; cumulative intervention = sum over steps of ||u_t - pi_ref(x_t)||^2, each action "
         "dimension normalised to [-1, 1]"
     )
-    return "\n".join([header, rule, collision, intervention, "", caption])
+    return "\n".join([*rows, "", caption])
+
+
+def _percent(fractions: list[float]) -> str:
+    finite = [f for f in fractions if not np.isnan(f)]
+    return f"{100 * np.mean(finite):.1f}" if finite else "-"
 
 
 def save_results(output_dir: str | Path, config: EvaluationConfig, results: dict[str, MethodResult]) -> Path:
