@@ -2,7 +2,7 @@
 
 Runs the iDBF-QP of a driving checkpoint on Table 1's episodes (seed 0, 20 episodes of 50 s) with the
 out-of-distribution fallback on and off, and prints per setting: the collision rate, the distance driven
-(sum of speed x dt), the fraction of the time below 0.5 m/s, and the filter's status counts.
+(along the centre-line), parked episodes, the reference kept on straight stretches, the fraction of the time below 0.5 m/s, and the filter's status counts.
 docs/RESULTS.md quotes:
 
     python scripts/experiments/driving_progress.py --idbf policies/driving/idbf
@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from idbf_lr import EvaluationConfig, FilterStatus, get_env_spec, run_rollouts
+from idbf_lr.eval.driving_progress import driving_progress
 from idbf_lr.eval.evaluate import build_methods, reference_policy
 
 parser = argparse.ArgumentParser()
@@ -52,12 +53,15 @@ for ood in {"both": (True, False), "on": (True,), "off": (False,)}[args.fallback
         progress=False,
     )
     speed = log.states[..., 3]
-    driven = (speed * dt).sum(axis=1)
+    figures = driving_progress(log.states, log.actions, log.reference, dt)
+    driven = figures.distance_m
     counts = np.bincount(log.status.ravel(), minlength=len(FilterStatus))
     statuses = {FilterStatus(i).name: int(n) for i, n in enumerate(counts) if n}
     intervention = log.intervention
     print(
         f"{args.constraint} (k {args.horizon_steps}), b0 {args.b0}, fallback {'on ' if ood else 'off'}: "
         f"intervention {intervention.mean():.1f}, collisions {log.collision_rate.mean():.2f} %, distance driven "
-        f"{driven.mean():.1f} m (min {driven.min():.1f}), time below 0.5 m/s {(speed < 0.5).mean():.0%}, {statuses}"
+        f"{driven.mean():.1f} m along the centre-line (min {driven.min():.1f}), time below 0.5 m/s "
+        f"{(speed < 0.5).mean():.0%}, parked {int(figures.parked.sum())} of {len(driven)}, u_ref kept on "
+        f"straights {100 * np.nanmean(figures.straight_unchanged):.1f} %, {statuses}"
     )
