@@ -25,6 +25,7 @@ parser.add_argument("--seed", type=int, default=0)
 parser.add_argument("--constraint", default="lie", help="lie (paper) or k_step")
 parser.add_argument("--horizon-steps", type=int, default=10)
 parser.add_argument("--b0", type=float, help="run-time margin (default: the checkpoint's)")
+parser.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
 parser.add_argument("--fallback", choices=["both", "on", "off"], default="both")
 args = parser.parse_args()
 dt = get_env_spec("driving").dt
@@ -40,6 +41,7 @@ for ood in {"both": (True, False), "on": (True,), "off": (False,)}[args.fallback
         constraint=args.constraint,
         horizon_steps=args.horizon_steps,
         b0=args.b0,
+        alpha=args.alpha,
     )
     torch.manual_seed(args.seed)
     policy = build_methods(config)["iDBF"]
@@ -59,7 +61,7 @@ for ood in {"both": (True, False), "on": (True,), "off": (False,)}[args.fallback
     statuses = {FilterStatus(i).name: int(n) for i, n in enumerate(counts) if n}
     intervention = log.intervention
     print(
-        f"{args.constraint} (k {args.horizon_steps}), b0 {args.b0}, fallback {'on ' if ood else 'off'}: "
+        f"{args.constraint} (k {args.horizon_steps}), b0 {args.b0}, alpha {args.alpha}, fallback {'on ' if ood else 'off'}: "
         f"intervention {intervention.mean():.1f}, collisions {log.collision_rate.mean():.2f} %, distance driven "
         f"{driven.mean():.1f} m along the centre-line (min {driven.min():.1f}), time below 0.5 m/s "
         f"{(speed < 0.5).mean():.0%}, parked {int(figures.parked.sum())} of {len(driven)}, u_ref kept on "
