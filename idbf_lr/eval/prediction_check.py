@@ -34,8 +34,14 @@ that one step can outweigh the rest of the drive (with the speed a latent coordi
 latent-velocity correlation from 0.93 to 0.24; docs/RESULTS.md). The ``..._through_contact`` entries keep it
 (the definition before 2026-12-16).
 
-The gate (``GATE``): Lie-derivative correlation (world model: latent-velocity correlation) >= 0.9 and
-every probe R^2 >= 0.9.
+``latent_drift``: whole held-out episodes encoded from zeros, as a filter's tracker does over an
+episode, and the shift of the latents' mean past three training-sequence lengths, in the early frames'
+std (``latent_drift``). An encoder trained on short sequences can wander beyond them, and then a barrier
+fitted to training latents falls along the data themselves, a slow drift every correlation above mistakes
+for foresight (docs/RESULTS.md, the dynamics-prior encoder).
+
+The gate (``GATE``): Lie-derivative correlation (world model: latent-velocity correlation) >= 0.9, every
+probe R^2 >= 0.9, and the latent drift <= 0.5 (when the episodes are long enough to measure it).
 """
 
 from __future__ import annotations
@@ -52,7 +58,22 @@ from idbf_lr.eval.barrier import load_episodes
 from idbf_lr.splits import split_episodes
 
 AHEAD = (1, 5, 10)
-GATE = {"lie_correlation_min": 0.9, "probe_r2_min": 0.9}
+GATE = {"lie_correlation_min": 0.9, "probe_r2_min": 0.9, "latent_drift_max": 0.5}
+
+
+def latent_drift(latents: np.ndarray, early_frames: int) -> float:
+    """How far a recursive encoder's latents wander past the frames it was trained on: latents (E, T, d) of
+    whole episodes encoded from zeros, early_frames (the training sequence length) -> the mean over latent
+    dimensions of |mean of frames >= 3 * early_frames - mean of frames 1 .. early_frames - 1|, in units of
+    the early frames' std (0: the late latents sit where training put them)."""
+    d = latents.shape[-1]
+    early = latents[:, 1:early_frames].reshape(-1, d)
+    late = latents[:, 3 * early_frames :].reshape(-1, d)
+    if len(late) == 0:
+        raise ValueError(
+            f"episodes of {latents.shape[1]} frames are too short to measure drift past {early_frames}"
+        )
+    return float(np.mean(np.abs(late.mean(0) - early.mean(0)) / (early.std(0) + 1e-9)))
 
 
 def _steps_before_contact(values: np.ndarray, contact: int) -> float:
@@ -293,6 +314,23 @@ def prediction_check(
             quadratic_features(np.concatenate(probe_latents)), np.concatenate(probe_targets), fit
         )
         report["probe_r2_quadratic"] = {name: float(v) for name, v in zip(names, quadratic, strict=True)}
+    length = int(policy.config.sequence_length)
+    whole = [e for e in episodes if len(e.states) > 3 * length]
+    drift = None
+    if whole:
+        shortest = min(len(e.states) for e in whole)
+        drift = latent_drift(
+            np.stack(
+                [
+                    world_model.encode_sequence(
+                        e.images[None, :shortest], e.actions[None, :shortest], e.states[None, :shortest]
+                    )[0].numpy()
+                    for e in whole[:20]
+                ]
+            ),
+            length,
+        )
+    report["latent_drift"] = {"training_sequence_frames": length, "shift_std": drift}
     lie = report["lie_derivative_vs_observed" if has_barrier else "latent_velocity_vs_observed"][
         "correlation_median"
     ]
@@ -302,6 +340,7 @@ def prediction_check(
             lie is not None
             and lie >= GATE["lie_correlation_min"]
             and all(v >= GATE["probe_r2_min"] for v in report["probe_r2"].values())
+            and (drift is None or drift <= GATE["latent_drift_max"])
         ),
     }
     return report

@@ -104,3 +104,15 @@ def test_the_latent_velocity_test_scores_the_approach_not_the_step_into_the_wall
     approach, through_contact = latent_velocity_correlation(x_true, velocity, dt)
     assert approach == pytest.approx(1.0)
     assert through_contact < 0.8
+
+
+def test_latent_drift_is_zero_for_stationary_latents_and_grows_with_a_wander():
+    from idbf_lr.eval.prediction_check import latent_drift
+
+    rng = np.random.default_rng(0)
+    stationary = rng.normal(size=(10, 80, 4))
+    assert latent_drift(stationary, 10) < 0.2
+    wandering = stationary + np.linspace(0.0, 5.0, 80)[None, :, None]  # a slow drift, 5 std by the end
+    assert latent_drift(wandering, 10) > 2.0
+    with pytest.raises(ValueError, match="too short"):
+        latent_drift(stationary[:, :25], 10)
