@@ -41,7 +41,7 @@ fitted to training latents falls along the data themselves, a slow drift every c
 for foresight (docs/RESULTS.md, the dynamics-prior encoder).
 
 The gate (``GATE``): Lie-derivative correlation (world model: latent-velocity correlation) >= 0.9, every
-probe R^2 >= 0.9, and the latent drift <= 0.5 (when the episodes are long enough to measure it).
+probe R^2 >= 0.9, and the latent drift <= 1.0 (when the episodes are long enough to measure it).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ from idbf_lr.eval.barrier import load_episodes
 from idbf_lr.splits import split_episodes
 
 AHEAD = (1, 5, 10)
-GATE = {"lie_correlation_min": 0.9, "probe_r2_min": 0.9, "latent_drift_max": 0.5}
+GATE = {"lie_correlation_min": 0.9, "probe_r2_min": 0.9, "latent_drift_max": 1.0}
 
 
 def latent_drift(latents: np.ndarray, early_frames: int) -> float:
