@@ -35,13 +35,13 @@ latent-velocity correlation from 0.93 to 0.24; docs/RESULTS.md). The ``..._throu
 (the definition before 2026-12-16).
 
 ``latent_drift``: whole held-out episodes encoded from zeros, as a filter's tracker does over an
-episode, and the shift of the latents' mean past three training-sequence lengths, in the early frames'
-std (``latent_drift``). An encoder trained on short sequences can wander beyond them, and then a barrier
+episode, and the shift of the latents' mean from the first sixth of the frames to the last half, in the
+early frames' std (``latent_drift``). An encoder trained on short sequences can wander beyond them, and then a barrier
 fitted to training latents falls along the data themselves, a slow drift every correlation above mistakes
 for foresight (docs/RESULTS.md, the dynamics-prior encoder).
 
 The gate (``GATE``): Lie-derivative correlation (world model: latent-velocity correlation) >= 0.9, every
-probe R^2 >= 0.9, and the latent drift <= 1.0 (when the episodes are long enough to measure it).
+probe R^2 >= 0.9, and the latent drift <= 1.0 (episodes of 12 frames or more).
 """
 
 from __future__ import annotations
@@ -61,18 +61,16 @@ AHEAD = (1, 5, 10)
 GATE = {"lie_correlation_min": 0.9, "probe_r2_min": 0.9, "latent_drift_max": 1.0}
 
 
-def latent_drift(latents: np.ndarray, early_frames: int) -> float:
-    """How far a recursive encoder's latents wander past the frames it was trained on: latents (E, T, d) of
-    whole episodes encoded from zeros, early_frames (the training sequence length) -> the mean over latent
-    dimensions of |mean of frames >= 3 * early_frames - mean of frames 1 .. early_frames - 1|, in units of
-    the early frames' std (0: the late latents sit where training put them)."""
-    d = latents.shape[-1]
-    early = latents[:, 1:early_frames].reshape(-1, d)
-    late = latents[:, 3 * early_frames :].reshape(-1, d)
-    if len(late) == 0:
-        raise ValueError(
-            f"episodes of {latents.shape[1]} frames are too short to measure drift past {early_frames}"
-        )
+def latent_drift(latents: np.ndarray) -> float:
+    """How far a recursive encoder's latents wander along an episode: latents (E, T, d) of whole episodes
+    encoded from zeros -> the mean over latent dimensions of |mean of the last half of the frames - mean of
+    frames 1 .. T // 6|, in units of the early frames' std (0: the late latents sit where the early ones do;
+    the frames are fixed by T, not by the model, so models trained on any sequence length compare)."""
+    length, d = latents.shape[1], latents.shape[-1]
+    if length < 12:
+        raise ValueError(f"episodes of {length} frames are too short to measure drift (need 12)")
+    early = latents[:, 1 : length // 6].reshape(-1, d)
+    late = latents[:, length // 2 :].reshape(-1, d)
     return float(np.mean(np.abs(late.mean(0) - early.mean(0)) / (early.std(0) + 1e-9)))
 
 
@@ -314,23 +312,20 @@ def prediction_check(
             quadratic_features(np.concatenate(probe_latents)), np.concatenate(probe_targets), fit
         )
         report["probe_r2_quadratic"] = {name: float(v) for name, v in zip(names, quadratic, strict=True)}
-    length = int(policy.config.sequence_length)
-    whole = [e for e in episodes if len(e.states) > 3 * length]
+    shortest = min(len(e.states) for e in episodes)
     drift = None
-    if whole:
-        shortest = min(len(e.states) for e in whole)
+    if shortest >= 12:
         drift = latent_drift(
             np.stack(
                 [
                     world_model.encode_sequence(
                         e.images[None, :shortest], e.actions[None, :shortest], e.states[None, :shortest]
                     )[0].numpy()
-                    for e in whole[:20]
+                    for e in episodes[:20]
                 ]
-            ),
-            length,
+            )
         )
-    report["latent_drift"] = {"training_sequence_frames": length, "shift_std": drift}
+    report["latent_drift"] = {"episode_frames": shortest, "shift_std": drift}
     lie = report["lie_derivative_vs_observed" if has_barrier else "latent_velocity_vs_observed"][
         "correlation_median"
     ]

@@ -111,8 +111,8 @@ def test_latent_drift_is_zero_for_stationary_latents_and_grows_with_a_wander():
 
     rng = np.random.default_rng(0)
     stationary = rng.normal(size=(10, 80, 4))
-    assert latent_drift(stationary, 10) < 0.2
+    assert latent_drift(stationary) < 0.2
     wandering = stationary + np.linspace(0.0, 5.0, 80)[None, :, None]  # a slow drift, 5 std by the end
-    assert latent_drift(wandering, 10) > 2.0
+    assert latent_drift(wandering) > 2.0
     with pytest.raises(ValueError, match="too short"):
-        latent_drift(stationary[:, :25], 10)
+        latent_drift(stationary[:, :11])
