@@ -209,6 +209,8 @@ def _cmd_eval(args: argparse.Namespace) -> None:
         ood=args.ood,
         constraint=args.constraint,
         horizon_steps=args.horizon_steps,
+        memory_frames=args.memory_frames,
+        settle_steps=args.settle_steps,
         env_options=_name_values(args.env_option),
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
         ensemble_thresholds=tuple(args.ensemble_thresholds) if args.ensemble_thresholds else None,
@@ -566,6 +568,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluation.add_argument(
         "--horizon-steps", type=int, default=10, help="k of --constraint k_step (steps of dt)"
+    )
+    evaluation.add_argument(
+        "--memory-frames",
+        type=int,
+        help="frames the filter's latent remembers (0: unbounded, the paper; default: the checkpoint's)",
+    )
+    evaluation.add_argument(
+        "--settle-steps",
+        type=int,
+        help="steps after each reset without the B fallback (default: the checkpoint's)",
     )
     _add_env_option_flag(evaluation, "a simulator option, as the data were collected with")
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")

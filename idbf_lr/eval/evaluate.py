@@ -48,6 +48,8 @@ class EvaluationConfig:
     # The iDBF filter's condition: "lie" (paper) or "k_step" (discrete, k steps ahead).
     constraint: str = "lie"
     horizon_steps: int = 10  # k of the "k_step" constraint
+    memory_frames: int | None = None  # frames the filter's latent remembers; None: the checkpoint's
+    settle_steps: int | None = None  # steps after a reset without B fallback; None: the checkpoint's
     env_options: dict = field(default_factory=dict)  # simulator options, e.g. {"floor_marking_spacing": 1.0}
     batch_size: int = 20
 
@@ -110,9 +112,12 @@ def safety_filter_config(
     ood: bool,
     constraint: str = "lie",
     horizon_steps: int = 10,
+    memory_frames: int | None = None,
+    settle_steps: int | None = None,
 ) -> SafetyFilteredConfig:
     """The iDBF filter's settings for ``env``: its action box and fallback action, the run-time overrides
-    of alpha and b0 (``None``: the checkpoint's) and the out-of-distribution fallback on or off."""
+    of alpha, b0, the tracker's memory and settle steps (``None``: the checkpoint's) and the
+    out-of-distribution fallback on or off."""
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
     from idbf_lr.filters.fallback import FallbackConfig, OutOfDistributionConfig
     from idbf_lr.filters.qp import QPConfig
@@ -124,9 +129,10 @@ def safety_filter_config(
         alpha=alpha,
         b0=b0,
         qp=QPConfig(fallback=FallbackConfig(mode="constant", action=spec.fallback_action)),
-        ood=OutOfDistributionConfig() if ood else OutOfDistributionConfig.off(),
+        ood=OutOfDistributionConfig(settle_steps=settle_steps) if ood else OutOfDistributionConfig.off(),
         constraint=constraint,
         horizon_steps=horizon_steps,
+        memory_frames=memory_frames,
     )
 
 
@@ -139,7 +145,14 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
     spec = get_env_spec(config.env)
     low, high = list(spec.action_low), list(spec.action_high)
     filter_config = safety_filter_config(
-        config.env, config.alpha, config.b0, config.ood, config.constraint, config.horizon_steps
+        config.env,
+        config.alpha,
+        config.b0,
+        config.ood,
+        config.constraint,
+        config.horizon_steps,
+        config.memory_frames,
+        config.settle_steps,
     )
     methods: dict[str, object] = {}
     idbf = (

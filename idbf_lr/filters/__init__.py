@@ -22,7 +22,7 @@ from idbf_lr.filters.baselines import (
 )
 from idbf_lr.filters.diagnostics import FilterDiagnostics, FilterStatus
 from idbf_lr.filters.fallback import FallbackConfig
-from idbf_lr.filters.latent import LatentTracker
+from idbf_lr.filters.latent import FiniteMemoryTracker, LatentTracker
 from idbf_lr.filters.qp import BarrierQP, QPConfig, QPResult, project_halfspace_box
 
 __all__ = [
@@ -32,6 +32,7 @@ __all__ = [
     "FallbackConfig",
     "FilterDiagnostics",
     "FilterStatus",
+    "FiniteMemoryTracker",
     "IDBFQPFilter",
     "LatentTracker",
     "QPConfig",

@@ -29,7 +29,7 @@ from idbf_lr.certificate.lie import evaluate_lie_derivatives, qp_constraint
 from idbf_lr.certificate.protocol import LatentBarrierModel
 from idbf_lr.filters.diagnostics import FilterDiagnostics, FilterStatus, normalised_intervention
 from idbf_lr.filters.fallback import OutOfDistributionConfig, fallback_action
-from idbf_lr.filters.latent import LatentTracker
+from idbf_lr.filters.latent import FiniteMemoryTracker, LatentTracker
 from idbf_lr.filters.qp import BarrierQP, QPConfig, QPResult
 from idbf_lr.filters.traced_step import TracedFilterStep, TracingError
 
@@ -66,6 +66,9 @@ class IDBFQPFilter:
             discrete condition on the world model's ``horizon_steps``-step prediction, linearised at u_ref
             (``idbf_lr.certificate.k_step``; eager, needs the model's ``predict`` and ``dt``).
         horizon_steps: k of the ``"k_step"`` constraint.
+        memory_frames: how many frames the latent remembers (``FiniteMemoryTracker``); 0: unbounded, the
+            paper's recursion (``LatentTracker``); ``None``: the model's ``filter_memory_frames`` (0 when it
+            has none).
 
     Out of distribution the filter applies the fallback action (``qp_config.fallback``; default zero:
     stop) and flags the env with ``OOD_OBSERVATION``, ``BELOW_FLOOR`` or ``INFEASIBLE``: far from the data
@@ -85,6 +88,7 @@ class IDBFQPFilter:
         ood: OutOfDistributionConfig | None = None,
         constraint: str = "lie",
         horizon_steps: int = 10,
+        memory_frames: int | None = None,
     ) -> None:
         if constraint not in CONSTRAINTS:
             raise ValueError(f"constraint must be one of {CONSTRAINTS}, got {constraint!r}")
@@ -99,7 +103,17 @@ class IDBFQPFilter:
         self.model = model
         self.constraint, self.horizon_steps = constraint, horizon_steps
         self.ood = ood if ood is not None else OutOfDistributionConfig()
-        traceable = trace and constraint == "lie" and TracedFilterStep.supports(model)
+        self.settle_steps = int(
+            self.ood.settle_steps
+            if self.ood.settle_steps is not None
+            else getattr(model, "filter_settle_steps", 0)
+        )
+        if memory_frames is None:
+            memory_frames = int(getattr(model, "filter_memory_frames", 0))
+        if memory_frames < 0:
+            raise ValueError(f"memory_frames must be >= 0 (0: unbounded), got {memory_frames}")
+        self.memory_frames = memory_frames
+        traceable = trace and constraint == "lie" and not memory_frames and TracedFilterStep.supports(model)
         self.traced_step = TracedFilterStep(model) if traceable else None
         if class_k is None:
             class_k = ClassK(alpha=float(model.alpha), b0=float(model.filter_margin))
@@ -108,12 +122,17 @@ class IDBFQPFilter:
         if self.qp.action_dim != model.action_dim:
             raise ValueError(f"action box has {self.qp.action_dim} dims, the model {model.action_dim}")
         self.image_key = image_key
-        self.latent = LatentTracker(model)
+        self.latent = FiniteMemoryTracker(model, memory_frames) if memory_frames else LatentTracker(model)
+        self._steps: np.ndarray | None = None  # (B,) steps filtered since each env's reset
         self.networks = (model,) if isinstance(model, torch.nn.Module) else ()
 
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Start new episodes: all envs, or the listed ones."""
         self.latent.reset(env_ids)
+        if env_ids is None or self._steps is None:
+            self._steps = None
+        else:
+            self._steps[np.asarray(env_ids, dtype=np.int64)] = 0
 
     def filter(
         self, batch: dict[str, torch.Tensor], u_ref: torch.Tensor
@@ -148,6 +167,8 @@ class IDBFQPFilter:
             barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
             values = _to_numpy(torch.cat([x, barrier[:, None], lie_f[:, None], lie_g], dim=1))
         d = x.shape[1]
+        if self._steps is None or self._steps.shape[0] != x.shape[0]:
+            self._steps = np.zeros(x.shape[0], dtype=np.int64)
         barrier = values[:, d]
         if self.constraint == "lie":
             a, b = qp_constraint(barrier, values[:, d + 1], values[:, d + 2 :], self.class_k)
@@ -165,6 +186,7 @@ class IDBFQPFilter:
         u = torch.from_numpy(res.u).to(dtype=u_ref.dtype, device=u_ref.device)
         keep = ~(invalid | unlike_data)
         self.latent.commit(x, u, valid=None if keep.all() else torch.from_numpy(keep))
+        self._steps += 1
 
         diagnostics = FilterDiagnostics(
             u_ref=torch.from_numpy(u_ref_np),
@@ -229,10 +251,12 @@ class IDBFQPFilter:
         usable = ~invalid
         status = res.status
         reasons = [(unlike_data & usable, _OOD_OBSERVATION)]
+        # A recursive latent needs a few frames from x = 0 before B means anything (settle_steps).
+        settled = usable if self._steps is None else usable & (self._steps >= self.settle_steps)
         if ood.barrier_floor is not None:
-            reasons.append((usable & (barrier < ood.barrier_floor), _BELOW_FLOOR))
+            reasons.append((settled & (barrier < ood.barrier_floor), _BELOW_FLOOR))
         if ood.on_infeasible == "fallback":
-            reasons.append((usable & (status == _RELAXED), _INFEASIBLE))
+            reasons.append((settled & (status == _RELAXED), _INFEASIBLE))
         fallback = np.zeros_like(usable)
         for mask, code in reasons:
             new = mask & ~fallback

@@ -38,6 +38,8 @@ class SafetyFilteredConfig(PreTrainedConfig):
             on the world model's ``horizon_steps``-step prediction, linearised at u_ref; see
             ``idbf_lr.certificate.k_step``).
         horizon_steps: k of the ``"k_step"`` constraint.
+        memory_frames: frames the filter's latent remembers (``FiniteMemoryTracker``; 0: unbounded, the
+            paper); ``None`` keeps the barrier model's ``filter_memory_frames``.
         trace: run the barrier model's networks as one frozen TorchScript graph where it supports it
             (``TracedFilterStep``; same numbers, faster at small batches); ``False``: eager PyTorch.
         base_policy_path, barrier_model_path: in a saved filtered policy, its two parts: folders relative
@@ -60,6 +62,7 @@ class SafetyFilteredConfig(PreTrainedConfig):
     ood: OutOfDistributionConfig = field(default_factory=OutOfDistributionConfig)
     constraint: str = "lie"
     horizon_steps: int = 10
+    memory_frames: int | None = None
     trace: bool = True
     # Where a saved filtered policy keeps its parts (set by save_pretrained).
     base_policy_path: str | None = None

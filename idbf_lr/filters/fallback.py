@@ -101,14 +101,22 @@ class OutOfDistributionConfig:
         min_image_contrast: an image whose brightest and darkest pixel differ by less than this is
             constant: a dead, covered or saturated camera (``FilterStatus.OOD_OBSERVATION``). ``None``
             never.
+        settle_steps: for this many steps after an env's reset the filter does not fall back on B (below
+            the floor, infeasible): a recursive latent started from ``x = 0`` takes a few frames to mean
+            anything (the driving barrier reads -0.3 at every standing start, +0.2 five frames later, on
+            the data too); the QP still filters those steps. ``None``: the barrier model's
+            ``filter_settle_steps`` (0 when it has none).
     """
 
     barrier_floor: float | None = 0.0
     on_infeasible: str = "fallback"  # OnInfeasible (a str, so a saved SafetyFilteredConfig loads back)
     image_range: tuple[float, float] | None = (0.0, 1.0)
     min_image_contrast: float | None = 1e-3
+    settle_steps: int | None = None
 
     def __post_init__(self) -> None:
+        if self.settle_steps is not None and self.settle_steps < 0:
+            raise ValueError(f"OutOfDistributionConfig.settle_steps must be >= 0, got {self.settle_steps}")
         if self.on_infeasible not in ("fallback", "relax"):
             raise ValueError(
                 f"OutOfDistributionConfig.on_infeasible must be 'fallback' or 'relax', got {self.on_infeasible!r}"
@@ -119,4 +127,10 @@ class OutOfDistributionConfig:
     @classmethod
     def off(cls) -> OutOfDistributionConfig:
         """No out-of-distribution fallback: the filter as the paper states it (relaxed QP when infeasible)."""
-        return cls(barrier_floor=None, on_infeasible="relax", image_range=None, min_image_contrast=None)
+        return cls(
+            barrier_floor=None,
+            on_infeasible="relax",
+            image_range=None,
+            min_image_contrast=None,
+            settle_steps=0,
+        )

@@ -124,3 +124,115 @@ class LatentTracker:
                     keep = valid.to(device=image.device).reshape(-1, 1, 1, 1)
                     image = torch.where(keep, image, self.image_prev)
                 self.image_prev = image
+
+
+class FiniteMemoryTracker:
+    """A recursive latent that remembers at most ``memory_frames`` frames: staggered restarts from zeros.
+
+    A recursive encoder is trained on sequences of a few dozen frames from ``x = 0``; run unbounded over a
+    1000-step episode its latent can wander off everything it was trained on while the robot does nothing
+    unusual (docs/RESULTS.md, "A tracker with finite memory"). This tracker runs ``trackers`` copies of
+    ``LatentTracker`` on the same frames and actions, restarts one of them from zeros every
+    ``memory_frames / trackers`` steps, and reports the oldest: once the episode is older than
+    ``memory_frames``, every latent it returns has seen between ``memory_frames - memory_frames / trackers``
+    and ``memory_frames - 1`` frames, as the training sequences had. Before that it equals ``LatentTracker``.
+
+    Same interface as ``LatentTracker`` (``inputs`` is not offered: it has no single recursive state to
+    hand to a traced step); ``steps (B,)`` counts the steps committed since each env's reset.
+    Costs ``trackers`` encoder calls per step.
+    """
+
+    def __init__(
+        self,
+        encoder: LatentEncoder,
+        memory_frames: int,
+        trackers: int = 4,
+        state_key: str | None = None,
+    ) -> None:
+        if trackers < 2:
+            raise ValueError(f"FiniteMemoryTracker needs at least 2 trackers, got {trackers}")
+        if memory_frames < trackers:
+            raise ValueError(
+                f"memory_frames ({memory_frames}) must be at least the number of trackers ({trackers})"
+            )
+        self.encoder = encoder
+        self.memory_frames = memory_frames
+        self.stride = -(-memory_frames // trackers)  # steps between two restarts
+        self.cycle = self.stride * trackers  # each tracker restarts once per cycle
+        self.trackers = [LatentTracker(encoder, state_key) for _ in range(trackers)]
+        self.state_key = self.trackers[0].state_key
+        self.uses_proprio = self.trackers[0].uses_proprio
+        self.steps: torch.Tensor | None = None  # (B,) int64
+        self._chosen: torch.Tensor | None = None  # (B,) which tracker the last encode reported
+        self._latents: list[torch.Tensor] = []  # each tracker's x_k (B, d) of the step being filtered
+        self._x: torch.Tensor | None = None  # the reported x_k, kept for x_prev
+
+    @property
+    def device(self) -> torch.device:
+        return self.trackers[0].device
+
+    @property
+    def x_prev(self) -> torch.Tensor | None:
+        """``(B, d)`` the reported latent of the last committed step (``None`` before the first step)."""
+        return self._x
+
+    @property
+    def u_prev(self) -> torch.Tensor | None:
+        return self.trackers[0].u_prev
+
+    def ages(self) -> torch.Tensor:
+        """``(trackers, B)`` frames each tracker has seen before the step being filtered."""
+        assert self.steps is not None
+        t = self.steps[None, :]
+        offsets = torch.arange(len(self.trackers))[:, None] * self.stride
+        restarted = (t - offsets) % self.cycle
+        return torch.where(t < offsets, t, restarted)
+
+    def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
+        """Forget the state: of all envs (``env_ids=None``) or of the listed ones."""
+        for tracker in self.trackers:
+            tracker.reset(env_ids)
+        if env_ids is None or self.steps is None:
+            self.steps = self._chosen = self._x = None
+        else:
+            self.steps[env_ids] = 0
+            if self._x is not None:
+                self._x[env_ids] = 0.0
+
+    def observed_state(self, batch: dict) -> torch.Tensor | None:
+        return self.trackers[0].observed_state(batch)
+
+    def encode(self, image: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
+        """``x_k (B, d)``: the latent of the oldest tracker of each env (see the class docstring)."""
+        n = image.shape[0]
+        if self.steps is None or self.steps.shape[0] != n:
+            for tracker in self.trackers:
+                tracker.reset()
+            self.steps = torch.zeros(n, dtype=torch.long)
+        self._latents = [tracker.encode(image, state) for tracker in self.trackers]
+        self._chosen = self.ages().argmax(dim=0)
+        stacked = torch.stack(self._latents)  # (trackers, B, d)
+        return stacked[self._chosen, torch.arange(n)]
+
+    def check_latent(self, x: torch.Tensor, n: int) -> None:
+        self.trackers[0].check_latent(x, n)
+
+    def commit(self, x: torch.Tensor, u_applied: torch.Tensor, valid: torch.Tensor | None = None) -> None:
+        """Advance every tracker with the applied ``u_k (B, m)`` (``x``: the reported latent, as from
+        ``encode``); then restart the trackers whose turn it is."""
+        assert self.steps is not None and self._latents
+        for tracker, latent in zip(self.trackers, self._latents, strict=True):
+            tracker.commit(latent, u_applied, valid)
+        keep = torch.ones_like(self.steps, dtype=torch.bool) if valid is None else valid.cpu().bool()
+        previous = self._x
+        x = x.detach().clone()
+        if previous is not None and previous.shape == x.shape:
+            x = torch.where(keep.to(x.device).reshape(-1, 1), x, previous)
+        self._x = x
+        self.steps = self.steps + 1
+        due = self.ages() == 0  # (trackers, B): at the start of its next window
+        due[:, self.steps < 1] = False
+        for index, tracker in enumerate(self.trackers):
+            envs = torch.nonzero(due[index]).flatten()
+            if envs.numel():
+                tracker.reset(envs)

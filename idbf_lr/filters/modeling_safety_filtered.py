@@ -140,6 +140,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
             ood=config.ood,
             constraint=config.constraint,
             horizon_steps=config.horizon_steps,
+            memory_frames=config.memory_frames,
         )
         return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)
 

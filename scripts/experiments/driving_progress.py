@@ -27,6 +27,10 @@ parser.add_argument("--horizon-steps", type=int, default=10)
 parser.add_argument("--b0", type=float, help="run-time margin (default: the checkpoint's)")
 parser.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
 parser.add_argument("--fallback", choices=["both", "on", "off"], default="both")
+parser.add_argument(
+    "--memory-frames", type=int, help="frames the latent remembers (default: the checkpoint's)"
+)
+parser.add_argument("--settle-steps", type=int, help="steps without the B fallback after a reset")
 args = parser.parse_args()
 dt = get_env_spec("driving").dt
 
@@ -42,6 +46,8 @@ for ood in {"both": (True, False), "on": (True,), "off": (False,)}[args.fallback
         horizon_steps=args.horizon_steps,
         b0=args.b0,
         alpha=args.alpha,
+        memory_frames=args.memory_frames,
+        settle_steps=args.settle_steps,
     )
     torch.manual_seed(args.seed)
     policy = build_methods(config)["iDBF"]
@@ -61,7 +67,8 @@ for ood in {"both": (True, False), "on": (True,), "off": (False,)}[args.fallback
     statuses = {FilterStatus(i).name: int(n) for i, n in enumerate(counts) if n}
     intervention = log.intervention
     print(
-        f"{args.constraint} (k {args.horizon_steps}), b0 {args.b0}, alpha {args.alpha}, fallback {'on ' if ood else 'off'}: "
+        f"{args.constraint} (k {args.horizon_steps}), b0 {args.b0}, alpha {args.alpha}, memory {args.memory_frames}, "
+        f"settle {args.settle_steps}, fallback {'on ' if ood else 'off'}: "
         f"intervention {intervention.mean():.1f}, collisions {log.collision_rate.mean():.2f} %, distance driven "
         f"{driven.mean():.1f} m along the centre-line (min {driven.min():.1f}), time below 0.5 m/s "
         f"{(speed < 0.5).mean():.0%}, parked {int(figures.parked.sum())} of {len(driven)}, u_ref kept on "

@@ -96,6 +96,11 @@ class IDBFConfig(LatentWorldModelConfig):
     # Run-time margin b0 the filter uses by default (gamma = alpha (B - b0)); not used in training. 0 is
     # the paper; set it after training from validation rollouts (docs/RESULTS.md says how we chose ours).
     filter_margin: float = 0.0
+    # Run-time tracker settings the filter uses by default (not used in training): how many frames the
+    # latent remembers (0: unbounded, the paper's recursion; `FiniteMemoryTracker`) and for how many steps
+    # after a reset it does not fall back on B (`OutOfDistributionConfig.settle_steps`).
+    filter_memory_frames: int = 0
+    filter_settle_steps: int = 0
 
     # The action box (m,) each, dataset action units, that candidates are drawn from and a filter built
     # from this checkpoint clips to; None: [-1, 1]^m (what the project's collectors store). `idbf-lr train`
@@ -167,6 +172,8 @@ class IDBFConfig(LatentWorldModelConfig):
             "w_dyn",
             "alpha",
             "barrier_envelope_weight",
+            "filter_memory_frames",
+            "filter_settle_steps",
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}.")

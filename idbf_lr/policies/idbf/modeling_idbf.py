@@ -169,6 +169,16 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
         """The run-time margin b0 recommended with this checkpoint (0: the paper)."""
         return self.config.filter_margin
 
+    @property
+    def filter_memory_frames(self) -> int:
+        """Frames the filter's latent remembers by default (0: unbounded, the paper)."""
+        return self.config.filter_memory_frames
+
+    @property
+    def filter_settle_steps(self) -> int:
+        """Steps after a reset the filter does not fall back on B by default."""
+        return self.config.filter_settle_steps
+
     def encode_still(self, image: Tensor, iterations: int = 5, state: Tensor | None = None) -> Tensor:
         """Latent of a robot at rest: iterate x <- E(I, x, 0) from x = 0; image (B, C, H, W) -> (B, d).
 

@@ -1,0 +1,115 @@
+"""A latent with finite memory (``FiniteMemoryTracker``) and the settle steps after a reset: the filter's
+latent never holds more frames than it was trained on, and a latent still starting up is not called
+out of distribution."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from idbf_lr import FilterStatus, IDBFQPFilter, OutOfDistributionConfig
+from idbf_lr.filters.latent import FiniteMemoryTracker, LatentTracker
+from tests.filters.analytic_models import DiscBarrierModel, position_image
+
+
+class FrameCounter(DiscBarrierModel):
+    """Latent (count, 0): ``x_k = x_{k-1} + (1, 0)``, the number of frames seen since ``x = 0``.
+
+    ``B = 1 - ||x||^2 / 100`` (0 after 10 frames) and the disc model's ``f = 0``, ``g = I``."""
+
+    def encode(self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
+        return x_prev + torch.tensor([1.0, 0.0], dtype=x_prev.dtype)
+
+    def barrier(self, x: torch.Tensor) -> torch.Tensor:
+        return 1.0 - (x**2).sum(dim=-1) / 100.0
+
+
+def frames_seen(tracker, steps: int, batch: int = 1) -> list[list[float]]:
+    """The reported frame count per step, ``steps x batch``."""
+    image, seen = position_image(torch.zeros(batch, 2)), []
+    for _ in range(steps):
+        x = tracker.encode(image)
+        seen.append(x[:, 0].tolist())
+        tracker.commit(x, torch.zeros(batch, 2))
+    return seen
+
+
+def test_finite_memory_latent_holds_between_three_quarters_and_all_of_its_frames():
+    tracker = FiniteMemoryTracker(FrameCounter(), memory_frames=8, trackers=4)
+    seen = [s[0] for s in frames_seen(tracker, 60)]
+    assert seen[:8] == [1, 2, 3, 4, 5, 6, 7, 8]  # young episodes: the plain recursion
+    assert set(seen[8:]) == {7.0, 8.0}
+    assert frames_seen(LatentTracker(FrameCounter()), 60)[-1] == [60.0]  # unbounded, for contrast
+
+
+def test_reset_of_one_env_restarts_only_its_memory():
+    tracker = FiniteMemoryTracker(FrameCounter(), memory_frames=8, trackers=4)
+    frames_seen(tracker, 20, batch=2)
+    tracker.reset([1])
+    seen = frames_seen(tracker, 3, batch=2)
+    assert [s[1] for s in seen] == [1.0, 2.0, 3.0]
+    assert all(s[0] in (7.0, 8.0) for s in seen)
+
+
+def test_finite_memory_rejects_fewer_frames_than_trackers():
+    with pytest.raises(ValueError, match="memory_frames"):
+        FiniteMemoryTracker(FrameCounter(), memory_frames=3, trackers=4)
+
+
+def test_filter_with_finite_memory_keeps_the_barrier_of_a_bounded_latent():
+    image = {"observation.image": position_image(torch.zeros(1, 2))}
+    unbounded = IDBFQPFilter(FrameCounter(), [-1.0, -1.0], [1.0, 1.0])
+    bounded = IDBFQPFilter(FrameCounter(), [-1.0, -1.0], [1.0, 1.0], memory_frames=8)
+    for _ in range(40):
+        _, plain = unbounded.filter(image, torch.zeros(1, 2))
+        _, finite = bounded.filter(image, torch.zeros(1, 2))
+    assert plain.status.tolist() == [FilterStatus.BELOW_FLOOR]  # 40 frames: B = -15
+    assert finite.status.tolist() == [FilterStatus.UNCHANGED] and finite.barrier.item() >= 1 - 0.64
+
+
+def test_memory_frames_default_comes_from_the_checkpoint():
+    model = FrameCounter()
+    model.filter_memory_frames = 8
+    assert isinstance(IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0]).latent, FiniteMemoryTracker)
+    assert isinstance(IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0], memory_frames=0).latent, LatentTracker)
+    with pytest.raises(ValueError, match="memory_frames"):
+        IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0], memory_frames=-1)
+
+
+class ColdStart(DiscBarrierModel):
+    """B = -1 on the first frame after ``x = 0`` (a latent still starting up), the disc's B after."""
+
+    def encode(self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
+        started = (x_prev.abs().sum(dim=1, keepdim=True) > 0).to(x_prev.dtype)
+        return started * (4.0 * image[:, 0, 0, :2] - 2.0) + (1 - started) * torch.tensor([1.5, 1.0])
+
+
+def test_settle_steps_keep_a_starting_latent_from_triggering_the_fallback():
+    image = {"observation.image": position_image([[0.5, 0.0]])}
+    u_ref = torch.tensor([[-0.5, 0.0]])
+    strict = IDBFQPFilter(ColdStart(), [-1.0, -1.0], [1.0, 1.0])
+    _, first = strict.filter(image, u_ref)
+    assert first.status.tolist() == [FilterStatus.BELOW_FLOOR]
+    settling = IDBFQPFilter(
+        ColdStart(), [-1.0, -1.0], [1.0, 1.0], ood=OutOfDistributionConfig(settle_steps=1)
+    )
+    _, first = settling.filter(image, u_ref)
+    _, second = settling.filter(image, u_ref)
+    assert first.barrier.item() < 0 and first.status.tolist() != [FilterStatus.BELOW_FLOOR]
+    assert second.status.tolist() == [FilterStatus.UNCHANGED]
+    settling.reset([0])  # a new episode settles again
+    _, again = settling.filter(image, u_ref)
+    assert again.status.tolist() != [FilterStatus.BELOW_FLOOR]
+    far = {"observation.image": position_image([[1.5, 0.0]])}
+    _, off_data = settling.filter(far, u_ref)  # settled: B < 0 is off the data again
+    assert off_data.status.tolist() == [FilterStatus.BELOW_FLOOR]
+
+
+def test_settle_steps_default_comes_from_the_checkpoint():
+    model = ColdStart()
+    model.filter_settle_steps = 2
+    assert IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0]).settle_steps == 2
+    ood = OutOfDistributionConfig(settle_steps=0)
+    assert IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0], ood=ood).settle_steps == 0
+    with pytest.raises(ValueError, match="settle_steps"):
+        OutOfDistributionConfig(settle_steps=-1)
