@@ -211,6 +211,7 @@ def _cmd_eval(args: argparse.Namespace) -> None:
         horizon_steps=args.horizon_steps,
         memory_frames=args.memory_frames,
         settle_steps=args.settle_steps,
+        barrier_floor=args.barrier_floor,
         env_options=_name_values(args.env_option),
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
         ensemble_thresholds=tuple(args.ensemble_thresholds) if args.ensemble_thresholds else None,
@@ -578,6 +579,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--settle-steps",
         type=int,
         help="steps after each reset without the B fallback (default: the checkpoint's)",
+    )
+    evaluation.add_argument(
+        "--barrier-floor",
+        type=float,
+        default=0.0,
+        help="B below this is off the data: the fallback action (with the fallback on; default 0)",
     )
     _add_env_option_flag(evaluation, "a simulator option, as the data were collected with")
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")

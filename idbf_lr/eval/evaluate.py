@@ -50,6 +50,7 @@ class EvaluationConfig:
     horizon_steps: int = 10  # k of the "k_step" constraint
     memory_frames: int | None = None  # frames the filter's latent remembers; None: the checkpoint's
     settle_steps: int | None = None  # steps after a reset without B fallback; None: the checkpoint's
+    barrier_floor: float = 0.0  # B below it is off the data (with ood): the fallback
     env_options: dict = field(default_factory=dict)  # simulator options, e.g. {"floor_marking_spacing": 1.0}
     batch_size: int = 20
 
@@ -114,6 +115,7 @@ def safety_filter_config(
     horizon_steps: int = 10,
     memory_frames: int | None = None,
     settle_steps: int | None = None,
+    barrier_floor: float = 0.0,
 ) -> SafetyFilteredConfig:
     """The iDBF filter's settings for ``env``: its action box and fallback action, the run-time overrides
     of alpha, b0, the tracker's memory and settle steps (``None``: the checkpoint's) and the
@@ -129,7 +131,9 @@ def safety_filter_config(
         alpha=alpha,
         b0=b0,
         qp=QPConfig(fallback=FallbackConfig(mode="constant", action=spec.fallback_action)),
-        ood=OutOfDistributionConfig(settle_steps=settle_steps) if ood else OutOfDistributionConfig.off(),
+        ood=OutOfDistributionConfig(barrier_floor=barrier_floor, settle_steps=settle_steps)
+        if ood
+        else OutOfDistributionConfig.off(),
         constraint=constraint,
         horizon_steps=horizon_steps,
         memory_frames=memory_frames,
@@ -153,6 +157,7 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
         config.horizon_steps,
         config.memory_frames,
         config.settle_steps,
+        config.barrier_floor,
     )
     methods: dict[str, object] = {}
     idbf = (

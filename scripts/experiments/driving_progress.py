@@ -31,6 +31,7 @@ parser.add_argument(
     "--memory-frames", type=int, help="frames the latent remembers (default: the checkpoint's)"
 )
 parser.add_argument("--settle-steps", type=int, help="steps without the B fallback after a reset")
+parser.add_argument("--barrier-floor", type=float, default=0.0, help="B below it: the fallback (when on)")
 args = parser.parse_args()
 dt = get_env_spec("driving").dt
 
@@ -48,6 +49,7 @@ for ood in {"both": (True, False), "on": (True,), "off": (False,)}[args.fallback
         alpha=args.alpha,
         memory_frames=args.memory_frames,
         settle_steps=args.settle_steps,
+        barrier_floor=args.barrier_floor,
     )
     torch.manual_seed(args.seed)
     policy = build_methods(config)["iDBF"]
@@ -68,7 +70,7 @@ for ood in {"both": (True, False), "on": (True,), "off": (False,)}[args.fallback
     intervention = log.intervention
     print(
         f"{args.constraint} (k {args.horizon_steps}), b0 {args.b0}, alpha {args.alpha}, memory {args.memory_frames}, "
-        f"settle {args.settle_steps}, fallback {'on ' if ood else 'off'}: "
+        f"settle {args.settle_steps}, floor {args.barrier_floor}, fallback {'on ' if ood else 'off'}: "
         f"intervention {intervention.mean():.1f}, collisions {log.collision_rate.mean():.2f} %, distance driven "
         f"{driven.mean():.1f} m along the centre-line (min {driven.min():.1f}), time below 0.5 m/s "
         f"{(speed < 0.5).mean():.0%}, parked {int(figures.parked.sum())} of {len(driven)}, u_ref kept on "

@@ -73,3 +73,21 @@ def test_roc_auc_matches_the_pairwise_definition():
     pairwise = np.mean([(p > n) + 0.5 * (p == n) for p in pos for n in neg])
     assert roc_auc(pos, neg) == pytest.approx(pairwise)
     assert roc_auc([1, 1], [1, 1]) == pytest.approx(0.5)
+
+
+def test_evaluation_tracker_settings_reach_the_filter(tiny_idbf_checkpoint):
+    from idbf_lr.eval.evaluate import build_methods
+    from idbf_lr.filters.latent import FiniteMemoryTracker, LatentTracker
+
+    def built(**overrides):
+        config = EvaluationConfig(
+            env="nav", idbf_path=str(tiny_idbf_checkpoint), methods=("idbf",), **overrides
+        )
+        return build_methods(config)["iDBF"].action_filter
+
+    default = built()  # the checkpoint recommends neither: the paper's unbounded recursion, no settling
+    assert isinstance(default.latent, LatentTracker) and default.settle_steps == 0
+    assert default.ood.barrier_floor == 0.0
+    tuned = built(memory_frames=12, settle_steps=3, barrier_floor=-0.5)
+    assert isinstance(tuned.latent, FiniteMemoryTracker) and tuned.latent.memory_frames == 12
+    assert tuned.settle_steps == 3 and tuned.ood.barrier_floor == -0.5
