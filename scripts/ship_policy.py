@@ -1,7 +1,8 @@
 """Copy a trained checkpoint into policies/<env>/<kind>/ with a model card (data, command, commit, metrics).
 
 Usage: python scripts/ship_policy.py CHECKPOINT_DIR ENV KIND --command "..." --data "..." [--metrics FILE.json]
-       [--filter-margin B0]  (idbf only: the run-time margin the filter uses with this checkpoint)
+       [--filter-margin B0] [--filter-memory-frames N] [--filter-settle-steps N]
+       (idbf only: the run-time margin, tracker memory and settle steps the filter uses with this checkpoint)
 Keeps only what from_pretrained needs (config.json, model.safetensors, the processor files) and refuses
 anything over 20 MB, so shipped policies stay small enough for git.
 """
@@ -29,13 +30,26 @@ def ship(
     metrics: dict | None,
     filter_margin: float | None = None,
     policies_root: Path | None = None,
+    filter_memory_frames: int | None = None,
+    filter_settle_steps: int | None = None,
 ) -> Path:
-    """Copy ``checkpoint`` to ``<policies_root>/<env>/<kind>`` (default: this repository's policies/)."""
+    """Copy ``checkpoint`` to ``<policies_root>/<env>/<kind>`` (default: this repository's policies/).
+
+    ``filter_*``: the run-time settings recorded in an idbf checkpoint's config (``None``: keep its own)."""
     root = policies_root if policies_root is not None else Path(__file__).resolve().parents[1] / "policies"
     target = root / env / kind
     source_type = json.loads((checkpoint / "config.json").read_text()).get("type")
-    if filter_margin is not None and source_type != "idbf":
-        raise SystemExit(f"--filter-margin applies to idbf checkpoints only, {checkpoint} is '{source_type}'")
+    settings = {
+        "filter_margin": filter_margin,
+        "filter_memory_frames": filter_memory_frames,
+        "filter_settle_steps": filter_settle_steps,
+    }
+    settings = {key: value for key, value in settings.items() if value is not None}
+    if settings and source_type != "idbf":
+        raise SystemExit(
+            f"--{'/--'.join(k.replace('_', '-') for k in settings)} applies to idbf checkpoints only, "
+            f"{checkpoint} is '{source_type}'"
+        )
     if target.exists():
         shutil.rmtree(target)
     target.mkdir(parents=True)
@@ -46,8 +60,7 @@ def ship(
     for key in ("bc_density_path", "world_model_path", "pretrained_path"):  # machine-local paths do not ship
         if config.get(key):
             config[key] = None
-    if filter_margin is not None:
-        config["filter_margin"] = filter_margin
+    config.update(settings)
     (target / "config.json").write_text(json.dumps(config, indent=4))
     size = sum(p.stat().st_size for p in target.iterdir())
     if size > MAX_BYTES:
@@ -67,6 +80,16 @@ def ship(
         *(
             [f"- **Run-time margin b0 (`filter_margin`):** {filter_margin}"]
             if filter_margin is not None
+            else []
+        ),
+        *(
+            [f"- **Filter's latent memory (`filter_memory_frames`):** {filter_memory_frames} frames"]
+            if filter_memory_frames
+            else []
+        ),
+        *(
+            [f"- **Settle steps after a reset (`filter_settle_steps`):** {filter_settle_steps}"]
+            if filter_settle_steps
             else []
         ),
         "",
@@ -91,6 +114,20 @@ if __name__ == "__main__":
     parser.add_argument("--data", required=True)
     parser.add_argument("--metrics", type=Path)
     parser.add_argument("--filter-margin", type=float)
+    parser.add_argument("--filter-memory-frames", type=int)
+    parser.add_argument("--filter-settle-steps", type=int)
     args = parser.parse_args()
     metrics = json.loads(args.metrics.read_text()) if args.metrics else None
-    print(ship(args.checkpoint, args.env, args.kind, args.command, args.data, metrics, args.filter_margin))
+    print(
+        ship(
+            args.checkpoint,
+            args.env,
+            args.kind,
+            args.command,
+            args.data,
+            metrics,
+            args.filter_margin,
+            filter_memory_frames=args.filter_memory_frames,
+            filter_settle_steps=args.filter_settle_steps,
+        )
+    )

@@ -33,6 +33,16 @@ def test_shipping_an_idbf_keeps_only_loadable_files_and_records_its_margin(tmp_p
     assert load_policy(target, "idbf").policy.filter_margin == 0.25
 
 
+def test_shipping_records_the_filters_tracker_settings(tmp_path) -> None:
+    ship = _ship_module().ship
+    source = REPO / "policies" / "nav" / "idbf"
+    target = ship(source, "nav", "idbf", "c", "d", None, None, tmp_path, 40, 10)
+    policy = load_policy(target, "idbf").policy
+    assert (policy.filter_memory_frames, policy.filter_settle_steps) == (40, 10)
+    assert policy.filter_margin == load_policy(source, "idbf").policy.filter_margin  # kept
+    assert "`filter_memory_frames`):** 40 frames" in (target / "README.md").read_text()
+
+
 def test_a_margin_on_a_non_idbf_checkpoint_is_refused_before_anything_is_written(tmp_path) -> None:
     ship = _ship_module().ship
     with pytest.raises(SystemExit, match="idbf checkpoints only"):
