@@ -304,6 +304,7 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
             holdout_fraction=args.holdout_fraction,
             warmup=args.warmup,
             env_options=collection.env_options if collection is not None else None,
+            memory_frames=args.memory_frames,
         )
     return evaluate_checkpoint(
         args.policy, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction
@@ -659,6 +660,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=0,
         help="prediction check: real frames before each drive's start encoded first (the tracker's history)",
+    )
+    eval_model.add_argument(
+        "--memory-frames",
+        type=int,
+        default=0,
+        help="prediction check: encode as a filter whose latent remembers this many frames (0: unbounded)",
     )
     eval_model.set_defaults(func=_cmd_eval_model)
 

@@ -55,6 +55,7 @@ from idbf_lr.certificate.lie import barrier_derivative, evaluate_lie_derivatives
 from idbf_lr.envs.judge import get_judge
 from idbf_lr.envs.spec import get_env_spec, images_to_tensor
 from idbf_lr.eval.barrier import load_episodes
+from idbf_lr.filters.latent import track_sequence
 from idbf_lr.splits import split_episodes
 
 AHEAD = (1, 5, 10)
@@ -169,14 +170,17 @@ def prediction_check(
     max_episodes: int = 40,
     warmup: int = 0,
     env_options: dict | None = None,
+    memory_frames: int = 0,
 ) -> dict:
     """The gate's numbers for an ``IDBFPolicy`` or a ``LatentWorldModelPolicy`` on the held-out episodes
     at ``root`` (see the module doc).
 
     Starts are states of the last ``max_episodes`` held-out episodes (``split_episodes``; 1.0: a
     separately collected test set), at least ``warmup`` frames into their episode. ``env_options``: the
-    simulator's keyword arguments (``eval-model`` passes the ones recorded with the dataset). Returns a
-    JSON-able dict; ``gate["passed"]`` says whether it holds.
+    simulator's keyword arguments (``eval-model`` passes the ones recorded with the dataset).
+    ``memory_frames``: encode every sequence as a filter with that latent memory does
+    (``FiniteMemoryTracker``); 0: the unbounded recursion. Returns a JSON-able dict; ``gate["passed"]``
+    says whether it holds.
     """
     if warmup < 0:
         raise ValueError(f"warmup must be >= 0 frames, got {warmup}")
@@ -187,6 +191,13 @@ def prediction_check(
     judge, spec = get_judge(env_name, **(env_options or {})), get_env_spec(env_name)
     env, dt = judge.env, float(policy.config.dt)
     world_model = policy.model
+
+    def encode(images: torch.Tensor, actions: torch.Tensor, states: torch.Tensor) -> torch.Tensor:
+        """(1, L, ...) sequences -> (1, L, d) latents, as the filter's tracker holds them."""
+        if not memory_frames:
+            return world_model.encode_sequence(images, actions, states)
+        return track_sequence(world_model, images[0], actions[0], states[0], memory_frames)[None]
+
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     total = LeRobotDatasetMetadata(repo_id, root=root).total_episodes
@@ -227,7 +238,7 @@ def prediction_check(
         history_actions = episode.actions[start - warmup : start].to(u.dtype)[None]
         history_states = episode.states[start - warmup : start].to(u.dtype)[None]
         drive_states = torch.from_numpy(np.stack(states))[None].to(u.dtype)
-        x_true = world_model.encode_sequence(
+        x_true = encode(
             torch.cat([history_images, images], dim=1),
             torch.cat([history_actions, u], dim=1),
             torch.cat([history_states, drive_states], dim=1),
@@ -277,6 +288,7 @@ def prediction_check(
         "tries": tries,
         "horizon_steps": horizon,
         "warmup_frames": warmup,
+        "memory_frames": memory_frames,
         "env_options": dict(env_options or {}),
         "dt": dt,
         "seed": seed,
@@ -318,9 +330,9 @@ def prediction_check(
         drift = latent_drift(
             np.stack(
                 [
-                    world_model.encode_sequence(
-                        e.images[None, :shortest], e.actions[None, :shortest], e.states[None, :shortest]
-                    )[0].numpy()
+                    encode(e.images[None, :shortest], e.actions[None, :shortest], e.states[None, :shortest])[
+                        0
+                    ].numpy()
                     for e in episodes[:20]
                 ]
             )

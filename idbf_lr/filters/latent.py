@@ -236,3 +236,34 @@ class FiniteMemoryTracker:
             envs = torch.nonzero(due[index]).flatten()
             if envs.numel():
                 tracker.reset(envs)
+
+
+def track_sequence(
+    encoder: LatentEncoder,
+    images: torch.Tensor,
+    actions: torch.Tensor,
+    states: torch.Tensor | None = None,
+    memory_frames: int = 0,
+) -> torch.Tensor:
+    """The latents a filter's tracker would hold along one recorded sequence.
+
+    Args:
+        encoder: a ``LatentEncoder`` (a world model, an idbf policy).
+        images: ``(L, C, H, W)`` frames in [0, 1].
+        actions: ``(L, m)``, ``actions[k]`` applied after frame ``k`` (the dataset's convention).
+        states: ``(L, s)`` raw states, for an encoder with proprioception.
+        memory_frames: 0: the unbounded recursion (``LatentTracker``, equal to ``encode_sequence``);
+            else a ``FiniteMemoryTracker`` of that memory.
+
+    Returns:
+        ``(L, d)`` latents ``x_0 .. x_{L-1}``.
+    """
+    tracker = FiniteMemoryTracker(encoder, memory_frames) if memory_frames else LatentTracker(encoder)
+    latents = []
+    with torch.no_grad():
+        for k in range(images.shape[0]):
+            state = None if states is None or not tracker.uses_proprio else states[k : k + 1]
+            x = tracker.encode(images[k : k + 1], state)
+            tracker.commit(x, actions[k : k + 1].to(x.dtype))
+            latents.append(x[0])
+    return torch.stack(latents)

@@ -116,3 +116,17 @@ def test_latent_drift_is_zero_for_stationary_latents_and_grows_with_a_wander():
     assert latent_drift(wandering) > 2.0
     with pytest.raises(ValueError, match="too short"):
         latent_drift(stationary[:, :11])
+
+
+def test_prediction_check_encodes_as_a_filter_with_finite_memory(tiny_driving_dataset):
+    repo_id, root = tiny_driving_dataset
+    idbf = load_policy(REPO / "policies" / "driving" / "idbf", "idbf").policy
+    plain = prediction_check(idbf, repo_id, root, "driving", drives=2, horizon=30, warmup=12)
+    bounded = prediction_check(
+        idbf, repo_id, root, "driving", drives=2, horizon=30, warmup=12, memory_frames=8
+    )
+    assert (plain["memory_frames"], bounded["memory_frames"]) == (0, 8)
+    # the same drives (same seed), but past 8 frames the latents differ, and so does every figure
+    lie = "lie_derivative_vs_observed"
+    assert bounded[lie]["correlation_median"] != plain[lie]["correlation_median"]
+    assert -1.0 <= bounded[lie]["correlation_median"] <= 1.0

@@ -113,3 +113,27 @@ def test_settle_steps_default_comes_from_the_checkpoint():
     assert IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0], ood=ood).settle_steps == 0
     with pytest.raises(ValueError, match="settle_steps"):
         OutOfDistributionConfig(settle_steps=-1)
+
+
+def test_track_sequence_follows_the_tracker_of_each_memory():
+    from idbf_lr.filters.latent import track_sequence
+
+    images, actions = position_image(torch.zeros(30, 2)), torch.zeros(30, 2)
+    unbounded = track_sequence(FrameCounter(), images, actions)
+    bounded = track_sequence(FrameCounter(), images, actions, memory_frames=8)
+    assert unbounded[:, 0].tolist() == [float(k + 1) for k in range(30)]
+    assert set(bounded[8:, 0].tolist()) == {7.0, 8.0}
+
+
+def test_track_sequence_equals_the_world_models_own_sequence_encoding():
+    from idbf_lr.filters.latent import track_sequence
+    from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
+    from tests.tiny_models import tiny_idbf_config
+
+    torch.manual_seed(0)
+    config = tiny_idbf_config(encoder_prior="dynamics", proprio_state_indices=[1], proprio_in_latent=True)
+    policy = IDBFPolicy(config).eval()
+    images, actions, states = torch.rand(6, 3, 64, 64), torch.rand(6, 2) * 2 - 1, torch.rand(6, 2)
+    with torch.no_grad():
+        expected = policy.model.encode_sequence(images[None], actions[None], states[None])[0]
+    torch.testing.assert_close(track_sequence(policy.model, images, actions, states), expected)
