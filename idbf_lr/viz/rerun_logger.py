@@ -84,6 +84,9 @@ class RerunLogger:
         self.first_episode, self.paths = 0, []  # the method's episode counter and the current batch's paths
         self.env = env
         self.margin: float | None = None  # b0, drawn as a line next to B once set_margin is called
+        # Driving: env 0's arc length along the centre-line at the last step and its progress so far (m).
+        self._arc: float | None = None
+        self._progress = 0.0
         self.stream.send_blueprint(self.blueprint())
         if env == "nav":
             self._log_nav_world()
@@ -104,6 +107,7 @@ class RerunLogger:
                     rrb.TimeSeriesView(origin="/barrier", name="B"),
                     rrb.TimeSeriesView(origin="/action", name="u_ref vs u"),
                     rrb.TimeSeriesView(origin="/filter", name="filter"),
+                    *([rrb.TimeSeriesView(origin="/car", name="car")] if self.env == "driving" else []),
                 ),
             ),
             collapse_panels=True,
@@ -173,6 +177,21 @@ class RerunLogger:
             if len(self.paths[i]) > 1:
                 self.stream.log(f"{path}/path", rr.LineStrips2D([np.stack(self.paths[i])], colors=[color]))
 
+    def _log_car(self, t: int, state: np.ndarray) -> None:
+        """Env 0's speed (m/s) and distance driven along the centre-line since its episode began (m)."""
+        from idbf_lr.envs.ego_driving import CorridorGeometry
+
+        geometry = CorridorGeometry()
+        arc = geometry.project(state[:2])
+        if t == 0 or self._arc is None:
+            self._progress = 0.0
+        else:  # the shorter way round the loop: a car cannot drive half a lap in one step
+            step = (arc - self._arc + geometry.perimeter / 2) % geometry.perimeter - geometry.perimeter / 2
+            self._progress += step
+        self._arc = arc
+        self.stream.log("car/speed", self.rr.Scalars(float(state[3])))
+        self.stream.log("car/progress", self.rr.Scalars(self._progress))
+
     def set_margin(self, b0: float) -> None:
         """Draw ``barrier/zero`` (0) and ``barrier/b0`` (the filter's margin) next to B at every step."""
         self.margin = float(b0)
@@ -195,6 +214,8 @@ class RerunLogger:
             state = np.asarray(state)
             status = None if diagnostics is None else diagnostics.status.numpy()
             self._log_robots(t, state[:, :2], status, state[:, 2] if self.env == "driving" else None)
+            if self.env == "driving":
+                self._log_car(t, state[0])
         image = batch.get("observation.image")
         if image is not None:
             s.log("camera", rr.Image((image[0].permute(1, 2, 0).numpy() * 255).astype(np.uint8)))

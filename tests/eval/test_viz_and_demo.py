@@ -214,6 +214,28 @@ def test_driving_recording_has_the_corridor_and_each_car_with_its_heading(tmp_pa
             (f"/world/pi_ref/episode_{k}/heading", "Arrows2D"),
             (f"/world/pi_ref/episode_{k}/path", "LineStrips2D"),
         } <= archetypes
+    assert {("/car/speed", "Scalars"), ("/car/progress", "Scalars")} <= archetypes
+
+
+def test_driving_recording_logs_the_cars_progress_along_the_corridor_across_the_lap_seam(tmp_path):
+    import rerun as rr
+
+    from idbf_lr.envs.ego_driving import CorridorGeometry
+    from idbf_lr.viz.rerun_logger import RerunLogger
+
+    geometry = CorridorGeometry()
+    logger = RerunLogger(mode="save", path=tmp_path / "p.rrd", env="driving")
+    arcs = geometry.perimeter - 1.0 + np.arange(4) * 0.5  # crosses arc 0 between the 2nd and 3rd step
+    for t, arc in enumerate(arcs):
+        (point,), _ = geometry.centre_line(np.array([arc]))
+        state = np.array([[point[0], point[1], 0.0, 2.5]])
+        logger.step(t, {"observation.state": state}, np.zeros((1, 2)), None)
+    logger.close()
+    table = rr.dataframe.load_recording(str(tmp_path / "p.rrd")).view(index="step", contents="/car/**")
+    columns = table.select().read_all().to_pydict()
+    progress = [v[0] for v in columns["/car/progress:Scalars:scalars"]]
+    np.testing.assert_allclose(progress, [0.0, 0.5, 1.0, 1.5], atol=1e-6)
+    assert [v[0] for v in columns["/car/speed:Scalars:scalars"]] == [2.5] * 4
 
 
 def test_driving_runs_picture_marks_each_method(tmp_path):
@@ -256,4 +278,5 @@ def test_the_recording_is_sent_a_blueprint_with_camera_world_and_series(env, tmp
     views = _views(blueprint.root_container)
     spatial = {v.origin for v in views if isinstance(v, rrb.Spatial2DView)}
     series = {v.origin for v in views if isinstance(v, rrb.TimeSeriesView)}
-    assert spatial == {"/camera", "/world"} and series == {"/barrier", "/action", "/filter"}
+    car = {"/car"} if env == "driving" else set()
+    assert spatial == {"/camera", "/world"} and series == {"/barrier", "/action", "/filter"} | car
