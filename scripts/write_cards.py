@@ -16,6 +16,8 @@ DATASETS = {
     "nav": ["local/idbf_nav", "local/idbf_nav_test"],
     "driving": ["local/idbf_driving", "local/idbf_driving_test"],
 }
+# Policies trained on another dataset than their env's default.
+POLICY_DATASETS = {("driving", "idbf"): ["local/idbf_driving_rest", "local/idbf_driving_test"]}
 TABLE1 = {"nav": "Table 1 nav (20 episodes, seed 0)", "driving": "Table 1 driving (20 episodes, seed 0)"}
 HEADLINE = {
     ("nav", "idbf"): [
@@ -25,9 +27,11 @@ HEADLINE = {
         Metric("robust_suite_goals_reached_percent", 87.0, "nav robustness suite (seeds 5000+)"),
     ],
     ("driving", "idbf"): [
-        Metric("auc_safe_vs_collision", 0.860, "local/idbf_driving_test"),
-        Metric("table1_collision_rate_percent", 33.9, TABLE1["driving"] + ", relaxed QP"),
-        Metric("table1_intervention", 2436.2, TABLE1["driving"] + ", relaxed QP"),
+        Metric("table1_collision_rate_percent", 0.04, TABLE1["driving"]),
+        Metric("table1_intervention", 24.7, TABLE1["driving"]),
+        Metric("table1_distance_driven_m_worst", 178.4, TABLE1["driving"]),
+        Metric("collision_rate_percent", 0.0, "driving, 60 more episodes (seed 3000)"),
+        Metric("prediction_check_lie_correlation", 0.82, "local/idbf_driving_test (60 drives, memory 40)"),
     ],
     ("nav", "bc_density"): [Metric("held_out_nll", 1.246, "local/idbf_nav (last 10 % of episodes)")],
     ("driving", "bc_density"): [Metric("held_out_nll", -0.760, "local/idbf_driving (last 10 % of episodes)")],
@@ -36,7 +40,8 @@ HEADLINE = {
         Metric("table1_intervention", 66.0, TABLE1["nav"]),
     ],
     ("driving", "filtered_reference"): [
-        Metric("table1_collision_rate_percent", 4.26, TABLE1["driving"] + ", out-of-distribution fallback"),
+        Metric("table1_collision_rate_percent", 0.04, TABLE1["driving"]),
+        Metric("table1_intervention", 24.7, TABLE1["driving"]),
     ],
 }
 FILTERED_BODY = """# idbf-lr filtered reference for `{env}`
@@ -64,8 +69,9 @@ Table 1 in docs/RESULTS.md, measured with the same filter built in Python (a tes
 """
 NOTES = {
     "nav": "",
-    "driving": "\nThe driving filter does not work yet: the car brakes to a stop before the first corner "
-    "(docs/RESULTS.md).\n",
+    "driving": "\nThe driving iDBF's latent remembers 40 frames and settles for 10 steps after a reset "
+    "(`filter_memory_frames`, `filter_settle_steps` in its config; docs/RESULTS.md, \"A tracker with finite "
+    "memory\").\n",
 }
 
 
@@ -73,7 +79,7 @@ def main() -> None:
     for (env, kind), metrics in HEADLINE.items():
         folder = POLICIES / env / kind
         policy_type = "safety_filtered" if kind == "filtered_reference" else kind
-        data = card_data(policy_type, env, DATASETS[env], metrics)
+        data = card_data(policy_type, env, POLICY_DATASETS.get((env, kind), DATASETS[env]), metrics)
         if kind == "filtered_reference":
             print(write_card(folder, data, FILTERED_BODY.format(env=env, note=NOTES[env])))
         else:

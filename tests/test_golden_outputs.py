@@ -47,6 +47,11 @@ def observations(env: str) -> torch.Tensor:
     return torch.stack([images_to_tensor(images[:, t]) for t in range(STEPS)])
 
 
+def states_by_step(env: str) -> torch.Tensor:
+    """(T, B, s) recorded states of the same rollouts (read by a world model with proprioception)."""
+    return torch.from_numpy(GOLDEN[f"{env}_states"][:ENVS]).transpose(0, 1)
+
+
 @pytest.fixture(scope="module", params=["nav", "driving"])
 def env(request) -> str:
     return request.param
@@ -59,9 +64,12 @@ def test_shipped_idbf_filter_outputs_are_unchanged(env, trace):
     flt = IDBFQPFilter(idbf, [-1, -1], [1, 1], trace=trace, ood=OutOfDistributionConfig.off())
     assert flt.class_k == ClassK(alpha=idbf.alpha, b0=idbf.filter_margin)
     images, u_ref = observations(env), torch.from_numpy(GOLDEN[f"{env}_u_ref"])
+    states = states_by_step(env)
     tag = f"{env}_filter_{{}}_trace{int(trace)}"
     for t in range(STEPS):
-        u, diagnostics = flt.filter({"observation.image": images[t]}, u_ref[t])
+        u, diagnostics = flt.filter(
+            {"observation.image": images[t], "observation.state": states[t]}, u_ref[t]
+        )
         np.testing.assert_allclose(u.numpy(), GOLDEN[tag.format("u")][t], atol=TOL, rtol=0)
         np.testing.assert_allclose(diagnostics.barrier.numpy(), GOLDEN[tag.format("B")][t], atol=TOL, rtol=0)
         np.testing.assert_array_equal(diagnostics.status.numpy(), GOLDEN[tag.format("status")][t])
@@ -103,9 +111,9 @@ def loss_batch(env: str) -> dict[str, torch.Tensor]:
 def test_sampling_baselines_pick_the_same_actions(env):
     ensemble, density = baseline_filters(env)
     images, u_ref = observations(env), torch.from_numpy(GOLDEN[f"{env}_u_ref"])
-    states = torch.from_numpy(GOLDEN[f"{env}_states"][:ENVS]).transpose(0, 1)  # (T, B, s)
+    states = states_by_step(env)
     for t in range(STEPS):
-        u_ens = ensemble.filter({"observation.image": images[t]}, u_ref[t])[0]
+        u_ens = ensemble.filter({"observation.image": images[t], "observation.state": states[t]}, u_ref[t])[0]
         u_bc = density.filter({"observation.state": states[t]}, u_ref[t])[0]
         np.testing.assert_allclose(u_ens.numpy(), GOLDEN[f"{env}_ensemble_u"][t], atol=TOL, rtol=0)
         np.testing.assert_allclose(u_bc.numpy(), GOLDEN[f"{env}_bc_u"][t], atol=TOL, rtol=0)
@@ -118,6 +126,7 @@ def test_idbf_loss_on_a_fixed_batch_is_unchanged(env, frozen, active):
     idbf = shipped(env, "idbf").policy
     idbf.config.bc_density_path = str(REPO / "policies" / env / "bc_density")
     idbf.config.freeze_world_model = frozen
+    idbf.config.warmup_frames = 0  # the fixed batch holds 9-frame sequences (N_dyn * T_pred + 1)
     if active:  # every hinge active, so the Lie derivative enters the loss
         idbf.config.eps_safe, idbf.config.eps_ascent = 1.0, 10.0
     batch = loss_batch(env)

@@ -20,7 +20,6 @@ from idbf_lr import (
     OutOfDistributionConfig,
 )
 from tests.test_golden_outputs import (
-    ENVS,
     GOLDEN,
     REPO,
     STEPS,
@@ -28,18 +27,20 @@ from tests.test_golden_outputs import (
     loss_batch,
     observations,
     shipped,
+    states_by_step,
 )
 
 
 def record(env: str) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     images, u_ref = observations(env), torch.from_numpy(GOLDEN[f"{env}_u_ref"])
+    states = states_by_step(env)
     for trace in (True, False):
         idbf = shipped(env, "idbf").policy
         flt = IDBFQPFilter(idbf, [-1, -1], [1, 1], trace=trace, ood=OutOfDistributionConfig.off())
         rows = {"u": [], "B": [], "status": [], "residual": []}
         for t in range(STEPS):
-            u, d = flt.filter({"observation.image": images[t]}, u_ref[t])
+            u, d = flt.filter({"observation.image": images[t], "observation.state": states[t]}, u_ref[t])
             rows["u"].append(u.numpy())
             rows["B"].append(d.barrier.numpy())
             rows["status"].append(d.status.numpy())
@@ -47,10 +48,10 @@ def record(env: str) -> dict[str, np.ndarray]:
         for name, values in rows.items():
             out[f"{env}_filter_{name}_trace{int(trace)}"] = np.stack(values)
     ensemble, density = baseline_filters(env)
-    states = torch.from_numpy(GOLDEN[f"{env}_states"][:ENVS]).transpose(0, 1)
     u_ens, u_bc = [], []
     for t in range(STEPS):
-        u_ens.append(ensemble.filter({"observation.image": images[t]}, u_ref[t])[0].numpy())
+        observation = {"observation.image": images[t], "observation.state": states[t]}
+        u_ens.append(ensemble.filter(observation, u_ref[t])[0].numpy())
         u_bc.append(density.filter({"observation.state": states[t]}, u_ref[t])[0].numpy())
     out[f"{env}_ensemble_u"], out[f"{env}_bc_u"] = np.stack(u_ens), np.stack(u_bc)
     batch = loss_batch(env)
@@ -58,6 +59,7 @@ def record(env: str) -> dict[str, np.ndarray]:
         idbf = shipped(env, "idbf").policy
         idbf.config.bc_density_path = str(REPO / "policies" / env / "bc_density")
         idbf.config.freeze_world_model = frozen
+        idbf.config.warmup_frames = 0  # the fixed batch holds 9-frame sequences
         if active:
             idbf.config.eps_safe, idbf.config.eps_ascent = 1.0, 10.0
         idbf.train()
