@@ -46,15 +46,16 @@ def test_the_shipped_driving_filter_runs_with_the_k_step_constraint():
     from idbf_lr.filters.barrier_filter import IDBFQPFilter
     from idbf_lr.filters.diagnostics import FilterStatus
     from idbf_lr.policies.loading import load_policy
-    from tests.test_golden_outputs import REPO, observations
+    from tests.test_golden_outputs import REPO, observations, states_by_step
 
     idbf = load_policy(REPO / "policies" / "driving" / "idbf", "idbf").policy
     k_step = IDBFQPFilter(idbf, [-1, -1], [1, 1], constraint="k_step", horizon_steps=5)
     assert k_step.traced_step is None  # eager: the gradient goes through the world model's rollout
-    images = observations("driving")
+    images, states = observations("driving"), states_by_step("driving")
     for t in range(3):
         u, diagnostics = k_step.filter(
-            {"observation.image": images[t]}, torch.tensor([[0.4, 0.0]] * len(images[t]))
+            {"observation.image": images[t], "observation.state": states[t]},
+            torch.tensor([[0.4, 0.0]] * len(images[t])),
         )
         assert u.shape == (len(images[t]), 2) and torch.isfinite(u).all()
         assert set(diagnostics.status.tolist()) <= {int(s) for s in FilterStatus}
