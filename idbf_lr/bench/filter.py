@@ -17,7 +17,7 @@ def benchmark_filter(
 ) -> dict:
     """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` on one thread."""
     from idbf_lr.certificate.class_k import ClassK
-    from idbf_lr.data.demonstrators import safe_observations
+    from idbf_lr.data.demonstrators import safe_observation_batch
     from idbf_lr.envs.spec import get_env_spec
     from idbf_lr.filters.barrier_filter import IDBFQPFilter
     from idbf_lr.filters.fallback import OutOfDistributionConfig
@@ -30,7 +30,13 @@ def benchmark_filter(
         model = load_policy(policy_path, "idbf", processors=False).policy
         spec = get_env_spec(env_name)
         low, high = list(spec.action_low), list(spec.action_high)
-        pool = safe_observations(env_name, 64, seed)
+        pool_size = 64
+        observations = safe_observation_batch(env_name, pool_size, seed)
+
+        def pool(index) -> dict[str, torch.Tensor]:
+            """The observations at ``index`` (a slice or an index tensor), image and state."""
+            return {key: value[index] for key, value in observations.items()}
+
         generator = torch.Generator().manual_seed(seed)
         # The configuration a rollout uses: the checkpoint's alpha and shipped run-time margin b0.
         class_k = ClassK(alpha=float(model.alpha), b0=float(model.filter_margin))
@@ -45,11 +51,12 @@ def benchmark_filter(
         )
         for trace, ood, suffix in variants:
             single = IDBFQPFilter(model, low, high, class_k=class_k, trace=trace, ood=ood)
-            single.filter({"observation.image": pool[:1]}, torch.zeros(1, 2))
+            single.filter(pool(slice(0, 1)), torch.zeros(1, 2))
             single.reset()
             step_ms, qp_ms, projected = [], [], 0
             for t in range(steps):
-                batch = {"observation.image": pool[t % len(pool)][None]}
+                k = t % pool_size
+                batch = pool(slice(k, k + 1))
                 u_ref = torch.rand(1, 2, generator=generator) * 2 - 1
                 tic = time.perf_counter()
                 _, diagnostics = single.filter(batch, u_ref)
@@ -71,15 +78,13 @@ def benchmark_filter(
         for backend in ("piqp", "closed_form"):
             for size in batch_sizes:
                 flt = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend=backend), class_k=class_k)
-                images = pool[torch.randint(len(pool), (size,), generator=generator)]
-                flt.filter({"observation.image": images}, torch.zeros(size, 2))  # traces this batch size
+                batch = pool(torch.randint(pool_size, (size,), generator=generator))
+                flt.filter(batch, torch.zeros(size, 2))  # traces this batch size
                 repeats = max(3, min(50, 2000 // size))
                 qp_s = 0.0
                 tic = time.perf_counter()
                 for _ in range(repeats):
-                    _, diagnostics = flt.filter(
-                        {"observation.image": images}, torch.rand(size, 2, generator=generator) * 2 - 1
-                    )
+                    _, diagnostics = flt.filter(batch, torch.rand(size, 2, generator=generator) * 2 - 1)
                     qp_s += diagnostics.solve_time_s
                 elapsed = time.perf_counter() - tic
                 result[f"{backend}_env_steps_per_s_batch{size}"] = size * repeats / elapsed
@@ -87,10 +92,10 @@ def benchmark_filter(
 
         piqp = IDBFQPFilter(model, low, high, class_k=class_k)
         closed = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend="closed_form"), class_k=class_k)
-        images = pool[torch.randint(len(pool), (256,), generator=generator)]
+        batch = pool(torch.randint(pool_size, (256,), generator=generator))
         u_ref = (torch.rand(256, 2, generator=generator) * 2 - 1).double()  # float64 out: compare to 1e-6
-        u_piqp, _ = piqp.filter({"observation.image": images}, u_ref)
-        u_closed, _ = closed.filter({"observation.image": images}, u_ref)
+        u_piqp, _ = piqp.filter(batch, u_ref)
+        u_closed, _ = closed.filter(batch, u_ref)
         result["piqp_vs_closed_form_max_abs_diff"] = float((u_piqp - u_closed).abs().max())
         return result
     finally:

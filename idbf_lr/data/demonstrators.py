@@ -196,7 +196,17 @@ def make_demonstrator(
 
 def safe_observations(env_name: str, count: int, seed: int = 0) -> torch.Tensor:
     """(count, 3, H, W) float images in [0, 1] of random states the demonstrator starts from."""
+    return safe_observation_batch(env_name, count, seed)["observation.image"]
+
+
+def safe_observation_batch(env_name: str, count: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Observations of ``count`` random states the demonstrator starts from, as a filter receives them:
+    ``observation.image`` (count, 3, H, W) in [0, 1] and ``observation.state`` (count, s) float32."""
     demonstrator = make_demonstrator(env_name)
     rng = np.random.default_rng(seed)
-    images = [demonstrator.env.render_state(demonstrator.rollout(rng, 2).states[0]) for _ in range(count)]
-    return images_to_tensor(np.stack(images))
+    states = [demonstrator.rollout(rng, 2).states[0] for _ in range(count)]
+    images = [demonstrator.env.render_state(state) for state in states]
+    return {
+        "observation.image": images_to_tensor(np.stack(images)),
+        "observation.state": torch.from_numpy(np.stack(states)).float(),
+    }

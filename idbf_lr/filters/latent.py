@@ -139,7 +139,8 @@ class FiniteMemoryTracker:
 
     Same interface as ``LatentTracker`` (``inputs`` is not offered: it has no single recursive state to
     hand to a traced step); ``steps (B,)`` counts the steps committed since each env's reset.
-    Costs ``trackers`` encoder calls per step.
+    Costs ``trackers`` recursion steps per step, batched with one CNN pass when the encoder offers
+    ``encode_histories`` (the world models do), else ``trackers`` encoder calls.
     """
 
     def __init__(
@@ -209,7 +210,26 @@ class FiniteMemoryTracker:
             for tracker in self.trackers:
                 tracker.reset()
             self.steps = torch.zeros(n, dtype=torch.long)
-        self._latents = [tracker.encode(image, state) for tracker in self.trackers]
+        if (
+            callable(getattr(self.encoder, "encode_histories", None))
+            and not self.trackers[0].uses_previous_image
+        ):
+            # One CNN pass for all copies (the recursion, batched, is most of an encoder call).
+            inputs = [tracker.inputs(image) for tracker in self.trackers]
+            image = inputs[0][0]
+            x_prevs = torch.stack([x_prev for _, x_prev, _ in inputs])
+            u_prevs = torch.stack([u_prev for _, _, u_prev in inputs])
+            if state is not None:
+                state = state.to(device=image.device, dtype=image.dtype)
+            with torch.no_grad():
+                latents = self.encoder.encode_histories(
+                    image, x_prevs, u_prevs, state=state if self.uses_proprio else None
+                )
+            for latent in latents:
+                self.check_latent(latent, n)
+            self._latents = list(latents)
+        else:
+            self._latents = [tracker.encode(image, state) for tracker in self.trackers]
         self._chosen = self.ages().argmax(dim=0)
         stacked = torch.stack(self._latents)  # (trackers, B, d)
         return stacked[self._chosen, torch.arange(n)]

@@ -137,3 +137,32 @@ def test_track_sequence_equals_the_world_models_own_sequence_encoding():
     with torch.no_grad():
         expected = policy.model.encode_sequence(images[None], actions[None], states[None])[0]
     torch.testing.assert_close(track_sequence(policy.model, images, actions, states), expected)
+
+
+def test_batched_copies_give_the_latents_of_one_encoder_call_per_copy():
+    from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
+    from tests.tiny_models import tiny_idbf_config
+
+    torch.manual_seed(0)
+    config = tiny_idbf_config(encoder_prior="dynamics", proprio_state_indices=[1], proprio_in_latent=True)
+    policy = IDBFPolicy(config).eval()
+
+    class OneCallPerCopy:  # the same encoder without encode_histories
+        latent_dim, action_dim, uses_proprio, config = (
+            policy.latent_dim,
+            policy.action_dim,
+            True,
+            policy.config,
+        )
+
+        def encode(self, *args, **kwargs):
+            return policy.encode(*args, **kwargs)
+
+    batched = FiniteMemoryTracker(policy, memory_frames=8)
+    one_by_one = FiniteMemoryTracker(OneCallPerCopy(), memory_frames=8)
+    for _ in range(20):
+        image, state, u = torch.rand(3, 3, 64, 64), torch.rand(3, 2), torch.rand(3, 2) * 2 - 1
+        x, y = batched.encode(image, state), one_by_one.encode(image, state)
+        torch.testing.assert_close(x, y, atol=1e-5, rtol=1e-5)
+        batched.commit(x, u)
+        one_by_one.commit(y, u)

@@ -299,6 +299,27 @@ class LatentWorldModel(nn.Module):
         x = torch.cat([proprio, out], dim=-1) if self.measured_dim else out
         return x, prior
 
+    def encode_histories(
+        self, image: Tensor, x_prevs: Tensor, u_prevs: Tensor, state: Tensor | None = None
+    ) -> Tensor:
+        """One frame, several recursive histories (a ``FiniteMemoryTracker``'s copies): the CNN runs once.
+
+        image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m), state (B, s) -> x (K, B, d); equal to K
+        ``encode`` calls. Not for ``frame_difference`` models (their histories differ in I_{k-1}).
+        """
+        if self.uses_previous_image:
+            raise ValueError("encode_histories does not take I_{k-1}: call encode per history")
+        k, b = x_prevs.shape[:2]
+
+        def repeat(t: Tensor | None) -> Tensor | None:
+            return None if t is None else t.unsqueeze(0).expand(k, *t.shape).reshape(k * b, *t.shape[1:])
+
+        features, proprio = self.image_features(image), self.proprio(state, b)
+        x = self.encode_from_features(
+            repeat(features), x_prevs.reshape(k * b, -1), u_prevs.reshape(k * b, -1), repeat(proprio)
+        )
+        return x.reshape(k, b, -1)
+
     def encode_sequence(self, images: Tensor, actions: Tensor, states: Tensor | None = None) -> Tensor:
         """Recursively encode a sequence from zeros: images (B, L, C, H, W), actions (B, L, m) -> (B, L, d).
 
@@ -546,6 +567,12 @@ class WorldModelSurface:
     ) -> Tensor:
         """image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> x (B, d). See `LatentWorldModel.encode`."""
         return self.model.encode(image, x_prev, u_prev, previous_image, state)
+
+    def encode_histories(
+        self, image: Tensor, x_prevs: Tensor, u_prevs: Tensor, state: Tensor | None = None
+    ) -> Tensor:
+        """One frame, K histories: (K, B, d). See `LatentWorldModel.encode_histories`."""
+        return self.model.encode_histories(image, x_prevs, u_prevs, state)
 
     def decode(self, x: Tensor) -> Tensor:
         """x (..., d) -> image (..., C, H, W) in [0, 1]."""
