@@ -251,7 +251,6 @@ class FiniteMemoryTracker:
         self._x = x
         self.steps = self.steps + 1
         due = self.ages() == 0  # (trackers, B): at the start of its next window
-        due[:, self.steps < 1] = False
         for index, tracker in enumerate(self.trackers):
             envs = torch.nonzero(due[index]).flatten()
             if envs.numel():
