@@ -73,7 +73,9 @@ class IDBFQPFilter:
     Out of distribution the filter applies the fallback action (``qp_config.fallback``; default zero:
     stop) and flags the env with ``OOD_OBSERVATION``, ``BELOW_FLOOR`` or ``INFEASIBLE``: far from the data
     B and dB/dx mean nothing, and following them at full speed is worse than doing nothing. A latent
-    encoded from an image unlike the data is not kept for the next step.
+    encoded from an image unlike the data (or a non-finite one) is not kept for the next step; with
+    ``settle_steps`` > 0 that env's latent restarts from zeros and settles again once the images are back
+    (the robot braked meanwhile, so the latent it held no longer matches it).
     """
 
     def __init__(
@@ -187,6 +189,12 @@ class IDBFQPFilter:
         keep = ~(invalid | unlike_data)
         self.latent.commit(x, u, valid=None if keep.all() else torch.from_numpy(keep))
         self._steps += 1
+        if self.settle_steps and not keep.all():
+            # The robot moved under the fallback while the camera was unusable, so the latent it had no
+            # longer matches it: start that env's latent afresh and let it settle, as after a reset.
+            lost = np.flatnonzero(~keep)
+            self.latent.reset(torch.from_numpy(lost))
+            self._steps[lost] = 0
 
         diagnostics = FilterDiagnostics(
             u_ref=torch.from_numpy(u_ref_np),

@@ -104,8 +104,10 @@ class OutOfDistributionConfig:
         settle_steps: for this many steps after an env's reset the filter does not fall back on B (below
             the floor, infeasible): a recursive latent started from ``x = 0`` takes a few frames to mean
             anything (the driving barrier reads -0.3 at every standing start, +0.2 five frames later, on
-            the data too); the QP still filters those steps. ``None``: the barrier model's
-            ``filter_settle_steps`` (0 when it has none).
+            the data too); the QP still filters those steps. With settle steps, a frame the filter could not
+            use (``OOD_OBSERVATION``, ``NONFINITE``) also restarts the latent and the settling: after a dead
+            camera the car has braked and the latent it held no longer matches it. ``None``: the barrier
+            model's ``filter_settle_steps`` (0 when it has none).
     """
 
     barrier_floor: float | None = 0.0

@@ -166,3 +166,23 @@ def test_batched_copies_give_the_latents_of_one_encoder_call_per_copy():
         torch.testing.assert_close(x, y, atol=1e-5, rtol=1e-5)
         batched.commit(x, u)
         one_by_one.commit(y, u)
+
+
+def test_with_settle_steps_a_dead_camera_restarts_the_latent_and_the_settling():
+    model = ColdStart()
+    flt = IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0], ood=OutOfDistributionConfig(settle_steps=1))
+    image = {"observation.image": position_image([[0.5, 0.0]])}
+    dead = {"observation.image": torch.full((1, 3, 8, 8), 0.5)}
+    u_ref = torch.tensor([[-0.5, 0.0]])
+    flt.filter(image, u_ref)
+    _, settled = flt.filter(image, u_ref)
+    assert settled.status.tolist() == [FilterStatus.UNCHANGED]
+    _, blind = flt.filter(dead, u_ref)
+    assert blind.status.tolist() == [FilterStatus.OOD_OBSERVATION]
+    _, back = flt.filter(image, u_ref)  # from x = 0 again (B = -1), settling: no fallback on B
+    assert back.barrier.item() < 0 and back.status.tolist() != [FilterStatus.BELOW_FLOOR]
+    without = IDBFQPFilter(ColdStart(), [-1.0, -1.0], [1.0, 1.0])  # no settling: the last latent is kept
+    for observation in (image, image, dead):
+        without.filter(observation, u_ref)
+    _, kept = without.filter(image, u_ref)
+    assert kept.barrier.item() > 0
