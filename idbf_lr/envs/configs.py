@@ -72,9 +72,16 @@ class EgoDrivingEnvConfig(_IdbfEnvConfig):
     episode_length: int = ENV_SPECS["driving"].eval_episode_steps
     # Light stripes across the floor every this many metres (0: the plain floor); see EgoDrivingEnv.
     floor_marking_spacing: float = 0.0
+    # Each episode starts with the heading drawn uniformly within +- this many rad of the corridor's (the
+    # paper's protocol: 0.1; larger values are a stress test).
+    initial_heading_noise: float = 0.1
     features: dict[str, PolicyFeature] = field(default_factory=lambda: _features(ENV_SPECS["driving"], False))
     features_map: dict[str, str] = field(default_factory=lambda: dict(_FEATURES_MAP))
 
     @property
     def gym_kwargs(self) -> dict:
-        return {"max_episode_steps": self.episode_length, "floor_marking_spacing": self.floor_marking_spacing}
+        return {
+            "max_episode_steps": self.episode_length,
+            "floor_marking_spacing": self.floor_marking_spacing,
+            "initial_heading_noise": self.initial_heading_noise,
+        }

@@ -96,11 +96,17 @@ def test_env_options_are_recorded_with_the_data_and_used_by_the_prediction_check
 def test_evaluation_envs_take_the_same_options():
     from idbf_lr.eval.rollout import make_vector_env
 
-    vec = make_vector_env("driving", 1, 5, {"floor_marking_spacing": 1.0})
+    vec = make_vector_env("driving", 1, 5, {"floor_marking_spacing": 1.0, "initial_heading_noise": 0.3})
     try:
         assert vec.envs[0].unwrapped.floor_marking_spacing == 1.0
+        assert vec.envs[0].unwrapped.initial_heading_noise == 0.3
     finally:
         vec.close()
+    plain = make_vector_env("driving", 1, 5)
+    try:
+        assert plain.envs[0].unwrapped.initial_heading_noise == 0.1  # the paper's protocol by default
+    finally:
+        plain.close()
     with pytest.raises(ValueError, match="unknown env option 'paint'"):
         make_vector_env("driving", 1, 5, {"paint": 1})
 
