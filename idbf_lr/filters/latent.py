@@ -164,7 +164,6 @@ class FiniteMemoryTracker:
         self.state_key = self.trackers[0].state_key
         self.uses_proprio = self.trackers[0].uses_proprio
         self.steps: torch.Tensor | None = None  # (B,) int64
-        self._chosen: torch.Tensor | None = None  # (B,) which tracker the last encode reported
         self._latents: list[torch.Tensor] = []  # each tracker's x_k (B, d) of the step being filtered
         self._x: torch.Tensor | None = None  # the reported x_k, kept for x_prev
 
@@ -194,7 +193,7 @@ class FiniteMemoryTracker:
         for tracker in self.trackers:
             tracker.reset(env_ids)
         if env_ids is None or self.steps is None:
-            self.steps = self._chosen = self._x = None
+            self.steps = self._x = None
         else:
             self.steps[env_ids] = 0
             if self._x is not None:
@@ -230,9 +229,8 @@ class FiniteMemoryTracker:
             self._latents = list(latents)
         else:
             self._latents = [tracker.encode(image, state) for tracker in self.trackers]
-        self._chosen = self.ages().argmax(dim=0)
-        stacked = torch.stack(self._latents)  # (trackers, B, d)
-        return stacked[self._chosen, torch.arange(n)]
+        oldest = self.ages().argmax(dim=0)  # (B,)
+        return torch.stack(self._latents)[oldest, torch.arange(n)]
 
     def check_latent(self, x: torch.Tensor, n: int) -> None:
         self.trackers[0].check_latent(x, n)
