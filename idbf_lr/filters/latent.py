@@ -134,8 +134,9 @@ class FiniteMemoryTracker:
     unusual (docs/RESULTS.md, "A tracker with finite memory"). This tracker runs ``trackers`` copies of
     ``LatentTracker`` on the same frames and actions, restarts one of them from zeros every
     ``memory_frames / trackers`` steps, and reports the oldest: once the episode is older than
-    ``memory_frames``, every latent it returns has seen between ``memory_frames - memory_frames / trackers``
-    and ``memory_frames - 1`` frames, as the training sequences had. Before that it equals ``LatentTracker``.
+    ``memory_frames``, every latent it returns is encoded from the last ``memory_frames - memory_frames /
+    trackers + 1`` to ``memory_frames`` frames (the current one included), as the training sequences were.
+    Before that it equals ``LatentTracker``.
 
     Same interface as ``LatentTracker`` (``inputs`` is not offered: it has no single recursive state to
     hand to a traced step); ``steps (B,)`` counts the steps committed since each env's reset.
