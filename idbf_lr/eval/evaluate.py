@@ -72,6 +72,8 @@ class MethodResult:
     longest_stop_s: list[float] | None = None
     parked: list[bool] | None = None
     straight_unchanged: list[float] | None = None  # NaN: no straight step in that episode
+    # The iDBF filter's settings as it ran (the checkpoint's where the evaluation did not override them).
+    filter_settings: dict | None = None
 
     @classmethod
     def from_log(cls, name: str, log: RolloutLog, num_envs: int, env: str | None = None) -> MethodResult:
@@ -242,7 +244,26 @@ def evaluate(
         results[name] = MethodResult.from_log(
             name, log, min(config.batch_size, config.num_episodes), config.env
         )
+        results[name].filter_settings = idbf_filter_settings(policy)
     return results, logs
+
+
+def idbf_filter_settings(policy) -> dict | None:
+    """What an iDBF filter ran with (``None`` for a policy without one): gamma's alpha and b0, the
+    constraint, the latent's memory (0: unbounded), the settle steps and the out-of-distribution floor."""
+    from idbf_lr.filters.barrier_filter import IDBFQPFilter
+
+    action_filter = getattr(policy, "action_filter", None)
+    if not isinstance(action_filter, IDBFQPFilter):
+        return None
+    return {
+        "alpha": action_filter.class_k.alpha,
+        "b0": action_filter.class_k.b0,
+        "constraint": action_filter.constraint,
+        "memory_frames": action_filter.memory_frames,
+        "settle_steps": action_filter.settle_steps,
+        "barrier_floor": action_filter.ood.barrier_floor,
+    }
 
 
 def markdown_table(env: str, results: dict[str, MethodResult]) -> str:

@@ -53,6 +53,13 @@ def test_evaluate_runs_every_method_and_writes_the_table(tiny_idbf_checkpoint, t
     out = save_results(tmp_path, config, results)
     payload = json.loads((out / "results_nav.json").read_text())
     assert payload["results"]["iDBF"]["collision_rate"] == results["iDBF"].collision_rate
+    settings = payload["results"]["iDBF"]["filter_settings"]  # as it ran: the checkpoint's margin, no memory
+    from idbf_lr.policies.loading import load_policy
+
+    idbf = load_policy(tiny_idbf_checkpoint, "idbf").policy
+    assert settings["b0"] == idbf.filter_margin and settings["alpha"] == idbf.alpha
+    assert (settings["memory_frames"], settings["settle_steps"], settings["constraint"]) == (0, 0, "lie")
+    assert payload["results"]["pi_ref"]["filter_settings"] is None
 
 
 def test_missing_checkpoint_is_a_one_line_error(capsys, tmp_path):
