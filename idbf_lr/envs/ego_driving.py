@@ -68,6 +68,12 @@ class CorridorGeometry:
         point = starts[side] + tangents[side] * t[..., None]
         return point, tangents[side]
 
+    def arc_step(self, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+        """Signed arc length (m) from ``start`` to ``end`` (arc lengths, any shape) the short way round the
+        loop: a car cannot drive half a lap in one step, so crossing arc 0 is not a lap."""
+        half = 0.5 * self.perimeter
+        return (np.asarray(end) - np.asarray(start) + half) % self.perimeter - half
+
     def project(self, position: np.ndarray) -> np.ndarray:
         """Arc length (m) of the closest centre-line point to ``position`` (2,)."""
         h = self.centre_half_size

@@ -81,9 +81,7 @@ def driving_progress(
     """states (E, T, 4) before each step, actions and reference (E, T, m) normalised, dt (s) per step."""
     geometry = geometry or CorridorGeometry()
     arc, _, _ = corridor_coordinates(states, geometry)
-    perimeter = geometry.perimeter
-    steps = np.diff(arc, axis=1)
-    steps = (steps + 0.5 * perimeter) % perimeter - 0.5 * perimeter  # across the arc's wrap-around
+    steps = geometry.arc_step(arc[:, :-1], arc[:, 1:])
     stopped = states[..., 3] < STOP_SPEED
     longest = np.zeros(len(states))
     for e, row in enumerate(stopped):

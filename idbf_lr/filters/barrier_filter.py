@@ -125,16 +125,11 @@ class IDBFQPFilter:
             raise ValueError(f"action box has {self.qp.action_dim} dims, the model {model.action_dim}")
         self.image_key = image_key
         self.latent = FiniteMemoryTracker(model, memory_frames) if memory_frames else LatentTracker(model)
-        self._steps: np.ndarray | None = None  # (B,) steps filtered since each env's reset
         self.networks = (model,) if isinstance(model, torch.nn.Module) else ()
 
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Start new episodes: all envs, or the listed ones."""
         self.latent.reset(env_ids)
-        if env_ids is None or self._steps is None:
-            self._steps = None
-        else:
-            self._steps[np.asarray(env_ids, dtype=np.int64)] = 0
 
     def filter(
         self, batch: dict[str, torch.Tensor], u_ref: torch.Tensor
@@ -169,8 +164,6 @@ class IDBFQPFilter:
             barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
             values = _to_numpy(torch.cat([x, barrier[:, None], lie_f[:, None], lie_g], dim=1))
         d = x.shape[1]
-        if self._steps is None or self._steps.shape[0] != x.shape[0]:
-            self._steps = np.zeros(x.shape[0], dtype=np.int64)
         barrier = values[:, d]
         if self.constraint == "lie":
             a, b = qp_constraint(barrier, values[:, d + 1], values[:, d + 2 :], self.class_k)
@@ -188,13 +181,11 @@ class IDBFQPFilter:
         u = torch.from_numpy(res.u).to(dtype=u_ref.dtype, device=u_ref.device)
         keep = ~(invalid | unlike_data)
         self.latent.commit(x, u, valid=None if keep.all() else torch.from_numpy(keep))
-        self._steps += 1
         if self.settle_steps and not keep.all():
             # The robot moved under the fallback while the camera was unusable, so the latent it had no
             # longer matches it: start that env's latent afresh and let it settle, as after a reset.
             lost = np.flatnonzero(~keep)
             self.latent.reset(torch.from_numpy(lost))
-            self._steps[lost] = 0
 
         diagnostics = FilterDiagnostics(
             u_ref=torch.from_numpy(u_ref_np),
@@ -260,7 +251,7 @@ class IDBFQPFilter:
         status = res.status
         reasons = [(unlike_data & usable, _OOD_OBSERVATION)]
         # A recursive latent needs a few frames from x = 0 before B means anything (settle_steps).
-        settled = usable if self._steps is None else usable & (self._steps >= self.settle_steps)
+        settled = usable & (self.latent.steps.numpy() >= self.settle_steps)
         if ood.barrier_floor is not None:
             reasons.append((settled & (barrier < ood.barrier_floor), _BELOW_FLOOR))
         if ood.on_infeasible == "fallback":

@@ -28,6 +28,7 @@ class LatentTracker:
         )
         self.x_prev: torch.Tensor | None = None  # (B, d)
         self.u_prev: torch.Tensor | None = None  # (B, m)
+        self.steps: torch.Tensor | None = None  # (B,) int64: steps committed since each env's reset
         # I_{k-1} (B, C, H, W) for encoders that read it (``uses_previous_image``); None: no previous frame.
         self.uses_previous_image = bool(getattr(encoder, "uses_previous_image", False))
         self.image_prev: torch.Tensor | None = None
@@ -46,10 +47,11 @@ class LatentTracker:
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Forget the state: of all envs (``env_ids=None``) or of the listed ones (zeros again)."""
         if env_ids is None or self.x_prev is None or self.u_prev is None:
-            self.x_prev = self.u_prev = self.image_prev = None
+            self.x_prev = self.u_prev = self.image_prev = self.steps = None
             return
         self.x_prev[env_ids] = 0.0
         self.u_prev[env_ids] = 0.0
+        self.steps[env_ids] = 0
         if self.image_prev is not None:
             self.image_prev[env_ids] = float("nan")  # no previous frame: the next step has no motion
 
@@ -98,6 +100,7 @@ class LatentTracker:
         self.image_prev = None
         self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=image.dtype, device=image.device)
         self.u_prev = torch.zeros(n, self.encoder.action_dim, dtype=image.dtype, device=image.device)
+        self.steps = torch.zeros(n, dtype=torch.long)
         return image, self.x_prev, self.u_prev
 
     def check_latent(self, x: torch.Tensor, n: int) -> None:
@@ -118,6 +121,7 @@ class LatentTracker:
                 x = torch.where(keep, x, self.x_prev.clone())
             self.x_prev = x
             self.u_prev = u_applied.detach().clone().to(dtype=self.x_prev.dtype, device=self.x_prev.device)
+            self.steps = self.steps + 1
             if self.uses_previous_image and self._image is not None:
                 image = self._image.detach().clone()
                 if valid is not None and self.image_prev is not None:
@@ -139,7 +143,7 @@ class FiniteMemoryTracker:
     Before that it equals ``LatentTracker``.
 
     Same interface as ``LatentTracker`` (``inputs`` is not offered: it has no single recursive state to
-    hand to a traced step); ``steps (B,)`` counts the steps committed since each env's reset.
+    hand to a traced step); ``steps (B,)`` counts the steps committed since each env's reset, as there.
     Costs ``trackers`` recursion steps per step, batched with one CNN pass when the encoder offers
     ``encode_histories`` (the world models do), else ``trackers`` encoder calls.
     """

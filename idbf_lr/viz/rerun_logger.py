@@ -84,7 +84,13 @@ class RerunLogger:
         self.first_episode, self.paths = 0, []  # the method's episode counter and the current batch's paths
         self.env = env
         self.margin: float | None = None  # b0, drawn as a line next to B once set_margin is called
-        # Driving: env 0's arc length along the centre-line at the last step and its progress so far (m).
+        # Driving: the corridor, env 0's arc length along its centre-line at the last step and its progress
+        # so far (m).
+        self._corridor = None
+        if env == "driving":
+            from idbf_lr.envs.ego_driving import CorridorGeometry
+
+            self._corridor = CorridorGeometry()
         self._arc: float | None = None
         self._progress = 0.0
         self.stream.send_blueprint(self.blueprint())
@@ -123,9 +129,7 @@ class RerunLogger:
         return np.stack([points[:, 0], NavGeometry().room_size - points[:, 1]], axis=1)
 
     def _log_driving_world(self) -> None:
-        from idbf_lr.envs.ego_driving import CorridorGeometry
-
-        g, rr = CorridorGeometry(), self.rr
+        g, rr = self._corridor, self.rr
         for name, half in (("outer", g.outer_half_size), ("inner", g.inner_half_size)):
             self.stream.log(
                 f"world/corridor/{name}",
@@ -179,15 +183,11 @@ class RerunLogger:
 
     def _log_car(self, t: int, state: np.ndarray) -> None:
         """Env 0's speed (m/s) and distance driven along the centre-line since its episode began (m)."""
-        from idbf_lr.envs.ego_driving import CorridorGeometry
-
-        geometry = CorridorGeometry()
-        arc = geometry.project(state[:2])
+        arc = self._corridor.project(state[:2])
         if t == 0 or self._arc is None:
             self._progress = 0.0
-        else:  # the shorter way round the loop: a car cannot drive half a lap in one step
-            step = (arc - self._arc + geometry.perimeter / 2) % geometry.perimeter - geometry.perimeter / 2
-            self._progress += step
+        else:
+            self._progress += float(self._corridor.arc_step(self._arc, arc))
         self._arc = arc
         self.stream.log("car/speed", self.rr.Scalars(float(state[3])))
         self.stream.log("car/progress", self.rr.Scalars(self._progress))
