@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import idbf_lr.policies  # noqa: F401  (registers the policy types with LeRobot)
-from idbf_lr.policies.common import check_checkpoint_type
+from idbf_lr.policies.checks import check_checkpoint_type
 from idbf_lr.recipes import dataset_recipe, recipe
 from idbf_lr.splits import split_episodes
 

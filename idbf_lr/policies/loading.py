@@ -15,7 +15,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import PolicyProcessorPipeline
 from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
 
-from idbf_lr.policies.common import looks_like_hub_repo_id
+from idbf_lr.policies.checks import looks_like_hub_repo_id
 
 
 class LoadedPolicy(NamedTuple):

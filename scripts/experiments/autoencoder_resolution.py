@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from idbf_lr import images_to_tensor, make_sim_env
-from idbf_lr.policies.common import ConvImageDecoder, SpatialSoftmaxImageEncoder, mlp
+from idbf_lr.policies.networks import ConvImageDecoder, SpatialSoftmaxImageEncoder, mlp
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("decoder", choices=["conv", "kp"])

@@ -11,7 +11,6 @@ from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 from lerobot.processor import PolicyProcessorPipeline
 from torch import nn
 
-from idbf_lr.policies.common import SpatialSoftmaxImageEncoder
 from idbf_lr.policies.latent_world_model.configuration_latent_world_model import LatentWorldModelConfig
 from idbf_lr.policies.latent_world_model.modeling_latent_world_model import (
     EnsembleLinear,
@@ -22,6 +21,7 @@ from idbf_lr.policies.latent_world_model.modeling_latent_world_model import (
 from idbf_lr.policies.latent_world_model.processor_latent_world_model import (
     make_latent_world_model_pre_post_processors,
 )
+from idbf_lr.policies.networks import SpatialSoftmaxImageEncoder
 
 IMG = "observation.image"
 

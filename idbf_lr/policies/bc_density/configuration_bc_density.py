@@ -14,13 +14,8 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.utils.constants import ACTION
 
-from idbf_lr.policies.common import (
-    ACTIVATIONS,
-    ENCODER_TYPES,
-    encoder_halvings,
-    require_feature,
-    require_image_feature,
-)
+from idbf_lr.policies.checks import require_feature, require_image_feature
+from idbf_lr.policies.networks import ACTIVATIONS, ENCODER_TYPES, encoder_halvings
 
 CONDITIONS = ("state", "image")
 

@@ -22,13 +22,8 @@ from lerobot.utils.constants import ACTION
 from torch import Tensor, nn
 
 from idbf_lr.policies.bc_density.configuration_bc_density import BCDensityConfig
-from idbf_lr.policies.common import (
-    CheckedLoadingMixin,
-    as_float,
-    check_dataset_features,
-    make_image_encoder,
-    mlp,
-)
+from idbf_lr.policies.checks import CheckedLoadingMixin, check_dataset_features
+from idbf_lr.policies.networks import as_float, make_image_encoder, mlp
 
 LOG_2PI = math.log(2.0 * math.pi)
 

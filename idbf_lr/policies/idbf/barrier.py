@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from idbf_lr.policies.common import mlp, scalar_mlp_value_and_gradient
+from idbf_lr.policies.networks import mlp, scalar_mlp_value_and_gradient
 
 
 class Barrier(nn.Module):

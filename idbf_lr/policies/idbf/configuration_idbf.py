@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 from lerobot.configs.policies import PreTrainedConfig
 
-from idbf_lr.policies.common import ACTIVATIONS
 from idbf_lr.policies.idbf.sampler import ContrastiveSamplerConfig
 from idbf_lr.policies.latent_world_model.configuration_latent_world_model import LatentWorldModelConfig
+from idbf_lr.policies.networks import ACTIVATIONS
 
 # World-model fields that define the weights' shapes: copied from a warm-start checkpoint.
 WORLD_MODEL_ARCHITECTURE_FIELDS = (

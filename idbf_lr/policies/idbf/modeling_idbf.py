@@ -21,12 +21,7 @@ from torch import Tensor
 
 from idbf_lr.certificate.class_k import ClassK
 from idbf_lr.certificate.lie import barrier_derivative, lie_derivatives
-from idbf_lr.policies.common import (
-    as_float,
-    check_checkpoint_exists,
-    check_checkpoint_type,
-    safetensors_shapes,
-)
+from idbf_lr.policies.checks import check_checkpoint_exists, check_checkpoint_type, safetensors_shapes
 from idbf_lr.policies.idbf.barrier import Barrier
 from idbf_lr.policies.idbf.configuration_idbf import WORLD_MODEL_ARCHITECTURE_FIELDS, IDBFConfig
 from idbf_lr.policies.idbf.loss import idbf_loss_terms
@@ -35,6 +30,7 @@ from idbf_lr.policies.latent_world_model.modeling_latent_world_model import (
     LatentWorldModel,
     WorldModelSurface,
 )
+from idbf_lr.policies.networks import as_float
 
 
 class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):

@@ -15,13 +15,8 @@ from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.utils.constants import ACTION
 
-from idbf_lr.policies.common import (
-    ACTIVATIONS,
-    ENCODER_TYPES,
-    encoder_halvings,
-    require_feature,
-    require_image_feature,
-)
+from idbf_lr.policies.checks import require_feature, require_image_feature
+from idbf_lr.policies.networks import ACTIVATIONS, ENCODER_TYPES, encoder_halvings
 
 FIXED_STEP_METHODS = ("euler", "midpoint", "heun2", "heun3", "rk4")
 ENCODER_PRIORS = ("none", "dynamics")

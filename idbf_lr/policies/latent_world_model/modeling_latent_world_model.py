@@ -22,19 +22,18 @@ from torch import Tensor, nn
 from torchdiffeq import odeint
 
 from idbf_lr.certificate.dynamics import control_affine_velocity, ensemble_velocity
-from idbf_lr.policies.common import (
-    CheckedLoadingMixin,
+from idbf_lr.policies.checks import CheckedLoadingMixin, check_dataset_features
+from idbf_lr.policies.latent_world_model.configuration_latent_world_model import (
+    FIXED_STEP_METHODS,
+    LatentWorldModelConfig,
+)
+from idbf_lr.policies.networks import (
     ConvImageDecoder,
     as_float,
-    check_dataset_features,
     make_activation,
     make_image_encoder,
     masked_mean,
     mlp,
-)
-from idbf_lr.policies.latent_world_model.configuration_latent_world_model import (
-    FIXED_STEP_METHODS,
-    LatentWorldModelConfig,
 )
 
 # --- ensemble dynamics ----------------------------------------------------------------------------

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from idbf_lr.policies.common import ACTIVATIONS, mlp, scalar_mlp_value_and_gradient
+from idbf_lr.policies.networks import ACTIVATIONS, mlp, scalar_mlp_value_and_gradient
 
 
 @pytest.mark.parametrize("activation", sorted(ACTIVATIONS))
