@@ -20,7 +20,7 @@ import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
 from idbf_lr.eval.barrier import load_episodes
-from idbf_lr.eval.prediction_check import latent_drift
+from idbf_lr.eval.prediction_check.metrics import latent_drift
 from idbf_lr.policies.loading import load_policy
 from idbf_lr.splits import split_episodes
 

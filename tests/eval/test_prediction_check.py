@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from idbf_lr.cli import main
-from idbf_lr.eval.prediction_check import linear_probe_r2, prediction_check
+from idbf_lr.eval.prediction_check import prediction_check
+from idbf_lr.eval.prediction_check.metrics import linear_probe_r2
 from idbf_lr.policies.loading import load_policy
 from tests.test_golden_outputs import REPO
 
@@ -81,7 +82,7 @@ def test_prediction_check_refuses_a_warmup_longer_than_every_episode(tiny_nav_da
 
 
 def testpooled_correlation_of_exact_predictions_is_one_with_slope_one():
-    from idbf_lr.eval.prediction_check import pooled_correlation
+    from idbf_lr.eval.prediction_check.metrics import pooled_correlation
 
     observed = [np.array([0.0, 1.0, 2.0]), np.array([-1.0, 0.5])]
     exact = pooled_correlation(observed, observed)
@@ -94,7 +95,7 @@ def testpooled_correlation_of_exact_predictions_is_one_with_slope_one():
 def test_the_latent_velocity_test_scores_the_approach_not_the_step_into_the_wall():
     """A model that foresees the drive exactly scores 1 on the approach; the step into the wall (the car
     stopped at the contact point: a jump no smooth model follows) is reported apart."""
-    from idbf_lr.eval.prediction_check import latent_velocity_correlation
+    from idbf_lr.eval.prediction_check.metrics import latent_velocity_correlation
 
     dt = 0.05
     rng = np.random.default_rng(0)
@@ -107,7 +108,7 @@ def test_the_latent_velocity_test_scores_the_approach_not_the_step_into_the_wall
 
 
 def test_latent_drift_is_zero_for_stationary_latents_and_grows_with_a_wander():
-    from idbf_lr.eval.prediction_check import latent_drift
+    from idbf_lr.eval.prediction_check.metrics import latent_drift
 
     rng = np.random.default_rng(0)
     stationary = rng.normal(size=(10, 80, 4))
