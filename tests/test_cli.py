@@ -17,6 +17,13 @@ def test_the_cli_starts_without_torch_or_lerobot():
     assert out.strip() == "[]"  # so `idbf-lr --help` takes a fraction of a second, not seconds
 
 
+def test_python_dash_m_runs_the_same_command():
+    out = subprocess.run(
+        [sys.executable, "-m", "idbf_lr.cli", "--version"], capture_output=True, text=True, check=True
+    ).stdout
+    assert out.strip() == f"idbf-lr {__version__}"  # what `idbf-lr bench cli` and the train tests call
+
+
 def test_version_and_defaults_in_help(capsys):
     with pytest.raises(SystemExit):
         main(["--version"])

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from idbf_lr.cli import dataset_summary, main
+from idbf_lr.cli import main
 from idbf_lr.data.collect import (
     CollectionConfig,
     CollectionError,
@@ -14,6 +14,7 @@ from idbf_lr.data.collect import (
     parts_dir,
 )
 from idbf_lr.data.demonstrators import make_demonstrator
+from idbf_lr.data.summary import dataset_summary
 from tests.conftest import TINY_EPISODES, TINY_LENGTH
 
 

@@ -1,0 +1,135 @@
+"""``idbf-lr collect``, ``info``, ``push`` and ``pull``: datasets made, described and moved to and from the hub.
+
+The handlers call ``idbf_lr.data`` (``collect_dataset``, ``dataset_summary``, ``push_dataset``,
+``pull_dataset``) and print what they return; each library import waits until its command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+
+from idbf_lr.cli.options import add_env_option_flag, name_values
+
+
+def _sigterm_as_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _cmd_collect(args: argparse.Namespace) -> None:
+    from idbf_lr.data.collect import CollectionConfig, collect_dataset
+    from idbf_lr.data.summary import dataset_summary
+    from idbf_lr.envs.spec import get_env_spec
+
+    spec = get_env_spec(args.env)
+    config = CollectionConfig(
+        env=args.env,
+        episodes=args.episodes if args.episodes is not None else spec.demo_episodes,
+        episode_length=args.episode_length if args.episode_length is not None else spec.demo_episode_steps,
+        seed=args.seed,
+        videos=args.videos,
+        shard_size=args.shard_size,
+        env_options=name_values(args.env_option),
+        demonstrator=name_values(args.demonstrator_option, "--demonstrator-option"),
+    )
+    repo_id = args.repo_id or f"local/idbf_{args.env}"
+    root = Path(args.root) if args.root else Path("data") / repo_id.replace("/", "__")
+    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    try:
+        collect_dataset(config, repo_id, root, resume=args.resume, workers=args.workers)
+    except KeyboardInterrupt:
+        print(
+            f"idbf-lr: interrupted; finished episodes are kept, continue with --resume (root {root})",
+            file=sys.stderr,
+        )
+        raise SystemExit(130) from None
+    print(json.dumps(dataset_summary(root), indent=2))
+
+
+def _cmd_info(args: argparse.Namespace) -> None:
+    from idbf_lr.data.summary import dataset_summary
+
+    print(json.dumps(dataset_summary(args.root), indent=2))
+
+
+def _cmd_push(args: argparse.Namespace) -> None:
+    from idbf_lr.data.hub import push_dataset
+
+    print(
+        push_dataset(
+            args.repo_id, args.root, private=args.private, branch=args.branch, push_videos=not args.no_videos
+        )
+    )
+
+
+def _cmd_pull(args: argparse.Namespace) -> None:
+    from idbf_lr.data.hub import pull_dataset
+    from idbf_lr.data.summary import dataset_summary
+
+    root = pull_dataset(args.repo_id, args.root, revision=args.revision, force=args.force)
+    print(json.dumps(dataset_summary(root), indent=2))
+
+
+def add_collect(sub, envs: list[str]) -> None:
+    """The ``collect`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
+    collect = sub.add_parser("collect", help="collect safe demonstrations into a LeRobotDataset")
+    collect.add_argument("--env", required=True, help=f"one of {envs}")
+    collect.add_argument("--episodes", type=int, help="episodes to keep (paper: nav 5000, driving 450)")
+    collect.add_argument("--episode-length", type=int, help="steps per episode (paper: 100)")
+    collect.add_argument("--repo-id", help="dataset repo id, e.g. me/idbf_nav (default local/idbf_<env>)")
+    collect.add_argument("--root", help="dataset folder (default data/<repo id>)")
+    collect.add_argument("--seed", type=int, default=0, help="seed of the first shard (same seed: same data)")
+    collect.add_argument(
+        "--resume", action="store_true", help="continue an interrupted or smaller collection"
+    )
+    collect.add_argument(
+        "--videos",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="store frames as AV1 video (smaller) instead of PNG images",
+    )
+    add_env_option_flag(collect, "a keyword argument of the simulator, recorded with the dataset")
+    collect.add_argument(
+        "--demonstrator-option",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a field of the env's demonstrator config, recorded with the dataset (e.g. driving's "
+        "steering_noise=0.3: more varied steering; idbf_lr/data/demonstrators.py); repeatable",
+    )
+    collect.add_argument("--workers", type=int, default=1, help="processes collecting shards in parallel")
+    collect.add_argument("--shard-size", type=int, default=100, help="episodes per resumable shard")
+    collect.set_defaults(func=_cmd_collect)
+
+
+def add_info(sub, envs: list[str]) -> None:
+    """The ``info`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
+    info = sub.add_parser("info", help="print episodes, frames, features and fps of a dataset")
+    info.add_argument("--root", required=True, help="dataset folder")
+    info.set_defaults(func=_cmd_info)
+
+
+def add_push(sub, envs: list[str]) -> None:
+    """The ``push`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
+    push = sub.add_parser("push", help="upload a dataset to the Hugging Face hub")
+    push.add_argument("--repo-id", required=True, help="hub dataset repo, e.g. me/idbf_nav")
+    push.add_argument("--root", required=True, help="the local LeRobotDataset folder to upload")
+    push.add_argument("--private", action="store_true", help="create the hub repo as private")
+    push.add_argument("--branch", help="hub branch to push to (none: main)")
+    push.add_argument("--no-videos", action="store_true", help="skip the videos/ folder")
+    push.set_defaults(func=_cmd_push)
+
+
+def add_pull(sub, envs: list[str]) -> None:
+    """The ``pull`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
+    pull = sub.add_parser("pull", help="download a dataset from the Hugging Face hub")
+    pull.add_argument("--repo-id", required=True, help="hub dataset repo, e.g. me/idbf_nav")
+    pull.add_argument("--root", required=True, help="new folder to download into")
+    pull.add_argument("--revision", help="branch, tag or commit on the hub (none: main)")
+    pull.add_argument("--force", action="store_true", help="replace an existing --root")
+    pull.set_defaults(func=_cmd_pull)
+
+
+__all__ = ["add_collect", "add_info", "add_pull", "add_push"]

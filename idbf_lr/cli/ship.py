@@ -1,0 +1,86 @@
+"""``idbf-lr wrap`` and ``push-policy``: a filtered checkpoint for ``lerobot-eval``, a saved policy to the hub.
+
+The handlers call ``idbf_lr.wrap.wrap_policy`` and ``idbf_lr.publish.push_policy`` once the command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+
+
+def _cmd_wrap(args: argparse.Namespace) -> None:
+    from idbf_lr.wrap import wrap_policy
+
+    with contextlib.redirect_stdout(sys.stderr):
+        output = wrap_policy(
+            args.base,
+            args.idbf,
+            args.output_dir,
+            env=args.env,
+            b0=args.b0,
+            ood=args.ood,
+            link_idbf=args.link_idbf,
+        )
+    print(f"wrote the filtered policy to {output} (load it with lerobot-eval --policy.path={output})")
+
+
+def _cmd_push_policy(args: argparse.Namespace) -> None:
+    from idbf_lr.publish import push_policy
+
+    with contextlib.redirect_stdout(sys.stderr):
+        url = push_policy(args.path, args.repo_id, private=args.private, branch=args.branch)
+    print(url)
+
+
+def add_wrap(sub, envs: list[str]) -> None:
+    """The ``wrap`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
+    wrap = sub.add_parser(
+        "wrap",
+        help="one safety_filtered checkpoint from a saved LeRobot policy and an idbf (for lerobot-eval)",
+    )
+    wrap.add_argument(
+        "--base",
+        required=True,
+        help="the policy to filter: a saved LeRobot policy folder, a hub repo id, or idbf_reference (pi_ref of --env)",
+    )
+    wrap.add_argument("--idbf", required=True, help="the idbf checkpoint (folder or hub repo id)")
+    wrap.add_argument("--output-dir", required=True, help="where the filtered checkpoint is written")
+    wrap.add_argument(
+        "--env",
+        help=f"one of {envs}: its action box and fallback action (default: the barrier's [-1, 1] box, stop)",
+    )
+    wrap.add_argument("--b0", type=float, help="run-time margin (default: the idbf checkpoint's)")
+    wrap.add_argument(
+        "--ood",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="out-of-distribution fallback (--no-ood: the paper's filter)",
+    )
+    wrap.add_argument(
+        "--link-idbf",
+        action="store_true",
+        help="record the idbf folder relative to the output instead of copying it (push_to_hub still copies)",
+    )
+    wrap.set_defaults(func=_cmd_wrap)
+
+
+def add_push_policy(sub, envs: list[str]) -> None:
+    """The ``push-policy`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
+    push_policy = sub.add_parser(
+        "push-policy",
+        help="upload a saved policy (idbf, bc_density, a filtered policy, any LeRobot policy) to the hub",
+    )
+    push_policy.add_argument(
+        "--path", required=True, help="the checkpoint folder, e.g. policies/nav/filtered_reference"
+    )
+    push_policy.add_argument(
+        "--repo-id", required=True, help="hub model repo, e.g. me/nav_filtered_reference"
+    )
+    push_policy.add_argument("--private", action="store_true", help="create the hub repo as private")
+    push_policy.add_argument("--branch", help="hub branch to push to (none: main)")
+    push_policy.set_defaults(func=_cmd_push_policy)
+
+
+__all__ = ["add_push_policy", "add_wrap"]
