@@ -1,4 +1,5 @@
-"""Shared fixtures: tiny datasets collected once per test run with the project's own collector."""
+"""Shared fixtures: tiny datasets collected once per test run with the project's own collector, and a tiny,
+untrained iDBF checkpoint (enough to drive the filter, rollouts, plots, Rerun and benchmark code paths)."""
 
 from __future__ import annotations
 
@@ -34,3 +35,18 @@ def tiny_driving_dataset(tmp_path_factory) -> tuple[str, Path]:
     """(repo_id, root) of 3 driving episodes x 20 steps, collected once per test run."""
     root = tmp_path_factory.mktemp("datasets") / "tiny_driving"
     return "local/tiny_driving", _collect_tiny("driving", root)
+
+
+@pytest.fixture(scope="session")
+def tiny_idbf_checkpoint(tmp_path_factory) -> Path:
+    """Folder of an untrained nav iDBF (``tests.tiny_models.tiny_idbf_config``), saved once per test run."""
+    import torch
+
+    from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
+    from tests.tiny_models import tiny_idbf_config
+
+    torch.manual_seed(0)
+    config = tiny_idbf_config()
+    path = tmp_path_factory.mktemp("ckpt") / "idbf"
+    IDBFPolicy(config).save_pretrained(path)
+    return path

@@ -2,7 +2,8 @@
 
 Each top-level part of ``idbf_lr`` may import only the parts listed for it below (ground floor first);
 nothing imports a ``_private`` name from another module; the scripts use public names only and never
-the CLI or the benchmarks. A new arrow is a design decision: add it here, on purpose.
+the CLI or the benchmarks; the test folders mirror the package. A new arrow is a design decision: add it
+here, on purpose.
 """
 
 from __future__ import annotations
@@ -130,6 +131,17 @@ def test_scripts_use_the_library_not_the_cli_or_the_benchmarks():
         if part(module) in ("idbf_lr.cli", "idbf_lr.bench")
     ]
     assert not wrong, wrong
+
+
+def test_the_test_folders_mirror_the_package():
+    """Each folder of tests/ is named after a part of ``idbf_lr`` (tests/golden: recorded outputs)."""
+    parts = {part(name).split(".")[1] for name, _, _ in PACKAGE if name != "idbf_lr"}
+    folders = {
+        path.name
+        for path in (REPO / "tests").iterdir()
+        if path.is_dir() and not path.name.startswith((".", "__")) and path.name != "golden"
+    }
+    assert folders <= parts, sorted(folders - parts)
 
 
 def test_the_public_api_resolves():

@@ -60,14 +60,6 @@ def test_bad_input_is_one_line(argv, message, capsys):
     assert message in err[-1] and err[-1].startswith("idbf-lr")
 
 
-def test_bench_cli_times_help_against_a_bare_interpreter():
-    from idbf_lr.bench.cli import benchmark_cli
-
-    result = benchmark_cli(runs=1)
-    assert result["help_s"] > 0 and result["python_pass_s"] > 0
-    assert result["help_over_pass"] > 0 and result["runs"] == 1  # a ratio to read, not a timing to pass
-
-
 def test_every_flag_of_every_command_has_help_text():
     parser = build_parser()
     commands = parser._subparsers._group_actions[0].choices

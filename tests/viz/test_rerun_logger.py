@@ -1,3 +1,8 @@
+"""Rerun recordings: entity paths and archetypes of nav and driving runs, the eval CLI's recording, the
+barrier field in the world view, a viewer without a display, the blueprint."""
+
+from __future__ import annotations
+
 import numpy as np
 import pytest
 
@@ -36,38 +41,6 @@ def test_rerun_recording_holds_the_expected_entity_paths(tiny_idbf_checkpoint, t
         "/filter/status",
     }
     assert expected <= paths
-
-
-def test_barrier_field_covers_the_room_and_is_saved_as_png(tiny_idbf_checkpoint, tmp_path):
-    from PIL import Image
-
-    from idbf_lr.policies.loading import load_policy
-    from idbf_lr.viz.barrier_field import nav_barrier_field, save_barrier_field_png
-
-    field = nav_barrier_field(load_policy(tiny_idbf_checkpoint, "idbf").policy, resolution=9)
-    assert field.values.shape == (9, 9) and np.isfinite(field.values).all()
-    assert field.xs[0] < 0 < 10 < field.xs[-1]
-    png = save_barrier_field_png(
-        field, tmp_path / "field.png", trajectories=[np.array([[1.0, 1.0], [2.0, 1.5]])]
-    )
-    assert Image.open(png).size[0] > 400
-
-
-def test_demo_writes_table_recording_and_field(tiny_idbf_checkpoint, tmp_path):
-    from idbf_lr.demo import run_demo
-
-    outputs = run_demo("nav", episodes=2, output_dir=tmp_path, idbf_path=tiny_idbf_checkpoint)
-    assert "| nav | pi_ref | iDBF |" in outputs["table"]
-    assert (tmp_path / "demo_nav.rrd").stat().st_size > 0
-    assert (tmp_path / "barrier_field_nav.png").exists()
-
-
-def test_demo_without_shipped_policies_names_the_missing_checkpoint(monkeypatch, tmp_path):
-    import idbf_lr.policies.shipped as shipped
-
-    monkeypatch.setattr(shipped, "SHIPPED_POLICIES", tmp_path)
-    with pytest.raises(FileNotFoundError, match="no shipped idbf checkpoint for 'driving'"):
-        shipped.shipped_checkpoint("driving", "idbf")
 
 
 def test_eval_cli_records_the_idbf_rollouts_to_rerun(tiny_idbf_checkpoint, tmp_path, capsys):
@@ -236,19 +209,6 @@ def test_driving_recording_logs_the_cars_progress_along_the_corridor_across_the_
     progress = [v[0] for v in columns["/car/progress:Scalars:scalars"]]
     np.testing.assert_allclose(progress, [0.0, 0.5, 1.0, 1.5], atol=1e-6)
     assert [v[0] for v in columns["/car/speed:Scalars:scalars"]] == [2.5] * 4
-
-
-def test_driving_runs_picture_marks_each_method(tmp_path):
-    from PIL import Image
-
-    from idbf_lr.viz.runs_plot import save_driving_runs_png
-
-    t = np.linspace(0.0, 1.0, 20)
-    paths = {"pi_ref": np.stack([np.stack([15 + t, t * 10], -1)] * 2), "iDBF": np.zeros((2, 20, 2)) + 15}
-    collisions = {"pi_ref": np.tile(t > 0.5, (2, 1)), "iDBF": np.zeros((2, 20), bool)}
-    png = save_driving_runs_png(paths, collisions, tmp_path / "runs.png")
-    width, height = Image.open(png).size
-    assert width > 1.5 * height  # one panel per method, side by side
 
 
 def _views(container) -> list:
