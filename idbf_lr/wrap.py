@@ -49,9 +49,8 @@ def wrap_policy(
     from lerobot.configs.policies import PreTrainedConfig
 
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
-    from idbf_lr.filters.fallback import FallbackConfig, OutOfDistributionConfig
     from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
-    from idbf_lr.filters.qp import QPConfig
+    from idbf_lr.filters.outcome import FallbackConfig, OutOfDistributionConfig
     from idbf_lr.policies.loading import LoadedPolicy, load_policy, resolve_checkpoint
     from idbf_lr.policies.reference import ReferenceConfig, ReferencePolicy
 
@@ -60,28 +59,21 @@ def wrap_policy(
         raise ValueError(f"--base {REFERENCE_BASE} is the reference controller of an env: pass --env")
     idbf_folder = resolve_checkpoint(idbf)
     barrier = load_policy(idbf_folder, "idbf", processors=False).policy
-    m = int(barrier.config.action_dim)
     if base == REFERENCE_BASE:
         loaded = LoadedPolicy(ReferencePolicy(ReferenceConfig(task=env, device="cpu")), None, None)
     else:
         loaded = load_policy(resolve_checkpoint(base))
-    base_dim = _action_dim(loaded.policy)
-    if base_dim is not None and base_dim != m:
-        raise ValueError(f"the base policy acts in {base_dim} dims, the barrier ({idbf}) in {m}")
+    (low, high), fallback = barrier.config.action_box, None
     if spec is not None:
-        if spec.action_dim != m:
-            raise ValueError(f"env {env} has {spec.action_dim}-dim actions, the barrier ({idbf}) {m}")
         low, high, fallback = list(spec.action_low), list(spec.action_high), spec.fallback_action
-    else:
-        (low, high), fallback = barrier.config.action_box, None
     config = SafetyFilteredConfig(
         image_key=barrier.config.image_key,
-        action_low=low,
-        action_high=high,
+        action_low=list(low),
+        action_high=list(high),
         b0=b0,
-        qp=QPConfig(fallback=FallbackConfig(mode="constant", action=tuple(fallback)))
+        fallback=FallbackConfig(mode="constant", action=tuple(fallback))
         if fallback is not None
-        else QPConfig(),
+        else FallbackConfig(),
         ood=OutOfDistributionConfig() if ood else OutOfDistributionConfig.off(),
         input_features={**(loaded.policy.config.input_features or {}), **barrier.config.input_features},
         output_features=dict(barrier.config.output_features),
@@ -97,9 +89,3 @@ def wrap_policy(
         dataclasses.replace(saved, barrier_model_path=relative).save_pretrained(output)
         shutil.rmtree(output / "barrier")
     return output
-
-
-def _action_dim(policy) -> int | None:
-    features = getattr(policy.config, "output_features", None) or {}
-    action = features.get("action")
-    return int(action.shape[0]) if action is not None else None

@@ -57,6 +57,40 @@ def env(request) -> str:
     return request.param
 
 
+def faulty_inputs(env: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The recorded observations, states and reference actions with three faults a robot meets: a dead
+    camera (step 5, env 0), a NaN reference action (step 9, env 1) and a NaN pixel (step 13, env 1)."""
+    images, states = observations(env), states_by_step(env)
+    u_ref = torch.from_numpy(GOLDEN[f"{env}_u_ref"]).clone()
+    images[5, 0] = 0.0
+    u_ref[9, 1, 0] = float("nan")
+    images[13, 1, 0, 3, 3] = float("nan")
+    return images, states, u_ref
+
+
+def fallback_filter(env: str, barrier_floor: float) -> IDBFQPFilter:
+    """The shipped filter as an evaluation builds it: the checkpoint's margin, memory and settle steps, the
+    env's fallback action and the out-of-distribution fallback on, with ``barrier_floor``."""
+    from idbf_lr.eval.evaluate import env_filter_config
+    from idbf_lr.filters.barrier_filter import make_idbf_filter
+
+    return make_idbf_filter(shipped(env, "idbf").policy, env_filter_config(env, barrier_floor=barrier_floor))
+
+
+@pytest.mark.parametrize("barrier_floor", [0.0, 0.3])
+def test_shipped_filter_with_its_fallback_on_is_unchanged(env, barrier_floor):
+    flt = fallback_filter(env, barrier_floor)
+    images, states, u_ref = faulty_inputs(env)
+    tag = f"{env}_fallback_floor{barrier_floor:g}_{{}}"
+    for t in range(STEPS):
+        u, diagnostics = flt.filter(
+            {"observation.image": images[t], "observation.state": states[t]}, u_ref[t]
+        )
+        np.testing.assert_allclose(u.numpy(), GOLDEN[tag.format("u")][t], atol=TOL, rtol=0)
+        np.testing.assert_allclose(diagnostics.barrier.numpy(), GOLDEN[tag.format("B")][t], atol=TOL, rtol=0)
+        np.testing.assert_array_equal(diagnostics.status.numpy(), GOLDEN[tag.format("status")][t])
+
+
 @pytest.mark.parametrize("trace", [True, False])
 def test_shipped_idbf_filter_outputs_are_unchanged(env, trace):
     idbf = shipped(env, "idbf").policy

@@ -16,11 +16,10 @@ def benchmark_filter(
     policy_path: str, env_name: str = "nav", steps: int = 300, batch_sizes=(1, 64, 1024), seed: int = 0
 ) -> dict:
     """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` on one thread."""
-    from idbf_lr.certificate.class_k import ClassK
     from idbf_lr.data.demonstrators import safe_observation_batch
     from idbf_lr.envs.spec import get_env_spec
     from idbf_lr.filters.barrier_filter import IDBFQPFilter
-    from idbf_lr.filters.fallback import OutOfDistributionConfig
+    from idbf_lr.filters.outcome import OutOfDistributionConfig
     from idbf_lr.filters.qp import QPConfig
     from idbf_lr.policies.loading import load_policy
 
@@ -39,8 +38,7 @@ def benchmark_filter(
 
         generator = torch.Generator().manual_seed(seed)
         # The configuration a rollout uses: the checkpoint's alpha and shipped run-time margin b0.
-        class_k = ClassK(alpha=float(model.alpha), b0=float(model.filter_margin))
-        result: dict = {"env": env_name, "policy": str(policy_path), "threads": 1, "b0": class_k.b0}
+        result: dict = {"env": env_name, "policy": str(policy_path), "threads": 1, "b0": model.filter_margin}
 
         # Traced (the default) and eager networks in the same run; each filter warmed up by one step.
         # And the traced filter without its out-of-distribution checks, for their cost.
@@ -50,7 +48,7 @@ def benchmark_filter(
             (True, OutOfDistributionConfig.off(), "_no_ood"),
         )
         for trace, ood, suffix in variants:
-            single = IDBFQPFilter(model, low, high, class_k=class_k, trace=trace, ood=ood)
+            single = IDBFQPFilter(model, low, high, trace=trace, ood=ood)
             single.filter(pool(slice(0, 1)), torch.zeros(1, 2))
             single.reset()
             step_ms, qp_ms, projected = [], [], 0
@@ -77,7 +75,7 @@ def benchmark_filter(
 
         for backend in ("piqp", "closed_form"):
             for size in batch_sizes:
-                flt = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend=backend), class_k=class_k)
+                flt = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend=backend))
                 batch = pool(torch.randint(pool_size, (size,), generator=generator))
                 flt.filter(batch, torch.zeros(size, 2))  # traces this batch size
                 repeats = max(3, min(50, 2000 // size))
@@ -90,8 +88,8 @@ def benchmark_filter(
                 result[f"{backend}_env_steps_per_s_batch{size}"] = size * repeats / elapsed
                 result[f"{backend}_qp_share_batch{size}"] = qp_s / elapsed
 
-        piqp = IDBFQPFilter(model, low, high, class_k=class_k)
-        closed = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend="closed_form"), class_k=class_k)
+        piqp = IDBFQPFilter(model, low, high)
+        closed = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend="closed_form"))
         batch = pool(torch.randint(pool_size, (256,), generator=generator))
         u_ref = (torch.rand(256, 2, generator=generator) * 2 - 1).double()  # float64 out: compare to 1e-6
         u_piqp, _ = piqp.filter(batch, u_ref)

@@ -1,4 +1,4 @@
-"""The barrier condition's Lie derivatives and the QP constraint they give: the one home of this maths.
+"""The barrier condition: gamma, the Lie derivatives and the QP row they give; the one home of this maths.
 
 For ``dx/dt = f(x) + g(x) u`` and a barrier ``B``::
 
@@ -7,21 +7,52 @@ For ``dx/dt = f(x) + g(x) u`` and a barrier ``B``::
     dB/dt = L_f B + L_g B u
     condition:  L_f B + L_g B u + gamma(B) >= 0   <=>   a^T u >= b,  a = L_g B,  b = -(L_f B + gamma(B))
 
-Training's ascent term, the eager filter, the traced filter graph and the experiment scripts all call
-these functions, so the condition that is trained is the condition that is enforced.
+``gamma(B) = alpha (B - b0)`` (``ClassK``) is one value shared by training and filter: the iDBF trainer uses
+it with ``b0 = 0`` in its ascent term ``dB/dx (f + g u) + gamma(B) >= eps_ascent``, the checkpoint carries
+``alpha``, and the filter builds its ``ClassK`` from it. The margin has one name, ``b0``: it keeps
+``B >= b0``; a checkpoint recommends one as its config's ``filter_margin``.
+
+Training's ascent term, the eager filter, the traced filter graph and the diagnostics all call these
+functions, so the condition that is trained is the condition that is enforced. Imports only numpy and torch.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
 import torch
 
-from idbf_lr.certificate.class_k import ClassK
 from idbf_lr.certificate.protocol import LatentBarrierModel
 
 ArrayT = TypeVar("ArrayT", torch.Tensor, np.ndarray)
+ScalarOrArrayT = TypeVar("ScalarOrArrayT", torch.Tensor, np.ndarray, float)
+
+
+@dataclass(frozen=True)
+class ClassK:
+    """Linear extended class-K function with an optional margin: ``gamma(B) = alpha * (B - b0)``.
+
+    Attributes:
+        alpha: slope, 1/s (the barrier condition reads ``dB/dt >= -alpha (B - b0)``); > 0.
+        b0: margin in units of B. The constraint then keeps ``B >= b0`` rather than ``B >= 0``
+            (``b0 = 0`` is the paper). Training keeps 0.
+    """
+
+    alpha: float = 1.0
+    b0: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.alpha) and self.alpha > 0.0):
+            raise ValueError(f"ClassK.alpha must be a finite positive number, got {self.alpha!r}")
+        if not math.isfinite(self.b0):
+            raise ValueError(f"ClassK.b0 must be finite, got {self.b0!r}")
+
+    def __call__(self, barrier: ScalarOrArrayT) -> ScalarOrArrayT:
+        """``gamma(B)`` elementwise, same type and shape as ``barrier``."""
+        return self.alpha * (barrier - self.b0)
 
 
 def lie_derivatives(

@@ -36,9 +36,18 @@ class LatentEncoder(Protocol):
 
 @runtime_checkable
 class LatentBarrierModel(LatentEncoder, Protocol):
-    """What the iDBF-QP filter needs from a trained model: encoder, barrier, control-affine dynamics,
-    ``alpha`` (the slope of ``gamma`` the barrier was trained with) and ``filter_margin`` (the margin
-    ``b0`` recommended with it; 0 is the paper). The filter builds its ``ClassK(alpha, b0)`` from them.
+    """What the iDBF-QP filter needs from a trained model: encoder, barrier, control-affine dynamics, and the
+    run-time settings the checkpoint recommends with its barrier.
+
+    Run-time settings (the filter reads them once, in ``idbf_lr.filters.barrier_filter.resolve_settings``;
+    a ``SafetyFilteredConfig`` may override each):
+
+    - ``alpha``: the slope of ``gamma`` the barrier was trained with, 1/s;
+    - ``filter_margin``: the margin ``b0`` recommended with it, units of B (0 is the paper);
+    - ``filter_memory_frames``: how many frames the filter's latent remembers (0: the unbounded recursion);
+    - ``filter_settle_steps``: steps after a reset before a low B triggers the fallback;
+    - ``action_box``: ``(low (m,), high (m,))`` the action box the barrier was trained in, env units (the
+      filter's box when its config names none).
 
     ``barrier`` must treat samples independently (eval mode: no batch statistics, no dropout), because
     ``dB/dx`` is taken for the whole batch at once as ``grad(B(x).sum(), x)``. A model may also offer
@@ -49,6 +58,9 @@ class LatentBarrierModel(LatentEncoder, Protocol):
 
     alpha: float
     filter_margin: float
+    filter_memory_frames: int
+    filter_settle_steps: int
+    action_box: tuple[list[float], list[float]]
 
     def barrier(self, x: torch.Tensor) -> torch.Tensor:
         """``x (B, d)`` -> ``B(x) (B,)`` (``(B, 1)`` is accepted); differentiable in ``x``."""

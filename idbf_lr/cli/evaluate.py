@@ -72,7 +72,13 @@ def _rerun_recorder(args: argparse.Namespace):
 
 def _cmd_eval(args: argparse.Namespace) -> None:
     from idbf_lr.envs.spec import get_env_spec
-    from idbf_lr.eval.evaluate import EvaluationConfig, evaluate, markdown_table, save_results
+    from idbf_lr.eval.evaluate import (
+        EvaluationConfig,
+        env_filter_config,
+        evaluate,
+        markdown_table,
+        save_results,
+    )
     from idbf_lr.eval.plots import plot_nav_trajectories, plot_time_series
 
     if args.suite == "robust":
@@ -86,14 +92,15 @@ def _cmd_eval(args: argparse.Namespace) -> None:
         num_episodes=args.episodes if args.episodes is not None else 20,
         episode_steps=args.steps,
         seed=args.seed if args.seed is not None else 0,
-        alpha=args.alpha,
-        b0=args.b0,
-        ood=args.ood,
-        constraint=args.constraint,
-        horizon_steps=args.horizon_steps,
-        memory_frames=args.memory_frames,
-        settle_steps=args.settle_steps,
-        barrier_floor=args.barrier_floor,
+        filter=env_filter_config(
+            args.env,
+            alpha=args.alpha,
+            b0=args.b0,
+            ood=args.ood,
+            memory_frames=args.memory_frames,
+            settle_steps=args.settle_steps,
+            barrier_floor=args.barrier_floor,
+        ),
         env_options=name_values(args.env_option),
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
         ensemble_thresholds=tuple(args.ensemble_thresholds) if args.ensemble_thresholds else None,
@@ -206,16 +213,6 @@ def add_eval(sub, envs: list[str]) -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="the iDBF filter's out-of-distribution fallback (--no-ood: the paper's filter, relaxed QP)",
-    )
-    evaluation.add_argument(
-        "--constraint",
-        choices=["lie", "k_step"],
-        default="lie",
-        help="the iDBF condition: lie (paper, dB/dt >= -gamma(B)) or k_step (B after --horizon-steps of the "
-        "world model's prediction, linearised in u)",
-    )
-    evaluation.add_argument(
-        "--horizon-steps", type=int, default=10, help="k of --constraint k_step (steps of dt)"
     )
     evaluation.add_argument(
         "--memory-frames",

@@ -7,7 +7,7 @@ episodes (starts and goals), so differences come from the filter alone.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -42,15 +42,9 @@ class EvaluationConfig:
     bc_thresholds: tuple[float, ...] | None = None  # None: the paper's
     ensemble_thresholds: tuple[float, ...] | None = None
     n_candidates: int = 200
-    alpha: float | None = None  # override the checkpoint's gamma slope at run time
-    b0: float | None = None  # run-time margin; None: the checkpoint's filter_margin (0: the paper)
-    ood: bool = True  # out-of-distribution fallback (OutOfDistributionConfig()); False: the paper's filter
-    # The iDBF filter's condition: "lie" (paper) or "k_step" (discrete, k steps ahead).
-    constraint: str = "lie"
-    horizon_steps: int = 10  # k of the "k_step" constraint
-    memory_frames: int | None = None  # frames the filter's latent remembers; None: the checkpoint's
-    settle_steps: int | None = None  # steps after a reset without B fallback; None: the checkpoint's
-    barrier_floor: float = 0.0  # B below it is off the data (with ood): the fallback
+    # The iDBF filter's settings (``env_filter_config``); None: the env's box and fallback, the rest the
+    # checkpoint's. Its action box and fallback also serve the sampling baselines.
+    filter: SafetyFilteredConfig | None = None
     env_options: dict = field(default_factory=dict)  # simulator options, e.g. {"floor_marking_spacing": 1.0}
     batch_size: int = 20
 
@@ -108,23 +102,21 @@ def reference_policy(env: str):
     return ReferencePolicy(ReferenceConfig(task=env, device="cpu"))
 
 
-def safety_filter_config(
+def env_filter_config(
     env: str,
-    alpha: float | None,
-    b0: float | None,
-    ood: bool,
-    constraint: str = "lie",
-    horizon_steps: int = 10,
+    *,
+    alpha: float | None = None,
+    b0: float | None = None,
+    ood: bool = True,
     memory_frames: int | None = None,
     settle_steps: int | None = None,
     barrier_floor: float = 0.0,
 ) -> SafetyFilteredConfig:
     """The iDBF filter's settings for ``env``: its action box and fallback action, the run-time overrides
     of alpha, b0, the tracker's memory and settle steps (``None``: the checkpoint's) and the
-    out-of-distribution fallback on or off."""
+    out-of-distribution fallback on (with ``barrier_floor``) or off (the paper's filter)."""
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
-    from idbf_lr.filters.fallback import FallbackConfig, OutOfDistributionConfig
-    from idbf_lr.filters.qp import QPConfig
+    from idbf_lr.filters.outcome import FallbackConfig, OutOfDistributionConfig
 
     spec = get_env_spec(env)
     return SafetyFilteredConfig(
@@ -132,12 +124,10 @@ def safety_filter_config(
         action_high=list(spec.action_high),
         alpha=alpha,
         b0=b0,
-        qp=QPConfig(fallback=FallbackConfig(mode="constant", action=spec.fallback_action)),
+        fallback=FallbackConfig(mode="constant", action=spec.fallback_action),
         ood=OutOfDistributionConfig(barrier_floor=barrier_floor, settle_steps=settle_steps)
         if ood
         else OutOfDistributionConfig.off(),
-        constraint=constraint,
-        horizon_steps=horizon_steps,
         memory_frames=memory_frames,
     )
 
@@ -148,19 +138,8 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
     from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
 
     reference = reference_policy(config.env)
-    spec = get_env_spec(config.env)
-    low, high = list(spec.action_low), list(spec.action_high)
-    filter_config = safety_filter_config(
-        config.env,
-        config.alpha,
-        config.b0,
-        config.ood,
-        config.constraint,
-        config.horizon_steps,
-        config.memory_frames,
-        config.settle_steps,
-        config.barrier_floor,
-    )
+    filter_config = config.filter if config.filter is not None else env_filter_config(config.env)
+    low, high = filter_config.action_low, filter_config.action_high
     methods: dict[str, object] = {}
     idbf = (
         load_for_env(config.idbf_path, "idbf", config.env, processors=False).policy
@@ -250,7 +229,7 @@ def evaluate(
 
 def idbf_filter_settings(policy) -> dict | None:
     """What an iDBF filter ran with (``None`` for a policy without one): gamma's alpha and b0, the
-    constraint, the latent's memory (0: unbounded), the settle steps and the out-of-distribution floor."""
+    latent's memory (0: unbounded), the settle steps and the out-of-distribution floor."""
     from idbf_lr.filters.barrier_filter import IDBFQPFilter
 
     action_filter = getattr(policy, "action_filter", None)
@@ -259,7 +238,6 @@ def idbf_filter_settings(policy) -> dict | None:
     return {
         "alpha": action_filter.class_k.alpha,
         "b0": action_filter.class_k.b0,
-        "constraint": action_filter.constraint,
         "memory_frames": action_filter.memory_frames,
         "settle_steps": action_filter.settle_steps,
         "barrier_floor": action_filter.ood.barrier_floor,
@@ -313,7 +291,17 @@ def _percent(fractions: list[float]) -> str:
 def save_results(output_dir: str | Path, config: EvaluationConfig, results: dict[str, MethodResult]) -> Path:
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
-    payload = {"config": asdict(config), "results": {k: asdict(v) for k, v in results.items()}}
+    payload = {"config": _config_dict(config), "results": {k: asdict(v) for k, v in results.items()}}
     (output_dir / f"results_{config.env}.json").write_text(json.dumps(payload, indent=2))
     (output_dir / f"table_{config.env}.md").write_text(markdown_table(config.env, results) + "\n")
     return output_dir
+
+
+def _config_dict(config: EvaluationConfig) -> dict:
+    """``config`` as JSON-ready data; the filter's settings as ``draccus`` writes them."""
+    payload = asdict(replace(config, filter=None))
+    if config.filter is not None:
+        import draccus
+
+        payload["filter"] = draccus.encode(config.filter)
+    return payload

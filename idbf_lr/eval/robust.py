@@ -30,7 +30,7 @@ from tqdm.auto import tqdm
 
 from idbf_lr.envs.spec import get_env_spec, images_to_tensor, make_sim_env
 from idbf_lr.envs.topdown_nav import NavGeometry, nav_reference_action
-from idbf_lr.filters.diagnostics import FilterStatus
+from idbf_lr.filters.outcome import FilterStatus
 
 GROUPS = ("random", "obstacle", "nearest_wall", "wall_sweep")
 
@@ -140,12 +140,12 @@ def suite_episodes(config: RobustSuiteConfig, geometry: NavGeometry | None = Non
 def build_filtered_policy(config: RobustSuiteConfig, base):
     """The iDBF-QP filter of ``config.idbf_path`` around ``base`` (a callable batch -> u_ref)."""
     from idbf_lr.eval.checkpoints import load_for_env
-    from idbf_lr.eval.evaluate import safety_filter_config
+    from idbf_lr.eval.evaluate import env_filter_config
     from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
 
     idbf = load_for_env(config.idbf_path, "idbf", "nav", processors=False).policy
     return SafetyFilteredPolicy.from_barrier_model(
-        base, idbf, safety_filter_config("nav", config.alpha, config.b0, config.ood)
+        base, idbf, env_filter_config("nav", alpha=config.alpha, b0=config.b0, ood=config.ood)
     )
 
 

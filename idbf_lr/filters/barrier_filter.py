@@ -1,131 +1,212 @@
-"""The iDBF-QP filter: latent state -> barrier constraint (dB/dx f, dB/dx g) -> PIQP projection of u_ref.
+"""The iDBF-QP filter: one step, top to bottom, and the network half of it as one traced graph.
 
 Data flow: env -> dataset -> trainer -> checkpoint -> **filter** -> env. It evaluates a trained model
 through the ``LatentBarrierModel`` protocol and never trains, saves or loads anything.
 
-Each step, for ``B`` envs:
+One step (``IDBFQPFilter.filter``) for ``B`` envs:
 
-1. ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (``LatentTracker``);
-2. ``B(x_k)``, ``dB/dx`` (closed form where the model offers it, else autograd), ``f(x_k)``, ``g(x_k)``;
-3. the constraint ``dB/dx (f + g u) + gamma(B) >= 0``, i.e. ``a^T u >= b`` (``certificate.lie``);
+1. check the image; flag NaN/inf pixels and images unlike the data (``outcome.images_unlike_data``);
+2. the networks: ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (``LatentTracker``), ``B(x_k)``, ``dB/dx f``, ``dB/dx g``
+   (``certificate.lie``; one frozen TorchScript graph where the model allows it, ``TracedFilterStep``);
+3. the constraint ``dB/dx (f + g u) + gamma(B) >= 0`` as ``a^T u >= b`` (``certificate.lie.qp_constraint``);
 4. ``u = argmin ||u - u_ref||^2`` subject to it and the action box (``BarrierQP``);
-5. commit ``(x_k, u)`` as the next step's ``(x_{k-1}, u_{k-1})``.
+5. the fallback, decided once (``outcome.decide_fallback``): NaN/inf, image unlike the data, B below the
+   floor, infeasible; those envs get ``outcome.fallback_action``;
+6. commit ``(x_k, u)`` as the next step's ``(x_{k-1}, u_{k-1})`` (an unusable frame is not kept).
+
+The checkpoint's run-time settings (alpha, margin b0, latent memory, settle steps, action box) are
+resolved once, in ``resolve_settings``; ``None`` anywhere above it means "the checkpoint's".
 
 An autograd gradient is taken inside ``torch.inference_mode(False)`` and ``torch.enable_grad()``, so the
 filter works under LeRobot's ``with torch.inference_mode(): policy.select_action(...)``.
+
+``TracedFilterStep`` runs encode, B, dB/dx f and dB/dx g as one frozen graph: at control-loop batch sizes
+most of an eager step is Python dispatch over some sixty small tensor ops. It traces once per input shape
+(``torch.jit.trace`` + ``torch.jit.freeze``, ~0.1 s, no compiler needed) and needs a model whose ``dB/dx``
+needs no autograd (the ``idbf`` policy's ``barrier_with_gradient``) and whose encoder reads only the
+current frame. The frozen graph holds a copy of the weights; it is retraced when any parameter or buffer
+changed in place or moved; replacing parameter objects (``load_state_dict(assign=True)``) needs
+``refresh()``. ``torch.jit.trace`` is deprecated in torch 2.10 (kept working; its warning is silenced
+here); ``scripts/experiments/filter_step_profile.py`` times the alternatives (docs/BENCHMARKS.md).
 """
 
 from __future__ import annotations
 
 import logging
 import time
+import warnings
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+from torch import nn
 
-from idbf_lr.certificate.class_k import ClassK
-from idbf_lr.certificate.k_step import k_step_constraint
-from idbf_lr.certificate.lie import evaluate_lie_derivatives, qp_constraint
+from idbf_lr.certificate.lie import ClassK, evaluate_lie_derivatives, lie_derivatives, qp_constraint
 from idbf_lr.certificate.protocol import LatentBarrierModel
-from idbf_lr.filters.diagnostics import FilterDiagnostics, FilterStatus, normalised_intervention
-from idbf_lr.filters.fallback import OutOfDistributionConfig, fallback_action
-from idbf_lr.filters.latent import FiniteMemoryTracker, LatentTracker
-from idbf_lr.filters.qp import BarrierQP, QPConfig, QPResult
-from idbf_lr.filters.traced_step import TracedFilterStep, TracingError
+from idbf_lr.filters.latent import LatentTracker
+from idbf_lr.filters.outcome import (
+    FallbackConfig,
+    FilterDiagnostics,
+    OutOfDistributionConfig,
+    decide_fallback,
+    fallback_action,
+    falls_back,
+    images_unlike_data,
+    normalised_intervention,
+)
+from idbf_lr.filters.qp import BarrierQP, QPConfig
 
-_RELAXED = int(FilterStatus.RELAXED)
-_OOD_OBSERVATION = int(FilterStatus.OOD_OBSERVATION)
-_BELOW_FLOOR = int(FilterStatus.BELOW_FLOOR)
-_INFEASIBLE = int(FilterStatus.INFEASIBLE)
-
-
-CONSTRAINTS = ("lie", "k_step")
+if TYPE_CHECKING:
+    from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
 
 
 def _to_numpy(t: torch.Tensor) -> np.ndarray:
     return t.detach().to("cpu", torch.float64).numpy()
 
 
+@dataclass(frozen=True)
+class FilterSettings:
+    """An iDBF filter's run-time settings, resolved from its checkpoint and any overrides.
+
+    Attributes:
+        class_k: ``gamma(B) = alpha (B - b0)`` of the constraint.
+        memory_frames: frames the latent remembers (0: unbounded, the paper's recursion).
+        settle_steps: steps after a reset without a fallback on B.
+        action_low, action_high: ``(m,)`` the action box, env units.
+    """
+
+    class_k: ClassK
+    memory_frames: int
+    settle_steps: int
+    action_low: tuple[float, ...]
+    action_high: tuple[float, ...]
+
+
+def resolve_settings(
+    model: LatentBarrierModel,
+    *,
+    alpha: float | None = None,
+    b0: float | None = None,
+    memory_frames: int | None = None,
+    settle_steps: int | None = None,
+    action_low: list[float] | np.ndarray | None = None,
+    action_high: list[float] | np.ndarray | None = None,
+) -> FilterSettings:
+    """The one place where ``None`` becomes the checkpoint's value (``LatentBarrierModel``'s run-time
+    settings): ``alpha``, ``b0`` (``filter_margin``), ``memory_frames``, ``settle_steps`` and the box.
+
+    Raises a one-line ``ValueError`` when the box does not match the model's action dimension.
+    """
+    if (action_low is None) != (action_high is None):
+        raise ValueError("give both action_low and action_high, or neither (the checkpoint's box)")
+    if action_low is None:
+        action_low, action_high = model.action_box
+    low = tuple(float(v) for v in np.asarray(action_low, dtype=np.float64).reshape(-1))
+    high = tuple(float(v) for v in np.asarray(action_high, dtype=np.float64).reshape(-1))
+    check_action_dim(len(low), model.action_dim, "the action box", "the barrier model")
+    return FilterSettings(
+        class_k=ClassK(
+            alpha=float(model.alpha if alpha is None else alpha),
+            b0=float(model.filter_margin if b0 is None else b0),
+        ),
+        memory_frames=int(model.filter_memory_frames if memory_frames is None else memory_frames),
+        settle_steps=int(model.filter_settle_steps if settle_steps is None else settle_steps),
+        action_low=low,
+        action_high=high,
+    )
+
+
+def check_action_dim(dim: int, expected: int, what: str, against: str) -> None:
+    """The one action-dimension check: ``ValueError("<what> has <dim>-dim actions, <against> <expected>")``."""
+    if int(dim) != int(expected):
+        raise ValueError(f"{what} has {int(dim)}-dim actions, {against} {int(expected)}")
+
+
+def make_idbf_filter(model: LatentBarrierModel, config: SafetyFilteredConfig) -> IDBFQPFilter:
+    """The one builder of the iDBF-QP filter from a ``SafetyFilteredConfig`` (``SafetyFilteredPolicy``,
+    the processor step, ``wrap`` and evaluation all call it); ``None`` fields: the checkpoint's."""
+    return IDBFQPFilter(
+        model,
+        config.action_low,
+        config.action_high,
+        alpha=config.alpha,
+        b0=config.b0,
+        memory_frames=config.memory_frames,
+        qp_config=config.qp,
+        ood=config.ood,
+        fallback=config.fallback,
+        image_key=config.image_key,
+        trace=config.trace,
+    )
+
+
 class IDBFQPFilter:
-    """The paper's iDBF-QP filter for a batch of envs (an ``ActionFilter``).
+    """The paper's iDBF-QP filter for a batch of envs (an ``ActionFilter``); see the module docstring.
 
     Args:
         model: trained barrier model (``LatentBarrierModel``); put it in eval mode.
-        action_low, action_high: ``(m,)`` action box, env action units.
-        qp_config: QP settings and NaN fallback.
-        class_k: the ``gamma`` of the constraint; default
-            ``ClassK(alpha=model.alpha, b0=model.filter_margin)``, the margin shipped with the model.
+        action_low, action_high: ``(m,)`` action box, env action units; ``None``: the checkpoint's
+            (``model.action_box``).
+        alpha, b0: ``gamma(B) = alpha (B - b0)``; ``None``: the checkpoint's ``alpha`` and
+            ``filter_margin``.
+        memory_frames: frames the latent remembers (``LatentTracker``); 0: unbounded, the paper's
+            recursion; ``None``: the checkpoint's ``filter_memory_frames``.
+        qp_config: solver settings.
+        ood: when to apply the fallback action instead of the QP's (default: a constant or out-of-range
+            image, B below 0, an infeasible constraint; settle steps: the checkpoint's);
+            ``OutOfDistributionConfig.off()`` is the filter as the paper states it.
+        fallback: which action a fallback applies (default zero: stop).
         image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]``.
-        trace: run encode, B, dB/dx, f and g as one frozen TorchScript graph (``TracedFilterStep``)
-            when the model supports it (the ``idbf`` policy does); same numbers, about 0.2 ms less per
-            step at batch 1. ``False`` keeps eager PyTorch (autograd models always use it).
-        ood: when to apply ``qp_config.fallback`` instead of the QP's action (default: a constant or
-            out-of-range image, B below 0, an infeasible constraint); ``OutOfDistributionConfig.off()``
-            is the filter as the paper states it.
-        constraint: ``"lie"``, the paper's ``dB/dx (f + g u) >= -gamma(B)``, or ``"k_step"``, the
-            discrete condition on the world model's ``horizon_steps``-step prediction, linearised at u_ref
-            (``idbf_lr.certificate.k_step``; eager, needs the model's ``predict`` and ``dt``).
-        horizon_steps: k of the ``"k_step"`` constraint.
-        memory_frames: how many frames the latent remembers (``FiniteMemoryTracker``); 0: unbounded, the
-            paper's recursion (``LatentTracker``); ``None``: the model's ``filter_memory_frames`` (0 when it
-            has none).
-
-    Out of distribution the filter applies the fallback action (``qp_config.fallback``; default zero:
-    stop) and flags the env with ``OOD_OBSERVATION``, ``BELOW_FLOOR`` or ``INFEASIBLE``: far from the data
-    B and dB/dx mean nothing, and following them at full speed is worse than doing nothing. A latent
-    encoded from an image unlike the data (or a non-finite one) is not kept for the next step; with
-    ``settle_steps`` > 0 that env's latent restarts from zeros and settles again once the images are back
-    (the robot braked meanwhile, so the latent it held no longer matches it).
+        trace: run encode, B, dB/dx f and dB/dx g as one frozen TorchScript graph (``TracedFilterStep``)
+            when the model supports it; same numbers, faster at small batches. ``False``: eager PyTorch.
     """
 
     def __init__(
         self,
         model: LatentBarrierModel,
-        action_low: np.ndarray | list[float],
-        action_high: np.ndarray | list[float],
+        action_low: np.ndarray | list[float] | None = None,
+        action_high: np.ndarray | list[float] | None = None,
+        *,
+        alpha: float | None = None,
+        b0: float | None = None,
+        memory_frames: int | None = None,
         qp_config: QPConfig | None = None,
-        class_k: ClassK | None = None,
+        ood: OutOfDistributionConfig | None = None,
+        fallback: FallbackConfig | None = None,
         image_key: str = "observation.image",
         trace: bool = True,
-        ood: OutOfDistributionConfig | None = None,
-        constraint: str = "lie",
-        horizon_steps: int = 10,
-        memory_frames: int | None = None,
     ) -> None:
-        if constraint not in CONSTRAINTS:
-            raise ValueError(f"constraint must be one of {CONSTRAINTS}, got {constraint!r}")
-        if constraint == "k_step" and not (
-            callable(getattr(model, "predict", None)) and hasattr(model, "dt")
-        ):
-            raise ValueError(
-                "the k_step constraint needs a model with predict(x0, u_seq) and dt (a world model)"
-            )
-        if horizon_steps < 1:
-            raise ValueError(f"horizon_steps must be >= 1, got {horizon_steps}")
         self.model = model
-        self.constraint, self.horizon_steps = constraint, horizon_steps
         self.ood = ood if ood is not None else OutOfDistributionConfig()
-        self.settle_steps = int(
-            self.ood.settle_steps
-            if self.ood.settle_steps is not None
-            else getattr(model, "filter_settle_steps", 0)
+        self.fallback = fallback if fallback is not None else FallbackConfig()
+        self.settings = resolve_settings(
+            model,
+            alpha=alpha,
+            b0=b0,
+            memory_frames=memory_frames,
+            settle_steps=self.ood.settle_steps,
+            action_low=action_low,
+            action_high=action_high,
         )
-        if memory_frames is None:
-            memory_frames = int(getattr(model, "filter_memory_frames", 0))
-        if memory_frames < 0:
-            raise ValueError(f"memory_frames must be >= 0 (0: unbounded), got {memory_frames}")
-        self.memory_frames = memory_frames
-        traceable = trace and constraint == "lie" and not memory_frames and TracedFilterStep.supports(model)
-        self.traced_step = TracedFilterStep(model) if traceable else None
-        if class_k is None:
-            class_k = ClassK(alpha=float(model.alpha), b0=float(model.filter_margin))
-        self.class_k = class_k
-        self.qp = BarrierQP(action_low, action_high, qp_config)
-        if self.qp.action_dim != model.action_dim:
-            raise ValueError(f"action box has {self.qp.action_dim} dims, the model {model.action_dim}")
+        self.qp = BarrierQP(self.settings.action_low, self.settings.action_high, qp_config)
         self.image_key = image_key
-        self.latent = FiniteMemoryTracker(model, memory_frames) if memory_frames else LatentTracker(model)
+        self.latent = LatentTracker(model, self.settings.memory_frames)
+        traceable = trace and not self.settings.memory_frames and TracedFilterStep.supports(model)
+        self.traced_step = TracedFilterStep(model) if traceable else None
         self.networks = (model,) if isinstance(model, torch.nn.Module) else ()
+
+    @property
+    def class_k(self) -> ClassK:
+        return self.settings.class_k
+
+    @property
+    def memory_frames(self) -> int:
+        return self.settings.memory_frames
+
+    @property
+    def settle_steps(self) -> int:
+        return self.settings.settle_steps
 
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Start new episodes: all envs, or the listed ones."""
@@ -136,19 +217,76 @@ class IDBFQPFilter:
     ) -> tuple[torch.Tensor, FilterDiagnostics]:
         """Filter ``u_ref (B, m)`` given ``batch[image_key] (B, 3, H, W)``; returns ``u (B, m)`` and diagnostics.
 
-        ``u`` has ``u_ref``'s dtype and device. Never raises on NaN/inf values (see ``QPConfig.fallback``).
+        ``u`` has ``u_ref``'s dtype and device. Never raises on NaN/inf values (they get the fallback).
         """
         start = time.perf_counter()
+        # 1. The image: NaN/inf pixels (summed in float32 so fp16 cannot overflow) and images unlike the data.
         image = self._checked_image(batch)
-        # A NaN or inf pixel makes the image's sum non-finite (summed in float32 so fp16 cannot overflow).
-        finite_obs = torch.isfinite(image.sum(dim=(1, 2, 3), dtype=torch.float32))
-        if not bool(finite_obs.all()):  # keep the encoder's input sane; these envs get the fallback
+        finite_image = torch.isfinite(image.sum(dim=(1, 2, 3), dtype=torch.float32)).cpu().numpy()
+        if not finite_image.all():  # keep the encoder's input sane; these envs get the fallback
             image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
-        unlike_data = self._unlike_data(image) & finite_obs.cpu().numpy()
+        unlike_data = images_unlike_data(image, self.ood) & finite_image
 
-        # Everything after the networks runs in float64 NumPy: at one env, a dozen torch ops on (1,)
-        # tensors cost more than the QP.
-        values = None  # (B, d + 2 + m): [x | B | dB/dx f | dB/dx g]
+        # 2. The networks, then float64 NumPy: at one env a dozen torch ops cost more than the QP.
+        x, values = self._evaluate_networks(image, batch)
+        d = x.shape[1]
+        barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 :]
+        u_ref_np = _to_numpy(u_ref)
+        lost_frame = ~(finite_image & np.isfinite(values[:, :d]).all(axis=1))
+        nonfinite = lost_frame | ~np.isfinite(values).all(axis=1) | ~np.isfinite(u_ref_np).all(axis=1)
+
+        # 3.-4. The constraint and the projection, on neutral finite values where the step is not finite.
+        a, b = qp_constraint(barrier, lie_f, lie_g, self.class_k)
+        if nonfinite.any():
+            keep = ~nonfinite
+            a, b = np.where(keep[:, None], a, 0.0), np.where(keep, b, 0.0)
+            projection = self.qp.solve(np.where(keep[:, None], u_ref_np, 0.0), a, b)
+        else:
+            projection = self.qp.solve(u_ref_np, a, b)
+
+        # 5. The fallback, decided once.
+        settled = self.latent.steps.numpy() >= self.settle_steps
+        status = decide_fallback(projection.status, nonfinite, unlike_data, barrier, settled, self.ood)
+        u, residual_after = projection.u, projection.residual_after
+        residual_before = np.where(nonfinite, np.nan, projection.residual_before)
+        fallen = falls_back(status)
+        if fallen.any():
+            u_prev = self.latent.u_prev
+            u[fallen] = fallback_action(
+                u_ref_np[fallen],
+                self.qp.low,
+                self.qp.high,
+                self.fallback,
+                None if u_prev is None else _to_numpy(u_prev)[fallen],
+            )
+            residual_after[fallen] = (a[fallen] * u[fallen]).sum(axis=1) - b[fallen]
+            residual_after[nonfinite] = np.nan
+
+        # 6. Commit the step; a frame the filter could not use is not kept, and with settle steps that
+        # env's latent restarts (the robot moved under the fallback, so its latent no longer matches).
+        u_out = torch.from_numpy(u).to(dtype=u_ref.dtype, device=u_ref.device)
+        unusable = lost_frame | unlike_data
+        self.latent.commit(x, u_out, valid=torch.from_numpy(~unusable) if unusable.any() else None)
+        if self.settle_steps and unusable.any():
+            self.latent.reset(torch.from_numpy(np.flatnonzero(unusable)))
+
+        diagnostics = FilterDiagnostics(
+            u_ref=torch.from_numpy(u_ref_np),
+            u=torch.from_numpy(u),
+            intervention=torch.from_numpy(normalised_intervention(u, u_ref_np, self.qp.low, self.qp.high)),
+            status=torch.from_numpy(status),
+            step_time_s=time.perf_counter() - start,
+            solve_time_s=projection.solve_time_s,
+            barrier=torch.from_numpy(np.where(lost_frame, np.nan, barrier)),
+            residual_before=torch.from_numpy(residual_before),
+            residual_after=torch.from_numpy(residual_after),
+            slack=torch.from_numpy(np.maximum(0.0, -residual_after)),
+        )
+        return u_out, diagnostics
+
+    def _evaluate_networks(self, image: torch.Tensor, batch: dict) -> tuple[torch.Tensor, np.ndarray]:
+        """``x_k (B, d)`` and ``[x | B | dB/dx f | dB/dx g] (B, d + 2 + m)`` as float64 NumPy: the traced
+        graph where it runs, else eager PyTorch."""
         if self.traced_step is not None:
             image, x_prev, u_prev = self.latent.inputs(image)
             try:
@@ -157,51 +295,10 @@ class IDBFQPFilter:
                 logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
                 self.traced_step = None
             else:
-                x = packed[:, : x_prev.shape[1]]
-                values = _to_numpy(packed)
-        if values is None:
-            x = self.latent.encode(image, self.latent.observed_state(batch))
-            barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
-            values = _to_numpy(torch.cat([x, barrier[:, None], lie_f[:, None], lie_g], dim=1))
-        d = x.shape[1]
-        barrier = values[:, d]
-        if self.constraint == "lie":
-            a, b = qp_constraint(barrier, values[:, d + 1], values[:, d + 2 :], self.class_k)
-        else:
-            u_model = torch.nan_to_num(u_ref.detach().to(x.device, x.dtype))
-            a_k, b_k, _ = k_step_constraint(
-                self.model, x, u_model, self.horizon_steps, float(self.model.dt), self.class_k
-            )
-            a, b = _to_numpy(a_k), _to_numpy(b_k)
-        invalid = ~(finite_obs.cpu().numpy() & np.isfinite(values[:, :d]).all(axis=1))
-
-        u_ref_np = _to_numpy(u_ref)
-        res = self.qp.solve(u_ref_np, a, b, invalid=invalid)
-        self._fall_back_out_of_distribution(res, barrier, a, b, u_ref_np, unlike_data, invalid)
-        u = torch.from_numpy(res.u).to(dtype=u_ref.dtype, device=u_ref.device)
-        keep = ~(invalid | unlike_data)
-        self.latent.commit(x, u, valid=None if keep.all() else torch.from_numpy(keep))
-        if self.settle_steps and not keep.all():
-            # The robot moved under the fallback while the camera was unusable, so the latent it had no
-            # longer matches it: start that env's latent afresh and let it settle, as after a reset.
-            lost = np.flatnonzero(~keep)
-            self.latent.reset(torch.from_numpy(lost))
-
-        diagnostics = FilterDiagnostics(
-            u_ref=torch.from_numpy(u_ref_np),
-            u=torch.from_numpy(res.u),
-            intervention=torch.from_numpy(
-                normalised_intervention(res.u, u_ref_np, self.qp.low, self.qp.high)
-            ),
-            status=torch.from_numpy(res.status),
-            step_time_s=time.perf_counter() - start,
-            solve_time_s=res.solve_time_s,
-            barrier=torch.from_numpy(np.where(invalid, np.nan, barrier)),
-            residual_before=torch.from_numpy(res.residual_before),
-            residual_after=torch.from_numpy(res.residual_after),
-            slack=torch.from_numpy(res.slack),
-        )
-        return u, diagnostics
+                return packed[:, : x_prev.shape[1]], _to_numpy(packed)
+        x = self.latent.encode(image, self.latent.observed_state(batch))
+        barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
+        return x, _to_numpy(torch.cat([x, barrier[:, None], lie_f[:, None], lie_g], dim=1))
 
     def _checked_image(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``batch[image_key]`` as ``(B, C, H, W)``; a one-line ValueError for a missing key or a wrong shape."""
@@ -221,54 +318,111 @@ class IDBFQPFilter:
             raise ValueError(f"'{self.image_key}' must have shape {want}, got {tuple(image.shape)}{hint}")
         return image
 
-    def _unlike_data(self, image: torch.Tensor) -> np.ndarray:
-        """``(B,)`` bool: constant images (dead camera) or pixels outside the data's range."""
-        ood, flags = self.ood, np.zeros(image.shape[0], dtype=bool)
-        if ood.image_range is None and ood.min_image_contrast is None:
-            return flags
-        # NumPy on the CPU image: ~10 us, where torch reductions cost ~70 us at batch 1.
-        flat = image.detach().reshape(image.shape[0], -1).to("cpu", torch.float32).numpy()
-        low, high = flat.min(axis=1), flat.max(axis=1)
-        if ood.image_range is not None:
-            flags |= (low < ood.image_range[0] - 1e-3) | (high > ood.image_range[1] + 1e-3)
-        if ood.min_image_contrast is not None:
-            flags |= high - low < ood.min_image_contrast
-        return flags
 
-    def _fall_back_out_of_distribution(
-        self,
-        res: QPResult,
-        barrier: np.ndarray,
-        a: np.ndarray,
-        b: np.ndarray,
-        u_ref: np.ndarray,
-        unlike_data: np.ndarray,
-        invalid: np.ndarray,
-    ) -> None:
-        """Overwrite ``res`` in place where the filter should not trust the QP (see the class docstring)."""
-        ood = self.ood
-        usable = ~invalid
-        status = res.status
-        reasons = [(unlike_data & usable, _OOD_OBSERVATION)]
-        # A recursive latent needs a few frames from x = 0 before B means anything (settle_steps).
-        settled = usable & (self.latent.steps.numpy() >= self.settle_steps)
-        if ood.barrier_floor is not None:
-            reasons.append((settled & (barrier < ood.barrier_floor), _BELOW_FLOOR))
-        if ood.on_infeasible == "fallback":
-            reasons.append((settled & (status == _RELAXED), _INFEASIBLE))
-        fallback = np.zeros_like(usable)
-        for mask, code in reasons:
-            new = mask & ~fallback
-            status[new] = code
-            fallback |= new
-        if not fallback.any():
-            return
-        previous = self.latent.u_prev
-        u_prev = (
-            None if previous is None or previous.shape[0] != len(fallback) else _to_numpy(previous)[fallback]
+class TracingError(RuntimeError):
+    """``torch.jit.trace`` could not trace the model (not raised for bad inputs to a traced graph)."""
+
+
+class StepGraph(nn.Module):
+    """``(image (B, 3, H, W), x_prev (B, d), u_prev (B, m)) -> [x | B(x) | dB/dx f | dB/dx g] (B, d + 2 + m)``.
+
+    One packed output, so the filter moves it to NumPy in one conversion.
+    """
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
+        x = self.model.encode(image, x_prev, u_prev)
+        barrier, grad = self.model.barrier_with_gradient(x)
+        f, g = self.model.dynamics(x)
+        lie_f, lie_g = lie_derivatives(grad, f, g)
+        return torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g], dim=1)
+
+
+class TracedFilterStep:
+    """Callable ``(image, x_prev, u_prev) -> (x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``; ``packed``
+    returns the same as one ``(B, d + 2 + m)`` tensor.
+
+    One frozen graph per (shape, dtype, device) of the inputs; the model must be in eval mode.
+    """
+
+    def __init__(self, model: nn.Module) -> None:
+        if not self.supports(model):
+            raise TypeError(
+                f"{type(model).__name__} cannot be traced: it needs to be an nn.Module with encode, "
+                "barrier_with_gradient and dynamics"
+            )
+        self.model = model
+        self._graphs: dict[tuple, torch.jit.ScriptModule] = {}
+        self.refresh()
+
+    @staticmethod
+    def supports(model: object) -> bool:
+        """True for an ``nn.Module`` with ``encode``, ``barrier_with_gradient`` and ``dynamics`` whose encoder
+        reads only the current frame (``uses_previous_image`` and ``uses_proprio`` false: the graph has no
+        I_{k-1} or state input)."""
+        return (
+            isinstance(model, nn.Module)
+            and not getattr(model, "uses_previous_image", False)
+            and not getattr(model, "uses_proprio", False)
+            and all(
+                callable(getattr(model, n, None)) for n in ("encode", "barrier_with_gradient", "dynamics")
+            )
         )
-        res.u[fallback] = fallback_action(
-            u_ref[fallback], self.qp.low, self.qp.high, self.qp.config.fallback, u_prev
+
+    def _weight_versions(self) -> tuple[tuple[int, int], ...]:
+        # In-place updates bump _version; `param.data = ...` and `module.to(...)` move data_ptr.
+        return tuple((t.data_ptr(), t._version) for t in self._tensors)
+
+    def refresh(self) -> None:
+        """Forget every graph and re-list the weights: call after replacing parameter *objects*
+        (``load_state_dict(..., assign=True)``, swapping a submodule), which no version check sees."""
+        self._graphs.clear()
+        self._tensors = [*self.model.parameters(), *self.model.buffers()]  # a module walk costs 0.2 ms
+        self._versions = self._weight_versions()
+
+    def __call__(
+        self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``x (B, d)``, ``B (B,)``, ``dB/dx f (B,)``, ``dB/dx g (B, m)`` (views of ``packed``'s output)."""
+        d = x_prev.shape[1]
+        x, barrier, lie_f, lie_g = torch.split(
+            self.packed(image, x_prev, u_prev), [d, 1, 1, u_prev.shape[1]], dim=1
         )
-        res.residual_after[fallback] = (a[fallback] * res.u[fallback]).sum(axis=1) - b[fallback]
-        res.slack[fallback] = np.maximum(0.0, -res.residual_after[fallback])
+        return x, barrier.squeeze(1), lie_f.squeeze(1), lie_g
+
+    def packed(self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
+        """``[x | B | dB/dx f | dB/dx g]`` as one ``(B, d + 2 + m)`` tensor."""
+        versions = self._weight_versions()
+        if versions != self._versions:  # weights changed in place: the frozen copies are stale
+            self._graphs.clear()
+            self._versions = versions
+        key = (tuple(image.shape), tuple(x_prev.shape), image.dtype, image.device)
+        graph = self._graphs.get(key)
+        with torch.inference_mode(False), torch.no_grad():
+            if graph is None:
+                try:
+                    graph = self._trace(image, x_prev, u_prev)
+                except (RuntimeError, TypeError) as error:
+                    raise TracingError(str(error).splitlines()[0] if str(error) else repr(error)) from error
+                self._graphs[key] = graph
+            packed = graph(image, x_prev, u_prev)
+        width = x_prev.shape[1] + 2 + u_prev.shape[1]
+        if packed.shape != (image.shape[0], width):
+            raise ValueError(
+                f"traced step returned shape {tuple(packed.shape)}, expected ({image.shape[0]}, {width})"
+            )
+        return packed
+
+    def _trace(
+        self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
+    ) -> torch.jit.ScriptModule:
+        if self.model.training:
+            raise RuntimeError("TracedFilterStep needs the model in eval mode (call model.eval())")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", category=torch.jit.TracerWarning)
+            warnings.simplefilter("ignore", category=DeprecationWarning)
+            traced = torch.jit.trace(StepGraph(self.model).eval(), (image, x_prev, u_prev), check_trace=False)
+            return torch.jit.freeze(traced)

@@ -28,9 +28,14 @@ import numpy as np
 import torch
 
 from idbf_lr.certificate.protocol import LatentEncoder
-from idbf_lr.filters.diagnostics import FilterDiagnostics, FilterStatus, normalised_intervention
-from idbf_lr.filters.fallback import FallbackConfig, fallback_action
 from idbf_lr.filters.latent import LatentTracker
+from idbf_lr.filters.outcome import (
+    FallbackConfig,
+    FilterDiagnostics,
+    FilterStatus,
+    fallback_action,
+    normalised_intervention,
+)
 
 Batch = dict[str, Any]
 

@@ -4,7 +4,8 @@ Where this sits: the filter stage (checkpoint -> **filter** -> env). LeRobot's f
 ``SafetyFilteredPolicy`` in ``modeling_safety_filtered`` and ``make_safety_filtered_pre_post_processors``
 in ``processor_safety_filtered`` by this module's name, so ``lerobot-eval --policy.path=<a saved filtered
 policy>`` builds the whole filter. The config names the filter's two parts (folders relative to the
-checkpoint, or hub repo ids), the action box and the filter settings; it imports no model code.
+checkpoint, or hub repo ids), the action box and the filter settings; it imports no model code
+(``idbf_lr.filters.barrier_filter.make_idbf_filter`` builds the filter from it).
 """
 
 from __future__ import annotations
@@ -14,8 +15,7 @@ from dataclasses import dataclass, field
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.optim.optimizers import OptimizerConfig
 
-from idbf_lr.certificate.class_k import ClassK
-from idbf_lr.filters.fallback import OutOfDistributionConfig
+from idbf_lr.filters.outcome import FallbackConfig, OutOfDistributionConfig
 from idbf_lr.filters.qp import QPConfig
 
 
@@ -26,19 +26,17 @@ class SafetyFilteredConfig(PreTrainedConfig):
 
     Attributes:
         image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]`` fed to the encoder.
-        action_low, action_high: the env's action box, ``(m,)``, env action units (nav: -1 and 1).
+        action_low, action_high: the env's action box, ``(m,)``, env action units (nav: -1 and 1);
+            ``None``: the box the barrier was trained in (its checkpoint's ``action_box``).
         alpha: slope of ``gamma``; ``None`` keeps the barrier model's ``alpha`` (the value it was trained
             with; override only to study the filter).
         b0: run-time margin of ``gamma(B) = alpha (B - b0)``; ``None`` keeps the barrier model's
             ``filter_margin`` (the margin shipped with the checkpoint; 0 when it has none, as the paper).
-        qp: QP settings and the fallback action (for NaN inputs and out of distribution).
+        qp: solver settings of the projection.
         ood: when the iDBF filter applies the fallback instead of the QP (``OutOfDistributionConfig``;
             default: a dead or out-of-range image, B < 0, an infeasible constraint).
-        constraint: ``"lie"`` (the paper's continuous-time condition) or ``"k_step"`` (the discrete condition
-            on the world model's ``horizon_steps``-step prediction, linearised at u_ref; see
-            ``idbf_lr.certificate.k_step``).
-        horizon_steps: k of the ``"k_step"`` constraint.
-        memory_frames: frames the filter's latent remembers (``FiniteMemoryTracker``; 0: unbounded, the
+        fallback: which action it applies then, and for NaN/inf inputs (``FallbackConfig``; default zero).
+        memory_frames: frames the filter's latent remembers (``LatentTracker``; 0: unbounded, the
             paper); ``None`` keeps the barrier model's ``filter_memory_frames``.
         trace: run the barrier model's networks as one frozen TorchScript graph where it supports it
             (``TracedFilterStep``; same numbers, faster at small batches); ``False``: eager PyTorch.
@@ -57,11 +55,10 @@ class SafetyFilteredConfig(PreTrainedConfig):
     # Barrier condition: gamma(B) = alpha (B - b0), alpha from the barrier model unless overridden
     alpha: float | None = None
     b0: float | None = None
-    # Projection
+    # Projection and fallback
     qp: QPConfig = field(default_factory=QPConfig)
     ood: OutOfDistributionConfig = field(default_factory=OutOfDistributionConfig)
-    constraint: str = "lie"
-    horizon_steps: int = 10
+    fallback: FallbackConfig = field(default_factory=FallbackConfig)
     memory_frames: int | None = None
     trace: bool = True
     # Where a saved filtered policy keeps its parts (set by save_pretrained).
@@ -71,26 +68,19 @@ class SafetyFilteredConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.action_low is not None or self.action_high is not None:
-            low, high = self.action_low, self.action_high
-            if (
-                low is None
-                or high is None
-                or len(low) != len(high)
-                or not all(lo < hi for lo, hi in zip(low, high, strict=True))
-            ):
-                raise ValueError(
-                    f"SafetyFilteredConfig needs action_low < action_high of equal length, got {low} and {high}"
-                )
+        low, high = self.action_low, self.action_high
+        if (low is None) != (high is None):
+            raise ValueError(
+                "SafetyFilteredConfig needs both action_low and action_high, or neither (the barrier's box)"
+            )
+        if low is not None and (
+            len(low) != len(high) or not all(lo < hi for lo, hi in zip(low, high, strict=True))
+        ):
+            raise ValueError(
+                f"SafetyFilteredConfig needs action_low < action_high of equal length, got {low} and {high}"
+            )
         if self.alpha is not None and not self.alpha > 0:
             raise ValueError(f"SafetyFilteredConfig.alpha must be > 0 (or None), got {self.alpha}")
-
-    def class_k(self, model_alpha: float, model_b0: float = 0.0) -> ClassK:
-        """``gamma`` of the filter: the model's ``alpha`` and margin unless this config overrides them."""
-        return ClassK(
-            alpha=float(model_alpha) if self.alpha is None else self.alpha,
-            b0=float(model_b0) if self.b0 is None else self.b0,
-        )
 
     # PreTrainedConfig's abstract surface: the wrapper is evaluated, never trained.
     @property

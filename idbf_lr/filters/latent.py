@@ -1,4 +1,4 @@
-"""The recursive latent state ``x_{k-1}, u_{k-1}`` a filter keeps for each env of a batch.
+"""The recursive latent state a filter keeps for each env of a batch: ``x_{k-1}``, ``u_{k-1}``, steps since reset.
 
 Data flow: env -> dataset -> trainer -> checkpoint -> **filter** -> env. The encoder is seen through the
 ``LatentEncoder`` protocol (``idbf_lr.certificate.protocol``), never as a checkpoint or a trainer.
@@ -14,27 +14,60 @@ from idbf_lr.certificate.protocol import LatentEncoder
 
 
 class LatentTracker:
-    """Recursive latent state ``x_{k-1}, u_{k-1}`` of a batch of ``B`` envs, for one encoder.
+    """Recursive latent ``x_k = E(I_k, x_{k-1}, u_{k-1})`` of a batch of ``B`` envs, unbounded or with a
+    finite memory.
 
     Call ``encode(image)`` to get ``x_k``, then ``commit(x_k, u_k, valid)`` with the action that was
-    actually applied. Envs whose step was not finite keep their last finite latent.
+    actually applied. Envs whose step was not valid keep their last latent.
+
+    ``memory_frames = 0`` is the paper's recursion, run from ``x = 0`` at each reset for the whole episode.
+    A recursive encoder is trained on sequences of a few dozen frames from ``x = 0``; run unbounded over a
+    long episode its latent can wander off everything it was trained on while the robot does nothing
+    unusual. With ``memory_frames > 0`` the tracker runs ``copies`` recursions on the same frames and
+    actions, restarts one of them from zeros every ``memory_frames / copies`` steps and reports the oldest:
+    once the episode is older than ``memory_frames``, every latent it returns is encoded from the last
+    ``memory_frames - memory_frames / copies + 1`` to ``memory_frames`` frames (the current one included), as
+    the training sequences were; before that it equals the unbounded recursion. The copies run as one
+    batched recursion with one CNN pass when the encoder offers ``encode_histories`` (the world models do).
+
+    State (all of it; ``None`` before the first step): ``x_prevs (K, B, d)`` and ``u_prevs (K, B, m)`` of the
+    ``K`` copies (``K = 1`` unbounded), ``steps (B,)`` committed since each env's reset, ``x_prev (B, d)`` the
+    latent reported at the last step, and ``image_prev (B, C, H, W)`` for encoders that read ``I_{k-1}``.
     """
 
-    def __init__(self, encoder: LatentEncoder, state_key: str | None = None) -> None:
+    def __init__(
+        self,
+        encoder: LatentEncoder,
+        memory_frames: int = 0,
+        copies: int = 4,
+        state_key: str | None = None,
+    ) -> None:
+        if memory_frames < 0:
+            raise ValueError(f"memory_frames must be >= 0 (0: unbounded), got {memory_frames}")
+        if memory_frames and copies < 2:
+            raise ValueError(f"a finite memory needs at least 2 copies of the recursion, got {copies}")
+        if memory_frames and memory_frames < copies:
+            raise ValueError(
+                f"memory_frames ({memory_frames}) must be at least the number of copies ({copies})"
+            )
         self.encoder = encoder
+        self.memory_frames = memory_frames
+        self.copies = copies if memory_frames else 1
+        self.stride = -(-memory_frames // copies) if memory_frames else 0  # steps between two restarts
+        self.cycle = self.stride * self.copies  # each copy restarts once per cycle
         # Where an encoder with proprioception finds the state: its config's ``state_key`` by default.
         self.state_key = state_key or getattr(
             getattr(encoder, "config", None), "state_key", "observation.state"
         )
-        self.x_prev: torch.Tensor | None = None  # (B, d)
-        self.u_prev: torch.Tensor | None = None  # (B, m)
-        self.steps: torch.Tensor | None = None  # (B,) int64: steps committed since each env's reset
-        # I_{k-1} (B, C, H, W) for encoders that read it (``uses_previous_image``); None: no previous frame.
-        self.uses_previous_image = bool(getattr(encoder, "uses_previous_image", False))
+        self.uses_proprio = bool(getattr(encoder, "uses_proprio", False))  # encode also reads s_k
+        self.uses_previous_image = bool(getattr(encoder, "uses_previous_image", False))  # and I_{k-1}
+        self.x_prevs: torch.Tensor | None = None
+        self.u_prevs: torch.Tensor | None = None
+        self.steps: torch.Tensor | None = None
+        self.x_prev: torch.Tensor | None = None
         self.image_prev: torch.Tensor | None = None
-        self._image: torch.Tensor | None = None  # the frame of the step being filtered
-        # Encoders with proprioception (``uses_proprio``) also read the raw state s_k of the step.
-        self.uses_proprio = bool(getattr(encoder, "uses_proprio", False))
+        self._latents: torch.Tensor | None = None  # (K, B, d) of the step being filtered
+        self._image: torch.Tensor | None = None  # its frame, for image_prev
 
     @property
     def device(self) -> torch.device:
@@ -44,39 +77,72 @@ class LatentTracker:
                 return parameter.device
         return torch.device("cpu")
 
+    @property
+    def u_prev(self) -> torch.Tensor | None:
+        """``(B, m)`` the action applied at the last step (zeros after a reset)."""
+        return None if self.u_prevs is None else self.u_prevs[0]
+
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Forget the state: of all envs (``env_ids=None``) or of the listed ones (zeros again)."""
-        if env_ids is None or self.x_prev is None or self.u_prev is None:
-            self.x_prev = self.u_prev = self.image_prev = self.steps = None
+        if env_ids is None or self.steps is None:
+            self.x_prevs = self.u_prevs = self.steps = self.x_prev = self.image_prev = None
             return
+        self.x_prevs[:, env_ids] = 0.0
+        self.u_prevs[:, env_ids] = 0.0
         self.x_prev[env_ids] = 0.0
-        self.u_prev[env_ids] = 0.0
         self.steps[env_ids] = 0
-        if self.image_prev is not None:
-            self.image_prev[env_ids] = float("nan")  # no previous frame: the next step has no motion
+
+    def ages(self) -> torch.Tensor:
+        """``(K, B)`` frames each copy has seen before the step being filtered."""
+        assert self.steps is not None
+        t = self.steps[None, :]
+        if not self.memory_frames:
+            return t
+        offsets = torch.arange(self.copies)[:, None] * self.stride
+        return torch.where(t < offsets, t, (t - offsets) % self.cycle)
+
+    def inputs(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The unbounded recursion's inputs: ``image`` on the encoder's device, ``x_{k-1} (B, d)``,
+        ``u_{k-1} (B, m)``; zeros at an episode's first step or after a change of batch size (LeRobot's
+        vector envs keep it constant)."""
+        if self.memory_frames:
+            raise ValueError("a tracker with finite memory has several recursions: call encode")
+        self._start(image)
+        return image.to(self.x_prevs.device), self.x_prevs[0], self.u_prevs[0]
 
     def encode(self, image: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
-        """``x_k (B, d)`` from ``image (B, 3, H, W)`` and the stored state (zeros at the first step).
-
-        The image is moved to the encoder's device. A change of batch size starts every env afresh
-        (LeRobot's vector envs keep it constant). ``state (B, s)``: the raw observed state, passed on to
-        an encoder with proprioception (``uses_proprio``).
-        """
-        image, x_prev, u_prev = self.inputs(image)
+        """``x_k (B, d)`` from ``image (B, C, H, W)`` and the stored state; ``state (B, s)``: the raw
+        observed state, for an encoder with proprioception (``uses_proprio``)."""
+        self._start(image)
+        image = image.to(self.x_prevs.device)
+        n = image.shape[0]
         extra = {}
         if self.uses_proprio:
             extra["state"] = None if state is None else state.to(device=image.device, dtype=image.dtype)
+        ages = self.ages()
         with torch.no_grad():
-            if self.uses_previous_image:
-                self._image = image
-                previous = self.image_prev if self.image_prev is not None else image
-                # A NaN previous frame marks an env that just started: it has no motion yet.
-                fresh = torch.isnan(previous.flatten(1)[:, 0]).reshape(-1, 1, 1, 1)
-                x = self.encoder.encode(image, x_prev, u_prev, torch.where(fresh, image, previous), **extra)
+            if (
+                self.copies > 1
+                and callable(getattr(self.encoder, "encode_histories", None))
+                and not (self.uses_previous_image)
+            ):
+                latents = self.encoder.encode_histories(image, self.x_prevs, self.u_prevs, **extra)
             else:
-                x = self.encoder.encode(image, x_prev, u_prev, **extra)
-        self.check_latent(x, image.shape[0])
-        return x
+                if self.uses_previous_image:
+                    self._image = image
+                previous = self.image_prev if self.image_prev is not None else image
+                latents = []
+                for copy in range(self.copies):
+                    args = (image, self.x_prevs[copy], self.u_prevs[copy])
+                    if self.uses_previous_image:  # a copy that just (re)started has no previous frame
+                        fresh = (ages[copy] == 0).to(image.device).reshape(-1, 1, 1, 1)
+                        args = (*args, torch.where(fresh, image, previous))
+                    latents.append(self.encoder.encode(*args, **extra))
+                latents = torch.stack(latents)
+        for latent in latents:
+            self.check_latent(latent, n)
+        self._latents = latents
+        return latents[ages.argmax(dim=0), torch.arange(n)]
 
     def observed_state(self, batch: dict) -> torch.Tensor | None:
         """``batch[state_key] (B, s)`` for an encoder with proprioception, else None; a one-line error when
@@ -91,18 +157,6 @@ class LatentTracker:
         state = torch.as_tensor(batch[self.state_key])
         return state.unsqueeze(0) if state.ndim == 1 else state
 
-    def inputs(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The encoder's inputs: ``image`` on its device, ``x_{k-1} (B, d)``, ``u_{k-1} (B, m)``."""
-        n = image.shape[0]
-        if self.x_prev is not None and self.u_prev is not None and self.x_prev.shape[0] == n:
-            return image.to(self.x_prev.device), self.x_prev, self.u_prev
-        image = image.to(self.device)  # first step (or a new batch size): start from zeros
-        self.image_prev = None
-        self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=image.dtype, device=image.device)
-        self.u_prev = torch.zeros(n, self.encoder.action_dim, dtype=image.dtype, device=image.device)
-        self.steps = torch.zeros(n, dtype=torch.long)
-        return image, self.x_prev, self.u_prev
-
     def check_latent(self, x: torch.Tensor, n: int) -> None:
         """One-line error when an encoder returns a latent of the wrong shape."""
         if x.shape != (n, self.encoder.latent_dim):
@@ -111,153 +165,43 @@ class LatentTracker:
             )
 
     def commit(self, x: torch.Tensor, u_applied: torch.Tensor, valid: torch.Tensor | None = None) -> None:
-        """Store ``x_k (B, d)`` where ``valid (B,)`` (else keep ``x_{k-1}``; ``None``: all valid) and the
-        applied ``u_k (B, m)``."""
-        assert self.x_prev is not None
+        """Store the step: ``x_k (B, d)`` (as reported by ``encode``, or by a traced step from ``inputs``)
+        where ``valid (B,)`` (else keep ``x_{k-1}``; ``None``: all valid) and the applied ``u_k (B, m)``; then
+        restart the copies whose turn it is."""
+        assert self.x_prevs is not None
         with torch.inference_mode(False):
-            x = x.detach().to(self.x_prev.dtype).clone()
+            latents = x[None] if self.copies == 1 else self._latents
+            latents = latents.detach().to(self.x_prevs.dtype).clone()
+            x = x.detach().to(self.x_prevs.dtype).clone()
             if valid is not None:
                 keep = valid.to(device=x.device).reshape(-1, 1)
-                x = torch.where(keep, x, self.x_prev.clone())
-            self.x_prev = x
-            self.u_prev = u_applied.detach().clone().to(dtype=self.x_prev.dtype, device=self.x_prev.device)
+                latents = torch.where(keep, latents, self.x_prevs)
+                x = torch.where(keep, x, self.x_prev)
+            u = u_applied.detach().to(dtype=self.x_prevs.dtype, device=self.x_prevs.device)
+            self.x_prevs, self.x_prev = latents, x
+            self.u_prevs = u.expand(self.copies, *u.shape).clone()
             self.steps = self.steps + 1
             if self.uses_previous_image and self._image is not None:
                 image = self._image.detach().clone()
                 if valid is not None and self.image_prev is not None:
-                    keep = valid.to(device=image.device).reshape(-1, 1, 1, 1)
-                    image = torch.where(keep, image, self.image_prev)
+                    image = torch.where(valid.to(image.device).reshape(-1, 1, 1, 1), image, self.image_prev)
                 self.image_prev = image
+            if self.memory_frames:
+                due = (self.ages() == 0).to(self.x_prevs.device)  # (K, B): at the start of a new window
+                self.x_prevs[due] = 0.0
+                self.u_prevs[due] = 0.0
 
-
-class FiniteMemoryTracker:
-    """A recursive latent that remembers at most ``memory_frames`` frames: staggered restarts from zeros.
-
-    A recursive encoder is trained on sequences of a few dozen frames from ``x = 0``; run unbounded over a
-    1000-step episode its latent can wander off everything it was trained on while the robot does nothing
-    unusual (docs/RESULTS.md, "A tracker with finite memory"). This tracker runs ``trackers`` copies of
-    ``LatentTracker`` on the same frames and actions, restarts one of them from zeros every
-    ``memory_frames / trackers`` steps, and reports the oldest: once the episode is older than
-    ``memory_frames``, every latent it returns is encoded from the last ``memory_frames - memory_frames /
-    trackers + 1`` to ``memory_frames`` frames (the current one included), as the training sequences were.
-    Before that it equals ``LatentTracker``.
-
-    Same interface as ``LatentTracker`` (``inputs`` is not offered: it has no single recursive state to
-    hand to a traced step); ``steps (B,)`` counts the steps committed since each env's reset, as there.
-    Costs ``trackers`` recursion steps per step, batched with one CNN pass when the encoder offers
-    ``encode_histories`` (the world models do), else ``trackers`` encoder calls.
-    """
-
-    def __init__(
-        self,
-        encoder: LatentEncoder,
-        memory_frames: int,
-        trackers: int = 4,
-        state_key: str | None = None,
-    ) -> None:
-        if trackers < 2:
-            raise ValueError(f"FiniteMemoryTracker needs at least 2 trackers, got {trackers}")
-        if memory_frames < trackers:
-            raise ValueError(
-                f"memory_frames ({memory_frames}) must be at least the number of trackers ({trackers})"
-            )
-        self.encoder = encoder
-        self.memory_frames = memory_frames
-        self.stride = -(-memory_frames // trackers)  # steps between two restarts
-        self.cycle = self.stride * trackers  # each tracker restarts once per cycle
-        self.trackers = [LatentTracker(encoder, state_key) for _ in range(trackers)]
-        self.state_key = self.trackers[0].state_key
-        self.uses_proprio = self.trackers[0].uses_proprio
-        self.steps: torch.Tensor | None = None  # (B,) int64
-        self._latents: list[torch.Tensor] = []  # each tracker's x_k (B, d) of the step being filtered
-        self._x: torch.Tensor | None = None  # the reported x_k, kept for x_prev
-
-    @property
-    def device(self) -> torch.device:
-        return self.trackers[0].device
-
-    @property
-    def x_prev(self) -> torch.Tensor | None:
-        """``(B, d)`` the reported latent of the last committed step (``None`` before the first step)."""
-        return self._x
-
-    @property
-    def u_prev(self) -> torch.Tensor | None:
-        return self.trackers[0].u_prev
-
-    def ages(self) -> torch.Tensor:
-        """``(trackers, B)`` frames each tracker has seen before the step being filtered."""
-        assert self.steps is not None
-        t = self.steps[None, :]
-        offsets = torch.arange(len(self.trackers))[:, None] * self.stride
-        restarted = (t - offsets) % self.cycle
-        return torch.where(t < offsets, t, restarted)
-
-    def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
-        """Forget the state: of all envs (``env_ids=None``) or of the listed ones."""
-        for tracker in self.trackers:
-            tracker.reset(env_ids)
-        if env_ids is None or self.steps is None:
-            self.steps = self._x = None
-        else:
-            self.steps[env_ids] = 0
-            if self._x is not None:
-                self._x[env_ids] = 0.0
-
-    def observed_state(self, batch: dict) -> torch.Tensor | None:
-        return self.trackers[0].observed_state(batch)
-
-    def encode(self, image: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
-        """``x_k (B, d)``: the latent of the oldest tracker of each env (see the class docstring)."""
+    def _start(self, image: torch.Tensor) -> None:
+        """Zero state for a new batch (the first step, or a change of batch size)."""
         n = image.shape[0]
-        if self.steps is None or self.steps.shape[0] != n:
-            for tracker in self.trackers:
-                tracker.reset()
-            self.steps = torch.zeros(n, dtype=torch.long)
-        if (
-            callable(getattr(self.encoder, "encode_histories", None))
-            and not self.trackers[0].uses_previous_image
-        ):
-            # One CNN pass for all copies (the recursion, batched, is most of an encoder call).
-            inputs = [tracker.inputs(image) for tracker in self.trackers]
-            image = inputs[0][0]
-            x_prevs = torch.stack([x_prev for _, x_prev, _ in inputs])
-            u_prevs = torch.stack([u_prev for _, _, u_prev in inputs])
-            if state is not None:
-                state = state.to(device=image.device, dtype=image.dtype)
-            with torch.no_grad():
-                latents = self.encoder.encode_histories(
-                    image, x_prevs, u_prevs, state=state if self.uses_proprio else None
-                )
-            for latent in latents:
-                self.check_latent(latent, n)
-            self._latents = list(latents)
-        else:
-            self._latents = [tracker.encode(image, state) for tracker in self.trackers]
-        oldest = self.ages().argmax(dim=0)  # (B,)
-        return torch.stack(self._latents)[oldest, torch.arange(n)]
-
-    def check_latent(self, x: torch.Tensor, n: int) -> None:
-        self.trackers[0].check_latent(x, n)
-
-    def commit(self, x: torch.Tensor, u_applied: torch.Tensor, valid: torch.Tensor | None = None) -> None:
-        """Advance every tracker with the applied ``u_k (B, m)`` (``x``: the reported latent, as from
-        ``encode``); then restart the trackers whose turn it is."""
-        assert self.steps is not None and self._latents
-        for tracker, latent in zip(self.trackers, self._latents, strict=True):
-            tracker.commit(latent, u_applied, valid)
-        keep = torch.ones_like(self.steps, dtype=torch.bool) if valid is None else valid.cpu().bool()
-        previous = self._x
-        x = x.detach().clone()
-        if previous is not None and previous.shape == x.shape:
-            x = torch.where(keep.to(x.device).reshape(-1, 1), x, previous)
-        self._x = x
-        self.steps = self.steps + 1
-        due = self.ages() == 0  # (trackers, B): at the start of its next window
-        for index, tracker in enumerate(self.trackers):
-            envs = torch.nonzero(due[index]).flatten()
-            if envs.numel():
-                tracker.reset(envs)
+        if self.steps is not None and self.steps.shape[0] == n:
+            return
+        device, dtype = self.device, image.dtype
+        self.x_prevs = torch.zeros(self.copies, n, self.encoder.latent_dim, dtype=dtype, device=device)
+        self.u_prevs = torch.zeros(self.copies, n, self.encoder.action_dim, dtype=dtype, device=device)
+        self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=dtype, device=device)
+        self.steps = torch.zeros(n, dtype=torch.long)
+        self.image_prev = None
 
 
 def track_sequence(
@@ -274,13 +218,12 @@ def track_sequence(
         images: ``(L, C, H, W)`` frames in [0, 1].
         actions: ``(L, m)``, ``actions[k]`` applied after frame ``k`` (the dataset's convention).
         states: ``(L, s)`` raw states, for an encoder with proprioception.
-        memory_frames: 0: the unbounded recursion (``LatentTracker``, equal to ``encode_sequence``);
-            else a ``FiniteMemoryTracker`` of that memory.
+        memory_frames: 0: the unbounded recursion (equal to ``encode_sequence``); else a finite memory.
 
     Returns:
         ``(L, d)`` latents ``x_0 .. x_{L-1}``.
     """
-    tracker = FiniteMemoryTracker(encoder, memory_frames) if memory_frames else LatentTracker(encoder)
+    tracker = LatentTracker(encoder, memory_frames)
     latents = []
     with torch.no_grad():
         for k in range(images.shape[0]):

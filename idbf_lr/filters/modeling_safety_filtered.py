@@ -14,8 +14,8 @@ float in ``[0, 1]``) and returns actions in *env units*. The base policy's own p
 the wrapper: ``u_ref = base_postprocessor(base.select_action(base_preprocessor(batch)))``; the wrapper's
 own processors (``make_safety_filtered_pre_post_processors``) only rename nothing and place tensors::
 
-    policy = SafetyFilteredPolicy.from_barrier_model(act_policy, idbf_model, SafetyFilteredConfig(
-        action_low=[-1, -1], action_high=[1, 1]), base_preprocessor=act_pre, base_postprocessor=act_post)
+    policy = SafetyFilteredPolicy.from_barrier_model(act_policy, idbf_model, SafetyFilteredConfig(),
+        base_preprocessor=act_pre, base_postprocessor=act_post)  # the box: the checkpoint's
     pre, post = identity_processors()
     env_pre = env_post = identity_processors()[0]
     eval_policy(env, policy, env_pre, env_post, pre, post, n_episodes=20)   # or rollout(...)
@@ -46,9 +46,9 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import nn
 
 from idbf_lr.certificate.protocol import LatentBarrierModel
-from idbf_lr.filters.barrier_filter import IDBFQPFilter
+from idbf_lr.filters.barrier_filter import IDBFQPFilter, check_action_dim, make_idbf_filter
 from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
-from idbf_lr.filters.diagnostics import FilterDiagnostics, FilterStatus
+from idbf_lr.filters.outcome import FilterDiagnostics, FilterStatus, falls_back
 from idbf_lr.filters.processor_safety_filtered import make_safety_filtered_pre_post_processors
 
 Batch = dict[str, Any]
@@ -114,34 +114,12 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         base_preprocessor: Callable[[Batch], Batch] | None = None,
         base_postprocessor: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> SafetyFilteredPolicy:
-        """The paper's setting: ``base_policy`` filtered by the iDBF-QP of ``barrier_model``."""
-        if config.action_low is None or config.action_high is None:
-            raise ValueError("SafetyFilteredConfig.action_low/action_high (the env's action box) must be set")
-        m = len(config.action_low)
-        base_features = getattr(getattr(base_policy, "config", None), "output_features", None) or {}
-        base_action = base_features.get("action")
-        if base_action is not None and tuple(base_action.shape) != (m,):
-            raise ValueError(
-                f"the base policy acts in {tuple(base_action.shape)}, the filter's action box has {m} dims"
-            )
-        barrier_dim = getattr(barrier_model, "action_dim", m)
-        if barrier_dim != m:
-            raise ValueError(
-                f"the barrier model was trained on {barrier_dim}-dim actions, the action box has {m}"
-            )
-        action_filter = IDBFQPFilter(
-            barrier_model,
-            config.action_low,
-            config.action_high,
-            qp_config=config.qp,
-            class_k=config.class_k(barrier_model.alpha, barrier_model.filter_margin),
-            image_key=config.image_key,
-            trace=config.trace,
-            ood=config.ood,
-            constraint=config.constraint,
-            horizon_steps=config.horizon_steps,
-            memory_frames=config.memory_frames,
-        )
+        """The paper's setting: ``base_policy`` filtered by the iDBF-QP of ``barrier_model``
+        (``make_idbf_filter``; the config's ``None`` fields, the action box included, are the checkpoint's)."""
+        base_dim = policy_action_dim(base_policy)
+        if base_dim is not None:
+            check_action_dim(base_dim, barrier_model.action_dim, "the base policy", "the barrier model")
+        action_filter = make_idbf_filter(barrier_model, config)
         return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)
 
     def _save_pretrained(self, save_directory: Path) -> None:
@@ -257,30 +235,51 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         raise NotImplementedError("SafetyFilteredPolicy is not trained; train the base policy and the iDBF")
 
 
+def policy_action_dim(policy: object) -> int | None:
+    """``m`` of a LeRobot policy's ``output_features["action"]``; ``None`` when it declares none."""
+    features = getattr(getattr(policy, "config", None), "output_features", None) or {}
+    action = features.get("action")
+    return int(action.shape[0]) if action is not None else None
+
+
 def _log_statistics(stats: dict[str, Any], enabled: bool) -> None:
     """Log ``episode_statistics`` as one line, if any step was taken since the last one."""
     if not (enabled and stats["env_steps"]):
         return
-    share = 100.0 * stats["intervened"] / stats["env_steps"]
+    steps = stats["env_steps"]
     statuses = ", ".join(f"{name} {count}" for name, count in sorted(stats["status_counts"].items()))
     logger.info(
-        "safety filter: %d env steps, action changed on %d (%.1f %%), summed intervention %.2f; %s",
-        stats["env_steps"],
+        "safety filter: %d env steps, action changed on %d (%.1f %%): by the barrier on %d (%.1f %%), by the "
+        "action box alone on %d, by a fallback on %d; summed intervention %.2f; %s",
+        steps,
         stats["intervened"],
-        share,
+        100.0 * stats["intervened"] / steps,
+        stats["barrier_acted"],
+        100.0 * stats["barrier_acted"] / steps,
+        stats["status_counts"][FilterStatus.CLAMPED.name],
+        stats["fallback"],
         stats["intervention_sum"],
         statuses,
     )
 
 
 def _empty_statistics() -> dict[str, Any]:
-    return {"env_steps": 0, "intervened": 0, "intervention_sum": 0.0, "status_counts": Counter()}
+    return {
+        "env_steps": 0,
+        "intervened": 0,
+        "barrier_acted": 0,
+        "fallback": 0,
+        "intervention_sum": 0.0,
+        "status_counts": Counter(),
+    }
 
 
 def _count(stats: dict[str, Any], diagnostics: FilterDiagnostics) -> None:
     """Add one filter step of a batch to the running ``episode_statistics``."""
     stats["env_steps"] += int(diagnostics.status.numel())
     stats["intervened"] += int(diagnostics.intervened.sum())
+    stats["barrier_acted"] += int(diagnostics.barrier_acted.sum())
+    stats["fallback"] += int(falls_back(diagnostics.status.numpy()).sum())
     finite = diagnostics.intervention[torch.isfinite(diagnostics.intervention)]
     stats["intervention_sum"] += float(finite.sum())
     for code in diagnostics.status.tolist():

@@ -39,12 +39,9 @@ from lerobot.processor.converters import (
 from lerobot.processor.core import EnvTransition, TransitionKey
 from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
 
-from idbf_lr.certificate.class_k import ClassK
-from idbf_lr.filters.barrier_filter import IDBFQPFilter
+from idbf_lr.filters.barrier_filter import IDBFQPFilter, make_idbf_filter
 from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
-from idbf_lr.filters.diagnostics import FilterDiagnostics
-from idbf_lr.filters.fallback import FallbackConfig, OutOfDistributionConfig
-from idbf_lr.filters.qp import QPConfig
+from idbf_lr.filters.outcome import FallbackConfig, FilterDiagnostics, OutOfDistributionConfig
 
 SAFETY_FILTER_STEP = "idbf_safety_filter"
 DIAGNOSTICS_KEY = (
@@ -104,31 +101,21 @@ class IDBFSafetyFilterStep(ProcessorStep):
             )
 
             barrier = load_policy(resolve_checkpoint(self.barrier_path), "idbf", self.device, False).policy
-            m = int(barrier.config.action_dim)
-            box_low, box_high = barrier.config.action_box
-            low = self.action_low if self.action_low is not None else box_low
-            high = self.action_high if self.action_high is not None else box_high
-            if len(low) != m or len(high) != m:
-                raise ValueError(
-                    f"action box of {len(low)} dims for a barrier trained on {m}-dim actions ({self.barrier_path})"
-                )
-            self._filter = IDBFQPFilter(
-                barrier,
-                low,
-                high,
-                qp_config=QPConfig(
-                    fallback=FallbackConfig()
-                    if self.fallback_action is None
-                    else FallbackConfig(mode="constant", action=tuple(self.fallback_action))
-                ),
-                class_k=ClassK(
-                    alpha=float(barrier.alpha),
-                    b0=float(barrier.filter_margin if self.b0 is None else self.b0),
-                ),
-                image_key=self.image_key or barrier.config.image_key,
-                ood=OutOfDistributionConfig() if self.ood else OutOfDistributionConfig.off(),
-            )
+            self._filter = make_idbf_filter(barrier, self.filter_config(barrier.config.image_key))
         return self._filter
+
+    def filter_config(self, barrier_image_key: str) -> SafetyFilteredConfig:
+        """The step's settings as the ``SafetyFilteredConfig`` the filter is built from."""
+        return SafetyFilteredConfig(
+            image_key=self.image_key or barrier_image_key,
+            action_low=self.action_low,
+            action_high=self.action_high,
+            b0=self.b0,
+            ood=OutOfDistributionConfig() if self.ood else OutOfDistributionConfig.off(),
+            fallback=FallbackConfig()
+            if self.fallback_action is None
+            else FallbackConfig(mode="constant", action=tuple(self.fallback_action)),
+        )
 
     def __call__(self, transition: EnvTransition) -> EnvTransition:
         observation = transition.get(TransitionKey.OBSERVATION)

@@ -23,29 +23,29 @@ Two solvers give the same answer (checked in tests/filters to 1e-6 on random ins
   is ``u(lam) = clip(u_ref + lam a, low, high)``; ``a^T u(lam)`` is piecewise linear and nondecreasing
   in ``lam``, so the root of ``a^T u(lam) + lam / rho = b`` is found exactly between sorted breakpoints.
 
-Nothing here raises on bad *values*: NaN/inf inputs give the documented fallback action
-(``FallbackConfig``) and ``FilterStatus.NONFINITE``; a failed PIQP solve gives the closed-form answer
-and ``FilterStatus.SOLVER_FAILED``. Wrong *shapes* are programming errors and raise ``ValueError``.
+The QP only projects: the caller decides what to do with non-finite inputs or a state off the data
+(``idbf_lr.filters.outcome.decide_fallback``) and hands it finite arrays; NaN/inf inputs and wrong
+shapes raise ``ValueError``. A failed PIQP solve gives the closed-form answer and
+``FilterStatus.SOLVER_FAILED``.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 import piqp
 
-from idbf_lr.filters.diagnostics import FilterStatus
-from idbf_lr.filters.fallback import FallbackConfig, fallback_action
+from idbf_lr.filters.outcome import FilterStatus
 
 _TINY_NORM = 1e-12  # ||a|| below this: the constraint does not depend on u
 # Plain ints of the status codes (IntEnum attribute access costs microseconds in the per-step path).
 _UNCHANGED = int(FilterStatus.UNCHANGED)
 _PROJECTED = int(FilterStatus.PROJECTED)
 _RELAXED = int(FilterStatus.RELAXED)
-_NONFINITE = int(FilterStatus.NONFINITE)
+_CLAMPED = int(FilterStatus.CLAMPED)
 _SOLVER_FAILED = int(FilterStatus.SOLVER_FAILED)
 
 
@@ -65,7 +65,6 @@ class QPConfig:
         max_iter: PIQP iteration cap (measured: 6-18 iterations, 10-22 with slack).
         slack_penalty: ``rho`` of the slack cost ``rho s^2``, with ``s`` in action units (``a`` is
             normalised first). Only used when the constraint is infeasible inside the box.
-        fallback: the action applied when inputs are NaN/inf.
     """
 
     backend: str = "piqp"  # "piqp" | "closed_form" (a str, so a saved SafetyFilteredConfig loads back)
@@ -73,8 +72,6 @@ class QPConfig:
     eps_duality_gap: float = 1e-14
     max_iter: int = 100
     slack_penalty: float = 1e6
-    fallback: FallbackConfig = field(default_factory=FallbackConfig)
-    """The action applied for NaN/inf inputs and out of distribution (draccus reads this docstring)."""
 
     def __post_init__(self) -> None:
         if self.backend not in ("piqp", "closed_form"):
@@ -96,9 +93,9 @@ class QPResult:
 
     Attributes:
         u: ``(N, m)`` filtered actions, inside the box.
-        status: ``(N,)`` int64 ``FilterStatus`` codes.
-        residual_before: ``(N,)`` ``a^T u_ref - b`` (NaN for non-finite inputs): >= 0 when ``u_ref`` meets
-            the barrier condition.
+        status: ``(N,)`` int64 ``FilterStatus`` codes: ``UNCHANGED``, ``CLAMPED`` (only the box acted),
+            ``PROJECTED`` (the constraint acted), ``RELAXED`` or ``SOLVER_FAILED``.
+        residual_before: ``(N,)`` ``a^T u_ref - b``: >= 0 when ``u_ref`` meets the barrier condition.
         residual_after: ``(N,)`` ``a^T u - b``; >= 0 up to solver tolerance unless relaxed.
         slack: ``(N,)`` ``max(0, -residual_after)``: how far the constraint is violated.
         solve_time_s: wall time of the whole ``solve`` call, seconds.
@@ -117,11 +114,6 @@ class QPResult:
     def relaxed(self) -> np.ndarray:
         """``(N,)`` bool: the constraint was infeasible in the box and was relaxed."""
         return self.status == FilterStatus.RELAXED
-
-    @property
-    def nonfinite(self) -> np.ndarray:
-        """``(N,)`` bool: the fallback action was applied."""
-        return self.status == FilterStatus.NONFINITE
 
 
 class Projection(NamedTuple):
@@ -262,7 +254,7 @@ class BarrierQP:
 
     Args:
         low, high: ``(m,)`` action box in env action units, finite, ``low < high``.
-        config: solver settings and fallback.
+        config: solver settings.
 
     Example::
 
@@ -288,38 +280,26 @@ class BarrierQP:
             self._hard = PiqpProblem(self.low, self.high, self.config, with_slack=False)
             self._soft = PiqpProblem(self.low, self.high, self.config, with_slack=True)
 
-    def solve(
-        self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray, invalid: np.ndarray | None = None
-    ) -> QPResult:
+    def solve(self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray) -> QPResult:
         """Project a batch of reference actions.
 
         Args:
-            u_ref: ``(N, m)`` base-policy actions, env action units.
-            a: ``(N, m)`` constraint rows ``dB/dx g(x)``.
-            b: ``(N,)`` constraint offsets ``-(dB/dx f(x) + gamma(B(x)))``.
-            invalid: optional ``(N,)`` bool; envs to treat as non-finite (e.g. a NaN observation).
+            u_ref: ``(N, m)`` base-policy actions, env action units, finite.
+            a: ``(N, m)`` constraint rows ``dB/dx g(x)``, finite.
+            b: ``(N,)`` constraint offsets ``-(dB/dx f(x) + gamma(B(x)))``, finite.
 
         Returns:
             ``QPResult`` with ``u`` ``(N, m)`` float64.
         """
         start = time.perf_counter()
-        u_ref, a, b = self._check_shapes(u_ref, a, b)
+        u_ref, a, b = self._check_inputs(u_ref, a, b)
         low, high = self.low, self.high
-        finite = np.isfinite(u_ref).all(axis=1) & np.isfinite(a).all(axis=1) & np.isfinite(b)
-        if invalid is not None:
-            finite &= ~np.asarray(invalid, dtype=bool).reshape(-1)
-        all_finite = bool(finite.all())
-        u_given = u_ref
-        if not all_finite:  # neutral values for the maths below; the fallback overwrites these envs
-            u_ref = np.where(finite[:, None], u_ref, 0.0)
-            a = np.where(finite[:, None], a, 0.0)
-            b = np.where(finite, b, 0.0)
 
         # Exact shortcut: if clip(u_ref) meets the constraint it is the optimum (zero multiplier).
         u = np.minimum(np.maximum(u_ref, low), high)
         at_clip = (a * u).sum(axis=1)
         admissible = at_clip >= b
-        status = np.where(admissible & (u == u_ref).all(axis=1), _UNCHANGED, _PROJECTED)
+        status = np.where(admissible, np.where((u == u_ref).all(axis=1), _UNCHANGED, _CLAMPED), _PROJECTED)
 
         n_solves = 0
         idx = np.flatnonzero(~admissible)
@@ -351,11 +331,6 @@ class BarrierQP:
         residual_before = (a * u_ref).sum(axis=1) - b
         residual_after = (a * u).sum(axis=1) - b if idx.size else at_clip - b
         slack = np.maximum(0.0, -residual_after)
-        if not all_finite:
-            bad = ~finite
-            u[bad] = fallback_action(u_given[bad], low, high, self.config.fallback)
-            status[bad] = _NONFINITE
-            residual_before[bad] = residual_after[bad] = slack[bad] = np.nan
         return QPResult(
             u=u,
             status=status.astype(np.int64, copy=False),
@@ -379,7 +354,7 @@ class BarrierQP:
             ).u
         return u
 
-    def _check_shapes(
+    def _check_inputs(
         self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         u_ref = np.asarray(u_ref, dtype=np.float64)
@@ -392,4 +367,6 @@ class BarrierQP:
             raise ValueError(f"a must have the shape of u_ref {u_ref.shape}, got {a.shape}")
         if b.shape != (u_ref.shape[0],):
             raise ValueError(f"b must have shape ({u_ref.shape[0]},), got {b.shape}")
+        if not (np.isfinite(u_ref).all() and np.isfinite(a).all() and np.isfinite(b).all()):
+            raise ValueError("BarrierQP.solve needs finite u_ref, a and b (the filter decides the fallback)")
         return u_ref, a, b

@@ -18,7 +18,7 @@ import numpy as np
 from idbf_lr import EvaluationConfig, FilterStatus, run_rollouts
 from idbf_lr.envs.ego_driving import CorridorGeometry
 from idbf_lr.eval.driving_progress import corridor_coordinates
-from idbf_lr.eval.evaluate import build_methods, reference_policy
+from idbf_lr.eval.evaluate import build_methods, env_filter_config, reference_policy
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--idbf", default="policies/driving/idbf")
@@ -38,9 +38,12 @@ config = EvaluationConfig(
     methods=("idbf",),
     num_episodes=args.episodes,
     seed=args.seed,
-    b0=-1e6 if args.monitor else args.b0,
-    ood=not args.monitor,
-    memory_frames=args.memory_frames,
+    filter=env_filter_config(
+        "driving",
+        b0=-1e6 if args.monitor else args.b0,
+        ood=not args.monitor,
+        memory_frames=args.memory_frames,
+    ),
 )
 log = run_rollouts(
     "driving",

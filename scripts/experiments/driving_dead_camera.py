@@ -13,7 +13,7 @@ import numpy as np
 
 from idbf_lr import EvaluationConfig, FilterStatus, get_env_spec, run_rollouts
 from idbf_lr.eval.driving_progress import driving_progress
-from idbf_lr.eval.evaluate import build_methods, reference_policy
+from idbf_lr.eval.evaluate import build_methods, env_filter_config, reference_policy
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--idbf", default="policies/driving/idbf")
@@ -52,7 +52,7 @@ config = EvaluationConfig(
     methods=("idbf",),
     num_episodes=args.episodes,
     seed=args.seed,
-    settle_steps=args.settle_steps,
+    filter=env_filter_config("driving", settle_steps=args.settle_steps),
 )
 policy = DeadCamera(build_methods(config)["iDBF"])
 log = run_rollouts(

@@ -13,7 +13,7 @@ import numpy as np
 from idbf_lr import EvaluationConfig, FilterStatus, run_rollouts
 from idbf_lr.envs.ego_driving import CorridorGeometry
 from idbf_lr.eval.driving_progress import corridor_coordinates
-from idbf_lr.eval.evaluate import build_methods, reference_policy
+from idbf_lr.eval.evaluate import build_methods, env_filter_config, reference_policy
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--idbf", required=True)
@@ -29,7 +29,7 @@ config = EvaluationConfig(
     methods=("idbf",),
     num_episodes=args.episodes,
     seed=args.seed,
-    b0=args.b0,
+    filter=env_filter_config("driving", b0=args.b0),
 )
 log = run_rollouts(
     "driving",

@@ -3,10 +3,9 @@
 Runs the iDBF-QP of a driving checkpoint on Table 1's episodes (seed 0, 20 episodes of 50 s) with the
 out-of-distribution fallback on and off, and prints per setting: the collision rate, the distance driven
 (along the centre-line), parked episodes, the reference kept on straight stretches, the fraction of the time below 0.5 m/s, and the filter's status counts.
-docs/RESULTS.md quotes:
+docs/journal quotes it:
 
     python scripts/experiments/driving_progress.py --idbf policies/driving/idbf
-    python scripts/experiments/driving_progress.py --constraint k_step --horizon-steps 10 --seed 1000
 """
 
 import argparse
@@ -16,14 +15,12 @@ import torch
 
 from idbf_lr import EvaluationConfig, FilterStatus, get_env_spec, run_rollouts
 from idbf_lr.eval.driving_progress import driving_progress
-from idbf_lr.eval.evaluate import build_methods, reference_policy
+from idbf_lr.eval.evaluate import build_methods, env_filter_config, reference_policy
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--idbf", default="policies/driving/idbf")
 parser.add_argument("--episodes", type=int, default=20)
 parser.add_argument("--seed", type=int, default=0)
-parser.add_argument("--constraint", default="lie", help="lie (paper) or k_step")
-parser.add_argument("--horizon-steps", type=int, default=10)
 parser.add_argument("--b0", type=float, help="run-time margin (default: the checkpoint's)")
 parser.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
 parser.add_argument("--fallback", choices=["both", "on", "off"], default="both")
@@ -42,14 +39,15 @@ for ood in {"both": (True, False), "on": (True,), "off": (False,)}[args.fallback
         methods=("idbf",),
         num_episodes=args.episodes,
         seed=args.seed,
-        ood=ood,
-        constraint=args.constraint,
-        horizon_steps=args.horizon_steps,
-        b0=args.b0,
-        alpha=args.alpha,
-        memory_frames=args.memory_frames,
-        settle_steps=args.settle_steps,
-        barrier_floor=args.barrier_floor,
+        filter=env_filter_config(
+            "driving",
+            ood=ood,
+            b0=args.b0,
+            alpha=args.alpha,
+            memory_frames=args.memory_frames,
+            settle_steps=args.settle_steps,
+            barrier_floor=args.barrier_floor,
+        ),
     )
     torch.manual_seed(args.seed)
     policy = build_methods(config)["iDBF"]
@@ -69,7 +67,7 @@ for ood in {"both": (True, False), "on": (True,), "off": (False,)}[args.fallback
     statuses = {FilterStatus(i).name: int(n) for i, n in enumerate(counts) if n}
     intervention = log.intervention
     print(
-        f"{args.constraint} (k {args.horizon_steps}), b0 {args.b0}, alpha {args.alpha}, memory {args.memory_frames}, "
+        f"b0 {args.b0}, alpha {args.alpha}, memory {args.memory_frames}, "
         f"settle {args.settle_steps}, floor {args.barrier_floor}, fallback {'on ' if ood else 'off'}: "
         f"intervention {intervention.mean():.1f}, collisions {log.collision_rate.mean():.2f} %, distance driven "
         f"{driven.mean():.1f} m along the centre-line (min {driven.min():.1f}), time below 0.5 m/s "

@@ -1,7 +1,7 @@
 """What the finite-memory latent costs per filtered step, and where the time of a driving encoder step goes.
 
 Times, on one torch thread, 100 single-env steps of the iDBF filter with the unbounded recursion
-(``memory_frames=0``), with a ``FiniteMemoryTracker`` of 40 frames whose four copies share one CNN pass
+(``memory_frames=0``), with a ``LatentTracker`` with ``memory_frames`` of 40 frames whose four copies share one CNN pass
 (``encode_histories``), and with four separate encoder calls; then one encoder step split into the CNN and
 the recursion (one RK4 step of the latent ODE for a dynamics-prior model), alone and for four histories
 batched (docs/BENCHMARKS.md, "The shipped driving filter"):
@@ -17,7 +17,7 @@ import torch
 
 from idbf_lr.data.demonstrators import safe_observation_batch
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
-from idbf_lr.filters.latent import FiniteMemoryTracker
+from idbf_lr.filters.latent import LatentTracker
 from idbf_lr.policies.loading import load_policy
 
 parser = argparse.ArgumentParser()
@@ -32,7 +32,7 @@ observations = safe_observation_batch("driving", 16, 0)
 
 
 class OneCallPerCopy:
-    """The policy without ``encode_histories``: a ``FiniteMemoryTracker`` then calls ``encode`` per copy."""
+    """The policy without ``encode_histories``: a ``LatentTracker`` with ``memory_frames`` then calls ``encode`` per copy."""
 
     latent_dim, action_dim, uses_proprio, config = policy.latent_dim, policy.action_dim, True, policy.config
 
@@ -56,7 +56,7 @@ for repeat in range(args.repeats):
     unbounded = IDBFQPFilter(policy, [-1, -1], [1, 1], memory_frames=0)
     batched = IDBFQPFilter(policy, [-1, -1], [1, 1], memory_frames=40)
     per_copy = IDBFQPFilter(policy, [-1, -1], [1, 1], memory_frames=40)
-    per_copy.latent = FiniteMemoryTracker(OneCallPerCopy(), 40)
+    per_copy.latent = LatentTracker(OneCallPerCopy(), 40)
     print(
         f"run {repeat}: filtered step p50: unbounded {step_ms(unbounded):.2f} ms, memory 40 batched "
         f"{step_ms(batched):.2f} ms, memory 40 one encoder call per copy {step_ms(per_copy):.2f} ms"

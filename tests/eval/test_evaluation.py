@@ -58,7 +58,7 @@ def test_evaluate_runs_every_method_and_writes_the_table(tiny_idbf_checkpoint, t
 
     idbf = load_policy(tiny_idbf_checkpoint, "idbf").policy
     assert settings["b0"] == idbf.filter_margin and settings["alpha"] == idbf.alpha
-    assert (settings["memory_frames"], settings["settle_steps"], settings["constraint"]) == (0, 0, "lie")
+    assert (settings["memory_frames"], settings["settle_steps"]) == (0, 0)
     assert payload["results"]["pi_ref"]["filter_settings"] is None
 
 
@@ -83,18 +83,20 @@ def test_roc_auc_matches_the_pairwise_definition():
 
 
 def test_evaluation_tracker_settings_reach_the_filter(tiny_idbf_checkpoint):
-    from idbf_lr.eval.evaluate import build_methods
-    from idbf_lr.filters.latent import FiniteMemoryTracker, LatentTracker
+    from idbf_lr.eval.evaluate import build_methods, env_filter_config
 
     def built(**overrides):
         config = EvaluationConfig(
-            env="nav", idbf_path=str(tiny_idbf_checkpoint), methods=("idbf",), **overrides
+            env="nav",
+            idbf_path=str(tiny_idbf_checkpoint),
+            methods=("idbf",),
+            filter=env_filter_config("nav", **overrides),
         )
         return build_methods(config)["iDBF"].action_filter
 
     default = built()  # the checkpoint recommends neither: the paper's unbounded recursion, no settling
-    assert isinstance(default.latent, LatentTracker) and default.settle_steps == 0
+    assert default.latent.copies == 1 and default.settle_steps == 0
     assert default.ood.barrier_floor == 0.0
     tuned = built(memory_frames=12, settle_steps=3, barrier_floor=-0.5)
-    assert isinstance(tuned.latent, FiniteMemoryTracker) and tuned.latent.memory_frames == 12
+    assert tuned.latent.copies > 1 and tuned.latent.memory_frames == 12
     assert tuned.settle_steps == 3 and tuned.ood.barrier_floor == -0.5

@@ -31,7 +31,11 @@ class DiscBarrierModel(torch.nn.Module):
 
     latent_dim = 2
     action_dim = 2
+    # The run-time settings a checkpoint recommends (``LatentBarrierModel``): the paper's.
     filter_margin = 0.0
+    filter_memory_frames = 0
+    filter_settle_steps = 0
+    action_box = ([-1.0, -1.0], [1.0, 1.0])
 
     def __init__(self, alpha: float = 1.0) -> None:
         super().__init__()

@@ -6,11 +6,8 @@ from __future__ import annotations
 import torch
 from analytic_models import DiscBarrierModel, disc_projection, position_image
 
-from idbf_lr.certificate.class_k import ClassK
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
-from idbf_lr.filters.diagnostics import FilterStatus
-from idbf_lr.filters.fallback import FallbackConfig
-from idbf_lr.filters.qp import QPConfig
+from idbf_lr.filters.outcome import FallbackConfig, FilterStatus
 
 
 def make_filter(model, low=(-2.0, -2.0), high=(2.0, 2.0), **kwargs) -> IDBFQPFilter:
@@ -78,9 +75,7 @@ def test_latent_recursion_feeds_previous_latent_and_applied_action(disc_model):
 
 
 def test_nan_observation_gives_fallback_and_keeps_the_last_finite_latent(disc_model):
-    flt = make_filter(
-        disc_model, qp_config=QPConfig(fallback=FallbackConfig(mode="constant", action=(0.1, -0.1)))
-    )
+    flt = make_filter(disc_model, fallback=FallbackConfig(mode="constant", action=(0.1, -0.1)))
     flt.filter({"observation.image": position_image([[0.3, 0.0], [0.4, 0.0]])}, torch.zeros(2, 2))
     image = position_image([[0.5, 0.0], [0.5, 0.0]])
     image[0, 1, 3, 3] = float("nan")
@@ -114,7 +109,7 @@ def test_runtime_margin_b0_tightens_the_constraint():
     u_ref = torch.tensor([[0.0, 0.0]])
     obs = {"observation.image": position_image([[0.0, 0.9]])}  # B = 0.19
     u_loose, _ = make_filter(model).filter(obs, u_ref)
-    u_margin, diag = make_filter(model, class_k=ClassK(alpha=1.0, b0=0.3)).filter(obs, u_ref)
+    u_margin, diag = make_filter(model, alpha=1.0, b0=0.3).filter(obs, u_ref)
     assert torch.equal(u_loose, u_ref)  # standing still satisfies B >= 0
     assert u_margin[0, 1].item() < 0  # ... but not B >= 0.3: it must move inward
     assert diag.residual_after.item() > -1e-7

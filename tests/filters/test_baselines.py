@@ -11,7 +11,7 @@ from idbf_lr.filters.baselines import (
     SamplingConfig,
     closest_admissible,
 )
-from idbf_lr.filters.diagnostics import FilterStatus
+from idbf_lr.filters.outcome import FilterStatus
 
 BOX = ([-1.0, -1.0], [1.0, 1.0])
 

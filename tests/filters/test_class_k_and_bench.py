@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from idbf_lr.bench.qp import benchmark_qp
-from idbf_lr.certificate.class_k import ClassK
+from idbf_lr.certificate.lie import ClassK
 
 
 def test_class_k_is_linear_with_margin_for_tensors_and_arrays():

@@ -1,4 +1,4 @@
-"""A latent with finite memory (``FiniteMemoryTracker``) and the settle steps after a reset: the filter's
+"""A latent with finite memory (``LatentTracker(memory_frames=...)``) and the settle steps after a reset: the filter's
 latent never holds more frames than it was trained on, and a latent still starting up is not called
 out of distribution."""
 
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from idbf_lr import FilterStatus, IDBFQPFilter, OutOfDistributionConfig
-from idbf_lr.filters.latent import FiniteMemoryTracker, LatentTracker
+from idbf_lr.filters.latent import LatentTracker
 from tests.filters.analytic_models import DiscBarrierModel, position_image
 
 
@@ -35,7 +35,7 @@ def frames_seen(tracker, steps: int, batch: int = 1) -> list[list[float]]:
 
 
 def test_finite_memory_latent_holds_between_three_quarters_and_all_of_its_frames():
-    tracker = FiniteMemoryTracker(FrameCounter(), memory_frames=8, trackers=4)
+    tracker = LatentTracker(FrameCounter(), memory_frames=8, copies=4)
     seen = [s[0] for s in frames_seen(tracker, 60)]
     assert seen[:8] == [1, 2, 3, 4, 5, 6, 7, 8]  # young episodes: the plain recursion
     assert set(seen[8:]) == {7.0, 8.0}
@@ -43,7 +43,7 @@ def test_finite_memory_latent_holds_between_three_quarters_and_all_of_its_frames
 
 
 def test_reset_of_one_env_restarts_only_its_memory():
-    tracker = FiniteMemoryTracker(FrameCounter(), memory_frames=8, trackers=4)
+    tracker = LatentTracker(FrameCounter(), memory_frames=8, copies=4)
     frames_seen(tracker, 20, batch=2)
     tracker.reset([1])
     seen = frames_seen(tracker, 3, batch=2)
@@ -53,7 +53,7 @@ def test_reset_of_one_env_restarts_only_its_memory():
 
 def test_finite_memory_rejects_fewer_frames_than_trackers():
     with pytest.raises(ValueError, match="memory_frames"):
-        FiniteMemoryTracker(FrameCounter(), memory_frames=3, trackers=4)
+        LatentTracker(FrameCounter(), memory_frames=3, copies=4)
 
 
 def test_filter_with_finite_memory_keeps_the_barrier_of_a_bounded_latent():
@@ -70,8 +70,8 @@ def test_filter_with_finite_memory_keeps_the_barrier_of_a_bounded_latent():
 def test_memory_frames_default_comes_from_the_checkpoint():
     model = FrameCounter()
     model.filter_memory_frames = 8
-    assert isinstance(IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0]).latent, FiniteMemoryTracker)
-    assert isinstance(IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0], memory_frames=0).latent, LatentTracker)
+    assert IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0]).latent.memory_frames == 8
+    assert IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0], memory_frames=0).latent.copies == 1
     with pytest.raises(ValueError, match="memory_frames"):
         IDBFQPFilter(model, [-1.0, -1.0], [1.0, 1.0], memory_frames=-1)
 
@@ -158,8 +158,8 @@ def test_batched_copies_give_the_latents_of_one_encoder_call_per_copy():
         def encode(self, *args, **kwargs):
             return policy.encode(*args, **kwargs)
 
-    batched = FiniteMemoryTracker(policy, memory_frames=8)
-    one_by_one = FiniteMemoryTracker(OneCallPerCopy(), memory_frames=8)
+    batched = LatentTracker(policy, memory_frames=8)
+    one_by_one = LatentTracker(OneCallPerCopy(), memory_frames=8)
     for _ in range(20):
         image, state, u = torch.rand(3, 3, 64, 64), torch.rand(3, 2), torch.rand(3, 2) * 2 - 1
         x, y = batched.encode(image, state), one_by_one.encode(image, state)

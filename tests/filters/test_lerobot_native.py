@@ -15,7 +15,7 @@ from lerobot.processor.converters import transition_to_policy_action
 
 from idbf_lr import ReferenceConfig, ReferencePolicy, SafetyFilteredPolicy, load_policy
 from idbf_lr.cli import main
-from idbf_lr.eval.evaluate import safety_filter_config
+from idbf_lr.eval.evaluate import env_filter_config
 from idbf_lr.filters.processor_safety_filtered import (
     IDBFSafetyFilterStep,
     policy_action_observation_to_transition,
@@ -69,7 +69,7 @@ def test_the_shipped_filtered_reference_acts_as_the_filter_built_in_python(env):
     built = SafetyFilteredPolicy.from_barrier_model(
         ReferencePolicy(ReferenceConfig(task=env, device="cpu")),
         idbf,
-        safety_filter_config(env, None, None, True),
+        env_filter_config(env),
     )
     assert saved.config.action_low == built.config.action_low
     assert repr(saved.config.qp) == repr(built.config.qp)  # the env's fallback (driving: brake, NaN = hold)
@@ -160,7 +160,7 @@ def test_wrap_refuses_a_base_acting_in_other_dims(tmp_path, capsys):
                 str(tmp_path / "out"),
             ]
         )
-    assert "acts in 3 dims, the barrier" in capsys.readouterr().err
+    assert "the base policy has 3-dim actions, the barrier model 2" in capsys.readouterr().err
 
 
 def test_push_to_hub_uploads_every_part_and_the_repo_loads_back(tmp_path, monkeypatch):
@@ -213,7 +213,7 @@ def test_the_processor_step_filters_a_lerobot_policy_pipeline_and_saves_with_it(
     wrapper = SafetyFilteredPolicy.from_barrier_model(
         ReferencePolicy(config),
         load_policy(REPO / "policies/nav/idbf", "idbf").policy,
-        safety_filter_config("nav", None, None, True),
+        env_filter_config("nav"),
     )
     filtered_post.save_pretrained(tmp_path, config_filename="policy_postprocessor.json")
     saved = json.loads((tmp_path / "policy_postprocessor.json").read_text())
@@ -268,11 +268,9 @@ def test_a_base_policy_or_barrier_of_another_action_dimension_is_refused():
     idbf = load_policy(REPO / "policies/nav/idbf", "idbf").policy
     config = ReferenceConfig(task="nav", device="cpu")
     config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (3,))}
-    with pytest.raises(ValueError, match=r"base policy acts in \(3,\)"):
-        SafetyFilteredPolicy.from_barrier_model(
-            ReferencePolicy(config), idbf, safety_filter_config("nav", None, None, True)
-        )
-    box = safety_filter_config("nav", None, None, True)
+    with pytest.raises(ValueError, match="the base policy has 3-dim actions, the barrier model 2"):
+        SafetyFilteredPolicy.from_barrier_model(ReferencePolicy(config), idbf, env_filter_config("nav"))
+    box = env_filter_config("nav")
     box.action_low, box.action_high = [-1.0] * 3, [1.0] * 3
-    with pytest.raises(ValueError, match="trained on 2-dim actions"):
+    with pytest.raises(ValueError, match="the action box has 3-dim actions, the barrier model 2"):
         SafetyFilteredPolicy.from_barrier_model(lambda b: torch.zeros(1, 3), idbf, box)

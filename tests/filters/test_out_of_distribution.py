@@ -9,15 +9,13 @@ import pytest
 import torch
 
 from idbf_lr import (
-    ClassK,
     FallbackConfig,
     FilterStatus,
     IDBFQPFilter,
     OutOfDistributionConfig,
-    QPConfig,
     load_policy,
 )
-from idbf_lr.filters.fallback import fallback_action
+from idbf_lr.filters.outcome import fallback_action
 from tests.filters.analytic_models import DiscBarrierModel, position_image
 from tests.test_golden_outputs import REPO, observations
 
@@ -44,7 +42,7 @@ def test_an_infeasible_constraint_gets_the_fallback_not_a_relaxed_action():
     # Keep B >= 0.5 at x = (0.9, 0) (B = 0.19) with speeds of at most 0.1: no action in the box can.
     image = {"observation.image": position_image([[0.9, 0.0]])}
     u_ref = torch.tensor([[0.1, 0.1]])
-    kwargs = {"class_k": ClassK(alpha=1.0, b0=0.5)}
+    kwargs = {"alpha": 1.0, "b0": 0.5}
     box = ([-0.1, -0.1], [0.1, 0.1])
     relaxed_u, relaxed = IDBFQPFilter(
         DiscBarrierModel(), *box, ood=OutOfDistributionConfig.off(), **kwargs
@@ -119,8 +117,71 @@ def test_the_driving_fallback_brakes_and_holds_the_steering():
     np.testing.assert_array_equal(
         fallback_action(np.zeros((1, 2)), -np.ones(2), np.ones(2), config), [[-1.0, 0.0]]
     )  # first step of an episode: nothing to hold, 0
-    flt = IDBFQPFilter(DiscBarrierModel(), [-1.0, -1.0], [1.0, 1.0], qp_config=QPConfig(fallback=config))
+    flt = IDBFQPFilter(DiscBarrierModel(), [-1.0, -1.0], [1.0, 1.0], fallback=config)
     flt.filter({"observation.image": position_image([[0.1, 0.0]])}, torch.tensor([[0.2, 0.4]]))
     u, diagnostics = flt.filter({"observation.image": torch.zeros(1, 3, 8, 8)}, torch.tensor([[0.2, 0.9]]))
     assert diagnostics.status.tolist() == [FilterStatus.OOD_OBSERVATION]
     torch.testing.assert_close(u, torch.tensor([[-1.0, 0.4]]))
+
+
+@pytest.mark.parametrize(
+    ("fallback", "expected"),
+    [
+        (FallbackConfig(), [0.0, 0.0]),
+        (FallbackConfig(mode="reference_clipped"), [0.0, 1.0]),  # NaN -> 0, +inf -> high
+        (FallbackConfig(mode="constant", action=(-0.5, 3.0)), [-0.5, 1.0]),
+    ],
+)
+def test_a_nonfinite_reference_gets_the_documented_fallback_and_other_envs_are_left_alone(fallback, expected):
+    flt = disc_filter(fallback=fallback)
+    image = {"observation.image": position_image([[0.1, 0.0], [0.1, 0.0]])}
+    u, diagnostics = flt.filter(image, torch.tensor([[float("nan"), float("inf")], [0.2, 0.1]]))
+    np.testing.assert_array_equal(u[0].numpy(), expected)
+    np.testing.assert_array_equal(u[1].numpy(), np.float32([0.2, 0.1]))
+    assert diagnostics.status.tolist() == [FilterStatus.NONFINITE, FilterStatus.UNCHANGED]
+    assert np.isnan(diagnostics.residual_after[0].item()) and np.isnan(diagnostics.slack[0].item())
+    assert not np.isnan(diagnostics.barrier[0].item())  # the camera was fine: B is reported
+
+
+def test_nonfinite_network_outputs_get_the_fallback_and_the_latent_is_not_kept():
+    class NaNBarrier(DiscBarrierModel):
+        def barrier(self, x):
+            return torch.full_like(x[:, 0], float("nan"))
+
+    flt = IDBFQPFilter(
+        NaNBarrier(), [-1.0, -1.0], [1.0, 1.0], fallback=FallbackConfig(mode="reference_clipped")
+    )
+    u, diagnostics = flt.filter(
+        {"observation.image": position_image([[0.1, 0.0]])}, torch.tensor([[2.0, 0.5]])
+    )
+    assert diagnostics.status.tolist() == [FilterStatus.NONFINITE]
+    np.testing.assert_array_equal(u.numpy(), [[1.0, 0.5]])
+
+
+def test_only_one_reason_is_reported_the_first_that_applies():
+    from idbf_lr.filters.outcome import decide_fallback
+
+    qp_status = np.array([FilterStatus.RELAXED] * 4)
+    status = decide_fallback(
+        qp_status,
+        nonfinite=np.array([True, False, False, False]),
+        unlike_data=np.array([True, True, False, False]),
+        barrier=np.array([-1.0, -1.0, -1.0, 0.5]),
+        settled=np.array([True, True, True, True]),
+        ood=OutOfDistributionConfig(),
+    )
+    assert status.tolist() == [
+        FilterStatus.NONFINITE,
+        FilterStatus.OOD_OBSERVATION,
+        FilterStatus.BELOW_FLOOR,
+        FilterStatus.INFEASIBLE,
+    ]
+    unsettled = decide_fallback(
+        qp_status,
+        np.zeros(4, bool),
+        np.zeros(4, bool),
+        np.full(4, -1.0),
+        np.zeros(4, bool),
+        OutOfDistributionConfig(),
+    )
+    assert unsettled.tolist() == [FilterStatus.RELAXED] * 4  # settling: the QP's answer stands

@@ -8,8 +8,7 @@ import itertools
 import numpy as np
 import pytest
 
-from idbf_lr.filters.diagnostics import FilterStatus
-from idbf_lr.filters.fallback import FallbackConfig
+from idbf_lr.filters.outcome import FallbackConfig, FilterStatus
 from idbf_lr.filters.qp import BarrierQP, QPConfig, project_halfspace_box
 
 
@@ -83,7 +82,7 @@ def test_piqp_and_closed_form_match_active_set_enumeration_on_1000_random_instan
         exact = enumerate_active_sets(r, a, b, low, high)
         res = BarrierQP(low, high).solve(r[None], a[None], np.array([b]))
         closed = project_halfspace_box(r[None], a[None], np.array([b]), low, high)
-        assert res.status[0] in (FilterStatus.UNCHANGED, FilterStatus.PROJECTED)
+        assert res.status[0] in (FilterStatus.UNCHANGED, FilterStatus.CLAMPED, FilterStatus.PROJECTED)
         np.testing.assert_allclose(res.u[0], exact, atol=1e-6, rtol=0)
         np.testing.assert_allclose(closed.u[0], exact, atol=1e-6, rtol=0)
         assert_kkt(closed.u[0], closed.multiplier[0], r, a, b, low, high)
@@ -125,7 +124,7 @@ def test_admissible_reference_is_returned_unchanged_without_a_solve():
 def test_reference_outside_box_is_clipped_when_the_clipped_action_is_admissible():
     res = BarrierQP([-1, -1], [1, 1]).solve(np.array([[3.0, -0.5]]), np.array([[0.0, 1.0]]), np.array([-1.0]))
     np.testing.assert_array_equal(res.u, [[1.0, -0.5]])
-    assert res.status[0] == FilterStatus.PROJECTED
+    assert res.status[0] == FilterStatus.CLAMPED  # the box acted, not the barrier
     assert res.n_solves == 0
 
 
@@ -175,40 +174,31 @@ def test_constraint_without_dependence_on_u():
     assert res.slack[1] == 1.0
 
 
-@pytest.mark.parametrize(
-    ("fallback", "expected"),
-    [
-        (FallbackConfig(), [0.0, 0.0]),
-        (FallbackConfig(mode="reference_clipped"), [0.0, 1.0]),  # NaN -> 0, +inf -> high
-        (FallbackConfig(mode="constant", action=(-0.5, 3.0)), [-0.5, 1.0]),
-    ],
-)
-def test_nonfinite_reference_gives_the_documented_fallback_and_leaves_other_envs_alone(fallback, expected):
-    qp = BarrierQP([-1, -1], [1, 1], QPConfig(fallback=fallback))
-    u_ref = np.array([[np.nan, np.inf], [0.2, 0.1]])
-    res = qp.solve(u_ref, np.array([[1.0, 0.0], [1.0, 0.0]]), np.array([0.0, 0.0]))
-    np.testing.assert_array_equal(res.u[0], expected)
-    np.testing.assert_array_equal(res.u[1], [0.2, 0.1])
-    assert res.status.tolist() == [FilterStatus.NONFINITE, FilterStatus.UNCHANGED]
-    assert np.isnan(res.residual_after[0]) and np.isnan(res.slack[0])
-
-
-@pytest.mark.parametrize("where", ["a", "b", "invalid"])
-def test_nonfinite_constraint_or_invalid_flag_gives_fallback(where):
-    qp = BarrierQP([-1, -1], [1, 1], QPConfig(fallback=FallbackConfig(mode="reference_clipped")))
-    u_ref = np.array([[2.0, 0.5], [0.2, 0.1]])
+@pytest.mark.parametrize("where", ["u_ref", "a", "b"])
+def test_the_qp_refuses_nonfinite_inputs_the_filter_decides_the_fallback(where):
+    qp = BarrierQP([-1, -1], [1, 1])
+    u_ref = np.array([[0.5, 0.5], [0.2, 0.1]])
     a = np.array([[1.0, 0.0], [1.0, 0.0]])
-    b = np.array([5.0, 0.0])
-    invalid = None
-    if where == "a":
-        a[0, 1] = np.nan
-    elif where == "b":
-        b[0] = -np.inf
+    b = np.array([0.0, 0.0])
+    if where == "u_ref":
+        u_ref[0, 1] = np.nan
+    elif where == "a":
+        a[0, 1] = np.inf
     else:
-        invalid = np.array([True, False])
-    res = qp.solve(u_ref, a, b, invalid=invalid)
-    np.testing.assert_array_equal(res.u[0], [1.0, 0.5])
-    assert res.nonfinite.tolist() == [True, False]
+        b[0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        qp.solve(u_ref, a, b)
+
+
+def test_a_clamp_by_the_box_alone_is_told_from_a_barrier_projection():
+    qp = BarrierQP([-1, -1], [1, 1])
+    u_ref = np.array([[2.0, 0.0], [0.5, 0.0], [0.5, 0.0]])
+    a = np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
+    b = np.array([0.0, 0.0, 0.8])  # the first: clip(u_ref) meets the constraint; the last: it does not
+    res = qp.solve(u_ref, a, b)
+    assert res.status.tolist() == [FilterStatus.CLAMPED, FilterStatus.UNCHANGED, FilterStatus.PROJECTED]
+    np.testing.assert_allclose(res.u[0], [1.0, 0.0])
+    np.testing.assert_allclose(res.u[2], [0.8, 0.0], atol=1e-7)
 
 
 def test_wrong_shapes_and_bad_settings_raise_value_errors():

@@ -11,11 +11,11 @@ import torch
 from analytic_models import DiscBarrierModel, disc_projection, position_image
 from lerobot.policies.pretrained import PreTrainedPolicy
 
-from idbf_lr.certificate.class_k import ClassK
+from idbf_lr.certificate.lie import ClassK
 from idbf_lr.filters.baselines import BCDensityFilter, SamplingConfig
 from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
-from idbf_lr.filters.diagnostics import FilterStatus
 from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
+from idbf_lr.filters.outcome import FilterStatus
 from idbf_lr.filters.processor_safety_filtered import identity_processors
 
 
@@ -183,7 +183,7 @@ def test_sampling_baseline_plugs_into_the_same_wrapper():
     assert policy.last_diagnostics.status.tolist() == [FilterStatus.SAMPLED] * 4
 
 
-def test_training_entry_points_and_missing_box_fail_with_clear_errors():
+def test_training_entry_points_fail_with_clear_errors_and_the_box_defaults_to_the_checkpoints():
     policy = SafetyFilteredPolicy.from_barrier_model(
         ConstantPolicy(torch.zeros(2)), DiscBarrierModel(), config()
     )
@@ -191,9 +191,16 @@ def test_training_entry_points_and_missing_box_fail_with_clear_errors():
         policy.predict_action_chunk({})
     with pytest.raises(NotImplementedError, match="not trained"):
         policy.forward({})
-    with pytest.raises(ValueError, match="action_low"):
+    model = DiscBarrierModel()
+    model.action_box = ([-0.5, -2.0], [0.5, 2.0])  # the box the barrier was trained in
+    boxed = SafetyFilteredPolicy.from_barrier_model(
+        ConstantPolicy(torch.zeros(2)), model, SafetyFilteredConfig()
+    )
+    np.testing.assert_array_equal(boxed.action_filter.qp.low, [-0.5, -2.0])
+    np.testing.assert_array_equal(boxed.action_filter.qp.high, [0.5, 2.0])
+    with pytest.raises(ValueError, match="action_low and action_high"):
         SafetyFilteredPolicy.from_barrier_model(
-            ConstantPolicy(torch.zeros(2)), DiscBarrierModel(), SafetyFilteredConfig()
+            ConstantPolicy(torch.zeros(2)), model, SafetyFilteredConfig(action_low=[-1.0, -1.0])
         )
     with pytest.raises(ValueError, match="action_low < action_high"):
         SafetyFilteredConfig(action_low=[1.0], action_high=[-1.0])

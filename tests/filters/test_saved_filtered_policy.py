@@ -9,16 +9,14 @@ import torch
 from lerobot.configs.policies import PreTrainedConfig
 
 from idbf_lr import ReferenceConfig, ReferencePolicy, SafetyFilteredConfig, SafetyFilteredPolicy, load_policy
-from idbf_lr.eval.evaluate import safety_filter_config
+from idbf_lr.eval.evaluate import env_filter_config
 from tests.test_golden_outputs import GOLDEN, REPO, observations
 
 
 def filtered(config: SafetyFilteredConfig | None = None) -> SafetyFilteredPolicy:
     idbf = load_policy(REPO / "policies" / "nav" / "idbf", "idbf").policy
     base = ReferencePolicy(ReferenceConfig(task="nav", device="cpu"))
-    return SafetyFilteredPolicy.from_barrier_model(
-        base, idbf, config or safety_filter_config("nav", None, 0.1, True)
-    )
+    return SafetyFilteredPolicy.from_barrier_model(base, idbf, config or env_filter_config("nav", b0=0.1))
 
 
 def batch(t: int) -> dict[str, torch.Tensor]:
@@ -39,7 +37,7 @@ def test_save_and_load_round_trip(tmp_path):
     assert (tmp_path / "barrier" / "model.safetensors").is_file()
     assert isinstance(PreTrainedConfig.from_pretrained(tmp_path), SafetyFilteredConfig)
     loaded = SafetyFilteredPolicy.from_pretrained(tmp_path)
-    assert loaded.config.qp.fallback == policy.config.qp.fallback and loaded.config.ood == policy.config.ood
+    assert loaded.config.fallback == policy.config.fallback and loaded.config.ood == policy.config.ood
     for t in range(5):
         torch.testing.assert_close(loaded.select_action(batch(t)), policy.select_action(batch(t)))
         assert torch.equal(loaded.last_diagnostics.status, policy.last_diagnostics.status)

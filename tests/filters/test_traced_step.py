@@ -5,9 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from idbf_lr.certificate.class_k import ClassK
-from idbf_lr.filters.barrier_filter import IDBFQPFilter
-from idbf_lr.filters.traced_step import TracedFilterStep
+from idbf_lr.filters.barrier_filter import IDBFQPFilter, TracedFilterStep
 from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
 from tests.tiny_models import tiny_idbf_config
 
@@ -25,8 +23,7 @@ def test_traced_and_eager_filters_agree_over_a_rollout(batch, encoder_prior):
     model = tiny_idbf(encoder_prior=encoder_prior)
     # b0 = 10 makes the constraint bind, so the QP projects and the numbers matter.
     filters = [
-        IDBFQPFilter(model, [-1, -1], [1, 1], class_k=ClassK(alpha=1.0, b0=10.0), trace=trace)
-        for trace in (True, False)
+        IDBFQPFilter(model, [-1, -1], [1, 1], alpha=1.0, b0=10.0, trace=trace) for trace in (True, False)
     ]
     assert filters[0].traced_step is not None and filters[1].traced_step is None
     generator = torch.Generator().manual_seed(1)
@@ -98,7 +95,7 @@ def test_a_proprio_idbf_filters_eagerly_on_the_observed_state():
     state to it, eagerly (the traced graph has no state input), and names the missing key otherwise."""
     torch.manual_seed(0)
     model = IDBFPolicy(tiny_idbf_config(conv_channels=(4, 8), proprio_state_indices=(1,))).eval()
-    barrier_filter = IDBFQPFilter(model, [-1, -1], [1, 1], class_k=ClassK(alpha=1.0, b0=10.0))
+    barrier_filter = IDBFQPFilter(model, [-1, -1], [1, 1], alpha=1.0, b0=10.0)
     assert barrier_filter.traced_step is None
     image, u_ref = torch.rand(2, 3, 64, 64), torch.zeros(2, 2)
     speeds = torch.tensor([[0.0, 0.0], [0.0, 3.0]])

@@ -5,7 +5,8 @@ Run only when a shipped policy changes on purpose, for that env, and say so in t
     python -m tests.golden.record nav
 
 It computes exactly what ``tests/test_golden_outputs.py`` compares: the iDBF filter (traced and eager,
-no out-of-distribution fallback), the two sampling baselines and the idbf loss on the fixed batch.
+no out-of-distribution fallback; and with its fallback on, on inputs with faults), the two sampling
+baselines and the idbf loss on the fixed batch.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ from tests.test_golden_outputs import (
     REPO,
     STEPS,
     baseline_filters,
+    fallback_filter,
+    faulty_inputs,
     loss_batch,
     observations,
     shipped,
@@ -47,6 +50,18 @@ def record(env: str) -> dict[str, np.ndarray]:
             rows["residual"].append(d.residual_before.numpy())
         for name, values in rows.items():
             out[f"{env}_filter_{name}_trace{int(trace)}"] = np.stack(values)
+    for floor in (0.0, 0.3):
+        flt = fallback_filter(env, floor)
+        faulty_images, faulty_states, faulty_u_ref = faulty_inputs(env)
+        rows = {"u": [], "B": [], "status": []}
+        for t in range(STEPS):
+            observation = {"observation.image": faulty_images[t], "observation.state": faulty_states[t]}
+            u, d = flt.filter(observation, faulty_u_ref[t])
+            rows["u"].append(u.numpy())
+            rows["B"].append(d.barrier.numpy())
+            rows["status"].append(d.status.numpy())
+        for name, values in rows.items():
+            out[f"{env}_fallback_floor{floor:g}_{name}"] = np.stack(values)
     ensemble, density = baseline_filters(env)
     u_ens, u_bc = [], []
     for t in range(STEPS):

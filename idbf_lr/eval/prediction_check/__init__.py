@@ -82,7 +82,7 @@ def prediction_check(
     separately collected test set), at least ``warmup`` frames into their episode. ``env_options``: the
     simulator's keyword arguments (``eval-model`` passes the ones recorded with the dataset).
     ``memory_frames``: encode every sequence as a filter with that latent memory does
-    (``FiniteMemoryTracker``); 0: the unbounded recursion. Returns a JSON-able dict; ``gate["passed"]``
+    (``LatentTracker`` with ``memory_frames``); 0: the unbounded recursion. Returns a JSON-able dict; ``gate["passed"]``
     says whether it holds.
     """
     if warmup < 0:

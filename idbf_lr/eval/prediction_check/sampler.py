@@ -42,7 +42,7 @@ def encode_like_the_filter(
     world_model, images: torch.Tensor, actions: torch.Tensor, states: torch.Tensor, memory_frames: int
 ) -> torch.Tensor:
     """(1, L, ...) sequences -> (1, L, d) latents, as the filter's tracker holds them (``memory_frames``:
-    that latent memory, ``FiniteMemoryTracker``; 0: the unbounded recursion)."""
+    that latent memory, ``LatentTracker`` with ``memory_frames``; 0: the unbounded recursion)."""
     if not memory_frames:
         return world_model.encode_sequence(images, actions, states)
     return track_sequence(world_model, images[0], actions[0], states[0], memory_frames)[None]

@@ -1,0 +1,302 @@
+"""What one filter step did and why: its status, the fallback (when and which action) and its diagnostics.
+
+Data flow: produced by the filters at the end of env -> dataset -> trainer -> checkpoint -> filter -> env
+and consumed by evaluation metrics and the Rerun views; imports nothing from the project.
+
+A filter in a control loop must never raise on bad *values*. Each step of each env ends in one
+``FilterStatus``: the QP's answer (``UNCHANGED``, ``CLAMPED``, ``PROJECTED``, ``RELAXED``,
+``SOLVER_FAILED``), a sampling baseline's (``SAMPLED``, ``NO_ADMISSIBLE``), or one reason to apply the
+fallback action instead, decided in one place (``decide_fallback``), first reason first:
+
+1. ``NONFINITE``: NaN or inf in the image, the base policy's action or the networks' outputs;
+2. ``OOD_OBSERVATION``: an image unlike the data (constant: a dead camera; pixels outside the data's range);
+3. ``BELOW_FLOOR``: ``B(x)`` below ``OutOfDistributionConfig.barrier_floor``: the state is off the data,
+   where B and dB/dx mean nothing and a QP that follows them drives the system away at full speed;
+4. ``INFEASIBLE``: no action in the box meets the barrier condition.
+
+3 and 4 wait ``settle_steps`` after a reset (a recursive latent started from ``x = 0`` needs a few frames).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from enum import IntEnum
+from typing import Literal, TypeVar
+
+import numpy as np
+import torch
+
+ArrayT = TypeVar("ArrayT", torch.Tensor, np.ndarray)
+FallbackMode = Literal["zero", "reference_clipped", "constant"]
+OnInfeasible = Literal["fallback", "relax"]
+
+
+class FilterStatus(IntEnum):
+    """Per-env outcome of one filter step (stored as int64 codes in ``FilterDiagnostics.status``)."""
+
+    UNCHANGED = 0  # u_ref was admissible and is returned bit for bit
+    PROJECTED = 1  # the barrier condition moved u_ref (the QP's constraint was active)
+    RELAXED = 2  # constraint infeasible inside the box: penalised slack, residual_after < 0
+    NONFINITE = 3  # NaN/inf in the inputs: the fallback action was applied
+    SOLVER_FAILED = 4  # PIQP did not report success: the exact closed-form projection was applied
+    SAMPLED = 5  # sampling baseline: the closest admissible candidate was applied
+    NO_ADMISSIBLE = 6  # sampling baseline: no candidate passed, u_ref applied unfiltered
+    # Out of distribution (iDBF filter, ``OutOfDistributionConfig``): the fallback action was applied.
+    OOD_OBSERVATION = 7  # the image is unlike the data: constant (dead camera) or pixels outside [0, 1]
+    BELOW_FLOOR = 8  # B(x) below the floor: the state is off the data, where dB/dx means nothing
+    INFEASIBLE = 9  # no action in the box meets the barrier condition (instead of a relaxed QP)
+    CLAMPED = 10  # only the action box acted: u = clip(u_ref) already met the barrier condition
+
+
+FALLBACK_STATUSES = (
+    FilterStatus.NONFINITE,
+    FilterStatus.OOD_OBSERVATION,
+    FilterStatus.BELOW_FLOOR,
+    FilterStatus.INFEASIBLE,
+)
+
+
+@dataclass(frozen=True)
+class FallbackConfig:
+    """Which action the filter applies when it does not trust its inputs (``FALLBACK_STATUSES``).
+
+    Attributes:
+        mode: ``"zero"`` applies ``clip(0, low, high)`` (zero velocity: a brake for both of our envs;
+            the default). ``"reference_clipped"`` applies the base policy's action clipped to the box,
+            with its NaN entries set to 0 and +-inf to the bound (use it when only the barrier model
+            is suspect). ``"constant"`` applies ``clip(action, low, high)`` for a user-given vector.
+        action: the constant action, shape ``(m,)``, env action units; only for ``mode="constant"``.
+            A NaN entry holds that dimension at the previous step's applied action.
+    """
+
+    mode: str = "zero"  # FallbackMode (a str, so a saved SafetyFilteredConfig loads back)
+    action: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("zero", "reference_clipped", "constant"):
+            raise ValueError(
+                f"FallbackConfig.mode must be 'zero', 'reference_clipped' or 'constant', got {self.mode!r}"
+            )
+        if self.mode == "constant":
+            if self.action is None or np.any(np.isinf(self.action)):
+                raise ValueError(
+                    f"FallbackConfig(mode='constant') needs an action vector (NaN: hold), got {self.action!r}"
+                )
+        elif self.action is not None:
+            raise ValueError(f"FallbackConfig.action is only used with mode='constant' (mode={self.mode!r})")
+
+
+@dataclass(frozen=True)
+class OutOfDistributionConfig:
+    """When the iDBF filter stops trusting B and applies the fallback action instead of the QP's.
+
+    Attributes:
+        barrier_floor: B below this (units of B) means the state is off the data: fallback
+            (``FilterStatus.BELOW_FLOOR``). ``None`` never.
+        on_infeasible: ``"fallback"``: no action in the box meets the barrier condition, so apply the
+            fallback (``FilterStatus.INFEASIBLE``); ``"relax"``: the least-violating action of a
+            slack-relaxed QP (``FilterStatus.RELAXED``; the paper's filter).
+        image_range: pixels outside ``[lo - 1e-3, hi + 1e-3]`` (an image left in 0..255, say) make the
+            observation unlike the data (``FilterStatus.OOD_OBSERVATION``). ``None`` never.
+        min_image_contrast: an image whose brightest and darkest pixel differ by less than this is
+            constant: a dead, covered or saturated camera (``FilterStatus.OOD_OBSERVATION``). ``None``
+            never.
+        settle_steps: for this many steps after an env's reset the filter does not fall back on B (below
+            the floor, infeasible): a recursive latent started from ``x = 0`` takes a few frames to mean
+            anything; the QP still filters those steps. With settle steps, a frame the filter could not use
+            (``OOD_OBSERVATION``, ``NONFINITE``) also restarts the latent and the settling: the robot moved
+            under the fallback, so the latent it held no longer matches it. ``None``: the barrier model's
+            ``filter_settle_steps``.
+    """
+
+    barrier_floor: float | None = 0.0
+    on_infeasible: str = "fallback"  # OnInfeasible (a str, so a saved SafetyFilteredConfig loads back)
+    image_range: tuple[float, float] | None = (0.0, 1.0)
+    min_image_contrast: float | None = 1e-3
+    settle_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.settle_steps is not None and self.settle_steps < 0:
+            raise ValueError(f"OutOfDistributionConfig.settle_steps must be >= 0, got {self.settle_steps}")
+        if self.on_infeasible not in ("fallback", "relax"):
+            raise ValueError(
+                f"OutOfDistributionConfig.on_infeasible must be 'fallback' or 'relax', got {self.on_infeasible!r}"
+            )
+        if self.image_range is not None and not self.image_range[0] < self.image_range[1]:
+            raise ValueError(f"OutOfDistributionConfig.image_range needs lo < hi, got {self.image_range!r}")
+
+    @classmethod
+    def off(cls) -> OutOfDistributionConfig:
+        """No out-of-distribution fallback: the filter as the paper states it (relaxed QP when infeasible)."""
+        return cls(
+            barrier_floor=None,
+            on_infeasible="relax",
+            image_range=None,
+            min_image_contrast=None,
+            settle_steps=0,
+        )
+
+
+def images_unlike_data(image: torch.Tensor, ood: OutOfDistributionConfig) -> np.ndarray:
+    """``(B,)`` bool for finite ``image (B, C, H, W)``: constant (dead camera) or pixels outside the data's
+    range (``OutOfDistributionConfig.image_range``, ``min_image_contrast``)."""
+    flags = np.zeros(image.shape[0], dtype=bool)
+    if ood.image_range is None and ood.min_image_contrast is None:
+        return flags
+    # NumPy on the CPU image: ~10 us, where torch reductions cost ~70 us at batch 1.
+    flat = image.detach().reshape(image.shape[0], -1).to("cpu", torch.float32).numpy()
+    low, high = flat.min(axis=1), flat.max(axis=1)
+    if ood.image_range is not None:
+        flags |= (low < ood.image_range[0] - 1e-3) | (high > ood.image_range[1] + 1e-3)
+    if ood.min_image_contrast is not None:
+        flags |= high - low < ood.min_image_contrast
+    return flags
+
+
+def decide_fallback(
+    qp_status: np.ndarray,
+    nonfinite: np.ndarray,
+    unlike_data: np.ndarray,
+    barrier: np.ndarray,
+    settled: np.ndarray,
+    ood: OutOfDistributionConfig,
+) -> np.ndarray:
+    """Every fallback decision of a step: ``(B,)`` int64 status, the QP's or the first reason to fall back.
+
+    Args:
+        qp_status: ``(B,)`` the projection's ``FilterStatus`` codes.
+        nonfinite: ``(B,)`` bool, NaN/inf in the image, u_ref or the networks' outputs.
+        unlike_data: ``(B,)`` bool, the image is unlike the data (``images_unlike_data``).
+        barrier: ``(B,)`` ``B(x)`` (any value where ``nonfinite``).
+        settled: ``(B,)`` bool, the env is at least ``settle_steps`` past its reset.
+        ood: the thresholds.
+    """
+    status = np.asarray(qp_status, dtype=np.int64).copy()
+    usable = ~nonfinite
+    reasons = [(nonfinite, FilterStatus.NONFINITE), (unlike_data & usable, FilterStatus.OOD_OBSERVATION)]
+    if ood.barrier_floor is not None:
+        with np.errstate(invalid="ignore"):
+            reasons.append((usable & settled & (barrier < ood.barrier_floor), FilterStatus.BELOW_FLOOR))
+    if ood.on_infeasible == "fallback":
+        reasons.append((usable & settled & (status == FilterStatus.RELAXED), FilterStatus.INFEASIBLE))
+    decided = np.zeros(status.shape, dtype=bool)
+    for mask, code in reasons:
+        new = mask & ~decided
+        status[new] = int(code)
+        decided |= new
+    return status
+
+
+def falls_back(status: np.ndarray) -> np.ndarray:
+    """``(B,)`` bool: the step's status is one whose action is the fallback."""
+    return np.isin(status, [int(code) for code in FALLBACK_STATUSES])
+
+
+def fallback_action(
+    u_ref: np.ndarray,
+    low: np.ndarray,
+    high: np.ndarray,
+    config: FallbackConfig,
+    u_prev: np.ndarray | None = None,
+) -> np.ndarray:
+    """Fallback actions for a batch, always finite and inside the box.
+
+    Args:
+        u_ref: ``(N, m)`` base-policy actions (may hold NaN/inf), env action units.
+        low, high: ``(m,)`` action box.
+        config: which fallback.
+        u_prev: ``(N, m)`` the actions applied at the previous step, for the held (NaN) dimensions of a
+            constant fallback; ``None``: 0.
+
+    Returns:
+        ``(N, m)`` float64 actions in ``[low, high]``.
+    """
+    u_ref = np.asarray(u_ref, dtype=np.float64)
+    if config.mode == "zero":
+        u = np.zeros_like(u_ref)
+    elif config.mode == "reference_clipped":
+        u = np.nan_to_num(u_ref, nan=0.0, posinf=np.inf, neginf=-np.inf)
+    else:
+        action = np.asarray(config.action, dtype=np.float64)
+        if action.shape != (u_ref.shape[-1],):
+            raise ValueError(
+                f"FallbackConfig.action has shape {action.shape}, the action space has {u_ref.shape[-1]} dims"
+            )
+        u = np.broadcast_to(action, u_ref.shape).copy()
+        held = np.isnan(u)
+        if held.any():
+            previous = np.zeros_like(u) if u_prev is None else np.nan_to_num(np.asarray(u_prev, np.float64))
+            u[held] = previous[held]
+    return np.clip(u, low, high)
+
+
+@dataclass
+class FilterDiagnostics:
+    """Per-step diagnostics of a batch of ``B`` envs (CPU tensors; ``None`` where a filter has no such value).
+
+    Attributes:
+        u_ref: ``(B, m)`` base-policy action, env action units.
+        u: ``(B, m)`` applied action, env action units.
+        intervention: ``(B,)`` ``||u - u_ref||^2`` with each action dimension normalised to ``[-1, 1]``
+            by the action box (the paper's metric; NaN where u_ref is not finite).
+        status: ``(B,)`` int64 ``FilterStatus`` codes.
+        step_time_s: wall time of the whole filter step (networks + QP or sampling), seconds.
+        solve_time_s: wall time of the QP alone (iDBF) or of candidate scoring and selection
+            (sampling baselines), seconds.
+        barrier: ``(B,)`` ``B(x_k)`` (iDBF filter).
+        residual_before: ``(B,)`` the barrier condition's residual ``dB/dx (f + g u_ref) + gamma(B)`` (the
+            QP's ``a^T u_ref - b``); >= 0 means u_ref satisfies the constraint.
+        residual_after: ``(B,)`` the same at the applied ``u``.
+        slack: ``(B,)`` constraint violation left after the QP, ``max(0, -residual_after)``.
+        n_admissible: ``(B,)`` int64 number of candidates that passed (sampling baselines).
+    """
+
+    u_ref: torch.Tensor
+    u: torch.Tensor
+    intervention: torch.Tensor
+    status: torch.Tensor
+    step_time_s: float = 0.0
+    solve_time_s: float = 0.0
+    barrier: torch.Tensor | None = None
+    residual_before: torch.Tensor | None = None
+    residual_after: torch.Tensor | None = None
+    slack: torch.Tensor | None = None
+    n_admissible: torch.Tensor | None = None
+
+    @property
+    def relaxed(self) -> torch.Tensor:
+        """``(B,)`` bool: the QP had to relax the constraint."""
+        return self.status == FilterStatus.RELAXED
+
+    @property
+    def nonfinite(self) -> torch.Tensor:
+        """``(B,)`` bool: the fallback action was applied because of NaN/inf inputs."""
+        return self.status == FilterStatus.NONFINITE
+
+    @property
+    def intervened(self) -> torch.Tensor:
+        """``(B,)`` bool: the applied action differs from u_ref (NaN in u_ref counts as different)."""
+        return (self.u != self.u_ref).any(dim=-1)
+
+    @property
+    def barrier_acted(self) -> torch.Tensor:
+        """``(B,)`` bool: the barrier moved the action (``PROJECTED``, ``RELAXED``, ``SOLVER_FAILED``),
+        as opposed to the action box alone (``CLAMPED``) or a fallback."""
+        codes = [int(FilterStatus.PROJECTED), int(FilterStatus.RELAXED), int(FilterStatus.SOLVER_FAILED)]
+        return torch.isin(self.status, torch.tensor(codes))
+
+    def to_dict(self) -> dict[str, torch.Tensor | float]:
+        """Flat dict for logging (Rerun, eval metrics); ``None`` fields are left out."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if getattr(self, f.name) is not None}
+        out["relaxed"] = self.relaxed
+        out["nonfinite"] = self.nonfinite
+        return out
+
+
+def normalised_intervention(u: ArrayT, u_ref: ArrayT, low: ArrayT, high: ArrayT) -> ArrayT:
+    """``(B,)`` ``||u - u_ref||^2`` with each dimension scaled so the box ``[low, high]`` maps to ``[-1, 1]``.
+
+    Tensors or NumPy arrays (all of one kind).
+    """
+    half_range = 0.5 * (high - low)
+    return (((u - u_ref) / half_range) ** 2).sum(-1)
