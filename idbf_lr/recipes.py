@@ -1,16 +1,18 @@
-"""The shipped training recipes: per env and policy type, the trainer settings and config overrides.
+"""The training recipes: per env, the chain of stages that rebuilds each shipped policy.
 
-Data flow: read by ``idbf-lr train`` (turned into ``lerobot-train`` flags), ``idbf-lr bench train`` and
-the README; docs/RESULTS.md reports what each recipe reaches. A recipe's ``policy`` entries are fields
-of the policy type's config class (tests check every one), its ``trainer`` entries ``lerobot-train``'s
-top-level options. The config classes themselves keep the paper's defaults; these are the variants
-that made our barriers separate on the 2-core CPU.
+Data flow: env -> dataset -> **recipe** -> trainer -> checkpoint. ``idbf-lr train --env E --policy T
+[--stage S]`` turns one stage into ``lerobot-train`` flags (``idbf_lr.train``), ``scripts/reproduce.sh``
+runs the chains, ``idbf-lr bench train`` times them and ``tests/test_recipes.py`` checks that each shipping
+stage rebuilds the config of ``policies/<env>/<type>``. Recipes are data: field names and values of the
+policy types' config classes, which this module never imports (it reads only ``idbf_lr.envs``).
 
-Stages (docs/RESULTS.md has the measured outcome):
-1. ``latent_world_model``: autoencoder + one-step dynamics on 2-frame sequences (``T_pred=1``);
-2. the same type ``--init-from`` stage 1 with ``--batch_size=16 --policy.T_pred=4 --policy.N_dyn=2
-   --steps=1500``: multi-step dynamics;
-3. ``idbf`` on the frozen stage-2 world model (``world_model_path``) and a ``bc_density``.
+A stage names the dataset it expects (a ``Collection``: what ``idbf-lr collect`` makes), the stage whose
+checkpoint it starts from (``init_from``: for a stage of the same policy type a fine-tune, LeRobot's
+``--policy.path``; for an ``idbf`` on a world-model stage the frozen world model, ``world_model_path``),
+the ``bc_density`` stage whose checkpoint the iDBF's contrastive sampler reads, the trainer's settings and
+the overrides of the config class. A fine-tune lists only what it changes: LeRobot loads the checkpoint's
+config and applies them on top. The config classes keep the paper's defaults; the recipes hold the
+variants the shipped policies use (docs/RESULTS.md reports what each reaches).
 """
 
 from __future__ import annotations
@@ -19,8 +21,114 @@ from dataclasses import dataclass, field
 
 from idbf_lr.envs.spec import get_env_spec
 
-# World model architecture per env: images pooled to 32 x 32 (`image_downsample=2`) are what let a CPU
-# learn a latent that encodes the robot (nav: a spatial-softmax keypoint encoder).
+POLICY_TYPES = ("bc_density", "latent_world_model", "idbf")
+TRAINER_KEYS = ("steps", "batch_size", "seed")  # lerobot-train's top-level options a recipe may set
+
+
+@dataclass(frozen=True)
+class Collection:
+    """A dataset a recipe trains on, as ``idbf-lr collect`` makes it.
+
+    Attributes:
+        name: the folder and repo name (``data/<name>``, ``local/<name>``).
+        env: ``nav`` or ``driving``.
+        episodes, seed: ``--episodes``, ``--seed``.
+        demonstrator: ``--demonstrator-option NAME=VALUE`` overrides of the env's demonstrator config.
+    """
+
+    name: str
+    env: str
+    episodes: int
+    seed: int = 0
+    demonstrator: dict[str, object] = field(default_factory=dict)
+
+    @property
+    def repo_id(self) -> str:
+        return f"local/{self.name}"
+
+    def collect_flags(self) -> list[str]:
+        """The ``idbf-lr collect`` flags that make it (besides ``--repo-id`` / ``--root``)."""
+        out = ["--env", self.env, "--episodes", str(self.episodes), "--seed", str(self.seed)]
+        for name, value in self.demonstrator.items():
+            out += ["--demonstrator-option", f"{name}={value}"]
+        return out
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How ``idbf-lr train`` trains one stage of one policy type on one env.
+
+    Attributes:
+        policy_type: ``bc_density``, ``latent_world_model`` or ``idbf``.
+        env: ``nav``, ``driving``, or ``dataset`` (a dataset of the user's own, ``dataset_recipe``).
+        stage: the stage's name, unique within its env.
+        dataset: the collection it trains on (None: the user's own dataset).
+        trainer: ``lerobot-train`` options (``TRAINER_KEYS``).
+        policy: config field -> value overrides of the policy type's config class (a fine-tune: of the
+            checkpoint it starts from).
+        init_from: the stage whose checkpoint it starts from (``--init-from``), or None.
+        bc_density_from: for an ``idbf``, the ``bc_density`` stage its sampler reads (``--bc-density``).
+        ships: this stage's checkpoint is ``policies/<env>/<policy_type>``.
+    """
+
+    policy_type: str
+    env: str
+    stage: str
+    dataset: Collection | None
+    trainer: dict[str, object] = field(default_factory=dict)
+    policy: dict[str, object] = field(default_factory=dict)
+    init_from: str | None = None
+    bc_density_from: str | None = None
+    ships: bool = False
+
+    @property
+    def parent(self) -> Recipe | None:
+        """The recipe of ``init_from``."""
+        return None if self.init_from is None else STAGES[self.env][self.init_from]
+
+    @property
+    def fine_tunes(self) -> bool:
+        """It continues a checkpoint of its own policy type (``--policy.path``)."""
+        return self.parent is not None and self.parent.policy_type == self.policy_type
+
+    def trainer_flags(self) -> list[str]:
+        """``trainer`` as ``lerobot-train`` flags."""
+        return [f"--{k}={flag_value(v)}" for k, v in self.trainer.items()]
+
+    def policy_flags(self) -> list[str]:
+        """``policy`` as draccus flags (tuples as ``[a,b]``)."""
+        return [f"--policy.{k}={flag_value(v)}" for k, v in self.policy.items()]
+
+    def flags(self, include_policy: bool = True) -> list[str]:
+        """The trainer's flags, then (``include_policy``) the policy's."""
+        return self.trainer_flags() + (self.policy_flags() if include_policy else [])
+
+
+def flag_value(value: object) -> str:
+    """``value`` as draccus reads it on the command line."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    return "[" + ",".join(map(str, value)) + "]" if isinstance(value, tuple) else str(value)
+
+
+# --- the collections -----------------------------------------------------------------------------
+
+NAV = Collection("idbf_nav", "nav", 3400)
+NAV_1000 = Collection("idbf_nav_1000", "nav", 1000)  # the same episodes as the first 1000 of NAV
+DRIVING = Collection("idbf_driving", "driving", 450)
+# Half the demonstrations start with the car standing, so the data show it accelerating from rest.
+DRIVING_REST = Collection("idbf_driving_rest", "driving", 450, demonstrator={"rest_start_fraction": 0.5})
+# The held-out test sets the evaluations read (another seed); no recipe trains on them.
+HELD_OUT = {
+    "nav": Collection("idbf_nav_test", "nav", 100, seed=1),
+    "driving": Collection("idbf_driving_test", "driving", 45, seed=1),
+}
+
+# --- the networks --------------------------------------------------------------------------------
+
+# World-model architecture per env: images pooled to 32 x 32 (`image_downsample=2`), two dynamics heads;
+# nav a spatial-softmax keypoint encoder; driving a conv encoder whose latent holds the measured speed
+# (state entry 3) as its first coordinate and predicts before it corrects.
 ARCHITECTURE: dict[str, dict[str, object]] = {
     "nav": {
         "latent_dim": 3,
@@ -31,112 +139,218 @@ ARCHITECTURE: dict[str, dict[str, object]] = {
         "ensemble_size": 2,
     },
     "driving": {
-        "latent_dim": 8,
+        "latent_dim": 16,
         "image_downsample": 2,
         "conv_channels": (16, 32, 32),
         "decoder_channels": (32, 16, 8),
         "ensemble_size": 2,
+        "proprio_state_indices": (3,),
+        "proprio_in_latent": True,
+        "encoder_prior": "dynamics",
     },
 }
+# A dataset of the user's own: a conv encoder on the camera alone (no proprioception), 8-D latent.
+OWN_DATASET_ARCHITECTURE: dict[str, object] = {
+    "latent_dim": 8,
+    "image_downsample": 2,
+    "conv_channels": (16, 32, 32),
+    "decoder_channels": (32, 16, 8),
+    "ensemble_size": 2,
+}
 
-# The iDBF on the frozen world model: density-ratio threshold, candidates propagated many steps, alpha 5.
+# Stage 1 of a world model: autoencoder + one-step dynamics on 2-frame sequences; stage 2 the multi-step
+# dynamics on 9-frame sequences.
+_WM_1 = {"T_pred": 1, "N_dyn": 1}
+_WM_2 = {"T_pred": 4, "N_dyn": 2}
+# The iDBF: B alone on the frozen world model, density-ratio threshold, candidates propagated many steps.
 _IDBF = {
-    "T_pred": 4,
-    "N_dyn": 2,
+    **_WM_2,
     "freeze_world_model": True,
     "alpha": 5.0,
     "threshold_mode": "ratio",
     "density_threshold": 0.3,
 }
-_IDBF_ENV: dict[str, dict[str, object]] = {
-    "nav": {"num_candidates": 16, "contrastive_steps": 25},
-    # The Mahalanobis envelope and a deeper unsafe hinge (AUC 0.954 vs 0.860 since commit 7919304).
-    "driving": {
-        "num_candidates": 8,
-        "contrastive_steps": 20,
-        "barrier_envelope_weight": 0.03,
-        "eps_unsafe": 0.3,
-    },
+# Driving's barrier: the Mahalanobis envelope and a deeper unsafe hinge.
+_IDBF_DRIVING = {
+    "num_candidates": 8,
+    "contrastive_steps": 20,
+    "barrier_envelope_weight": 0.03,
+    "eps_unsafe": 0.3,
 }
 _BC = {"num_components": 8, "condition_on": "state"}
 
 
-@dataclass(frozen=True)
-class Recipe:
-    """How ``idbf-lr train`` trains one policy type on one env.
-
-    Attributes:
-        policy_type: ``bc_density``, ``latent_world_model`` or ``idbf``.
-        env: ``nav`` or ``driving``.
-        trainer: ``lerobot-train`` options (``steps``, ``batch_size``).
-        policy: config field -> value overrides of the policy type's config class.
-    """
-
-    policy_type: str
-    env: str
-    trainer: dict[str, object] = field(default_factory=dict)
-    policy: dict[str, object] = field(default_factory=dict)
-
-    def flags(self, include_policy: bool = True) -> list[str]:
-        """As draccus flags for ``lerobot-train`` (tuples as ``[a,b]``); ``include_policy=False`` keeps
-        only the trainer's (fine-tuning from a checkpoint keeps its own config)."""
-        out = [f"--{k}={_flag_value(v)}" for k, v in self.trainer.items()]
-        if include_policy:
-            out += [f"--policy.{k}={_flag_value(v)}" for k, v in self.policy.items()]
-        return out
+def _chain(*recipes: Recipe) -> dict[str, Recipe]:
+    return {r.stage: r for r in recipes}
 
 
-def _flag_value(value: object) -> str:
-    if isinstance(value, bool):
-        return str(value).lower()
-    return "[" + ",".join(map(str, value)) + "]" if isinstance(value, tuple) else str(value)
-
-
-def _recipes() -> dict[tuple[str, str], Recipe]:
-    out = {}
-    for env, architecture in ARCHITECTURE.items():
-        out["bc_density", env] = Recipe(
-            "bc_density", env, {"steps": 1500 if env == "nav" else 800, "batch_size": 256}, dict(_BC)
-        )
-        out["latent_world_model", env] = Recipe(
+# Per env, every stage in the order it is trained; the filter's run-time settings (`filter_margin`,
+# `filter_memory_frames`, `filter_settle_steps`) are the shipping stage's, chosen on validation episodes.
+STAGES: dict[str, dict[str, Recipe]] = {
+    "nav": _chain(
+        Recipe("bc_density", "nav", "bc", NAV, {"steps": 1500, "batch_size": 256}, dict(_BC), ships=True),
+        Recipe(
             "latent_world_model",
-            env,
+            "nav",
+            "wm_1",
+            NAV,
             {"steps": 2500, "batch_size": 64},
-            {"T_pred": 1, "N_dyn": 1, **architecture},
-        )
-        out["idbf", env] = Recipe(
+            {**_WM_1, **ARCHITECTURE["nav"]},
+        ),
+        Recipe(
+            "latent_world_model",
+            "nav",
+            "wm_2",
+            NAV,
+            {"steps": 1500, "batch_size": 16},
+            _WM_2,
+            init_from="wm_1",
+        ),
+        Recipe(
             "idbf",
-            env,
-            {"steps": 2500 if env == "nav" else 1200, "batch_size": 32},
-            {**_IDBF, **_IDBF_ENV[env], **architecture},
-        )
-    return out
+            "nav",
+            "idbf",
+            NAV,
+            {"steps": 2500, "batch_size": 32},
+            {**_IDBF, "num_candidates": 16, "contrastive_steps": 25, **ARCHITECTURE["nav"]},
+            init_from="wm_2",
+            bc_density_from="bc",
+        ),
+        # Fine-tunes of the barrier: a ratio threshold that keeps fast candidates at every wall, then the
+        # support test (a candidate landing back on the data is no negative) with horizons 1..25 steps.
+        Recipe(
+            "idbf",
+            "nav",
+            "idbf_ratio",
+            NAV_1000,
+            {"steps": 1000, "batch_size": 32, "seed": 0},
+            {"density_threshold": 0.6},
+            init_from="idbf",
+            bc_density_from="bc",
+        ),
+        Recipe(
+            "idbf",
+            "nav",
+            "idbf_support",
+            NAV_1000,
+            {"steps": 1000, "batch_size": 32, "seed": 0},
+            {"support_margin": 0.025, "contrastive_horizon": "uniform", "filter_margin": 0.1},
+            init_from="idbf_ratio",
+            bc_density_from="bc",
+            ships=True,
+        ),
+    ),
+    "driving": _chain(
+        # The BC baseline of Table 1, on the plain demonstrations.
+        Recipe(
+            "bc_density", "driving", "bc", DRIVING, {"steps": 800, "batch_size": 256}, dict(_BC), ships=True
+        ),
+        # The iDBF's sampler density and world model learn from demonstrations with standing starts.
+        Recipe(
+            "bc_density", "driving", "bc_rest", DRIVING_REST, {"steps": 800, "batch_size": 256}, dict(_BC)
+        ),
+        Recipe(
+            "latent_world_model",
+            "driving",
+            "wm_1",
+            DRIVING_REST,
+            {"steps": 1500, "batch_size": 64},
+            {**_WM_1, **ARCHITECTURE["driving"], "w_one_step": 1.0},
+        ),
+        Recipe(
+            "latent_world_model",
+            "driving",
+            "wm_2",
+            DRIVING_REST,
+            {"steps": 3000, "batch_size": 16},
+            {**_WM_2, "warmup_frames": 8},
+            init_from="wm_1",
+        ),
+        # A long recursion: 80 frames encoded before the loss windows, as the filter's tracker runs.
+        Recipe(
+            "latent_world_model",
+            "driving",
+            "wm_long",
+            DRIVING_REST,
+            {"steps": 400, "batch_size": 16},
+            {"warmup_frames": 80},
+            init_from="wm_2",
+        ),
+        Recipe(
+            "idbf",
+            "driving",
+            "idbf",
+            DRIVING_REST,
+            {"steps": 300, "batch_size": 16},
+            {
+                **_IDBF,
+                **_IDBF_DRIVING,
+                **ARCHITECTURE["driving"],
+                "warmup_frames": 80,
+                "filter_margin": 0.16,
+                "filter_memory_frames": 40,
+                "filter_settle_steps": 10,
+            },
+            init_from="wm_long",
+            bc_density_from="bc_rest",
+            ships=True,
+        ),
+    ),
+}
 
 
-RECIPES: dict[tuple[str, str], Recipe] = _recipes()
-POLICY_TYPES = ("bc_density", "latent_world_model", "idbf")
-
-
-def recipe(policy_type: str, env: str) -> Recipe:
-    """The shipped recipe; one-line ValueErrors for an unknown policy type or env."""
+def _check_policy_type(policy_type: str) -> None:
     if policy_type not in POLICY_TYPES:
         raise ValueError(f"unknown policy type {policy_type!r}: choose one of {sorted(POLICY_TYPES)}")
+
+
+def stages(env: str, policy_type: str | None = None) -> list[Recipe]:
+    """The stages of ``env`` (of one policy type if given), in the order they are trained."""
     get_env_spec(env)
-    return RECIPES[policy_type, env]
+    return [r for r in STAGES[env].values() if policy_type is None or r.policy_type == policy_type]
+
+
+def recipe(policy_type: str, env: str, stage: str | None = None) -> Recipe:
+    """One stage's recipe (default: the policy type's first, which starts from no checkpoint of its type).
+
+    One-line ValueErrors for an unknown policy type, env or stage.
+    """
+    _check_policy_type(policy_type)
+    own = stages(env, policy_type)
+    if stage is None:
+        return own[0]
+    names = [r.stage for r in own]
+    if stage not in names:
+        raise ValueError(f"no stage {stage!r} of {policy_type} on {env}: choose one of {names}")
+    return STAGES[env][stage]
+
+
+def shipped_recipe(env: str, policy_type: str) -> Recipe:
+    """The stage whose checkpoint is ``policies/<env>/<policy_type>``."""
+    _check_policy_type(policy_type)
+    return next(r for r in stages(env, policy_type) if r.ships)
+
+
+def lineage(stage: Recipe) -> list[Recipe]:
+    """Every stage ``stage`` needs, itself last, in an order they can be trained in."""
+    out: list[Recipe] = []
+    for name in (stage.bc_density_from, stage.init_from):
+        if name is not None:
+            out += [r for r in lineage(STAGES[stage.env][name]) if r not in out]
+    return [*out, stage]
 
 
 def dataset_recipe(policy_type: str, spec) -> Recipe:
     """The recipe for a dataset of the user's own (``idbf-lr train`` without ``--env``).
 
     ``spec``: a ``idbf_lr.data.dataset_spec.DatasetSpec`` (image key and ``(C, H, W)``, action box, state
-    key). The networks are the driving recipe's (a conv encoder, an 8-D latent), the image pooled to at
-    most 48 px; the iDBF records the dataset's action box; the BC density conditions on the state when the
-    dataset has one, else on the image.
+    key). The networks are ``OWN_DATASET_ARCHITECTURE`` (a conv encoder on the camera, an 8-D latent), the
+    image pooled to at most 48 px; the iDBF records the dataset's action box; the BC density conditions on
+    the state when the dataset has one, else on the image.
     """
-    if policy_type not in POLICY_TYPES:
-        raise ValueError(f"unknown policy type {policy_type!r}: choose one of {sorted(POLICY_TYPES)}")
+    _check_policy_type(policy_type)
     _, h, w = spec.image_shape
-    architecture = dict(ARCHITECTURE["driving"])
+    architecture = dict(OWN_DATASET_ARCHITECTURE)
     halvings = len(architecture["decoder_channels"])
     fits = [k for k in (1, 2, 4, 8) if h % (k * 2**halvings) == 0 and w % (k * 2**halvings) == 0]
     if not fits:
@@ -147,12 +361,14 @@ def dataset_recipe(policy_type: str, spec) -> Recipe:
     architecture["image_downsample"] = small[0] if small else fits[-1]
     architecture["image_key"] = spec.image_key
     box = {"action_low": tuple(spec.action_low), "action_high": tuple(spec.action_high)}
-    driving = RECIPES[policy_type, "driving"]
     if policy_type == "bc_density":
-        condition = {"condition_on": "state"} if spec.state_key else {"condition_on": "image"}
-        policy = {**driving.policy, **condition, "image_key": spec.image_key}
+        condition = "state" if spec.state_key else "image"
+        trainer = {"steps": 800, "batch_size": 256}
+        policy = {**_BC, "condition_on": condition, "image_key": spec.image_key}
     elif policy_type == "latent_world_model":
-        policy = {**driving.policy, **architecture}
+        trainer = {"steps": 2500, "batch_size": 64}
+        policy = {**_WM_1, **architecture}
     else:
-        policy = {**driving.policy, **architecture, **box}
-    return Recipe(policy_type, "dataset", dict(driving.trainer), policy)
+        trainer = {"steps": 1200, "batch_size": 32}
+        policy = {**_IDBF, **_IDBF_DRIVING, **architecture, **box}
+    return Recipe(policy_type, "dataset", policy_type, None, trainer, policy)

@@ -1,29 +1,29 @@
-"""``idbf-lr train``: a thin front over LeRobot's own trainer with per-env defaults and the held-out split.
+"""``idbf-lr train``: a thin front over LeRobot's own trainer that runs the recipes, with the held-out split.
 
 Data flow: LeRobotDataset -> **lerobot-train** -> checkpoint. This module only assembles draccus flags
-for ``lerobot.scripts.lerobot_train``; every hyperparameter it sets can be overridden by passing the
-same ``--policy.*`` / ``--*`` flag after ``--``.
+for ``lerobot.scripts.lerobot_train`` from one stage of ``idbf_lr.recipes``; every setting it passes can
+be overridden by passing the same ``--policy.*`` / ``--*`` flag after ``--``.
 
 Held-out data: the recommended split is a second dataset collected with another seed
 (``idbf-lr collect --seed 1 ...``), which costs nothing at training time. ``hold_out=True`` instead
 leaves the last 10 % of episodes out through ``--dataset.episodes``; LeRobot 0.4.4 then decodes every
-frame once to index the subset (minutes for 300k frames) and samples more slowly, so it is opt-in.
-
-The per-env defaults are ``idbf_lr.recipes`` (the stages and the variants the shipped policies used).
+frame once to index the subset and samples more slowly, so it is opt-in.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import idbf_lr.policies  # noqa: F401  (registers the policy types with LeRobot)
+from idbf_lr.data.collect import load_collection_config
 from idbf_lr.policies.checks import check_checkpoint_type
-from idbf_lr.recipes import dataset_recipe, recipe
+from idbf_lr.recipes import Recipe, dataset_recipe, recipe
 from idbf_lr.splits import split_episodes
 
 
@@ -39,6 +39,37 @@ def _last_flag(argv: list[str], name: str) -> str | None:
     return values[-1] if values else None
 
 
+def _checkpoint_type(path: str | Path, what: str) -> str:
+    config = Path(path) / "config.json"
+    if not config.is_file():
+        raise ValueError(f"{what} {path} is not a checkpoint folder (no config.json)")
+    return json.loads(config.read_text()).get("type")
+
+
+def default_repo_id(env: str | None, policy_type: str, stage: str | None, root: str | Path) -> str:
+    """The dataset repo id when none is given: the recipe's collection, or ``local/<root folder name>``."""
+    if env is None:
+        return f"local/{Path(root).name}"
+    return recipe(policy_type, env, stage).dataset.repo_id
+
+
+def dataset_mismatch(stage: Recipe, root: str | Path) -> str | None:
+    """What differs between the collection ``stage`` expects and the one at ``root`` (env, demonstrator
+    and simulator options; None when they agree or the dataset records no collection)."""
+    collected = load_collection_config(root)
+    expected = stage.dataset
+    if collected is None or expected is None:
+        return None
+    same = collected.env == expected.env and collected.demonstrator == expected.demonstrator
+    if same and not collected.env_options:
+        return None
+    return (
+        f"the {stage.env} recipe's stage {stage.stage} expects {expected.repo_id} (idbf-lr collect "
+        f"{' '.join(expected.collect_flags())}); {root} was collected in {collected.env} with demonstrator "
+        f"options {collected.demonstrator} and env options {collected.env_options}"
+    )
+
+
 def lerobot_train_argv(
     env: str | None,
     policy_type: str,
@@ -50,55 +81,81 @@ def lerobot_train_argv(
     init_from: str | Path | None = None,
     frame_cache: bool = True,
     image_key: str | None = None,
+    stage: str | None = None,
+    bc_density: str | Path | None = None,
 ) -> list[str]:
     """The ``lerobot-train`` flags this front would run (later flags override earlier ones).
 
-    ``env``: ``nav`` or ``driving`` (the shipped recipes), or ``None`` for a dataset of the user's own: the
-    recipe then comes from the dataset's metadata and stats (``recipes.dataset_recipe``: its camera, chosen
-    by ``image_key`` when it has several, its image size and its action box).
+    ``env``: ``nav`` or ``driving`` (the shipped recipes; ``stage`` picks one of the policy type's stages,
+    default its first), or ``None`` for a dataset of the user's own: the recipe then comes from the
+    dataset's metadata and stats (``recipes.dataset_recipe``: its camera, chosen by ``image_key`` when it
+    has several, its image size and its action box).
 
-    ``init_from``: a checkpoint of the same policy type to fine-tune from (LeRobot's ``--policy.path``):
-    its config (architecture included) is kept, the per-env ``--policy.*`` defaults are not applied,
-    and flags in ``extra`` still override it (for example a longer ``--policy.T_pred``).
+    ``init_from``: the checkpoint the stage starts from. One of the same policy type is continued
+    (LeRobot's ``--policy.path``): its config, architecture included, is kept and only a fine-tuning
+    stage's overrides are applied on top; without a stage that fine-tunes, the recipe's ``--policy.*``
+    settings are left out, and flags in ``extra`` still override (e.g. a longer ``--policy.T_pred``). For an
+    ``idbf``, a ``latent_world_model`` checkpoint is the world model B is trained on
+    (``--policy.world_model_path``). ``bc_density``: the checkpoint the iDBF's contrastive sampler reads
+    (``--policy.bc_density_path``).
 
     ``frame_cache``: the run will read the frame store (``run_lerobot_train(frame_cache=True)``), so the
-    DataLoader works in the trainer's process (``--num_workers=0``): a cached batch takes ~10 ms, less
-    than a worker process competing with the trainer's threads costs on 2 cores (docs/BENCHMARKS.md).
+    DataLoader works in the trainer's process (``--num_workers=0``): a cached batch costs less than a
+    worker process competing with the trainer's threads on 2 cores (docs/BENCHMARKS.md).
     Plain decoding keeps one worker. Pass ``--num_workers=N`` after ``--`` on a bigger machine.
     """
     if not (Path(root) / "meta" / "info.json").exists():
         raise ValueError(f"{root} is not a LeRobotDataset (no meta/info.json)")
     if env is None:
+        if stage is not None:
+            raise ValueError("--stage picks a stage of an env's recipes: pass --env as well")
         from idbf_lr.data.dataset_spec import dataset_spec
 
         shipped = dataset_recipe(policy_type, dataset_spec(repo_id, root, image_key))
     else:
         if image_key is not None:
             raise ValueError("--image-key is for datasets of your own (without --env)")
-        shipped = recipe(policy_type, env)
+        shipped = recipe(policy_type, env, stage)
+        mismatch = dataset_mismatch(shipped, root)
+        if mismatch is not None:
+            logging.warning(mismatch)
     user = list(extra or [])
-    defaults = shipped.flags()
-    frozen = (_last_flag([*defaults, *user], "--policy.freeze_world_model") or "false").lower() == "true"
+    policy_flags = shipped.policy_flags()
+    start = None if init_from is None else _checkpoint_type(init_from, "--init-from")
+    if start is None:
+        if shipped.fine_tunes:
+            raise ValueError(
+                f"stage {shipped.stage} continues the {env} recipe's stage {shipped.init_from}: pass "
+                "--init-from <its checkpoint>"
+            )
+        # LeRobot finds the type through the lerobot_policy_idbf plugin.
+        head = [f"--policy.type={policy_type}"]
+    elif start == policy_type:
+        head = [f"--policy.path={init_from}"]
+        policy_flags = policy_flags if shipped.fine_tunes else []
+    elif policy_type == "idbf" and start == "latent_world_model" and not shipped.fine_tunes:
+        head = ["--policy.type=idbf", f"--policy.world_model_path={init_from}"]
+    else:
+        check_checkpoint_type(init_from, policy_type)  # the one-line type mismatch
+    frozen = (_last_flag([*policy_flags, *user], "--policy.freeze_world_model") or "false").lower() == "true"
     if (
         policy_type == "idbf"
-        and init_from is None
+        and start != policy_type
         and frozen
-        and _last_flag(user, "--policy.world_model_path") is None
+        and _last_flag([*head, *user], "--policy.world_model_path") is None
     ):
+        where = "" if shipped.init_from is None else f" (the recipe's: stage {shipped.init_from})"
         raise ValueError(
-            "idbf trains B on a frozen world model by default: pass --policy.world_model_path=<trained "
-            "world model> (or --policy.freeze_world_model=false to train both jointly from scratch)"
+            f"idbf trains B on a frozen world model by default: pass --init-from <trained world model>{where} "
+            "or --policy.world_model_path=..., or --policy.freeze_world_model=false to train both jointly "
+            "from scratch"
         )
-    if init_from is not None:
-        if not (Path(init_from) / "config.json").is_file():
-            raise ValueError(f"--init-from {init_from} is not a checkpoint folder (no config.json)")
-        check_checkpoint_type(init_from, policy_type)
-        head = [f"--policy.path={init_from}"]
-        defaults = shipped.flags(include_policy=False)
-    else:
-        head = [
-            f"--policy.type={policy_type}"
-        ]  # LeRobot finds the type through the lerobot_policy_idbf plugin
+    if bc_density is not None:
+        if policy_type != "idbf":
+            raise ValueError("--bc-density is the iDBF's sampler density: only for --policy idbf")
+        if _checkpoint_type(bc_density, "--bc-density") != "bc_density":
+            check_checkpoint_type(bc_density, "bc_density")
+        policy_flags = [*policy_flags, f"--policy.bc_density_path={bc_density}"]
     argv = [
         *head,
         f"--dataset.repo_id={repo_id}",
@@ -110,7 +167,8 @@ def lerobot_train_argv(
         "--save_freq=500",
         "--log_freq=50",
         f"--num_workers={0 if frame_cache else 1}",
-        *defaults,
+        *shipped.trainer_flags(),
+        *policy_flags,
     ]
     if hold_out:
         argv.append("--dataset.episodes=[" + ",".join(map(str, training_episodes(root))) + "]")

@@ -1,4 +1,4 @@
-"""``idbf-lr train``: LeRobot's trainer with the shipped recipe of an env and policy type.
+"""``idbf-lr train``: LeRobot's trainer with one stage of an env's recipes (``idbf_lr/recipes.py``).
 
 The handler calls ``idbf_lr.train`` (``lerobot_train_argv``, ``run_lerobot_train``) once the command runs.
 """
@@ -10,11 +10,11 @@ from pathlib import Path
 
 
 def _cmd_train(args: argparse.Namespace) -> None:
-    from idbf_lr.train import lerobot_train_argv, run_lerobot_train
+    from idbf_lr.train import default_repo_id, lerobot_train_argv, run_lerobot_train
 
     name = args.env or Path(args.root).name  # a dataset of your own: named by its folder
-    repo_id = args.repo_id or (f"local/idbf_{args.env}" if args.env else f"local/{name}")
-    output_dir = args.output_dir or f"outputs/train/{name}_{args.policy}"
+    repo_id = args.repo_id or default_repo_id(args.env, args.policy, args.stage, args.root)
+    output_dir = args.output_dir or f"outputs/train/{name}_{args.stage or args.policy}"
     extra = [a for a in args.lerobot_args if a != "--"]
     argv = lerobot_train_argv(
         args.env,
@@ -27,6 +27,8 @@ def _cmd_train(args: argparse.Namespace) -> None:
         init_from=args.init_from,
         frame_cache=args.frame_cache,
         image_key=args.image_key,
+        stage=args.stage,
+        bc_density=args.bc_density,
     )
     if args.print_only:
         print(
@@ -41,7 +43,7 @@ def add_train(sub, envs: list[str]) -> None:
     """The ``train`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
     train = sub.add_parser(
         "train",
-        help="train a policy type with LeRobot's trainer (per-env defaults; extra lerobot flags after --)",
+        help="train one stage of a recipe with LeRobot's trainer (extra lerobot flags after --)",
     )
     train.add_argument(
         "--env",
@@ -49,15 +51,20 @@ def add_train(sub, envs: list[str]) -> None:
         "and action box then come from its metadata and stats",
     )
     train.add_argument("--policy", required=True, help="bc_density, latent_world_model or idbf")
+    train.add_argument(
+        "--stage",
+        help="with --env: the recipe stage to train (idbf_lr/recipes.py; default the policy type's first)",
+    )
     train.add_argument("--root", required=True, help="dataset folder")
     train.add_argument(
         "--image-key", help="without --env: the camera to learn from (default: the dataset's only one)"
     )
     train.add_argument(
-        "--repo-id", help="dataset repo id (default local/idbf_<env>, or local/<root folder name>)"
+        "--repo-id", help="dataset repo id (default the recipe's collection, or local/<root folder name>)"
     )
     train.add_argument(
-        "--output-dir", help="lerobot output dir (default outputs/train/<env or root folder name>_<policy>)"
+        "--output-dir",
+        help="lerobot output dir (default outputs/train/<env or root folder name>_<stage or policy>)",
     )
     train.add_argument(
         "--hold-out",
@@ -67,9 +74,11 @@ def add_train(sub, envs: list[str]) -> None:
     )
     train.add_argument(
         "--init-from",
-        help="fine-tune from this checkpoint of the same policy type (keeps its architecture; e.g. a "
-        "world model pre-trained on short sequences, continued with a longer --policy.T_pred)",
+        help="the checkpoint the stage starts from: one of the same policy type is continued (keeps its "
+        "architecture; a fine-tuning stage's changes are applied), a latent_world_model is the world model "
+        "an idbf trains B on",
     )
+    train.add_argument("--bc-density", help="idbf: the bc_density checkpoint the contrastive sampler reads")
     train.add_argument(
         "--frame-cache",
         action=argparse.BooleanOptionalAction,

@@ -1,4 +1,5 @@
-"""`idbf-lr train`: the lerobot-train flags it assembles, its one-line errors, and fine-tuning (--init-from)."""
+"""`idbf-lr train`: the lerobot-train flags it assembles from a recipe stage, its one-line errors, and what a
+stage starts from (--init-from, --bc-density)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ import sys
 
 import pytest
 
-from idbf_lr.recipes import recipe
-from idbf_lr.train import lerobot_train_argv
+from idbf_lr.recipes import STAGES, TRAINER_KEYS, recipe
+from idbf_lr.train import default_repo_id, lerobot_train_argv
 from tests.policies.conftest import offline_env
 
 
@@ -37,6 +38,101 @@ def test_argv_carries_the_plugin_the_dataset_and_the_per_env_defaults(random_nav
 def test_unknown_env_or_policy_is_named(env, policy, match, random_nav_dataset, tmp_path) -> None:
     with pytest.raises(ValueError, match=match):
         lerobot_train_argv(env, policy, "local/x", random_nav_dataset.root, tmp_path)
+
+
+def test_an_unknown_stage_lists_the_policy_types_stages(random_nav_dataset, tmp_path) -> None:
+    with pytest.raises(ValueError, match=r"no stage 'wm_1' of idbf on nav: choose one of \['idbf', "):
+        lerobot_train_argv("nav", "idbf", "local/x", random_nav_dataset.root, tmp_path, stage="wm_1")
+    with pytest.raises(ValueError, match="pass --env as well"):
+        lerobot_train_argv(None, "idbf", "local/x", random_nav_dataset.root, tmp_path, stage="idbf")
+
+
+def checkpoint(folder, policy_type: str):
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps({"type": policy_type}))
+    return folder
+
+
+def test_a_stage_that_continues_another_needs_its_checkpoint(random_driving_dataset, tmp_path) -> None:
+    root = random_driving_dataset.root
+    with pytest.raises(
+        ValueError, match="stage wm_2 continues the driving recipe's stage wm_1: pass --init-from"
+    ):
+        lerobot_train_argv("driving", "latent_world_model", "local/x", root, tmp_path, stage="wm_2")
+    ckpt = checkpoint(tmp_path / "wm_2", "latent_world_model")
+    argv = lerobot_train_argv(
+        "driving", "latent_world_model", "local/x", root, tmp_path / "o", stage="wm_long", init_from=ckpt
+    )
+    assert argv[0] == f"--policy.path={ckpt}"
+    assert "--policy.warmup_frames=80" in argv and "--steps=400" in argv and "--batch_size=16" in argv
+    # only what the stage changes: the checkpoint keeps its architecture
+    assert not any(a.startswith(("--policy.latent_dim", "--policy.T_pred", "--policy.type")) for a in argv)
+
+
+def test_an_idbf_stage_trains_b_on_the_world_model_and_density_it_is_given(
+    random_driving_dataset, tmp_path
+) -> None:
+    world_model = checkpoint(tmp_path / "wm_long", "latent_world_model")
+    bc = checkpoint(tmp_path / "bc_rest", "bc_density")
+    argv = lerobot_train_argv(
+        "driving",
+        "idbf",
+        "local/x",
+        random_driving_dataset.root,
+        tmp_path / "o",
+        init_from=world_model,
+        bc_density=bc,
+    )
+    assert argv[:2] == ["--policy.type=idbf", f"--policy.world_model_path={world_model}"]
+    assert f"--policy.bc_density_path={bc}" in argv
+    assert all(flag in argv for flag in recipe("idbf", "driving").policy_flags())
+    with pytest.raises(ValueError, match="policy type mismatch"):
+        lerobot_train_argv(
+            "driving",
+            "idbf",
+            "local/x",
+            random_driving_dataset.root,
+            tmp_path,
+            init_from=world_model,
+            bc_density=world_model,
+        )
+    with pytest.raises(ValueError, match="only for --policy idbf"):
+        lerobot_train_argv(
+            "driving", "bc_density", "local/x", random_driving_dataset.root, tmp_path, bc_density=bc
+        )
+    # a barrier fine-tune continues an idbf, not a world model
+    with pytest.raises(ValueError, match="policy type mismatch"):
+        lerobot_train_argv(
+            "nav",
+            "idbf",
+            "local/x",
+            random_driving_dataset.root,
+            tmp_path,
+            stage="idbf_ratio",
+            init_from=world_model,
+        )
+
+
+def test_the_default_dataset_is_the_recipes_collection(tmp_path) -> None:
+    assert default_repo_id("driving", "latent_world_model", "wm_1", tmp_path) == "local/idbf_driving_rest"
+    assert default_repo_id("driving", "bc_density", None, tmp_path) == "local/idbf_driving"
+    assert default_repo_id(None, "idbf", None, tmp_path / "my_robot") == "local/my_robot"
+
+
+def test_a_dataset_from_another_collection_is_named(tmp_path, caplog) -> None:
+    from dataclasses import asdict
+
+    from idbf_lr.data.collect import COLLECTION_FILE, CollectionConfig
+
+    root = tmp_path / "data"
+    (root / "meta").mkdir(parents=True)
+    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": 1}))
+    for demonstrator, warned in (({}, True), ({"rest_start_fraction": 0.5}, False)):
+        collection = CollectionConfig("driving", 4, 10, demonstrator=demonstrator)
+        (root / "meta" / COLLECTION_FILE).write_text(json.dumps(asdict(collection)))
+        caplog.clear()
+        lerobot_train_argv("driving", "latent_world_model", "local/x", root, tmp_path / "o", stage="wm_1")
+        assert ("expects local/idbf_driving_rest" in caplog.text) is warned
 
 
 def test_a_folder_that_is_not_a_dataset_is_refused(tmp_path) -> None:
@@ -84,7 +180,9 @@ def test_fine_tuning_a_world_model_with_a_longer_horizon(trained_runs, random_na
 
 
 def test_idbf_on_a_frozen_world_model_needs_one(random_nav_dataset, tmp_path) -> None:
-    with pytest.raises(ValueError, match="pass --policy.world_model_path"):
+    with pytest.raises(
+        ValueError, match=r"pass --init-from <trained world model> \(the recipe's: stage wm_2\)"
+    ):
         lerobot_train_argv("nav", "idbf", "local/x", random_nav_dataset.root, tmp_path / "o")
     joint = lerobot_train_argv(
         "nav",
@@ -101,18 +199,31 @@ def test_idbf_on_a_frozen_world_model_needs_one(random_nav_dataset, tmp_path) ->
     assert "--policy.freeze_world_model=true" in frozen
 
 
-@pytest.mark.parametrize("policy", ["bc_density", "latent_world_model", "idbf"])
-@pytest.mark.parametrize("env", ["nav", "driving"])
-def test_every_recipe_field_names_a_config_field(policy, env) -> None:
+@pytest.mark.parametrize(
+    "stage", [r for env in STAGES.values() for r in env.values()], ids=lambda r: f"{r.env}-{r.stage}"
+)
+def test_every_recipe_field_names_a_config_field(stage) -> None:
     import dataclasses
 
     from lerobot.configs.policies import PreTrainedConfig
 
     import idbf_lr.policies  # noqa: F401  (registers the types)
 
-    fields = {f.name for f in dataclasses.fields(PreTrainedConfig.get_choice_class(policy))}
-    shipped = recipe(policy, env)
-    assert shipped.policy and not [name for name in shipped.policy if name not in fields]
-    assert set(shipped.trainer) <= {"steps", "batch_size"}
+    fields = {f.name for f in dataclasses.fields(PreTrainedConfig.get_choice_class(stage.policy_type))}
+    assert stage.policy and not [name for name in stage.policy if name not in fields]
+    assert set(stage.trainer) <= set(TRAINER_KEYS) and "steps" in stage.trainer
     # and the config class accepts every value the recipe gives it
-    PreTrainedConfig.get_choice_class(policy)(**shipped.policy)
+    PreTrainedConfig.get_choice_class(stage.policy_type)(**stage.policy)
+
+
+def test_the_cli_trains_the_stage_it_is_told(random_driving_dataset, tmp_path, capsys) -> None:
+    from idbf_lr.cli import main
+
+    ckpt = checkpoint(tmp_path / "wm_2", "latent_world_model")
+    root = str(random_driving_dataset.root)
+    main(["train", "--env", "driving", "--policy", "latent_world_model", "--stage", "wm_long", "--root", root,
+          "--init-from", str(ckpt), "--print-only"])  # fmt: skip
+    command = capsys.readouterr().out.split()
+    assert command[:2] == ["lerobot-train", f"--policy.path={ckpt}"]
+    assert "--dataset.repo_id=local/idbf_driving_rest" in command and "--policy.warmup_frames=80" in command
+    assert "--output_dir=outputs/train/driving_wm_long" in command
