@@ -1,46 +1,69 @@
 #!/usr/bin/env bash
-# Reproduce docs/RESULTS.md for one env at the default CPU scale: collect, train, diagnose, evaluate.
+# Reproduce docs/RESULTS.md for one env at the default CPU scale: collect the datasets and train the stages of
+# idbf_lr/recipes.py that the shipped policies come from, then diagnose and evaluate.
 # Usage: bash scripts/reproduce.sh nav|driving [work_dir]
 # Run one training at a time (two torch processes on two cores slow each other ~20x). See docs/RESULTS.md.
+# tests/test_recipes.py checks that the collections and stages below are the recipes'.
 set -euo pipefail
 ENV=${1:?usage: reproduce.sh nav|driving [work_dir]}
 WORK=${2:-outputs/reproduce}
 export HF_HUB_OFFLINE=1 WANDB_MODE=disabled
-if [ "$ENV" = nav ]; then EPISODES=3400; TEST_EPISODES=100; BC_STEP=001500; else EPISODES=450; TEST_EPISODES=45; BC_STEP=000800; fi
 
-idbf-lr collect --env "$ENV" --episodes "$EPISODES" --seed 0 --workers 2 \
-  --repo-id "local/idbf_$ENV" --root "$WORK/data/idbf_$ENV" --resume
-idbf-lr collect --env "$ENV" --episodes "$TEST_EPISODES" --seed 1 \
-  --repo-id "local/idbf_${ENV}_test" --root "$WORK/data/idbf_${ENV}_test" --resume
+collect() {  # collect NAME FLAGS...: a collection into $WORK/data/NAME
+  local name=$1
+  shift
+  idbf-lr collect "$@" --repo-id "local/$name" --root "$WORK/data/$name" --resume
+}
+train() {  # train POLICY STAGE DATASET [FLAGS...]: one stage of $ENV's recipes into $WORK/train/${ENV}_STAGE
+  local policy=$1 stage=$2 data=$3
+  shift 3
+  idbf-lr train --env "$ENV" --policy "$policy" --stage "$stage" --root "$WORK/data/$data" \
+    --repo-id "local/$data" --output-dir "$WORK/train/${ENV}_$stage" "$@"
+}
+ckpt() {  # ckpt STAGE: the last checkpoint of a stage trained above
+  echo "$WORK/train/${ENV}_$1/checkpoints/last/pretrained_model"
+}
 
-idbf-lr train --env "$ENV" --policy bc_density --root "$WORK/data/idbf_$ENV" --output-dir "$WORK/train/${ENV}_bc_density" \
-  -- --policy.device=cpu
-BC="$WORK/train/${ENV}_bc_density/checkpoints/$BC_STEP/pretrained_model"
+# Nav: the BC density; the world model in two stages (autoencoder + one-step dynamics, then multi-step);
+# B on the frozen world model, then two fine-tunes of B on the first 1000 episodes.
+stages_nav() {
+  collect idbf_nav --env nav --episodes 3400 --seed 0 --workers 2
+  collect idbf_nav_1000 --env nav --episodes 1000 --seed 0 --workers 2
+  collect idbf_nav_test --env nav --episodes 100 --seed 1
+  train bc_density bc idbf_nav
+  train latent_world_model wm_1 idbf_nav
+  train latent_world_model wm_2 idbf_nav --init-from "$(ckpt wm_1)"
+  train idbf idbf idbf_nav --init-from "$(ckpt wm_2)" --bc-density "$(ckpt bc)"
+  train idbf idbf_ratio idbf_nav_1000 --init-from "$(ckpt idbf)" --bc-density "$(ckpt bc)"
+  train idbf idbf_support idbf_nav_1000 --init-from "$(ckpt idbf_ratio)" --bc-density "$(ckpt bc)"
+}
+
+# Driving: the BC baseline on the plain demonstrations; the iDBF's BC density and world model on demonstrations
+# with standing starts (a latent holding the measured speed that predicts before it corrects, then 9-frame
+# windows, then a long recursion), and B on the frozen long-recursion world model.
+stages_driving() {
+  collect idbf_driving --env driving --episodes 450 --seed 0 --workers 2
+  collect idbf_driving_rest --env driving --episodes 450 --seed 0 --demonstrator-option rest_start_fraction=0.5 \
+    --workers 2
+  collect idbf_driving_test --env driving --episodes 45 --seed 1
+  train bc_density bc idbf_driving
+  train bc_density bc_rest idbf_driving_rest
+  train latent_world_model wm_1 idbf_driving_rest
+  train latent_world_model wm_2 idbf_driving_rest --init-from "$(ckpt wm_1)"
+  train latent_world_model wm_long idbf_driving_rest --init-from "$(ckpt wm_2)"
+  train idbf idbf idbf_driving_rest --init-from "$(ckpt wm_long)" --bc-density "$(ckpt bc_rest)"
+}
+
+case "$ENV" in
+  nav) stages_nav ;;
+  driving) stages_driving ;;
+  *) echo "usage: reproduce.sh nav|driving [work_dir]" >&2; exit 2 ;;
+esac
+BC=$(ckpt bc)
+
 if [ "$ENV" = driving ]; then
-  # The shipped driving iDBF (docs/RESULTS.md, "A tracker with finite memory"): demonstrations with standing
-  # starts, a predict-then-correct world model with the speed as a latent coordinate, a long-recursion stage,
-  # then B on its frozen latents; the filter's latent remembers 40 frames and settles for 10 steps.
-  REST="$WORK/data/idbf_driving_rest"
-  idbf-lr collect --env driving --episodes 450 --seed 0 --repo-id local/idbf_driving_rest --root "$REST" \
-    --demonstrator-option rest_start_fraction=0.5 --resume
-  idbf-lr train --env driving --policy bc_density --root "$REST" --repo-id local/idbf_driving_rest \
-    --output-dir "$WORK/train/driving_rest_bc" -- --policy.device=cpu --steps=800
-  WM=(--policy.T_pred=4 --policy.N_dyn=2 --policy.w_state=1.0 --policy.w_one_step=1.0 --batch_size=16)
-  idbf-lr train --env driving --policy latent_world_model --root "$REST" --repo-id local/idbf_driving_rest \
-    --output-dir "$WORK/train/driving_wm_1" -- --policy.device=cpu --steps=1500 --policy.latent_dim=16 \
-    --policy.proprio_state_indices=[3] --policy.proprio_in_latent=true --policy.encoder_prior=dynamics \
-    --policy.w_one_step=1.0
-  idbf-lr train --env driving --policy latent_world_model --root "$REST" --repo-id local/idbf_driving_rest \
-    --output-dir "$WORK/train/driving_wm_2" --init-from "$WORK/train/driving_wm_1/checkpoints/001500/pretrained_model" \
-    -- --policy.device=cpu "${WM[@]}" --policy.warmup_frames=8 --steps=3000
-  idbf-lr train --env driving --policy latent_world_model --root "$REST" --repo-id local/idbf_driving_rest \
-    --output-dir "$WORK/train/driving_wm_long" --init-from "$WORK/train/driving_wm_2/checkpoints/003000/pretrained_model" \
-    -- --policy.device=cpu "${WM[@]}" --policy.warmup_frames=80 --steps=400 --save_freq=200
-  idbf-lr train --env driving --policy idbf --root "$REST" --repo-id local/idbf_driving_rest \
-    --output-dir "$WORK/train/driving_idbf" -- --policy.device=cpu --policy.warmup_frames=80 --batch_size=16 \
-    --policy.world_model_path="$WORK/train/driving_wm_long/checkpoints/000400/pretrained_model" \
-    --policy.bc_density_path="$WORK/train/driving_rest_bc/checkpoints/000800/pretrained_model" --steps=600 --save_freq=300
-  IDBF="$WORK/train/driving_idbf/checkpoints/000300/pretrained_model"
+  # The filter's latent remembers 40 frames and settles for 10 steps (the checkpoint's defaults, also passed).
+  IDBF=$(ckpt idbf)
   idbf-lr eval-model --env driving --policy "$IDBF" --root "$WORK/data/idbf_driving_test" \
     --repo-id local/idbf_driving_test --holdout-fraction 1.0 --prediction-check --warmup 20 --memory-frames 40
   TRACKER=(--memory-frames 40 --settle-steps 10)
@@ -54,19 +77,7 @@ if [ "$ENV" = driving ]; then
   exit 0
 fi
 
-# World model in two stages (stage 1: autoencoder + one-step dynamics on 2-frame sequences at batch 64;
-# stage 2: multi-step dynamics), then B on the frozen world model. Per-env defaults live in idbf_lr/train.py.
-idbf-lr train --env "$ENV" --policy latent_world_model --root "$WORK/data/idbf_$ENV" \
-  --output-dir "$WORK/train/${ENV}_world_model_1" -- --policy.device=cpu
-idbf-lr train --env "$ENV" --policy latent_world_model --root "$WORK/data/idbf_$ENV" \
-  --output-dir "$WORK/train/${ENV}_world_model" \
-  --init-from "$WORK/train/${ENV}_world_model_1/checkpoints/last/pretrained_model" \
-  -- --policy.device=cpu --batch_size=16 --policy.T_pred=4 --policy.N_dyn=2 --steps=1500
-idbf-lr train --env "$ENV" --policy idbf --root "$WORK/data/idbf_$ENV" --output-dir "$WORK/train/${ENV}_idbf" \
-  -- --policy.device=cpu --policy.bc_density_path="$BC" \
-  --policy.world_model_path="$WORK/train/${ENV}_world_model/checkpoints/last/pretrained_model"
-IDBF="$WORK/train/${ENV}_idbf/checkpoints/last/pretrained_model"
-
+IDBF=$(ckpt idbf_support)
 idbf-lr eval-model --env "$ENV" --policy "$BC" --root "$WORK/data/idbf_${ENV}_test" --repo-id "local/idbf_${ENV}_test" \
   --holdout-fraction 1.0
 idbf-lr eval-model --env "$ENV" --policy "$IDBF" --root "$WORK/data/idbf_${ENV}_test" --repo-id "local/idbf_${ENV}_test" \
