@@ -3,19 +3,94 @@
 Where this sits: checkpoint -> filter / evaluation. Evaluation, the filter's builders, the iDBF's BC
 density and the scripts all call ``load_policy``; it checks the policy type before LeRobot parses the
 config, so a wrong folder fails in one line that names it.
+
+Older checkpoints: a ``config.json`` saved before a config field was removed still holds that field, which
+LeRobot's parser refuses. ``read_config`` is the one place that reads a checkpoint's config for this
+package (``load_policy`` and each policy's ``from_pretrained`` call it): a removed field
+(``REMOVED_FIELDS``) that holds its old default is dropped, any other value is a one-line ValueError.
+LeRobot's own parse of a checkpoint (``lerobot-train --policy.path``) does not pass through it.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import tempfile
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from lerobot.configs.policies import PreTrainedConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import PolicyProcessorPipeline
 from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
 
-from idbf_lr.policies.checks import looks_like_hub_repo_id
+from idbf_lr.policies.checks import check_checkpoint_exists, check_checkpoint_type, looks_like_hub_repo_id
+
+logger = logging.getLogger(__name__)
+
+_WORLD_MODEL_REMOVED = {"frame_difference": False, "image_error": "mean"}
+# Policy type -> removed config field -> the value it holds in a checkpoint that did not use that variant.
+REMOVED_FIELDS: dict[str, dict[str, Any]] = {
+    "latent_world_model": _WORLD_MODEL_REMOVED,
+    "idbf": {
+        **_WORLD_MODEL_REMOVED,
+        "normalize_barrier_input": False,
+        "candidate_sampling": "uniform",
+        "candidate_noise_std": 0.5,
+        "contrastive_target": "constant",
+        "detach_contrastive": True,
+        "latent_negatives": 0,
+        "latent_negative_scale": 0.5,
+        "latent_negative_margin": 0.2,
+    },
+    "bc_density": {"encoder_type": "conv", "num_keypoints": 16},
+}
+
+
+def drop_removed_fields(raw: dict[str, Any], where: str = "config.json") -> dict[str, Any]:
+    """``raw``, a parsed ``config.json``, without the removed fields of its policy type.
+
+    Raises:
+        ValueError: a removed field holds another value than its old default (the checkpoint at
+            ``where`` used a variant that no longer exists).
+    """
+    policy_type = raw.get("type")
+    removed = REMOVED_FIELDS.get(policy_type, {})
+    for name in sorted(removed.keys() & raw.keys()):
+        if raw[name] != removed[name]:
+            raise ValueError(
+                f"{where}: {policy_type} config field `{name}` = {raw[name]!r}: that variant was removed "
+                f"(see docs/journal for its results); only the old default {removed[name]!r} still loads."
+            )
+        logger.debug(
+            "%s: dropped the removed %s config field `%s` (its old default)", where, policy_type, name
+        )
+    return {k: v for k, v in raw.items() if k not in removed}
+
+
+def read_config(path: str | Path, **kwargs: Any) -> PreTrainedConfig:
+    """``PreTrainedConfig.from_pretrained(path, **kwargs)`` of a checkpoint, through ``drop_removed_fields``
+    when ``path`` is a local folder (a hub repo id is parsed as it is)."""
+    raw = read_local_config(path)
+    if raw is None:
+        return PreTrainedConfig.from_pretrained(path, **kwargs)
+    kept = drop_removed_fields(raw, f"Checkpoint '{path}'")
+    if kept == raw:
+        return PreTrainedConfig.from_pretrained(path, **kwargs)
+    with tempfile.TemporaryDirectory() as folder:
+        (Path(folder) / "config.json").write_text(json.dumps(kept, indent=4))
+        return PreTrainedConfig.from_pretrained(folder, **kwargs)
+
+
+def checkpoint_config(
+    path: str | Path, policy_type: str, config: PreTrainedConfig | None = None
+) -> PreTrainedConfig:
+    """The config a ``policy_type`` policy's ``from_pretrained`` builds on: ``config`` if given, else the
+    checkpoint's own (``read_config``), after one-line errors for a folder with no ``config.json`` or of
+    another policy type."""
+    check_checkpoint_exists(path, policy_type)
+    check_checkpoint_type(path, policy_type)
+    return config if config is not None else read_config(path)
 
 
 class LoadedPolicy(NamedTuple):
@@ -61,7 +136,6 @@ def load_policy(
         FileNotFoundError: no ``config.json`` at ``path``.
         ValueError: the checkpoint holds another policy type than ``expected_type``.
     """
-    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class
 
     import idbf_lr.policies  # noqa: F401  (registers this package's policy types)
@@ -76,7 +150,7 @@ def load_policy(
             f"Checkpoint '{path}' is a '{found}' policy, not {' or '.join(map(repr, accepted))} "
             "(policy type mismatch)."
         )
-    config = PreTrainedConfig.from_pretrained(path)
+    config = read_config(path)
     config.device = device
     policy = get_policy_class(found).from_pretrained(path, config=config).eval()
     pre = post = None

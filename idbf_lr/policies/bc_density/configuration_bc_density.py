@@ -15,7 +15,7 @@ from lerobot.optim.optimizers import AdamWConfig
 from lerobot.utils.constants import ACTION
 
 from idbf_lr.policies.checks import require_feature, require_image_feature
-from idbf_lr.policies.networks import ACTIVATIONS, ENCODER_TYPES, encoder_halvings
+from idbf_lr.policies.networks import ACTIVATIONS
 
 CONDITIONS = ("state", "image")
 
@@ -31,7 +31,7 @@ class BCDensityConfig(PreTrainedConfig):
     """
 
     # Inputs / outputs.
-    condition_on: str = "state"  # "state" (privileged observation.state) or "image"
+    condition_on: str = "state"  # "state" (privileged observation.state, (s,)) or "image" ((C, H, W))
     state_key: str = "observation.state"
     image_key: str = "observation.image"
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -46,9 +46,7 @@ class BCDensityConfig(PreTrainedConfig):
     num_components: int = 5  # M
     hidden_dims: tuple[int, ...] = (256, 256)  # MLP trunk on the (encoded) condition
     activation: str = "relu"
-    encoder_type: str = "conv"  # image conditioning only: "conv" or "spatial_softmax"
-    conv_channels: tuple[int, ...] = (32, 32, 64, 64)  # image conditioning only
-    num_keypoints: int = 16  # image conditioning, spatial_softmax only
+    conv_channels: tuple[int, ...] = (32, 32, 64, 64)  # image conditioning only: one stride-2 conv each
     image_feature_dim: int = 128  # image conditioning only
     min_std: float = 1e-2  # std = min_std + softplus(raw), in action units
 
@@ -69,10 +67,6 @@ class BCDensityConfig(PreTrainedConfig):
             raise ValueError(
                 f"`conv_channels` must be non-empty positive sizes, got {tuple(self.conv_channels)}."
             )
-        if self.encoder_type not in ENCODER_TYPES:
-            raise ValueError(f"`encoder_type` must be one of {ENCODER_TYPES}, got '{self.encoder_type}'.")
-        if self.num_keypoints < 1:
-            raise ValueError(f"`num_keypoints` must be >= 1, got {self.num_keypoints}.")
         if self.image_feature_dim < 1:
             raise ValueError(f"`image_feature_dim` must be >= 1, got {self.image_feature_dim}.")
         if not self.min_std > 0:
@@ -136,8 +130,7 @@ class BCDensityConfig(PreTrainedConfig):
         if self.condition_on == "state":
             ft = require_feature(self.input_features, self.state_key, FeatureType.STATE, "input", ndim=1)
             return tuple(int(s) for s in ft.shape)
-        halvings = encoder_halvings(self.encoder_type, self.conv_channels)
-        return require_image_feature(self.input_features, self.image_key, halvings)
+        return require_image_feature(self.input_features, self.image_key, len(self.conv_channels))
 
     @property
     def action_dim(self) -> int:

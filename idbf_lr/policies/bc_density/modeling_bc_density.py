@@ -13,6 +13,7 @@ Notation: B batch, N candidates per state, M components, m action dim.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -23,7 +24,8 @@ from torch import Tensor, nn
 
 from idbf_lr.policies.bc_density.configuration_bc_density import BCDensityConfig
 from idbf_lr.policies.checks import CheckedLoadingMixin, check_dataset_features
-from idbf_lr.policies.networks import as_float, make_image_encoder, mlp
+from idbf_lr.policies.loading import checkpoint_config
+from idbf_lr.policies.networks import ConvImageEncoder, as_float, mlp
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -56,13 +58,8 @@ class MixtureDensityNetwork(nn.Module):
         self.min_std = config.min_std
         shape = config.condition_shape
         if config.condition_on == "image":
-            self.condition_encoder: nn.Module = make_image_encoder(
-                config.encoder_type,
-                shape,
-                config.conv_channels,
-                config.image_feature_dim,
-                config.num_keypoints,
-                config.activation,
+            self.condition_encoder: nn.Module = ConvImageEncoder(
+                shape, config.conv_channels, config.image_feature_dim, config.activation
             )
             in_dim = config.image_feature_dim
         else:
@@ -108,6 +105,12 @@ class BCDensityPolicy(CheckedLoadingMixin, PreTrainedPolicy):
         self.config: BCDensityConfig = config
         self.model = MixtureDensityNetwork(config)
         self.reset()
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any):  # type: ignore[override]
+        """The checked loader; a checkpoint's own config is read by ``read_config`` (older configs)."""
+        config = checkpoint_config(pretrained_name_or_path, cls.name, config)
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
 
     def get_optim_params(self) -> Any:
         return self.parameters()
