@@ -63,7 +63,7 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
     monkeypatch.setattr(policy.sampler, "candidate_log_density", fake)
     captured = record_rand(monkeypatch)
     x_safe = torch.randn(5, policy.latent_dim)
-    x_unsafe, _, kept_fraction, _ = policy.sampler.sample(x_safe, torch.zeros(5, 2))
+    x_unsafe, kept_fraction, _ = policy.sampler.sample(x_safe, torch.zeros(5, 2))
     candidates = captured["u"] * 2 - 1
     low = candidates[..., 0] <= 0
     assert x_unsafe.shape == (int(low.sum()), policy.latent_dim)
@@ -73,7 +73,7 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
         :, -1
     ]
     torch.testing.assert_close(x_unsafe, expected)
-    assert not x_unsafe.requires_grad  # detach_contrastive: samples are data for B
+    assert not x_unsafe.requires_grad  # samples are data for B, not a path into the world model
 
 
 def test_support_test_drops_candidates_that_land_back_on_the_data(monkeypatch):
@@ -141,85 +141,6 @@ def test_uniform_horizon_puts_each_sample_on_its_candidates_path(monkeypatch):
     assert len(set(distance.argmin(dim=1).tolist())) > 1
 
 
-def test_graded_targets_ask_b_to_fall_linearly_with_the_steps_off_the_data(monkeypatch):
-    torch.manual_seed(0)
-    steps, eps_safe, eps_unsafe = 6, 0.1, 0.3
-    policy = IDBFPolicy(
-        tiny_config(
-            num_candidates=8,
-            contrastive_steps=steps,
-            contrastive_horizon="uniform",
-            contrastive_target="graded",
-            eps_safe=eps_safe,
-            eps_unsafe=eps_unsafe,
-            dynamics_hidden_dims=(),
-        )
-    )
-    monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
-    x_safe = torch.randn(4, policy.latent_dim)
-    rng_state = torch.get_rng_state()
-    x_unsafe, targets, kept, _ = policy.sampler.sample(x_safe, torch.zeros(4, 2))
-    assert targets.shape == (32,) and kept.item() == 1.0
-    torch.set_rng_state(rng_state)
-    candidates = torch.rand(4, 8, 2) * 2 - 1
-    paths = policy.model.predict(
-        x_safe.repeat_interleave(8, 0), candidates.reshape(32, 1, 2).expand(-1, steps, -1)
-    )
-    k = (paths[:, 1:] - x_unsafe[:, None]).norm(dim=-1).argmin(dim=1) + 1  # each sample's horizon
-    torch.testing.assert_close(targets, (eps_safe + eps_unsafe) * k.float() / steps - eps_safe)
-    # The hinge uses each sample's own target: B at exactly -target costs nothing, above it costs.
-    terms = idbf_loss_terms(torch.ones(2), -targets, torch.zeros(2), eps_safe, targets, 0.0, ClassK())
-    assert terms["unsafe"].item() == pytest.approx(0.0, abs=1e-7)
-    terms = idbf_loss_terms(torch.ones(2), -targets + 0.5, torch.zeros(2), eps_safe, targets, 0.0, ClassK())
-    assert terms["unsafe"].item() == pytest.approx(0.5)
-    constant = IDBFPolicy(tiny_config(num_candidates=8, contrastive_steps=steps, eps_unsafe=eps_unsafe))
-    monkeypatch.setattr(
-        constant.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0)
-    )
-    _, targets, *_ = constant.sampler.sample(x_safe, torch.zeros(4, 2))
-    torch.testing.assert_close(targets, torch.full((32,), eps_unsafe))  # the paper's default
-
-
-def test_perturbed_candidates_stay_near_the_demonstrated_action(monkeypatch):
-    torch.manual_seed(0)
-    policy = IDBFPolicy(
-        tiny_config(
-            num_candidates=64, candidate_sampling="perturbed", candidate_noise_std=0.1, contrastive_steps=1
-        )
-    )
-    seen = {}
-
-    def keep_all(condition, candidates):
-        seen["u"] = candidates
-        return torch.full(candidates.shape[:-1], -10.0)
-
-    monkeypatch.setattr(policy.sampler, "candidate_log_density", keep_all)
-    u_safe = torch.tensor([[0.5, -0.5], [0.95, 0.0]])
-    x_unsafe, *_ = policy.sampler.sample(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2), u_safe)
-    assert x_unsafe.shape == (128, policy.latent_dim)
-    u = seen["u"]
-    assert u.shape == (2, 64, 2) and u.abs().max() <= 1.0
-    torch.testing.assert_close(u[0].mean(0), u_safe[0], atol=0.05, rtol=0)
-    assert u[0].std(0).min() > 0.05 and u[0].std(0).max() < 0.15
-    with pytest.raises(ValueError, match="u_safe"):
-        policy.sampler.sample(torch.zeros(2, policy.latent_dim), torch.zeros(2, 2))
-
-
-def test_latent_negatives_are_off_the_data_by_the_margin_in_std_units():
-    torch.manual_seed(0)
-    policy = IDBFPolicy(
-        tiny_config(latent_negatives=3, latent_negative_scale=1.0, latent_negative_margin=0.5)
-    )
-    x_safe = torch.randn(200, policy.latent_dim) * torch.linspace(0.1, 3.0, policy.latent_dim) + 2.0
-    negatives = policy.sampler.latent_negatives(x_safe)
-    assert 0 < negatives.shape[0] <= 600 and negatives.shape[1] == policy.latent_dim
-    std = x_safe.std(dim=0)
-    nearest = torch.cdist(negatives / std, x_safe / std).min(dim=1).values
-    assert torch.all(nearest > 0.5 - 1e-4)
-    off = IDBFPolicy(tiny_config())  # the paper's default: no latent negatives
-    assert off.sampler.latent_negatives(x_safe).shape == (0, off.latent_dim)
-
-
 def keep_every_candidate_batch(policy: IDBFPolicy, monkeypatch) -> dict[str, torch.Tensor]:
     """Make the BC density keep every candidate (state-conditioned) and return a random sequence batch."""
     monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -10.0))
@@ -266,36 +187,42 @@ def test_frozen_world_model_trains_only_the_barrier(monkeypatch):
         torch.testing.assert_close(v, before[k])
 
 
-def test_barrier_input_normalization_is_fitted_once_from_the_first_training_batch(monkeypatch):
-    torch.manual_seed(0)
-    policy = IDBFPolicy(tiny_config(num_candidates=4, freeze_world_model=True, normalize_barrier_input=True))
-    batch = keep_every_candidate_batch(policy, monkeypatch)
-    barrier = policy.barrier_net
-    assert not barrier.input_normalization_fitted
-    policy.train()
-    policy(batch)
-    with torch.no_grad():
-        latents = policy.model.encode_sequence(batch[IMG], batch["action"]).flatten(0, 1)
-    torch.testing.assert_close(barrier.input_mean, latents.mean(0))
-    torch.testing.assert_close(barrier.input_std, latents.std(0))
-    policy(keep_every_candidate_batch(policy, monkeypatch))  # a second batch does not move them
-    torch.testing.assert_close(barrier.input_mean, latents.mean(0))
-    assert {"barrier_net.input_mean", "barrier_net.input_std"} <= set(policy.state_dict())
-    plain = IDBFPolicy(tiny_config(num_candidates=4, freeze_world_model=True)).train()  # the default: off
-    plain(keep_every_candidate_batch(plain, monkeypatch))
-    assert not plain.barrier_net.input_normalization_fitted
-    torch.testing.assert_close(plain.barrier_net.input_std, torch.ones(plain.latent_dim))
-
-
-def test_closed_form_barrier_gradient_includes_the_input_normalization():
+def test_closed_form_barrier_gradient_matches_autograd_on_tiny_latents():
     torch.manual_seed(0)
     policy = IDBFPolicy(tiny_config())
-    policy.barrier_net.fit_input_normalization(torch.randn(50, policy.latent_dim) * 0.05 + 1.0)
     x = torch.randn(7, policy.latent_dim) * 0.05 + 1.0
     value, grad = policy.barrier_with_gradient(x)
     auto_value, auto_grad = policy.barrier_net.value_and_gradient(x, create_graph=True)
     torch.testing.assert_close(value, auto_value.detach())
     torch.testing.assert_close(grad, auto_grad.detach())
+
+
+def test_an_older_checkpoint_with_an_identity_input_standardisation_loads_and_any_other_is_refused(tmp_path):
+    """Older checkpoints saved the buffers of a removed barrier-input standardisation: dropped when they are
+    the identity (B unchanged), a one-line ValueError naming the variant otherwise."""
+    from safetensors.torch import load_file, save_file
+
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config()).eval()
+    policy.save_pretrained(tmp_path)
+    weights = tmp_path / "model.safetensors"
+    d = policy.latent_dim
+    state = load_file(weights)
+    state |= {
+        "barrier_net.input_mean": torch.zeros(d),
+        "barrier_net.input_std": torch.ones(d),
+        "barrier_net.input_normalization_fitted": torch.ones((), dtype=torch.bool),
+    }
+    save_file(state, weights)
+    loaded = IDBFPolicy.from_pretrained(tmp_path)
+    assert not any(k.startswith("barrier_net.input_") for k in loaded.state_dict())
+    x = torch.randn(5, d)
+    torch.testing.assert_close(loaded.barrier(x), policy.barrier(x), rtol=0, atol=0)
+    state["barrier_net.input_std"] = torch.full((d,), 2.0)
+    save_file(state, weights)
+    with pytest.raises(ValueError, match="normalize_barrier_input.*removed") as info:
+        IDBFPolicy.from_pretrained(tmp_path)
+    assert "\n" not in str(info.value)
 
 
 def test_barrier_envelope_tracks_the_training_latents_and_bounds_the_safe_set(monkeypatch, tmp_path):
@@ -357,12 +284,8 @@ def test_an_envelope_config_on_a_checkpoint_without_one_warns(tmp_path, caplog):
 
 
 def test_bad_idbf_values_raise_value_errors_naming_them():
-    with pytest.raises(ValueError, match="candidate_sampling"):
-        tiny_config(candidate_sampling="gaussian")
     with pytest.raises(ValueError, match="contrastive_horizon"):
         tiny_config(contrastive_horizon="random")
-    with pytest.raises(ValueError, match="contrastive_target"):
-        tiny_config(contrastive_target="steep")
     with pytest.raises(ValueError, match="threshold_mode"):
         tiny_config(threshold_mode="magic")
     with pytest.raises(ValueError, match="density_threshold"):

@@ -158,14 +158,14 @@ def test_frozen_dynamics_make_state_error_equal_the_constant_baseline() -> None:
     torch.testing.assert_close(terms["rec2"], rec2.mean(), rtol=1e-5, atol=1e-8)
 
 
-@pytest.mark.parametrize("image_error", ["mean", "sum"])
-def test_loss_terms_match_a_literal_reading_of_the_dynamics_loss(image_error: str) -> None:
-    """eq. dynamics-loss term by term, looping over windows j and steps k with the public API."""
-    cfg = tiny_config(ensemble_size=3, image_error=image_error, T_pred=3, N_dyn=2)
+def test_loss_terms_match_a_literal_reading_of_the_dynamics_loss() -> None:
+    """eq. dynamics-loss term by term, looping over windows j and steps k with the public API; image errors
+    are per-pixel means."""
+    cfg = tiny_config(ensemble_size=3, T_pred=3, N_dyn=2)
     model = LatentWorldModel(cfg)
     images, actions = random_sequences(cfg, batch=2)
     _, terms = model.loss(images, actions)
-    pix = 1.0 if image_error == "sum" else float(images[0, 0].numel())
+    pix = float(images[0, 0].numel())
     with torch.no_grad():
         x_prev, u_prev, xs = torch.zeros(2, 2), torch.zeros(2, 2), []
         for t in range(cfg.sequence_length):  # x_t = E(I_t, x_{t-1}, u_{t-1}), zeros before the start
@@ -287,7 +287,6 @@ def test_save_load_round_trip_gives_identical_outputs(tmp_path) -> None:
         ("dt", -0.02),
         ("ode_method", "leapfrog"),
         ("ode_substeps", 0),
-        ("image_error", "max"),
         ("w_state", -1.0),
         ("w_one_step", -0.5),
         ("encoder_prior", "kalman"),
@@ -474,29 +473,6 @@ def test_warmup_frames_are_encoded_but_left_out_of_the_loss():
         model.multiple_shooting_errors(images[:, 3:], actions[:, 3:])
     with pytest.raises(ValueError, match="warmup_frames"):
         tiny_config(warmup_frames=-1)
-
-
-def test_frame_difference_encoder_sees_motion_and_a_filter_tracker_reproduces_training():
-    """With frame_difference the CNN reads [I_k, I_k - I_{k-1}]; the filter's tracker keeps I_{k-1} and
-    gets the same latents as encode_sequence, also after one env of the batch restarts."""
-    from idbf_lr.filters.latent import LatentTracker
-
-    torch.manual_seed(0)
-    config = tiny_config(frame_difference=True)
-    policy = LatentWorldModelPolicy(config).eval()
-    images, actions = random_sequences(config, batch=2)
-    expected = policy.model.encode_sequence(images, actions)
-    still = policy.model.encode_sequence(images[:, :1].expand_as(images).contiguous(), actions)
-    assert not torch.allclose(expected[:, 1], still[:, 1])  # motion changes the latent
-    tracker = LatentTracker(policy.model)
-    assert tracker.uses_previous_image
-    for k in range(images.shape[1]):
-        x = tracker.encode(images[:, k])
-        torch.testing.assert_close(x, expected[:, k])
-        tracker.commit(x, actions[:, k])
-    tracker.reset([1])  # env 1 starts a new episode on the same sequence
-    x = tracker.encode(images[:, 0])
-    torch.testing.assert_close(x[1], expected[1, 0])
 
 
 def test_proprio_encoder_reads_only_the_chosen_state_entries_and_a_tracker_reproduces_training():

@@ -7,20 +7,22 @@ policy's ``barrier`` / ``barrier_with_gradient``.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor, nn
 
 from idbf_lr.policies.networks import mlp, scalar_mlp_value_and_gradient
 
+# Buffers of an input standardisation that older checkpoints saved (the identity unless its removed config
+# flag `normalize_barrier_input` was on).
+REMOVED_BUFFERS = ("input_mean", "input_std", "input_normalization_fitted")
+
 
 class Barrier(nn.Module):
-    """B(x) = MLP((x - mean) / std) - envelope_weight * q(x) / d: d -> hidden -> 1, linear output.
+    """B(x) = MLP(x) - envelope_weight * q(x) / d: x (..., d) -> B (...), MLP d -> hidden -> 1, linear output.
 
-    `mean`, `std` (d,) are buffers saved with the weights: identity unless `fit_input_normalization` sets
-    them (`normalize_barrier_input`: from the first training batch). Latents can be tiny (a std of 0.05
-    per dimension in driving), so an MLP fed raw latents is nearly linear over the data.
-
-    The envelope (variant, `envelope_weight` > 0) is q(x) = (x - mu)^T Sigma^-1 (x - mu), the squared
+    The envelope (`envelope_weight` > 0) is q(x) = (x - mu)^T Sigma^-1 (x - mu), the squared
     Mahalanobis distance to the training latents (running mean mu and covariance Sigma, updated by
     `observe` in training, saved with the weights), divided by d so it averages 1 on the data. An MLP with
     bounded slope grows at most linearly, so the quadratic makes {B >= 0} bounded: B is negative far from
@@ -37,22 +39,12 @@ class Barrier(nn.Module):
     ) -> None:
         super().__init__()
         self.net = mlp(latent_dim, hidden_dims, 1, activation)
-        self.register_buffer("input_mean", torch.zeros(latent_dim))
-        self.register_buffer("input_std", torch.ones(latent_dim))
-        self.register_buffer("input_normalization_fitted", torch.zeros((), dtype=torch.bool))
         self.envelope_weight, self.envelope_momentum = envelope_weight, envelope_momentum
         if envelope_weight > 0:  # only then, so checkpoints without the envelope keep their state dict
             self.register_buffer("envelope_mean", torch.zeros(latent_dim))
             self.register_buffer("envelope_covariance", torch.eye(latent_dim))
             self.register_buffer("envelope_precision", torch.eye(latent_dim))
             self.register_buffer("envelope_fitted", torch.zeros((), dtype=torch.bool))
-
-    @torch.no_grad()
-    def fit_input_normalization(self, x: Tensor) -> None:
-        """Set mean and std (clamped to >= 1e-6) from latents x (N, d), N >= 2."""
-        self.input_mean.copy_(x.mean(dim=0))
-        self.input_std.copy_(x.std(dim=0).clamp_min(1e-6))
-        self.input_normalization_fitted.fill_(True)
 
     @torch.no_grad()
     def observe(self, x: Tensor) -> None:
@@ -90,12 +82,9 @@ class Barrier(nn.Module):
         scale = self.envelope_weight / x.shape[-1]
         return scale * (scaled * centred).sum(-1), 2.0 * scale * scaled
 
-    def _normalise(self, x: Tensor) -> Tensor:
-        return (x - self.input_mean) / self.input_std
-
     def forward(self, x: Tensor) -> Tensor:
         """x (..., d) -> B (...)."""
-        value = self.net(self._normalise(x)).squeeze(-1)
+        value = self.net(x).squeeze(-1)
         if self.envelope_weight > 0:
             value = value - self.envelope(x)[0]
         return value
@@ -108,8 +97,7 @@ class Barrier(nn.Module):
         """
         if not create_graph:
             x = x.detach()
-            value, grad = scalar_mlp_value_and_gradient(self.net, self._normalise(x))
-            grad = grad / self.input_std
+            value, grad = scalar_mlp_value_and_gradient(self.net, x)
             if self.envelope_weight > 0:
                 penalty, penalty_grad = self.envelope(x)
                 value, grad = value - penalty, grad - penalty_grad
@@ -120,3 +108,17 @@ class Barrier(nn.Module):
             value = self(x)
             (grad,) = torch.autograd.grad(value.sum(), x, create_graph=create_graph)
         return value, grad
+
+    def _load_from_state_dict(
+        self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any
+    ) -> None:
+        """Drop `REMOVED_BUFFERS` of an older checkpoint when they are the identity (mean 0, std 1); raise a
+        one-line ValueError otherwise (its B depends on them)."""
+        old = {name: state_dict.pop(prefix + name, None) for name in REMOVED_BUFFERS}
+        mean, std = old["input_mean"], old["input_std"]
+        if (mean is not None and bool(mean.any())) or (std is not None and not bool((std == 1).all())):
+            raise ValueError(
+                f"weights '{prefix}input_mean' / 'input_std' standardise the barrier's input "
+                "(normalize_barrier_input): that idbf variant was removed (see docs/journal for its results)."
+            )
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)

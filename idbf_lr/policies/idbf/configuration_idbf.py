@@ -32,7 +32,6 @@ WORLD_MODEL_ARCHITECTURE_FIELDS = (
     "dynamics_hidden_dims",
     "dynamics_activation",
     # What the encoder reads and how it recurses: a barrier must see the latents its world model made.
-    "frame_difference",
     "state_key",
     "proprio_state_indices",
     "proprio_in_latent",
@@ -51,95 +50,71 @@ class IDBFConfig(LatentWorldModelConfig):
 
     L_iDBF = w_safe mean[eps_safe - B(x_safe)]+ + w_unsafe mean[eps_unsafe + B(x_unsafe)]+
            + w_ascent mean[eps_ascent - (dB/dx (f + g u_safe) + alpha B(x_safe))]+
-    x_safe, u_safe: every encoded frame of the sampled sequences and its action. x_unsafe: for each
-    x_safe, `num_candidates` actions uniform in the action box, kept where the frozen BC density
+    x_safe, u_safe: every encoded frame (d,) of the sampled sequences and its action (m,). x_unsafe: for
+    each x_safe, `num_candidates` actions uniform in the action box, kept where the frozen BC density
     pi_BC(u | s) < `density_threshold`, propagated `contrastive_steps` x dt through f + g u (paper: 1).
+    B is unitless; dB/dx (f + g u) and alpha B are per second. Inputs and outputs are the world model's:
+    the barrier reads only the latent, the BC density its own condition (the raw state or the image).
     """
-
-    # Inputs / outputs: the world model's (the raw state is the BC density's condition, whose checkpoint
-    # normalises it itself, and the encoder's proprioception if `proprio_state_indices` is set; never the
-    # barrier's input).
-
-    # lerobot-train prints only the total loss (the per-term logs go to wandb): every this many training
-    # batches the policy also logs each L_iDBF term and the kept fraction to the console (0: never).
-    log_terms_freq: int = 100
 
     # Checkpoints this one builds on.
     bc_density_path: str | None = None  # frozen bc_density checkpoint (required for training)
     world_model_path: str | None = None  # optional latent_world_model checkpoint to warm-start from
 
-    # Barrier architecture.
+    # Barrier architecture: B(x) = MLP(x) - barrier_envelope_weight * q(x) / d.
     barrier_hidden_dims: tuple[int, ...] = (64, 64)
     barrier_activation: str = "tanh"  # smooth, so dB/dx is continuous for the QP
-    # Variant: B sees (x - mean) / std with the first training batch's latent statistics (saved with the
-    # weights). Off: on driving it separated B on data from B on x_unsafe more but ranked the rendered
-    # collision states worse (AUC 0.55-0.71 vs 0.86; docs/RESULTS.md, "Driving variants tried").
-    normalize_barrier_input: bool = False
-    # Variant: B = MLP(x) - w q(x) / d, q the squared Mahalanobis distance to the training latents (running
-    # mean and covariance, momentum below, saved with the weights), so {B >= 0} is bounded and B falls off
-    # the data in every direction. 0: the paper's plain MLP.
+    # q(x): the squared Mahalanobis distance to the training latents (running mean and covariance, updated
+    # with momentum `barrier_envelope_momentum` per training batch, saved with the weights), so {B >= 0}
+    # is bounded. 0: the paper's plain MLP.
     barrier_envelope_weight: float = 0.0
     barrier_envelope_momentum: float = 0.01
 
-    # L_iDBF (paper eq. cbf-loss).
+    # L_iDBF (paper eq. cbf-loss) and the joint loss L_iDBF + w_dyn L_dyn.
     eps_safe: float = 0.1
     eps_unsafe: float = 0.1
-    eps_ascent: float = 0.1
+    eps_ascent: float = 0.1  # 1/s
     w_safe: float = 1.0
     w_unsafe: float = 1.0
     w_ascent: float = 1.0
-    w_dyn: float = 1.0  # weight of L_dyn in the joint loss
-    # Two-stage variant: keep the warm-started world model (`world_model_path`) fixed and train B alone
-    # on L_iDBF (no L_dyn; about 3x cheaper per step). The paper trains jointly (False).
-    freeze_world_model: bool = False
-    alpha: float = 1.0  # gamma(B) = alpha * B, shared with the filter
-    # Run-time margin b0 the filter uses by default (gamma = alpha (B - b0)); not used in training. 0 is
-    # the paper; set it after training from validation rollouts (docs/RESULTS.md says how we chose ours).
-    filter_margin: float = 0.0
-    # Run-time tracker settings the filter uses by default (not used in training): how many frames the
-    # latent remembers (0: unbounded, the paper's recursion; `FiniteMemoryTracker`) and for how many steps
-    # after a reset it does not fall back on B (`OutOfDistributionConfig.settle_steps`).
-    filter_memory_frames: int = 0
-    filter_settle_steps: int = 0
+    w_dyn: float = 1.0
+    alpha: float = 1.0  # 1/s, gamma(B) = alpha * B, shared with the filter
 
+    # Contrastive sampler.
     # The action box (m,) each, dataset action units, that candidates are drawn from and a filter built
     # from this checkpoint clips to; None: [-1, 1]^m (what the project's collectors store). `idbf-lr train`
     # on a dataset of its own (no --env) records the dataset's action min and max here.
     action_low: list[float] | None = None
     action_high: list[float] | None = None
-
-    # Contrastive sampler.
     num_candidates: int = 16
     density_threshold: float = 0.05  # keep u with pi_BC(u | s) below this (action-units density)
     threshold_mode: str = "density"  # "density" (paper) or "ratio": pi_BC(u | s) / p(u) below threshold
     contrastive_steps: int = 1  # dt steps to propagate kept candidates (paper: 1)
-    # "uniform": candidates uniform in the action box (paper); "perturbed": the demonstrated action plus
-    # Gaussian noise of std `candidate_noise_std` (action units), clipped to the box, so x_unsafe starts
-    # with small deviations from the data (shallow drifts towards the boundary).
-    candidate_sampling: str = "uniform"
-    candidate_noise_std: float = 0.5
     # "fixed": every kept candidate is propagated `contrastive_steps` (paper); "uniform": each one a
     # horizon drawn from 1..contrastive_steps, so x_unsafe covers the whole path off the data.
     contrastive_horizon: str = "fixed"
-    # "constant": every x_unsafe must reach B <= -eps_unsafe (paper); "graded": a sample k of K steps off
-    # the data must reach B <= eps_safe - (eps_safe + eps_unsafe) k / K, so B declines along off-data
-    # drives (use with contrastive_horizon="uniform") instead of dropping right next to the data.
-    contrastive_target: str = "constant"
-    detach_contrastive: bool = True  # x_unsafe as data: the unsafe term trains B only, not f, g or E
-    # Latent-space negatives (variant, off in the paper): per x_safe, `latent_negatives` points
-    # x_safe + scale * std * eps (std: the batch's per-dimension latent spread), kept as extra x_unsafe when
-    # farther than `latent_negative_margin` (same std units) from every x_safe of the batch. They push B
-    # down off the data manifold in the directions f + g u never reaches.
-    latent_negatives: int = 0
-    latent_negative_scale: float = 0.5
-    latent_negative_margin: float = 0.2
-    # Support test (variant, off in the paper: 0): a propagated candidate stays an x_unsafe only if it
-    # lands farther than `support_margin` (in units of the latents' per-dimension std) from every one of
-    # the last `support_bank_size` safe latents. An unlikely action that brings the state back onto the
-    # data (full speed into the room's interior) is not a way out of distribution; without the test its
-    # x_unsafe sits among the x_safe and drags B down inside the data.
+    # Support test: a propagated candidate stays an x_unsafe only if it lands farther than `support_margin`
+    # (in units of the latents' per-dimension std) from every one of the last `support_bank_size` safe
+    # latents, so an unlikely action that leads back onto the data does not push B down there. 0: off
+    # (the paper).
     support_margin: float = 0.0
     support_bank_size: int = 8192
+
+    # Training.
+    # Keep the warm-started world model (`world_model_path`) fixed and train B alone on L_iDBF (no L_dyn).
+    # False: the paper's joint training.
+    freeze_world_model: bool = False
+    # Every this many training batches the policy logs each L_iDBF term and the kept fraction to the
+    # console (lerobot-train prints only the total loss); 0: never.
+    log_terms_freq: int = 100
+
+    # Filter run-time settings: defaults a filter built from this checkpoint uses (not used in training).
+    filter_margin: float = 0.0  # b0 in gamma = alpha (B - b0); 0: the paper
+    # Frames the filter's latent remembers (`LatentTracker`; 0: unbounded, the paper's recursion).
+    filter_memory_frames: int = 0
+    # Steps after a reset during which the filter does not fall back on B
+    # (`OutOfDistributionConfig.settle_steps`).
+    filter_settle_steps: int = 0
 
     @property
     def batch_keys(self) -> tuple[str, ...]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from torch import Tensor
 
-from idbf_lr.certificate.class_k import ClassK
+from idbf_lr.certificate.lie import ClassK
 
 
 def hinge(x: Tensor) -> Tensor:
@@ -24,7 +24,7 @@ def idbf_loss_terms(
     b_unsafe: Tensor,
     barrier_derivative: Tensor,
     eps_safe: float,
-    eps_unsafe: float | Tensor,
+    eps_unsafe: float,
     eps_ascent: float,
     gamma: ClassK,
 ) -> dict[str, Tensor]:
@@ -34,7 +34,6 @@ def idbf_loss_terms(
         b_safe: (N_safe,) B(x_safe).
         b_unsafe: (N_unsafe,) B(x_unsafe); empty gives a zero term.
         barrier_derivative: (N_safe,) dB/dt = dB/dx (f(x_safe) + g(x_safe) u_safe), 1/s.
-        eps_unsafe: a float, or (N_unsafe,) per-sample targets (`contrastive_target="graded"`).
         gamma: the class-K function of the ascent condition.
     """
     unsafe = hinge(eps_unsafe + b_unsafe).mean() if b_unsafe.numel() else b_safe.new_zeros(())

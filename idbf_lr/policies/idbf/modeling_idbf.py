@@ -19,9 +19,8 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION
 from torch import Tensor
 
-from idbf_lr.certificate.class_k import ClassK
-from idbf_lr.certificate.lie import barrier_derivative, lie_derivatives
-from idbf_lr.policies.checks import check_checkpoint_exists, check_checkpoint_type, safetensors_shapes
+from idbf_lr.certificate.lie import ClassK, barrier_derivative, lie_derivatives
+from idbf_lr.policies.checks import safetensors_shapes
 from idbf_lr.policies.idbf.barrier import Barrier
 from idbf_lr.policies.idbf.configuration_idbf import WORLD_MODEL_ARCHITECTURE_FIELDS, IDBFConfig
 from idbf_lr.policies.idbf.loss import idbf_loss_terms
@@ -30,6 +29,7 @@ from idbf_lr.policies.latent_world_model.modeling_latent_world_model import (
     LatentWorldModel,
     WorldModelSurface,
 )
+from idbf_lr.policies.loading import checkpoint_config
 from idbf_lr.policies.networks import as_float
 
 
@@ -175,6 +175,11 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
         """Steps after a reset the filter does not fall back on B by default."""
         return self.config.filter_settle_steps
 
+    @property
+    def action_box(self) -> tuple[list[float], list[float]]:
+        """``(low (m,), high (m,))``: the action box the barrier was trained in, env units."""
+        return self.config.action_box
+
     def encode_still(self, image: Tensor, iterations: int = 5, state: Tensor | None = None) -> Tensor:
         """Latent of a robot at rest: iterate x <- E(I, x, 0) from x = 0; image (B, C, H, W) -> (B, d).
 
@@ -217,11 +222,9 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
         x_safe = latents.flatten(0, 1)[keep_rows]
         u_safe = actions.flatten(0, 1)[keep_rows]
         condition = self.sampler.condition(batch.get(cfg.state_key), images).flatten(0, 1)[keep_rows]
-        if cfg.normalize_barrier_input and self.training and not self.barrier_net.input_normalization_fitted:
-            self.barrier_net.fit_input_normalization(x_safe.detach())
         if self.training:
             self.barrier_net.observe(x_safe)
-        samples = self.sampler.sample(x_safe, condition, u_safe)
+        samples = self.sampler.sample(x_safe, condition)
 
         b_safe, grad = self.barrier_net.value_and_gradient(x_safe, create_graph=True)
         lie_f, lie_g = lie_derivatives(grad, *self.model.dynamics(x_safe))
@@ -231,7 +234,7 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
             b_unsafe,
             barrier_derivative(lie_f, lie_g, u_safe),
             cfg.eps_safe,
-            samples.targets,
+            cfg.eps_unsafe,
             cfg.eps_ascent,
             self.gamma,
         )
@@ -274,12 +277,7 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
     @classmethod
     def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any):  # type: ignore[override]
         """LeRobot's loader, with one-line errors for a missing folder, another policy type or bad weights."""
-        check_checkpoint_exists(pretrained_name_or_path, cls.name)
-        check_checkpoint_type(pretrained_name_or_path, cls.name)
-        if config is None:
-            from lerobot.configs.policies import PreTrainedConfig
-
-            config = PreTrainedConfig.from_pretrained(pretrained_name_or_path)
+        config = checkpoint_config(pretrained_name_or_path, cls.name, config)
         config.world_model_path = None  # the checkpoint's own weights replace any warm start
         policy = super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
         barrier = policy.barrier_net

@@ -3,7 +3,8 @@
 Where this sits: the trainer's side of dataset -> trainer -> checkpoint. Per safe latent x_safe it draws
 candidate actions, keeps those the frozen BC density finds unlikely at that state (pi_BC(u | s) below a
 threshold, or its ratio to the action marginal), and propagates each kept one through the world
-model's learned f + g u (paper: one dt; variants: longer horizons, graded targets, latent negatives).
+model's learned f + g u (paper: one dt; here optionally longer, fixed or random horizons, and a support
+test that drops samples landing back on the data).
 The BC density is a separate ``bc_density`` checkpoint, loaded on first use and never saved with the
 iDBF.
 """
@@ -23,41 +24,23 @@ if TYPE_CHECKING:
 
 THRESHOLD_MODES = ("density", "ratio")
 HORIZON_MODES = ("fixed", "uniform")
-TARGET_MODES = ("constant", "graded")
-CANDIDATE_MODES = ("uniform", "perturbed")
 
 
 @dataclass(frozen=True)
 class ContrastiveSamplerConfig:
     """How x_unsafe is made: the fields of the same names on ``IDBFConfig`` (defaults and docs there and in
     the README), read off it by ``from_config``.
-
-    ``eps_safe`` and ``eps_unsafe`` set the targets ``B(x_unsafe) <= -target`` the samples get.
     """
 
     num_candidates: int
     density_threshold: float
     threshold_mode: str
     contrastive_steps: int
-    candidate_sampling: str
-    candidate_noise_std: float
     contrastive_horizon: str
-    contrastive_target: str
-    detach_contrastive: bool
-    latent_negatives: int
-    latent_negative_scale: float
-    latent_negative_margin: float
     support_margin: float
     support_bank_size: int
-    eps_safe: float
-    eps_unsafe: float
 
     def __post_init__(self) -> None:
-        if self.latent_negatives < 0 or self.latent_negative_scale <= 0 or self.latent_negative_margin < 0:
-            raise ValueError(
-                "`latent_negatives` must be >= 0, `latent_negative_scale` > 0 and `latent_negative_margin` >= 0, "
-                f"got {self.latent_negatives}, {self.latent_negative_scale}, {self.latent_negative_margin}."
-            )
         if self.support_margin < 0 or self.support_bank_size < 1:
             raise ValueError(
                 "`support_margin` must be >= 0 and `support_bank_size` >= 1, "
@@ -69,11 +52,7 @@ class ContrastiveSamplerConfig:
             )
         if not self.density_threshold > 0:
             raise ValueError(f"`density_threshold` must be > 0, got {self.density_threshold}.")
-        if not self.candidate_noise_std > 0:
-            raise ValueError(f"`candidate_noise_std` must be > 0, got {self.candidate_noise_std}.")
         for name, allowed in (
-            ("candidate_sampling", CANDIDATE_MODES),
-            ("contrastive_target", TARGET_MODES),
             ("contrastive_horizon", HORIZON_MODES),
             ("threshold_mode", THRESHOLD_MODES),
         ):
@@ -87,12 +66,11 @@ class ContrastiveSamplerConfig:
 
 
 class ContrastiveSamples(NamedTuple):
-    """``x_unsafe (N_kept, d)``, each sample's hinge target ``(N_kept,)`` (B is asked to reach
-    ``<= -target``), the fraction of candidates the density kept and the fraction of those the support
-    test kept (scalar tensors; 1 when ``support_margin`` is 0)."""
+    """``x_unsafe (N_kept, d)`` (without gradient: data for B, not a path into f, g or E), the fraction of
+    candidates the density kept and the fraction of those the support test kept (scalar tensors; 1 when
+    ``support_margin`` is 0)."""
 
     x_unsafe: Tensor
-    targets: Tensor
     kept_fraction: Tensor
     support_fraction: Tensor
 
@@ -177,87 +155,44 @@ class ContrastiveSampler:
         return self.candidate_log_density(condition, candidates) < math.log(self.config.density_threshold)
 
     def draw_candidates(self, n: int, u_safe: Tensor | None = None, device: Any = None) -> Tensor:
-        """(n, num_candidates, m) candidate actions in the action box, as `candidate_sampling` says.
+        """(n, num_candidates, m) candidate actions, uniform in the action box.
 
-        u_safe (n, m): the demonstrated actions, needed by `candidate_sampling="perturbed"`.
+        ``u_safe`` (n, m), the demonstrated actions, does not enter the draw; it is accepted so that callers
+        which pass it keep working.
         """
         cfg, m = self.config, self.action_dim
-        if cfg.candidate_sampling == "perturbed":
-            if u_safe is None:
-                raise ValueError('candidate_sampling="perturbed" needs the demonstrated actions u_safe')
-            noise = cfg.candidate_noise_std * torch.randn(n, cfg.num_candidates, m, device=u_safe.device)
-            if self.action_box is None:
-                return (u_safe.detach().unsqueeze(1) + noise).clamp(-1.0, 1.0)
-            low, high = (b.to(u_safe.device) for b in self.action_box)
-            return torch.maximum(torch.minimum(u_safe.detach().unsqueeze(1) + noise, high), low)
         if self.action_box is None:
             return torch.rand(n, cfg.num_candidates, m, device=device) * 2.0 - 1.0
         low, high = (b.to(device) for b in self.action_box)
         return low + torch.rand(n, cfg.num_candidates, m, device=device) * (high - low)
 
     def sample(self, x_safe: Tensor, condition: Tensor, u_safe: Tensor | None = None) -> ContrastiveSamples:
-        """Contrastive samples for safe latents x_safe (N, d).
-
-        condition (N, ...) is the BC density's input at the same frames; u_safe (N, m) the demonstrated
-        actions (needed by `candidate_sampling="perturbed"`). Targets are `eps_unsafe` except with
-        `contrastive_target="graded"`, where a candidate propagated k of K = `contrastive_steps` steps
-        gets (eps_safe + eps_unsafe) k / K - eps_safe: B is asked to fall linearly from eps_safe at the
-        data to -eps_unsafe after K steps off it. With `latent_negatives` on, the off-manifold samples
-        of `latent_negatives(x_safe)` follow the propagated candidates.
-        """
+        """Contrastive samples for safe latents x_safe (N, d); condition (N, ...) is the BC density's input
+        at the same frames (``u_safe`` as in ``draw_candidates``). Every x_unsafe gets the hinge target
+        B <= -eps_unsafe."""
         cfg = self.config
-        candidates = self.draw_candidates(x_safe.shape[0], u_safe, x_safe.device)
+        candidates = self.draw_candidates(x_safe.shape[0], device=x_safe.device)
         keep = self.keep(condition, candidates)
-        start = x_safe.detach() if cfg.detach_contrastive else x_safe
-        off_manifold = self.latent_negatives(x_safe)  # empty unless that variant is on
-        off_targets = off_manifold.new_full((off_manifold.shape[0],), cfg.eps_unsafe)
         rows, cols = keep.nonzero(as_tuple=True)
         one = keep.new_ones((), dtype=torch.float32)
         if rows.numel() == 0:
-            return ContrastiveSamples(off_manifold, off_targets, keep.float().mean(), one)
+            return ContrastiveSamples(x_safe.new_zeros(0, x_safe.shape[1]), keep.float().mean(), one)
         u = candidates[rows, cols]  # (N_kept, m)
         u_seq = u.unsqueeze(1).expand(-1, cfg.contrastive_steps, -1)
-        trajectory = self.world_model.predict(start[rows], u_seq)  # (N_kept, steps + 1, d)
+        with torch.no_grad():  # x_unsafe is data for B, not a path into f, g or E
+            trajectory = self.world_model.predict(x_safe[rows], u_seq)  # (N_kept, steps + 1, d)
         if cfg.contrastive_horizon == "uniform":
             horizon = torch.randint(1, cfg.contrastive_steps + 1, (rows.numel(),), device=x_safe.device)
         else:
             horizon = torch.full((rows.numel(),), cfg.contrastive_steps, device=x_safe.device)
         x_unsafe = trajectory[torch.arange(rows.numel(), device=x_safe.device), horizon]
-        if cfg.contrastive_target == "graded":
-            fraction = horizon.to(x_unsafe.dtype) / cfg.contrastive_steps
-            targets = (cfg.eps_safe + cfg.eps_unsafe) * fraction - cfg.eps_safe
-        else:
-            targets = x_unsafe.new_full((rows.numel(),), cfg.eps_unsafe)
-        if cfg.detach_contrastive:
-            x_unsafe = x_unsafe.detach()
         support_fraction = one
         if cfg.support_margin > 0:
             self.support_bank.add(x_safe)
             outside = self.support_bank.distance(x_unsafe) > cfg.support_margin
             support_fraction = outside.float().mean()
-            x_unsafe, targets = x_unsafe[outside], targets[outside]
-        if off_manifold.numel():
-            x_unsafe = torch.cat([x_unsafe, off_manifold])
-            targets = torch.cat([targets, off_targets.to(targets.dtype)])
-        return ContrastiveSamples(x_unsafe, targets, keep.float().mean(), support_fraction)
-
-    @torch.no_grad()
-    def latent_negatives(self, x_safe: Tensor) -> Tensor:
-        """Off-manifold x_unsafe (N_kept, d): noisy copies of x_safe (N, d) far from every x_safe.
-
-        Coordinates are scaled by the batch's per-dimension std, so `latent_negative_scale` and
-        `latent_negative_margin` are in units of the data's own spread.
-        """
-        cfg = self.config
-        if cfg.latent_negatives == 0 or x_safe.shape[0] < 2:
-            return x_safe.new_zeros(0, x_safe.shape[1])
-        x_safe = x_safe.detach()
-        mean, std = x_safe.mean(dim=0), x_safe.std(dim=0).clamp_min(1e-6)
-        z = (x_safe - mean) / std
-        noisy = z.repeat(cfg.latent_negatives, 1)
-        noisy = noisy + cfg.latent_negative_scale * torch.randn_like(noisy)
-        nearest = torch.cdist(noisy, z).min(dim=1).values  # (N * latent_negatives,)
-        return noisy[nearest > cfg.latent_negative_margin] * std + mean
+            x_unsafe = x_unsafe[outside]
+        return ContrastiveSamples(x_unsafe, keep.float().mean(), support_fraction)
 
 
 class LatentSupportBank:

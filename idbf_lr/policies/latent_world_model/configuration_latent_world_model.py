@@ -36,8 +36,8 @@ class LatentWorldModelConfig(PreTrainedConfig):
     """
 
     # Inputs / outputs.
-    image_key: str = "observation.image"
-    state_key: str = "observation.state"
+    image_key: str = "observation.image"  # camera, (C, H, W) in [0, 1]
+    state_key: str = "observation.state"  # raw state; read only for `proprio_state_indices`
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             "VISUAL": NormalizationMode.IDENTITY,  # images stay in [0, 1]: they are the decoder target
@@ -45,53 +45,40 @@ class LatentWorldModelConfig(PreTrainedConfig):
             "ACTION": NormalizationMode.IDENTITY,  # actions are already in [-1, 1]
         }
     )
+    # Indices of `state_key` the encoder also reads, raw, as proprioception: E(I_k, s_k, x_{k-1}, u_{k-1})
+    # (the robot's own sensors, such as driving's speed, [3]; never the pose, which the latent must learn
+    # from the camera). Empty: the paper's image-only encoder. A filter then needs the state too.
+    proprio_state_indices: tuple[int, ...] = ()
+    # The first p = len(proprio_state_indices) latent coordinates ARE those state entries, as measured
+    # (x_k = [s_k[proprio_state_indices], z_k], E outputs only z_k). Off: the paper.
+    proprio_in_latent: bool = False
 
     # Time and sequences.
     dt: float | None = None  # seconds per frame; None = 1 / fps of the training dataset
     T_pred: int = 5  # prediction horizon of each shooting window, in frames
     N_dyn: int = 4  # shooting windows per sampled sequence
     # Frames encoded before the first window and left out of the loss, so that every window starts from
-    # a latent with history, as a filter's tracker has at run time (0: the paper's loss).
+    # a latent with history, as a filter's tracker has at run time (0: the paper).
     warmup_frames: int = 0
 
-    # Architecture: encoder E(I_k, x_{k-1}, u_{k-1}) -> x_k, decoder D(x) -> I.
-    latent_dim: int = 3
-    # Variant (off in the paper): the encoder's CNN also sees the frame difference I_k - I_{k-1} (zero at an
-    # episode's first frame), so motion (speed, turn rate) is visible in one step, not only through x_{k-1}.
-    frame_difference: bool = False
-    # Variant (off in the paper: empty): indices of `state_key` the encoder also reads, raw, as
-    # proprioception, E(I_k, s_k, x_{k-1}, u_{k-1}): the robot's own sensors, such as a car's speedometer
-    # (driving's state is (x, y, heading, speed): [3]). Never the pose: that is what the latent must learn
-    # from the camera. A filter then needs the same state in its observation.
-    proprio_state_indices: tuple[int, ...] = ()
-    # Variant (off in the paper): the first p latent coordinates ARE those state entries, as measured
-    # (x_k = [s_k[proprio_state_indices], z_k], E outputs only z_k), so the dynamics must predict the
-    # measured quantity itself (the car's speed) and every probe of it is exact.
-    proprio_in_latent: bool = False
+    # Architecture: encoder E(I_k, x_{k-1}, u_{k-1}) -> x_k (d,), decoder D(x) -> I.
+    latent_dim: int = 3  # d
     # How E uses x_{k-1} and u_{k-1}. "none" (the paper): x_k = E(I_k, x_{k-1}, u_{k-1}), a free MLP.
-    # "dynamics" (predict, then correct, as a Kalman filter or an RSSM posterior does): the prior
-    # x~_k = Phi(x_{k-1}, u_{k-1}) is one zero-order-hold step of the latent ODE and E only adds a correction,
-    # x_k = x~_k + E(I_k, x~_k, u_{k-1}); with `w_one_step` the corrections are kept small, so the encoded
-    # latents move the way f + g u says they do.
+    # "dynamics" (predict, then correct): the prior x~_k = Phi(x_{k-1}, u_{k-1}) is one zero-order-hold
+    # step of the latent ODE and E adds a correction, x_k = x~_k + E(I_k, x~_k, u_{k-1}).
     encoder_prior: str = "none"
-    # Average-pool the camera image by this factor before the encoder; the decoder reconstructs the
-    # pooled image. 2 turns 64 x 64 into 32 x 32: 4x cheaper, and on nav it is what lets a CPU learn
-    # the robot position (see docs/RESULTS.md).
+    # Average-pool the camera image by this factor before the encoder; the decoder draws the pooled image.
     image_downsample: int = 1
     encoder_type: str = "conv"  # "conv" (stride-2 convs, flatten) or "spatial_softmax" (keypoints)
-    conv_channels: tuple[int, ...] = (
-        16,
-        32,
-        32,
-        64,
-    )  # conv: stride-2 convs; spatial_softmax: 1 stride-2, rest 3x3
+    # conv: one stride-2 conv per entry; spatial_softmax: one stride-2 conv, then 3x3 convs.
+    conv_channels: tuple[int, ...] = (16, 32, 32, 64)
     num_keypoints: int = 16  # spatial_softmax only
     image_feature_dim: int = 128
     encoder_hidden_dims: tuple[int, ...] = (128,)  # MLP on [image features, x_{k-1}, u_{k-1}]
-    decoder_channels: tuple[int, ...] = (64, 32, 16, 8)  # decoder stride-2 transposed convs (each doubles)
+    decoder_channels: tuple[int, ...] = (64, 32, 16, 8)  # stride-2 transposed convs, each doubles H and W
     decoder_hidden_dim: int = 128
-    activation: str = "relu"  # encoder/decoder
-    # Dynamics: K independent heads (f_k, g_k) on the shared encoder/decoder.
+    activation: str = "relu"  # encoder and decoder
+    # Dynamics: K = `ensemble_size` independent heads (f_k, g_k) on the shared encoder and decoder.
     ensemble_size: int = 1
     dynamics_hidden_dims: tuple[int, ...] = (128, 128)
     dynamics_activation: str = "silu"  # smooth, so dB/dx (f + g u) is well behaved downstream
@@ -102,14 +89,14 @@ class LatentWorldModelConfig(PreTrainedConfig):
     ode_rtol: float = 1e-5  # adaptive methods only
     ode_atol: float = 1e-6  # adaptive methods only
 
-    # Loss (paper eq. dynamics-loss).
+    # Loss (paper eq. dynamics-loss). Image errors are per-pixel means over C x H x W (the paper's summed
+    # squared error is w_rec1 = w_rec2 = C H W); latent errors are sums over the d coordinates.
     w_state: float = 1.0
     w_rec1: float = 1.0
     w_rec2: float = 1.0
-    # Variant (0 in the paper): weight of the one-step error ||x_k - Phi(x_{k-1}, u_{k-1})||^2 on every frame
-    # after the warm-up (with encoder_prior "dynamics": the size of the encoder's corrections).
+    # Weight of the one-step error ||x_k - Phi(x_{k-1}, u_{k-1})||^2 on every frame after the warm-up
+    # (with encoder_prior "dynamics": the size of the encoder's corrections). 0: the paper.
     w_one_step: float = 0.0
-    image_error: str = "mean"  # ||I~ - I||^2 as "mean" (per-pixel MSE) or "sum" over C*H*W
 
     # Training presets.
     optimizer_lr: float = 1e-3
@@ -168,8 +155,6 @@ class LatentWorldModelConfig(PreTrainedConfig):
         for name in ("w_state", "w_rec1", "w_rec2", "w_one_step"):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}.")
-        if self.image_error not in ("mean", "sum"):
-            raise ValueError(f"`image_error` must be 'mean' or 'sum', got '{self.image_error}'.")
         for name in ("activation", "dynamics_activation"):
             if getattr(self, name) not in ACTIVATIONS:
                 raise ValueError(

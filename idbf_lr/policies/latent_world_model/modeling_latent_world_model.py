@@ -13,6 +13,7 @@ d latent_dim, m action dim; images (C, H, W) in [0, 1]; `dt` in seconds.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -27,6 +28,7 @@ from idbf_lr.policies.latent_world_model.configuration_latent_world_model import
     FIXED_STEP_METHODS,
     LatentWorldModelConfig,
 )
+from idbf_lr.policies.loading import checkpoint_config
 from idbf_lr.policies.networks import (
     ConvImageDecoder,
     as_float,
@@ -51,8 +53,8 @@ class EnsembleLinear(nn.Module):
         self.bias = nn.Parameter(torch.empty(ensemble_size, out_features).uniform_(-bound, bound))
 
     def forward(self, x: Tensor) -> Tensor:
-        # One (N, in) @ (in, out) product per head. Broadcasting matmul over (..., K, 1, in) instead would
-        # copy the weights once per sample (100x slower at N = 1024); einsum is 1.5-2x slower than this.
+        # One (N, in) @ (in, out) product per head: a broadcasting matmul over (..., K, 1, in) would copy
+        # the weights once per sample, and einsum is slower than this.
         k, d_in = x.shape[-2:]
         per_head = x.reshape(-1, k, d_in).transpose(0, 1)  # (K, N, in)
         out = torch.baddbmm(self.bias.unsqueeze(1), per_head, self.weight)  # (K, N, out)
@@ -169,13 +171,11 @@ class LatentWorldModel(nn.Module):
         image_shape = config.model_image_shape
         k = config.image_downsample
         self.downsample = nn.AvgPool2d(k) if k > 1 else nn.Identity()
-        self.uses_previous_image = bool(config.frame_difference)
         self.proprio_indices = tuple(config.proprio_state_indices)
         self.proprio_dim = config.proprio_dim
-        c, h, w = image_shape
         self.image_encoder = make_image_encoder(
             config.encoder_type,
-            (2 * c, h, w) if self.uses_previous_image else image_shape,
+            image_shape,
             config.conv_channels,
             config.image_feature_dim,
             config.num_keypoints,
@@ -206,22 +206,13 @@ class LatentWorldModel(nn.Module):
 
     # --- encoder / decoder -------------------------------------------------------------------------
 
-    def encode(
-        self,
-        image: Tensor,
-        x_prev: Tensor,
-        u_prev: Tensor,
-        previous_image: Tensor | None = None,
-        state: Tensor | None = None,
-    ) -> Tensor:
+    def encode(self, image: Tensor, x_prev: Tensor, u_prev: Tensor, state: Tensor | None = None) -> Tensor:
         """x_k = E(I_k, x_{k-1}, u_{k-1}): image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> (B, d).
 
-        At the first frame of an episode pass zeros for x_prev and u_prev (as in training).
-        ``previous_image`` (B, C, H, W): I_{k-1}, read when ``frame_difference`` is on (``uses_previous_image``);
-        ``None`` (an episode's first frame) counts as ``image`` itself. ``state`` (B, s): the raw state
-        s_k, read (its ``proprio_state_indices``) when ``uses_proprio``.
+        At the first frame of an episode pass zeros for x_prev and u_prev (as in training). ``state``
+        (B, s): the raw state s_k, read (its ``proprio_state_indices``) when ``uses_proprio``.
         """
-        features = self.image_features(image, previous_image)
+        features = self.image_features(image)
         return self.encode_from_features(features, x_prev, u_prev, self.proprio(state, features.shape[0]))
 
     @property
@@ -248,14 +239,9 @@ class LatentWorldModel(nn.Module):
             )
         return state[..., list(self.proprio_indices)]
 
-    def image_features(self, image: Tensor, previous_image: Tensor | None = None) -> Tensor:
-        """The CNN part of E: image (N, C, H, W) in [0, 1] -> features (N, image_feature_dim); with
-        ``frame_difference`` the CNN sees [I_k, I_k - I_{k-1}] (``previous_image`` None: no motion)."""
-        pooled = self.downsample(image)
-        if not self.uses_previous_image:
-            return self.image_encoder(pooled)
-        previous = pooled if previous_image is None else self.downsample(previous_image)
-        return self.image_encoder(torch.cat([pooled, pooled - previous], dim=-3))
+    def image_features(self, image: Tensor) -> Tensor:
+        """The CNN part of E: image (N, C, H, W) in [0, 1] -> features (N, image_feature_dim)."""
+        return self.image_encoder(self.downsample(image))
 
     def reconstruction_target(self, images: Tensor) -> Tensor:
         """What the decoder is trained to draw: images (..., C, H, W) average-pooled by `image_downsample`."""
@@ -301,13 +287,11 @@ class LatentWorldModel(nn.Module):
     def encode_histories(
         self, image: Tensor, x_prevs: Tensor, u_prevs: Tensor, state: Tensor | None = None
     ) -> Tensor:
-        """One frame, several recursive histories (a ``FiniteMemoryTracker``'s copies): the CNN runs once.
+        """One frame, several recursive histories (a ``LatentTracker`` with ``memory_frames``'s copies): the CNN runs once.
 
         image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m), state (B, s) -> x (K, B, d); equal to K
-        ``encode`` calls. Not for ``frame_difference`` models (their histories differ in I_{k-1}).
+        ``encode`` calls.
         """
-        if self.uses_previous_image:
-            raise ValueError("encode_histories does not take I_{k-1}: call encode per history")
         k, b = x_prevs.shape[:2]
 
         def repeat(t: Tensor | None) -> Tensor | None:
@@ -334,10 +318,7 @@ class LatentWorldModel(nn.Module):
         """`encode_sequence` and, with a dynamics prior, the priors x~_k = Phi(x_{k-1}, u_{k-1}) (B, L, d)
         it corrected (index 0: Phi(0, 0)); None without one."""
         b, length = images.shape[:2]
-        previous = torch.cat([images[:, :1], images[:, :-1]], dim=1) if self.uses_previous_image else None
-        features = self.image_features(
-            images.flatten(0, 1), None if previous is None else previous.flatten(0, 1)
-        ).unflatten(0, (b, length))
+        features = self.image_features(images.flatten(0, 1)).unflatten(0, (b, length))
         proprio = self.proprio(states, b)
         x = images.new_zeros(b, self.latent_dim)
         u = images.new_zeros(b, self.action_dim)
@@ -416,7 +397,7 @@ class LatentWorldModel(nn.Module):
         images: Tensor,
         actions: Tensor,
         valid: Tensor | None = None,
-        image_error: str | None = None,
+        image_error: str = "mean",
         states: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """Per-term errors of the paper's L_dyn, before weighting and averaging.
@@ -425,7 +406,7 @@ class LatentWorldModel(nn.Module):
             images: (B, L, C, H, W) in [0, 1], L = warmup_frames + N_dyn * T_pred + 1.
             actions: (B, L, m); actions[:, t] is applied from frame t to t + 1.
             valid: optional (B, L) bool, False on padded frames.
-            image_error: "mean" (per-pixel MSE) or "sum" over C*H*W; default from the config.
+            image_error: "mean", the only reduction: image errors are per-pixel MSEs over C*H*W.
             states: (B, L, s) raw states, read when ``uses_proprio``.
         Returns (j window, k step, K heads):
             state (B, N_dyn, T_pred+1, K): ||x~_{t_j+k|t_j} - x_{t_j+k}||^2 (sum over latent dims);
@@ -443,7 +424,8 @@ class LatentWorldModel(nn.Module):
                 f"Expected sequences of {cfg.sequence_length} frames (warmup_frames + N_dyn * T_pred + 1), "
                 f"got {length}."
             )
-        reduce = image_error or cfg.image_error
+        if image_error != "mean":
+            raise ValueError(f"`image_error` must be 'mean' (per-pixel MSE), got '{image_error}'.")
         n_win, t_pred = cfg.N_dyn, cfg.T_pred
         idx = self.window_index(images.device)  # (N, T+1)
 
@@ -477,8 +459,7 @@ class LatentWorldModel(nn.Module):
         )  # (B, N, T+1, K, C, H, W)
 
         def img_err(a: Tensor, ref: Tensor) -> Tensor:
-            sq = (a - ref) ** 2
-            return sq.flatten(-3).mean(-1) if reduce == "mean" else sq.flatten(-3).sum(-1)
+            return ((a - ref) ** 2).flatten(-3).mean(-1)
 
         mask = (
             torch.ones(b, n_win, t_pred + 1, dtype=torch.bool, device=images.device)
@@ -547,25 +528,13 @@ class WorldModelSurface:
     model: LatentWorldModel
 
     @property
-    def uses_previous_image(self) -> bool:
-        """True when ``encode`` also reads I_{k-1} (``frame_difference``): a filter's tracker keeps it."""
-        return self.model.uses_previous_image
-
-    @property
     def uses_proprio(self) -> bool:
         """True when ``encode`` also reads entries of the raw state (``proprio_state_indices``)."""
         return self.model.uses_proprio
 
-    def encode(
-        self,
-        image: Tensor,
-        x_prev: Tensor,
-        u_prev: Tensor,
-        previous_image: Tensor | None = None,
-        state: Tensor | None = None,
-    ) -> Tensor:
+    def encode(self, image: Tensor, x_prev: Tensor, u_prev: Tensor, state: Tensor | None = None) -> Tensor:
         """image (B, C, H, W), x_prev (B, d), u_prev (B, m) -> x (B, d). See `LatentWorldModel.encode`."""
-        return self.model.encode(image, x_prev, u_prev, previous_image, state)
+        return self.model.encode(image, x_prev, u_prev, state)
 
     def encode_histories(
         self, image: Tensor, x_prevs: Tensor, u_prevs: Tensor, state: Tensor | None = None
@@ -624,6 +593,12 @@ class LatentWorldModelPolicy(CheckedLoadingMixin, WorldModelSurface, PreTrainedP
         self.config: LatentWorldModelConfig = config
         self.model = LatentWorldModel(config)
         self.reset()
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, *, config: Any = None, **kwargs: Any):  # type: ignore[override]
+        """The checked loader; a checkpoint's own config is read by ``read_config`` (older configs)."""
+        config = checkpoint_config(pretrained_name_or_path, cls.name, config)
+        return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
 
     def get_optim_params(self) -> Any:
         return self.parameters()
