@@ -7,13 +7,13 @@ flag:
 
 - the policy types ``idbf``, ``latent_world_model``, ``bc_density``, ``idbf_reference`` and
   ``safety_filtered`` (``PreTrainedConfig``);
-- the env configs ``idbf_nav`` and ``idbf_driving`` (``EnvConfig``) and their gymnasium ids;
+- the env configs ``idbf_nav``, ``idbf_driving`` and ``idbf_push`` (``EnvConfig``) and their gymnasium ids;
 - the processor step ``idbf_safety_filter`` (``ProcessorStepRegistry``).
 
 The code itself lives in the ``idbf_lr`` package; this module only imports it.
 """
 
-import idbf_lr.envs.configs  # noqa: F401  (idbf_nav, idbf_driving)
+import idbf_lr.envs.configs  # noqa: F401  (idbf_nav, idbf_driving, idbf_push)
 import idbf_lr.filters.configuration_safety_filtered  # noqa: F401  (safety_filtered)
 import idbf_lr.filters.processor_safety_filtered  # noqa: F401  (the idbf_safety_filter step)
 import idbf_lr.policies  # noqa: F401  (idbf, latent_world_model, bc_density, idbf_reference)

@@ -34,7 +34,7 @@ _FEATURES_MAP = {
 
 
 class _IdbfEnvConfig(EnvConfig):
-    """Shared by both envs: gymnasium ids ``idbf_lr/<task>``, registered by importing ``idbf_lr.envs``."""
+    """Shared by every env: gymnasium ids ``idbf_lr/<task>``, registered by importing ``idbf_lr.envs``."""
 
     @property
     def package_name(self) -> str:
@@ -85,3 +85,28 @@ class EgoDrivingEnvConfig(_IdbfEnvConfig):
             "floor_marking_spacing": self.floor_marking_spacing,
             "initial_heading_noise": self.initial_heading_noise,
         }
+
+
+@EnvConfig.register_subclass("idbf_push")
+@dataclass
+class PushEnvConfig(_IdbfEnvConfig):
+    """``--env.type=idbf_push``: the top-down pushing task, 10 s episodes, goals half inside the data region."""
+
+    task: str | None = "Push-v0"
+    fps: int = ENV_SPECS["push"].fps
+    episode_length: int = ENV_SPECS["push"].eval_episode_steps
+    # Fraction of episodes whose goal lies in the data region (the others lie outside it); see PushEnv.
+    goal_inside_fraction: float = 0.5
+    features: dict[str, PolicyFeature] = field(default_factory=lambda: _features(ENV_SPECS["push"], True))
+    features_map: dict[str, str] = field(default_factory=lambda: dict(_FEATURES_MAP))
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {"max_episode_steps": self.episode_length, "goal_inside_fraction": self.goal_inside_fraction}
+
+
+ENV_CONFIGS: dict[str, type[EnvConfig]] = {
+    "nav": TopDownNavEnvConfig,
+    "driving": EgoDrivingEnvConfig,
+    "push": PushEnvConfig,
+}

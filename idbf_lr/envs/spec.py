@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 class EnvSpec:
     """What the collector, trainer and evaluator need to know about one simulator."""
 
-    name: str  # short CLI name: "nav" or "driving"
+    name: str  # short CLI name: "nav", "driving" or "push"
     gym_id: str
     entry_point: str
     dt: float  # seconds per step
@@ -79,11 +79,28 @@ ENV_SPECS: dict[str, EnvSpec] = {
         demo_episode_steps=100,
         eval_episode_steps=1000,
     ),
+    "push": EnvSpec(
+        name="push",
+        gym_id="idbf_lr/Push-v0",
+        entry_point="idbf_lr.envs.push:PushEnv",
+        dt=0.1,
+        state_dim=2,
+        state_names=("x", "y"),
+        action_names=("target_x", "target_y"),
+        task="Move among the boxes without leaving the central square.",
+        action_low=(-1.0, -1.0),  # absolute target positions (m): the whole scene
+        action_high=(1.0, 1.0),
+        fallback_action=(float("nan"), float("nan")),  # hold the last target
+        image_shape=(96, 96, 3),
+        demo_episodes=300,
+        demo_episode_steps=80,
+        eval_episode_steps=100,
+    ),
 }
 
 
 def get_env_spec(name: str) -> EnvSpec:
-    """The spec for ``name`` ("nav" or "driving"); a one-line ValueError for anything else."""
+    """The spec for ``name`` ("nav", "driving" or "push"); a one-line ValueError for anything else."""
     if name not in ENV_SPECS:
         raise ValueError(f"unknown env {name!r}: choose one of {sorted(ENV_SPECS)}")
     return ENV_SPECS[name]
@@ -101,7 +118,8 @@ def check_env_options(name: str, options: dict) -> None:
 
 
 def make_sim_env(name: str, **kwargs: Any):
-    """The bare simulator of env ``name`` (``TopDownNavEnv`` or ``EgoDrivingEnv``), built with ``kwargs``."""
+    """The bare simulator of env ``name`` (``TopDownNavEnv``, ``EgoDrivingEnv`` or ``PushEnv``), built with
+    ``kwargs``."""
     module, _, cls = get_env_spec(name).entry_point.partition(":")
     return getattr(importlib.import_module(module), cls)(**kwargs)
 
