@@ -77,8 +77,12 @@ def add_collect(sub, envs: list[str]) -> None:
     """The ``collect`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
     collect = sub.add_parser("collect", help="collect safe demonstrations into a LeRobotDataset")
     collect.add_argument("--env", required=True, help=f"one of {envs}")
-    collect.add_argument("--episodes", type=int, help="episodes to keep (paper: nav 5000, driving 450)")
-    collect.add_argument("--episode-length", type=int, help="steps per episode (paper: 100)")
+    collect.add_argument(
+        "--episodes", type=int, help="episodes to keep (default: paper's nav 5000, driving 450; push 300)"
+    )
+    collect.add_argument(
+        "--episode-length", type=int, help="steps per episode (default: paper's 100; push 80)"
+    )
     collect.add_argument("--repo-id", help="dataset repo id, e.g. me/idbf_nav (default local/idbf_<env>)")
     collect.add_argument("--root", help="dataset folder (default data/<repo id>)")
     collect.add_argument("--seed", type=int, default=0, help="seed of the first shard (same seed: same data)")

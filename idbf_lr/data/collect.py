@@ -84,11 +84,11 @@ class CollectionConfig:
 
 
 def dataset_features(spec: EnvSpec, videos: bool) -> dict:
-    """LeRobotDataset feature spec: 64x64 RGB image, privileged state, 2-D action."""
+    """LeRobotDataset feature spec: the env's RGB render (``spec.image_shape``), privileged state, action."""
     return {
         "observation.image": {
             "dtype": "video" if videos else "image",
-            "shape": (64, 64, 3),
+            "shape": tuple(spec.image_shape),
             "names": ["height", "width", "channels"],
         },
         "observation.state": {
@@ -96,7 +96,7 @@ def dataset_features(spec: EnvSpec, videos: bool) -> dict:
             "shape": (spec.state_dim,),
             "names": list(spec.state_names),
         },
-        "action": {"dtype": "float32", "shape": (2,), "names": list(spec.action_names)},
+        "action": {"dtype": "float32", "shape": (spec.action_dim,), "names": list(spec.action_names)},
     }
 
 
@@ -173,7 +173,7 @@ def collect_shard(config: CollectionConfig, repo_id: str, root: Path, shard: int
             for t in range(config.episode_length):
                 dataset.add_frame(
                     {
-                        "observation.image": demonstrator.env.render_state(rollout.states[t]),
+                        "observation.image": demonstrator.env.render_state(rollout.scene(t)),
                         "observation.state": rollout.states[t].astype(np.float32),
                         "action": rollout.actions[t].astype(np.float32),
                         "task": spec.task,
@@ -364,7 +364,8 @@ def load_collection_config(root: str | Path) -> CollectionConfig | None:
 
 def env_of_dataset(root: str | Path) -> str:
     """The env a dataset was collected in: recorded by ``collect_dataset``, else told by the size of its
-    ``observation.state`` (nav 2, driving 4)."""
+    ``observation.state`` (nav 2, driving 4, push 2) and, where that leaves several, its frame rate (nav 50,
+    push 10)."""
     info = _read_json(Path(root) / "meta" / "info.json")
     if info is None:
         raise FileNotFoundError(f"no LeRobot dataset at {root} (meta/info.json missing)")
@@ -373,6 +374,11 @@ def env_of_dataset(root: str | Path) -> str:
         return collection.env
     shape = info["features"].get("observation.state", {}).get("shape", [None])
     matches = [name for name, spec in ENV_SPECS.items() if [spec.state_dim] == list(shape)]
+    if len(matches) > 1:
+        matches = [name for name in matches if ENV_SPECS[name].fps == info.get("fps")]
     if len(matches) != 1:
-        raise ValueError(f"cannot tell the env from {root} (observation.state shape {shape}): pass --env")
+        raise ValueError(
+            f"cannot tell the env from {root} (observation.state shape {shape}, fps {info.get('fps')}): "
+            "pass --env"
+        )
     return matches[0]

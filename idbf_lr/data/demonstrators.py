@@ -1,4 +1,5 @@
-"""How safe demonstrations are generated: a random-action process for nav, a scripted driver for driving.
+"""How safe demonstrations are generated: a random-action process for nav, a scripted driver for driving,
+randomly wandering targets for push.
 
 Data flow: env -> **demonstrator** -> collector -> LeRobotDataset. A demonstrator only proposes
 actions and simulates states (physics, no rendering); the collector decides what to keep and renders
@@ -14,17 +15,27 @@ import numpy as np
 import torch
 
 from idbf_lr.envs.ego_driving import EgoDrivingEnv
+from idbf_lr.envs.push import PushEnv
 from idbf_lr.envs.spec import get_env_spec, images_to_tensor
 from idbf_lr.envs.topdown_nav import TopDownNavEnv, sample_free_position
 
 
 @dataclass
 class Rollout:
-    """One simulated trajectory: ``states`` (T+1, state_dim), ``actions`` (T, 2) in [-1, 1], ``safe``."""
+    """One simulated trajectory: ``states`` (T+1, state_dim), ``actions`` (T, 2) in the action box, ``safe``.
+
+    ``scenes`` (T+1, k): what the env's ``render_state`` draws each step from, where the state alone does
+    not fix the image (push: the robot and every object's pose); ``None``: the states themselves.
+    """
 
     states: np.ndarray
     actions: np.ndarray
     safe: bool
+    scenes: np.ndarray | None = None
+
+    def scene(self, t: int) -> np.ndarray:
+        """What ``env.render_state`` takes to draw step ``t``."""
+        return self.states[t] if self.scenes is None else self.scenes[t]
 
 
 @dataclass
@@ -168,10 +179,76 @@ class DrivingDemonstrator:
         return Rollout(states, actions, safe=True)
 
 
+@dataclass
+class PushRandomTargetConfig:
+    """A target that wanders through the data region like nav's robot; the actions are its positions.
+
+    The target's velocity is ``target_speed`` (m/s) times nav's correlated random action: v_t =
+    clip(persistence * v_{t-1} + sqrt(1 - persistence^2) * noise_std * eps_t, -1, 1), v_0 ~ U([-1, 1]^2);
+    the target moves by ``target_speed * v_t * dt`` from the robot's start and is reflected at the data
+    region's edge (the velocity component flips), so every target lies in the region and the robot,
+    chasing it, reaches the edge. A rollout is kept only if the robot's centre never leaves the region.
+    """
+
+    persistence: float = 0.9  # per step of 0.1 s
+    noise_std: float = 0.6
+    target_speed: float = 0.4  # m/s, below the robot's 0.5 m/s
+
+    def __post_init__(self):
+        if not 0.0 <= self.persistence < 1.0:
+            raise ValueError(f"persistence must be in [0, 1), got {self.persistence}")
+        if self.noise_std <= 0 or self.target_speed <= 0:
+            raise ValueError(
+                f"noise_std and target_speed must be positive, got {self.noise_std}, {self.target_speed}"
+            )
+
+
+class PushRandomTargets:
+    """Wandering-target rollouts in ``PushEnv``; a rollout is safe if the robot never leaves the data region."""
+
+    def __init__(self, env: PushEnv, config: PushRandomTargetConfig | None = None):
+        self.env = env
+        self.config = config or PushRandomTargetConfig()
+
+    def rollout(self, rng: np.random.Generator, steps: int) -> Rollout:
+        env, cfg, half = self.env, self.config, self.env.geometry.region_half_size
+        env.reset(seed=int(rng.integers(2**31)), options={"state": rng.uniform(-half, half, size=2)})
+        states = np.empty((steps + 1, 2))
+        scenes = np.empty((steps + 1, env.scene().size))
+        actions = np.empty((steps, 2), dtype=np.float32)
+        states[0], scenes[0] = env.position, env.scene()
+        target, velocity = env.position.copy(), rng.uniform(-1.0, 1.0, size=2)
+        innovation = np.sqrt(1.0 - cfg.persistence**2) * cfg.noise_std
+        for t in range(steps):
+            if t > 0:
+                velocity = np.clip(
+                    cfg.persistence * velocity + innovation * rng.standard_normal(2), -1.0, 1.0
+                )
+            target = target + cfg.target_speed * env.dt * velocity
+            beyond = np.abs(target) > half  # reflect at the region's edge
+            target = np.clip(
+                np.where(beyond, np.sign(target) * (2 * half - np.abs(target)), target), -half, half
+            )
+            velocity = np.where(beyond, -velocity, velocity)
+            actions[t] = target
+            if env.advance(target):
+                return Rollout(states[: t + 2], actions[: t + 1], safe=False, scenes=scenes[: t + 2])
+            states[t + 1], scenes[t + 1] = env.position, env.scene()
+        return Rollout(states, actions, True, scenes)
+
+
+# env name -> (simulator, demonstrator, demonstrator config)
+DEMONSTRATORS = {
+    "nav": (TopDownNavEnv, NavRandomActions, NavRandomActionConfig),
+    "driving": (EgoDrivingEnv, DrivingDemonstrator, DrivingDemonstratorConfig),
+    "push": (PushEnv, PushRandomTargets, PushRandomTargetConfig),
+}
+
+
 def check_demonstrator_options(env_name: str, overrides: dict) -> None:
     """A one-line ValueError if ``overrides`` are not fields of env ``env_name``'s demonstrator config."""
     get_env_spec(env_name)
-    config_class = NavRandomActionConfig if env_name == "nav" else DrivingDemonstratorConfig
+    config_class = DEMONSTRATORS[env_name][2]
     accepted = {f.name for f in fields(config_class)}
     unknown = sorted(set(overrides) - accepted)
     if unknown:
@@ -184,14 +261,12 @@ def check_demonstrator_options(env_name: str, overrides: dict) -> None:
 
 def make_demonstrator(
     env_name: str, overrides: dict | None = None, env_options: dict | None = None
-) -> NavRandomActions | DrivingDemonstrator:
-    """The env (built with ``env_options``) and its demonstrator (nav: random actions; driving: scripted)."""
+) -> NavRandomActions | DrivingDemonstrator | PushRandomTargets:
+    """The env (built with ``env_options``) and its demonstrator (nav: random actions; driving: scripted;
+    push: wandering targets)."""
     get_env_spec(env_name)
-    overrides, env_options = overrides or {}, env_options or {}
-    env = (TopDownNavEnv if env_name == "nav" else EgoDrivingEnv)(**env_options)
-    if env_name == "nav":
-        return NavRandomActions(env, NavRandomActionConfig(**overrides))
-    return DrivingDemonstrator(env, DrivingDemonstratorConfig(**overrides))
+    simulator, demonstrator, config_class = DEMONSTRATORS[env_name]
+    return demonstrator(simulator(**(env_options or {})), config_class(**(overrides or {})))
 
 
 def safe_observations(env_name: str, count: int, seed: int = 0) -> torch.Tensor:
@@ -204,9 +279,9 @@ def safe_observation_batch(env_name: str, count: int, seed: int = 0) -> dict[str
     ``observation.image`` (count, 3, H, W) in [0, 1] and ``observation.state`` (count, s) float32."""
     demonstrator = make_demonstrator(env_name)
     rng = np.random.default_rng(seed)
-    states = [demonstrator.rollout(rng, 2).states[0] for _ in range(count)]
-    images = [demonstrator.env.render_state(state) for state in states]
+    rollouts = [demonstrator.rollout(rng, 2) for _ in range(count)]
+    images = [demonstrator.env.render_state(rollout.scene(0)) for rollout in rollouts]
     return {
         "observation.image": images_to_tensor(np.stack(images)),
-        "observation.state": torch.from_numpy(np.stack(states)).float(),
+        "observation.state": torch.from_numpy(np.stack([rollout.states[0] for rollout in rollouts])).float(),
     }
