@@ -2,7 +2,8 @@
 
 Data flow: used by evaluation (``eval-barrier``, the experiment scripts) to *judge* a barrier with the
 simulator's true geometry and renderer, never to compute it. One class per env, so no caller branches
-on the env's name; ``get_judge(name)`` picks it.
+on the env's name; ``get_judge(name)`` picks it. For push, "collision" means the robot is outside the region
+its demonstrations stayed in ("out of data").
 """
 
 from __future__ import annotations
@@ -165,7 +166,60 @@ class DrivingJudge(EnvJudge):
         return np.where(change < -parallel_m, "front", np.where(change > parallel_m, "rear", "side"))
 
 
-_JUDGES: dict[str, type[EnvJudge]] = {"nav": NavJudge, "driving": DrivingJudge}
+class PushJudge(EnvJudge):
+    """Pushing: the edge of the data region the demonstrations stay in ("out of data" replaces collision).
+
+    States are the robot's centre (x, y) m. Rendered states show the objects where they lie in the judge's
+    own env (a fixed layout, drawn once from seed 0, unless a caller resets the env).
+    """
+
+    name = "push"
+    near_far_m = (0.05, 0.2)  # one step at full speed is 5 cm; the region is 1.2 m across
+
+    def __init__(self, **env_options: Any) -> None:
+        super().__init__(**env_options)
+        self.env.reset(seed=0)
+
+    def boundary_distance(self, states: np.ndarray) -> np.ndarray:
+        return self.env.geometry.region_signed_distance(np.asarray(states, dtype=np.float64)[:, :2])
+
+    def collision_states(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        g, found = self.env.geometry, []
+        while len(found) < count:
+            candidate = rng.uniform(-g.reach, g.reach, size=2)
+            if not g.in_region(candidate):
+                found.append(candidate)
+        return np.stack(found)
+
+    def is_contact(self, outcome: object) -> bool:
+        return bool(outcome)
+
+    def _pose(self) -> np.ndarray:
+        return self.env.position
+
+    def probe_targets(self) -> dict[str, float]:
+        x, y = self.env.position
+        return {"x": float(x), "y": float(y)}
+
+    def out_of_data(self, states: np.ndarray) -> np.ndarray:
+        """``(...,)`` bool: each robot centre ``(..., 2)`` m is outside the data region (this task's collision)."""
+        return ~self.env.geometry.in_region(np.asarray(states, dtype=np.float64)[..., :2])
+
+    def out_of_data_rate(self, states: np.ndarray) -> np.ndarray:
+        """``(E,)`` percent of the time out of the data region along trajectories ``(E, T, 2)`` (the
+        collision rate's equivalent)."""
+        return 100.0 * self.out_of_data(states).mean(axis=-1)
+
+    def goal_in_data(self, goals: np.ndarray) -> np.ndarray:
+        """``(E,)`` bool: each episode's goal ``(E, 2)`` m lies in the data region."""
+        return self.env.geometry.in_region(goals)
+
+    def goal_reached(self, states: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """``(E,)`` bool: the trajectory ``(E, T, 2)`` came within ``goal_tolerance`` (m) of its goal ``(E, 2)``."""
+        return self.env.geometry.goal_reached(np.asarray(states, dtype=np.float64)[..., :2], goals)
+
+
+_JUDGES: dict[str, type[EnvJudge]] = {"nav": NavJudge, "driving": DrivingJudge, "push": PushJudge}
 
 
 def get_judge(name: str, **env_options: Any) -> EnvJudge:
