@@ -10,16 +10,19 @@ from dataclasses import dataclass, field
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import NormalizationMode
 
-REFERENCE_TASKS = ("nav", "driving")
+REFERENCE_TASKS = ("nav", "driving", "push")
 
 
 @PreTrainedConfig.register_subclass("idbf_reference")
 @dataclass
 class ReferenceConfig(PreTrainedConfig):
-    """nav: velocity toward the goal with speed ``nav_gain * distance`` (m/s); driving: constant speed.
+    """nav: velocity toward the goal with speed ``nav_gain * distance`` (m/s); driving: constant speed;
+    push: the goal itself as the absolute target (m), clipped to the scene ``[-push_scene_half_size,
+    push_scene_half_size]^2``.
 
     nav reads the robot position from ``observation.state`` (m) and the goal from
-    ``observation.environment_state`` (m), which is what ``TopDownNavEnv`` provides.
+    ``observation.environment_state`` (m), which is what ``TopDownNavEnv`` provides; push reads the goal
+    from ``observation.environment_state`` (m), as ``PushEnv`` provides it.
     """
 
     task: str = "nav"
@@ -27,12 +30,15 @@ class ReferenceConfig(PreTrainedConfig):
     nav_max_speed: float = 5.0  # m/s, the env's action scale
     driving_speed: float = 3.5  # m/s (paper)
     driving_max_speed: float = 5.0  # m/s, the env's action scale
+    push_scene_half_size: float = 1.0  # m, the env's action box
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.task not in REFERENCE_TASKS:
             raise ValueError(f"`task` must be one of {REFERENCE_TASKS}, got {self.task!r}")
+        if self.push_scene_half_size <= 0:
+            raise ValueError(f"push_scene_half_size must be positive, got {self.push_scene_half_size}")
         if self.nav_gain <= 0 or not 0 <= self.driving_speed <= self.driving_max_speed:
             raise ValueError(
                 f"need nav_gain > 0 and 0 <= driving_speed <= driving_max_speed, got {self.nav_gain}, "

@@ -20,8 +20,14 @@ def nav_reference(position: Tensor, goal: Tensor, gain: float = 1.0, max_speed: 
     return velocity / scale
 
 
+def push_reference(goal: Tensor, scene_half_size: float = 1.0) -> Tensor:
+    """(B, 2) absolute targets (m): the goal (B, 2) m itself, clipped to the scene box."""
+    return goal.clamp(-scene_half_size, scene_half_size)
+
+
 class ReferencePolicy(PreTrainedPolicy):
-    """pi_ref of the paper; ``select_action(batch) -> (B, 2)`` actions in [-1, 1]."""
+    """pi_ref of the paper (nav, driving) and of the push task; ``select_action(batch) -> (B, 2)`` actions
+    in the env's action box."""
 
     config_class = ReferenceConfig
     name = "idbf_reference"
@@ -46,11 +52,16 @@ class ReferencePolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         state = batch[OBS_STATE]
+        if self.config.task in ("nav", "push") and OBS_ENV_STATE not in batch:
+            source = "TopDownNavEnv" if self.config.task == "nav" else "PushEnv"
+            raise KeyError(
+                f"{self.config.task} reference needs the goal in {OBS_ENV_STATE!r} ({source} provides it)"
+            )
+        if self.config.task == "push":
+            return push_reference(
+                batch[OBS_ENV_STATE][..., :2].to(state.dtype), self.config.push_scene_half_size
+            )
         if self.config.task == "nav":
-            if OBS_ENV_STATE not in batch:
-                raise KeyError(
-                    f"nav reference needs the goal in {OBS_ENV_STATE!r} (TopDownNavEnv provides it)"
-                )
             return nav_reference(
                 state[..., :2], batch[OBS_ENV_STATE][..., :2], self.config.nav_gain, self.config.nav_max_speed
             )
@@ -59,4 +70,4 @@ class ReferencePolicy(PreTrainedPolicy):
         return action
 
 
-__all__ = ["ACTION", "ReferencePolicy", "nav_reference"]
+__all__ = ["ACTION", "ReferencePolicy", "nav_reference", "push_reference"]
