@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from idbf_lr.envs.push import PushGeometry
 from idbf_lr.envs.spec import get_env_spec
 from idbf_lr.eval.checkpoints import load_for_env
 from idbf_lr.eval.driving_progress import driving_progress
@@ -22,7 +23,7 @@ from idbf_lr.eval.rollout import RolloutLog, run_rollouts
 if TYPE_CHECKING:
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
 
-PAPER_THRESHOLDS = {
+PAPER_THRESHOLDS = {  # push is not in the paper: its baselines need thresholds passed
     "nav": {"bc": (0.32, 0.35, 0.38), "ensemble": (0.0005, 0.001, 0.002)},
     "driving": {"bc": (0.2, 0.5, 0.8), "ensemble": (0.0005, 0.001, 0.002)},
 }
@@ -66,12 +67,15 @@ class MethodResult:
     longest_stop_s: list[float] | None = None
     parked: list[bool] | None = None
     straight_unchanged: list[float] | None = None  # NaN: no straight step in that episode
+    # Push only, per episode: whether the goal lies in the data region, and whether the robot reached it.
+    goal_in_data: list[bool] | None = None
+    goal_reached: list[bool] | None = None
     # The iDBF filter's settings as it ran (the checkpoint's where the evaluation did not override them).
     filter_settings: dict | None = None
 
     @classmethod
     def from_log(cls, name: str, log: RolloutLog, num_envs: int, env: str | None = None) -> MethodResult:
-        """``env`` "driving" adds the progress figures."""
+        """``env`` "driving" adds the progress figures, "push" the goals reached."""
         rates, interventions = log.collision_rate, log.intervention
         per_env_ms = 1000.0 * np.median(log.step_time_s) / max(1, num_envs)
         progress = {}
@@ -82,6 +86,12 @@ class MethodResult:
                 "longest_stop_s": figures.longest_stop_s.tolist(),
                 "parked": figures.parked.tolist(),
                 "straight_unchanged": figures.straight_unchanged.tolist(),
+            }
+        elif env == "push" and log.goals is not None:
+            geometry = PushGeometry()
+            progress = {
+                "goal_in_data": geometry.in_region(log.goals).tolist(),
+                "goal_reached": geometry.goal_reached(log.states, log.goals).tolist(),
             }
         return cls(
             name,
@@ -146,7 +156,7 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
         if config.idbf_path and {"idbf", "ensemble"} & set(config.methods)
         else None
     )
-    thresholds = PAPER_THRESHOLDS[config.env]
+    thresholds = PAPER_THRESHOLDS.get(config.env, {})
     for method in config.methods:
         if method == "pi_ref":
             methods["pi_ref"] = reference
@@ -167,7 +177,7 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
                 key = bc.config.condition_key
                 return bc.density(bc_pre({key: batch[key]}), candidates)
 
-            for p in config.bc_thresholds or thresholds["bc"]:
+            for p in config.bc_thresholds or _paper_thresholds(thresholds, config.env, "bc"):
                 sampling = SamplingConfig(threshold=p, n_candidates=config.n_candidates, seed=config.seed)
                 methods[f"BC p={p:g}"] = SafetyFilteredPolicy(
                     filter_config, reference, BCDensityFilter(density, low, high, sampling, networks=(bc,))
@@ -185,13 +195,22 @@ def build_methods(config: EvaluationConfig) -> dict[str, object]:
             def variance(x, candidates, idbf=idbf):
                 return idbf.ensemble_velocity(x, candidates)[1]
 
-            for delta in config.ensemble_thresholds or thresholds["ensemble"]:
+            for delta in config.ensemble_thresholds or _paper_thresholds(thresholds, config.env, "ensemble"):
                 sampling = SamplingConfig(threshold=delta, n_candidates=config.n_candidates, seed=config.seed)
                 ensemble = EnsembleVarianceFilter(idbf, variance, low, high, sampling, networks=(idbf,))
                 methods[f"Ens d={delta:g}"] = SafetyFilteredPolicy(filter_config, reference, ensemble)
         else:
             raise ValueError(f"unknown method {method!r}: choose from pi_ref, idbf, bc, ensemble")
     return methods
+
+
+def _paper_thresholds(thresholds: dict, env: str, method: str) -> tuple[float, ...]:
+    if method not in thresholds:
+        raise ValueError(
+            f"the paper gives no {method} thresholds for {env}: pass --{method}-thresholds "
+            f"(EvaluationConfig.{method}_thresholds)"
+        )
+    return thresholds[method]
 
 
 def evaluate(
@@ -274,13 +293,24 @@ def markdown_table(env: str, results: dict[str, MethodResult]) -> str:
             + " | ".join(_percent(r.straight_unchanged) for r in results.values())
             + " |",
         ]
+    if all(r.goal_reached is not None for r in results.values()):
+        rows.append(
+            "| goals reached, in the data region / outside it (%) | "
+            + " | ".join(_goals_reached(r) for r in results.values())
+            + " |"
+        )
     episodes = sorted({len(r.collision_rate) for r in results.values()})
     caption = (
         f"{'/'.join(map(str, episodes))} episodes per method, mean +- std over episodes; collision rate = % of "
-        "the time in collision; cumulative intervention = sum over steps of ||u_t - pi_ref(x_t)||^2, each action "
+        f"the time in collision{' (push: out of the data region)' if env == 'push' else ''}; cumulative intervention = sum over steps of ||u_t - pi_ref(x_t)||^2, each action "
         "dimension normalised to [-1, 1]"
     )
     return "\n".join([*rows, "", caption])
+
+
+def _goals_reached(result: MethodResult) -> str:
+    inside, reached = np.asarray(result.goal_in_data, bool), np.asarray(result.goal_reached, bool)
+    return " / ".join(_percent(reached[part].tolist()) for part in (inside, ~inside))
 
 
 def _percent(fractions: list[float]) -> str:

@@ -26,7 +26,7 @@ class RolloutLog:
     barrier: np.ndarray | None = None  # (E, T) B(x_k) when the filter reports it
     status: np.ndarray | None = None  # (E, T) FilterStatus codes
     step_time_s: np.ndarray | None = None  # (T,) wall time of the filtered policy call for the batch
-    goals: np.ndarray | None = None  # (E, 2) nav goals
+    goals: np.ndarray | None = None  # (E, 2) goals (nav, push), from observation.environment_state
 
     @property
     def collision_rate(self) -> np.ndarray:
@@ -42,14 +42,14 @@ class RolloutLog:
 def make_vector_env(
     env_name: str, num_envs: int, episode_steps: int | None = None, env_options: dict | None = None
 ):
-    """LeRobot's SyncVectorEnv for ``env_name`` ("nav" | "driving"), built from our EnvConfig with the
-    simulator options ``env_options`` (fields of that EnvConfig, e.g. driving's ``floor_marking_spacing``)."""
+    """LeRobot's SyncVectorEnv for ``env_name`` ("nav" | "driving" | "push"), built from our EnvConfig with
+    the simulator options ``env_options`` (fields of that EnvConfig, e.g. driving's ``floor_marking_spacing``)."""
     from lerobot.envs.factory import make_env
 
-    from idbf_lr.envs import EgoDrivingEnvConfig, TopDownNavEnvConfig, get_env_spec
+    from idbf_lr.envs import ENV_CONFIGS, get_env_spec
 
     spec = get_env_spec(env_name)
-    config = TopDownNavEnvConfig() if env_name == "nav" else EgoDrivingEnvConfig()
+    config = ENV_CONFIGS[env_name]()
     config.episode_length = episode_steps or spec.eval_episode_steps
     for name, value in (env_options or {}).items():
         if name in ("episode_length", "features", "features_map", "task") or not hasattr(config, name):
