@@ -9,12 +9,14 @@ from ``env`` when it is given (an ``EnvSpec``), else from the barrier (the actio
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import shutil
 from pathlib import Path
 
 from idbf_lr.envs.spec import get_env_spec
 
+logger = logging.getLogger(__name__)
 REFERENCE_BASE = "idbf_reference"  # --base for the paper's pi_ref of --env (a policy type with no weights)
 
 
@@ -27,6 +29,7 @@ def wrap_policy(
     b0: float | None = None,
     ood: bool = True,
     link_idbf: bool = False,
+    force: bool = False,
 ) -> Path:
     """Write the filtered policy ``base`` + iDBF-QP of ``idbf`` to ``output_dir`` and return the folder.
 
@@ -40,10 +43,12 @@ def wrap_policy(
         link_idbf: record the idbf folder's path relative to ``output_dir`` instead of copying it into
             ``barrier/`` (how the shipped filtered policies share the shipped idbf; ``push_to_hub`` still
             uploads a copy).
+        force: wrap a barrier whose trust report (``trust_report.json`` in its folder, written by
+            ``idbf-lr check --save`` and ``idbf-lr train``) failed.
 
     Raises:
-        ValueError: the base policy's action dimension differs from the barrier's, or ``base`` is
-            ``idbf_reference`` without ``env``.
+        ValueError: the base policy's action dimension differs from the barrier's, ``base`` is
+            ``idbf_reference`` without ``env``, or the barrier's trust report failed (without ``force``).
         FileNotFoundError: a checkpoint is missing.
     """
     from lerobot.configs.policies import PreTrainedConfig
@@ -58,6 +63,7 @@ def wrap_policy(
     if base == REFERENCE_BASE and env is None:
         raise ValueError(f"--base {REFERENCE_BASE} is the reference controller of an env: pass --env")
     idbf_folder = resolve_checkpoint(idbf)
+    check_trust_report(idbf_folder, force)
     barrier = load_policy(idbf_folder, "idbf", processors=False).policy
     if base == REFERENCE_BASE:
         loaded = LoadedPolicy(ReferencePolicy(ReferenceConfig(task=env, device="cpu")), None, None)
@@ -89,3 +95,30 @@ def wrap_policy(
         dataclasses.replace(saved, barrier_model_path=relative).save_pretrained(output)
         shutil.rmtree(output / "barrier")
     return output
+
+
+def check_trust_report(idbf_folder: Path, force: bool) -> None:
+    """Refuse a barrier whose saved trust report failed (unless ``force``); warn when it has none."""
+    from idbf_lr.policies.checks import TRUST_REPORT_FILE, saved_trust_report
+
+    report = saved_trust_report(idbf_folder)
+    if report is None:
+        logger.warning(
+            "%s has no %s: run `idbf-lr check --policy %s --root <held-out data> --save` to know whether "
+            "its barrier can be trusted",
+            idbf_folder,
+            TRUST_REPORT_FILE,
+            idbf_folder,
+        )
+        return
+    if not report["passed"] and not force:
+        failed = ", ".join(
+            f"{c['name']} {c['value'] if c['value'] is None else round(c['value'], 4)} "
+            f"(pass {c['comparison']} {c['threshold']:g})"
+            for c in report["checks"]
+            if not c["passed"]
+        )
+        raise ValueError(
+            f"the barrier's trust report failed ({idbf_folder / TRUST_REPORT_FILE}: {failed}); "
+            "pass --force to wrap it anyway"
+        )

@@ -1,12 +1,13 @@
 """The ``idbf-lr`` command: a thin layer over library functions that the tests call directly.
 
 Subcommands: ``collect``, ``info``, ``push``, ``push-policy``, ``pull``, ``train``, ``eval``,
-``eval-barrier``, ``eval-model``, ``wrap``, ``viz``, ``demo`` and ``bench`` (``idbf-lr <cmd> --help``). Every failure a user can fix
-ends in one line on stderr (``idbf-lr: error: ...``) and exit status 2.
+``eval-barrier``, ``eval-model``, ``check``, ``wrap``, ``viz``, ``demo`` and ``bench`` (``idbf-lr <cmd>
+--help``). Every failure a user can fix ends in one line on stderr (``idbf-lr: error: ...``) and exit
+status 2; a failed trust report (``check``) exits with status 1.
 
 One module per command group, each with its flags (``add_<command>``) and its handler: ``data``
-(collect, info, push, pull), ``train``, ``evaluate`` (eval, eval-barrier, eval-model), ``ship`` (wrap,
-push-policy), ``viz`` (viz, demo), ``bench``; ``options`` holds the parsing they share. Importing the
+(collect, info, push, pull), ``train``, ``evaluate`` (eval, eval-barrier, eval-model), ``check`` (the
+trust report), ``ship`` (wrap, push-policy), ``viz`` (viz, demo), ``bench``; ``options`` holds the parsing they share. Importing the
 CLI loads neither torch nor LeRobot: each handler imports the library when its command runs.
 """
 
@@ -15,7 +16,7 @@ from __future__ import annotations
 import argparse
 
 from idbf_lr import __version__
-from idbf_lr.cli import bench, data, evaluate, ship, train, viz
+from idbf_lr.cli import bench, check, data, evaluate, ship, train, viz
 from idbf_lr.cli.options import CommandParser
 from idbf_lr.envs.spec import ENV_SPECS
 
@@ -30,6 +31,7 @@ COMMANDS = (
     evaluate.add_eval,
     evaluate.add_eval_barrier,
     evaluate.add_eval_model,
+    check.add_check,
     ship.add_wrap,
     viz.add_viz,
     viz.add_demo,

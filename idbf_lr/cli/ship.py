@@ -22,6 +22,7 @@ def _cmd_wrap(args: argparse.Namespace) -> None:
             b0=args.b0,
             ood=args.ood,
             link_idbf=args.link_idbf,
+            force=args.force,
         )
     print(f"wrote the filtered policy to {output} (load it with lerobot-eval --policy.path={output})")
 
@@ -52,6 +53,11 @@ def add_wrap(sub, envs: list[str]) -> None:
         help=f"one of {envs}: its action box and fallback action (default: the barrier's [-1, 1] box, stop)",
     )
     wrap.add_argument("--b0", type=float, help="run-time margin (default: the idbf checkpoint's)")
+    wrap.add_argument(
+        "--force",
+        action="store_true",
+        help="wrap a barrier whose trust report (trust_report.json, from idbf-lr check --save) failed",
+    )
     wrap.add_argument(
         "--ood",
         action=argparse.BooleanOptionalAction,

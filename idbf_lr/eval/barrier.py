@@ -44,18 +44,32 @@ def quantiles(values: np.ndarray) -> dict[str, float]:
 
 @dataclass
 class EpisodeArrays:
-    """One episode: images (T, 3, H, W) float [0, 1], actions (T, m), states (T, s) privileged."""
+    """One episode: images (T, C, H, W) float [0, 1], actions (T, m), states (T, s) or ``None`` (a dataset
+    without ``observation.state``)."""
 
     images: torch.Tensor
     actions: torch.Tensor
-    states: torch.Tensor
+    states: torch.Tensor | None
 
 
-def load_episodes(repo_id: str, root: str | Path, episodes: list[int]) -> list[EpisodeArrays]:
-    """Whole episodes of a LeRobotDataset as tensors (reads the local root; works offline)."""
+def load_episodes(
+    repo_id: str,
+    root: str | Path,
+    episodes: list[int],
+    image_key: str = "observation.image",
+    state_key: str = "observation.state",
+) -> list[EpisodeArrays]:
+    """Whole episodes of a LeRobotDataset as tensors (reads the local root; works offline).
+
+    ``image_key``: the camera; ``state_key``: the state, left ``None`` when the dataset has none.
+    """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     dataset = LeRobotDataset(repo_id, root=root, episodes=episodes, video_backend="pyav")
+    if image_key not in dataset.meta.features:
+        cameras = sorted(k for k, v in dataset.meta.features.items() if v["dtype"] in ("image", "video"))
+        raise ValueError(f"dataset {repo_id} has no camera '{image_key}' (cameras: {cameras})")
+    has_state = state_key in dataset.meta.features
     index = np.asarray(dataset.hf_dataset["episode_index"])
     out = []
     for episode in tqdm(episodes, desc="loading episodes", leave=False):
@@ -63,9 +77,9 @@ def load_episodes(repo_id: str, root: str | Path, episodes: list[int]) -> list[E
         frames = [dataset[int(i)] for i in rows]
         out.append(
             EpisodeArrays(
-                images=torch.stack([f["observation.image"] for f in frames]),
+                images=torch.stack([f[image_key] for f in frames]),
                 actions=torch.stack([f["action"] for f in frames]),
-                states=torch.stack([f["observation.state"] for f in frames]),
+                states=torch.stack([f[state_key] for f in frames]) if has_state else None,
             )
         )
     return out

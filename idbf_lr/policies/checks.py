@@ -206,6 +206,16 @@ class CheckedLoadingMixin:
         return super()._load_as_safetensor(model, model_file, map_location, strict)
 
 
+TRUST_REPORT_FILE = "trust_report.json"  # written by ``idbf_lr.eval.trust.TrustReport.save``
+
+
+def saved_trust_report(folder: str | os.PathLike[str]) -> dict[str, Any] | None:
+    """The ``trust_report.json`` a checkpoint folder holds (``idbf-lr check --save``, ``idbf-lr train``), or
+    ``None``."""
+    path = Path(folder) / TRUST_REPORT_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
 __all__ = [
     "CheckedLoadingMixin",
     "check_checkpoint_exists",
@@ -217,4 +227,6 @@ __all__ = [
     "require_feature",
     "require_image_feature",
     "safetensors_shapes",
+    "saved_trust_report",
+    "TRUST_REPORT_FILE",
 ]

@@ -1,0 +1,322 @@
+"""A trust report that needs no simulator: did each trained stage learn more than a trivial baseline, and does
+the barrier separate held-out data from the states the world model says lie off it?
+
+Data flow: checkpoint + LeRobotDataset (held-out episodes) -> ``TrustReport``, printed by ``idbf-lr check``
+and at the end of every ``idbf-lr train`` stage and saved as ``trust_report.json`` in the checkpoint folder,
+where ``idbf-lr wrap`` reads it. It uses no simulator, no privileged geometry and no collision labels, so it
+runs on any user's dataset; nothing here trains or changes a checkpoint.
+
+Checks, each with its pass threshold (``THRESHOLDS``):
+
+- world model (a ``latent_world_model``, or the one inside an ``idbf``): the autoencoder against the mean
+  frame, the latent prediction against a constant latent, and (when the dataset has ``observation.state``)
+  how much of the state a quadratic read-out of the latent recovers;
+- BC density: held-out NLL against one Gaussian fit to the training actions;
+- barrier (an ``idbf``): held-out episodes are encoded as the filter would (its memory, after its settle
+  steps); off-data samples are latents the world model reaches from them under random actions held for a
+  while whose distance to the data's latents (nearest neighbours, standardised) exceeds what held-out data
+  shows (one random action from the box, held for up to 8 contrastive horizons). Checked: the ROC AUC of B separating the two, the share of data below the margin b0, and the
+  prediction gate on held-out data (the change of B the world model predicts over ``T_pred`` steps against
+  the change along the data).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from idbf_lr.policies.checks import TRUST_REPORT_FILE as REPORT_FILE
+
+# name -> (comparison, threshold, what the figure is). A check passes when ``value <comparison> threshold``.
+THRESHOLDS: dict[str, tuple[str, float, str]] = {
+    "autoencoder_vs_mean_frame": (
+        "<=",
+        0.5,
+        "held-out image MSE of the autoencoder / of the dataset's mean frame",
+    ),
+    "prediction_vs_constant_latent": (
+        "<=",
+        0.8,
+        "latent error T_pred steps ahead / the error of a latent that stays constant",
+    ),
+    "state_readout_r2": (">=", 0.5, "R^2 of observation.state from a quadratic read-out of the latent"),
+    "bc_nll_gain_vs_gaussian": (">=", 0.0, "held-out NLL of one Gaussian minus the BC density's (nats)"),
+    "off_data_samples": (">=", 100, "propagated samples the world model takes off the data"),
+    "barrier_separation_auc": (">=", 0.9, "ROC AUC of B: held-out data above off-data samples"),
+    "data_below_margin": (
+        "<=",
+        0.5,
+        "share of settled held-out frames with B < b0 (above it the filter pushes the robot off its data)",
+    ),
+    "barrier_prediction_corr": (
+        ">=",
+        0.5,
+        "correlation of the predicted and the observed change of B over T_pred steps, held-out data",
+    ),
+}
+
+
+@dataclass
+class Check:
+    """One figure against its threshold; ``value`` ``None`` or NaN fails (it could not be computed)."""
+
+    name: str
+    value: float | None
+    comparison: str
+    threshold: float
+    meaning: str
+
+    @property
+    def passed(self) -> bool:
+        if self.value is None or not math.isfinite(self.value):
+            return False
+        return self.value <= self.threshold if self.comparison == "<=" else self.value >= self.threshold
+
+    def line(self) -> str:
+        shown = "n/a" if self.value is None or not math.isfinite(self.value) else f"{self.value:.4g}"
+        verdict = "PASS" if self.passed else "FAIL"
+        return f"  {verdict}  {self.name:<31} {shown:>10}  (pass {self.comparison} {self.threshold:g}: {self.meaning})"
+
+
+def make_check(name: str, value: float | None) -> Check:
+    comparison, threshold, meaning = THRESHOLDS[name]
+    return Check(name, None if value is None else float(value), comparison, threshold, meaning)
+
+
+@dataclass
+class TrustReport:
+    """The checks of one checkpoint on held-out episodes, and the figures behind them."""
+
+    policy_type: str
+    checkpoint: str
+    dataset: str
+    checks: list[Check]
+    figures: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def passed(self) -> bool:
+        return all(check.passed for check in self.checks)
+
+    @property
+    def failures(self) -> list[Check]:
+        return [check for check in self.checks if not check.passed]
+
+    def summary(self) -> str:
+        """One line: PASSED, or FAILED with each failing figure and its threshold."""
+        if self.passed:
+            return f"trust report PASSED: {self.policy_type} {self.checkpoint} ({len(self.checks)} checks)"
+        failed = "; ".join(
+            f"{c.name} {'n/a' if c.value is None else f'{c.value:.3g}'} (pass {c.comparison} {c.threshold:g})"
+            for c in self.failures
+        )
+        return f"trust report FAILED: {self.policy_type} {self.checkpoint}: {failed}"
+
+    def text(self) -> str:
+        """The whole report as a few lines of text."""
+        episodes = self.figures.get("heldout_episodes")
+        head = f"trust report: {self.policy_type} {self.checkpoint} on {self.dataset}"
+        if episodes is not None:
+            head += f" ({episodes} held-out episodes)"
+        return "\n".join([head, *(check.line() for check in self.checks), self.summary()])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "passed": self.passed,
+            "policy_type": self.policy_type,
+            "checkpoint": self.checkpoint,
+            "dataset": self.dataset,
+            "checks": [{**asdict(c), "passed": c.passed} for c in self.checks],
+            "figures": self.figures,
+        }
+
+    def save(self, folder: str | Path) -> Path:
+        """Write ``trust_report.json`` into ``folder`` (atomically) and return its path."""
+        path = Path(folder) / REPORT_FILE
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.to_dict(), indent=2, default=float) + "\n")
+        tmp.replace(path)
+        return path
+
+
+def world_model_checks(figures: dict[str, float]) -> list[Check]:
+    """Checks on ``idbf_lr.eval.model_report.evaluate_world_model``'s figures."""
+    checks = [
+        make_check(
+            "autoencoder_vs_mean_frame",
+            figures["ae_image_mse"] / max(figures["mean_frame_image_mse"], 1e-12),
+        ),
+        make_check("prediction_vs_constant_latent", figures["latent_error_ratio"]),
+    ]
+    if "state_readout_r2" in figures:
+        checks.append(make_check("state_readout_r2", figures["state_readout_r2"]))
+    return checks
+
+
+def bc_density_checks(figures: dict[str, float]) -> list[Check]:
+    """Checks on ``idbf_lr.eval.model_report.evaluate_bc_density``'s figures."""
+    return [make_check("bc_nll_gain_vs_gaussian", figures["nll_gain_vs_gaussian"])]
+
+
+def _standardised_knn(query: np.ndarray, reference: np.ndarray, k: int = 5) -> np.ndarray:
+    """``(N,)`` distance from each query row to its ``k``-th nearest reference row."""
+    reference_t = torch.from_numpy(reference)
+    out = []
+    for start in range(0, len(query), 2048):
+        distances = torch.cdist(torch.from_numpy(query[start : start + 2048]), reference_t)
+        out.append(distances.topk(min(k, reference.shape[0]), largest=False).values[:, -1])
+    return torch.cat(out).numpy()
+
+
+@torch.no_grad()
+def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 2000) -> dict[str, Any]:
+    """B on held-out data and on propagated off-data samples, and the held-out prediction of B's change.
+
+    Args:
+        policy: an ``IDBFPolicy`` (``LatentBarrierModel`` with a world model ``policy.model``).
+        episodes: held-out ``EpisodeArrays`` (two or more: even ones are the data's reference latents,
+            odd ones are scored).
+        seed: of the starts and random actions.
+        max_starts: data latents (drawn with replacement) propagated under random actions.
+    """
+    from idbf_lr.eval.barrier import quantiles, roc_auc
+    from idbf_lr.filters.latent import track_sequence
+
+    if len(episodes) < 2:
+        raise ValueError(
+            f"the barrier's trust report needs at least 2 held-out episodes, got {len(episodes)}"
+        )
+    generator = torch.Generator().manual_seed(seed)
+    memory, settle = int(policy.filter_memory_frames), int(policy.filter_settle_steps)
+    proprio = bool(getattr(policy, "uses_proprio", False))
+    latents = [
+        track_sequence(policy, e.images, e.actions, e.states if proprio else None, memory) for e in episodes
+    ]
+    settled = [x[min(settle, len(x) - 1) :] for x in latents]
+    reference = torch.cat(settled[0::2]).double().numpy()
+    scored = torch.cat(settled[1::2]).double().numpy()
+    scale = reference.std(axis=0) + 1e-6
+    data_distance = _standardised_knn(scored / scale, reference / scale)
+    radius = float(np.quantile(data_distance, 0.99))
+
+    all_latents = torch.cat(settled)
+    starts = all_latents[torch.randint(len(all_latents), (max_starts,), generator=generator)]
+    low, high = (torch.tensor(b, dtype=starts.dtype) for b in policy.action_box)
+    base = max(1, int(policy.config.contrastive_steps))
+    horizons = [base, 2 * base, 4 * base, 8 * base]
+    # One random action per start, held: the straightest way off the data the box allows.
+    draws = low + (high - low) * torch.rand(len(starts), 1, len(low), generator=generator)
+    u_seq = draws.expand(-1, horizons[-1], -1)
+    trajectory = policy.model.predict(starts, u_seq)  # (N, H + 1, d)
+    propagated = torch.cat([trajectory[:, h] for h in horizons])
+    finite = torch.isfinite(propagated).all(dim=1)
+    propagated = propagated[finite]
+    distance = _standardised_knn(propagated.double().numpy() / scale, reference / scale)
+    off = propagated[torch.from_numpy(distance > radius)]
+
+    b_data = policy.barrier(torch.from_numpy(scored).to(all_latents.dtype)).double().numpy()
+    b_off = policy.barrier(off).double().numpy() if len(off) else np.zeros(0)
+    # Far off the data a barrier may overflow; the filter treats a non-finite B as untrustworthy (its
+    # fallback), so it ranks below every finite value here.
+    nonfinite_off = int((~np.isfinite(b_off)).sum())
+    b_off = np.where(np.isfinite(b_off), b_off, -np.inf)
+    b0 = float(policy.filter_margin)
+
+    observed, predicted = [], []
+    steps = int(policy.config.T_pred)
+    for episode, x in zip(episodes[1::2], latents[1::2], strict=True):
+        rows = torch.arange(min(settle, len(x) - 1), len(x) - steps)
+        if len(rows) == 0:
+            continue
+        u = torch.stack([episode.actions[r : r + steps] for r in rows.tolist()]).to(x.dtype)
+        ahead = policy.model.predict(x[rows], u)[:, -1]
+        b_now = policy.barrier(x[rows])
+        observed.append((policy.barrier(x[rows + steps]) - b_now).double().numpy())
+        predicted.append((policy.barrier(ahead) - b_now).double().numpy())
+    observed_all = np.concatenate(observed) if observed else np.zeros(0)
+    predicted_all = np.concatenate(predicted) if predicted else np.zeros(0)
+    if observed_all.size > 2 and observed_all.std() > 0 and predicted_all.std() > 0:
+        correlation = float(np.corrcoef(observed_all, predicted_all)[0, 1])
+    else:
+        correlation = float("nan")
+    return {
+        "heldout_episodes": len(episodes),
+        "memory_frames": memory,
+        "settle_steps": settle,
+        "b0": b0,
+        "b_data": quantiles(b_data),
+        "b_off_data": quantiles(b_off[np.isfinite(b_off)]),
+        "off_data_samples": int(len(off)),
+        "off_data_nonfinite_b": nonfinite_off,
+        "propagated_samples": int(len(propagated)),
+        "off_data_fraction_by_horizon": {
+            str(h): float((distance[i * len(starts) : (i + 1) * len(starts)] > radius).mean())
+            for i, h in enumerate(horizons)
+            if bool(finite.all())
+        },
+        "knn_radius": radius,
+        "separation_auc": roc_auc(b_data, b_off) if len(b_off) else float("nan"),
+        "data_below_margin": float((b_data < b0).mean()),
+        "off_data_above_margin": float((b_off >= b0).mean()) if len(b_off) else float("nan"),
+        "prediction_corr": correlation,
+        "b_data_values": b_data,
+        "b_off_data_values": b_off,
+    }
+
+
+def barrier_checks(figures: dict[str, Any]) -> list[Check]:
+    """Checks on ``barrier_figures``."""
+    enough = figures["off_data_samples"] >= THRESHOLDS["off_data_samples"][1]
+    return [
+        make_check("off_data_samples", figures["off_data_samples"]),
+        make_check("barrier_separation_auc", figures["separation_auc"] if enough else None),
+        make_check("data_below_margin", figures["data_below_margin"]),
+        make_check("barrier_prediction_corr", figures["prediction_corr"]),
+    ]
+
+
+def trust_report(
+    checkpoint: str | Path,
+    root: str | Path,
+    repo_id: str,
+    *,
+    holdout_fraction: float = 0.1,
+    max_episodes: int = 40,
+    seed: int = 0,
+) -> TrustReport:
+    """The trust report of a ``latent_world_model``, ``bc_density`` or ``idbf`` checkpoint on the held-out
+    episodes of the dataset at ``root`` (``split_episodes``'s last ``holdout_fraction``; 1.0: all of a
+    separate test set)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from idbf_lr.eval.barrier import load_episodes
+    from idbf_lr.eval.model_report import evaluate_bc_density, evaluate_checkpoint
+    from idbf_lr.policies.loading import load_policy
+    from idbf_lr.splits import split_episodes
+
+    loaded = load_policy(checkpoint, ("latent_world_model", "bc_density", "idbf"), processors=False)
+    policy_type = loaded.policy.config.type
+    figures: dict[str, Any] = {}
+    if policy_type == "bc_density":
+        bc = evaluate_bc_density(checkpoint, root, repo_id, holdout_fraction=holdout_fraction)
+        figures["bc_density"] = bc
+        checks = bc_density_checks(bc)
+    else:
+        world_model = evaluate_checkpoint(checkpoint, root, repo_id, holdout_fraction=holdout_fraction)
+        figures["world_model"] = world_model
+        figures["heldout_episodes"] = int(world_model["num_heldout_episodes"])
+        checks = world_model_checks(world_model)
+    if policy_type == "idbf":
+        policy = loaded.policy.eval()
+        meta = LeRobotDatasetMetadata(repo_id, root=root)
+        held = split_episodes(meta.total_episodes, holdout_fraction).held_out[-max_episodes:]
+        episodes = load_episodes(repo_id, root, held, policy.config.image_key, policy.config.state_key)
+        barrier = barrier_figures(policy, episodes, seed=seed)
+        figures["barrier"] = {k: v for k, v in barrier.items() if not k.endswith("_values")}
+        checks += barrier_checks(barrier)
+    return TrustReport(policy_type, str(checkpoint), f"{repo_id} at {root}", checks, figures)

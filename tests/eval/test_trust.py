@@ -1,0 +1,93 @@
+"""The trust report needs no simulator: a barrier that works passes it, a stage that learned nothing fails it
+loudly (one line, exit 1), and wrap refuses a barrier whose saved report failed."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from idbf_lr.cli import main
+from idbf_lr.eval.trust import REPORT_FILE, THRESHOLDS, trust_report
+from idbf_lr.policies.checks import saved_trust_report
+from idbf_lr.policies.loading import load_policy
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def nav_test_set(tmp_path_factory) -> tuple[str, Path]:
+    """(repo_id, root) of 6 held-out nav episodes x 50 steps (seed 1, as the shipped test sets)."""
+    from idbf_lr.data.collect import CollectionConfig, collect_dataset
+
+    root = tmp_path_factory.mktemp("trust") / "nav_test"
+    config = CollectionConfig(env="nav", episodes=6, episode_length=50, seed=1)
+    return "local/nav_test", collect_dataset(config, "local/nav_test", root)
+
+
+@pytest.fixture(scope="module")
+def broken_idbf(tmp_path_factory) -> Path:
+    """The shipped nav idbf with a world model that learned nothing: its encoder's last layer is zero, so the
+    latent is one constant whatever the camera shows (what training on constant frames leaves)."""
+    policy = load_policy(REPO / "policies/nav/idbf", "idbf").policy
+    with torch.no_grad():
+        policy.model.encoder_head[-1].weight.zero_()
+    folder = tmp_path_factory.mktemp("broken") / "idbf"
+    policy.save_pretrained(folder)
+    return folder
+
+
+def test_the_shipped_nav_barrier_passes_on_held_out_data(nav_test_set):
+    repo_id, root = nav_test_set
+    report = trust_report(REPO / "policies/nav/idbf", root, repo_id, holdout_fraction=1.0)
+    assert report.passed, report.text()
+    names = {check.name for check in report.checks}
+    assert {"autoencoder_vs_mean_frame", "barrier_separation_auc", "barrier_prediction_corr"} <= names
+    assert report.figures["barrier"]["separation_auc"] >= THRESHOLDS["barrier_separation_auc"][1]
+
+
+def test_a_world_model_that_learned_nothing_fails_with_its_numbers(nav_test_set, broken_idbf):
+    repo_id, root = nav_test_set
+    report = trust_report(broken_idbf, root, repo_id, holdout_fraction=1.0)
+    assert not report.passed
+    failed = {check.name for check in report.failures}
+    assert {"autoencoder_vs_mean_frame", "prediction_vs_constant_latent"} <= failed
+    summary = report.summary()
+    assert summary.startswith("trust report FAILED") and "autoencoder_vs_mean_frame" in summary
+    assert "\n" not in summary
+
+
+def test_check_exits_1_on_a_failed_report_and_wrap_then_refuses_unless_forced(
+    nav_test_set, broken_idbf, tmp_path, capsys
+):
+    repo_id, root = nav_test_set
+    args = ["check", "--policy", str(broken_idbf), "--root", str(root), "--repo-id", repo_id]
+    with pytest.raises(SystemExit) as failed:
+        main([*args, "--holdout-fraction", "1.0", "--save"])
+    assert failed.value.code == 1
+    assert "trust report FAILED" in capsys.readouterr().out
+    assert saved_trust_report(broken_idbf)["passed"] is False
+    main([*args, "--holdout-fraction", "1.0", "--allow-failed-check"])  # exits 0: the user was told
+    wrap = ["wrap", "--base", "idbf_reference", "--env", "nav", "--idbf", str(broken_idbf)]
+    with pytest.raises(SystemExit) as refused:
+        main([*wrap, "--output-dir", str(tmp_path / "refused")])
+    assert refused.value.code == 2
+    error = capsys.readouterr().err
+    assert (
+        "trust report failed" in error
+        and "--force" in error
+        and error.count("\n") == 1 + error.count("Loading")
+    )
+    main([*wrap, "--output-dir", str(tmp_path / "forced"), "--force"])
+    assert (tmp_path / "forced" / "config.json").is_file()
+
+
+def test_the_saved_report_is_json_with_every_check_and_its_threshold(nav_test_set, tmp_path):
+    repo_id, root = nav_test_set
+    report = trust_report(REPO / "policies/nav/idbf", root, repo_id, holdout_fraction=1.0)
+    saved = json.loads(report.save(tmp_path).read_text())
+    assert saved["passed"] is True and (tmp_path / REPORT_FILE).is_file()
+    for check in saved["checks"]:
+        assert check["comparison"] in ("<=", ">=") and check["threshold"] == THRESHOLDS[check["name"]][1]
