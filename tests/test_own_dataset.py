@@ -3,6 +3,9 @@ through train (no --env) -> wrap -> a filtered rollout on a toy env built here."
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -59,6 +62,7 @@ def train(policy: str, root, out, *extra: str) -> str:
             "me/front_camera",
             "--output-dir",
             str(out),
+            "--allow-failed-check",  # two training steps learn nothing: the report says so, the test goes on
             "--",
             "--steps=2",
             "--save_freq=2",
@@ -76,6 +80,7 @@ def test_train_wrap_and_filter_on_a_dataset_of_your_own(own_dataset, tmp_path, c
     from idbf_lr import ReferenceConfig, ReferencePolicy, SafetyFilteredPolicy, load_policy
 
     world_model = train("latent_world_model", own_dataset, tmp_path / "wm")
+    assert "trust report FAILED: latent_world_model" in capsys.readouterr().out  # 2 steps learn nothing
     bc = train("bc_density", own_dataset, tmp_path / "bc")
     idbf = train(
         "idbf",
@@ -97,7 +102,12 @@ def test_train_wrap_and_filter_on_a_dataset_of_your_own(own_dataset, tmp_path, c
     base_config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}
     base = ReferencePolicy(base_config)
     base.save_pretrained(tmp_path / "base")
-    main(["wrap", "--base", str(tmp_path / "base"), "--idbf", idbf, "--output-dir", str(tmp_path / "safe")])
+    assert json.loads((Path(idbf) / "trust_report.json").read_text())["passed"] is False  # saved by train
+    wrap = ["wrap", "--base", str(tmp_path / "base"), "--idbf", idbf, "--output-dir", str(tmp_path / "safe")]
+    with pytest.raises(SystemExit):  # wrap refuses a barrier whose trust report failed ...
+        main(wrap)
+    assert "trust report failed" in capsys.readouterr().err
+    main([*wrap, "--force"])  # ... unless the user insists
     policy = SafetyFilteredPolicy.from_pretrained(tmp_path / "safe")
     assert policy.config.action_low == list(low) and policy.config.action_high == list(high)
 

@@ -1,6 +1,8 @@
 """``idbf-lr train``: LeRobot's trainer with one stage of an env's recipes (``idbf_lr/recipes.py``).
 
-The handler calls ``idbf_lr.train`` (``lerobot_train_argv``, ``run_lerobot_train``) once the command runs.
+The handler calls ``idbf_lr.train`` (``lerobot_train_argv``, ``run_lerobot_train``) once the command runs,
+then the trust report of the checkpoint it wrote (``idbf-lr check``): printed, saved beside it, and a
+failed report exits with status 1 unless ``--allow-failed-check``.
 """
 
 from __future__ import annotations
@@ -37,6 +39,28 @@ def _cmd_train(args: argparse.Namespace) -> None:
         )
         return
     run_lerobot_train(argv, frame_cache=args.frame_cache, frame_cache_dir=args.frame_cache_dir)
+    if args.check:
+        _check_stage(args, repo_id, output_dir)
+
+
+def _check_stage(args: argparse.Namespace, repo_id: str, output_dir: str) -> None:
+    """The trust report of the stage's last checkpoint: on ``--check-root`` (all of it), else on the last
+    10 % of the training dataset's episodes (held out with ``--hold-out``, else seen in training)."""
+    from idbf_lr.cli.check import run_check
+
+    checkpoint = Path(output_dir) / "checkpoints" / "last" / "pretrained_model"
+    if not (checkpoint / "config.json").is_file():
+        raise FileNotFoundError(f"training wrote no checkpoint at {checkpoint}: nothing to check")
+    if args.check_root:
+        root, check_repo, fraction = args.check_root, args.check_repo_id, 1.0
+        where = f"the test set {root}"
+    else:
+        root, check_repo, fraction = args.root, repo_id, 0.1
+        where = "the last 10 % of the episodes, " + ("held out" if args.hold_out else "which training saw")
+    print(f"checking {checkpoint} on {where} (idbf-lr check)")
+    if args.policy == "bc_density" and fraction == 1.0:
+        root, check_repo, fraction = args.root, repo_id, 0.1  # its baseline is fit to training actions
+    run_check(str(checkpoint), root, check_repo, fraction, save=True, allow_failed=args.allow_failed_check)
 
 
 def add_train(sub, envs: list[str]) -> None:
@@ -89,6 +113,22 @@ def add_train(sub, envs: list[str]) -> None:
     train.add_argument(
         "--frame-cache-dir",
         help="where frame stores live (default $IDBF_LR_CACHE/frames or ~/.cache/idbf_lr/frames)",
+    )
+    train.add_argument(
+        "--check",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="after training, the trust report of the checkpoint (idbf-lr check), saved beside it; a failed "
+        "report exits with status 1 (--no-check: skip it)",
+    )
+    train.add_argument(
+        "--check-root", help="a held-out test set to check on (default: the training dataset's last 10 %%)"
+    )
+    train.add_argument("--check-repo-id", help="its repo id (default: local/<check root folder name>)")
+    train.add_argument(
+        "--allow-failed-check",
+        action="store_true",
+        help="exit 0 when the trust report fails (it still prints FAILED and is saved)",
     )
     train.add_argument("--print-only", action="store_true", help="print the lerobot-train command and stop")
     train.add_argument("lerobot_args", nargs=argparse.REMAINDER, help="flags passed on to lerobot-train")

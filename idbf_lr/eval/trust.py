@@ -269,6 +269,14 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
     }
 
 
+BARRIER_CHECKS = (
+    "off_data_samples",
+    "barrier_separation_auc",
+    "data_below_margin",
+    "barrier_prediction_corr",
+)
+
+
 def barrier_checks(figures: dict[str, Any]) -> list[Check]:
     """Checks on ``barrier_figures``."""
     enough = figures["off_data_samples"] >= THRESHOLDS["off_data_samples"][1]
@@ -315,8 +323,15 @@ def trust_report(
         policy = loaded.policy.eval()
         meta = LeRobotDatasetMetadata(repo_id, root=root)
         held = split_episodes(meta.total_episodes, holdout_fraction).held_out[-max_episodes:]
-        episodes = load_episodes(repo_id, root, held, policy.config.image_key, policy.config.state_key)
-        barrier = barrier_figures(policy, episodes, seed=seed)
-        figures["barrier"] = {k: v for k, v in barrier.items() if not k.endswith("_values")}
-        checks += barrier_checks(barrier)
+        if len(held) < 2:  # nothing to score B on against the data's own latents: every check fails
+            figures["barrier"] = {
+                "heldout_episodes": len(held),
+                "error": "needs at least 2 held-out episodes",
+            }
+            checks += [make_check(name, None) for name in BARRIER_CHECKS]
+        else:
+            episodes = load_episodes(repo_id, root, held, policy.config.image_key, policy.config.state_key)
+            barrier = barrier_figures(policy, episodes, seed=seed)
+            figures["barrier"] = {k: v for k, v in barrier.items() if not k.endswith("_values")}
+            checks += barrier_checks(barrier)
     return TrustReport(policy_type, str(checkpoint), f"{repo_id} at {root}", checks, figures)

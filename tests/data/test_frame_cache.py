@@ -146,6 +146,7 @@ def test_idbf_lr_train_uses_the_frame_store_by_default(tiny_nav_dataset, tmp_pat
         repo_id,
         "--output-dir",
         str(tmp_path / "out"),
+        "--no-check",  # the trust report has its own tests
         "--frame-cache-dir",
         str(cache),
         "--",

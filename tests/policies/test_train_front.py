@@ -166,7 +166,7 @@ def test_fine_tuning_a_world_model_with_a_longer_horizon(trained_runs, random_na
     cmd = [
         sys.executable, "-m", "idbf_lr.cli", "train", "--env", "nav", "--policy", "latent_world_model",
         "--root", str(random_nav_dataset.root), "--repo-id", random_nav_dataset.repo_id, "--output-dir", str(out),
-        "--init-from", str(source), "--",
+        "--init-from", str(source), "--no-check", "--",
         "--policy.T_pred=3", "--policy.N_dyn=1", "--policy.device=cpu", "--steps=1", "--save_freq=1",
         "--batch_size=2", "--num_workers=0",
     ]  # fmt: skip
