@@ -19,12 +19,7 @@ import torch
 
 @runtime_checkable
 class LatentEncoder(Protocol):
-    """Recursive encoder ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (all the ensemble-variance baseline needs).
-
-    An encoder that also reads the previous frame says so with ``uses_previous_image = True`` and takes
-    ``encode(image, x_prev, u_prev, previous_image)`` (``None`` at an episode's first frame); filters then
-    keep I_{k-1} and run it eagerly (no traced graph).
-    """
+    """Recursive encoder ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (all the ensemble-variance baseline needs)."""
 
     latent_dim: int
     action_dim: int
@@ -46,6 +41,7 @@ class LatentBarrierModel(LatentEncoder, Protocol):
     - ``filter_margin``: the margin ``b0`` recommended with it, units of B (0 is the paper);
     - ``filter_memory_frames``: how many frames the filter's latent remembers (0: the unbounded recursion);
     - ``filter_settle_steps``: steps after a reset before a low B triggers the fallback;
+    - ``filter_barrier_floor``: B below it is off the data: the fallback, units of B;
     - ``action_box``: ``(low (m,), high (m,))`` the action box the barrier was trained in, env units (the
       filter's box when its config names none).
 
@@ -60,6 +56,7 @@ class LatentBarrierModel(LatentEncoder, Protocol):
     filter_margin: float
     filter_memory_frames: int
     filter_settle_steps: int
+    filter_barrier_floor: float
     action_box: tuple[list[float], list[float]]
 
     def barrier(self, x: torch.Tensor) -> torch.Tensor:

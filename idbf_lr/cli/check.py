@@ -22,16 +22,35 @@ def run_check(
     save: bool,
     allow_failed: bool,
     json_path: str | None = None,
+    calibrate: bool = False,
 ) -> bool:
     """Print the trust report (and save it); returns whether it passed. Exits 1 on a failed report unless
-    ``allow_failed``."""
+    ``allow_failed``. ``calibrate``: an idbf's b0 and floor from the data, written into its config.json
+    when the report passes."""
     from idbf_lr.eval.trust import trust_report
 
     with contextlib.redirect_stdout(sys.stderr):
         report = trust_report(
-            checkpoint, root, repo_id or f"local/{Path(root).name}", holdout_fraction=holdout_fraction
+            checkpoint,
+            root,
+            repo_id or f"local/{Path(root).name}",
+            holdout_fraction=holdout_fraction,
+            calibrate=calibrate,
         )
     print(report.text())
+    margin = report.figures.get("margin")
+    if margin is not None:
+        print(
+            f"calibrated margin: b0 {margin['b0']:.4f} (B where 99 % of the world model's exits from the data "
+            f"lie below: {margin['exit_quantile_b']:.4f}{', capped at the data median' if margin['capped'] else ''}), "
+            f"barrier floor {margin['barrier_floor']:.4f}"
+        )
+        if report.passed:
+            from idbf_lr.eval.margin import MarginCalibration, write_margin
+
+            print(f"recorded in {write_margin(checkpoint, MarginCalibration(**margin))}")
+        else:
+            print("not recorded: the report failed")
     if save:
         print(f"saved {report.save(checkpoint)}")
     if json_path:
@@ -52,6 +71,7 @@ def _cmd_check(args: argparse.Namespace) -> None:
         args.save,
         args.allow_failed_check,
         args.json,
+        args.calibrate,
     )
 
 
@@ -76,6 +96,12 @@ def add_check(sub, envs: list[str]) -> None:
         help="write trust_report.json into the checkpoint folder (read by wrap)",
     )
     check.add_argument("--json", help="also write the report to this file")
+    check.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="an idbf: set its run-time margin b0 and barrier floor from the held-out data and the world "
+        "model's trajectories off it (written into its config.json when the report passes)",
+    )
     check.add_argument(
         "--allow-failed-check",
         action="store_true",

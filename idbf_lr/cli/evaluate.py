@@ -227,8 +227,8 @@ def add_eval(sub, envs: list[str]) -> None:
     evaluation.add_argument(
         "--barrier-floor",
         type=float,
-        default=0.0,
-        help="B below this is off the data: the fallback action (with the fallback on; default 0)",
+        help="B below this is off the data: the fallback action (with the fallback on; default: the "
+        "checkpoint's filter_barrier_floor)",
     )
     add_env_option_flag(evaluation, "a simulator option, as the data were collected with")
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")

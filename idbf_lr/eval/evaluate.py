@@ -120,11 +120,12 @@ def env_filter_config(
     ood: bool = True,
     memory_frames: int | None = None,
     settle_steps: int | None = None,
-    barrier_floor: float = 0.0,
+    barrier_floor: float | None = None,
 ) -> SafetyFilteredConfig:
     """The iDBF filter's settings for ``env``: its action box and fallback action, the run-time overrides
     of alpha, b0, the tracker's memory and settle steps (``None``: the checkpoint's) and the
-    out-of-distribution fallback on (with ``barrier_floor``) or off (the paper's filter)."""
+    out-of-distribution fallback on (with ``barrier_floor``; ``None``: the checkpoint's) or off (the paper's
+    filter)."""
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
     from idbf_lr.filters.outcome import FallbackConfig, OutOfDistributionConfig
 
@@ -259,7 +260,7 @@ def idbf_filter_settings(policy) -> dict | None:
         "b0": action_filter.class_k.b0,
         "memory_frames": action_filter.memory_frames,
         "settle_steps": action_filter.settle_steps,
-        "barrier_floor": action_filter.ood.barrier_floor,
+        "barrier_floor": action_filter.settings.barrier_floor,
     }
 
 

@@ -15,7 +15,8 @@ Checks, each with its pass threshold (``THRESHOLDS``):
 - barrier (an ``idbf``): held-out episodes are encoded as the filter would (its memory, after its settle
   steps); off-data samples are latents the world model reaches from them under random actions held for a
   while whose distance to the data's latents (nearest neighbours, standardised) exceeds what held-out data
-  shows (one random action from the box, held for up to 8 contrastive horizons). Checked: the ROC AUC of B separating the two, the share of data below the margin b0, and the
+  shows (one random action from the box, held for up to 8 contrastive horizons; B where each of these
+  trajectories first leaves the data is what ``idbf_lr.eval.margin`` calibrates b0 from). Checked: the ROC AUC of B separating the two, the share of data below the margin b0, and the
   prediction gate on held-out data (the change of B the world model predicts over ``T_pred`` steps against
   the change along the data).
 """
@@ -213,11 +214,25 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
     draws = low + (high - low) * torch.rand(len(starts), 1, len(low), generator=generator)
     u_seq = draws.expand(-1, horizons[-1], -1)
     trajectory = policy.model.predict(starts, u_seq)  # (N, H + 1, d)
-    propagated = torch.cat([trajectory[:, h] for h in horizons])
-    finite = torch.isfinite(propagated).all(dim=1)
-    propagated = propagated[finite]
-    distance = _standardised_knn(propagated.double().numpy() / scale, reference / scale)
+    n, steps_ahead = trajectory.shape[0], trajectory.shape[1]
+    flat = trajectory.reshape(-1, trajectory.shape[-1])
+    finite_rows = torch.isfinite(flat).all(dim=1)
+    distance_all = np.full(flat.shape[0], np.inf)  # a non-finite latent is as far off the data as can be
+    distance_all[finite_rows.numpy()] = _standardised_knn(
+        flat[finite_rows].double().numpy() / scale, reference / scale
+    )
+    distance_all = distance_all.reshape(n, steps_ahead)
+    finite = finite_rows.reshape(n, steps_ahead)[:, horizons].T.reshape(-1)  # (4 N,) in horizon order
+    propagated = torch.cat([trajectory[:, h] for h in horizons])[finite]
+    distance = distance_all[:, horizons].T.reshape(-1)[finite.numpy()]
     off = propagated[torch.from_numpy(distance > radius)]
+    # Where each trajectory first leaves the data: B there is the level at which the system leaves.
+    outside = distance_all > radius
+    first = outside.argmax(axis=1)
+    leaves = outside.any(axis=1) & (first > 0)
+    exits = trajectory[torch.from_numpy(np.flatnonzero(leaves)), torch.from_numpy(first[leaves])]
+    b_exit = policy.barrier(exits).double().numpy() if len(exits) else np.zeros(0)
+    b_exit = np.where(np.isfinite(b_exit), b_exit, -np.inf)
 
     b_data = policy.barrier(torch.from_numpy(scored).to(all_latents.dtype)).double().numpy()
     b_off = policy.barrier(off).double().numpy() if len(off) else np.zeros(0)
@@ -254,11 +269,9 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
         "off_data_samples": int(len(off)),
         "off_data_nonfinite_b": nonfinite_off,
         "propagated_samples": int(len(propagated)),
-        "off_data_fraction_by_horizon": {
-            str(h): float((distance[i * len(starts) : (i + 1) * len(starts)] > radius).mean())
-            for i, h in enumerate(horizons)
-            if bool(finite.all())
-        },
+        "off_data_fraction_by_horizon": {str(h): float(outside[:, h].mean()) for h in horizons},
+        "trajectories_leaving": float(leaves.mean()),
+        "b_exit": quantiles(b_exit[np.isfinite(b_exit)]),
         "knn_radius": radius,
         "separation_auc": roc_auc(b_data, b_off) if len(b_off) else float("nan"),
         "data_below_margin": float((b_data < b0).mean()),
@@ -266,6 +279,7 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
         "prediction_corr": correlation,
         "b_data_values": b_data,
         "b_off_data_values": b_off,
+        "b_exit_values": b_exit,
     }
 
 
@@ -296,10 +310,15 @@ def trust_report(
     holdout_fraction: float = 0.1,
     max_episodes: int = 40,
     seed: int = 0,
+    calibrate: bool = False,
 ) -> TrustReport:
     """The trust report of a ``latent_world_model``, ``bc_density`` or ``idbf`` checkpoint on the held-out
     episodes of the dataset at ``root`` (``split_episodes``'s last ``holdout_fraction``; 1.0: all of a
-    separate test set)."""
+    separate test set).
+
+    ``calibrate`` (an idbf): also calibrate b0 and the floor from the same figures
+    (``idbf_lr.eval.margin.calibrate_margin``; in ``figures["margin"]``, written by nothing here) and
+    check the share of data below the calibrated b0."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     from idbf_lr.eval.barrier import load_episodes
@@ -332,6 +351,13 @@ def trust_report(
         else:
             episodes = load_episodes(repo_id, root, held, policy.config.image_key, policy.config.state_key)
             barrier = barrier_figures(policy, episodes, seed=seed)
+            if calibrate:
+                from idbf_lr.eval.margin import calibrate_margin
+
+                margin = calibrate_margin(barrier["b_exit_values"], barrier["b_data_values"])
+                figures["margin"] = margin.to_dict()
+                barrier["b0"] = margin.b0
+                barrier["data_below_margin"] = float((barrier["b_data_values"] < margin.b0).mean())
             figures["barrier"] = {k: v for k, v in barrier.items() if not k.endswith("_values")}
             checks += barrier_checks(barrier)
     return TrustReport(policy_type, str(checkpoint), f"{repo_id} at {root}", checks, figures)

@@ -14,7 +14,7 @@ One step (``IDBFQPFilter.filter``) for ``B`` envs:
    floor, infeasible; those envs get ``outcome.fallback_action``;
 6. commit ``(x_k, u)`` as the next step's ``(x_{k-1}, u_{k-1})`` (an unusable frame is not kept).
 
-The checkpoint's run-time settings (alpha, margin b0, latent memory, settle steps, action box) are
+The checkpoint's run-time settings (alpha, margin b0, latent memory, settle steps, barrier floor, box) are
 resolved once, in ``resolve_settings``; ``None`` anywhere above it means "the checkpoint's".
 
 An autograd gradient is taken inside ``torch.inference_mode(False)`` and ``torch.enable_grad()``, so the
@@ -73,12 +73,14 @@ class FilterSettings:
         class_k: ``gamma(B) = alpha (B - b0)`` of the constraint.
         memory_frames: frames the latent remembers (0: unbounded, the paper's recursion).
         settle_steps: steps after a reset without a fallback on B.
+        barrier_floor: B below it is off the data (the fallback); ``-inf``: never.
         action_low, action_high: ``(m,)`` the action box, env units.
     """
 
     class_k: ClassK
     memory_frames: int
     settle_steps: int
+    barrier_floor: float
     action_low: tuple[float, ...]
     action_high: tuple[float, ...]
 
@@ -90,11 +92,13 @@ def resolve_settings(
     b0: float | None = None,
     memory_frames: int | None = None,
     settle_steps: int | None = None,
+    barrier_floor: float | None = None,
     action_low: list[float] | np.ndarray | None = None,
     action_high: list[float] | np.ndarray | None = None,
 ) -> FilterSettings:
     """The one place where ``None`` becomes the checkpoint's value (``LatentBarrierModel``'s run-time
-    settings): ``alpha``, ``b0`` (``filter_margin``), ``memory_frames``, ``settle_steps`` and the box.
+    settings): ``alpha``, ``b0`` (``filter_margin``), ``memory_frames``, ``settle_steps``, the barrier floor
+    and the box.
 
     Raises a one-line ``ValueError`` when the box does not match the model's action dimension.
     """
@@ -112,6 +116,7 @@ def resolve_settings(
         ),
         memory_frames=int(model.filter_memory_frames if memory_frames is None else memory_frames),
         settle_steps=int(model.filter_settle_steps if settle_steps is None else settle_steps),
+        barrier_floor=float(model.filter_barrier_floor if barrier_floor is None else barrier_floor),
         action_low=low,
         action_high=high,
     )
@@ -186,6 +191,7 @@ class IDBFQPFilter:
             b0=b0,
             memory_frames=memory_frames,
             settle_steps=self.ood.settle_steps,
+            barrier_floor=self.ood.barrier_floor,
             action_low=action_low,
             action_high=action_high,
         )
@@ -246,7 +252,9 @@ class IDBFQPFilter:
 
         # 5. The fallback, decided once.
         settled = self.latent.steps.numpy() >= self.settle_steps
-        status = decide_fallback(projection.status, nonfinite, unlike_data, barrier, settled, self.ood)
+        status = decide_fallback(
+            projection.status, nonfinite, unlike_data, barrier, settled, self.ood, self.settings.barrier_floor
+        )
         u, residual_after = projection.u, projection.residual_after
         residual_before = np.where(nonfinite, np.nan, projection.residual_before)
         fallen = falls_back(status)
@@ -361,11 +369,9 @@ class TracedFilterStep:
     @staticmethod
     def supports(model: object) -> bool:
         """True for an ``nn.Module`` with ``encode``, ``barrier_with_gradient`` and ``dynamics`` whose encoder
-        reads only the current frame (``uses_previous_image`` and ``uses_proprio`` false: the graph has no
-        I_{k-1} or state input)."""
+        reads only the camera (``uses_proprio`` false: the graph has no state input)."""
         return (
             isinstance(model, nn.Module)
-            and not getattr(model, "uses_previous_image", False)
             and not getattr(model, "uses_proprio", False)
             and all(
                 callable(getattr(model, n, None)) for n in ("encode", "barrier_with_gradient", "dynamics")

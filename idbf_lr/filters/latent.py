@@ -31,8 +31,8 @@ class LatentTracker:
     batched recursion with one CNN pass when the encoder offers ``encode_histories`` (the world models do).
 
     State (all of it; ``None`` before the first step): ``x_prevs (K, B, d)`` and ``u_prevs (K, B, m)`` of the
-    ``K`` copies (``K = 1`` unbounded), ``steps (B,)`` committed since each env's reset, ``x_prev (B, d)`` the
-    latent reported at the last step, and ``image_prev (B, C, H, W)`` for encoders that read ``I_{k-1}``.
+    ``K`` copies (``K = 1`` unbounded), ``steps (B,)`` committed since each env's reset and ``x_prev (B, d)``
+    the latent reported at the last step.
     """
 
     def __init__(
@@ -60,14 +60,11 @@ class LatentTracker:
             getattr(encoder, "config", None), "state_key", "observation.state"
         )
         self.uses_proprio = bool(getattr(encoder, "uses_proprio", False))  # encode also reads s_k
-        self.uses_previous_image = bool(getattr(encoder, "uses_previous_image", False))  # and I_{k-1}
         self.x_prevs: torch.Tensor | None = None
         self.u_prevs: torch.Tensor | None = None
         self.steps: torch.Tensor | None = None
         self.x_prev: torch.Tensor | None = None
-        self.image_prev: torch.Tensor | None = None
         self._latents: torch.Tensor | None = None  # (K, B, d) of the step being filtered
-        self._image: torch.Tensor | None = None  # its frame, for image_prev
 
     @property
     def device(self) -> torch.device:
@@ -85,7 +82,7 @@ class LatentTracker:
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Forget the state: of all envs (``env_ids=None``) or of the listed ones (zeros again)."""
         if env_ids is None or self.steps is None:
-            self.x_prevs = self.u_prevs = self.steps = self.x_prev = self.image_prev = None
+            self.x_prevs = self.u_prevs = self.steps = self.x_prev = None
             return
         self.x_prevs[:, env_ids] = 0.0
         self.u_prevs[:, env_ids] = 0.0
@@ -119,30 +116,20 @@ class LatentTracker:
         extra = {}
         if self.uses_proprio:
             extra["state"] = None if state is None else state.to(device=image.device, dtype=image.dtype)
-        ages = self.ages()
         with torch.no_grad():
-            if (
-                self.copies > 1
-                and callable(getattr(self.encoder, "encode_histories", None))
-                and not (self.uses_previous_image)
-            ):
+            if self.copies > 1 and callable(getattr(self.encoder, "encode_histories", None)):
                 latents = self.encoder.encode_histories(image, self.x_prevs, self.u_prevs, **extra)
             else:
-                if self.uses_previous_image:
-                    self._image = image
-                previous = self.image_prev if self.image_prev is not None else image
-                latents = []
-                for copy in range(self.copies):
-                    args = (image, self.x_prevs[copy], self.u_prevs[copy])
-                    if self.uses_previous_image:  # a copy that just (re)started has no previous frame
-                        fresh = (ages[copy] == 0).to(image.device).reshape(-1, 1, 1, 1)
-                        args = (*args, torch.where(fresh, image, previous))
-                    latents.append(self.encoder.encode(*args, **extra))
-                latents = torch.stack(latents)
+                latents = torch.stack(
+                    [
+                        self.encoder.encode(image, self.x_prevs[copy], self.u_prevs[copy], **extra)
+                        for copy in range(self.copies)
+                    ]
+                )
         for latent in latents:
             self.check_latent(latent, n)
         self._latents = latents
-        return latents[ages.argmax(dim=0), torch.arange(n)]
+        return latents[self.ages().argmax(dim=0), torch.arange(n)]
 
     def observed_state(self, batch: dict) -> torch.Tensor | None:
         """``batch[state_key] (B, s)`` for an encoder with proprioception, else None; a one-line error when
@@ -181,11 +168,6 @@ class LatentTracker:
             self.x_prevs, self.x_prev = latents, x
             self.u_prevs = u.expand(self.copies, *u.shape).clone()
             self.steps = self.steps + 1
-            if self.uses_previous_image and self._image is not None:
-                image = self._image.detach().clone()
-                if valid is not None and self.image_prev is not None:
-                    image = torch.where(valid.to(image.device).reshape(-1, 1, 1, 1), image, self.image_prev)
-                self.image_prev = image
             if self.memory_frames:
                 due = (self.ages() == 0).to(self.x_prevs.device)  # (K, B): at the start of a new window
                 self.x_prevs[due] = 0.0
@@ -201,7 +183,6 @@ class LatentTracker:
         self.u_prevs = torch.zeros(self.copies, n, self.encoder.action_dim, dtype=dtype, device=device)
         self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=dtype, device=device)
         self.steps = torch.zeros(n, dtype=torch.long)
-        self.image_prev = None
 
 
 def track_sequence(

@@ -19,6 +19,7 @@ fallback action instead, decided in one place (``decide_fallback``), first reaso
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from enum import IntEnum
 from typing import Literal, TypeVar
@@ -92,7 +93,8 @@ class OutOfDistributionConfig:
 
     Attributes:
         barrier_floor: B below this (units of B) means the state is off the data: fallback
-            (``FilterStatus.BELOW_FLOOR``). ``None`` never.
+            (``FilterStatus.BELOW_FLOOR``). ``None``: the barrier model's ``filter_barrier_floor``;
+            ``-inf``: never.
         on_infeasible: ``"fallback"``: no action in the box meets the barrier condition, so apply the
             fallback (``FilterStatus.INFEASIBLE``); ``"relax"``: the least-violating action of a
             slack-relaxed QP (``FilterStatus.RELAXED``; the paper's filter).
@@ -109,7 +111,7 @@ class OutOfDistributionConfig:
             ``filter_settle_steps``.
     """
 
-    barrier_floor: float | None = 0.0
+    barrier_floor: float | None = None
     on_infeasible: str = "fallback"  # OnInfeasible (a str, so a saved SafetyFilteredConfig loads back)
     image_range: tuple[float, float] | None = (0.0, 1.0)
     min_image_contrast: float | None = 1e-3
@@ -129,7 +131,7 @@ class OutOfDistributionConfig:
     def off(cls) -> OutOfDistributionConfig:
         """No out-of-distribution fallback: the filter as the paper states it (relaxed QP when infeasible)."""
         return cls(
-            barrier_floor=None,
+            barrier_floor=-math.inf,
             on_infeasible="relax",
             image_range=None,
             min_image_contrast=None,
@@ -160,6 +162,7 @@ def decide_fallback(
     barrier: np.ndarray,
     settled: np.ndarray,
     ood: OutOfDistributionConfig,
+    barrier_floor: float,
 ) -> np.ndarray:
     """Every fallback decision of a step: ``(B,)`` int64 status, the QP's or the first reason to fall back.
 
@@ -169,14 +172,14 @@ def decide_fallback(
         unlike_data: ``(B,)`` bool, the image is unlike the data (``images_unlike_data``).
         barrier: ``(B,)`` ``B(x)`` (any value where ``nonfinite``).
         settled: ``(B,)`` bool, the env is at least ``settle_steps`` past its reset.
-        ood: the thresholds.
+        ood: when to fall back (``on_infeasible``).
+        barrier_floor: B below it is off the data (resolved: the config's, else the checkpoint's).
     """
     status = np.asarray(qp_status, dtype=np.int64).copy()
     usable = ~nonfinite
     reasons = [(nonfinite, FilterStatus.NONFINITE), (unlike_data & usable, FilterStatus.OOD_OBSERVATION)]
-    if ood.barrier_floor is not None:
-        with np.errstate(invalid="ignore"):
-            reasons.append((usable & settled & (barrier < ood.barrier_floor), FilterStatus.BELOW_FLOOR))
+    with np.errstate(invalid="ignore"):
+        reasons.append((usable & settled & (barrier < barrier_floor), FilterStatus.BELOW_FLOOR))
     if ood.on_infeasible == "fallback":
         reasons.append((usable & settled & (status == FilterStatus.RELAXED), FilterStatus.INFEASIBLE))
     decided = np.zeros(status.shape, dtype=bool)

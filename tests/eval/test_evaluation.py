@@ -96,7 +96,7 @@ def test_evaluation_tracker_settings_reach_the_filter(tiny_idbf_checkpoint):
 
     default = built()  # the checkpoint recommends neither: the paper's unbounded recursion, no settling
     assert default.latent.copies == 1 and default.settle_steps == 0
-    assert default.ood.barrier_floor == 0.0
+    assert default.settings.barrier_floor == 0.0  # the checkpoint's
     tuned = built(memory_frames=12, settle_steps=3, barrier_floor=-0.5)
     assert tuned.latent.copies > 1 and tuned.latent.memory_frames == 12
-    assert tuned.settle_steps == 3 and tuned.ood.barrier_floor == -0.5
+    assert tuned.settle_steps == 3 and tuned.settings.barrier_floor == -0.5

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -91,3 +92,33 @@ def test_the_saved_report_is_json_with_every_check_and_its_threshold(nav_test_se
     assert saved["passed"] is True and (tmp_path / REPORT_FILE).is_file()
     for check in saved["checks"]:
         assert check["comparison"] in ("<=", ">=") and check["threshold"] == THRESHOLDS[check["name"]][1]
+
+
+def test_the_margin_is_the_level_below_which_the_world_models_exits_lie_capped_by_the_data():
+    from idbf_lr.eval.margin import calibrate_margin
+
+    rng = np.random.default_rng(0)
+    b_data = rng.uniform(0.1, 0.3, 1000)
+    calibration = calibrate_margin(np.linspace(-1.0, 0.15, 1000), b_data)
+    assert calibration.b0 == pytest.approx(np.quantile(np.linspace(-1.0, 0.15, 1000), 0.99))
+    assert not calibration.capped and calibration.barrier_floor == 0.0  # the data never go below 0
+    high = calibrate_margin(np.full(200, 0.9), b_data)  # exits above most of the data: capped
+    assert high.capped and high.b0 == pytest.approx(np.median(b_data))
+    low = calibrate_margin(np.full(200, -0.5), np.concatenate([b_data, [-0.2] * 20]))
+    assert low.b0 == 0.0 and low.barrier_floor < 0.0  # never negative; the floor under the data's lowest
+    with pytest.raises(ValueError, match="left the data"):
+        calibrate_margin(np.zeros(10), b_data)
+
+
+def test_check_calibrate_records_the_margin_in_the_checkpoint(nav_test_set, tmp_path, capsys):
+    import shutil
+
+    repo_id, root = nav_test_set
+    checkpoint = tmp_path / "idbf"
+    shutil.copytree(REPO / "policies/nav/idbf", checkpoint)
+    main(["check", "--policy", str(checkpoint), "--root", str(root), "--repo-id", repo_id,
+          "--holdout-fraction", "1.0", "--calibrate"])  # fmt: skip
+    assert "calibrated margin: b0" in capsys.readouterr().out
+    policy = load_policy(checkpoint, "idbf").policy
+    assert 0.0 < policy.filter_margin < 0.3 and policy.filter_margin != 0.1  # no longer the hand-chosen 0.1
+    assert policy.filter_barrier_floor <= 0.0

@@ -35,6 +35,7 @@ class DiscBarrierModel(torch.nn.Module):
     filter_margin = 0.0
     filter_memory_frames = 0
     filter_settle_steps = 0
+    filter_barrier_floor = 0.0
     action_box = ([-1.0, -1.0], [1.0, 1.0])
 
     def __init__(self, alpha: float = 1.0) -> None:

@@ -169,6 +169,7 @@ def test_only_one_reason_is_reported_the_first_that_applies():
         barrier=np.array([-1.0, -1.0, -1.0, 0.5]),
         settled=np.array([True, True, True, True]),
         ood=OutOfDistributionConfig(),
+        barrier_floor=0.0,
     )
     assert status.tolist() == [
         FilterStatus.NONFINITE,
@@ -183,5 +184,6 @@ def test_only_one_reason_is_reported_the_first_that_applies():
         np.full(4, -1.0),
         np.zeros(4, bool),
         OutOfDistributionConfig(),
+        0.0,
     )
     assert unsettled.tolist() == [FilterStatus.RELAXED] * 4  # settling: the QP's answer stands

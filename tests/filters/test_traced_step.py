@@ -14,7 +14,6 @@ def tiny_idbf(**overrides) -> IDBFPolicy:
     torch.manual_seed(0)
     config = tiny_idbf_config(conv_channels=(4, 8), **overrides)
     policy = IDBFPolicy(config).eval()
-    policy.barrier_net.fit_input_normalization(torch.randn(20, config.latent_dim))
     return policy
 
 

@@ -115,6 +115,8 @@ class IDBFConfig(LatentWorldModelConfig):
     # Steps after a reset during which the filter does not fall back on B
     # (`OutOfDistributionConfig.settle_steps`).
     filter_settle_steps: int = 0
+    # B below this is off the data: the filter's fallback (`OutOfDistributionConfig.barrier_floor`).
+    filter_barrier_floor: float = 0.0
 
     @property
     def batch_keys(self) -> tuple[str, ...]:

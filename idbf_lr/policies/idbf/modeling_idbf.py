@@ -176,6 +176,11 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
         return self.config.filter_settle_steps
 
     @property
+    def filter_barrier_floor(self) -> float:
+        """B below which the filter applies its fallback by default (units of B)."""
+        return self.config.filter_barrier_floor
+
+    @property
     def action_box(self) -> tuple[list[float], list[float]]:
         """``(low (m,), high (m,))``: the action box the barrier was trained in, env units."""
         return self.config.action_box

@@ -1,0 +1,85 @@
+"""A margin from data alone: the filter's b0 and its out-of-distribution floor, calibrated on held-out
+demonstrations and on the world model's trajectories off them; no simulator, no collision labels.
+
+Data flow: the barrier figures of the trust report (``idbf_lr.eval.trust.barrier_figures``) -> two numbers
+written into the idbf checkpoint's ``config.json`` (``filter_margin``, ``filter_barrier_floor``), which
+every filter built from it then uses (``idbf-lr check --calibrate``).
+
+The rule, conformal in spirit: the world model's trajectories under held random actions leave the data
+(their latent's standardised nearest-neighbour distance to held-out latents exceeds what held-out data
+shows); ``b0`` is the ``EXIT_QUANTILE`` quantile of B at the first step outside, so B is still above b0
+on at most ``1 - EXIT_QUANTILE`` of the exits the world model predicts, and a filter that keeps
+``B >= b0`` acts before the system leaves. It is capped at the median of B on held-out data (above it the
+filter would act on most demonstrated states) and kept >= 0. The floor, below which the filter stops
+trusting B, is the lowest ``FLOOR_QUANTILE`` of B on held-out data, and never above 0.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+EXIT_QUANTILE = 0.99
+FLOOR_QUANTILE = 0.01
+MIN_EXITS = 100
+
+
+@dataclass(frozen=True)
+class MarginCalibration:
+    """The calibrated run-time settings and the figures behind them (units of B)."""
+
+    b0: float
+    barrier_floor: float
+    exit_quantile_b: float  # EXIT_QUANTILE quantile of B where trajectories leave the data
+    data_median_b: float  # the cap
+    capped: bool  # b0 was lowered to the data's median
+    exits: int  # trajectories that left the data
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def calibrate_margin(b_exit: np.ndarray, b_data: np.ndarray) -> MarginCalibration:
+    """``b0`` and the floor from B where the world model's trajectories leave the data (``b_exit``, ``(N,)``;
+    ``-inf`` where B is not finite) and B on settled held-out frames (``b_data``, ``(M,)``).
+
+    Raises a one-line ``ValueError`` when fewer than ``MIN_EXITS`` trajectories left the data.
+    """
+    b_exit = np.asarray(b_exit, dtype=np.float64)
+    b_data = np.asarray(b_data, dtype=np.float64)
+    if b_exit.size < MIN_EXITS:
+        raise ValueError(
+            f"only {b_exit.size} of the world model's trajectories left the data (need {MIN_EXITS}): "
+            "no margin can be calibrated from it"
+        )
+    exit_b = float(np.quantile(b_exit, EXIT_QUANTILE))
+    median = float(np.median(b_data))
+    b0 = max(0.0, min(exit_b, median))
+    floor = min(0.0, float(np.quantile(b_data, FLOOR_QUANTILE)))
+    return MarginCalibration(
+        b0=b0,
+        barrier_floor=floor,
+        exit_quantile_b=exit_b,
+        data_median_b=median,
+        capped=exit_b > median,
+        exits=int(b_exit.size),
+    )
+
+
+def write_margin(checkpoint: str | Path, calibration: MarginCalibration) -> Path:
+    """Record ``b0`` and the floor in the idbf checkpoint's ``config.json`` (``filter_margin``,
+    ``filter_barrier_floor``; written atomically); returns the file."""
+    path = Path(checkpoint) / "config.json"
+    config = json.loads(path.read_text())
+    if config.get("type") != "idbf":
+        raise ValueError(f"{checkpoint} holds a '{config.get('type')}' policy: only an idbf has a margin")
+    config["filter_margin"] = round(calibration.b0, 4)
+    config["filter_barrier_floor"] = round(calibration.barrier_floor, 4)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(config, indent=4) + "\n")
+    tmp.replace(path)
+    return path
