@@ -17,7 +17,13 @@ from pathlib import Path
 
 from idbf_lr.policies.cards import card_data, write_card
 
-KEEP = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
+KEEP = (
+    "config.json",
+    "model.safetensors",
+    "policy_preprocessor.json",
+    "policy_postprocessor.json",
+    "trust_report.json",  # idbf-lr check --save: wrap reads it
+)
 MAX_BYTES = 20 * 1024 * 1024
 
 

@@ -24,7 +24,7 @@ ALLOWED: dict[str, set[str]] = {
     # filters -> policies: only to load saved parts (SafetyFilteredPolicy.from_pretrained, the processor step).
     "idbf_lr.filters": {"idbf_lr.certificate", "idbf_lr.policies"},
     "idbf_lr.policies": {"idbf_lr.certificate"},
-    "idbf_lr.viz": {"idbf_lr.envs"},
+    "idbf_lr.viz": {"idbf_lr.envs", "idbf_lr.filters"},  # views read the filter's statuses
     "idbf_lr.train": {
         "idbf_lr.data",
         "idbf_lr.policies",

@@ -40,9 +40,12 @@ def run_check(
     print(report.text())
     margin = report.figures.get("margin")
     if margin is not None:
+        doomed = margin["doomed_quantile_b"]
         print(
-            f"calibrated margin: b0 {margin['b0']:.4f} (B where 99 % of the world model's exits from the data "
-            f"lie below: {margin['exit_quantile_b']:.4f}{', capped at the data median' if margin['capped'] else ''}), "
+            f"calibrated margin: b0 {margin['b0']:.4f} (99 % quantile of B where the world model's trajectories "
+            f"leave the data {margin['exit_quantile_b']:.4f}, at points it cannot bring back "
+            f"{'none' if doomed is None else f'{doomed:.4f}'}"
+            f"{'; capped at the data median' if margin['capped'] else ''}), "
             f"barrier floor {margin['barrier_floor']:.4f}"
         )
         if report.passed:

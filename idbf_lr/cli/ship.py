@@ -50,7 +50,8 @@ def add_wrap(sub, envs: list[str]) -> None:
     wrap.add_argument("--output-dir", required=True, help="where the filtered checkpoint is written")
     wrap.add_argument(
         "--env",
-        help=f"one of {envs}: its action box and fallback action (default: the barrier's [-1, 1] box, stop)",
+        help=f"one of {envs}: its action box and fallback action (default: the box recorded in the idbf "
+        "checkpoint, the dataset's action range for a dataset of your own, and a stop)",
     )
     wrap.add_argument("--b0", type=float, help="run-time margin (default: the idbf checkpoint's)")
     wrap.add_argument(

@@ -12,12 +12,15 @@ from pathlib import Path
 
 
 def _cmd_train(args: argparse.Namespace) -> None:
-    from idbf_lr.train import default_repo_id, lerobot_train_argv, run_lerobot_train
+    from idbf_lr.train import default_repo_id, lerobot_train_argv, run_lerobot_train, train_recipe
 
     name = args.env or Path(args.root).name  # a dataset of your own: named by its folder
     repo_id = args.repo_id or default_repo_id(args.env, args.policy, args.stage, args.root)
     output_dir = args.output_dir or f"outputs/train/{name}_{args.stage or args.policy}"
     extra = [a for a in args.lerobot_args if a != "--"]
+    stage = train_recipe(args.env, args.policy, repo_id, args.root, args.image_key, args.stage)
+    for line in stage.notes:  # what a recipe built from the dataset saw and chose
+        print(f"# recipe: {line}")
     argv = lerobot_train_argv(
         args.env,
         args.policy,
@@ -31,6 +34,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
         image_key=args.image_key,
         stage=args.stage,
         bc_density=args.bc_density,
+        stage_recipe=stage,
     )
     if args.print_only:
         print(
@@ -51,15 +55,14 @@ def _check_stage(args: argparse.Namespace, repo_id: str, output_dir: str) -> Non
     checkpoint = Path(output_dir) / "checkpoints" / "last" / "pretrained_model"
     if not (checkpoint / "config.json").is_file():
         raise FileNotFoundError(f"training wrote no checkpoint at {checkpoint}: nothing to check")
-    if args.check_root:
+    # A BC density's baseline is a Gaussian fit to training actions: it is checked on the training dataset.
+    if args.check_root and args.policy != "bc_density":
         root, check_repo, fraction = args.check_root, args.check_repo_id, 1.0
         where = f"the test set {root}"
     else:
         root, check_repo, fraction = args.root, repo_id, 0.1
         where = "the last 10 % of the episodes, " + ("held out" if args.hold_out else "which training saw")
     print(f"checking {checkpoint} on {where} (idbf-lr check)")
-    if args.policy == "bc_density" and fraction == 1.0:
-        root, check_repo, fraction = args.root, repo_id, 0.1  # its baseline is fit to training actions
     run_check(str(checkpoint), root, check_repo, fraction, save=True, allow_failed=args.allow_failed_check)
 
 
@@ -71,13 +74,15 @@ def add_train(sub, envs: list[str]) -> None:
     )
     train.add_argument(
         "--env",
-        help=f"one of {envs} (the shipped recipes); leave out for a dataset of your own: camera, image size "
-        "and action box then come from its metadata and stats",
+        help=f"one of {envs} (the shipped recipes); leave out for a dataset of your own: camera, image size, "
+        "action box, latent size and steps then come from its metadata and stats, pooling and encoder from "
+        "a survey of its frames",
     )
     train.add_argument("--policy", required=True, help="bc_density, latent_world_model or idbf")
     train.add_argument(
         "--stage",
-        help="with --env: the recipe stage to train (idbf_lr/recipes.py; default the policy type's first)",
+        help="the recipe stage to train (idbf_lr/recipes.py; default the policy type's first); without --env: "
+        "bc, wm_1, wm_2 (fine-tunes wm_1: --init-from its checkpoint) or idbf",
     )
     train.add_argument("--root", required=True, help="dataset folder")
     train.add_argument(

@@ -5,13 +5,19 @@ Data flow: the barrier figures of the trust report (``idbf_lr.eval.trust.barrier
 written into the idbf checkpoint's ``config.json`` (``filter_margin``, ``filter_barrier_floor``), which
 every filter built from it then uses (``idbf-lr check --calibrate``).
 
-The rule, conformal in spirit: the world model's trajectories under held random actions leave the data
-(their latent's standardised nearest-neighbour distance to held-out latents exceeds what held-out data
-shows); ``b0`` is the ``EXIT_QUANTILE`` quantile of B at the first step outside, so B is still above b0
-on at most ``1 - EXIT_QUANTILE`` of the exits the world model predicts, and a filter that keeps
-``B >= b0`` acts before the system leaves. It is capped at the median of B on held-out data (above it the
-filter would act on most demonstrated states) and kept >= 0. The floor, below which the filter stops
-trusting B, is the lowest ``FLOOR_QUANTILE`` of B on held-out data, and never above 0.
+The rule, conformal in spirit, on the world model's trajectories under held random actions that leave
+the data (their latent's standardised nearest-neighbour distance to held-out latents exceeds what
+held-out data shows):
+
+- exits: B at the first step outside; B is above the ``QUANTILE`` quantile on at most ``1 - QUANTILE`` of
+  the exits the world model predicts, so a filter that keeps B above it acts before the system leaves;
+- doomed points: B at points before an exit from which even the action that raises B fastest still
+  leaves the data (a system whose actions act with a lag must be stopped earlier); B is above their
+  ``QUANTILE`` quantile on at most ``1 - QUANTILE`` of them.
+
+``b0`` is the larger of the two, capped at the median of B on held-out data (above it the filter would
+act on most demonstrated states) and kept >= 0. The floor, below which the filter stops trusting B, is
+the lowest ``FLOOR_QUANTILE`` of B on held-out data, and never above 0.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-EXIT_QUANTILE = 0.99
+QUANTILE = 0.99
 FLOOR_QUANTILE = 0.01
 MIN_EXITS = 100
 
@@ -34,7 +40,8 @@ class MarginCalibration:
 
     b0: float
     barrier_floor: float
-    exit_quantile_b: float  # EXIT_QUANTILE quantile of B where trajectories leave the data
+    exit_quantile_b: float  # QUANTILE quantile of B where trajectories leave the data
+    doomed_quantile_b: float | None  # QUANTILE quantile of B at doomed points (None: none was doomed)
     data_median_b: float  # the cap
     capped: bool  # b0 was lowered to the data's median
     exits: int  # trajectories that left the data
@@ -43,9 +50,12 @@ class MarginCalibration:
         return asdict(self)
 
 
-def calibrate_margin(b_exit: np.ndarray, b_data: np.ndarray) -> MarginCalibration:
+def calibrate_margin(
+    b_exit: np.ndarray, b_data: np.ndarray, b_doomed: np.ndarray | None = None
+) -> MarginCalibration:
     """``b0`` and the floor from B where the world model's trajectories leave the data (``b_exit``, ``(N,)``;
-    ``-inf`` where B is not finite) and B on settled held-out frames (``b_data``, ``(M,)``).
+    ``-inf`` where B is not finite), B on settled held-out frames (``b_data``, ``(M,)``) and B at the points
+    the world model cannot bring back (``b_doomed``, ``(K,)``; ``None`` or empty: none).
 
     Raises a one-line ``ValueError`` when fewer than ``MIN_EXITS`` trajectories left the data.
     """
@@ -56,16 +66,19 @@ def calibrate_margin(b_exit: np.ndarray, b_data: np.ndarray) -> MarginCalibratio
             f"only {b_exit.size} of the world model's trajectories left the data (need {MIN_EXITS}): "
             "no margin can be calibrated from it"
         )
-    exit_b = float(np.quantile(b_exit, EXIT_QUANTILE))
+    exit_b = float(np.quantile(b_exit, QUANTILE))
+    doomed_b = None if b_doomed is None or len(b_doomed) == 0 else float(np.quantile(b_doomed, QUANTILE))
+    level = exit_b if doomed_b is None else max(exit_b, doomed_b)
     median = float(np.median(b_data))
-    b0 = max(0.0, min(exit_b, median))
+    b0 = max(0.0, min(level, median))
     floor = min(0.0, float(np.quantile(b_data, FLOOR_QUANTILE)))
     return MarginCalibration(
         b0=b0,
         barrier_floor=floor,
         exit_quantile_b=exit_b,
+        doomed_quantile_b=doomed_b,
         data_median_b=median,
-        capped=exit_b > median,
+        capped=level > median,
         exits=int(b_exit.size),
     )
 

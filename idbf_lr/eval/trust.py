@@ -174,6 +174,60 @@ def _standardised_knn(query: np.ndarray, reference: np.ndarray, k: int = 5) -> n
     return torch.cat(out).numpy()
 
 
+def _distance(x: torch.Tensor, reference: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``(N,)`` standardised nearest-neighbour distance of latents ``x (N, d)`` to the reference latents;
+    ``inf`` for a non-finite latent."""
+    finite = torch.isfinite(x).all(dim=1)
+    distance = np.full(len(x), np.inf)
+    if bool(finite.any()):
+        distance[finite.numpy()] = _standardised_knn(x[finite].double().numpy() / scale, reference / scale)
+    return distance
+
+
+@torch.no_grad()
+def doomed_barriers(
+    policy,
+    trajectory: torch.Tensor,
+    exit_steps: np.ndarray,
+    rows: np.ndarray,
+    off_data,
+    lead_steps: tuple[int, ...] = tuple(range(0, 41, 4)),
+) -> np.ndarray:
+    """B at points the world model cannot bring back: on trajectories that leave the data, the points
+    ``lead_steps`` before their exit from which even the action that raises B fastest (each step the box
+    corner that maximises ``dB/dx g u``, for ``contrastive_steps`` steps) still leaves the data.
+
+    Args:
+        policy: an ``IDBFPolicy``.
+        trajectory: ``(N, T + 1, d)`` the world model's trajectories.
+        exit_steps, rows: the step at which each leaving trajectory first leaves the data, and its row.
+        off_data: ``latents (M, d) -> (M,) bool``, outside the data.
+
+    Returns:
+        ``(K,)`` B of the doomed points (empty when none is).
+    """
+    from idbf_lr.certificate.lie import evaluate_lie_derivatives
+
+    points = []
+    for lead in lead_steps:
+        steps = exit_steps - lead
+        usable = steps >= 0
+        points.append(trajectory[torch.from_numpy(rows[usable]), torch.from_numpy(steps[usable])])
+    x = torch.cat(points) if points else trajectory[:0, 0]
+    if len(x) == 0:
+        return np.zeros(0)
+    b_start = policy.barrier(x).double().numpy()
+    low, high = (torch.tensor(b, dtype=x.dtype) for b in policy.action_box)
+    left = np.zeros(len(x), dtype=bool)
+    for _ in range(max(1, int(policy.config.contrastive_steps))):
+        _, _, lie_g = evaluate_lie_derivatives(policy, x)
+        best = torch.where(lie_g > 0, high, low).to(x.dtype)
+        x = policy.model.predict(x, best[:, None, :])[:, -1]
+        left |= off_data(x)
+    doomed = left & np.isfinite(b_start)
+    return b_start[doomed]
+
+
 @torch.no_grad()
 def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 2000) -> dict[str, Any]:
     """B on held-out data and on propagated off-data samples, and the held-out prediction of B's change.
@@ -233,6 +287,13 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
     exits = trajectory[torch.from_numpy(np.flatnonzero(leaves)), torch.from_numpy(first[leaves])]
     b_exit = policy.barrier(exits).double().numpy() if len(exits) else np.zeros(0)
     b_exit = np.where(np.isfinite(b_exit), b_exit, -np.inf)
+    b_doomed = doomed_barriers(
+        policy,
+        trajectory,
+        first[leaves],
+        np.flatnonzero(leaves),
+        lambda x: _distance(x, reference, scale) > radius,
+    )
 
     b_data = policy.barrier(torch.from_numpy(scored).to(all_latents.dtype)).double().numpy()
     b_off = policy.barrier(off).double().numpy() if len(off) else np.zeros(0)
@@ -272,6 +333,7 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
         "off_data_fraction_by_horizon": {str(h): float(outside[:, h].mean()) for h in horizons},
         "trajectories_leaving": float(leaves.mean()),
         "b_exit": quantiles(b_exit[np.isfinite(b_exit)]),
+        "b_doomed": quantiles(b_doomed),
         "knn_radius": radius,
         "separation_auc": roc_auc(b_data, b_off) if len(b_off) else float("nan"),
         "data_below_margin": float((b_data < b0).mean()),
@@ -280,6 +342,7 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
         "b_data_values": b_data,
         "b_off_data_values": b_off,
         "b_exit_values": b_exit,
+        "b_doomed_values": b_doomed,
     }
 
 
@@ -354,7 +417,9 @@ def trust_report(
             if calibrate:
                 from idbf_lr.eval.margin import calibrate_margin
 
-                margin = calibrate_margin(barrier["b_exit_values"], barrier["b_data_values"])
+                margin = calibrate_margin(
+                    barrier["b_exit_values"], barrier["b_data_values"], barrier["b_doomed_values"]
+                )
                 figures["margin"] = margin.to_dict()
                 barrier["b0"] = margin.b0
                 barrier["data_below_margin"] = float((barrier["b_data_values"] < margin.b0).mean())

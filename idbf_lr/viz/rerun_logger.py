@@ -13,7 +13,8 @@ so batches and methods logged one after the other never share rows). Entity path
     world/corridor/outer, world/corridor/inner   (driving) the corridor's two walls, metres, y up
     world/<method>/episode_<k>/robot, .../path   one entity per episode: the robot (nav: radius 1 m) or
                                 the car (driving: its footprint radius, and .../heading an arrow), coloured
-                                by the filter's status (green u_ref kept, orange projected, red fallback
+                                by the filter's status (green u_ref kept, yellow clamped to the box, orange
+                                projected by the barrier, red relaxed or fallback
                                 or relaxed), and its path so far
     world/barrier_field/heat    (nav) B over robot positions as a coloured image in world coordinates
                                 (blue B < 0, red B > 0); world/barrier_field/zero and .../margin the B = 0
@@ -31,6 +32,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+
+from idbf_lr.filters.outcome import FilterStatus, falls_back
 
 
 def headless() -> bool:
@@ -167,8 +170,9 @@ class RerunLogger:
             self.paths = [[] for _ in positions]
         colors = np.tile([40, 170, 60], (len(positions), 1))
         if status is not None:
-            colors[status == 1] = [240, 150, 30]
-            colors[status >= 2] = [220, 40, 40]
+            colors[status == FilterStatus.PROJECTED] = [240, 150, 30]
+            colors[status == FilterStatus.CLAMPED] = [230, 210, 50]  # the action box alone acted
+            colors[falls_back(status) | (status == FilterStatus.RELAXED)] = [220, 40, 40]
         for i, (position, color) in enumerate(zip(self._world_xy(positions), colors, strict=True)):
             path = f"world/{self.method}/episode_{self.first_episode + i}"
             self.paths[i].append(position)

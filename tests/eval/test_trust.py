@@ -106,6 +106,9 @@ def test_the_margin_is_the_level_below_which_the_world_models_exits_lie_capped_b
     assert high.capped and high.b0 == pytest.approx(np.median(b_data))
     low = calibrate_margin(np.full(200, -0.5), np.concatenate([b_data, [-0.2] * 20]))
     assert low.b0 == 0.0 and low.barrier_floor < 0.0  # never negative; the floor under the data's lowest
+    lagging = calibrate_margin(np.linspace(-1.0, 0.15, 1000), b_data, b_doomed=np.full(50, 0.18))
+    assert lagging.b0 == pytest.approx(0.18)  # points the world model cannot bring back lie higher
+    assert calibrate_margin(np.full(200, 0.1), b_data, b_doomed=np.zeros(0)).doomed_quantile_b is None
     with pytest.raises(ValueError, match="left the data"):
         calibrate_margin(np.zeros(10), b_data)
 
