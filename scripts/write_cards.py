@@ -70,7 +70,7 @@ Table 1 in docs/RESULTS.md, measured with the same filter built in Python (a tes
 NOTES = {
     "nav": "",
     "driving": "\nThe driving iDBF's latent remembers 40 frames and settles for 10 steps after a reset "
-    '(`filter_memory_frames`, `filter_settle_steps` in its config; docs/RESULTS.md, "A tracker with finite '
+    '(`filter_memory_frames`, `filter_settle_steps` in its config; docs/journal/2026-research-log.md, "A tracker with finite '
     'memory").\n',
 }
 

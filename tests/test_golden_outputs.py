@@ -3,11 +3,10 @@
 ``tests/golden/shipped_outputs.npz`` holds, per env, a fixed set of rendered observations (2 envs x 24
 steps of demonstrator rollouts), reference actions, and what the shipped ``policies/<env>/idbf`` filter
 returned for them (u, B, QP status, residual; traced and eager), the two sampling baselines' actions,
-and the idbf training loss on a fixed batch of three 9-frame sequences. It was recorded at commit
-8dd033b, before the barrier maths moved to ``idbf_lr.certificate``; any refactor must keep it to ``TOL``.
-The nav outputs were re-recorded (``python -m tests.golden.record nav``, which reproduces the driving
-recording bit for bit) when the nav idbf was re-shipped on 2026-12-15 and again on 2026-12-16 (then also driving, whose
-loss logs gained the sampler's ``support_fraction``); the inputs never change.
+and the idbf training loss on a fixed batch of three 9-frame sequences; and the shipped filters with their
+out-of-distribution fallback on over the same inputs with three faults (a dead camera, a NaN pixel, a NaN
+action). Any refactor must keep them to ``TOL``; re-record (``python -m tests.golden.record <env>``) only when
+a shipped policy changes on purpose, and say so in the commit.
 """
 
 from __future__ import annotations
@@ -32,8 +31,7 @@ from idbf_lr import (
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN = np.load(REPO / "tests" / "golden" / "shipped_outputs.npz")
 STEPS, ENVS = 24, 2
-# float32 networks differ by ~1e-6 between machines and torch builds (a fresh install on 2026-12-16 moved
-# the driving filter's u by 1.8e-6): 1e-5 still catches any change to the maths.
+# float32 networks differ by ~1e-6 between machines and torch builds: 1e-5 still catches any change to the maths.
 TOL = 1e-5
 
 

@@ -17,7 +17,7 @@ Two solvers give the same answer (checked in tests/filters to 1e-6 on random ins
 - ``BarrierQP``: PIQP ``DenseSolver`` problems set up once and ``update``-d every step. For a batch it
   loops over the envs with one solver for the hard problem and one for the slack problem: PIQP's
   interior-point method has no warm start and the Hessian is constant, so a solver per env would only
-  cost memory (measured in ``bench.benchmark_qp``). Envs whose ``clip(u_ref)`` already satisfies the
+  cost memory (``bench.benchmark_qp`` times both). Envs whose ``clip(u_ref)`` already satisfies the
   constraint are answered without a solve (that is the exact optimum: KKT with zero multiplier).
 - ``project_halfspace_box``: the exact, vectorised closed form. With multiplier ``lam >= 0`` the optimum
   is ``u(lam) = clip(u_ref + lam a, low, high)``; ``a^T u(lam)`` is piecewise linear and nondecreasing
@@ -60,9 +60,9 @@ class QPConfig:
             the constraint row normalised to ``||a|| = 1`` this is in action units.
         eps_duality_gap: PIQP absolute and relative duality-gap tolerance. Where the constraint is
             only just active (``u_ref`` a hair outside it) the error in ``u`` grows like ``sqrt(gap)``,
-            hence far below ``eps_abs``: measured worst error 1.1e-7 on random and near-degenerate
-            instances (m = 1..5), against 1.1e-6 with 1e-12.
-        max_iter: PIQP iteration cap (measured: 6-18 iterations, 10-22 with slack).
+            hence far below ``eps_abs`` (tests/filters/test_qp.py holds the answer to 1e-6 on random and
+            near-degenerate instances).
+        max_iter: PIQP iteration cap (a solve takes a few dozen at most).
         slack_penalty: ``rho`` of the slack cost ``rho s^2``, with ``s`` in action units (``a`` is
             normalised first). Only used when the constraint is infeasible inside the box.
     """

@@ -5,7 +5,7 @@ the conv decoder ("conv") or a Gaussian-keypoint decoder ("kp"), and prints held
 average-frame MSE and the linear / quadratic read-out R^2 of the position every 250 iterations.
 
 Usage: python scripts/experiments/autoencoder_resolution.py conv|kp BATCH SECONDS [THREADS] [--root DATA]
-(docs/RESULTS.md: `conv 64 300 1 --root data/idbf_nav`).
+(docs/journal/2026-research-log.md: `conv 64 300 1 --root data/idbf_nav`).
 """
 
 import argparse

@@ -1,7 +1,7 @@
 """B along whole held-out data episodes, encoded from zeros as a filter's tracker does.
 
 A barrier fitted to latents of short training sequences can fall along the data themselves when its
-recursive encoder drifts past them (docs/RESULTS.md, "Predict, then correct"). Prints B at chosen frames
+recursive encoder drifts past them (docs/journal/2026-research-log.md, "Predict, then correct"). Prints B at chosen frames
 of the first episodes and the gate's ``latent_drift`` of the world model:
 
     python scripts/experiments/barrier_along_episodes.py --policy <idbf> --root data/idbf_driving_test \\

@@ -3,7 +3,7 @@
 The data episodes are 100 frames; a filter runs 1000. This drives the demonstrator (in distribution, every
 rollout from a standing start) for ``--steps`` steps and prints B of the given idbf along each drive, for
 the unbounded recursion (``--memory-frames 0``, the paper's) and a ``LatentTracker`` with ``memory_frames``
-(docs/RESULTS.md, "A tracker with finite memory"):
+(docs/journal/2026-research-log.md, "A tracker with finite memory"):
 
     python scripts/experiments/barrier_along_long_drives.py --idbf <idbf> --memory-frames 0 40
 """

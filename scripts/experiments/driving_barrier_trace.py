@@ -3,7 +3,7 @@
 Prints every ``--every``-th step from ``--from`` to ``--to`` of each episode: B, the filter status, speed,
 offset from the centre-line (m, + = left, towards the inner wall), heading error (rad), the applied action
 and whether the car is in collision. ``--monitor`` lets pi_ref drive and only logs B (b0 = -1e6, no
-fallback). docs/RESULTS.md, "A tracker with finite memory", quotes:
+fallback). docs/journal/2026-research-log.md, "A tracker with finite memory", quotes:
 
     python scripts/experiments/driving_barrier_trace.py --idbf policies/driving/idbf --memory-frames 0 --monitor \\
         --episodes 6 --to 120 --every 10

@@ -3,7 +3,7 @@
 Starts the car 2 m along the first straight at ``offset`` metres left (+) or right (-) of the centre-line
 (the demonstrations keep within +-1.2 m), heading along the corridor (or ``--heading-error`` rad towards
 the nearer wall), at 3.5 m/s; drives pi_ref's straight-ahead action for 40 steps and prints B every 6
-frames, encoded as the filter does (docs/RESULTS.md, "A tracker with finite memory"):
+frames, encoded as the filter does (docs/journal/2026-research-log.md, "A tracker with finite memory"):
 
     python scripts/experiments/driving_barrier_vs_offset.py --idbf <idbf> --memory-frames 40
 """

@@ -3,7 +3,7 @@
 Renders 400 held-out safe states and 400 uniform-heading collision states (`DrivingJudge.collision_states`, the
 set `idbf-lr eval-barrier` calls "collision"), encodes them at rest, and splits the collisions by
 `DrivingJudge.contact_side`: the change of wall distance when the car moves 0.1 m forward, front (< -0.02 m:
-facing the wall), side (within +-0.02 m: parallel to it) and rear (> 0.02 m: facing away). docs/RESULTS.md quotes:
+facing the wall), side (within +-0.02 m: parallel to it) and rear (> 0.02 m: facing away). docs/journal/2026-research-log.md quotes:
 
     python scripts/experiments/driving_collision_breakdown.py --policy policies/driving/idbf \
         --root data/idbf_driving_test --repo-id local/idbf_driving_test

@@ -2,7 +2,7 @@
 
 Runs the iDBF-QP of a driving checkpoint on validation episodes with every image zeroed for steps
 ``[start, start + length)`` and prints collisions, the distance driven along the centre-line, parked
-episodes and the filter's status counts (docs/RESULTS.md, "A tracker with finite memory"):
+episodes and the filter's status counts (docs/journal/2026-research-log.md, "A tracker with finite memory"):
 
     python scripts/experiments/driving_dead_camera.py --idbf policies/driving/idbf --start 200 --length 20
 """

@@ -1,7 +1,7 @@
 """Where a filtered car is when its barrier first falls below the out-of-distribution floor.
 
 Per validation episode: the first ``BELOW_FLOOR`` step, B before it, and the car's offset from the
-centre-line (m), heading error (rad) and speed (m/s) there (docs/RESULTS.md, "Predict, then correct"):
+centre-line (m), heading error (rad) and speed (m/s) there (docs/journal/2026-research-log.md, "Predict, then correct"):
 
     python scripts/experiments/driving_first_fallback.py --idbf <idbf> --seed 1000 --episodes 10
 """

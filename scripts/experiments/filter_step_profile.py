@@ -85,10 +85,10 @@ with torch.no_grad():
         inputs = torch.randn(n, heads, weight.shape[1])
         variants = {
             "baddbmm (now)": lambda _, v=inputs: layer(v),
-            "broadcasting matmul (commit 5eb623b)": lambda _, v=inputs: (
+            "broadcasting matmul": lambda _, v=inputs: (
                 torch.matmul(v.unsqueeze(-2), weight).squeeze(-2) + bias
             ),
-            "einsum (before commit 5eb623b)": lambda _, v=inputs: (
+            "einsum": lambda _, v=inputs: (
                 torch.einsum("...ki,kio->...ko", v, weight) + bias
             ),
         }

@@ -4,7 +4,7 @@ Diagnostic only (it uses privileged collision labels, which the iDBF never sees)
 safe states and as many collision states (`EnvJudge.collision_states`), encodes both "at rest"
 (`x <- E(I, x, 0)` five times, as `idbf-lr eval-barrier` does) and fits a small MLP classifier on half of
 them, on three inputs: the world model's latent, the CNN features before the latent head, and raw pixels.
-Prints the held-out ROC AUC of each. docs/RESULTS.md quotes:
+Prints the held-out ROC AUC of each. docs/journal/2026-research-log.md quotes:
 
     python scripts/experiments/latent_probe.py --env driving \
         --wm train/driving_wm2/checkpoints/001000/pretrained_model --test-root data/idbf_driving_test

@@ -2,7 +2,7 @@
 
 Does the world model know how its latent moves in distribution? Per episode, after ``--warmup`` encoded
 frames: the correlation of f(x_k) + g(x_k) u_k with (x_{k+1} - x_k) / dt over steps and latent dimensions;
-prints the median over episodes (docs/RESULTS.md, "A speedometer for the world model").
+prints the median over episodes (docs/journal/2026-research-log.md, "A speedometer for the world model").
 
     python scripts/experiments/latent_velocity_on_data.py --policy <world model or idbf> \\
         --root data/drv_marked_test --repo-id local/drv_marked_test

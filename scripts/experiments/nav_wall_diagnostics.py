@@ -7,11 +7,11 @@ For robots at rest near each wall of the room (`encode_still`, as `idbf-lr eval-
    and its predicted latent motion over 5 full-speed steps outward from 1 m (is the world model symmetric?);
 3. the BC density ratio pi_BC(u | s) / p(u) of the full-speed outward and inward action 0.5 m from each
    wall: the contrastive sampler keeps a candidate as x_unsafe only where it is below
-   `density_threshold` (0.3 in the nav recipe until 2026-12-15, 0.6 since);
+   `density_threshold` (0.3 in the first nav iDBF stage, 0.6 in the shipped one);
 4. the BC density pi_BC(u | s) itself, outward / inward at full and half speed, 0.5 m and 4.5 m from
    each wall.
 
-docs/RESULTS.md ("Nav robustness suite") quotes:
+docs/journal/2026-research-log.md ("Nav robustness suite") quotes:
 
     python scripts/experiments/nav_wall_diagnostics.py --idbf policies/nav/idbf --bc-density policies/nav/bc_density
 """

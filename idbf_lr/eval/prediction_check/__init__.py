@@ -31,14 +31,14 @@ All the correlations and k-step changes are over the approach: every step of a d
 into the wall. A contact is a collision, not dynamics: the driving env cuts the move at the contact point
 and stops the car (its speed drops to 0 within one step), which no control-affine model foresees, and
 that one step can outweigh the rest of the drive (with the speed a latent coordinate in m/s, it takes the
-latent-velocity correlation far down; docs/RESULTS.md). The ``..._through_contact`` entries keep it
+latent-velocity correlation far down; docs/journal/2026-research-log.md). The ``..._through_contact`` entries keep it
 (the earlier definition).
 
 ``latent_drift``: whole held-out episodes encoded from zeros, as a filter's tracker does over an
 episode, and the shift of the latents' mean from the first sixth of the frames to the last half, in the
 early frames' std (``latent_drift``). An encoder trained on short sequences can wander beyond them, and then a barrier
 fitted to training latents falls along the data themselves, a slow drift every correlation above mistakes
-for foresight (docs/RESULTS.md, the dynamics-prior encoder).
+for foresight (docs/journal/2026-research-log.md, the dynamics-prior encoder).
 
 The gate (``gate.GATE``): Lie-derivative correlation (world model: latent-velocity correlation) >= 0.9,
 every probe R^2 >= 0.9, and the latent drift <= 1.0 (episodes of 12 frames or more).
