@@ -23,6 +23,7 @@ def run_check(
     allow_failed: bool,
     json_path: str | None = None,
     calibrate: bool = False,
+    off_data_starts: int = 2000,
 ) -> bool:
     """Print the trust report (and save it); returns whether it passed. Exits 1 on a failed report unless
     ``allow_failed``. ``calibrate``: an idbf's b0 and floor from the data, written into its config.json
@@ -36,6 +37,7 @@ def run_check(
             repo_id or f"local/{Path(root).name}",
             holdout_fraction=holdout_fraction,
             calibrate=calibrate,
+            off_data_starts=off_data_starts,
         )
     print(report.text())
     margin = report.figures.get("margin")
@@ -75,6 +77,7 @@ def _cmd_check(args: argparse.Namespace) -> None:
         args.allow_failed_check,
         args.json,
         args.calibrate,
+        args.off_data_starts,
     )
 
 
@@ -99,6 +102,12 @@ def add_check(sub, envs: list[str]) -> None:
         help="write trust_report.json into the checkpoint folder (read by wrap)",
     )
     check.add_argument("--json", help="also write the report to this file")
+    check.add_argument(
+        "--off-data-starts",
+        type=int,
+        default=2000,
+        help="held-out latents the world model propagates off the data (more: steadier figures, slower)",
+    )
     check.add_argument(
         "--calibrate",
         action="store_true",

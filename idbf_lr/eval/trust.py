@@ -374,6 +374,7 @@ def trust_report(
     max_episodes: int = 40,
     seed: int = 0,
     calibrate: bool = False,
+    off_data_starts: int = 2000,
 ) -> TrustReport:
     """The trust report of a ``latent_world_model``, ``bc_density`` or ``idbf`` checkpoint on the held-out
     episodes of the dataset at ``root`` (``split_episodes``'s last ``holdout_fraction``; 1.0: all of a
@@ -381,7 +382,8 @@ def trust_report(
 
     ``calibrate`` (an idbf): also calibrate b0 and the floor from the same figures
     (``idbf_lr.eval.margin.calibrate_margin``; in ``figures["margin"]``, written by nothing here) and
-    check the share of data below the calibrated b0."""
+    check the share of data below the calibrated b0. ``off_data_starts``: held-out latents propagated off the
+    data (more: steadier figures, slower)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     from idbf_lr.eval.barrier import load_episodes
@@ -413,7 +415,7 @@ def trust_report(
             checks += [make_check(name, None) for name in BARRIER_CHECKS]
         else:
             episodes = load_episodes(repo_id, root, held, policy.config.image_key, policy.config.state_key)
-            barrier = barrier_figures(policy, episodes, seed=seed)
+            barrier = barrier_figures(policy, episodes, seed=seed, max_starts=off_data_starts)
             if calibrate:
                 from idbf_lr.eval.margin import calibrate_margin
 

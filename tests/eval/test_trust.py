@@ -16,6 +16,7 @@ from idbf_lr.policies.checks import saved_trust_report
 from idbf_lr.policies.loading import load_policy
 
 REPO = Path(__file__).resolve().parents[2]
+STARTS = 400  # propagated starts: fewer than a user's default 2000, enough for every check
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,9 @@ def broken_idbf(tmp_path_factory) -> Path:
 
 def test_the_shipped_nav_barrier_passes_on_held_out_data(nav_test_set):
     repo_id, root = nav_test_set
-    report = trust_report(REPO / "policies/nav/idbf", root, repo_id, holdout_fraction=1.0)
+    report = trust_report(
+        REPO / "policies/nav/idbf", root, repo_id, holdout_fraction=1.0, off_data_starts=STARTS
+    )
     assert report.passed, report.text()
     names = {check.name for check in report.checks}
     assert {"autoencoder_vs_mean_frame", "barrier_separation_auc", "barrier_prediction_corr"} <= names
@@ -51,7 +54,7 @@ def test_the_shipped_nav_barrier_passes_on_held_out_data(nav_test_set):
 
 def test_a_world_model_that_learned_nothing_fails_with_its_numbers(nav_test_set, broken_idbf):
     repo_id, root = nav_test_set
-    report = trust_report(broken_idbf, root, repo_id, holdout_fraction=1.0)
+    report = trust_report(broken_idbf, root, repo_id, holdout_fraction=1.0, off_data_starts=STARTS)
     assert not report.passed
     failed = {check.name for check in report.failures}
     assert {"autoencoder_vs_mean_frame", "prediction_vs_constant_latent"} <= failed
@@ -66,11 +69,13 @@ def test_check_exits_1_on_a_failed_report_and_wrap_then_refuses_unless_forced(
     repo_id, root = nav_test_set
     args = ["check", "--policy", str(broken_idbf), "--root", str(root), "--repo-id", repo_id]
     with pytest.raises(SystemExit) as failed:
-        main([*args, "--holdout-fraction", "1.0", "--save"])
+        main([*args, "--holdout-fraction", "1.0", "--off-data-starts", str(STARTS), "--save"])
     assert failed.value.code == 1
     assert "trust report FAILED" in capsys.readouterr().out
     assert saved_trust_report(broken_idbf)["passed"] is False
-    main([*args, "--holdout-fraction", "1.0", "--allow-failed-check"])  # exits 0: the user was told
+    main(
+        [*args, "--holdout-fraction", "1.0", "--off-data-starts", str(STARTS), "--allow-failed-check"]
+    )  # exits 0: the user was told
     wrap = ["wrap", "--base", "idbf_reference", "--env", "nav", "--idbf", str(broken_idbf)]
     with pytest.raises(SystemExit) as refused:
         main([*wrap, "--output-dir", str(tmp_path / "refused")])
@@ -87,7 +92,9 @@ def test_check_exits_1_on_a_failed_report_and_wrap_then_refuses_unless_forced(
 
 def test_the_saved_report_is_json_with_every_check_and_its_threshold(nav_test_set, tmp_path):
     repo_id, root = nav_test_set
-    report = trust_report(REPO / "policies/nav/idbf", root, repo_id, holdout_fraction=1.0)
+    report = trust_report(
+        REPO / "policies/nav/idbf", root, repo_id, holdout_fraction=1.0, off_data_starts=STARTS
+    )
     saved = json.loads(report.save(tmp_path).read_text())
     assert saved["passed"] is True and (tmp_path / REPORT_FILE).is_file()
     for check in saved["checks"]:
@@ -120,7 +127,7 @@ def test_check_calibrate_records_the_margin_in_the_checkpoint(nav_test_set, tmp_
     checkpoint = tmp_path / "idbf"
     shutil.copytree(REPO / "policies/nav/idbf", checkpoint)
     main(["check", "--policy", str(checkpoint), "--root", str(root), "--repo-id", repo_id,
-          "--holdout-fraction", "1.0", "--calibrate"])  # fmt: skip
+          "--holdout-fraction", "1.0", "--off-data-starts", str(STARTS), "--calibrate"])  # fmt: skip
     assert "calibrated margin: b0" in capsys.readouterr().out
     policy = load_policy(checkpoint, "idbf").policy
     assert 0.0 < policy.filter_margin < 0.3 and policy.filter_margin != 0.1  # no longer the hand-chosen 0.1
