@@ -71,6 +71,12 @@ _EXPORTS: dict[str, str] = {
     "roc_auc": "idbf_lr.eval.barrier",
     "evaluate_world_model": "idbf_lr.eval.model_report",
     "evaluate_bc_density": "idbf_lr.eval.model_report",
+    # trusting a checkpoint without a simulator
+    "TrustReport": "idbf_lr.eval.trust",
+    "trust_report": "idbf_lr.eval.trust",
+    "calibrate_margin": "idbf_lr.eval.margin",
+    "make_idbf_filter": "idbf_lr.filters.barrier_filter",
+    "LatentTracker": "idbf_lr.filters.latent",
 }
 
 __all__ = sorted([*_EXPORTS, "__version__"])
