@@ -17,6 +17,7 @@ variants the shipped policies use (docs/RESULTS.md reports what each reaches).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from idbf_lr.envs.spec import get_env_spec
@@ -69,6 +70,7 @@ class Recipe:
         init_from: the stage whose checkpoint it starts from (``--init-from``), or None.
         bc_density_from: for an ``idbf``, the ``bc_density`` stage its sampler reads (``--bc-density``).
         ships: this stage's checkpoint is ``policies/<env>/<policy_type>``.
+        notes: what a recipe built from a dataset saw and chose, one line each (``idbf-lr train`` prints them).
     """
 
     policy_type: str
@@ -80,16 +82,22 @@ class Recipe:
     init_from: str | None = None
     bc_density_from: str | None = None
     ships: bool = False
+    notes: tuple[str, ...] = ()
 
     @property
     def parent(self) -> Recipe | None:
-        """The recipe of ``init_from``."""
-        return None if self.init_from is None else STAGES[self.env][self.init_from]
+        """The recipe of ``init_from`` (None for a dataset of the user's own: its stages are built on demand)."""
+        if self.init_from is None or self.env not in STAGES:
+            return None
+        return STAGES[self.env][self.init_from]
 
     @property
     def fine_tunes(self) -> bool:
         """It continues a checkpoint of its own policy type (``--policy.path``)."""
-        return self.parent is not None and self.parent.policy_type == self.policy_type
+        if self.init_from is None:
+            return False
+        start = DATASET_STAGES[self.init_from] if self.env == "dataset" else self.parent.policy_type
+        return start == self.policy_type
 
     def trainer_flags(self) -> list[str]:
         """``trainer`` as ``lerobot-train`` flags."""
@@ -149,14 +157,41 @@ ARCHITECTURE: dict[str, dict[str, object]] = {
         "encoder_prior": "dynamics",
     },
 }
-# A dataset of the user's own: a conv encoder on the camera alone (no proprioception), 8-D latent.
-OWN_DATASET_ARCHITECTURE: dict[str, object] = {
-    "latent_dim": 8,
-    "image_downsample": 2,
-    "conv_channels": (16, 32, 32),
-    "decoder_channels": (32, 16, 8),
-    "ensemble_size": 2,
+# A dataset of the user's own: the camera alone (no proprioception), two dynamics heads, and the encoder,
+# latent size and pooling chosen from the dataset (`dataset_architecture`): nav's keypoint encoder where
+# what moves is small beside the image, driving's conv encoder where it is not.
+OWN_DATASET_ARCHITECTURE: dict[str, object] = {"decoder_channels": (32, 16, 8), "ensemble_size": 2}
+OWN_DATASET_ENCODERS: dict[str, dict[str, object]] = {
+    "spatial_softmax": {"encoder_type": "spatial_softmax", "conv_channels": (16, 32)},
+    "conv": {"encoder_type": "conv", "conv_channels": (16, 32, 32)},
 }
+# Pooling keeps the smallest moving blob (the survey's `small_blob_px`) at least MIN_BLOB_PX wide and the
+# pooled image at least MIN_POOLED_SIDE px on its shorter side (nav: a 13 px robot, 64 -> 32 px).
+MIN_BLOB_PX = 3.0
+MIN_POOLED_SIDE = 32
+# Keypoints when the median moving blob is under this fraction of the image's shorter side (nav's robot, 2 m
+# across in a 10 m room, is a fifth of it; driving's egocentric view moves as a whole).
+KEYPOINT_BLOB_FRACTION = 0.25
+# When nothing was seen to move: a conv encoder on the image pooled to at most this many px.
+UNSURVEYED_SIDE = 48
+# Latent size: the state's dimension + 1 (at least 3) when the dataset has observation.state, else this.
+OWN_DATASET_LATENT = 8
+# The stages of a dataset of the user's own, and per stage the batch size, the passes over the dataset's
+# frames and the bounds on the steps they make (nav's and driving's step counts are the upper bounds).
+DATASET_STAGES = {
+    "bc": "bc_density",
+    "wm_1": "latent_world_model",
+    "wm_2": "latent_world_model",
+    "idbf": "idbf",
+}
+OWN_DATASET_TRAINING: dict[str, tuple[int, float, int, int]] = {
+    "bc": (256, 8.0, 200, 800),
+    "wm_1": (64, 6.0, 500, 2500),
+    "wm_2": (16, 1.0, 300, 1500),
+    "idbf": (32, 1.5, 300, 2500),
+}
+# The stages whose networks are chosen from the dataset's frames (a fine-tune keeps its checkpoint's).
+SURVEYED_STAGES = ("wm_1", "idbf")
 
 # Stage 1 of a world model: autoencoder + one-step dynamics on 2-frame sequences; stage 2 the multi-step
 # dynamics on 9-frame sequences.
@@ -340,35 +375,131 @@ def lineage(stage: Recipe) -> list[Recipe]:
     return [*out, stage]
 
 
-def dataset_recipe(policy_type: str, spec) -> Recipe:
+def dataset_stage(policy_type: str, stage: str | None = None) -> str:
+    """The name of a stage for a dataset of the user's own (default: the policy type's first).
+
+    One-line ValueErrors for an unknown policy type or a stage of another type.
+    """
+    _check_policy_type(policy_type)
+    names = [name for name, kind in DATASET_STAGES.items() if kind == policy_type]
+    if stage is None:
+        return names[0]
+    if stage not in names:
+        raise ValueError(
+            f"no stage {stage!r} of {policy_type} on a dataset of your own: choose one of {names}"
+        )
+    return stage
+
+
+def dataset_architecture(spec, survey=None) -> tuple[dict[str, object], str]:
+    """The world model's networks for a dataset of the user's own, and one line saying why.
+
+    ``spec``: its ``DatasetSpec``; ``survey``: a ``idbf_lr.data.frame_survey.FrameSurvey`` of its camera
+    (None, or one that saw nothing move: a conv encoder on the image pooled to at most ``UNSURVEYED_SIDE``
+    px). The encoder is keypoints (spatial softmax) when the median moving blob is under
+    ``KEYPOINT_BLOB_FRACTION`` of the image's shorter side, else conv; ``image_downsample`` is the largest
+    factor that leaves the smallest moving blob ``MIN_BLOB_PX`` wide and the image ``MIN_POOLED_SIDE`` px
+    and a size the networks take (H and W multiples of the factor times 2 ** their halvings); the latent
+    is ``max(3, state_dim + 1)`` when the dataset has a state, else ``OWN_DATASET_LATENT``.
+
+    Raises:
+        ValueError: (one line) H or W is no multiple of 2 ** the networks' halvings.
+    """
+    _, h, w = spec.image_shape
+    side = min(h, w)
+    moves = survey is not None and survey.moves
+    keypoints = moves and survey.median_blob_px < KEYPOINT_BLOB_FRACTION * side
+    encoder = "spatial_softmax" if keypoints else "conv"
+    architecture = {**OWN_DATASET_ARCHITECTURE, **OWN_DATASET_ENCODERS[encoder]}
+    encoder_halvings = 1 if keypoints else len(architecture["conv_channels"])
+    scale = 2 ** max(encoder_halvings, len(architecture["decoder_channels"]))
+    fits = [k for k in range(1, 17) if h % (k * scale) == 0 and w % (k * scale) == 0]
+    if not fits:
+        raise ValueError(
+            f"camera {spec.image_key} is {h} x {w}: H and W must be multiples of {scale} for the networks"
+        )
+    if moves:
+        keep = [k for k in fits if survey.small_blob_px / k >= MIN_BLOB_PX and side // k >= MIN_POOLED_SIDE]
+        pool = max(keep, default=1)
+    else:
+        small = [k for k in fits if max(h, w) // k <= UNSURVEYED_SIDE]
+        pool = small[0] if small else fits[-1]
+    latent = max(3, spec.state_dim + 1) if spec.state_key else OWN_DATASET_LATENT
+    architecture.update(latent_dim=latent, image_downsample=pool, image_key=spec.image_key)
+    size = f"{h // pool} px" if h == w else f"{h // pool} x {w // pool} px"
+    image = f"image kept at {size}" if pool == 1 else f"image pooled {pool}x to {size}"
+    if moves:
+        head = f"moving blobs ~{survey.small_blob_px:.1f} px"
+        image += "" if pool == 1 else f" (blobs ~{survey.small_blob_px / pool:.1f} px)"
+    else:
+        head = "no frame survey" if survey is None else "nothing seen to move"
+    source = f"{spec.state_dim}-D {spec.state_key} + 1" if spec.state_key else "no observation.state"
+    encoder_name = "spatial-softmax (keypoint) encoder" if keypoints else "conv encoder"
+    return architecture, f"{head}: {image}, {encoder_name}, {latent}-D latent ({source})"
+
+
+def dataset_steps(stage: str, frames: int) -> tuple[int, str]:
+    """``lerobot-train --steps`` for stage ``stage`` of a dataset of ``frames`` frames, and a line saying how.
+
+    ``OWN_DATASET_TRAINING``'s passes over the frames at its batch size, rounded up to 100 and kept within
+    its bounds.
+    """
+    batch, passes, low, high = OWN_DATASET_TRAINING[stage]
+    steps = min(high, max(low, 100 * math.ceil(passes * frames / batch / 100)))
+    return (
+        steps,
+        f"{stage}: {steps} steps at batch {batch} for {frames} frames ({passes:g} x frames / batch, "
+        f"rounded up to 100, within {low}..{high})",
+    )
+
+
+def dataset_recipe(policy_type: str, spec, survey=None, stage: str | None = None) -> Recipe:
     """The recipe for a dataset of the user's own (``idbf-lr train`` without ``--env``).
 
     ``spec``: a ``idbf_lr.data.dataset_spec.DatasetSpec`` (image key and ``(C, H, W)``, action box, state
-    key). The networks are ``OWN_DATASET_ARCHITECTURE`` (a conv encoder on the camera, an 8-D latent), the
-    image pooled to at most 48 px; the iDBF records the dataset's action box; the BC density conditions on
-    the state when the dataset has one, else on the image.
+    key and size, frame count); ``survey``: a ``FrameSurvey`` of its camera for the stages that choose
+    networks (``SURVEYED_STAGES``; ``dataset_architecture``). Stages (``DATASET_STAGES``): ``bc`` (the BC
+    density, on the state when the dataset has one, else on the image); ``wm_1`` (autoencoder and one-step
+    dynamics) and ``wm_2`` (multi-step dynamics, fine-tuned from ``wm_1``'s checkpoint), as nav's; ``idbf``
+    (B on the frozen ``wm_2``, the dataset's action box). Steps scale with the frame count
+    (``dataset_steps``). The idbf stage lists the same networks as ``wm_1``; training adopts its world
+    model's anyway. ``notes`` records the survey's figures and the choices.
     """
-    _check_policy_type(policy_type)
-    _, h, w = spec.image_shape
-    architecture = dict(OWN_DATASET_ARCHITECTURE)
-    halvings = len(architecture["decoder_channels"])
-    fits = [k for k in (1, 2, 4, 8) if h % (k * 2**halvings) == 0 and w % (k * 2**halvings) == 0]
-    if not fits:
-        raise ValueError(
-            f"camera {spec.image_key} is {h} x {w}: H and W must be multiples of {2**halvings} for the networks"
-        )
-    small = [k for k in fits if max(h, w) // k <= 48]
-    architecture["image_downsample"] = small[0] if small else fits[-1]
-    architecture["image_key"] = spec.image_key
-    box = {"action_low": tuple(spec.action_low), "action_high": tuple(spec.action_high)}
-    if policy_type == "bc_density":
+    stage = dataset_stage(policy_type, stage)
+    steps, steps_note = dataset_steps(stage, spec.total_frames)
+    batch = OWN_DATASET_TRAINING[stage][0]
+    notes: list[str] = []
+    if stage in SURVEYED_STAGES:
+        architecture, choice = dataset_architecture(spec, survey)
+        notes += [choice] + ([f"frame survey of {spec.image_key}: {survey.describe()}"] if survey else [])
+    notes.append(steps_note)
+    trainer = {"steps": steps, "batch_size": batch}
+    init_from = bc_density_from = None
+    if stage == "bc":
         condition = "state" if spec.state_key else "image"
-        trainer = {"steps": 800, "batch_size": 256}
         policy = {**_BC, "condition_on": condition, "image_key": spec.image_key}
-    elif policy_type == "latent_world_model":
-        trainer = {"steps": 2500, "batch_size": 64}
+    elif stage == "wm_1":
         policy = {**_WM_1, **architecture}
+    elif stage == "wm_2":
+        policy, init_from = dict(_WM_2), "wm_1"
+        notes.insert(0, "wm_2 fine-tunes wm_1's checkpoint (--init-from): its networks, T_pred 4, N_dyn 2")
     else:
-        trainer = {"steps": 1200, "batch_size": 32}
+        box = {"action_low": tuple(spec.action_low), "action_high": tuple(spec.action_high)}
         policy = {**_IDBF, **_IDBF_DRIVING, **architecture, **box}
-    return Recipe(policy_type, "dataset", policy_type, None, trainer, policy)
+        init_from, bc_density_from = "wm_2", "bc"
+        notes.insert(
+            0,
+            "idbf: B on the frozen wm_2 checkpoint (--init-from), whose networks it adopts; sampler density "
+            "from bc's (--bc-density)",
+        )
+    return Recipe(
+        policy_type,
+        "dataset",
+        stage,
+        None,
+        trainer,
+        policy,
+        init_from=init_from,
+        bc_density_from=bc_density_from,
+        notes=tuple(notes),
+    )

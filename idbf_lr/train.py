@@ -23,7 +23,7 @@ from typing import Any
 import idbf_lr.policies  # noqa: F401  (registers the policy types with LeRobot)
 from idbf_lr.data.collect import load_collection_config
 from idbf_lr.policies.checks import check_checkpoint_type
-from idbf_lr.recipes import Recipe, dataset_recipe, recipe
+from idbf_lr.recipes import SURVEYED_STAGES, Recipe, dataset_recipe, dataset_stage, recipe
 from idbf_lr.splits import split_episodes
 
 
@@ -70,6 +70,39 @@ def dataset_mismatch(stage: Recipe, root: str | Path) -> str | None:
     )
 
 
+def train_recipe(
+    env: str | None,
+    policy_type: str,
+    repo_id: str,
+    root: str | Path,
+    image_key: str | None = None,
+    stage: str | None = None,
+) -> Recipe:
+    """The recipe stage ``idbf-lr train`` runs: one of ``env``'s (``recipes.recipe``) or, with ``env`` None,
+    one built for the dataset at ``root`` (``recipes.dataset_recipe``) from its metadata (camera, chosen by
+    ``image_key`` when it has several; image size; action box; state; frames) and, for the stages that
+    choose networks, a survey of its frames (``idbf_lr.data.frame_survey``). A mismatch between an env
+    recipe's collection and the dataset is logged as a warning.
+    """
+    if not (Path(root) / "meta" / "info.json").exists():
+        raise ValueError(f"{root} is not a LeRobotDataset (no meta/info.json)")
+    if env is None:
+        from idbf_lr.data.dataset_spec import dataset_spec
+        from idbf_lr.data.frame_survey import survey_dataset
+
+        name = dataset_stage(policy_type, stage)
+        spec = dataset_spec(repo_id, root, image_key)
+        survey = survey_dataset(repo_id, root, spec.image_key) if name in SURVEYED_STAGES else None
+        return dataset_recipe(policy_type, spec, survey, name)
+    if image_key is not None:
+        raise ValueError("--image-key is for datasets of your own (without --env)")
+    shipped = recipe(policy_type, env, stage)
+    mismatch = dataset_mismatch(shipped, root)
+    if mismatch is not None:
+        logging.warning(mismatch)
+    return shipped
+
+
 def lerobot_train_argv(
     env: str | None,
     policy_type: str,
@@ -83,13 +116,15 @@ def lerobot_train_argv(
     image_key: str | None = None,
     stage: str | None = None,
     bc_density: str | Path | None = None,
+    stage_recipe: Recipe | None = None,
 ) -> list[str]:
     """The ``lerobot-train`` flags this front would run (later flags override earlier ones).
 
-    ``env``: ``nav`` or ``driving`` (the shipped recipes; ``stage`` picks one of the policy type's stages,
-    default its first), or ``None`` for a dataset of the user's own: the recipe then comes from the
-    dataset's metadata and stats (``recipes.dataset_recipe``: its camera, chosen by ``image_key`` when it
-    has several, its image size and its action box).
+    ``env``: ``nav`` or ``driving`` (the shipped recipes), or ``None`` for a dataset of the user's own: the
+    recipe then comes from the dataset's metadata, stats and frames (``train_recipe``). ``stage`` picks
+    one of the policy type's stages (default its first; a dataset of your own has ``bc``, ``wm_1``,
+    ``wm_2`` and ``idbf``). ``stage_recipe``: the stage's recipe when the caller has built it already
+    (``train_recipe`` with the same arguments), so the dataset is not surveyed twice.
 
     ``init_from``: the checkpoint the stage starts from. One of the same policy type is continued
     (LeRobot's ``--policy.path``): its config, architecture included, is kept and only a fine-tuning
@@ -104,28 +139,15 @@ def lerobot_train_argv(
     worker process competing with the trainer's threads on 2 cores (docs/BENCHMARKS.md).
     Plain decoding keeps one worker. Pass ``--num_workers=N`` after ``--`` on a bigger machine.
     """
-    if not (Path(root) / "meta" / "info.json").exists():
-        raise ValueError(f"{root} is not a LeRobotDataset (no meta/info.json)")
-    if env is None:
-        if stage is not None:
-            raise ValueError("--stage picks a stage of an env's recipes: pass --env as well")
-        from idbf_lr.data.dataset_spec import dataset_spec
-
-        shipped = dataset_recipe(policy_type, dataset_spec(repo_id, root, image_key))
-    else:
-        if image_key is not None:
-            raise ValueError("--image-key is for datasets of your own (without --env)")
-        shipped = recipe(policy_type, env, stage)
-        mismatch = dataset_mismatch(shipped, root)
-        if mismatch is not None:
-            logging.warning(mismatch)
+    shipped = stage_recipe or train_recipe(env, policy_type, repo_id, root, image_key, stage)
     user = list(extra or [])
     policy_flags = shipped.policy_flags()
     start = None if init_from is None else _checkpoint_type(init_from, "--init-from")
     if start is None:
         if shipped.fine_tunes:
+            recipe_name = "your dataset's" if env is None else f"the {env} recipe's"
             raise ValueError(
-                f"stage {shipped.stage} continues the {env} recipe's stage {shipped.init_from}: pass "
+                f"stage {shipped.stage} continues {recipe_name} stage {shipped.init_from}: pass "
                 "--init-from <its checkpoint>"
             )
         # LeRobot finds the type through the lerobot_policy_idbf plugin.

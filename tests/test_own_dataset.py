@@ -155,3 +155,12 @@ def test_a_dataset_with_several_cameras_needs_image_key(own_dataset, tmp_path, c
     )
     command = capsys.readouterr().out
     assert f"--policy.image_key={IMAGE_KEY}" in command and "--policy.action_low=[" in command
+
+
+def test_the_recipe_pools_the_toy_s_12_px_square_as_far_as_it_stays_3_px(own_dataset, capsys):
+    main(["train", "--policy", "latent_world_model", "--root", str(own_dataset), "--print-only"])
+    out = capsys.readouterr().out
+    # The square is 12 px (13.5 px equivalent diameter); 96 px / 3 = 32 px leaves it 4.5 px.
+    assert "# recipe: moving blobs ~13.5 px: image pooled 3x to 32 px (blobs ~4.5 px)" in out
+    assert "8-D latent (no observation.state)" in out
+    assert "--policy.image_downsample=3" in out and "--policy.T_pred=1" in out

@@ -17,6 +17,7 @@ import re
 import shlex
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from idbf_lr.recipes import HELD_OUT, STAGES, Recipe, lineage, shipped_recipe, stages
@@ -339,3 +340,116 @@ def test_reproduce_sh_collects_and_trains_the_recipes(env) -> None:
         if stage.bc_density_from:
             expected["--bc-density"] = f"$(ckpt {stage.bc_density_from})"
         assert starts == expected, words
+
+
+# --- a dataset of the user's own (idbf-lr train without --env) ---------------------------------------
+
+
+def own_spec(size: int = 96, state_dim: int | None = 2, frames: int = 24000):
+    from idbf_lr.data.dataset_spec import DatasetSpec
+
+    return DatasetSpec(
+        image_key="observation.image",
+        image_shape=(3, size, size),
+        action_low=(-1.0, -1.0),
+        action_high=(1.0, 1.0),
+        state_key=None if state_dim is None else "observation.state",
+        fps=10.0,
+        state_dim=state_dim or 0,
+        total_frames=frames,
+    )
+
+
+def own_survey(small: float | None, median: float | None, size: int = 96):
+    from idbf_lr.data.frame_survey import FrameSurvey
+
+    return FrameSurvey((size, size), 200, 200, 0.001, 400, small, median, 0.1)
+
+
+def test_a_small_robot_keeps_every_pixel_and_gets_a_keypoint_encoder() -> None:
+    from idbf_lr.recipes import dataset_recipe
+
+    stage = dataset_recipe("latent_world_model", own_spec(), own_survey(3.4, 3.6))  # push's 3 px robot
+    assert stage.stage == "wm_1" and stage.trainer == {"steps": 2300, "batch_size": 64}
+    assert stage.policy["image_downsample"] == 1 and stage.policy["encoder_type"] == "spatial_softmax"
+    assert stage.policy["latent_dim"] == 3 and (stage.policy["T_pred"], stage.policy["N_dyn"]) == (1, 1)
+    assert stage.notes[0].startswith(
+        "moving blobs ~3.4 px: image kept at 96 px, spatial-softmax (keypoint) encoder, 3-D latent"
+    )
+    assert "frame survey of observation.image: 200 frame pairs" in stage.notes[1]
+
+
+def test_a_big_object_is_pooled_as_far_as_it_stays_3_px_wide() -> None:
+    from idbf_lr.data.frame_survey import survey_frames
+    from idbf_lr.recipes import MIN_BLOB_PX, dataset_recipe
+    from tests.test_own_dataset import render
+
+    rng = np.random.default_rng(0)
+    positions = rng.uniform(0, 1, size=(40, 2))
+    moved = positions + rng.choice([-0.03, 0.03], size=(40, 2))  # a 12 px square, ~2.5 px a frame
+    survey = survey_frames(np.stack([render(p) for p in positions]), np.stack([render(p) for p in moved]))
+    stage = dataset_recipe("latent_world_model", own_spec(state_dim=None, frames=72), survey)
+    pool = stage.policy["image_downsample"]
+    assert pool > 1 and survey.small_blob_px / pool >= MIN_BLOB_PX and 96 // pool >= 32
+    assert 96 % (pool * 8) == 0  # a size the encoder and decoder take
+    assert stage.policy["latent_dim"] == 8 and stage.trainer["steps"] == 500  # no state; 72 frames: the floor
+    assert f"image pooled {pool}x to {96 // pool} px" in stage.notes[0]
+
+
+@pytest.mark.parametrize(
+    ("env", "small", "median"),
+    [("nav", 11.0, 13.0), ("driving", 6.0, 30.0)],  # nav: a 13 px robot; driving: an egocentric view
+)
+def test_surveys_like_nav_and_driving_choose_their_recipes_encoder_and_pooling(env, small, median) -> None:
+    from idbf_lr.recipes import ARCHITECTURE, dataset_recipe
+
+    stage = dataset_recipe("latent_world_model", own_spec(64), own_survey(small, median, 64))
+    shipped = {"encoder_type": "conv", **ARCHITECTURE[env]}
+    for name in ("encoder_type", "conv_channels", "decoder_channels", "image_downsample", "ensemble_size"):
+        assert stage.policy[name] == shipped[name], name
+
+
+def test_without_a_survey_or_motion_the_image_is_pooled_to_48_px_for_a_conv_encoder() -> None:
+    from idbf_lr.recipes import dataset_recipe
+
+    for survey in (None, own_survey(None, None)):
+        stage = dataset_recipe("latent_world_model", own_spec(), survey)
+        assert stage.policy["image_downsample"] == 2 and stage.policy["encoder_type"] == "conv"
+    assert stage.notes[0].startswith("nothing seen to move: image pooled 2x to 48 px, conv encoder")
+
+
+def test_a_camera_the_networks_cannot_take_is_refused() -> None:
+    from idbf_lr.recipes import dataset_recipe
+
+    with pytest.raises(ValueError, match="100 x 100: H and W must be multiples of 8"):
+        dataset_recipe("idbf", own_spec(100), own_survey(3.0, 3.0, 100))
+
+
+def test_steps_scale_with_the_frames_within_bounds() -> None:
+    from idbf_lr.recipes import dataset_steps
+
+    assert [dataset_steps("wm_1", n)[0] for n in (72, 24000, 10**6)] == [500, 2300, 2500]
+    assert [dataset_steps("wm_2", n)[0] for n in (72, 24000, 10**6)] == [300, 1500, 1500]
+
+
+def test_a_dataset_of_your_own_trains_nav_s_chain_of_stages() -> None:
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import idbf_lr.policies  # noqa: F401  (registers the types)
+    from idbf_lr.policies.idbf.configuration_idbf import WORLD_MODEL_ARCHITECTURE_FIELDS
+    from idbf_lr.recipes import DATASET_STAGES, dataset_recipe, dataset_stage
+
+    spec, survey = own_spec(), own_survey(3.4, 3.6)
+    built = {name: dataset_recipe(kind, spec, survey, name) for name, kind in DATASET_STAGES.items()}
+    assert not built["wm_1"].fine_tunes and built["wm_2"].fine_tunes and built["wm_2"].init_from == "wm_1"
+    assert built["wm_2"].policy == {"T_pred": 4, "N_dyn": 2} and built["wm_2"].trainer["batch_size"] == 16
+    idbf = built["idbf"]
+    assert (idbf.init_from, idbf.bc_density_from, idbf.fine_tunes) == ("wm_2", "bc", False)
+    shared = [n for n in WORLD_MODEL_ARCHITECTURE_FIELDS if n in built["wm_1"].policy]
+    assert shared and all(idbf.policy[n] == built["wm_1"].policy[n] for n in shared)
+    for stage in built.values():  # every field is a config field and the config class takes its value
+        if not stage.fine_tunes:
+            PreTrainedConfig.get_choice_class(stage.policy_type)(**stage.policy)
+    assert dataset_stage("latent_world_model") == "wm_1" and dataset_stage("idbf") == "idbf"
+    with pytest.raises(ValueError, match=r"no stage 'wm_2' of idbf on a dataset of your own: choose one of"):
+        dataset_stage("idbf", "wm_2")

@@ -2,11 +2,13 @@
 
 Data flow: **dataset** -> trainer. ``idbf-lr train`` without ``--env`` builds its recipe from this: the
 camera to learn from (its key and size), the action dimension and box (the dataset's per-dimension action
-min and max), whether a state feature exists (the BC density's condition) and the frame rate.
+min and max), whether a state feature exists (the BC density's condition) and its size, the frame rate and
+the number of frames.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,7 +16,8 @@ from pathlib import Path
 @dataclass(frozen=True)
 class DatasetSpec:
     """Attributes: image_key and image_shape ``(C, H, W)``; action_low / action_high ``(m,)`` in dataset
-    units; state_key (``None`` if the dataset has no ``observation.state``); fps (frames per second)."""
+    units; state_key (``None`` if the dataset has no ``observation.state``) and state_dim (its size, 0
+    without one); fps (frames per second); total_frames (over all episodes)."""
 
     image_key: str
     image_shape: tuple[int, int, int]
@@ -22,6 +25,8 @@ class DatasetSpec:
     action_high: tuple[float, ...]
     state_key: str | None
     fps: float
+    state_dim: int = 0
+    total_frames: int = 0
 
     @property
     def action_dim(self) -> int:
@@ -61,11 +66,14 @@ def dataset_spec(repo_id: str, root: str | Path, image_key: str | None = None) -
     low = [float(v) for v in stats["min"]]
     high = [float(v) for v in stats["max"]]
     high = [hi if hi > lo else lo + 1e-3 for lo, hi in zip(low, high, strict=True)]  # a constant dimension
+    state = meta.features.get("observation.state")
     return DatasetSpec(
         image_key=image_key,
         image_shape=(int(c), int(h), int(w)),
         action_low=tuple(low),
         action_high=tuple(high),
-        state_key="observation.state" if "observation.state" in meta.features else None,
+        state_key="observation.state" if state is not None else None,
         fps=float(meta.fps),
+        state_dim=math.prod(state["shape"]) if state is not None else 0,
+        total_frames=int(meta.total_frames),
     )

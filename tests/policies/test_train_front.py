@@ -43,8 +43,12 @@ def test_unknown_env_or_policy_is_named(env, policy, match, random_nav_dataset, 
 def test_an_unknown_stage_lists_the_policy_types_stages(random_nav_dataset, tmp_path) -> None:
     with pytest.raises(ValueError, match=r"no stage 'wm_1' of idbf on nav: choose one of \['idbf', "):
         lerobot_train_argv("nav", "idbf", "local/x", random_nav_dataset.root, tmp_path, stage="wm_1")
-    with pytest.raises(ValueError, match="pass --env as well"):
-        lerobot_train_argv(None, "idbf", "local/x", random_nav_dataset.root, tmp_path, stage="idbf")
+    with pytest.raises(
+        ValueError, match=r"of latent_world_model on a dataset of your own: choose one of \['wm_1', "
+    ):
+        lerobot_train_argv(
+            None, "latent_world_model", "local/x", random_nav_dataset.root, tmp_path, stage="w"
+        )
 
 
 def checkpoint(folder, policy_type: str):
@@ -67,6 +71,25 @@ def test_a_stage_that_continues_another_needs_its_checkpoint(random_driving_data
     assert "--policy.warmup_frames=80" in argv and "--steps=400" in argv and "--batch_size=16" in argv
     # only what the stage changes: the checkpoint keeps its architecture
     assert not any(a.startswith(("--policy.latent_dim", "--policy.T_pred", "--policy.type")) for a in argv)
+
+
+def test_a_dataset_of_your_own_fine_tunes_its_world_model_in_a_second_stage(
+    random_nav_dataset, tmp_path
+) -> None:
+    root, repo = random_nav_dataset.root, random_nav_dataset.repo_id
+    with pytest.raises(ValueError, match="stage wm_2 continues your dataset's stage wm_1: pass --init-from"):
+        lerobot_train_argv(None, "latent_world_model", repo, root, tmp_path, stage="wm_2")
+    ckpt = checkpoint(tmp_path / "wm_1", "latent_world_model")
+    argv = lerobot_train_argv(
+        None, "latent_world_model", repo, root, tmp_path / "o", stage="wm_2", init_from=ckpt
+    )
+    assert argv[0] == f"--policy.path={ckpt}" and "--batch_size=16" in argv
+    assert "--policy.T_pred=4" in argv and "--policy.N_dyn=2" in argv
+    assert not any(a.startswith(("--policy.latent_dim", "--policy.encoder_type")) for a in argv)
+    idbf = lerobot_train_argv(None, "idbf", repo, root, tmp_path / "o", init_from=ckpt)
+    assert idbf[:2] == ["--policy.type=idbf", f"--policy.world_model_path={ckpt}"]
+    with pytest.raises(ValueError, match=r"the recipe's: stage wm_2"):
+        lerobot_train_argv(None, "idbf", repo, root, tmp_path / "o")
 
 
 def test_an_idbf_stage_trains_b_on_the_world_model_and_density_it_is_given(
