@@ -342,6 +342,10 @@ def _check_policy_type(policy_type: str) -> None:
 def stages(env: str, policy_type: str | None = None) -> list[Recipe]:
     """The stages of ``env`` (of one policy type if given), in the order they are trained."""
     get_env_spec(env)
+    if env not in STAGES:
+        raise ValueError(
+            f"env {env} has no shipped recipe: train on its dataset without --env (the recipe adapts to the data)"
+        )
     return [r for r in STAGES[env].values() if policy_type is None or r.policy_type == policy_type]
 
 

@@ -453,3 +453,10 @@ def test_a_dataset_of_your_own_trains_nav_s_chain_of_stages() -> None:
     assert dataset_stage("latent_world_model") == "wm_1" and dataset_stage("idbf") == "idbf"
     with pytest.raises(ValueError, match=r"no stage 'wm_2' of idbf on a dataset of your own: choose one of"):
         dataset_stage("idbf", "wm_2")
+
+
+def test_an_env_without_shipped_recipes_points_to_the_data_adaptive_one():
+    from idbf_lr.recipes import recipe
+
+    with pytest.raises(ValueError, match="push has no shipped recipe: train on its dataset without --env"):
+        recipe("latent_world_model", "push")
