@@ -271,10 +271,7 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
     n, steps_ahead = trajectory.shape[0], trajectory.shape[1]
     flat = trajectory.reshape(-1, trajectory.shape[-1])
     finite_rows = torch.isfinite(flat).all(dim=1)
-    distance_all = np.full(flat.shape[0], np.inf)  # a non-finite latent is as far off the data as can be
-    distance_all[finite_rows.numpy()] = _standardised_knn(
-        flat[finite_rows].double().numpy() / scale, reference / scale
-    )
+    distance_all = _distance(flat, reference, scale)  # a non-finite latent is as far off the data as can be
     distance_all = distance_all.reshape(n, steps_ahead)
     finite = finite_rows.reshape(n, steps_ahead)[:, horizons].T.reshape(-1)  # (4 N,) in horizon order
     propagated = torch.cat([trajectory[:, h] for h in horizons])[finite]
