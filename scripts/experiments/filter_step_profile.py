@@ -88,9 +88,7 @@ with torch.no_grad():
             "broadcasting matmul": lambda _, v=inputs: (
                 torch.matmul(v.unsqueeze(-2), weight).squeeze(-2) + bias
             ),
-            "einsum": lambda _, v=inputs: (
-                torch.einsum("...ki,kio->...ko", v, weight) + bias
-            ),
+            "einsum": lambda _, v=inputs: torch.einsum("...ki,kio->...ko", v, weight) + bias,
         }
         reps = max(5, min(1000, 20000 // n))
         line = ", ".join(f"{k} {1e3 * p50_ms(fn, reps):.1f} us" for k, fn in variants.items())
