@@ -112,13 +112,7 @@ def check_trust_report(idbf_folder: Path, force: bool) -> None:
         )
         return
     if not report["passed"] and not force:
-        failed = ", ".join(
-            f"{c['name']} {c['value'] if c['value'] is None else round(c['value'], 4)} "
-            f"(pass {c['comparison']} {c['threshold']:g})"
-            for c in report["checks"]
-            if not c["passed"]
-        )
         raise ValueError(
-            f"the barrier's trust report failed ({idbf_folder / TRUST_REPORT_FILE}: {failed}); "
+            f"the barrier's trust report failed ({idbf_folder / TRUST_REPORT_FILE}: {report.get('summary', 'see the file')}); "
             "pass --force to wrap it anyway"
         )

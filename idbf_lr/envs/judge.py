@@ -82,7 +82,21 @@ class EnvJudge(ABC):
         return images_to_tensor(np.stack([self.env.render_state(s) for s in states]))
 
 
-class NavJudge(EnvJudge):
+class PointRobotJudge(EnvJudge):
+    """A judge of an env whose state is the robot's 2-D position and whose step outcome is a contact flag."""
+
+    def is_contact(self, outcome: object) -> bool:
+        return bool(outcome)
+
+    def _pose(self) -> np.ndarray:
+        return self.env.position
+
+    def probe_targets(self) -> dict[str, float]:
+        x, y = self.env.position
+        return {"x": float(x), "y": float(y)}
+
+
+class NavJudge(PointRobotJudge):
     """Top-down navigation: walls of the 10 m room and the keep-out zone around the obstacle."""
 
     name = "nav"
@@ -102,16 +116,6 @@ class NavJudge(EnvJudge):
             if self.env.geometry.in_collision(candidate):
                 found.append(candidate)
         return np.stack(found)
-
-    def is_contact(self, outcome: object) -> bool:
-        return bool(outcome)
-
-    def _pose(self) -> np.ndarray:
-        return self.env.position
-
-    def probe_targets(self) -> dict[str, float]:
-        x, y = self.env.position
-        return {"x": float(x), "y": float(y)}
 
 
 class DrivingJudge(EnvJudge):
@@ -166,7 +170,7 @@ class DrivingJudge(EnvJudge):
         return np.where(change < -parallel_m, "front", np.where(change > parallel_m, "rear", "side"))
 
 
-class PushJudge(EnvJudge):
+class PushJudge(PointRobotJudge):
     """Pushing: the edge of the data region the demonstrations stay in ("out of data" replaces collision).
 
     States are the robot's centre (x, y) m. Rendered states show the objects where they lie in the judge's
@@ -190,16 +194,6 @@ class PushJudge(EnvJudge):
             if not g.in_region(candidate):
                 found.append(candidate)
         return np.stack(found)
-
-    def is_contact(self, outcome: object) -> bool:
-        return bool(outcome)
-
-    def _pose(self) -> np.ndarray:
-        return self.env.position
-
-    def probe_targets(self) -> dict[str, float]:
-        x, y = self.env.position
-        return {"x": float(x), "y": float(y)}
 
     def out_of_data(self, states: np.ndarray) -> np.ndarray:
         """``(...,)`` bool: each robot centre ``(..., 2)`` m is outside the data region (this task's collision)."""

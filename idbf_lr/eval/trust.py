@@ -129,6 +129,7 @@ class TrustReport:
     def to_dict(self) -> dict[str, Any]:
         return {
             "passed": self.passed,
+            "summary": self.summary(),
             "policy_type": self.policy_type,
             "checkpoint": self.checkpoint,
             "dataset": self.dataset,
