@@ -33,6 +33,8 @@ here); ``scripts/experiments/filter_step_profile.py`` times the alternatives (do
 from __future__ import annotations
 
 import logging
+import math
+import operator
 import time
 import warnings
 from dataclasses import dataclass
@@ -52,7 +54,7 @@ from idbf_lr.filters.outcome import (
     decide_fallback,
     fallback_action,
     falls_back,
-    images_unlike_data,
+    image_range_flags,
     normalised_intervention,
 )
 from idbf_lr.filters.qp import BarrierQP, QPConfig
@@ -198,9 +200,13 @@ class IDBFQPFilter:
         self.qp = BarrierQP(self.settings.action_low, self.settings.action_high, qp_config)
         self.image_key = image_key
         self.latent = LatentTracker(model, self.settings.memory_frames)
-        traceable = trace and not self.settings.memory_frames and TracedFilterStep.supports(model)
-        self.traced_step = TracedFilterStep(model) if traceable else None
+        self.traced_step = TracedFilterStep(model) if trace and TracedFilterStep.supports(model) else None
         self.networks = (model,) if isinstance(model, torch.nn.Module) else ()
+        self._image_shape = tuple(getattr(model, "image_shape", ()) or ())
+        self._latent_dim = int(model.latent_dim)
+        self._falls_back_on_b = (
+            self.settings.barrier_floor > -math.inf or self.ood.on_infeasible == "fallback"
+        )
 
     @property
     def class_k(self) -> ClassK:
@@ -226,56 +232,73 @@ class IDBFQPFilter:
         ``u`` has ``u_ref``'s dtype and device. Never raises on NaN/inf values (they get the fallback).
         """
         start = time.perf_counter()
-        # 1. The image: NaN/inf pixels (summed in float32 so fp16 cannot overflow) and images unlike the data.
+        # 1.-2. The image and the networks: ``values = [x | B | dB/dx f | dB/dx g | image sum, min, max]``
+        # (B, d + 5 + m) as float64 NumPy (the image's float32 sum flags NaN/inf pixels); these envs'
+        # encoder saw a cleaned image and they get the fallback. At one env a dozen torch ops cost more
+        # than the QP, so everything after the networks is NumPy.
         image = self._checked_image(batch)
-        finite_image = torch.isfinite(image.sum(dim=(1, 2, 3), dtype=torch.float32)).cpu().numpy()
-        if not finite_image.all():  # keep the encoder's input sane; these envs get the fallback
-            image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
-        unlike_data = images_unlike_data(image, self.ood) & finite_image
-
-        # 2. The networks, then float64 NumPy: at one env a dozen torch ops cost more than the QP.
-        x, values = self._evaluate_networks(image, batch)
-        d = x.shape[1]
-        barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 :]
+        x, latents, values = self._evaluate_networks(image, batch)
+        d, m = self._latent_dim, self.qp.action_dim
+        barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 : d + 2 + m]
+        finite_image = np.isfinite(values[:, -3])
+        unlike_data = image_range_flags(values[:, -2], values[:, -1], self.ood) & finite_image
         u_ref_np = _to_numpy(u_ref)
-        lost_frame = ~(finite_image & np.isfinite(values[:, :d]).all(axis=1))
-        nonfinite = lost_frame | ~np.isfinite(values).all(axis=1) | ~np.isfinite(u_ref_np).all(axis=1)
+        finite = np.isfinite(values).all(axis=1) & np.isfinite(u_ref_np).all(axis=1)
+        all_finite = bool(finite.all())
+        if all_finite:
+            lost_frame = nonfinite = np.zeros(finite.shape, dtype=bool)
+        else:
+            lost_frame = ~(finite_image & np.isfinite(values[:, :d]).all(axis=1))
+            nonfinite = ~finite
 
         # 3.-4. The constraint and the projection, on neutral finite values where the step is not finite.
         a, b = qp_constraint(barrier, lie_f, lie_g, self.class_k)
-        if nonfinite.any():
-            keep = ~nonfinite
-            a, b = np.where(keep[:, None], a, 0.0), np.where(keep, b, 0.0)
-            projection = self.qp.solve(np.where(keep[:, None], u_ref_np, 0.0), a, b)
+        if all_finite:
+            projection = self.qp.solve(u_ref_np, a, b, checked=True)
         else:
-            projection = self.qp.solve(u_ref_np, a, b)
+            a, b = np.where(finite[:, None], a, 0.0), np.where(finite, b, 0.0)
+            projection = self.qp.solve(np.where(finite[:, None], u_ref_np, 0.0), a, b, checked=True)
 
         # 5. The fallback, decided once.
-        settled = self.latent.steps.numpy() >= self.settle_steps
-        status = decide_fallback(
-            projection.status, nonfinite, unlike_data, barrier, settled, self.ood, self.settings.barrier_floor
-        )
         u, residual_after = projection.u, projection.residual_after
-        residual_before = np.where(nonfinite, np.nan, projection.residual_before)
-        fallen = falls_back(status)
-        if fallen.any():
-            u_prev = self.latent.u_prev
-            u[fallen] = fallback_action(
-                u_ref_np[fallen],
-                self.qp.low,
-                self.qp.high,
-                self.fallback,
-                None if u_prev is None else _to_numpy(u_prev)[fallen],
+        residual_before = projection.residual_before
+        if all_finite and not unlike_data.any() and not self._falls_back_on_b:
+            status = projection.status  # no reason to fall back can apply
+        else:
+            settled = self.latent._steps >= self.settle_steps
+            status = decide_fallback(
+                projection.status,
+                nonfinite,
+                unlike_data,
+                barrier,
+                settled,
+                self.ood,
+                self.settings.barrier_floor,
             )
-            residual_after[fallen] = (a[fallen] * u[fallen]).sum(axis=1) - b[fallen]
-            residual_after[nonfinite] = np.nan
+            if not all_finite:
+                residual_before = np.where(nonfinite, np.nan, residual_before)
+            fallen = falls_back(status)
+            if fallen.any():
+                u_prev = self.latent.u_prev
+                u[fallen] = fallback_action(
+                    u_ref_np[fallen],
+                    self.qp.low,
+                    self.qp.high,
+                    self.fallback,
+                    None if u_prev is None else _to_numpy(u_prev)[fallen],
+                )
+                residual_after[fallen] = (a[fallen] * u[fallen]).sum(axis=1) - b[fallen]
+                residual_after[nonfinite] = np.nan
 
         # 6. Commit the step; a frame the filter could not use is not kept, and with settle steps that
         # env's latent restarts (the robot moved under the fallback, so its latent no longer matches).
         u_out = torch.from_numpy(u).to(dtype=u_ref.dtype, device=u_ref.device)
         unusable = lost_frame | unlike_data
-        self.latent.commit(x, u_out, valid=torch.from_numpy(~unusable) if unusable.any() else None)
-        if self.settle_steps and unusable.any():
+        any_unusable = bool(unusable.any())
+        self.latent.commit(
+            x, u_out, valid=torch.from_numpy(~unusable) if any_unusable else None, latents=latents
+        )
+        if self.settle_steps and any_unusable:
             self.latent.reset(torch.from_numpy(np.flatnonzero(unusable)))
 
         diagnostics = FilterDiagnostics(
@@ -285,28 +308,45 @@ class IDBFQPFilter:
             status=torch.from_numpy(status),
             step_time_s=time.perf_counter() - start,
             solve_time_s=projection.solve_time_s,
-            barrier=torch.from_numpy(np.where(lost_frame, np.nan, barrier)),
+            barrier=torch.from_numpy(barrier.copy() if all_finite else np.where(lost_frame, np.nan, barrier)),
             residual_before=torch.from_numpy(residual_before),
             residual_after=torch.from_numpy(residual_after),
-            slack=torch.from_numpy(np.maximum(0.0, -residual_after)),
+            slack=torch.from_numpy(projection.slack if all_finite else np.maximum(0.0, -residual_after)),
         )
         return u_out, diagnostics
 
-    def _evaluate_networks(self, image: torch.Tensor, batch: dict) -> tuple[torch.Tensor, np.ndarray]:
-        """``x_k (B, d)`` and ``[x | B | dB/dx f | dB/dx g] (B, d + 2 + m)`` as float64 NumPy: the traced
-        graph where it runs, else eager PyTorch."""
+    def _evaluate_networks(
+        self, image: torch.Tensor, batch: dict
+    ) -> tuple[torch.Tensor, torch.Tensor | None, np.ndarray]:
+        """``x_k (B, d)``, every copy's latents ``(K, B, d)`` (``None``: the tracker keeps them) and
+        ``[x | B | dB/dx f | dB/dx g | image sum, min, max] (B, d + 5 + m)`` as float64 NumPy, the image
+        statistics those of ``image`` as given: the traced graph where it runs, else eager PyTorch."""
+        state = self.latent.observed_state(batch)
         if self.traced_step is not None:
-            image, x_prev, u_prev = self.latent.inputs(image)
+            image, x_prevs, u_prevs, oldest = self.latent.histories(image)
+            if state is not None:
+                state = state.to(device=image.device, dtype=image.dtype)
             try:
-                packed = self.traced_step.packed(image, x_prev, u_prev)
+                latents, packed = self.traced_step.packed_histories(image, x_prevs, u_prevs, oldest, state)
+                values = _to_numpy(packed)
+                if not np.isfinite(values[:, -3]).all():  # NaN/inf pixels: encode the cleaned image
+                    clean = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
+                    latents, packed = self.traced_step.packed_histories(
+                        clean, x_prevs, u_prevs, oldest, state
+                    )
+                    values = np.concatenate([_to_numpy(packed)[:, :-3], values[:, -3:]], axis=1)
             except TracingError as error:  # a model TorchScript cannot trace: stay eager from now on
                 logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
                 self.traced_step = None
             else:
-                return packed[:, : x_prev.shape[1]], _to_numpy(packed)
-        x = self.latent.encode(image, self.latent.observed_state(batch))
+                return packed[:, : x_prevs.shape[2]], latents, values
+        statistics = image_statistics(image)
+        if not torch.isfinite(statistics[:, 0]).all():  # keep the encoder's input sane
+            image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
+        x = self.latent.encode(image, state)
         barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
-        return x, _to_numpy(torch.cat([x, barrier[:, None], lie_f[:, None], lie_g], dim=1))
+        packed = torch.cat([x, barrier[:, None], lie_f[:, None], lie_g, statistics.to(x.dtype)], dim=1)
+        return x, None, _to_numpy(packed)
 
     def _checked_image(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``batch[image_key]`` as ``(B, C, H, W)``; a one-line ValueError for a missing key or a wrong shape."""
@@ -315,7 +355,7 @@ class IDBFQPFilter:
         image = torch.as_tensor(batch[self.image_key])
         if image.ndim == 3:
             image = image.unsqueeze(0)
-        expected = tuple(getattr(self.model, "image_shape", ()) or ())
+        expected = self._image_shape
         if image.ndim != 4 or (expected and tuple(image.shape[1:]) != expected):
             want = f"(B, {', '.join(map(str, expected))})" if expected else "(B, C, H, W)"
             hint = (
@@ -331,29 +371,69 @@ class TracingError(RuntimeError):
     """``torch.jit.trace`` could not trace the model (not raised for bad inputs to a traced graph)."""
 
 
-class StepGraph(nn.Module):
-    """``(image (B, 3, H, W), x_prev (B, d), u_prev (B, m)) -> [x | B(x) | dB/dx f | dB/dx g] (B, d + 2 + m)``.
+def image_statistics(image: torch.Tensor) -> torch.Tensor:
+    """``(B, 3)`` float32 ``[sum, min, max]`` of each image of ``image (B, C, H, W)``: the sum (in float32,
+    so fp16 cannot overflow) is finite exactly when every pixel is, min and max feed ``image_range_flags``."""
+    flat = image.reshape(image.shape[0], -1)
+    return torch.stack(
+        [flat.sum(dim=1, dtype=torch.float32), flat.amin(dim=1).float(), flat.amax(dim=1).float()], dim=1
+    )
 
-    One packed output, so the filter moves it to NumPy in one conversion.
+
+class StepGraph(nn.Module):
+    """One filter step's networks: ``(image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m), oldest (B,)
+    int64[, state (B, s)]) -> (latents (K, B, d), packed (B, d + 5 + m))``.
+
+    ``latents[k] = E(I_k, x_prevs[k], u_prevs[k])`` for the ``K`` copies of a ``LatentTracker`` (one CNN pass
+    through ``encode_histories`` when the model has it; ``K = 1``: one ``encode``), ``x[b] =
+    latents[oldest[b], b]`` the reported copy, and ``packed = [x | B(x) | dB/dx f | dB/dx g | sum | min | max]``
+    with ``image_statistics`` of the image as given, so the filter moves everything to NumPy in one
+    conversion. ``state``: the raw observed state, for an encoder with proprioception.
     """
 
     def __init__(self, model: nn.Module) -> None:
         super().__init__()
         self.model = model
 
-    def forward(self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
-        x = self.model.encode(image, x_prev, u_prev)
+    def forward(
+        self,
+        image: torch.Tensor,
+        x_prevs: torch.Tensor,
+        u_prevs: torch.Tensor,
+        oldest: torch.Tensor,
+        state: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        extra = {} if state is None else {"state": state}
+        if x_prevs.shape[0] == 1:
+            x = self.model.encode(image, x_prevs[0], u_prevs[0], **extra)
+            latents = x.unsqueeze(0)
+        else:
+            if callable(getattr(self.model, "encode_histories", None)):
+                latents = self.model.encode_histories(image, x_prevs, u_prevs, **extra)
+            else:
+                latents = torch.stack(
+                    [
+                        self.model.encode(image, xp, up, **extra)
+                        for xp, up in zip(x_prevs, u_prevs, strict=True)
+                    ]
+                )
+            index = oldest.reshape(1, -1, 1).expand(1, latents.shape[1], latents.shape[2])
+            x = latents.gather(0, index).squeeze(0)
         barrier, grad = self.model.barrier_with_gradient(x)
         f, g = self.model.dynamics(x)
         lie_f, lie_g = lie_derivatives(grad, f, g)
-        return torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g], dim=1)
+        statistics = image_statistics(image).to(x.dtype)
+        return latents, torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g, statistics], dim=1)
 
 
 class TracedFilterStep:
-    """Callable ``(image, x_prev, u_prev) -> (x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``; ``packed``
-    returns the same as one ``(B, d + 2 + m)`` tensor.
+    """A filter step's networks (``StepGraph``) as one frozen TorchScript graph per input shape.
 
-    One frozen graph per (shape, dtype, device) of the inputs; the model must be in eval mode.
+    ``packed_histories(image, x_prevs, u_prevs, oldest, state)`` runs ``StepGraph``; ``packed(image, x_prev,
+    u_prev, state)`` is its one-copy form and returns the packed ``(B, d + 5 + m)`` tensor; calling the
+    object returns ``(x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``, views of ``packed``'s output.
+
+    One graph per (shapes, dtype, device) of the inputs; the model must be in eval mode.
     """
 
     def __init__(self, model: nn.Module) -> None:
@@ -368,19 +448,15 @@ class TracedFilterStep:
 
     @staticmethod
     def supports(model: object) -> bool:
-        """True for an ``nn.Module`` with ``encode``, ``barrier_with_gradient`` and ``dynamics`` whose encoder
-        reads only the camera (``uses_proprio`` false: the graph has no state input)."""
-        return (
-            isinstance(model, nn.Module)
-            and not getattr(model, "uses_proprio", False)
-            and all(
-                callable(getattr(model, n, None)) for n in ("encode", "barrier_with_gradient", "dynamics")
-            )
+        """True for an ``nn.Module`` with ``encode``, ``barrier_with_gradient`` and ``dynamics`` (an encoder
+        that reads the state gets it as a graph input; several latent copies run inside the graph)."""
+        return isinstance(model, nn.Module) and all(
+            callable(getattr(model, n, None)) for n in ("encode", "barrier_with_gradient", "dynamics")
         )
 
-    def _weight_versions(self) -> tuple[tuple[int, int], ...]:
+    def _weight_versions(self) -> list[int]:
         # In-place updates bump _version; `param.data = ...` and `module.to(...)` move data_ptr.
-        return tuple((t.data_ptr(), t._version) for t in self._tensors)
+        return [*map(_version, self._tensors), *map(_data_ptr, self._tensors)]
 
     def refresh(self) -> None:
         """Forget every graph and re-list the weights: call after replacing parameter *objects*
@@ -390,45 +466,80 @@ class TracedFilterStep:
         self._versions = self._weight_versions()
 
     def __call__(
-        self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
+        self,
+        image: torch.Tensor,
+        x_prev: torch.Tensor,
+        u_prev: torch.Tensor,
+        state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``x (B, d)``, ``B (B,)``, ``dB/dx f (B,)``, ``dB/dx g (B, m)`` (views of ``packed``'s output)."""
-        d = x_prev.shape[1]
-        x, barrier, lie_f, lie_g = torch.split(
-            self.packed(image, x_prev, u_prev), [d, 1, 1, u_prev.shape[1]], dim=1
+        d, m = x_prev.shape[1], u_prev.shape[1]
+        x, barrier, lie_f, lie_g, _ = torch.split(
+            self.packed(image, x_prev, u_prev, state), [d, 1, 1, m, 3], dim=1
         )
         return x, barrier.squeeze(1), lie_f.squeeze(1), lie_g
 
-    def packed(self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
-        """``[x | B | dB/dx f | dB/dx g]`` as one ``(B, d + 2 + m)`` tensor."""
+    def packed(
+        self,
+        image: torch.Tensor,
+        x_prev: torch.Tensor,
+        u_prev: torch.Tensor,
+        state: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """``[x | B | dB/dx f | dB/dx g | image sum, min, max]`` as one ``(B, d + 5 + m)`` tensor, from one
+        recursion: ``x_prev (B, d)``, ``u_prev (B, m)``."""
+        oldest = torch.zeros(image.shape[0], dtype=torch.long, device=image.device)
+        return self.packed_histories(image, x_prev[None], u_prev[None], oldest, state)[1]
+
+    def packed_histories(
+        self,
+        image: torch.Tensor,
+        x_prevs: torch.Tensor,
+        u_prevs: torch.Tensor,
+        oldest: torch.Tensor,
+        state: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``StepGraph``'s ``(latents (K, B, d), packed (B, d + 5 + m))`` from ``K`` copies of the recursion."""
         versions = self._weight_versions()
         if versions != self._versions:  # weights changed in place: the frozen copies are stale
             self._graphs.clear()
             self._versions = versions
-        key = (tuple(image.shape), tuple(x_prev.shape), image.dtype, image.device)
+        key = (
+            tuple(image.shape),
+            tuple(x_prevs.shape),
+            None if state is None else tuple(state.shape),
+            image.dtype,
+            image.device,
+        )
         graph = self._graphs.get(key)
+        inputs = (
+            (image, x_prevs, u_prevs, oldest) if state is None else (image, x_prevs, u_prevs, oldest, state)
+        )
         with torch.inference_mode(False), torch.no_grad():
             if graph is None:
                 try:
-                    graph = self._trace(image, x_prev, u_prev)
+                    graph = self._trace(inputs)
                 except (RuntimeError, TypeError) as error:
                     raise TracingError(str(error).splitlines()[0] if str(error) else repr(error)) from error
                 self._graphs[key] = graph
-            packed = graph(image, x_prev, u_prev)
-        width = x_prev.shape[1] + 2 + u_prev.shape[1]
-        if packed.shape != (image.shape[0], width):
+            latents, packed = graph(*inputs)
+        width = x_prevs.shape[2] + 5 + u_prevs.shape[2]
+        if packed.shape != (image.shape[0], width) or latents.shape != x_prevs.shape:
             raise ValueError(
-                f"traced step returned shape {tuple(packed.shape)}, expected ({image.shape[0]}, {width})"
+                f"traced step returned shapes {tuple(latents.shape)}, {tuple(packed.shape)}, expected "
+                f"{tuple(x_prevs.shape)}, ({image.shape[0]}, {width})"
             )
-        return packed
+        return latents, packed
 
-    def _trace(
-        self, image: torch.Tensor, x_prev: torch.Tensor, u_prev: torch.Tensor
-    ) -> torch.jit.ScriptModule:
+    def _trace(self, inputs: tuple[torch.Tensor, ...]) -> torch.jit.ScriptModule:
         if self.model.training:
             raise RuntimeError("TracedFilterStep needs the model in eval mode (call model.eval())")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", category=torch.jit.TracerWarning)
             warnings.simplefilter("ignore", category=DeprecationWarning)
-            traced = torch.jit.trace(StepGraph(self.model).eval(), (image, x_prev, u_prev), check_trace=False)
+            traced = torch.jit.trace(StepGraph(self.model).eval(), inputs, check_trace=False)
             return torch.jit.freeze(traced)
+
+
+_version = operator.attrgetter("_version")
+_data_ptr = operator.methodcaller("data_ptr")

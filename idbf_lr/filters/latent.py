@@ -8,6 +8,7 @@ Units and the first-step convention (``x_{-1} = 0``, ``u_{-1} = 0``) are the pro
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from idbf_lr.certificate.protocol import LatentEncoder
@@ -30,9 +31,14 @@ class LatentTracker:
     the training sequences were; before that it equals the unbounded recursion. The copies run as one
     batched recursion with one CNN pass when the encoder offers ``encode_histories`` (the world models do).
 
+    A traced filter step runs the copies and the networks as one graph: ``histories(image)`` gives its
+    inputs (every copy's ``x_{k-1}``, ``u_{k-1}`` and which copy to report), and ``commit(x, u, latents=...)``
+    takes every copy's new latent back.
+
     State (all of it; ``None`` before the first step): ``x_prevs (K, B, d)`` and ``u_prevs (K, B, m)`` of the
-    ``K`` copies (``K = 1`` unbounded), ``steps (B,)`` committed since each env's reset and ``x_prev (B, d)``
-    the latent reported at the last step.
+    ``K`` copies (``K = 1`` unbounded), ``steps (B,)`` committed since each env's reset (an int64 tensor
+    sharing memory with a NumPy array, so the per-step bookkeeping stays in NumPy) and ``x_prev (B, d)`` the
+    latent reported at the last step.
     """
 
     def __init__(
@@ -64,7 +70,10 @@ class LatentTracker:
         self.u_prevs: torch.Tensor | None = None
         self.steps: torch.Tensor | None = None
         self.x_prev: torch.Tensor | None = None
+        self._steps: np.ndarray | None = None  # (B,) int64, the memory behind ``steps``
         self._latents: torch.Tensor | None = None  # (K, B, d) of the step being filtered
+        self._offsets = np.arange(self.copies)[:, None] * self.stride  # (K, 1) each copy's first restart
+        self._envs: torch.Tensor | None = None  # (B,) arange, for picking the reported copy
 
     @property
     def device(self) -> torch.device:
@@ -82,7 +91,7 @@ class LatentTracker:
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Forget the state: of all envs (``env_ids=None``) or of the listed ones (zeros again)."""
         if env_ids is None or self.steps is None:
-            self.x_prevs = self.u_prevs = self.steps = self.x_prev = None
+            self.x_prevs = self.u_prevs = self.steps = self.x_prev = self._steps = None
             return
         self.x_prevs[:, env_ids] = 0.0
         self.u_prevs[:, env_ids] = 0.0
@@ -91,21 +100,37 @@ class LatentTracker:
 
     def ages(self) -> torch.Tensor:
         """``(K, B)`` frames each copy has seen before the step being filtered."""
-        assert self.steps is not None
-        t = self.steps[None, :]
+        return torch.from_numpy(self._ages())
+
+    def _ages(self) -> np.ndarray:
+        """``ages()`` as a ``(K, B)`` int64 NumPy array."""
+        assert self._steps is not None
+        t = self._steps[None, :]
         if not self.memory_frames:
             return t
-        offsets = torch.arange(self.copies)[:, None] * self.stride
-        return torch.where(t < offsets, t, (t - offsets) % self.cycle)
+        return np.where(t < self._offsets, t, (t - self._offsets) % self.cycle)
+
+    def oldest(self) -> np.ndarray:
+        """``(B,)`` int64: the copy each env reports (the one that has seen the most frames)."""
+        if self.copies == 1:
+            return np.zeros(self._steps.shape[0], dtype=np.int64)
+        return self._ages().argmax(axis=0)
 
     def inputs(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The unbounded recursion's inputs: ``image`` on the encoder's device, ``x_{k-1} (B, d)``,
         ``u_{k-1} (B, m)``; zeros at an episode's first step or after a change of batch size (LeRobot's
         vector envs keep it constant)."""
         if self.memory_frames:
-            raise ValueError("a tracker with finite memory has several recursions: call encode")
+            raise ValueError("a tracker with finite memory has several recursions: call histories")
         self._start(image)
         return image.to(self.x_prevs.device), self.x_prevs[0], self.u_prevs[0]
+
+    def histories(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Every copy's inputs, for a step that runs the copies itself (``TracedFilterStep.packed_histories``):
+        ``image`` on the encoder's device, ``x_prevs (K, B, d)``, ``u_prevs (K, B, m)`` and ``oldest (B,)``
+        int64, the copy to report; the step's latents go back through ``commit(..., latents=...)``."""
+        self._start(image)
+        return image.to(self.x_prevs.device), self.x_prevs, self.u_prevs, torch.from_numpy(self.oldest())
 
     def encode(self, image: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         """``x_k (B, d)`` from ``image (B, C, H, W)`` and the stored state; ``state (B, s)``: the raw
@@ -129,7 +154,9 @@ class LatentTracker:
         for latent in latents:
             self.check_latent(latent, n)
         self._latents = latents
-        return latents[self.ages().argmax(dim=0), torch.arange(n)]
+        if self.copies == 1:
+            return latents[0]
+        return latents[torch.from_numpy(self.oldest()).to(latents.device), self._envs]
 
     def observed_state(self, batch: dict) -> torch.Tensor | None:
         """``batch[state_key] (B, s)`` for an encoder with proprioception, else None; a one-line error when
@@ -151,27 +178,39 @@ class LatentTracker:
                 f"encode returned shape {tuple(x.shape)}, expected ({n}, {self.encoder.latent_dim})"
             )
 
-    def commit(self, x: torch.Tensor, u_applied: torch.Tensor, valid: torch.Tensor | None = None) -> None:
-        """Store the step: ``x_k (B, d)`` (as reported by ``encode``, or by a traced step from ``inputs``)
-        where ``valid (B,)`` (else keep ``x_{k-1}``; ``None``: all valid) and the applied ``u_k (B, m)``; then
-        restart the copies whose turn it is."""
+    def commit(
+        self,
+        x: torch.Tensor,
+        u_applied: torch.Tensor,
+        valid: torch.Tensor | None = None,
+        latents: torch.Tensor | None = None,
+    ) -> None:
+        """Store the step: ``x_k (B, d)`` (as reported by ``encode``, or by a traced step) where ``valid (B,)``
+        (else keep ``x_{k-1}``; ``None``: all valid) and the applied ``u_k (B, m)``; then restart the copies
+        whose turn it is. ``latents (K, B, d)``: every copy's ``x_k`` from a step that ran them itself
+        (``histories``); ``None``: those of the last ``encode`` (with ``K = 1``: ``x``)."""
         assert self.x_prevs is not None
         with torch.inference_mode(False):
-            latents = x[None] if self.copies == 1 else self._latents
-            latents = latents.detach().to(self.x_prevs.dtype).clone()
-            x = x.detach().to(self.x_prevs.dtype).clone()
+            if latents is None:
+                latents = x[None] if self.copies == 1 else self._latents
+            dtype, device = self.x_prevs.dtype, self.x_prevs.device
+            latents = latents.detach().to(device=device, dtype=dtype, copy=True)
+            x = x.detach().to(device=device, dtype=dtype, copy=True)
             if valid is not None:
-                keep = valid.to(device=x.device).reshape(-1, 1)
+                keep = valid.to(device=device).reshape(-1, 1)
                 latents = torch.where(keep, latents, self.x_prevs)
                 x = torch.where(keep, x, self.x_prev)
-            u = u_applied.detach().to(dtype=self.x_prevs.dtype, device=self.x_prevs.device)
+            u = u_applied.detach().to(dtype=dtype, device=device)
             self.x_prevs, self.x_prev = latents, x
             self.u_prevs = u.expand(self.copies, *u.shape).clone()
-            self.steps = self.steps + 1
+            self._steps += 1  # in place: ``steps`` shares this memory
+            self._latents = None
             if self.memory_frames:
-                due = (self.ages() == 0).to(self.x_prevs.device)  # (K, B): at the start of a new window
-                self.x_prevs[due] = 0.0
-                self.u_prevs[due] = 0.0
+                due = self._ages() == 0  # (K, B): at the start of a new window
+                if due.any():
+                    mask = torch.from_numpy(due).to(device)
+                    self.x_prevs[mask] = 0.0
+                    self.u_prevs[mask] = 0.0
 
     def _start(self, image: torch.Tensor) -> None:
         """Zero state for a new batch (the first step, or a change of batch size)."""
@@ -182,7 +221,9 @@ class LatentTracker:
         self.x_prevs = torch.zeros(self.copies, n, self.encoder.latent_dim, dtype=dtype, device=device)
         self.u_prevs = torch.zeros(self.copies, n, self.encoder.action_dim, dtype=dtype, device=device)
         self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=dtype, device=device)
-        self.steps = torch.zeros(n, dtype=torch.long)
+        self._steps = np.zeros(n, dtype=np.int64)
+        self.steps = torch.from_numpy(self._steps)
+        self._envs = torch.arange(n, device=device)
 
 
 def track_sequence(

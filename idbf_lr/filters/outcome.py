@@ -57,6 +57,13 @@ FALLBACK_STATUSES = (
 )
 
 
+# Plain ints and a lookup table of the codes (IntEnum access and np.isin cost microseconds per step).
+_RELAXED, _NONFINITE = int(FilterStatus.RELAXED), int(FilterStatus.NONFINITE)
+_OOD_OBSERVATION, _BELOW_FLOOR = int(FilterStatus.OOD_OBSERVATION), int(FilterStatus.BELOW_FLOOR)
+_INFEASIBLE = int(FilterStatus.INFEASIBLE)
+_FALLS_BACK = np.isin(np.arange(max(FilterStatus) + 1), [int(code) for code in FALLBACK_STATUSES])
+
+
 @dataclass(frozen=True)
 class FallbackConfig:
     """Which action the filter applies when it does not trust its inputs (``FALLBACK_STATUSES``).
@@ -142,12 +149,17 @@ class OutOfDistributionConfig:
 def images_unlike_data(image: torch.Tensor, ood: OutOfDistributionConfig) -> np.ndarray:
     """``(B,)`` bool for finite ``image (B, C, H, W)``: constant (dead camera) or pixels outside the data's
     range (``OutOfDistributionConfig.image_range``, ``min_image_contrast``)."""
-    flags = np.zeros(image.shape[0], dtype=bool)
     if ood.image_range is None and ood.min_image_contrast is None:
-        return flags
+        return np.zeros(image.shape[0], dtype=bool)
     # NumPy on the CPU image: ~10 us, where torch reductions cost ~70 us at batch 1.
     flat = image.detach().reshape(image.shape[0], -1).to("cpu", torch.float32).numpy()
-    low, high = flat.min(axis=1), flat.max(axis=1)
+    return image_range_flags(flat.min(axis=1), flat.max(axis=1), ood)
+
+
+def image_range_flags(low: np.ndarray, high: np.ndarray, ood: OutOfDistributionConfig) -> np.ndarray:
+    """``images_unlike_data`` from each image's smallest and largest pixel, ``low (B,)`` and ``high (B,)``
+    (a traced filter step computes them inside its graph); NaN entries give False."""
+    flags = np.zeros(low.shape, dtype=bool)
     if ood.image_range is not None:
         flags |= (low < ood.image_range[0] - 1e-3) | (high > ood.image_range[1] + 1e-3)
     if ood.min_image_contrast is not None:
@@ -175,24 +187,31 @@ def decide_fallback(
         ood: when to fall back (``on_infeasible``).
         barrier_floor: B below it is off the data (resolved: the config's, else the checkpoint's).
     """
-    status = np.asarray(qp_status, dtype=np.int64).copy()
-    usable = ~nonfinite
-    reasons = [(nonfinite, FilterStatus.NONFINITE), (unlike_data & usable, FilterStatus.OOD_OBSERVATION)]
-    with np.errstate(invalid="ignore"):
-        reasons.append((usable & settled & (barrier < barrier_floor), FilterStatus.BELOW_FLOOR))
+    status = np.array(qp_status, dtype=np.int64)
+    usable_settled = ~nonfinite & settled
+    # The reasons from last to first, so that the first one that applies is written last.
     if ood.on_infeasible == "fallback":
-        reasons.append((usable & settled & (status == FilterStatus.RELAXED), FilterStatus.INFEASIBLE))
-    decided = np.zeros(status.shape, dtype=bool)
-    for mask, code in reasons:
-        new = mask & ~decided
-        status[new] = int(code)
-        decided |= new
+        infeasible = usable_settled & (status == _RELAXED)
+        if infeasible.any():
+            status[infeasible] = _INFEASIBLE
+    if barrier_floor > -math.inf:
+        below = np.less(barrier, barrier_floor, out=np.zeros(status.shape, dtype=bool), where=usable_settled)
+        if below.any():
+            status[below] = _BELOW_FLOOR
+    if unlike_data.any():
+        status[unlike_data & ~nonfinite] = _OOD_OBSERVATION
+    if nonfinite.any():
+        status[nonfinite] = _NONFINITE
     return status
 
 
 def falls_back(status: np.ndarray) -> np.ndarray:
     """``(B,)`` bool: the step's status is one whose action is the fallback."""
-    return np.isin(status, [int(code) for code in FALLBACK_STATUSES])
+    status = np.asarray(status)
+    try:
+        return _FALLS_BACK[status]
+    except IndexError:  # not a FilterStatus code
+        return np.isin(status, [int(code) for code in FALLBACK_STATUSES])
 
 
 def fallback_action(

@@ -280,19 +280,22 @@ class BarrierQP:
             self._hard = PiqpProblem(self.low, self.high, self.config, with_slack=False)
             self._soft = PiqpProblem(self.low, self.high, self.config, with_slack=True)
 
-    def solve(self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray) -> QPResult:
+    def solve(self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray, checked: bool = False) -> QPResult:
         """Project a batch of reference actions.
 
         Args:
             u_ref: ``(N, m)`` base-policy actions, env action units, finite.
             a: ``(N, m)`` constraint rows ``dB/dx g(x)``, finite.
             b: ``(N,)`` constraint offsets ``-(dB/dx f(x) + gamma(B(x)))``, finite.
+            checked: the caller guarantees float64 arrays of these shapes, all finite (the filter
+                does); skips the checks, which cost about a third of a one-env solve.
 
         Returns:
             ``QPResult`` with ``u`` ``(N, m)`` float64.
         """
         start = time.perf_counter()
-        u_ref, a, b = self._check_inputs(u_ref, a, b)
+        if not checked:
+            u_ref, a, b = self._check_inputs(u_ref, a, b)
         low, high = self.low, self.high
 
         # Exact shortcut: if clip(u_ref) meets the constraint it is the optimum (zero multiplier).

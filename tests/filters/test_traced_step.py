@@ -89,13 +89,14 @@ def test_traced_filter_flags_nan_observations_and_survives_a_batch_size_change()
     assert torch.isfinite(u).all()
 
 
-def test_a_proprio_idbf_filters_eagerly_on_the_observed_state():
+@pytest.mark.parametrize("trace", [True, False])
+def test_a_proprio_idbf_filters_on_the_observed_state(trace):
     """An iDBF whose encoder reads the state (proprio_state_indices): the filter passes the observation's
-    state to it, eagerly (the traced graph has no state input), and names the missing key otherwise."""
+    state to it (as an input of the traced graph, or eagerly), and names the missing key otherwise."""
     torch.manual_seed(0)
     model = IDBFPolicy(tiny_idbf_config(conv_channels=(4, 8), proprio_state_indices=(1,))).eval()
-    barrier_filter = IDBFQPFilter(model, [-1, -1], [1, 1], alpha=1.0, b0=10.0)
-    assert barrier_filter.traced_step is None
+    barrier_filter = IDBFQPFilter(model, [-1, -1], [1, 1], alpha=1.0, b0=10.0, trace=trace)
+    assert (barrier_filter.traced_step is not None) == trace
     image, u_ref = torch.rand(2, 3, 64, 64), torch.zeros(2, 2)
     speeds = torch.tensor([[0.0, 0.0], [0.0, 3.0]])
     _, diagnostics = barrier_filter.filter({"observation.image": image, "observation.state": speeds}, u_ref)
@@ -106,3 +107,36 @@ def test_a_proprio_idbf_filters_eagerly_on_the_observed_state():
     barrier_filter.reset()
     with pytest.raises(ValueError, match="reads 'observation.state'.*lacks"):
         barrier_filter.filter({"observation.image": image}, u_ref)
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_traced_and_eager_filters_with_finite_memory_and_proprio_agree_over_a_rollout(batch):
+    """The finite-memory tracker's copies run inside the traced graph (one graph for K copies) with the
+    state as an input: the same actions, barriers and every copy's latent as the eager filter, across
+    the copies' restarts and a reset of one env."""
+    torch.manual_seed(0)
+    config = tiny_idbf_config(
+        conv_channels=(4, 8), encoder_prior="dynamics", proprio_state_indices=(1,), proprio_in_latent=True
+    )
+    model = IDBFPolicy(config).eval()
+    filters = [
+        IDBFQPFilter(model, [-1, -1], [1, 1], alpha=1.0, b0=10.0, memory_frames=8, trace=trace)
+        for trace in (True, False)
+    ]
+    assert filters[0].traced_step is not None and filters[0].latent.copies == 4
+    generator = torch.Generator().manual_seed(1)
+    for step in range(14):  # two restarts of each copy
+        if step == 9:
+            for f in filters:
+                f.reset([0])
+        image = torch.rand(batch, 3, 64, 64, generator=generator)
+        state = torch.rand(batch, 2, generator=generator)
+        u_ref = torch.rand(batch, 2, generator=generator) * 2 - 1
+        (u_traced, d_traced), (u_eager, d_eager) = (
+            f.filter({"observation.image": image, "observation.state": state}, u_ref) for f in filters
+        )
+        torch.testing.assert_close(u_traced, u_eager)
+        torch.testing.assert_close(d_traced.barrier, d_eager.barrier)
+        torch.testing.assert_close(d_traced.status, d_eager.status)
+        torch.testing.assert_close(filters[0].latent.x_prevs, filters[1].latent.x_prevs)
+        torch.testing.assert_close(filters[0].latent.x_prev, filters[1].latent.x_prev)
