@@ -3,6 +3,9 @@
 Data flow: checkpoint + simulator renderer -> picture. For each grid cell the top-down image of the
 robot at that position is rendered, encoded "at rest" (``encode_still``) and scored by B; the room,
 the obstacle, the zone the robot's centre must avoid and optional trajectories are drawn on top.
+
+One colour rule for B, in the PNG and in the Rerun world view (``barrier_colors``): matplotlib's ``RdBu``
+on a range symmetric about 0, so red is B < 0 (out of distribution), white B = 0 and blue B > 0.
 """
 
 from __future__ import annotations
@@ -12,6 +15,25 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+BARRIER_COLORMAP = "RdBu"  # red below 0 (out of distribution), white at 0, blue above
+
+
+def barrier_color_limit(values: np.ndarray) -> float:
+    """The colour scale's half-range: max |B| over the finite values (1 when they are all 0 or NaN)."""
+    finite = np.abs(np.asarray(values, dtype=np.float64))
+    finite = finite[np.isfinite(finite)]
+    return float(finite.max()) if finite.size and finite.max() > 0 else 1.0
+
+
+def barrier_colors(values: np.ndarray, limit: float | None = None) -> np.ndarray:
+    """(H, W) values of B -> (H, W, 3) uint8 RGB with ``BARRIER_COLORMAP`` over [-limit, limit]
+    (default ``barrier_color_limit(values)``): the colours of ``save_barrier_field_png``. NaN is white."""
+    from matplotlib import colormaps
+
+    limit = barrier_color_limit(values) if limit is None else float(limit)
+    scaled = (np.clip(np.nan_to_num(np.asarray(values, dtype=np.float64)), -limit, limit) / limit + 1.0) / 2
+    return (colormaps[BARRIER_COLORMAP](scaled)[..., :3] * 255).round().astype(np.uint8)
 
 
 @dataclass
@@ -63,12 +85,12 @@ def save_barrier_field_png(
     from idbf_lr.envs.topdown_nav import NavGeometry
 
     geometry = NavGeometry()
-    limit = float(np.abs(field.values).max()) or 1.0
+    limit = barrier_color_limit(field.values)
     fig, ax = plt.subplots(figsize=(6.4, 5.6), dpi=120)
     mesh = ax.pcolormesh(
-        field.xs, field.ys, field.values, cmap="RdBu", vmin=-limit, vmax=limit, shading="auto"
+        field.xs, field.ys, field.values, cmap=BARRIER_COLORMAP, vmin=-limit, vmax=limit, shading="auto"
     )
-    fig.colorbar(mesh, ax=ax, label="B(x)  (blue: in-distribution, red: out)")
+    fig.colorbar(mesh, ax=ax, label="B(x)  (red < 0: out of distribution, blue > 0: in)")
     ax.contour(field.xs, field.ys, field.values, levels=[0.0], colors="black", linewidths=2.0)
     ax.plot([], [], color="black", linewidth=2.0, label="B = 0")
     size = geometry.room_size
