@@ -25,6 +25,7 @@ ALLOWED: dict[str, set[str]] = {
     "idbf_lr.filters": {"idbf_lr.certificate", "idbf_lr.policies"},
     "idbf_lr.policies": {"idbf_lr.certificate"},
     "idbf_lr.viz": {"idbf_lr.envs", "idbf_lr.filters"},  # views read the filter's statuses
+    "idbf_lr.robots": {"idbf_lr.envs"},  # the simulators as LeRobot robots
     "idbf_lr.train": {
         "idbf_lr.data",
         "idbf_lr.policies",

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.optim.optimizers import OptimizerConfig
 
+from idbf_lr.filters.live_view import RerunViewConfig
 from idbf_lr.filters.outcome import FallbackConfig, OutOfDistributionConfig
 from idbf_lr.filters.qp import QPConfig
 
@@ -25,7 +26,10 @@ class SafetyFilteredConfig(PreTrainedConfig):
     """Configuration of ``SafetyFilteredPolicy`` and of the iDBF-QP filter it builds.
 
     Attributes:
-        image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]`` fed to the encoder.
+        image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]`` fed to the encoder. In a
+            LeRobot robot loop (``lerobot-record``) a robot's camera is ``observation.images.<name>``: the
+            default ``observation.image`` (a single-camera env's key) then reads the robot's camera if it
+            has exactly one; with several, name one (``--policy.image_key=observation.images.front``).
         action_low, action_high: the env's action box, ``(m,)``, env action units (nav: -1 and 1);
             ``None``: the box the barrier was trained in (its checkpoint's ``action_box``).
         alpha: slope of ``gamma``; ``None`` keeps the barrier model's ``alpha`` (the value it was trained
@@ -45,6 +49,8 @@ class SafetyFilteredConfig(PreTrainedConfig):
             in Python.
         log_statistics: log one line per batch of episodes (env steps, actions changed, summed
             intervention, status counts) when the policy is reset, for loops such as ``lerobot-eval``.
+        rerun: the live view of every step (B, u_ref vs u, status) in Rerun: by default into the loop's
+            own recording when it has one (``lerobot-record --display_data=true``); ``RerunViewConfig``.
     """
 
     device: str | None = "cpu"  # the filter runs on the CPU (PIQP); the base policy keeps its own device
@@ -65,6 +71,7 @@ class SafetyFilteredConfig(PreTrainedConfig):
     base_policy_path: str | None = None
     barrier_model_path: str | None = None
     log_statistics: bool = True
+    rerun: RerunViewConfig = field(default_factory=RerunViewConfig)
 
     def __post_init__(self) -> None:
         super().__post_init__()

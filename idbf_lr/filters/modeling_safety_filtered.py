@@ -28,6 +28,11 @@ the base policy with its processors under ``base_policy/`` and the barrier model
 a checkpoint of its own; ``SafetyFilteredPolicy.from_pretrained(folder or hub id)`` puts them back
 together (a part may also be a hub repo id). Both parts must be LeRobot ``PreTrainedPolicy`` objects and
 the filter the iDBF-QP (the sampling baselines are not saved).
+
+In LeRobot's robot loop (``lerobot-record --robot.type=... --policy.path=<filtered policy>``), LeRobot
+loads it with the dataset it records into; ``match_robot_features`` then checks the robot against the
+filter (its camera key and frame size, its number of action dimensions) with a one-line error on a
+mismatch, and every step shows live in the loop's Rerun recording (``live_view``; ``config.rerun``).
 """
 
 from __future__ import annotations
@@ -42,17 +47,21 @@ from typing import Any, Protocol
 
 import torch
 from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import nn
 
 from idbf_lr.certificate.protocol import LatentBarrierModel
 from idbf_lr.filters.barrier_filter import IDBFQPFilter, check_action_dim, make_idbf_filter
 from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
+from idbf_lr.filters.live_view import LiveFilterView, RobotKeys
 from idbf_lr.filters.outcome import FilterDiagnostics, FilterStatus, falls_back
 from idbf_lr.filters.processor_safety_filtered import make_safety_filtered_pre_post_processors
 
 Batch = dict[str, Any]
 BASE_POLICY_DIR, BARRIER_DIR = "base_policy", "barrier"  # the parts of a saved filtered policy
+SINGLE_CAMERA_KEY = "observation.image"  # LeRobot's OBS_IMAGE: a single-camera env's image
+ROBOT_CAMERA_PREFIX = "observation.images."  # a LeRobot robot's camera <name>: observation.images.<name>
 logger = logging.getLogger(__name__)
 
 
@@ -80,6 +89,8 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         action_filter: the filter (``IDBFQPFilter``, ``BCDensityFilter``, ``EnsembleVarianceFilter``).
         base_preprocessor, base_postprocessor: the base policy's processors (e.g. from
             ``make_pre_post_processors``); identity when None.
+        robot: the entities a LeRobot robot loop logs (its cameras, state and action names), for the live
+            view's layout and action names; ``None`` outside a robot loop.
     """
 
     config_class = SafetyFilteredConfig
@@ -92,6 +103,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         action_filter: ActionFilter,
         base_preprocessor: Callable[[Batch], Batch] | None = None,
         base_postprocessor: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        robot: RobotKeys | None = None,
         **kwargs: Any,
     ) -> None:
         super().__init__(config)
@@ -102,6 +114,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         self.base_postprocessor = base_postprocessor
         self.last_diagnostics: FilterDiagnostics | None = None
         self.episode_statistics: dict[str, Any] = _empty_statistics()
+        self.live_view = None if config.rerun.mode == "off" else _make_live_view(config, action_filter, robot)
         # Loops such as lerobot-eval never reset after their last batch: log it when the policy goes away.
         weakref.finalize(self, _log_statistics, self.episode_statistics, config.log_statistics)
 
@@ -113,6 +126,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         config: SafetyFilteredConfig,
         base_preprocessor: Callable[[Batch], Batch] | None = None,
         base_postprocessor: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        robot: RobotKeys | None = None,
     ) -> SafetyFilteredPolicy:
         """The paper's setting: ``base_policy`` filtered by the iDBF-QP of ``barrier_model``
         (``make_idbf_filter``; the config's ``None`` fields, the action box included, are the checkpoint's)."""
@@ -120,7 +134,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         if base_dim is not None:
             check_action_dim(base_dim, barrier_model.action_dim, "the base policy", "the barrier model")
         action_filter = make_idbf_filter(barrier_model, config)
-        return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor)
+        return cls(config, base_policy, action_filter, base_preprocessor, base_postprocessor, robot)
 
     def _save_pretrained(self, save_directory: Path) -> None:
         """The config (pointing at ``base_policy/`` and ``barrier/``), the wrapper's processors and each part
@@ -160,7 +174,10 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
     ) -> SafetyFilteredPolicy:
         """A filtered policy saved by ``save_pretrained`` (a folder or a hub repo id): its config, base
         policy (with its processors) and barrier model. ``config``: the saved config with overrides (what
-        ``lerobot-eval --policy.path=... --policy.b0=...`` passes); default: the saved one."""
+        ``lerobot-eval --policy.path=... --policy.b0=...`` passes); default: the saved one.
+        ``dataset_meta``: the ``LeRobotDatasetMetadata`` LeRobot's ``make_policy`` passes (``lerobot-record``
+        passes the dataset it records a robot into): the robot is checked against the filter
+        (``match_robot_features``)."""
         # filters never import policies at module level
         from idbf_lr.policies.loading import load_policy, resolve_checkpoint
 
@@ -176,11 +193,22 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
                 f"'{pretrained_name_or_path}' names no base_policy_path / barrier_model_path: save it with "
                 "save_pretrained or `idbf-lr wrap`"
             )
+        features = getattr(kwargs.get("dataset_meta"), "features", None)
+        robot = match_robot_features(config, features) if features else None
         base = load_policy(resolve_checkpoint(config.base_policy_path, path), device=config.device or "cpu")
         barrier = load_policy(resolve_checkpoint(config.barrier_model_path, path), "idbf", processors=False)
-        return cls.from_barrier_model(
-            base.policy, barrier.policy, config, base.preprocessor, base.postprocessor
+        policy = cls.from_barrier_model(
+            base.policy, barrier.policy, config, base.preprocessor, base.postprocessor, robot
         )
+        if features and "action" in features:
+            box = len(policy.action_filter.settings.action_low)
+            dims, names = int(features["action"]["shape"][0]), features["action"].get("names")
+            if dims != box:
+                raise ValueError(
+                    f"the robot takes {dims}-dim actions ({', '.join(map(str, names or []))}), the filter's "
+                    f"action box has {box} dims: wrap a barrier trained on this robot's actions"
+                )
+        return policy
 
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Call at every env reset: clears the base policy's queues and the filter's latent state.
@@ -192,6 +220,8 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
             self.action_filter.reset(env_ids)
             return
         self._log_episode_statistics()
+        if self.live_view is not None:
+            self.live_view.new_episode()
         reset = getattr(self.base_policy, "reset", None)
         if callable(reset):
             reset()
@@ -219,6 +249,8 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         u, diagnostics = self.action_filter.filter(batch, u_ref)
         self.last_diagnostics = diagnostics
         _count(self.episode_statistics, diagnostics)
+        if self.live_view is not None:
+            self.live_view.log_step(batch, diagnostics)
         return u, diagnostics
 
     def select_action(self, batch: Batch, **kwargs: Any) -> torch.Tensor:
@@ -233,6 +265,56 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
 
     def get_optim_params(self) -> dict:
         raise NotImplementedError("SafetyFilteredPolicy is not trained; train the base policy and the iDBF")
+
+
+def match_robot_features(config: SafetyFilteredConfig, features: dict[str, dict]) -> RobotKeys:
+    """Check a LeRobot robot's dataset ``features`` against the filter and point the filter at its camera.
+
+    The filter's ``image_key`` must be one of the robot's cameras (``observation.images.<name>``); the
+    default ``observation.image`` (a single-camera env's key) reads the robot's camera when it has exactly
+    one. The camera's frames must have the size the barrier was trained on. On success ``config.image_key``
+    and the visual key of ``config.input_features`` name the robot's camera (what LeRobot's own feature
+    check compares); otherwise a one-line ``ValueError`` says what to change. Returns the robot's keys for
+    the live view.
+    """
+    cameras = [key for key, ft in features.items() if ft.get("dtype") in ("image", "video")]
+    key = config.image_key
+    if key not in cameras:
+        if key == SINGLE_CAMERA_KEY and len(cameras) == 1:
+            logger.info("safety filter: reading the barrier's image %s from the robot's %s", key, cameras[0])
+            key = cameras[0]
+        else:
+            presents = ", ".join(cameras) if cameras else "no camera (is --dataset.video false?)"
+            raise ValueError(
+                f"the filter reads its camera from '{config.image_key}', the robot presents {presents}: "
+                f"pass --policy.image_key={cameras[0] if cameras else ROBOT_CAMERA_PREFIX + '<camera>'}"
+            )
+    visual = {k: ft for k, ft in (config.input_features or {}).items() if ft.type is FeatureType.VISUAL}
+    trained = next(iter(visual.values())).shape if visual else None  # (C, H, W)
+    height, width, channels = features[key]["shape"]
+    if trained is not None and tuple(trained) != (channels, height, width):
+        c, h, w = trained
+        raise ValueError(
+            f"the robot's camera '{key}' gives {height}x{width}x{channels} frames, the barrier was trained on "
+            f"{h}x{w}x{c}: set the camera to {w}x{h} or wrap a barrier trained on this camera's frames"
+        )
+    if visual and key not in visual:
+        old = next(iter(visual))
+        config.input_features = {(key if k == old else k): ft for k, ft in config.input_features.items()}
+    config.image_key = key
+    return RobotKeys.from_dataset_features(features)
+
+
+def _make_live_view(
+    config: SafetyFilteredConfig, action_filter: ActionFilter, robot: RobotKeys | None
+) -> LiveFilterView:
+    settings = getattr(action_filter, "settings", None)
+    margin = float(settings.class_k.b0) if settings is not None else None
+    dims = len(settings.action_low) if settings is not None else len(config.action_low or ())
+    names = robot.action_names if robot is not None and robot.action_names else ()
+    if len(names) != dims:
+        names = tuple(f"u{i}" for i in range(dims))
+    return LiveFilterView(config.rerun, names, margin, config.image_key, robot)
 
 
 def policy_action_dim(policy: object) -> int | None:

@@ -21,7 +21,9 @@ class ReferenceConfig(PreTrainedConfig):
     push_scene_half_size]^2``.
 
     nav reads the robot position from ``observation.state`` (m) and the goal from
-    ``observation.environment_state`` (m), which is what ``TopDownNavEnv`` provides; push reads the goal
+    ``observation.environment_state`` (m), which is what ``TopDownNavEnv`` provides (a LeRobot robot has one
+    state vector: without ``observation.environment_state`` nav reads ``(x, y, goal_x, goal_y)`` from
+    ``observation.state``, as ``idbf_nav_sim`` presents it); push reads the goal
     from ``observation.environment_state`` (m), as ``PushEnv`` provides it.
     """
 

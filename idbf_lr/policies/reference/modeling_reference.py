@@ -52,6 +52,9 @@ class ReferencePolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         state = batch[OBS_STATE]
+        if self.config.task == "nav" and OBS_ENV_STATE not in batch and state.shape[-1] >= 4:
+            # A LeRobot robot presents one state vector: the nav robot's is (x, y, goal_x, goal_y).
+            batch = {**batch, OBS_ENV_STATE: state[..., 2:4]}
         if self.config.task in ("nav", "push") and OBS_ENV_STATE not in batch:
             source = "TopDownNavEnv" if self.config.task == "nav" else "PushEnv"
             raise KeyError(
