@@ -63,22 +63,23 @@ CAMERA = "camera"
 KEPT_COLOR = (40, 170, 60)
 STATUS_COLORS: dict[FilterStatus, tuple[int, int, int]] = {
     FilterStatus.UNCHANGED: KEPT_COLOR,  # u_ref kept
-    FilterStatus.SAMPLED: KEPT_COLOR,
     FilterStatus.CLAMPED: (230, 210, 50),  # the action box alone acted
     FilterStatus.PROJECTED: (240, 140, 30),  # the barrier moved u_ref
+    FilterStatus.SAMPLED: (240, 140, 30),
     FilterStatus.SOLVER_FAILED: (240, 140, 30),
-    FilterStatus.RELAXED: (220, 40, 40),
+    FilterStatus.RELAXED: (220, 40, 40),  # the barrier condition could not be met
     FilterStatus.NO_ADMISSIBLE: (220, 40, 40),
     **dict.fromkeys(FALLBACK_STATUSES, (220, 40, 40)),
 }
+# the status's row in the status series: the further from 0, the more the filter had to do
 STATUS_ROWS: dict[FilterStatus, int] = {
     status: row
     for row, status in enumerate(
         [
             FilterStatus.UNCHANGED,
-            FilterStatus.SAMPLED,
             FilterStatus.CLAMPED,
             FilterStatus.PROJECTED,
+            FilterStatus.SAMPLED,
             FilterStatus.SOLVER_FAILED,
             FilterStatus.RELAXED,
             FilterStatus.NO_ADMISSIBLE,
@@ -212,8 +213,6 @@ class RerunLogger:
         from idbf_lr.envs.topdown_nav import NavGeometry
 
         return np.stack([points[:, 0], NavGeometry().room_size - points[:, 1]], axis=1)
-
-    _world_xy = world_xy
 
     # ----------------------------------------------------------------------------------------- blueprint
 
