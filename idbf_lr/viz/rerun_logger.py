@@ -89,8 +89,9 @@ STATUS_ROWS: dict[FilterStatus, int] = {
 }
 METHOD_COLORS = {"pi_ref": (230, 60, 230), "iDBF": (0, 230, 0)}  # the PNGs draw iDBF in lime
 _PALETTE = [(30, 200, 220), (250, 130, 200), (140, 90, 40), (120, 120, 255), (0, 150, 120)]
-EPISODE_PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189)]
-EPISODE_PALETTE += [(140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+# matplotlib's tab10 without its red, which the series keep for B = 0
+EPISODE_PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189), (140, 86, 75)]
+EPISODE_PALETTE += [(227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 SCENE_COLOR = (120, 120, 120)
 PATH_CHUNK = 50  # steps per path strip: a step re-logs at most this many points, not the whole path
 
@@ -344,7 +345,7 @@ class RerunLogger:
         for m in [m for m in methods if m in self.filtered]:
             paths = [f"/{episode_root(m, k)}/{BARRIER}" for k in range(self.episode_counts[m])]
             overrides = {
-                path: rr.SeriesLines(colors=[EPISODE_PALETTE[k % 10]], names=[f"{m} {k}"])
+                path: rr.SeriesLines(colors=[EPISODE_PALETTE[k % len(EPISODE_PALETTE)]], names=[f"{m} {k}"])
                 for k, path in enumerate(paths)
             }
             series.append(
