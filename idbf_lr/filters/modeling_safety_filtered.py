@@ -200,14 +200,8 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         policy = cls.from_barrier_model(
             base.policy, barrier.policy, config, base.preprocessor, base.postprocessor, robot
         )
-        if features and "action" in features:
-            box = len(policy.action_filter.settings.action_low)
-            dims, names = int(features["action"]["shape"][0]), features["action"].get("names")
-            if dims != box:
-                raise ValueError(
-                    f"the robot takes {dims}-dim actions ({', '.join(map(str, names or []))}), the filter's "
-                    f"action box has {box} dims: wrap a barrier trained on this robot's actions"
-                )
+        if features:
+            check_robot_actions(features, len(policy.action_filter.settings.action_low))
         return policy
 
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
@@ -303,6 +297,20 @@ def match_robot_features(config: SafetyFilteredConfig, features: dict[str, dict]
         config.input_features = {(key if k == old else k): ft for k, ft in config.input_features.items()}
     config.image_key = key
     return RobotKeys.from_dataset_features(features)
+
+
+def check_robot_actions(features: dict[str, dict], box_dims: int) -> None:
+    """A one-line ``ValueError`` when a robot's dataset ``features["action"]`` has another number of
+    dimensions than the filter's action box (``box_dims``)."""
+    action = features.get("action")
+    if action is None:
+        return
+    dims, names = int(action["shape"][0]), action.get("names") or []
+    if dims != box_dims:
+        raise ValueError(
+            f"the robot takes {dims}-dim actions ({', '.join(map(str, names))}), the filter's action box has "
+            f"{box_dims} dims: wrap a barrier trained on this robot's actions"
+        )
 
 
 def _make_live_view(

@@ -281,3 +281,163 @@ def test_act_policy_runs_through_lerobot_rollout_and_the_filter_keeps_it_in_the_
     assert positions[:, -1, 0].min().item() > 0.8  # driven to the boundary by ACT, held there by the filter
     assert len(margins) == 2 * 40 and min(margins) < 0.0  # the filter had ACT's actions to correct
     env.close()
+
+
+# --------------------------------------------------------------------------- the live view (Rerun)
+def rollout(policy: SafetyFilteredPolicy, steps: int = 12) -> list[torch.Tensor]:
+    """Drive the disc's single integrator toward the rim; the applied actions."""
+    position, actions = torch.tensor([[0.0, 0.0]]), []
+    policy.reset()
+    for _ in range(steps):
+        actions.append(policy.select_action({"observation.image": position_image(position)}))
+        position = position + 0.1 * actions[-1]
+    return actions
+
+
+def rrd_series(path, entity: str) -> list[float]:
+    import rerun.dataframe as rdf
+
+    table = rdf.load_recording(str(path)).view(index="log_tick", contents=entity).select().read_all()
+    column = next(name for name in table.column_names if name.startswith(entity + ":Scalars"))
+    return [row[0] for row in table.column(column).to_pylist() if row is not None]
+
+
+def rrd_entities(path) -> set[str]:
+    import rerun.dataframe as rdf
+
+    return {column.entity_path for column in rdf.load_recording(str(path)).schema().component_columns()}
+
+
+def test_logs_every_step_into_the_loops_active_recording_without_changing_the_actions(tmp_path):
+    import rerun as rr
+
+    base = ConstantPolicy(torch.tensor([1.0, 0.2]))
+    quiet = rollout(SafetyFilteredPolicy.from_barrier_model(base, DiscBarrierModel(), config(b0=0.1)))
+    policy = SafetyFilteredPolicy.from_barrier_model(base, DiscBarrierModel(), config(b0=0.1))
+    stream = rr.RecordingStream("loop_under_test")  # what lerobot-record's init_rerun makes
+    stream.save(str(tmp_path / "loop.rrd"))
+    with stream:  # the active recording of this thread
+        actions = rollout(policy)
+        stream.log("action.vx", rr.Scalars(0.0))  # LeRobot's own rows beside the filter's
+    stream.flush()
+    for logged, plain in zip(actions, quiet, strict=True):
+        assert torch.equal(logged, plain)  # logging reads the diagnostics, it never changes u
+    entities = rrd_entities(tmp_path / "loop.rrd")
+    expected = {
+        "/safety_filter/barrier/B",
+        "/safety_filter/barrier/b0",
+        "/safety_filter/action/u_ref/u0",
+        "/safety_filter/action/u/u1",
+        "/safety_filter/filter/intervention",
+        "/safety_filter/filter/status",
+        "/safety_filter/events",
+        "/action.vx",
+    }
+    assert expected <= entities, sorted(entities)
+    u0 = rrd_series(tmp_path / "loop.rrd", "/safety_filter/action/u/u0")
+    np.testing.assert_allclose(u0, [float(a[0, 0]) for a in actions])
+    assert rrd_series(tmp_path / "loop.rrd", "/safety_filter/barrier/b0") == [0.1] * len(actions)
+    statuses = set(rrd_series(tmp_path / "loop.rrd", "/safety_filter/filter/status"))
+    assert {float(FilterStatus.UNCHANGED), float(FilterStatus.PROJECTED)} <= statuses
+
+
+def test_without_a_recording_or_when_off_nothing_is_logged(monkeypatch):
+    import rerun as rr
+
+    assert rr.get_data_recording() is None
+    policy = SafetyFilteredPolicy.from_barrier_model(
+        ConstantPolicy(torch.ones(2)), DiscBarrierModel(), config()
+    )
+    rollout(policy, steps=3)
+    assert policy.live_view.stream is None
+    off = config()
+    off.rerun.mode = "off"
+    policy = SafetyFilteredPolicy.from_barrier_model(ConstantPolicy(torch.ones(2)), DiscBarrierModel(), off)
+    assert policy.live_view is None
+
+    def no_rerun_please():
+        raise AssertionError("mode off looked for a recording")
+
+    monkeypatch.setattr(rr, "get_data_recording", no_rerun_please)
+    stream = rr.RecordingStream("an_active_one")
+    stream.memory_recording()
+    with stream:
+        rollout(policy, steps=3)
+
+
+def test_its_own_recording_for_loops_that_make_none(tmp_path):
+    from idbf_lr.filters.live_view import RerunViewConfig
+
+    own = config(rerun=RerunViewConfig(mode="save", path=str(tmp_path / "filter.rrd")))
+    policy = SafetyFilteredPolicy.from_barrier_model(ConstantPolicy(torch.ones(2)), DiscBarrierModel(), own)
+    rollout(policy, steps=5)
+    rollout(policy, steps=4)
+    policy.live_view.close()
+    entities = rrd_entities(tmp_path / "filter.rrd")
+    assert {"/safety_filter/camera", "/safety_filter/barrier/B", "/safety_filter/events"} <= entities
+    assert len(rrd_series(tmp_path / "filter.rrd", "/safety_filter/barrier/B")) == 9
+    with pytest.raises(ValueError, match="needs a path"):
+        RerunViewConfig(mode="save")
+    with pytest.raises(ValueError, match="mode must be one of"):
+        RerunViewConfig(mode="viewer")
+
+
+# --------------------------------------------------------------------------- a LeRobot robot's features
+def robot_features(cameras: dict[str, tuple[int, int, int]], actions: int = 2) -> dict[str, dict]:
+    """What ``lerobot-record`` makes of a robot: ``observation.images.<cam>`` (H, W, C), state, action."""
+    features = {
+        f"observation.images.{name}": {
+            "dtype": "video",
+            "shape": shape,
+            "names": ["height", "width", "channels"],
+        }
+        for name, shape in cameras.items()
+    }
+    features["observation.state"] = {"dtype": "float32", "shape": (2,), "names": ["x", "y"]}
+    features["action"] = {
+        "dtype": "float32",
+        "shape": (actions,),
+        "names": [f"joint_{i}" for i in range(actions)],
+    }
+    return features
+
+
+def trained_config(**kwargs) -> SafetyFilteredConfig:
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    filtered = config(**kwargs)
+    filtered.input_features = {
+        "observation.image": PolicyFeature(type=FeatureType.VISUAL, shape=(3, 64, 64)),
+        "observation.state": PolicyFeature(type=FeatureType.STATE, shape=(2,)),
+    }
+    return filtered
+
+
+def test_a_robots_single_camera_feeds_the_filter_and_mismatches_are_one_line_errors():
+    from idbf_lr.filters.modeling_safety_filtered import check_robot_actions, match_robot_features
+
+    filtered = trained_config()
+    keys = match_robot_features(filtered, robot_features({"top": (64, 64, 3)}))
+    assert filtered.image_key == "observation.images.top"
+    assert "observation.images.top" in filtered.input_features  # what LeRobot's feature check compares
+    assert keys.cameras == ("top",) and keys.action_names == ("joint_0", "joint_1")
+    two = robot_features({"front": (64, 64, 3), "wrist": (64, 64, 3)})
+    errors = {
+        "two cameras": (trained_config(), two),
+        "a missing one": (trained_config(image_key="observation.images.top"), two),
+        "no camera": (trained_config(), robot_features({})),
+        "a wrong size": (trained_config(), robot_features({"front": (480, 640, 3)})),
+    }
+    messages = {}
+    for what, (filtered, features) in errors.items():
+        with pytest.raises(ValueError) as error:
+            match_robot_features(filtered, features)
+        messages[what] = str(error.value)
+        assert "\n" not in messages[what], what
+    assert "robot presents observation.images.front, observation.images.wrist" in messages["two cameras"]
+    assert "--policy.image_key=observation.images.front" in messages["a missing one"]
+    assert "no camera" in messages["no camera"]
+    assert "gives 480x640x3 frames, the barrier was trained on 64x64x3" in messages["a wrong size"]
+    check_robot_actions(robot_features({}), 2)
+    with pytest.raises(ValueError, match=r"^the robot takes 6-dim actions \(joint_0, .*box has 2 dims"):
+        check_robot_actions(robot_features({}, actions=6), 2)
