@@ -1,21 +1,94 @@
-"""Filter speed: per-step latency of one env, batched throughput, the QP's share, PIQP vs closed form.
+"""Filter speed against its own networks: per-step latency of one env and batched throughput, each beside
+the floor, the same networks run bare at the same batch, measured in the same run.
 
 Data flow: checkpoint + rendered observations -> timings. The observations are real renders of random
 robot states, so the encoder, barrier and QP see what they see in a rollout.
+
+The floor (``BareNetworks``) is the encoder ``E(I_k, x_{k-1}, u_{k-1})`` (one recursion), ``B``, ``dB/dx``,
+``f`` and ``g`` at the filter's batch and nothing else, as one frozen TorchScript graph (the fastest way
+this project runs them; ``_eager``: plain module calls). A checkpoint with a finite latent memory also gets
+the memory floor: the same networks with the ``K`` copies of the recursion the filter runs. Every timed
+call alternates with the others (one floor call, one call of each filter, next observation), so a
+machine that gets busier slows all of them alike and the ratios stay readable; absolute times are not.
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 import torch
+from torch import nn
+
+# What issue 24 asks of the filter (quiet machine, one thread); the bench reports, it does not judge.
+TARGETS = {
+    "single_env_over_floor_p50": ("<=", 1.3),
+    "piqp_over_floor_throughput_batch64": (">=", 0.9),
+}
+
+
+class BareNetworks(nn.Module):
+    """``(image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m)[, state (B, s)]) -> (latents (K, B, d),
+    B (B,), dB/dx (B, d), f (B, d), g (B, d, m))``: the networks of a filter step and nothing else.
+
+    ``K = 1`` is one recursion (``encode``); ``K > 1`` the copies of a finite memory (``encode_histories``),
+    with ``B`` and the dynamics at the first copy's latent (any copy costs the same).
+    """
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(
+        self,
+        image: torch.Tensor,
+        x_prevs: torch.Tensor,
+        u_prevs: torch.Tensor,
+        state: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, ...]:
+        extra = {} if state is None else {"state": state}
+        if x_prevs.shape[0] == 1:
+            latents = self.model.encode(image, x_prevs[0], u_prevs[0], **extra).unsqueeze(0)
+        else:
+            latents = self.model.encode_histories(image, x_prevs, u_prevs, **extra)
+        barrier, grad = self.model.barrier_with_gradient(latents[0])
+        f, g = self.model.dynamics(latents[0])
+        return latents, barrier, grad, f, g
+
+
+def floor_call(model: nn.Module, image: torch.Tensor, state: torch.Tensor | None, copies: int, trace: bool):
+    """A callable ``(image, state) -> None`` running ``BareNetworks(model)`` on zero histories of ``copies``
+    copies at ``image``'s batch size: frozen TorchScript traced at that shape (``trace``), else eager."""
+    n = image.shape[0]
+    x_prevs = torch.zeros(copies, n, model.latent_dim)
+    u_prevs = torch.zeros(copies, n, model.action_dim)
+    inputs = (image, x_prevs, u_prevs) if state is None else (image, x_prevs, u_prevs, state)
+    graph = BareNetworks(model).eval()
+    if trace:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            graph = torch.jit.freeze(torch.jit.trace(graph, inputs, check_trace=False))
+
+    def call(image: torch.Tensor, state: torch.Tensor | None) -> None:
+        with torch.no_grad():
+            graph(image, x_prevs, u_prevs) if state is None else graph(image, x_prevs, u_prevs, state)
+
+    call(image, state)  # warm up
+    return call
 
 
 def benchmark_filter(
     policy_path: str, env_name: str = "nav", steps: int = 300, batch_sizes=(1, 64, 1024), seed: int = 0
 ) -> dict:
-    """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` on one thread."""
+    """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` beside its bare networks, one thread.
+
+    Returns a flat dict: per-step p50/p99 (ms) of the traced filter (no suffix), the eager one (``_eager``)
+    and the traced one without its out-of-distribution checks (``_no_ood``); the floors (``floor_*``); the
+    ratios ``single_env_over_floor_p50`` (filter p50 / floor p50), ``single_env_overhead_ms_p50`` (median
+    of the paired per-step differences), ``{piqp,closed_form}_over_floor_throughput_batch{B}`` (filter
+    env-steps/s / floor env-steps/s); the QP's share; ``targets`` (issue 24's) with the measured values.
+    """
     from idbf_lr.data.demonstrators import safe_observation_batch
     from idbf_lr.envs.spec import get_env_spec
     from idbf_lr.filters.barrier_filter import IDBFQPFilter
@@ -31,41 +104,94 @@ def benchmark_filter(
         low, high = list(spec.action_low), list(spec.action_high)
         pool_size = 64
         observations = safe_observation_batch(env_name, pool_size, seed)
+        proprio = bool(getattr(model, "uses_proprio", False))
+        m = model.action_dim
 
         def pool(index) -> dict[str, torch.Tensor]:
             """The observations at ``index`` (a slice or an index tensor), image and state."""
             return {key: value[index] for key, value in observations.items()}
 
-        generator = torch.Generator().manual_seed(seed)
-        # The configuration a rollout uses: the checkpoint's alpha and shipped run-time margin b0.
-        result: dict = {"env": env_name, "policy": str(policy_path), "threads": 1, "b0": model.filter_margin}
+        def floors(batch: dict[str, torch.Tensor], copies: int) -> dict:
+            """The floor callables at this batch: traced, eager and (with a finite memory) the memory's."""
+            image, state = batch["observation.image"], batch["observation.state"] if proprio else None
+            out = {
+                "floor": floor_call(model, image, state, 1, trace=True),
+                "floor_eager": floor_call(model, image, state, 1, trace=False),
+            }
+            if copies > 1:
+                out["floor_memory"] = floor_call(model, image, state, copies, trace=True)
+            return out
 
-        # Traced (the default) and eager networks in the same run; each filter warmed up by one step.
-        # And the traced filter without its out-of-distribution checks, for their cost.
-        variants = (
-            (True, None, ""),
-            (False, None, "_eager"),
-            (True, OutOfDistributionConfig.off(), "_no_ood"),
-        )
-        for trace, ood, suffix in variants:
-            single = IDBFQPFilter(model, low, high, trace=trace, ood=ood)
-            single.filter(pool(slice(0, 1)), torch.zeros(1, 2))
-            single.reset()
-            step_ms, qp_ms, projected = [], [], 0
-            for t in range(steps):
-                k = t % pool_size
-                batch = pool(slice(k, k + 1))
-                u_ref = torch.rand(1, 2, generator=generator) * 2 - 1
+        generator = torch.Generator().manual_seed(seed)
+        first = IDBFQPFilter(model, low, high)
+        copies = first.latent.copies
+        # The configuration a rollout uses: the checkpoint's alpha and shipped run-time margin b0.
+        result: dict = {
+            "env": env_name,
+            "policy": str(policy_path),
+            "threads": 1,
+            "b0": model.filter_margin,
+            "memory_frames": first.memory_frames,
+            "latent_copies": copies,
+            "traced": first.traced_step is not None,
+        }
+
+        # Single env: traced (the default) and eager filters, the traced one without its
+        # out-of-distribution checks, and the floors, one call of each per observation in turn.
+        filters = {
+            "": first,
+            "_eager": IDBFQPFilter(model, low, high, trace=False),
+            "_no_ood": IDBFQPFilter(model, low, high, ood=OutOfDistributionConfig.off()),
+        }
+        for flt in filters.values():  # warm up (traces batch size 1)
+            flt.filter(pool(slice(0, 1)), torch.zeros(1, m))
+            flt.reset()
+        floor_calls = floors(pool(slice(0, 1)), copies)
+        times = {name: [] for name in [*filters, *floor_calls]}
+        qp_ms = {name: [] for name in filters}
+        projected = dict.fromkeys(filters, 0)
+        for t in range(steps):
+            k = t % pool_size
+            batch = pool(slice(k, k + 1))
+            image, state = batch["observation.image"], batch["observation.state"] if proprio else None
+            u_ref = torch.rand(1, m, generator=generator) * 2 - 1
+            for name, call in floor_calls.items():
                 tic = time.perf_counter()
-                _, diagnostics = single.filter(batch, u_ref)
-                step_ms.append(1000 * (time.perf_counter() - tic))
-                qp_ms.append(1000 * diagnostics.solve_time_s)
-                projected += int(diagnostics.status[0] != 0)
+                call(image, state)
+                times[name].append(1000 * (time.perf_counter() - tic))
+            for suffix, flt in filters.items():
+                tic = time.perf_counter()
+                _, diagnostics = flt.filter(batch, u_ref)
+                times[suffix].append(1000 * (time.perf_counter() - tic))
+                qp_ms[suffix].append(1000 * diagnostics.solve_time_s)
+                projected[suffix] += int(diagnostics.status[0] != 0)
+        for suffix in filters:
+            step_ms = np.asarray(times[suffix])
             result[f"single_env_step_ms_p50{suffix}"] = float(np.percentile(step_ms, 50))
             result[f"single_env_step_ms_p99{suffix}"] = float(np.percentile(step_ms, 99))
-            result[f"single_env_qp_ms_p50{suffix}"] = float(np.percentile(qp_ms, 50))
-            result[f"qp_share_of_step{suffix}"] = float(np.median(np.asarray(qp_ms) / np.asarray(step_ms)))
-            result[f"single_env_steps_with_active_qp{suffix}"] = projected / steps
+            result[f"single_env_qp_ms_p50{suffix}"] = float(np.percentile(qp_ms[suffix], 50))
+            result[f"qp_share_of_step{suffix}"] = float(np.median(np.asarray(qp_ms[suffix]) / step_ms))
+            result[f"single_env_steps_with_active_qp{suffix}"] = projected[suffix] / steps
+        for name in floor_calls:
+            result[f"{name}_single_env_ms_p50"] = float(np.percentile(times[name], 50))
+        floor_ms = np.asarray(times["floor"])
+        result["single_env_over_floor_p50"] = (
+            result["single_env_step_ms_p50"] / result["floor_single_env_ms_p50"]
+        )
+        result["single_env_overhead_ms_p50"] = float(np.median(np.asarray(times[""]) - floor_ms))
+        result["single_env_eager_over_floor_p50"] = (
+            result["single_env_step_ms_p50_eager"] / result["floor_single_env_ms_p50"]
+        )
+        if "floor_memory" in floor_calls:
+            result["single_env_over_memory_floor_p50"] = (
+                result["single_env_step_ms_p50"] / result["floor_memory_single_env_ms_p50"]
+            )
+            result["memory_floor_over_floor_p50"] = (
+                result["floor_memory_single_env_ms_p50"] / result["floor_single_env_ms_p50"]
+            )
+        result["floor_eager_over_floor_p50"] = (
+            result["floor_eager_single_env_ms_p50"] / result["floor_single_env_ms_p50"]
+        )
         result["eager_over_traced_p50"] = (
             result["single_env_step_ms_p50_eager"] / result["single_env_step_ms_p50"]
         )
@@ -73,28 +199,60 @@ def benchmark_filter(
             result["single_env_step_ms_p50"] - result["single_env_step_ms_p50_no_ood"]
         )
 
-        for backend in ("piqp", "closed_form"):
-            for size in batch_sizes:
-                flt = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend=backend))
-                batch = pool(torch.randint(pool_size, (size,), generator=generator))
-                flt.filter(batch, torch.zeros(size, 2))  # traces this batch size
-                repeats = max(3, min(50, 2000 // size))
-                qp_s = 0.0
-                tic = time.perf_counter()
-                for _ in range(repeats):
-                    _, diagnostics = flt.filter(batch, torch.rand(size, 2, generator=generator) * 2 - 1)
-                    qp_s += diagnostics.solve_time_s
-                elapsed = time.perf_counter() - tic
-                result[f"{backend}_env_steps_per_s_batch{size}"] = size * repeats / elapsed
-                result[f"{backend}_qp_share_batch{size}"] = qp_s / elapsed
+        # Batched: both QP backends and the floors at each batch size, in alternating blocks.
+        rounds = 3
+        for size in batch_sizes:
+            batch = pool(torch.randint(pool_size, (size,), generator=generator))
+            image, state = batch["observation.image"], batch["observation.state"] if proprio else None
+            backends = {
+                backend: IDBFQPFilter(model, low, high, qp_config=QPConfig(backend=backend))
+                for backend in ("piqp", "closed_form")
+            }
+            for flt in backends.values():
+                flt.filter(batch, torch.zeros(size, m))  # traces this batch size
+            size_floors = floors(batch, copies)
+            size_floors.pop("floor_eager")
+            repeats = max(1, min(20, 700 // size))  # per block
+            elapsed = dict.fromkeys([*backends, *size_floors], 0.0)
+            qp_s = dict.fromkeys(backends, 0.0)
+            for _ in range(rounds):
+                for name, call in size_floors.items():
+                    tic = time.perf_counter()
+                    for _ in range(repeats):
+                        call(image, state)
+                    elapsed[name] += time.perf_counter() - tic
+                for backend, flt in backends.items():
+                    tic = time.perf_counter()
+                    for _ in range(repeats):
+                        u_ref = torch.rand(size, m, generator=generator) * 2 - 1
+                        _, diagnostics = flt.filter(batch, u_ref)
+                        qp_s[backend] += diagnostics.solve_time_s
+                    elapsed[backend] += time.perf_counter() - tic
+            rate = {name: size * repeats * rounds / seconds for name, seconds in elapsed.items()}
+            result[f"floor_env_steps_per_s_batch{size}"] = rate["floor"]
+            if "floor_memory" in rate:
+                result[f"floor_memory_env_steps_per_s_batch{size}"] = rate["floor_memory"]
+            for backend in backends:
+                result[f"{backend}_env_steps_per_s_batch{size}"] = rate[backend]
+                result[f"{backend}_qp_share_batch{size}"] = qp_s[backend] / elapsed[backend]
+                result[f"{backend}_over_floor_throughput_batch{size}"] = rate[backend] / rate["floor"]
+                if "floor_memory" in rate:
+                    result[f"{backend}_over_memory_floor_throughput_batch{size}"] = (
+                        rate[backend] / rate["floor_memory"]
+                    )
 
         piqp = IDBFQPFilter(model, low, high)
         closed = IDBFQPFilter(model, low, high, qp_config=QPConfig(backend="closed_form"))
         batch = pool(torch.randint(pool_size, (256,), generator=generator))
-        u_ref = (torch.rand(256, 2, generator=generator) * 2 - 1).double()  # float64 out: compare to 1e-6
+        u_ref = (torch.rand(256, m, generator=generator) * 2 - 1).double()  # float64 out: compare to 1e-6
         u_piqp, _ = piqp.filter(batch, u_ref)
         u_closed, _ = closed.filter(batch, u_ref)
         result["piqp_vs_closed_form_max_abs_diff"] = float((u_piqp - u_closed).abs().max())
+        result["targets"] = {
+            name: {"target": f"{op} {bound}", "measured": result[name]}
+            for name, (op, bound) in TARGETS.items()
+            if name in result
+        }
         return result
     finally:
         torch.set_num_threads(threads)

@@ -13,17 +13,19 @@ from pathlib import Path
 
 
 def _cmd_bench(args: argparse.Namespace) -> None:
+    all_envs = args.all_envs
     if args.what == "collect":
         from idbf_lr.bench.collect import benchmark_collection
 
         results = [
-            benchmark_collection(env, args.episodes, args.episode_length, args.workers) for env in args.envs
+            benchmark_collection(env, args.episodes, args.episode_length, args.workers)
+            for env in args.envs or all_envs
         ]
         print(json.dumps(results, indent=2))
     elif args.what == "train":
         from idbf_lr.bench.train import benchmark_recipes
 
-        env = args.envs[0] if len(args.envs) == 1 else "nav"
+        env = args.envs[0] if args.envs and len(args.envs) == 1 else "nav"
         repo_id = args.repo_id or f"local/idbf_{env}"
         if not args.root or not (Path(args.root) / "meta" / "info.json").is_file():
             raise FileNotFoundError(f"bench train needs --root with a LeRobot dataset (got {args.root})")
@@ -36,13 +38,24 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         print(json.dumps(benchmark_cli(), indent=2))
     elif args.what == "filter":
         from idbf_lr.bench.filter import benchmark_filter
-        from idbf_lr.policies.shipped import shipped_checkpoint
+        from idbf_lr.policies.shipped import SHIPPED_POLICIES, shipped_checkpoint
 
-        env = args.envs[0] if len(args.envs) == 1 else "nav"
-        path = args.policy or shipped_checkpoint(env, "idbf")
-        with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
-            result = benchmark_filter(str(path), env, steps=args.steps)
-        print(json.dumps(result, indent=2))
+        if args.envs is not None:
+            envs = args.envs
+        elif args.policy:
+            envs = ["nav"]
+        else:  # every env with a shipped idbf checkpoint
+            envs = [
+                env for env in args.all_envs if (SHIPPED_POLICIES / env / "idbf" / "config.json").exists()
+            ]
+        if args.policy and len(envs) != 1:
+            raise ValueError(f"bench filter --policy times one checkpoint: give one --envs (got {envs})")
+        results = []
+        for env in envs:
+            path = args.policy or shipped_checkpoint(env, "idbf")
+            with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
+                results.append(benchmark_filter(str(path), env, steps=args.steps))
+        print(json.dumps(results, indent=2))
 
 
 def add_bench(sub, envs: list[str]) -> None:
@@ -52,14 +65,21 @@ def add_bench(sub, envs: list[str]) -> None:
     bench.add_argument("--root", help="train bench: dataset folder")
     bench.add_argument("--repo-id", help="train bench: dataset repo id")
     bench.add_argument("--policy", help="filter bench: idbf checkpoint (default: the shipped one)")
-    bench.add_argument("--steps", type=int, default=300, help="filter bench: single-env steps to time")
-    bench.add_argument("--envs", nargs="+", default=envs, choices=envs, help="envs to time")
+    bench.add_argument(
+        "--steps", type=int, default=300, help="filter bench: single-env steps to time (each variant)"
+    )
+    bench.add_argument(
+        "--envs",
+        nargs="+",
+        choices=envs,
+        help="envs to time (default: all; filter: every env with a shipped idbf, nav with --policy)",
+    )
     bench.add_argument("--episodes", type=int, default=20, help="collect bench: episodes per run")
     bench.add_argument("--episode-length", type=int, default=100, help="collect bench: steps per episode")
     bench.add_argument(
         "--workers", type=int, default=2, help="also measure collection with this many workers"
     )
-    bench.set_defaults(func=_cmd_bench)
+    bench.set_defaults(func=_cmd_bench, all_envs=list(envs))
 
 
 __all__ = ["add_bench"]

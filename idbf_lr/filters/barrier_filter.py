@@ -50,11 +50,12 @@ from idbf_lr.filters.latent import LatentTracker
 from idbf_lr.filters.outcome import (
     FallbackConfig,
     FilterDiagnostics,
+    FilterStatus,
     OutOfDistributionConfig,
     decide_fallback,
     fallback_action,
     falls_back,
-    image_range_flags,
+    image_check_bounds,
     normalised_intervention,
 )
 from idbf_lr.filters.qp import BarrierQP, QPConfig
@@ -64,7 +65,13 @@ if TYPE_CHECKING:
 
 
 def _to_numpy(t: torch.Tensor) -> np.ndarray:
+    """``t`` as a new float64 NumPy array: one NumPy conversion for a CPU tensor of a dtype NumPy knows."""
+    if t.device.type == "cpu" and t.dtype in _NUMPY_FLOATS:
+        return t.detach().numpy().astype(np.float64)
     return t.detach().to("cpu", torch.float64).numpy()
+
+
+_NUMPY_FLOATS = (torch.float32, torch.float64, torch.float16)
 
 
 @dataclass(frozen=True)
@@ -204,9 +211,8 @@ class IDBFQPFilter:
         self.networks = (model,) if isinstance(model, torch.nn.Module) else ()
         self._image_shape = tuple(getattr(model, "image_shape", ()) or ())
         self._latent_dim = int(model.latent_dim)
-        self._falls_back_on_b = (
-            self.settings.barrier_floor > -math.inf or self.ood.on_infeasible == "fallback"
-        )
+        self._image_bounds = torch.tensor(image_check_bounds(self.ood), dtype=torch.float32)
+        self._relax = self.ood.on_infeasible != "fallback"
 
     @property
     def class_k(self) -> ClassK:
@@ -232,22 +238,23 @@ class IDBFQPFilter:
         ``u`` has ``u_ref``'s dtype and device. Never raises on NaN/inf values (they get the fallback).
         """
         start = time.perf_counter()
-        # 1.-2. The image and the networks: ``values = [x | B | dB/dx f | dB/dx g | image sum, min, max]``
-        # (B, d + 5 + m) as float64 NumPy (the image's float32 sum flags NaN/inf pixels); these envs'
-        # encoder saw a cleaned image and they get the fallback. At one env a dozen torch ops cost more
-        # than the QP, so everything after the networks is NumPy.
+        # 1.-2. The image and the networks: ``values = [x | B | dB/dx f | dB/dx g | image sum | unlike]``
+        # (B, d + 4 + m) as float64 NumPy: the image's float32 sum is finite exactly when every pixel is
+        # (those envs' encoder saw a cleaned image and they get the fallback), ``unlike`` flags an image
+        # unlike the data (``outcome.images_unlike_data``). At one env a dozen torch ops cost more than the
+        # QP, so everything after the networks is NumPy, and an all-finite step skips the masks.
         image = self._checked_image(batch)
         x, latents, values = self._evaluate_networks(image, batch)
         d, m = self._latent_dim, self.qp.action_dim
         barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 : d + 2 + m]
-        finite_image = np.isfinite(values[:, -3])
-        unlike_data = image_range_flags(values[:, -2], values[:, -1], self.ood) & finite_image
         u_ref_np = _to_numpy(u_ref)
-        finite = np.isfinite(values).all(axis=1) & np.isfinite(u_ref_np).all(axis=1)
-        all_finite = bool(finite.all())
+        all_finite = bool(np.isfinite(values).all() and np.isfinite(u_ref_np).all())
         if all_finite:
-            lost_frame = nonfinite = np.zeros(finite.shape, dtype=bool)
+            unlike_data = values[:, -1] > 0.0
         else:
+            finite_image = np.isfinite(values[:, -2])
+            unlike_data = (values[:, -1] > 0.0) & finite_image
+            finite = np.isfinite(values).all(axis=1) & np.isfinite(u_ref_np).all(axis=1)
             lost_frame = ~(finite_image & np.isfinite(values[:, :d]).all(axis=1))
             nonfinite = ~finite
 
@@ -259,24 +266,18 @@ class IDBFQPFilter:
             a, b = np.where(finite[:, None], a, 0.0), np.where(finite, b, 0.0)
             projection = self.qp.solve(np.where(finite[:, None], u_ref_np, 0.0), a, b, checked=True)
 
-        # 5. The fallback, decided once.
-        u, residual_after = projection.u, projection.residual_after
-        residual_before = projection.residual_before
-        if all_finite and not unlike_data.any() and not self._falls_back_on_b:
-            status = projection.status  # no reason to fall back can apply
-        else:
+        # 5. The fallback, decided once (skipped where no reason to fall back can apply).
+        u, status = projection.u, projection.status
+        residual_before, residual_after = projection.residual_before, projection.residual_after
+        any_unlike = bool(unlike_data.any())
+        if not all_finite or any_unlike or self._may_fall_back_on_b(barrier, status):
+            if all_finite:
+                nonfinite = lost_frame = np.zeros(u.shape[0], dtype=bool)
             settled = self.latent._steps >= self.settle_steps
             status = decide_fallback(
-                projection.status,
-                nonfinite,
-                unlike_data,
-                barrier,
-                settled,
-                self.ood,
-                self.settings.barrier_floor,
+                status, nonfinite, unlike_data, barrier, settled, self.ood, self.settings.barrier_floor
             )
-            if not all_finite:
-                residual_before = np.where(nonfinite, np.nan, residual_before)
+            residual_before = np.where(nonfinite, np.nan, residual_before)
             fallen = falls_back(status)
             if fallen.any():
                 u_prev = self.latent.u_prev
@@ -293,13 +294,17 @@ class IDBFQPFilter:
         # 6. Commit the step; a frame the filter could not use is not kept, and with settle steps that
         # env's latent restarts (the robot moved under the fallback, so its latent no longer matches).
         u_out = torch.from_numpy(u).to(dtype=u_ref.dtype, device=u_ref.device)
-        unusable = lost_frame | unlike_data
-        any_unusable = bool(unusable.any())
-        self.latent.commit(
-            x, u_out, valid=torch.from_numpy(~unusable) if any_unusable else None, latents=latents
-        )
-        if self.settle_steps and any_unusable:
-            self.latent.reset(torch.from_numpy(np.flatnonzero(unusable)))
+        if all_finite and not any_unlike:
+            self.latent.commit(x, u_out, latents=latents)
+            barrier, slack = barrier.copy(), projection.slack
+        else:
+            unusable = lost_frame | unlike_data
+            any_unusable = bool(unusable.any())
+            valid = torch.from_numpy(~unusable) if any_unusable else None
+            self.latent.commit(x, u_out, valid=valid, latents=latents)
+            if self.settle_steps and any_unusable:
+                self.latent.reset(torch.from_numpy(np.flatnonzero(unusable)))
+            barrier, slack = np.where(lost_frame, np.nan, barrier), np.maximum(0.0, -residual_after)
 
         diagnostics = FilterDiagnostics(
             u_ref=torch.from_numpy(u_ref_np),
@@ -308,44 +313,52 @@ class IDBFQPFilter:
             status=torch.from_numpy(status),
             step_time_s=time.perf_counter() - start,
             solve_time_s=projection.solve_time_s,
-            barrier=torch.from_numpy(barrier.copy() if all_finite else np.where(lost_frame, np.nan, barrier)),
+            barrier=torch.from_numpy(barrier),
             residual_before=torch.from_numpy(residual_before),
             residual_after=torch.from_numpy(residual_after),
-            slack=torch.from_numpy(projection.slack if all_finite else np.maximum(0.0, -residual_after)),
+            slack=torch.from_numpy(slack),
         )
         return u_out, diagnostics
+
+    def _may_fall_back_on_b(self, barrier: np.ndarray, qp_status: np.ndarray) -> bool:
+        """Whether an env of an all-finite step has B below the floor or, with ``on_infeasible="fallback"``,
+        a relaxed QP: the two fallbacks on B (``decide_fallback`` then decides, with the settle steps)."""
+        if (barrier < self.settings.barrier_floor).any():
+            return True
+        return not self._relax and bool((qp_status == _RELAXED).any())
 
     def _evaluate_networks(
         self, image: torch.Tensor, batch: dict
     ) -> tuple[torch.Tensor, torch.Tensor | None, np.ndarray]:
-        """``x_k (B, d)``, every copy's latents ``(K, B, d)`` (``None``: the tracker keeps them) and
-        ``[x | B | dB/dx f | dB/dx g | image sum, min, max] (B, d + 5 + m)`` as float64 NumPy, the image
-        statistics those of ``image`` as given: the traced graph where it runs, else eager PyTorch."""
+        """``x_k (B, d)``, every copy's latents ``(K, B, d)`` for the tracker to keep (``None``: it has
+        them) and ``[x | B | dB/dx f | dB/dx g | image sum | unlike] (B, d + 4 + m)`` as float64 NumPy, the
+        image checks those of ``image`` as given: the traced graph where it runs, else eager PyTorch."""
         state = self.latent.observed_state(batch)
         if self.traced_step is not None:
             image, x_prevs, u_prevs, oldest = self.latent.histories(image)
             if state is not None:
                 state = state.to(device=image.device, dtype=image.dtype)
+            if self._image_bounds.device != image.device:
+                self._image_bounds = self._image_bounds.to(image.device)
+            bounds, step = self._image_bounds, self.traced_step
             try:
-                latents, packed = self.traced_step.packed_histories(image, x_prevs, u_prevs, oldest, state)
+                latents, packed = step.packed_histories(image, x_prevs, u_prevs, oldest, bounds, state)
                 values = _to_numpy(packed)
-                if not np.isfinite(values[:, -3]).all():  # NaN/inf pixels: encode the cleaned image
+                if not np.isfinite(values[:, -2]).all():  # NaN/inf pixels: encode the cleaned image
                     clean = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
-                    latents, packed = self.traced_step.packed_histories(
-                        clean, x_prevs, u_prevs, oldest, state
-                    )
-                    values = np.concatenate([_to_numpy(packed)[:, :-3], values[:, -3:]], axis=1)
+                    latents, packed = step.packed_histories(clean, x_prevs, u_prevs, oldest, bounds, state)
+                    values = np.concatenate([_to_numpy(packed)[:, :-2], values[:, -2:]], axis=1)
             except TracingError as error:  # a model TorchScript cannot trace: stay eager from now on
                 logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
                 self.traced_step = None
             else:
                 return packed[:, : x_prevs.shape[2]], latents, values
-        statistics = image_statistics(image)
-        if not torch.isfinite(statistics[:, 0]).all():  # keep the encoder's input sane
+        checks = image_checks(image, self._image_bounds.to(image.device))
+        if not torch.isfinite(checks[:, 0]).all():  # keep the encoder's input sane
             image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
         x = self.latent.encode(image, state)
         barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
-        packed = torch.cat([x, barrier[:, None], lie_f[:, None], lie_g, statistics.to(x.dtype)], dim=1)
+        packed = torch.cat([x, barrier[:, None], lie_f[:, None], lie_g, checks.to(x.dtype)], dim=1)
         return x, None, _to_numpy(packed)
 
     def _checked_image(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -371,24 +384,26 @@ class TracingError(RuntimeError):
     """``torch.jit.trace`` could not trace the model (not raised for bad inputs to a traced graph)."""
 
 
-def image_statistics(image: torch.Tensor) -> torch.Tensor:
-    """``(B, 3)`` float32 ``[sum, min, max]`` of each image of ``image (B, C, H, W)``: the sum (in float32,
-    so fp16 cannot overflow) is finite exactly when every pixel is, min and max feed ``image_range_flags``."""
+def image_checks(image: torch.Tensor, bounds: torch.Tensor) -> torch.Tensor:
+    """``(B, 2)`` float32 ``[sum, unlike]`` of ``image (B, C, H, W)``: the pixel sum (in float32, so fp16
+    cannot overflow) is finite exactly when every pixel is; ``unlike`` is 1 for an image unlike the data
+    (``outcome.images_unlike_data``), 0 else, with ``bounds = (below, above, contrast)`` (3,) float32 from
+    ``outcome.image_check_bounds``."""
     flat = image.reshape(image.shape[0], -1)
-    return torch.stack(
-        [flat.sum(dim=1, dtype=torch.float32), flat.amin(dim=1).float(), flat.amax(dim=1).float()], dim=1
-    )
+    low, high = flat.amin(dim=1).float(), flat.amax(dim=1).float()
+    unlike = (low < bounds[0]) | (high > bounds[1]) | (high - low < bounds[2])
+    return torch.stack([flat.sum(dim=1, dtype=torch.float32), unlike.float()], dim=1)
 
 
 class StepGraph(nn.Module):
     """One filter step's networks: ``(image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m), oldest (B,)
-    int64[, state (B, s)]) -> (latents (K, B, d), packed (B, d + 5 + m))``.
+    int64, bounds (3,)[, state (B, s)]) -> (latents (K, B, d), packed (B, d + 4 + m))``.
 
     ``latents[k] = E(I_k, x_prevs[k], u_prevs[k])`` for the ``K`` copies of a ``LatentTracker`` (one CNN pass
     through ``encode_histories`` when the model has it; ``K = 1``: one ``encode``), ``x[b] =
-    latents[oldest[b], b]`` the reported copy, and ``packed = [x | B(x) | dB/dx f | dB/dx g | sum | min | max]``
-    with ``image_statistics`` of the image as given, so the filter moves everything to NumPy in one
-    conversion. ``state``: the raw observed state, for an encoder with proprioception.
+    latents[oldest[b], b]`` the reported copy, and ``packed = [x | B(x) | dB/dx f | dB/dx g | sum | unlike]``
+    with ``image_checks(image, bounds)`` of the image as given, so the filter moves everything to NumPy in
+    one conversion. ``state``: the raw observed state, for an encoder with proprioception.
     """
 
     def __init__(self, model: nn.Module) -> None:
@@ -401,6 +416,7 @@ class StepGraph(nn.Module):
         x_prevs: torch.Tensor,
         u_prevs: torch.Tensor,
         oldest: torch.Tensor,
+        bounds: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         extra = {} if state is None else {"state": state}
@@ -422,16 +438,17 @@ class StepGraph(nn.Module):
         barrier, grad = self.model.barrier_with_gradient(x)
         f, g = self.model.dynamics(x)
         lie_f, lie_g = lie_derivatives(grad, f, g)
-        statistics = image_statistics(image).to(x.dtype)
-        return latents, torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g, statistics], dim=1)
+        checks = image_checks(image, bounds).to(x.dtype)
+        return latents, torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g, checks], dim=1)
 
 
 class TracedFilterStep:
     """A filter step's networks (``StepGraph``) as one frozen TorchScript graph per input shape.
 
-    ``packed_histories(image, x_prevs, u_prevs, oldest, state)`` runs ``StepGraph``; ``packed(image, x_prev,
-    u_prev, state)`` is its one-copy form and returns the packed ``(B, d + 5 + m)`` tensor; calling the
-    object returns ``(x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``, views of ``packed``'s output.
+    ``packed_histories(image, x_prevs, u_prevs, oldest, bounds, state)`` runs ``StepGraph``; ``packed(image,
+    x_prev, u_prev, state)`` is its one-copy form without image bounds and returns the packed
+    ``(B, d + 4 + m)`` tensor; calling the object returns ``(x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``,
+    views of ``packed``'s output.
 
     One graph per (shapes, dtype, device) of the inputs; the model must be in eval mode.
     """
@@ -475,7 +492,7 @@ class TracedFilterStep:
         """``x (B, d)``, ``B (B,)``, ``dB/dx f (B,)``, ``dB/dx g (B, m)`` (views of ``packed``'s output)."""
         d, m = x_prev.shape[1], u_prev.shape[1]
         x, barrier, lie_f, lie_g, _ = torch.split(
-            self.packed(image, x_prev, u_prev, state), [d, 1, 1, m, 3], dim=1
+            self.packed(image, x_prev, u_prev, state), [d, 1, 1, m, 2], dim=1
         )
         return x, barrier.squeeze(1), lie_f.squeeze(1), lie_g
 
@@ -486,10 +503,11 @@ class TracedFilterStep:
         u_prev: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``[x | B | dB/dx f | dB/dx g | image sum, min, max]`` as one ``(B, d + 5 + m)`` tensor, from one
+        """``[x | B | dB/dx f | dB/dx g | image sum | 0]`` as one ``(B, d + 4 + m)`` tensor, from one
         recursion: ``x_prev (B, d)``, ``u_prev (B, m)``."""
         oldest = torch.zeros(image.shape[0], dtype=torch.long, device=image.device)
-        return self.packed_histories(image, x_prev[None], u_prev[None], oldest, state)[1]
+        bounds = _NO_BOUNDS.to(image.device)
+        return self.packed_histories(image, x_prev[None], u_prev[None], oldest, bounds, state)[1]
 
     def packed_histories(
         self,
@@ -497,9 +515,11 @@ class TracedFilterStep:
         x_prevs: torch.Tensor,
         u_prevs: torch.Tensor,
         oldest: torch.Tensor,
+        bounds: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``StepGraph``'s ``(latents (K, B, d), packed (B, d + 5 + m))`` from ``K`` copies of the recursion."""
+        """``StepGraph``'s ``(latents (K, B, d), packed (B, d + 4 + m))`` from ``K`` copies of the recursion;
+        ``latents`` is the graph's own output, for the tracker to keep."""
         versions = self._weight_versions()
         if versions != self._versions:  # weights changed in place: the frozen copies are stale
             self._graphs.clear()
@@ -512,18 +532,22 @@ class TracedFilterStep:
             image.device,
         )
         graph = self._graphs.get(key)
-        inputs = (
-            (image, x_prevs, u_prevs, oldest) if state is None else (image, x_prevs, u_prevs, oldest, state)
-        )
-        with torch.inference_mode(False), torch.no_grad():
-            if graph is None:
+        inputs = (image, x_prevs, u_prevs, oldest, bounds) + (() if state is None else (state,))
+        if graph is None:
+            with torch.inference_mode(False), torch.no_grad():
                 try:
                     graph = self._trace(inputs)
                 except (RuntimeError, TypeError) as error:
                     raise TracingError(str(error).splitlines()[0] if str(error) else repr(error)) from error
-                self._graphs[key] = graph
+            self._graphs[key] = graph
+        # The outputs become the tracker's state, updated in place later: never inference tensors. The
+        # frozen graph's weights are constants, so it records no autograd graph unless an input asks for it.
+        if torch.is_inference_mode_enabled() or any(t.requires_grad for t in inputs):
+            with torch.inference_mode(False), torch.no_grad():
+                latents, packed = graph(*inputs)
+        else:
             latents, packed = graph(*inputs)
-        width = x_prevs.shape[2] + 5 + u_prevs.shape[2]
+        width = x_prevs.shape[2] + 4 + u_prevs.shape[2]
         if packed.shape != (image.shape[0], width) or latents.shape != x_prevs.shape:
             raise ValueError(
                 f"traced step returned shapes {tuple(latents.shape)}, {tuple(packed.shape)}, expected "
@@ -541,5 +565,7 @@ class TracedFilterStep:
             return torch.jit.freeze(traced)
 
 
+_NO_BOUNDS = torch.tensor([-math.inf, math.inf, -math.inf])  # image checks that never flag
+_RELAXED = int(FilterStatus.RELAXED)
 _version = operator.attrgetter("_version")
 _data_ptr = operator.methodcaller("data_ptr")

@@ -74,6 +74,7 @@ class LatentTracker:
         self._latents: torch.Tensor | None = None  # (K, B, d) of the step being filtered
         self._offsets = np.arange(self.copies)[:, None] * self.stride  # (K, 1) each copy's first restart
         self._envs: torch.Tensor | None = None  # (B,) arange, for picking the reported copy
+        self._first_copy: torch.Tensor | None = None  # (B,) zeros: the reported copy when K = 1
 
     @property
     def device(self) -> torch.device:
@@ -130,7 +131,8 @@ class LatentTracker:
         ``image`` on the encoder's device, ``x_prevs (K, B, d)``, ``u_prevs (K, B, m)`` and ``oldest (B,)``
         int64, the copy to report; the step's latents go back through ``commit(..., latents=...)``."""
         self._start(image)
-        return image.to(self.x_prevs.device), self.x_prevs, self.u_prevs, torch.from_numpy(self.oldest())
+        oldest = self._first_copy if self.copies == 1 else torch.from_numpy(self.oldest())
+        return image.to(self.x_prevs.device), self.x_prevs, self.u_prevs, oldest.to(self.x_prevs.device)
 
     def encode(self, image: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         """``x_k (B, d)`` from ``image (B, C, H, W)`` and the stored state; ``state (B, s)``: the raw
@@ -188,29 +190,45 @@ class LatentTracker:
         """Store the step: ``x_k (B, d)`` (as reported by ``encode``, or by a traced step) where ``valid (B,)``
         (else keep ``x_{k-1}``; ``None``: all valid) and the applied ``u_k (B, m)``; then restart the copies
         whose turn it is. ``latents (K, B, d)``: every copy's ``x_k`` from a step that ran them itself
-        (``histories``); ``None``: those of the last ``encode`` (with ``K = 1``: ``x``)."""
+        (``histories``), kept as they are with ``x`` (a traced step's own outputs, which nothing else
+        holds); ``None``: copies of those of the last ``encode`` (with ``K = 1``: of ``x``)."""
         assert self.x_prevs is not None
-        with torch.inference_mode(False):
-            if latents is None:
-                latents = x[None] if self.copies == 1 else self._latents
-            dtype, device = self.x_prevs.dtype, self.x_prevs.device
+        if torch.is_inference_mode_enabled():  # the state is updated in place later: no inference tensors
+            with torch.inference_mode(False):
+                self._commit(x, u_applied, valid, latents)
+        else:
+            self._commit(x, u_applied, valid, latents)
+
+    def _commit(
+        self,
+        x: torch.Tensor,
+        u_applied: torch.Tensor,
+        valid: torch.Tensor | None,
+        latents: torch.Tensor | None,
+    ) -> None:
+        dtype, device = self.x_prevs.dtype, self.x_prevs.device
+        if latents is None:
+            latents = x[None] if self.copies == 1 else self._latents
             latents = latents.detach().to(device=device, dtype=dtype, copy=True)
             x = x.detach().to(device=device, dtype=dtype, copy=True)
-            if valid is not None:
-                keep = valid.to(device=device).reshape(-1, 1)
-                latents = torch.where(keep, latents, self.x_prevs)
-                x = torch.where(keep, x, self.x_prev)
-            u = u_applied.detach().to(dtype=dtype, device=device)
-            self.x_prevs, self.x_prev = latents, x
-            self.u_prevs = u.expand(self.copies, *u.shape).clone()
-            self._steps += 1  # in place: ``steps`` shares this memory
-            self._latents = None
-            if self.memory_frames:
-                due = self._ages() == 0  # (K, B): at the start of a new window
-                if due.any():
-                    mask = torch.from_numpy(due).to(device)
-                    self.x_prevs[mask] = 0.0
-                    self.u_prevs[mask] = 0.0
+        else:
+            latents = latents.detach().to(device=device, dtype=dtype)
+            x = x.detach().to(device=device, dtype=dtype)
+        if valid is not None:
+            keep = valid.to(device=device).reshape(-1, 1)
+            latents = torch.where(keep, latents, self.x_prevs)
+            x = torch.where(keep, x, self.x_prev)
+        self.x_prevs, self.x_prev = latents, x
+        u = u_applied.detach().to(dtype=dtype, device=device)
+        self.u_prevs = u.clone()[None] if self.copies == 1 else u.expand(self.copies, *u.shape).clone()
+        self._steps += 1  # in place: ``steps`` shares this memory
+        self._latents = None
+        if self.memory_frames:
+            due = self._ages() == 0  # (K, B): at the start of a new window
+            if due.any():
+                mask = torch.from_numpy(due).to(device)
+                self.x_prevs[mask] = 0.0
+                self.u_prevs[mask] = 0.0
 
     def _start(self, image: torch.Tensor) -> None:
         """Zero state for a new batch (the first step, or a change of batch size)."""
@@ -224,6 +242,7 @@ class LatentTracker:
         self._steps = np.zeros(n, dtype=np.int64)
         self.steps = torch.from_numpy(self._steps)
         self._envs = torch.arange(n, device=device)
+        self._first_copy = torch.zeros(n, dtype=torch.long, device=device)
 
 
 def track_sequence(

@@ -153,18 +153,18 @@ def images_unlike_data(image: torch.Tensor, ood: OutOfDistributionConfig) -> np.
         return np.zeros(image.shape[0], dtype=bool)
     # NumPy on the CPU image: ~10 us, where torch reductions cost ~70 us at batch 1.
     flat = image.detach().reshape(image.shape[0], -1).to("cpu", torch.float32).numpy()
-    return image_range_flags(flat.min(axis=1), flat.max(axis=1), ood)
+    low, high = flat.min(axis=1), flat.max(axis=1)
+    below, above, contrast = image_check_bounds(ood)
+    return (low < below) | (high > above) | (high - low < contrast)
 
 
-def image_range_flags(low: np.ndarray, high: np.ndarray, ood: OutOfDistributionConfig) -> np.ndarray:
-    """``images_unlike_data`` from each image's smallest and largest pixel, ``low (B,)`` and ``high (B,)``
-    (a traced filter step computes them inside its graph); NaN entries give False."""
-    flags = np.zeros(low.shape, dtype=bool)
-    if ood.image_range is not None:
-        flags |= (low < ood.image_range[0] - 1e-3) | (high > ood.image_range[1] + 1e-3)
-    if ood.min_image_contrast is not None:
-        flags |= high - low < ood.min_image_contrast
-    return flags
+def image_check_bounds(ood: OutOfDistributionConfig) -> tuple[float, float, float]:
+    """``(below, above, contrast)``: an image is unlike the data when its smallest pixel is below
+    ``below``, its largest above ``above`` or their difference below ``contrast`` (``images_unlike_data``;
+    a traced filter step takes them as a graph input); a check that is off gives a bound never crossed."""
+    below, above = (-math.inf, math.inf) if ood.image_range is None else ood.image_range
+    contrast = -math.inf if ood.min_image_contrast is None else ood.min_image_contrast
+    return below - 1e-3, above + 1e-3, contrast
 
 
 def decide_fallback(

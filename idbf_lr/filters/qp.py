@@ -31,6 +31,7 @@ shapes raise ``ValueError``. A failed PIQP solve gives the closed-form answer an
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -186,6 +187,14 @@ def project_halfspace_box(
     return Projection(u=u, multiplier=lam, slack=slack)
 
 
+def _dot(x: list[float], y: list[float]) -> float:
+    """``sum_i x_i y_i`` in order from 0.0, as NumPy sums fewer than 8 terms (``(a * u).sum(axis=1)``)."""
+    total = 0.0
+    for xi, yi in zip(x, y, strict=True):
+        total += xi * yi
+    return total
+
+
 class PiqpProblem:
     """One PIQP DenseSolver for one env's problem (``BarrierQP`` holds two; the QP bench times one), in the shifted variable ``d = u - u_ref``.
 
@@ -296,6 +305,8 @@ class BarrierQP:
         start = time.perf_counter()
         if not checked:
             u_ref, a, b = self._check_inputs(u_ref, a, b)
+        if u_ref.shape[0] == 1 and self.action_dim < 8:
+            return self._solve_one(u_ref, a, b, start)
         low, high = self.low, self.high
 
         # Exact shortcut: if clip(u_ref) meets the constraint it is the optimum (zero multiplier).
@@ -340,6 +351,53 @@ class BarrierQP:
             residual_before=residual_before,
             residual_after=residual_after,
             slack=slack,
+            solve_time_s=time.perf_counter() - start,
+            n_solves=n_solves,
+        )
+
+    def _solve_one(self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray, start: float) -> QPResult:
+        """``solve`` for one env in Python floats: the same steps in the same order as the batched path, so
+        the same float64 numbers (tests/filters/test_qp.py compares every field), in a fraction of its
+        time. NumPy sums fewer than 8 terms in order, hence ``m < 8``."""
+        r, row, offset = u_ref[0].tolist(), a[0].tolist(), float(b[0])
+        low, high = self._low_list, self._high_list
+        u = [min(max(v, lo), hi) for v, lo, hi in zip(r, low, high, strict=True)]
+        at_clip = _dot(row, u)
+        n_solves = 0
+        if at_clip >= offset:
+            status = _UNCHANGED if u == r else _CLAMPED
+            residual_after = at_clip - offset
+        else:
+            status = _PROJECTED
+            norm = math.sqrt(_dot(row, row))
+            if norm <= _TINY_NORM:  # 0 >= b > 0: nothing u can do, keep clip(u_ref)
+                status = _RELAXED
+            else:
+                a_n = [v / norm for v in row]
+                b_n = offset / norm
+                best_box = _dot(
+                    a_n, [hi if v > 0.0 else lo for v, lo, hi in zip(a_n, low, high, strict=True)]
+                )
+                feasible = best_box >= b_n
+                if not feasible:
+                    status = _RELAXED
+                rho = np.array([np.inf if feasible else self.config.slack_penalty])
+                if self.config.backend == "closed_form":
+                    u = self._closed_form(u_ref, np.array([a_n]), np.array([b_n]), rho)[0].tolist()
+                else:
+                    x = (self._hard if feasible else self._soft).solve(r, a_n, b_n)
+                    n_solves = 1
+                    if x is None:
+                        x = self._closed_form(u_ref, np.array([a_n]), np.array([b_n]), rho)[0].tolist()
+                        status = _SOLVER_FAILED
+                    u = [min(max(v, lo), hi) for v, lo, hi in zip(x, low, high, strict=True)]
+            residual_after = _dot(row, u) - offset
+        return QPResult(
+            u=np.array([u]),
+            status=np.array([status], dtype=np.int64),
+            residual_before=np.array([_dot(row, r) - offset]),
+            residual_after=np.array([residual_after]),
+            slack=np.array([max(0.0, -residual_after)]),
             solve_time_s=time.perf_counter() - start,
             n_solves=n_solves,
         )

@@ -1,12 +1,22 @@
-"""Where a batch-1 filter step's network time goes, and what each way of running it costs (one thread).
+"""Where a batch-1 filter step's time goes, and what each way of running its networks costs (one thread).
 
-Times the one-off tracing per input shape, then the network half of `IDBFQPFilter.filter` (encode, B and dB/dx, f and g) eagerly, as the frozen
-TorchScript graph `TracedFilterStep` builds, as `torch.export`'s module and (with `--compile`) under
-`torch.compile`; then B + dB/dx by autograd vs in closed form, and the K-head `EnsembleLinear` layer
-against the two formulations it replaced (broadcasting matmul, einsum) at batch 1, 64, 1024 and 5800.
-docs/BENCHMARKS.md quotes:
+1. The one-off tracing per input shape.
+2. The network half of `IDBFQPFilter.filter` (encode with the filter's latent copies, B and dB/dx, f and
+   g): eagerly, as the frozen TorchScript graph `TracedFilterStep` builds, (with `--export`) as
+   `torch.export`'s module and (with `--compile`) under `torch.compile`; beside the bare-network floor of `idbf-lr bench filter`
+   (one recursion, and the memory's K copies).
+3. The pieces of the step around the graph, each timed alone on the inputs of a real step: the image
+   check, the tracker's inputs, the weight-version check, the conversion to NumPy, the QP, the fallback
+   decision, the commit and the diagnostics; then the whole step, so "the rest" is what none of them
+   accounts for (Python between them).
+4. B + dB/dx by autograd vs in closed form, and the K-head `EnsembleLinear` layer against the two
+   formulations it replaced (broadcasting matmul, einsum) at batch 1, 64, 1024 and 5800.
 
-    python scripts/experiments/filter_step_profile.py --policy policies/nav/idbf [--compile]
+Every figure is a p50 of 1000 calls, the variants of a section interleaved call by call, so read them as
+ratios. docs/BENCHMARKS.md quotes:
+
+    python scripts/experiments/filter_step_profile.py --env nav [--compile] [--export]
+    python scripts/experiments/filter_step_profile.py --env driving
 """
 
 import argparse
@@ -16,53 +26,160 @@ import warnings
 import numpy as np
 import torch
 
-from idbf_lr import StepGraph, TracedFilterStep, load_policy, safe_observations
+from idbf_lr import IDBFQPFilter, StepGraph, TracedFilterStep, load_policy
+from idbf_lr.bench.filter import floor_call
+from idbf_lr.data.demonstrators import safe_observation_batch
+from idbf_lr.filters.barrier_filter import _to_numpy
+from idbf_lr.filters.outcome import FilterDiagnostics, decide_fallback, falls_back, normalised_intervention
 
 parser = argparse.ArgumentParser()
-parser.add_argument("--policy", default="policies/nav/idbf")
 parser.add_argument("--env", default="nav")
+parser.add_argument("--policy", help="idbf checkpoint (default: policies/<env>/idbf)")
+parser.add_argument("--calls", type=int, default=1000)
 parser.add_argument("--compile", action="store_true", help="also time torch.compile (needs a C++ compiler)")
+parser.add_argument("--export", action="store_true", help="also time torch.export's module")
 args = parser.parse_args()
 torch.set_num_threads(1)
 warnings.simplefilter("ignore")
 
 
-def p50_ms(fn, n: int = 1000) -> float:
-    times = []
+def interleaved_p50_ms(runs: dict, n: int = args.calls) -> dict[str, float]:
+    """p50 (ms) of each ``runs[name](i)``, calling them in turn for i = 0 .. n-1."""
+    times = {name: [] for name in runs}
     for i in range(n):
-        tic = time.perf_counter()
-        fn(i)
-        times.append(time.perf_counter() - tic)
-    return 1e3 * float(np.percentile(times, 50))
+        for name, fn in runs.items():
+            tic = time.perf_counter()
+            fn(i)
+            times[name].append(time.perf_counter() - tic)
+    return {name: 1e3 * float(np.percentile(t, 50)) for name, t in times.items()}
 
 
-model = load_policy(args.policy, "idbf", processors=False).policy
-pool = safe_observations(args.env, 64)
-x_prev, u_prev = torch.zeros(1, model.latent_dim), torch.zeros(1, 2)
+def show(title: str, p50: dict[str, float], unit: str = "ms") -> None:
+    print(title)
+    for name, value in p50.items():
+        print(f"  {name:44s} {value * (1e3 if unit == 'us' else 1):9.3f} {unit}")
+
+
+model = load_policy(args.policy or f"policies/{args.env}/idbf", "idbf", processors=False).policy
+observations = safe_observation_batch(args.env, 64)
+pool, states = observations["observation.image"], observations["observation.state"]
+proprio = bool(getattr(model, "uses_proprio", False))
+flt = IDBFQPFilter(model)
+copies, d, m = flt.latent.copies, model.latent_dim, model.action_dim
+print(
+    f"{args.env}: latent {d}, {copies} latent copies, state input {proprio}, traced {flt.traced_step is not None}"
+)
+
+
+def state_at(i: int) -> torch.Tensor | None:
+    return states[i % 64][None] if proprio else None
+
+
+x_prevs, u_prevs = torch.zeros(copies, 1, d), torch.zeros(copies, 1, m)
+oldest = torch.zeros(1, dtype=torch.long)
+bounds = flt._image_bounds
+graph_inputs = (pool[:1], x_prevs, u_prevs, oldest, bounds) + ((states[:1],) if proprio else ())
 eager = StepGraph(model).eval()
 traced = TracedFilterStep(model)
-for size in (1, 8):  # the one-off cost of tracing a new input shape
+for size in (1, 8):  # 1. the one-off cost of tracing a new input shape
     tic = time.perf_counter()
-    traced(pool[:size], torch.zeros(size, model.latent_dim), torch.zeros(size, 2))
+    extra = (states[:size],) if proprio else ()
+    traced.packed_histories(
+        pool[:size],
+        torch.zeros(copies, size, d),
+        torch.zeros(copies, size, m),
+        torch.zeros(size, dtype=torch.long),
+        bounds,
+        *extra,
+    )
     print(f"first traced call at batch {size}: {time.perf_counter() - tic:.3f} s")
+
+# 2. The network half.
 with torch.no_grad():
-    exported = torch.export.export(eager, (pool[:1], x_prev, u_prev)).module()
+    floor_1 = floor_call(model, pool[:1], states[:1] if proprio else None, 1, trace=True)
     runs = {
-        "eager": lambda i: eager(pool[i % 64][None], x_prev, u_prev),
-        "traced (TorchScript, frozen)": lambda i: traced(pool[i % 64][None], x_prev, u_prev),
-        "torch.export module": lambda i: exported(pool[i % 64][None], x_prev, u_prev),
+        "floor: bare networks, one recursion (traced)": lambda i: floor_1(pool[i % 64][None], state_at(i)),
+        "eager StepGraph": lambda i: eager(pool[i % 64][None], x_prevs, u_prevs, oldest, bounds, state_at(i)),
+        "traced StepGraph (TorchScript, frozen)": lambda i: traced.packed_histories(
+            pool[i % 64][None], x_prevs, u_prevs, oldest, bounds, state_at(i)
+        ),
     }
+    if copies > 1:
+        floor_k = floor_call(model, pool[:1], states[:1] if proprio else None, copies, trace=True)
+        runs[f"memory floor: bare networks, {copies} copies (traced)"] = lambda i: floor_k(
+            pool[i % 64][None], state_at(i)
+        )
+    if args.export:
+        exported = torch.export.export(eager, graph_inputs).module()
+        runs["torch.export module"] = lambda i: exported(
+            pool[i % 64][None], x_prevs, u_prevs, oldest, bounds, state_at(i)
+        )
     if args.compile:
         compiled = torch.compile(eager, dynamic=False)
         tic = time.perf_counter()
-        compiled(pool[:1], x_prev, u_prev)
+        compiled(*graph_inputs)
         print(f"torch.compile warm-up {time.perf_counter() - tic:.1f} s")
-        runs["torch.compile"] = lambda i: compiled(pool[i % 64][None], x_prev, u_prev)
-    for name, fn in runs.items():
+        runs["torch.compile"] = lambda i: compiled(
+            pool[i % 64][None], x_prevs, u_prevs, oldest, bounds, state_at(i)
+        )
+    for fn in runs.values():
         fn(0)
-        print(f"network half, {name}: p50 {p50_ms(fn):.3f} ms")
+    show("2. network half, batch 1, p50", interleaved_p50_ms(runs))
 
-x = torch.randn(1, model.latent_dim)
+# 3. The pieces of a step around the graph, on the inputs of a real step.
+generator = torch.Generator().manual_seed(0)
+batches = [{"observation.image": pool[i][None], "observation.state": states[i][None]} for i in range(64)]
+u_refs = [torch.rand(1, m, generator=generator) * 2 - 1 for _ in range(64)]
+flt.filter(batches[0], u_refs[0])
+image, xs, us, old = flt.latent.histories(pool[:1])
+latents, packed = flt.traced_step.packed_histories(image, xs, us, old, bounds, state_at(0))
+values = _to_numpy(packed)
+barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 : d + 2 + m]
+u_ref_np = _to_numpy(u_refs[0])
+a, b = lie_g, -(lie_f + flt.class_k(barrier))
+projection = flt.qp.solve(u_ref_np, a, b, checked=True)
+no = np.zeros(1, dtype=bool)
+pieces = {
+    "whole filter step": lambda i: flt.filter(batches[i % 64], u_refs[i % 64]),
+    "its traced graph alone": lambda i: flt.traced_step.packed_histories(
+        pool[i % 64][None], xs, us, old, bounds, state_at(i)
+    ),
+    "_checked_image": lambda i: flt._checked_image(batches[i % 64]),
+    "observed_state + histories": lambda i: (
+        flt.latent.observed_state(batches[i % 64]),
+        flt.latent.histories(image),
+    ),
+    "weight-version check": lambda i: flt.traced_step._weight_versions() == flt.traced_step._versions,
+    "packed -> float64 NumPy": lambda i: _to_numpy(packed),
+    "finite check (NumPy)": lambda i: bool(np.isfinite(values).all() and np.isfinite(u_ref_np).all()),
+    "BarrierQP.solve (one env)": lambda i: flt.qp.solve(u_ref_np, a, b, checked=True),
+    "decide_fallback + falls_back": lambda i: falls_back(
+        decide_fallback(projection.status, no, no, barrier, ~no, flt.ood, flt.settings.barrier_floor)
+    ),
+    "u to torch + commit": lambda i: flt.latent.commit(
+        packed[:, :d], torch.from_numpy(projection.u).float(), None, latents
+    ),
+    "diagnostics": lambda i: FilterDiagnostics(
+        u_ref=torch.from_numpy(u_ref_np),
+        u=torch.from_numpy(projection.u),
+        intervention=torch.from_numpy(
+            normalised_intervention(projection.u, u_ref_np, flt.qp.low, flt.qp.high)
+        ),
+        status=torch.from_numpy(projection.status),
+        barrier=torch.from_numpy(barrier.copy()),
+        residual_before=torch.from_numpy(projection.residual_before),
+        residual_after=torch.from_numpy(projection.residual_after),
+        slack=torch.from_numpy(projection.slack),
+    ),
+}
+p50 = interleaved_p50_ms(pieces)
+p50["the rest (whole step - graph - the pieces)"] = p50["whole filter step"] - sum(
+    v for k, v in p50.items() if k != "whole filter step"
+)
+show("3. one filter step and its pieces, batch 1, p50", p50, unit="us")
+
+# 4. B + dB/dx, and the ensemble layer.
+x = torch.randn(1, d)
 
 
 def autograd_gradient(_):
@@ -72,9 +189,12 @@ def autograd_gradient(_):
         torch.autograd.grad(value.sum(), z)
 
 
-print(f"B + dB/dx, autograd: p50 {p50_ms(autograd_gradient):.3f} ms")
-print(f"B + dB/dx, closed form: p50 {p50_ms(lambda _: model.barrier_with_gradient(x)):.3f} ms")
-
+show(
+    "4. B + dB/dx, batch 1, p50",
+    interleaved_p50_ms(
+        {"autograd": autograd_gradient, "closed form": lambda _: model.barrier_with_gradient(x)}
+    ),
+)
 # The largest of the dynamics network's ensemble layers (hidden x hidden).
 ensemble_layers = [m for m in model.model.dynamics_net.f if hasattr(m, "weight")]
 layer = max(ensemble_layers, key=lambda m: m.weight[0].numel())
@@ -91,5 +211,5 @@ with torch.no_grad():
             "einsum": lambda _, v=inputs: torch.einsum("...ki,kio->...ko", v, weight) + bias,
         }
         reps = max(5, min(1000, 20000 // n))
-        line = ", ".join(f"{k} {1e3 * p50_ms(fn, reps):.1f} us" for k, fn in variants.items())
+        line = ", ".join(f"{k} {1e3 * v:.1f} us" for k, v in interleaved_p50_ms(variants, reps).items())
         print(f"EnsembleLinear {tuple(weight.shape)}, batch {n}: {line}")

@@ -215,27 +215,27 @@ def test_wrong_shapes_and_bad_settings_raise_value_errors():
         FallbackConfig(mode="constant")
 
 
-@pytest.mark.parametrize("backend", ["piqp", "closed_form"])
-def test_one_env_fast_path_gives_the_batched_answer_field_by_field(backend):
+@pytest.mark.parametrize(("backend", "dims"), [("piqp", 2), ("closed_form", 2), ("piqp", 3), ("piqp", 7)])
+def test_one_env_fast_path_gives_the_batched_answer_bit_for_bit(backend, dims):
+    """``BarrierQP.solve`` answers one env in Python floats: every field equals the batched NumPy path's
+    exactly (the same operations in the same order), on admissible, clamped, active, infeasible and
+    degenerate instances."""
     rng = np.random.default_rng(3)
     n = 400
-    low, high = np.array([-1.0, -0.5]), np.array([1.0, 2.0])
-    r = rng.uniform(-2.0, 2.5, (n, 2))
-    a = rng.normal(size=(n, 2))
+    low = np.array([-1.0, -0.5, -2.0, -1.0, -0.3, -1.0, -1.5])[:dims]
+    high = np.array([1.0, 2.0, 0.5, 1.0, 0.3, 3.0, 1.5])[:dims]
+    r = rng.uniform(-2.0, 2.5, (n, dims))
+    a = rng.normal(size=(n, dims))
     a[:20] = 0.0  # degenerate rows: the constraint does not depend on u
     b = rng.normal(scale=2.0, size=n)  # admissible, active and infeasible instances
     qp = BarrierQP(low, high, QPConfig(backend=backend))
     batched = qp.solve(r, a, b)
     singles = [qp.solve(r[i : i + 1], a[i : i + 1], b[i : i + 1]) for i in range(n)]
-    np.testing.assert_allclose(np.concatenate([s.u for s in singles]), batched.u, atol=1e-12)
-    np.testing.assert_array_equal(np.concatenate([s.status for s in singles]), batched.status)
-    for field in ("residual_before", "residual_after", "slack"):
-        np.testing.assert_allclose(
-            np.concatenate([getattr(s, field) for s in singles]), getattr(batched, field), atol=1e-12
+    for field in ("u", "status", "residual_before", "residual_after", "slack"):
+        np.testing.assert_array_equal(
+            np.concatenate([getattr(s, field) for s in singles]), getattr(batched, field)
         )
     assert sum(s.n_solves for s in singles) == batched.n_solves
-    assert set(batched.status.tolist()) >= {
-        int(FilterStatus.UNCHANGED),
-        int(FilterStatus.PROJECTED),
-        int(FilterStatus.RELAXED),
-    }
+    seen = set(batched.status.tolist())
+    assert seen >= {int(FilterStatus.CLAMPED), int(FilterStatus.PROJECTED), int(FilterStatus.RELAXED)}
+    assert int(FilterStatus.UNCHANGED) in seen or dims > 3  # r rarely lands inside a 7-dim box

@@ -140,3 +140,29 @@ def test_traced_and_eager_filters_with_finite_memory_and_proprio_agree_over_a_ro
         torch.testing.assert_close(d_traced.status, d_eager.status)
         torch.testing.assert_close(filters[0].latent.x_prevs, filters[1].latent.x_prevs)
         torch.testing.assert_close(filters[0].latent.x_prev, filters[1].latent.x_prev)
+
+
+def test_the_graphs_image_checks_flag_what_images_unlike_data_flags():
+    """``image_checks`` (inside the traced graph) against ``outcome.images_unlike_data`` (NumPy): a dead
+    camera, an image left in 0..255, a faint one, a normal one; and its sum is NaN/inf exactly where the
+    image is not finite."""
+    from idbf_lr.filters.barrier_filter import image_checks
+    from idbf_lr.filters.outcome import OutOfDistributionConfig, image_check_bounds, images_unlike_data
+
+    torch.manual_seed(0)
+    images = torch.rand(5, 3, 8, 8)
+    images[0] = 0.5  # dead camera
+    images[1] *= 255.0  # not scaled to [0, 1]
+    images[2] = 0.5 + 1e-4 * images[2]  # contrast below 1e-3
+    images[4, 0, 1, 1] = float("nan")
+    for ood in (
+        OutOfDistributionConfig(),
+        OutOfDistributionConfig.off(),
+        OutOfDistributionConfig(image_range=None),
+    ):
+        checks = image_checks(images, torch.tensor(image_check_bounds(ood)))
+        finite = torch.isfinite(checks[:, 0])
+        assert finite.tolist() == [True, True, True, True, False]
+        expected = images_unlike_data(images[:4], ood)
+        assert (checks[:4, 1] > 0).tolist() == expected.tolist()
+    assert expected.tolist() == [True, False, True, False]  # image_range=None: 0..255 passes
