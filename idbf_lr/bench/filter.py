@@ -85,7 +85,8 @@ def benchmark_filter(
 
     Returns a flat dict: per-step p50/p99 (ms) of the traced filter (no suffix), the eager one (``_eager``)
     and the traced one without its out-of-distribution checks (``_no_ood``); the floors (``floor_*``); the
-    ratios ``single_env_over_floor_p50`` (filter p50 / floor p50), ``single_env_overhead_ms_p50`` (median
+    ratios ``single_env_over_floor_p50`` (filter p50 / floor p50; ``_p10`` the same from the 10th
+    percentiles, less disturbed by other processes), ``single_env_overhead_ms_p50`` (median
     of the paired per-step differences), ``{piqp,closed_form}_over_floor_throughput_batch{B}`` (filter
     env-steps/s / floor env-steps/s); the QP's share; ``targets`` (issue 24's) with the measured values.
     """
@@ -174,6 +175,12 @@ def benchmark_filter(
             result[f"single_env_steps_with_active_qp{suffix}"] = projected[suffix] / steps
         for name in floor_calls:
             result[f"{name}_single_env_ms_p50"] = float(np.percentile(times[name], 50))
+        # The 10th percentiles: on a shared machine, closer to what an undisturbed step costs.
+        result["single_env_step_ms_p10"] = float(np.percentile(times[""], 10))
+        result["floor_single_env_ms_p10"] = float(np.percentile(times["floor"], 10))
+        result["single_env_over_floor_p10"] = (
+            result["single_env_step_ms_p10"] / result["floor_single_env_ms_p10"]
+        )
         floor_ms = np.asarray(times["floor"])
         result["single_env_over_floor_p50"] = (
             result["single_env_step_ms_p50"] / result["floor_single_env_ms_p50"]

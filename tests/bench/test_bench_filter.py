@@ -14,7 +14,12 @@ def check_structure(result: dict, batch_sizes: tuple[int, ...], memory: bool) ->
         assert 0 <= result[f"qp_share_of_step{suffix}"] < 1
     for name in ("floor", "floor_eager") + (("floor_memory",) if memory else ()):
         assert result[f"{name}_single_env_ms_p50"] > 0
-    ratios = ["single_env_over_floor_p50", "single_env_eager_over_floor_p50", "eager_over_traced_p50"]
+    ratios = [
+        "single_env_over_floor_p50",
+        "single_env_over_floor_p10",
+        "single_env_eager_over_floor_p50",
+        "eager_over_traced_p50",
+    ]
     ratios += ["single_env_over_memory_floor_p50", "memory_floor_over_floor_p50"] if memory else []
     for name in ratios:
         assert result[name] > 0
