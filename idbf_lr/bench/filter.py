@@ -14,6 +14,7 @@ machine that gets busier slows all of them alike and the ratios stay readable; a
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
 
@@ -70,9 +71,12 @@ def floor_call(model: nn.Module, image: torch.Tensor, state: torch.Tensor | None
             warnings.simplefilter("ignore")
             graph = torch.jit.freeze(torch.jit.trace(graph, inputs, check_trace=False))
 
+    forward = graph.forward  # as the filter calls its graph
+    context = contextlib.nullcontext if trace else torch.no_grad  # a frozen graph records no autograd
+
     def call(image: torch.Tensor, state: torch.Tensor | None) -> None:
-        with torch.no_grad():
-            graph(image, x_prevs, u_prevs) if state is None else graph(image, x_prevs, u_prevs, state)
+        with context():
+            forward(image, x_prevs, u_prevs) if state is None else forward(image, x_prevs, u_prevs, state)
 
     call(image, state)  # warm up
     return call

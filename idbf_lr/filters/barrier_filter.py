@@ -22,12 +22,18 @@ filter works under LeRobot's ``with torch.inference_mode(): policy.select_action
 
 ``TracedFilterStep`` runs encode, B, dB/dx f and dB/dx g as one frozen graph: at control-loop batch sizes
 most of an eager step is Python dispatch over some sixty small tensor ops. It traces once per input shape
-(``torch.jit.trace`` + ``torch.jit.freeze``, ~0.1 s, no compiler needed) and needs a model whose ``dB/dx``
-needs no autograd (the ``idbf`` policy's ``barrier_with_gradient``) and whose encoder reads only the
-current frame. The frozen graph holds a copy of the weights; it is retraced when any parameter or buffer
-changed in place or moved; replacing parameter objects (``load_state_dict(assign=True)``) needs
-``refresh()``. ``torch.jit.trace`` is deprecated in torch 2.10 (kept working; its warning is silenced
-here); ``scripts/experiments/filter_step_profile.py`` times the alternatives (docs/BENCHMARKS.md).
+(``torch.jit.trace`` + ``torch.jit.freeze``, 0.1-0.7 s, no compiler needed) and needs a model whose ``dB/dx``
+needs no autograd (the ``idbf`` policy's ``barrier_with_gradient``). The graph takes every copy of a
+finite-memory tracker's recursion (one CNN pass for all of them, the reported copy picked inside the
+graph), the observed state for an encoder with proprioception, and computes the image checks of step 1,
+so one conversion to NumPy follows it. The frozen graph holds a copy of the weights; it is retraced when
+any parameter or buffer changed in place or moved; replacing parameter objects
+(``load_state_dict(assign=True)``) needs ``refresh()``. ``torch.jit.trace`` is deprecated in torch 2.10
+(kept working; its warning is silenced here); ``scripts/experiments/filter_step_profile.py`` times the
+alternatives and the pieces of a step (docs/BENCHMARKS.md).
+
+After the networks a step is NumPy on ``(B,)`` arrays; an all-finite step without an image unlike the data
+skips the fallback masks and, where no env is below the barrier floor or infeasible, ``decide_fallback``.
 """
 
 from __future__ import annotations
@@ -524,28 +530,35 @@ class TracedFilterStep:
         if versions != self._versions:  # weights changed in place: the frozen copies are stale
             self._graphs.clear()
             self._versions = versions
-        key = (
-            tuple(image.shape),
-            tuple(x_prevs.shape),
-            None if state is None else tuple(state.shape),
-            image.dtype,
-            image.device,
+        state_shape = None if state is None else state.shape
+        key = (image.shape, x_prevs.shape, state_shape, image.dtype, image.device)
+        inputs = (
+            (image, x_prevs, u_prevs, oldest, bounds)
+            if state is None
+            else (image, x_prevs, u_prevs, oldest, bounds, state)
         )
         graph = self._graphs.get(key)
-        inputs = (image, x_prevs, u_prevs, oldest, bounds) + (() if state is None else (state,))
         if graph is None:
-            with torch.inference_mode(False), torch.no_grad():
-                try:
-                    graph = self._trace(inputs)
-                except (RuntimeError, TypeError) as error:
-                    raise TracingError(str(error).splitlines()[0] if str(error) else repr(error)) from error
-            self._graphs[key] = graph
+            graph = self._graphs[key] = self._new_graph(inputs)
         # The outputs become the tracker's state, updated in place later: never inference tensors. The
         # frozen graph's weights are constants, so it records no autograd graph unless an input asks for it.
-        if torch.is_inference_mode_enabled() or any(t.requires_grad for t in inputs):
+        if (
+            torch.is_inference_mode_enabled()
+            or image.requires_grad
+            or (state is not None and state.requires_grad)
+        ):
             with torch.inference_mode(False), torch.no_grad():
-                latents, packed = graph(*inputs)
-        else:
+                return graph.forward(*inputs)
+        return graph.forward(*inputs)  # not graph(...): nn.Module's call machinery costs microseconds
+
+    def _new_graph(self, inputs: tuple[torch.Tensor, ...]) -> torch.jit.ScriptModule:
+        """The frozen graph for these inputs' shapes, run once to check its output shapes (fixed by them)."""
+        image, x_prevs, u_prevs = inputs[:3]
+        with torch.inference_mode(False), torch.no_grad():
+            try:
+                graph = self._trace(inputs)
+            except (RuntimeError, TypeError) as error:
+                raise TracingError(str(error).splitlines()[0] if str(error) else repr(error)) from error
             latents, packed = graph(*inputs)
         width = x_prevs.shape[2] + 4 + u_prevs.shape[2]
         if packed.shape != (image.shape[0], width) or latents.shape != x_prevs.shape:
@@ -553,7 +566,7 @@ class TracedFilterStep:
                 f"traced step returned shapes {tuple(latents.shape)}, {tuple(packed.shape)}, expected "
                 f"{tuple(x_prevs.shape)}, ({image.shape[0]}, {width})"
             )
-        return latents, packed
+        return graph
 
     def _trace(self, inputs: tuple[torch.Tensor, ...]) -> torch.jit.ScriptModule:
         if self.model.training:
