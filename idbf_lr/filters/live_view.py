@@ -6,6 +6,7 @@ policy shows them: ``lerobot-record``, ``lerobot-eval``, a user's own). ``RerunV
 - ``"auto"`` (default): into the Rerun recording the loop already has, if any: the one
   ``lerobot-record --display_data=true`` makes (LeRobot's ``init_rerun``), next to LeRobot's
   ``observation.*`` and ``action.*``; with no active recording nothing is logged and Rerun is not imported.
+  With a ``path``, that recording goes to the file instead of LeRobot's viewer (headless machines).
 - ``"spawn"``, ``"serve"``, ``"save"``: a recording of its own (a spawned viewer, a served web viewer, an
   .rrd file), for loops that make none (``lerobot-eval``); it also shows the filter's camera.
 - ``"off"``: never; the step does not look for a recording.
@@ -17,8 +18,10 @@ Entity paths, under ``RerunViewConfig.entity_prefix`` (``safety_filter``), env `
     <prefix>/action/u_ref/<name>       the base policy's action, env units, one series per dimension
     <prefix>/action/u/<name>           the applied action
     <prefix>/filter/intervention       ||u - u_ref||^2, each dimension scaled by the action box
-    <prefix>/filter/status             the FilterStatus code (0 unchanged, 1 projected, 10 clamped, ...)
-    <prefix>/events                    a text line at each episode start and each change of status
+    <prefix>/status/<STATUS>           a point at the status's row (``STATUS_ROWS``: the further from 0,
+                                       the more the filter had to do) at each step with that status: one
+                                       legend entry per status, coloured as ``STATUS_COLORS``
+    <prefix>/events                    a text line at each change of status (with the episode and step)
     <prefix>/camera                    (own recording only) the image the barrier read
 
 In a recording of its own the rows carry a ``filter_step`` timeline (steps since the policy was made) and
@@ -37,10 +40,37 @@ from typing import Any
 
 import numpy as np
 
-from idbf_lr.filters.outcome import FilterDiagnostics, FilterStatus
+from idbf_lr.filters.outcome import FALLBACK_STATUSES, FilterDiagnostics, FilterStatus
 
 LIVE_MODES = ("auto", "off", "spawn", "serve", "save")
 OWN_APPLICATION_ID = "idbf_lr_filter"
+# The colours and rows of the project's Rerun views (idbf_lr.viz.rerun_logger, which reads the filters):
+# green u_ref kept, yellow the action box alone acted, orange the barrier moved u_ref, red it could not.
+STATUS_COLORS: dict[FilterStatus, tuple[int, int, int]] = {
+    FilterStatus.UNCHANGED: (40, 170, 60),
+    FilterStatus.CLAMPED: (230, 210, 50),
+    FilterStatus.PROJECTED: (240, 140, 30),
+    FilterStatus.SAMPLED: (240, 140, 30),
+    FilterStatus.SOLVER_FAILED: (240, 140, 30),
+    FilterStatus.RELAXED: (220, 40, 40),
+    FilterStatus.NO_ADMISSIBLE: (220, 40, 40),
+    **dict.fromkeys(FALLBACK_STATUSES, (220, 40, 40)),
+}
+STATUS_ROWS: dict[FilterStatus, int] = {
+    status: row
+    for row, status in enumerate(
+        [
+            FilterStatus.UNCHANGED,
+            FilterStatus.CLAMPED,
+            FilterStatus.PROJECTED,
+            FilterStatus.SAMPLED,
+            FilterStatus.SOLVER_FAILED,
+            FilterStatus.RELAXED,
+            FilterStatus.NO_ADMISSIBLE,
+            *FALLBACK_STATUSES,
+        ]
+    )
+}
 logger = logging.getLogger(__name__)
 
 
@@ -50,7 +80,9 @@ class RerunViewConfig:
 
     Attributes:
         mode: ``"auto"``, ``"off"``, ``"spawn"``, ``"serve"`` or ``"save"`` (module docstring).
-        path: the .rrd file of ``mode="save"``.
+        path: the .rrd file of ``mode="save"`` (and of ``"spawn"`` on a machine without a display). With
+            ``mode="auto"``: the loop's own recording goes to this file instead of its viewer, from the
+            filter's first step on (a headless ``lerobot-record --display_data=true``).
         entity_prefix: the root of the filter's entities.
         blueprint: send a layout (the robot's camera, B, u_ref vs u, the filter, LeRobot's series) with the
             first step; ``False`` keeps the viewer's own.
@@ -129,10 +161,14 @@ class LiveFilterView:
         self._stream = None  # the recording of the current episode (None: nothing to log into)
         self._own = None  # a recording of its own, once opened
         self._resolved = False
-        self._sent_layout = None  # the recording the blueprint went to
-        self._status: int | None = None
+        self._status: FilterStatus | None = None
+        self._styled: set[str] = set()  # the status series styled in the current recording
         self._step = 0
         self._episode_step = 0
+        if config.mode == "auto" and config.path:
+            # Redirect the loop's recording now: the switch waits for its previous sink (a viewer that did
+            # not start on a headless machine) to give up, better while loading than in the first episode.
+            self._resolve()
 
     @property
     def stream(self):
@@ -154,7 +190,7 @@ class LiveFilterView:
 
     def _resolve(self):
         self._resolved = True
-        previous, self._stream = self._stream, None
+        previous, self._stream = _recording_id(self._stream), None
         mode = self.config.mode
         if mode == "off":
             return
@@ -163,7 +199,11 @@ class LiveFilterView:
         else:
             rr = sys.modules.get("rerun")  # a loop that made a recording has imported rerun
             self._stream = rr.get_data_recording() if rr is not None else None
-        if self._stream is not None and self._stream is not previous:
+        if self._stream is not None and _recording_id(self._stream) != previous:  # a new recording
+            if mode == "auto" and self.config.path:
+                Path(self.config.path).parent.mkdir(parents=True, exist_ok=True)
+                self._stream.save(str(self.config.path))  # the loop's recording, to a file
+                logger.info("safety filter: the loop's Rerun recording goes to %s", self.config.path)
             self._start_recording()
 
     def _open_own(self):
@@ -216,36 +256,37 @@ class LiveFilterView:
             rr.SeriesLines(colors=[[240, 150, 30]], names=["intervention"]),
             static=True,
         )
-        s.log(
-            f"{p}/filter/status", rr.SeriesPoints(colors=[[90, 90, 90]], names=["status code"]), static=True
-        )
-        if self.config.blueprint and self._sent_layout is not s:
+        self._styled = set()
+        if self.config.blueprint:
             s.send_blueprint(self.blueprint())
-            self._sent_layout = s
 
     def blueprint(self):
-        """Cameras on the left (the robot's, or the filter's own in a recording of its own); B, u_ref vs u,
-        the filter and (in a robot loop) LeRobot's ``action.*`` / ``observation.*`` series on the right."""
+        """Left: the camera (the robot's, or the filter's own in a recording of its own) and, in a robot loop,
+        LeRobot's ``observation.*`` and ``action.*`` series; right: B with b0, u_ref vs u, the status and
+        the intervention."""
         import rerun.blueprint as rrb
 
         p = self.config.entity_prefix
-        own = self._stream is self._own
         robot = self.robot or RobotKeys()
-        cameras = [rrb.Spatial2DView(origin=f"/{p}/camera", name="filter camera")] if own else []
-        cameras += [rrb.Spatial2DView(origin=f"/observation.{c}", name=f"camera {c}") for c in robot.cameras]
-        series = [
+        own = self._own is not None and _recording_id(self._stream) == _recording_id(self._own)
+        left = [rrb.Spatial2DView(origin=f"/{p}/camera", name="filter camera")] if own else []
+        left += [rrb.Spatial2DView(origin=f"/observation.{c}", name=f"camera {c}") for c in robot.cameras]
+        for what, names in (("observation", robot.state_names), ("action", robot.action_names)):
+            if names:
+                contents = [f"+ /{what}.{n}" for n in names]
+                left.append(rrb.TimeSeriesView(origin="/", contents=contents, name=f"LeRobot: {what}.*"))
+        right = [
             rrb.TimeSeriesView(origin=f"/{p}/barrier", name="B and its margin b0"),
             rrb.TimeSeriesView(origin=f"/{p}/action", name="u_ref vs u"),
-            rrb.TimeSeriesView(origin=f"/{p}/filter", name="filter: intervention, status"),
+            rrb.TimeSeriesView(
+                origin=f"/{p}/status",
+                name="filter status",
+                axis_y=rrb.ScalarAxis(range=(-0.5, max(STATUS_ROWS.values()) + 0.5), zoom_lock=True),
+            ),
+            rrb.TimeSeriesView(origin=f"/{p}/filter", name="intervention"),
         ]
-        if robot.action_names or robot.state_names:
-            contents = [f"+ /action.{n}" for n in robot.action_names]
-            contents += [f"+ /observation.{n}" for n in robot.state_names]
-            series.append(
-                rrb.TimeSeriesView(origin="/", contents=contents, name="LeRobot: action.*, observation.*")
-            )
-        columns = ([rrb.Vertical(*cameras)] if cameras else []) + [rrb.Vertical(*series)]
-        return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=True)
+        columns = [rrb.Vertical(*left, row_shares=[2.0] + [1.0] * (len(left) - 1))] if left else []
+        return rrb.Blueprint(rrb.Horizontal(*columns, rrb.Vertical(*right)), collapse_panels=True)
 
     def log_step(self, batch: dict[str, Any], diagnostics: FilterDiagnostics) -> None:
         """One step of env ``env_index``: B and b0, u_ref and u per dimension, intervention, status."""
@@ -259,7 +300,7 @@ class LiveFilterView:
         i, p = self.config.env_index, self.config.entity_prefix
         if i >= diagnostics.status.numel():
             return
-        if s is self._own:
+        if s is self._own:  # the object it made itself, not a handle of the loop's recording
             s.set_time("filter_step", sequence=self._step)
             s.set_time("episode_step", sequence=self._episode_step)
             image = batch.get(self.image_key)
@@ -278,15 +319,25 @@ class LiveFilterView:
             s.log(f"{p}/action/u_ref/{name}", rr.Scalars(float(ref)))
             s.log(f"{p}/action/u/{name}", rr.Scalars(float(applied)))
         s.log(f"{p}/filter/intervention", rr.Scalars(float(diagnostics.intervention[i])))
-        status = int(diagnostics.status[i])
-        s.log(f"{p}/filter/status", rr.Scalars(float(status)))
+        status = FilterStatus(int(diagnostics.status[i]))
+        path = f"{p}/status/{status.name}"
+        if path not in self._styled:
+            style = rr.SeriesPoints(colors=[STATUS_COLORS[status]], names=[status.name], marker_sizes=[3.0])
+            s.log(path, style, static=True)
+            self._styled.add(path)
+        s.log(path, rr.Scalars(float(STATUS_ROWS[status])))
         if status != self._status:
             where = f"episode {self.episode}, step {self._episode_step - 1}"
-            s.log(f"{p}/events", rr.TextLog(f"{where}: {FilterStatus(status).name}", level=_level(status)))
+            s.log(f"{p}/events", rr.TextLog(f"{where}: {status.name}", level=_level(status)))
             self._status = status
 
 
 _ACTION_COLORS = ([30, 160, 60], [150, 60, 200], [0, 150, 190], [200, 120, 0])
+
+
+def _recording_id(stream) -> str | None:
+    """The id of a recording (``rr.get_data_recording()`` hands out a new handle on each call)."""
+    return stream.get_recording_id() if stream is not None else None
 
 
 def _level(status: int) -> str:

@@ -329,7 +329,8 @@ def test_logs_every_step_into_the_loops_active_recording_without_changing_the_ac
         "/safety_filter/action/u_ref/u0",
         "/safety_filter/action/u/u1",
         "/safety_filter/filter/intervention",
-        "/safety_filter/filter/status",
+        "/safety_filter/status/UNCHANGED",
+        "/safety_filter/status/PROJECTED",
         "/safety_filter/events",
         "/action.vx",
     }
@@ -337,8 +338,10 @@ def test_logs_every_step_into_the_loops_active_recording_without_changing_the_ac
     u0 = rrd_series(tmp_path / "loop.rrd", "/safety_filter/action/u/u0")
     np.testing.assert_allclose(u0, [float(a[0, 0]) for a in actions])
     assert rrd_series(tmp_path / "loop.rrd", "/safety_filter/barrier/b0") == [0.1] * len(actions)
-    statuses = set(rrd_series(tmp_path / "loop.rrd", "/safety_filter/filter/status"))
-    assert {float(FilterStatus.UNCHANGED), float(FilterStatus.PROJECTED)} <= statuses
+    unchanged = rrd_series(tmp_path / "loop.rrd", "/safety_filter/status/UNCHANGED")
+    projected = rrd_series(tmp_path / "loop.rrd", "/safety_filter/status/PROJECTED")
+    assert unchanged and projected and len(unchanged) + len(projected) == len(actions)  # one point a step
+    assert set(unchanged) == {0.0} and set(projected) == {2.0}  # each status on its own row
 
 
 def test_without_a_recording_or_when_off_nothing_is_logged(monkeypatch):

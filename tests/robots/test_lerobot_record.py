@@ -4,6 +4,7 @@ filtered nav policy and ``--display_data=true``; the dataset it writes and the R
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +66,15 @@ def recorded(tmp_path, monkeypatch, saved_lerobot_recording):
         play_sounds=False,
     )
     assert config.policy.type == "safety_filtered"
+    # Saving a 0.5 s episode takes 0.1-0.2 s here, about the robot's pause threshold; a real episode's save
+    # takes longer: make it so, so that the robot sees the pause between the two episodes for sure.
+    save_episode = lerobot_record.LeRobotDataset.save_episode
+
+    def slower_save_episode(self, *args, **kwargs):
+        time.sleep(0.3)
+        return save_episode(self, *args, **kwargs)
+
+    monkeypatch.setattr(lerobot_record.LeRobotDataset, "save_episode", slower_save_episode)
     lerobot_record.record(config)
     rr.get_global_data_recording().flush()
     return root, saved_lerobot_recording
@@ -89,9 +99,12 @@ def test_lerobot_record_writes_filtered_rollouts_and_shows_the_barrier_beside_le
     assert len(actions) >= 2 * EPISODES and np.abs(actions).max() <= 1.0 + 1e-6  # inside the box
     for k in range(EPISODES):  # a rollout per episode: one goal, moves of at most one step's travel
         steps = states[episode == k]
-        assert len(np.unique(steps[:, 2:], axis=0)) == 1
-        assert np.abs(np.diff(steps[:, :2], axis=0)).max() <= 5.0 * 0.02 + 1e-5
-    assert not np.array_equal(states[episode == 0][0, 2:], states[episode == 1][0, 2:])  # a new goal
+        assert len(np.unique(steps[:, 2:], axis=0)) == 1, (
+            f"episode {k}: goals {np.unique(steps[:, 2:], axis=0)}"
+        )
+        assert np.abs(np.diff(steps[:, :2], axis=0)).max() <= 5.0 * 0.02 + 1e-5, f"episode {k} jumps"
+    first, second = states[episode == 0], states[episode == 1]
+    assert not np.array_equal(first[0, 2:], second[0, 2:]), f"no new goal after {len(first)} steps"
 
     recording = rdf.load_recording(str(rrd))
     entities = {column.entity_path for column in recording.schema().component_columns()}
@@ -102,10 +115,10 @@ def test_lerobot_record_writes_filtered_rollouts_and_shows_the_barrier_beside_le
         "/safety_filter/action/u_ref/vx",
         "/safety_filter/action/u/vy",
         "/safety_filter/filter/intervention",
-        "/safety_filter/filter/status",
         "/safety_filter/events",
     }
     assert lerobots <= entities and filters <= entities, sorted(entities)
+    assert any(entity.startswith("/safety_filter/status/") for entity in entities)
 
     def series(entity: str) -> np.ndarray:
         table = recording.view(index="log_tick", contents=entity).select().read_all()
