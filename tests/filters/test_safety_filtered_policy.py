@@ -444,3 +444,23 @@ def test_a_robots_single_camera_feeds_the_filter_and_mismatches_are_one_line_err
     check_robot_actions(robot_features({}), 2)
     with pytest.raises(ValueError, match=r"^the robot takes 6-dim actions \(joint_0, .*box has 2 dims"):
         check_robot_actions(robot_features({}, actions=6), 2)
+
+
+def test_a_path_sends_the_loops_recording_to_a_file(tmp_path):
+    import rerun as rr
+
+    from idbf_lr.filters.live_view import RerunViewConfig
+
+    stream = rr.RecordingStream("headless_loop")  # a loop's recording whose viewer could not start
+    stream.memory_recording()
+    with stream:
+        redirected = config(rerun=RerunViewConfig(path=str(tmp_path / "loop.rrd")))
+        policy = SafetyFilteredPolicy.from_barrier_model(
+            ConstantPolicy(torch.ones(2)), DiscBarrierModel(), redirected
+        )
+        rollout(policy, steps=4)
+        rollout(policy, steps=3)  # a second episode: the same file, not a new one
+        stream.log("observation.x", rr.Scalars(1.0))  # the loop's own rows go there too
+    stream.flush()
+    assert {"/safety_filter/barrier/B", "/observation.x"} <= rrd_entities(tmp_path / "loop.rrd")
+    assert len(rrd_series(tmp_path / "loop.rrd", "/safety_filter/barrier/B")) == 7
