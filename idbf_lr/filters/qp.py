@@ -332,15 +332,24 @@ class BarrierQP:
             if self.config.backend == "closed_form":
                 u[idx] = self._closed_form(u_ref[idx], a_n, b_n, rho)
             else:
-                for j, env in enumerate(idx.tolist()):
-                    problem = self._hard if feasible[j] else self._soft
-                    x = problem.solve(u_ref[env], a_n[j], float(b_n[j]))
+                # Python floats in the loop: per env, NumPy indexing costs more than PIQP's solve.
+                rows = zip(
+                    idx.tolist(),
+                    u_ref[idx].tolist(),
+                    a_n.tolist(),
+                    b_n.tolist(),
+                    feasible.tolist(),
+                    strict=True,
+                )
+                low_list, high_list = self._low_list, self._high_list
+                for j, (env, r_env, a_env, b_env, feasible_env) in enumerate(rows):
+                    x = (self._hard if feasible_env else self._soft).solve(r_env, a_env, b_env)
                     n_solves += 1
                     if x is None:
                         sl = slice(j, j + 1)
-                        x = self._closed_form(u_ref[env : env + 1], a_n[sl], b_n[sl], rho[sl])[0]
+                        x = self._closed_form(u_ref[env : env + 1], a_n[sl], b_n[sl], rho[sl])[0].tolist()
                         status[env] = _SOLVER_FAILED
-                    u[env] = np.minimum(np.maximum(x, low), high)
+                    u[env] = [min(max(v, lo), hi) for v, lo, hi in zip(x, low_list, high_list, strict=True)]
 
         residual_before = (a * u_ref).sum(axis=1) - b
         residual_after = (a * u).sum(axis=1) - b if idx.size else at_clip - b
