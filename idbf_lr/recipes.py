@@ -157,14 +157,23 @@ ARCHITECTURE: dict[str, dict[str, object]] = {
         "encoder_prior": "dynamics",
     },
 }
-# A dataset of the user's own: the camera alone (no proprioception), two dynamics heads, and the encoder,
-# latent size and pooling chosen from the dataset (`dataset_architecture`): nav's keypoint encoder where
-# what moves is small beside the image, driving's conv encoder where it is not.
+# A dataset of the user's own: two dynamics heads, and the encoder, latent size and pooling chosen from the
+# dataset (`dataset_architecture`). With observation.state, the latent holds the measured state as its first
+# coordinates and a conv encoder adds STATE_CAMERA_LATENT coordinates from the camera pooled to at most
+# UNSURVEYED_SIDE px (push: the position of a 3 px robot, which no camera encoder found). Without it, the
+# camera alone: nav's keypoint encoder where what moves is small beside the image, driving's conv encoder
+# where it is not.
 OWN_DATASET_ARCHITECTURE: dict[str, object] = {"decoder_channels": (32, 16, 8), "ensemble_size": 2}
 OWN_DATASET_ENCODERS: dict[str, dict[str, object]] = {
     "spatial_softmax": {"encoder_type": "spatial_softmax", "conv_channels": (16, 32)},
     "conv": {"encoder_type": "conv", "conv_channels": (16, 32, 32)},
+    "state": {"encoder_type": "conv", "conv_channels": (16, 32)},
 }
+STATE_CAMERA_LATENT = 6
+# The barrier's candidate actions come from the dataset's action box widened this much about its centre
+# (`IDBFConfig.candidate_box_scale`): a reference may command beyond what the demonstrations did, and an
+# absolute-position action inside the data's range never leads off the data.
+OWN_DATASET_CANDIDATE_BOX_SCALE = 2.0
 # Pooling keeps the smallest moving blob (the survey's `small_blob_px`) at least MIN_BLOB_PX wide and the
 # pooled image at least MIN_POOLED_SIDE px on its shorter side (nav: a 13 px robot, 64 -> 32 px).
 MIN_BLOB_PX = 3.0
@@ -398,22 +407,26 @@ def dataset_stage(policy_type: str, stage: str | None = None) -> str:
 def dataset_architecture(spec, survey=None) -> tuple[dict[str, object], str]:
     """The world model's networks for a dataset of the user's own, and one line saying why.
 
-    ``spec``: its ``DatasetSpec``; ``survey``: a ``idbf_lr.data.frame_survey.FrameSurvey`` of its camera
+    ``spec``: its ``DatasetSpec``; ``survey``: a ``idbf_lr.data.frame_survey.FrameSurvey`` of its camera.
+    With a state (``spec.state_key``): every state entry is a latent coordinate (``proprio_in_latent``),
+    ``STATE_CAMERA_LATENT`` more come from a two-layer conv encoder on the image pooled to at most
+    ``UNSURVEYED_SIDE`` px, and the survey is not used. Without one, the camera alone, from the survey
     (None, or one that saw nothing move: a conv encoder on the image pooled to at most ``UNSURVEYED_SIDE``
-    px). The encoder is keypoints (spatial softmax) when the median moving blob is under
+    px): the encoder is keypoints (spatial softmax) when the median moving blob is under
     ``KEYPOINT_BLOB_FRACTION`` of the image's shorter side, else conv; ``image_downsample`` is the largest
     factor that leaves the smallest moving blob ``MIN_BLOB_PX`` wide and the image ``MIN_POOLED_SIDE`` px
     and a size the networks take (H and W multiples of the factor times 2 ** their halvings); the latent
-    is ``max(3, state_dim + 1)`` when the dataset has a state, else ``OWN_DATASET_LATENT``.
+    is ``OWN_DATASET_LATENT``.
 
     Raises:
         ValueError: (one line) H or W is no multiple of 2 ** the networks' halvings.
     """
     _, h, w = spec.image_shape
     side = min(h, w)
-    moves = survey is not None and survey.moves
+    with_state = bool(spec.state_key and spec.state_dim)
+    moves = survey is not None and survey.moves and not with_state
     keypoints = moves and survey.median_blob_px < KEYPOINT_BLOB_FRACTION * side
-    encoder = "spatial_softmax" if keypoints else "conv"
+    encoder = "state" if with_state else "spatial_softmax" if keypoints else "conv"
     architecture = {**OWN_DATASET_ARCHITECTURE, **OWN_DATASET_ENCODERS[encoder]}
     encoder_halvings = 1 if keypoints else len(architecture["conv_channels"])
     scale = 2 ** max(encoder_halvings, len(architecture["decoder_channels"]))
@@ -428,16 +441,22 @@ def dataset_architecture(spec, survey=None) -> tuple[dict[str, object], str]:
     else:
         small = [k for k in fits if max(h, w) // k <= UNSURVEYED_SIDE]
         pool = small[0] if small else fits[-1]
-    latent = max(3, spec.state_dim + 1) if spec.state_key else OWN_DATASET_LATENT
+    latent = spec.state_dim + STATE_CAMERA_LATENT if with_state else OWN_DATASET_LATENT
     architecture.update(latent_dim=latent, image_downsample=pool, image_key=spec.image_key)
+    if with_state:
+        architecture.update(proprio_state_indices=tuple(range(spec.state_dim)), proprio_in_latent=True)
     size = f"{h // pool} px" if h == w else f"{h // pool} x {w // pool} px"
     image = f"image kept at {size}" if pool == 1 else f"image pooled {pool}x to {size}"
-    if moves:
+    if with_state:
+        head = f"{spec.state_dim}-D {spec.state_key} in the latent"
+    elif moves:
         head = f"moving blobs ~{survey.small_blob_px:.1f} px"
         image += "" if pool == 1 else f" (blobs ~{survey.small_blob_px / pool:.1f} px)"
     else:
         head = "no frame survey" if survey is None else "nothing seen to move"
-    source = f"{spec.state_dim}-D {spec.state_key} + 1" if spec.state_key else "no observation.state"
+    source = (
+        f"{spec.state_key} + {STATE_CAMERA_LATENT} from the camera" if with_state else "no observation.state"
+    )
     encoder_name = "spatial-softmax (keypoint) encoder" if keypoints else "conv encoder"
     return architecture, f"{head}: {image}, {encoder_name}, {latent}-D latent ({source})"
 
@@ -488,7 +507,11 @@ def dataset_recipe(policy_type: str, spec, survey=None, stage: str | None = None
         policy, init_from = dict(_WM_2), "wm_1"
         notes.insert(0, "wm_2 fine-tunes wm_1's checkpoint (--init-from): its networks, T_pred 4, N_dyn 2")
     else:
-        box = {"action_low": tuple(spec.action_low), "action_high": tuple(spec.action_high)}
+        box = {
+            "action_low": tuple(spec.action_low),
+            "action_high": tuple(spec.action_high),
+            "candidate_box_scale": OWN_DATASET_CANDIDATE_BOX_SCALE,
+        }
         policy = {**_IDBF, **_IDBF_DRIVING, **architecture, **box}
         init_from, bc_density_from = "wm_2", "bc"
         notes.insert(

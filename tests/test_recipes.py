@@ -366,17 +366,37 @@ def own_survey(small: float | None, median: float | None, size: int = 96):
     return FrameSurvey((size, size), 200, 200, 0.001, 400, small, median, 0.1)
 
 
-def test_a_small_robot_keeps_every_pixel_and_gets_a_keypoint_encoder() -> None:
+def test_a_small_robot_seen_by_the_camera_alone_keeps_every_pixel_and_gets_a_keypoint_encoder() -> None:
     from idbf_lr.recipes import dataset_recipe
 
-    stage = dataset_recipe("latent_world_model", own_spec(), own_survey(3.4, 3.6))  # push's 3 px robot
+    survey = own_survey(3.4, 3.6)  # push's 3 px robot
+    stage = dataset_recipe("latent_world_model", own_spec(state_dim=None), survey)
     assert stage.stage == "wm_1" and stage.trainer == {"steps": 2300, "batch_size": 64}
     assert stage.policy["image_downsample"] == 1 and stage.policy["encoder_type"] == "spatial_softmax"
-    assert stage.policy["latent_dim"] == 3 and (stage.policy["T_pred"], stage.policy["N_dyn"]) == (1, 1)
+    assert stage.policy["latent_dim"] == 8 and (stage.policy["T_pred"], stage.policy["N_dyn"]) == (1, 1)
+    assert "proprio_in_latent" not in stage.policy
     assert stage.notes[0].startswith(
-        "moving blobs ~3.4 px: image kept at 96 px, spatial-softmax (keypoint) encoder, 3-D latent"
+        "moving blobs ~3.4 px: image kept at 96 px, spatial-softmax (keypoint) encoder, 8-D latent"
     )
     assert "frame survey of observation.image: 200 frame pairs" in stage.notes[1]
+
+
+def test_a_measured_state_becomes_latent_coordinates_beside_a_conv_encoder_of_the_camera() -> None:
+    from idbf_lr.recipes import OWN_DATASET_CANDIDATE_BOX_SCALE, STATE_CAMERA_LATENT, dataset_recipe
+
+    spec, survey = own_spec(state_dim=3), own_survey(3.4, 3.6)
+    stage = dataset_recipe("latent_world_model", spec, survey)
+    assert stage.policy["proprio_state_indices"] == (0, 1, 2) and stage.policy["proprio_in_latent"] is True
+    assert stage.policy["latent_dim"] == 3 + STATE_CAMERA_LATENT
+    assert stage.policy["encoder_type"] == "conv" and stage.policy["conv_channels"] == (16, 32)
+    assert stage.policy["image_downsample"] == 2  # 96 px pooled to 48
+    assert stage.notes[0] == (
+        "3-D observation.state in the latent: image pooled 2x to 48 px, conv encoder, 9-D latent "
+        "(observation.state + 6 from the camera)"
+    )
+    barrier = dataset_recipe("idbf", spec, survey)
+    assert barrier.policy["proprio_in_latent"] is True
+    assert barrier.policy["candidate_box_scale"] == OWN_DATASET_CANDIDATE_BOX_SCALE > 1
 
 
 def test_a_big_object_is_pooled_as_far_as_it_stays_3_px_wide() -> None:
@@ -403,7 +423,7 @@ def test_a_big_object_is_pooled_as_far_as_it_stays_3_px_wide() -> None:
 def test_surveys_like_nav_and_driving_choose_their_recipes_encoder_and_pooling(env, small, median) -> None:
     from idbf_lr.recipes import ARCHITECTURE, dataset_recipe
 
-    stage = dataset_recipe("latent_world_model", own_spec(64), own_survey(small, median, 64))
+    stage = dataset_recipe("latent_world_model", own_spec(64, state_dim=None), own_survey(small, median, 64))
     shipped = {"encoder_type": "conv", **ARCHITECTURE[env]}
     for name in ("encoder_type", "conv_channels", "decoder_channels", "image_downsample", "ensemble_size"):
         assert stage.policy[name] == shipped[name], name
@@ -413,7 +433,7 @@ def test_without_a_survey_or_motion_the_image_is_pooled_to_48_px_for_a_conv_enco
     from idbf_lr.recipes import dataset_recipe
 
     for survey in (None, own_survey(None, None)):
-        stage = dataset_recipe("latent_world_model", own_spec(), survey)
+        stage = dataset_recipe("latent_world_model", own_spec(state_dim=None), survey)
         assert stage.policy["image_downsample"] == 2 and stage.policy["encoder_type"] == "conv"
     assert stage.notes[0].startswith("nothing seen to move: image pooled 2x to 48 px, conv encoder")
 

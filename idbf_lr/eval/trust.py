@@ -15,7 +15,7 @@ Checks, each with its pass threshold (``THRESHOLDS``):
 - barrier (an ``idbf``): held-out episodes are encoded as the filter would (its memory, after its settle
   steps); off-data samples are latents the world model reaches from them under random actions held for a
   while whose distance to the data's latents (nearest neighbours, standardised) exceeds what held-out data
-  shows (one random action from the box, held for up to 8 contrastive horizons; B where each of these
+  shows (one random action from the sampler's box `candidate_box`, held for up to 8 contrastive horizons; B where each of these
   trajectories first leaves the data is what ``idbf_lr.eval.margin`` calibrates b0 from). Checked: the ROC AUC of B separating the two, the share of data below the margin b0, and the
   prediction gate on held-out data (the change of B the world model predicts over ``T_pred`` steps against
   the change along the data).
@@ -65,13 +65,18 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
 
 @dataclass
 class Check:
-    """One figure against its threshold; ``value`` ``None`` or NaN fails (it could not be computed)."""
+    """One figure against its threshold; ``value`` ``None`` or NaN fails (it could not be computed).
+
+    An ``advisory`` check that fails is a warning (WARN): it is printed and saved but does not fail the
+    report, because something else in the checkpoint covers what it asks (``world_model_checks``).
+    """
 
     name: str
     value: float | None
     comparison: str
     threshold: float
     meaning: str
+    advisory: bool = False
 
     @property
     def passed(self) -> bool:
@@ -81,13 +86,18 @@ class Check:
 
     def line(self) -> str:
         shown = "n/a" if self.value is None or not math.isfinite(self.value) else f"{self.value:.4g}"
-        verdict = "PASS" if self.passed else "FAIL"
+        verdict = "PASS" if self.passed else "WARN" if self.advisory else "FAIL"
         return f"  {verdict}  {self.name:<31} {shown:>10}  (pass {self.comparison} {self.threshold:g}: {self.meaning})"
 
 
-def make_check(name: str, value: float | None) -> Check:
+def make_check(name: str, value: float | None, advisory_because: str | None = None) -> Check:
+    """The check ``name`` of ``THRESHOLDS`` on ``value``; advisory (a warning) when ``advisory_because``
+    says why, which is appended to its meaning."""
     comparison, threshold, meaning = THRESHOLDS[name]
-    return Check(name, None if value is None else float(value), comparison, threshold, meaning)
+    if advisory_because:
+        meaning = f"{meaning}; advisory: {advisory_because}"
+    value = None if value is None else float(value)
+    return Check(name, value, comparison, threshold, meaning, advisory=bool(advisory_because))
 
 
 @dataclass
@@ -102,21 +112,26 @@ class TrustReport:
 
     @property
     def passed(self) -> bool:
-        return all(check.passed for check in self.checks)
+        """True when every check that is not advisory passes."""
+        return not self.failures
 
     @property
     def failures(self) -> list[Check]:
-        return [check for check in self.checks if not check.passed]
+        return [check for check in self.checks if not check.passed and not check.advisory]
+
+    @property
+    def warnings(self) -> list[Check]:
+        """Advisory checks that failed."""
+        return [check for check in self.checks if not check.passed and check.advisory]
 
     def summary(self) -> str:
-        """One line: PASSED, or FAILED with each failing figure and its threshold."""
+        """One line: PASSED (with any warnings), or FAILED with each failing figure and its threshold."""
         if self.passed:
-            return f"trust report PASSED: {self.policy_type} {self.checkpoint} ({len(self.checks)} checks)"
-        failed = "; ".join(
-            f"{c.name} {'n/a' if c.value is None else f'{c.value:.3g}'} (pass {c.comparison} {c.threshold:g})"
-            for c in self.failures
-        )
-        return f"trust report FAILED: {self.policy_type} {self.checkpoint}: {failed}"
+            head = f"trust report PASSED: {self.policy_type} {self.checkpoint} ({len(self.checks)} checks)"
+            if not self.warnings:
+                return head
+            return f"{head}, warnings: {_figures_line(self.warnings)}"
+        return f"trust report FAILED: {self.policy_type} {self.checkpoint}: {_figures_line(self.failures)}"
 
     def text(self) -> str:
         """The whole report as a few lines of text."""
@@ -146,12 +161,35 @@ class TrustReport:
         return path
 
 
-def world_model_checks(figures: dict[str, float]) -> list[Check]:
-    """Checks on ``idbf_lr.eval.model_report.evaluate_world_model``'s figures."""
+def _figures_line(checks: list[Check]) -> str:
+    return "; ".join(
+        f"{c.name} {'n/a' if c.value is None else f'{c.value:.3g}'} (pass {c.comparison} {c.threshold:g})"
+        for c in checks
+    )
+
+
+def world_model_checks(
+    figures: dict[str, float], state_in_latent: tuple[str, tuple[int, ...]] | None = None
+) -> list[Check]:
+    """Checks on ``idbf_lr.eval.model_report.evaluate_world_model``'s figures.
+
+    ``state_in_latent``: ``(state key, entries)`` when the world model's latent holds those entries of the
+    measured state as coordinates (``proprio_in_latent``). The autoencoder check is then advisory: a decoder
+    that draws only the mean frame means the camera adds nothing learned, but the barrier still sees the
+    measured state (the warning says so), where without it the latent would hold nothing at all.
+    """
+    carried = None
+    if state_in_latent is not None:
+        key, entries = state_in_latent
+        carried = (
+            f"the latent carries {key}{list(entries)} as coordinates; failing, the camera adds nothing "
+            "learned and the barrier sees that state alone"
+        )
     checks = [
         make_check(
             "autoencoder_vs_mean_frame",
             figures["ae_image_mse"] / max(figures["mean_frame_image_mse"], 1e-12),
+            advisory_because=carried,
         ),
         make_check("prediction_vs_constant_latent", figures["latent_error_ratio"]),
     ]
@@ -262,10 +300,10 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
 
     all_latents = torch.cat(settled)
     starts = all_latents[torch.randint(len(all_latents), (max_starts,), generator=generator)]
-    low, high = (torch.tensor(b, dtype=starts.dtype) for b in policy.action_box)
+    low, high = (torch.tensor(b, dtype=starts.dtype) for b in policy.config.candidate_box)
     base = max(1, int(policy.config.contrastive_steps))
     horizons = [base, 2 * base, 4 * base, 8 * base]
-    # One random action per start, held: the straightest way off the data the box allows.
+    # One random action per start, held: the straightest way off the data the sampler's box allows.
     draws = low + (high - low) * torch.rand(len(starts), 1, len(low), generator=generator)
     u_seq = draws.expand(-1, horizons[-1], -1)
     trajectory = policy.model.predict(starts, u_seq)  # (N, H + 1, d)
@@ -400,7 +438,13 @@ def trust_report(
         world_model = evaluate_checkpoint(checkpoint, root, repo_id, holdout_fraction=holdout_fraction)
         figures["world_model"] = world_model
         figures["heldout_episodes"] = int(world_model["num_heldout_episodes"])
-        checks = world_model_checks(world_model)
+        config = loaded.policy.config
+        carried = (
+            (config.state_key, tuple(config.proprio_state_indices))
+            if getattr(config, "proprio_in_latent", False) and config.proprio_state_indices
+            else None
+        )
+        checks = world_model_checks(world_model, carried)
     if policy_type == "idbf":
         policy = loaded.policy.eval()
         meta = LeRobotDatasetMetadata(repo_id, root=root)

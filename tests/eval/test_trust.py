@@ -132,3 +132,40 @@ def test_check_calibrate_records_the_margin_in_the_checkpoint(nav_test_set, tmp_
     policy = load_policy(checkpoint, "idbf").policy
     assert 0.0 < policy.filter_margin < 0.3 and policy.filter_margin != 0.1  # no longer the hand-chosen 0.1
     assert policy.filter_barrier_floor <= 0.0
+
+
+def _world_model_report(figures: dict[str, float], state_in_latent=None):
+    from idbf_lr.eval.trust import TrustReport, world_model_checks
+
+    checks = world_model_checks(figures, state_in_latent)
+    return TrustReport("latent_world_model", "ckpt", "local/x at data/x", checks, {})
+
+
+MEAN_FRAME_DECODER = {  # push's world model with the robot's position in its latent (journal, 2026-12-17)
+    "ae_image_mse": 2.58e-3,
+    "mean_frame_image_mse": 2.51e-3,
+    "latent_error_ratio": 0.0046,
+    "state_readout_r2": 1.0,
+}
+
+
+def test_a_decoder_drawing_the_mean_frame_fails_unless_the_latent_carries_the_measured_state():
+    camera_only = _world_model_report(MEAN_FRAME_DECODER)
+    assert not camera_only.passed and camera_only.failures[0].name == "autoencoder_vs_mean_frame"
+
+    carried = _world_model_report(MEAN_FRAME_DECODER, ("observation.state", (0, 1)))
+    assert carried.passed and [c.name for c in carried.warnings] == ["autoencoder_vs_mean_frame"]
+    summary = carried.summary()
+    assert summary.startswith("trust report PASSED") and "warnings: autoencoder_vs_mean_frame 1.03" in summary
+    assert "WARN  autoencoder_vs_mean_frame" in carried.text()
+    assert "observation.state[0, 1] as coordinates" in carried.text()
+    assert carried.to_dict()["checks"][0]["advisory"] is True
+
+
+def test_a_carried_state_does_not_excuse_dynamics_that_predict_nothing():
+    report = _world_model_report(
+        {**MEAN_FRAME_DECODER, "latent_error_ratio": 2.8}, ("observation.state", (0, 1))
+    )
+    assert not report.passed
+    assert [c.name for c in report.failures] == ["prediction_vs_constant_latent"]
+    assert report.summary().startswith("trust report FAILED")

@@ -296,6 +296,19 @@ def test_bad_idbf_values_raise_value_errors_naming_them():
         tiny_config(barrier_envelope_weight=-0.1)
     with pytest.raises(ValueError, match="barrier_envelope_momentum"):
         tiny_config(barrier_envelope_momentum=0.0)
+    with pytest.raises(ValueError, match="candidate_box_scale"):
+        tiny_config(candidate_box_scale=0.5)
+
+
+def test_candidates_come_from_the_action_box_widened_about_its_centre():
+    config = tiny_config(action_low=[-0.6, 0.0], action_high=[0.6, 1.0], candidate_box_scale=2.0)
+    assert config.candidate_box == ([-1.2, -0.5], [1.2, 1.5])
+    assert config.action_box == ([-0.6, 0.0], [0.6, 1.0])  # the filter's box stays the data's
+    policy = IDBFPolicy(config)
+    candidates = policy.sampler.draw_candidates(4000)
+    low, high = candidates.flatten(0, 1).amin(0), candidates.flatten(0, 1).amax(0)
+    assert torch.all(low >= torch.tensor([-1.2, -0.5])) and torch.all(high <= torch.tensor([1.2, 1.5]))
+    assert low[0] < -1.1 and high[1] > 1.4  # beyond the data's own range
 
 
 def test_training_without_a_bc_checkpoint_names_the_missing_flag():

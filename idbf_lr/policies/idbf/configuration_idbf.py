@@ -86,6 +86,10 @@ class IDBFConfig(LatentWorldModelConfig):
     # on a dataset of its own (no --env) records the dataset's action min and max here.
     action_low: list[float] | None = None
     action_high: list[float] | None = None
+    # Candidates are drawn from the action box scaled about its centre by this factor (`candidate_box`).
+    # Above 1 they include actions the demonstrations never took, which is how x_unsafe reaches states an
+    # action inside the data's range cannot (absolute targets whose data stay inside one region). 1: the box.
+    candidate_box_scale: float = 1.0
     num_candidates: int = 16
     density_threshold: float = 0.05  # keep u with pi_BC(u | s) below this (action-units density)
     threshold_mode: str = "density"  # "density" (paper) or "ratio": pi_BC(u | s) / p(u) below threshold
@@ -133,8 +137,20 @@ class IDBFConfig(LatentWorldModelConfig):
             return [-1.0] * m, [1.0] * m
         return list(self.action_low), list(self.action_high)
 
+    @property
+    def candidate_box(self) -> tuple[list[float], list[float]]:
+        """(low, high), each (m,): ``action_box`` scaled about its centre by ``candidate_box_scale``."""
+        low, high = self.action_box
+        half = [self.candidate_box_scale * (hi - lo) / 2 for lo, hi in zip(low, high, strict=True)]
+        centre = [(lo + hi) / 2 for lo, hi in zip(low, high, strict=True)]
+        return [c - h for c, h in zip(centre, half, strict=True)], [
+            c + h for c, h in zip(centre, half, strict=True)
+        ]
+
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not self.candidate_box_scale >= 1.0:
+            raise ValueError(f"`candidate_box_scale` must be >= 1, got {self.candidate_box_scale}.")
         if self.barrier_activation not in ACTIVATIONS:
             raise ValueError(
                 f"`barrier_activation` must be one of {sorted(ACTIVATIONS)}, got '{self.barrier_activation}'."

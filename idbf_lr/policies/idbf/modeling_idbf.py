@@ -114,7 +114,9 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
                 cfg.action_dim,
                 cfg.bc_density_path,
                 device=cfg.device or "cpu",
-                action_box=None if cfg.action_low is None else cfg.action_box,
+                action_box=None
+                if cfg.action_low is None and cfg.candidate_box_scale == 1
+                else cfg.candidate_box,
             )
         return self._sampler
 
