@@ -70,7 +70,7 @@ if TYPE_CHECKING:
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
 
 
-def _to_numpy(t: torch.Tensor) -> np.ndarray:
+def as_float64_numpy(t: torch.Tensor) -> np.ndarray:
     """``t`` as a new float64 NumPy array: one NumPy conversion for a CPU tensor of a dtype NumPy knows."""
     if t.device.type == "cpu" and t.dtype in _NUMPY_FLOATS:
         return t.detach().numpy().astype(np.float64)
@@ -249,11 +249,11 @@ class IDBFQPFilter:
         # (those envs' encoder saw a cleaned image and they get the fallback), ``unlike`` flags an image
         # unlike the data (``outcome.images_unlike_data``). At one env a dozen torch ops cost more than the
         # QP, so everything after the networks is NumPy, and an all-finite step skips the masks.
-        image = self._checked_image(batch)
+        image = self.checked_image(batch)
         x, latents, values = self._evaluate_networks(image, batch)
         d, m = self._latent_dim, self.qp.action_dim
         barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 : d + 2 + m]
-        u_ref_np = _to_numpy(u_ref)
+        u_ref_np = as_float64_numpy(u_ref)
         all_finite = bool(np.isfinite(values).all() and np.isfinite(u_ref_np).all())
         if all_finite:
             unlike_data = values[:, -1] > 0.0
@@ -279,7 +279,7 @@ class IDBFQPFilter:
         if not all_finite or any_unlike or self._may_fall_back_on_b(barrier, status):
             if all_finite:
                 nonfinite = lost_frame = np.zeros(u.shape[0], dtype=bool)
-            settled = self.latent._steps >= self.settle_steps
+            settled = self.latent.steps.numpy() >= self.settle_steps
             status = decide_fallback(
                 status, nonfinite, unlike_data, barrier, settled, self.ood, self.settings.barrier_floor
             )
@@ -292,7 +292,7 @@ class IDBFQPFilter:
                     self.qp.low,
                     self.qp.high,
                     self.fallback,
-                    None if u_prev is None else _to_numpy(u_prev)[fallen],
+                    None if u_prev is None else as_float64_numpy(u_prev)[fallen],
                 )
                 residual_after[fallen] = (a[fallen] * u[fallen]).sum(axis=1) - b[fallen]
                 residual_after[nonfinite] = np.nan
@@ -349,11 +349,11 @@ class IDBFQPFilter:
             bounds, step = self._image_bounds, self.traced_step
             try:
                 latents, packed = step.packed_histories(image, x_prevs, u_prevs, oldest, bounds, state)
-                values = _to_numpy(packed)
+                values = as_float64_numpy(packed)
                 if not np.isfinite(values[:, -2]).all():  # NaN/inf pixels: encode the cleaned image
                     clean = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
                     latents, packed = step.packed_histories(clean, x_prevs, u_prevs, oldest, bounds, state)
-                    values = np.concatenate([_to_numpy(packed)[:, :-2], values[:, -2:]], axis=1)
+                    values = np.concatenate([as_float64_numpy(packed)[:, :-2], values[:, -2:]], axis=1)
             except TracingError as error:  # a model TorchScript cannot trace: stay eager from now on
                 logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
                 self.traced_step = None
@@ -365,9 +365,9 @@ class IDBFQPFilter:
         x = self.latent.encode(image, state)
         barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
         packed = torch.cat([x, barrier[:, None], lie_f[:, None], lie_g, checks.to(x.dtype)], dim=1)
-        return x, None, _to_numpy(packed)
+        return x, None, as_float64_numpy(packed)
 
-    def _checked_image(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def checked_image(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``batch[image_key]`` as ``(B, C, H, W)``; a one-line ValueError for a missing key or a wrong shape."""
         if self.image_key not in batch:
             raise ValueError(f"observation has no '{self.image_key}' (keys: {sorted(batch)})")
@@ -480,6 +480,10 @@ class TracedFilterStep:
     def _weight_versions(self) -> list[int]:
         # In-place updates bump _version; `param.data = ...` and `module.to(...)` move data_ptr.
         return [*map(_version, self._tensors), *map(_data_ptr, self._tensors)]
+
+    def weights_changed(self) -> bool:
+        """True when a weight changed in place since the graphs were frozen (the next call rebuilds them)."""
+        return self._weight_versions() != self._versions
 
     def refresh(self) -> None:
         """Forget every graph and re-list the weights: call after replacing parameter *objects*

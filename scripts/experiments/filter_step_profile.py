@@ -27,10 +27,16 @@ import numpy as np
 import torch
 
 from idbf_lr import IDBFQPFilter, StepGraph, TracedFilterStep, load_policy
-from idbf_lr.bench.filter import floor_call
 from idbf_lr.data.demonstrators import safe_observation_batch
-from idbf_lr.filters.barrier_filter import _to_numpy
-from idbf_lr.filters.outcome import FilterDiagnostics, decide_fallback, falls_back, normalised_intervention
+from idbf_lr.filters.bare_networks import floor_call
+from idbf_lr.filters.barrier_filter import as_float64_numpy
+from idbf_lr.filters.outcome import (
+    FilterDiagnostics,
+    decide_fallback,
+    falls_back,
+    image_check_bounds,
+    normalised_intervention,
+)
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--env", default="nav")
@@ -77,7 +83,7 @@ def state_at(i: int) -> torch.Tensor | None:
 
 x_prevs, u_prevs = torch.zeros(copies, 1, d), torch.zeros(copies, 1, m)
 oldest = torch.zeros(1, dtype=torch.long)
-bounds = flt._image_bounds
+bounds = torch.tensor(image_check_bounds(flt.ood), dtype=torch.float32)
 graph_inputs = (pool[:1], x_prevs, u_prevs, oldest, bounds) + ((states[:1],) if proprio else ())
 eager = StepGraph(model).eval()
 traced = TracedFilterStep(model)
@@ -133,9 +139,9 @@ u_refs = [torch.rand(1, m, generator=generator) * 2 - 1 for _ in range(64)]
 flt.filter(batches[0], u_refs[0])
 image, xs, us, old = flt.latent.histories(pool[:1])
 latents, packed = flt.traced_step.packed_histories(image, xs, us, old, bounds, state_at(0))
-values = _to_numpy(packed)
+values = as_float64_numpy(packed)
 barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 : d + 2 + m]
-u_ref_np = _to_numpy(u_refs[0])
+u_ref_np = as_float64_numpy(u_refs[0])
 a, b = lie_g, -(lie_f + flt.class_k(barrier))
 projection = flt.qp.solve(u_ref_np, a, b, checked=True)
 no = np.zeros(1, dtype=bool)
@@ -144,13 +150,13 @@ pieces = {
     "its traced graph alone": lambda i: flt.traced_step.packed_histories(
         pool[i % 64][None], xs, us, old, bounds, state_at(i)
     ),
-    "_checked_image": lambda i: flt._checked_image(batches[i % 64]),
+    "checked_image": lambda i: flt.checked_image(batches[i % 64]),
     "observed_state + histories": lambda i: (
         flt.latent.observed_state(batches[i % 64]),
         flt.latent.histories(image),
     ),
-    "weight-version check": lambda i: flt.traced_step._weight_versions() == flt.traced_step._versions,
-    "packed -> float64 NumPy": lambda i: _to_numpy(packed),
+    "weight-version check": lambda i: flt.traced_step.weights_changed(),
+    "packed -> float64 NumPy": lambda i: as_float64_numpy(packed),
     "finite check (NumPy)": lambda i: bool(np.isfinite(values).all() and np.isfinite(u_ref_np).all()),
     "BarrierQP.solve (one env)": lambda i: flt.qp.solve(u_ref_np, a, b, checked=True),
     "decide_fallback + falls_back": lambda i: falls_back(
