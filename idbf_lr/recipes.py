@@ -174,6 +174,10 @@ STATE_CAMERA_LATENT = 6
 # (`IDBFConfig.candidate_box_scale`): a reference may command beyond what the demonstrations did, and an
 # absolute-position action inside the data's range never leads off the data.
 OWN_DATASET_CANDIDATE_BOX_SCALE = 2.0
+# No Mahalanobis envelope on a dataset of the user's own: where some latent coordinates barely vary (a
+# camera part that learned little beside a measured state), the envelope alone separates the propagated
+# samples through their drift and the barrier's MLP learns nothing (push, docs/journal).
+_OWN_DATASET_BARRIER = {"barrier_envelope_weight": 0.0}
 # Pooling keeps the smallest moving blob (the survey's `small_blob_px`) at least MIN_BLOB_PX wide and the
 # pooled image at least MIN_POOLED_SIDE px on its shorter side (nav: a 13 px robot, 64 -> 32 px).
 MIN_BLOB_PX = 3.0
@@ -512,7 +516,7 @@ def dataset_recipe(policy_type: str, spec, survey=None, stage: str | None = None
             "action_high": tuple(spec.action_high),
             "candidate_box_scale": OWN_DATASET_CANDIDATE_BOX_SCALE,
         }
-        policy = {**_IDBF, **_IDBF_DRIVING, **architecture, **box}
+        policy = {**_IDBF, **_IDBF_DRIVING, **architecture, **box, **_OWN_DATASET_BARRIER}
         init_from, bc_density_from = "wm_2", "bc"
         notes.insert(
             0,
