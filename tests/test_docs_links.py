@@ -13,7 +13,11 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 # Pages whose links are checked.
-PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), *sorted((REPO / "docs" / "journal").glob("*.md"))]
+PAGES = [
+    REPO / "README.md",
+    *sorted((REPO / "docs").glob("*.md")),
+    *sorted((REPO / "docs" / "journal").glob("*.md")),
+]
 # Pages whose headings an anchor link is checked against.
 ANCHORED = {REPO / "README.md", REPO / "docs" / "RESULTS.md"}
 
@@ -93,9 +97,9 @@ def test_every_relative_markdown_link_points_to_an_existing_file():
 
 
 def test_heading_slug_follows_github():
-    assert heading_slug("A tracker with finite memory: the driving filter drives (2026-12-17, from commit 259b169)") == (
-        "a-tracker-with-finite-memory-the-driving-filter-drives-2026-12-17-from-commit-259b169"
-    )
+    assert heading_slug(
+        "A tracker with finite memory: the driving filter drives (2026-12-17, from commit 259b169)"
+    ) == ("a-tracker-with-finite-memory-the-driving-filter-drives-2026-12-17-from-commit-259b169")
     assert heading_slug("iDBF: does the barrier separate? (issue 4, section 1b)") == (
         "idbf-does-the-barrier-separate-issue-4-section-1b"
     )
