@@ -14,6 +14,8 @@ import warnings
 import torch
 from torch import nn
 
+from idbf_lr.filters.barrier_filter import encode_copies
+
 
 class BareNetworks(nn.Module):
     """``(image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m)[, state (B, s)]) -> (latents (K, B, d),
@@ -34,11 +36,7 @@ class BareNetworks(nn.Module):
         u_prevs: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, ...]:
-        extra = {} if state is None else {"state": state}
-        if x_prevs.shape[0] == 1:
-            latents = self.model.encode(image, x_prevs[0], u_prevs[0], **extra).unsqueeze(0)
-        else:
-            latents = self.model.encode_histories(image, x_prevs, u_prevs, **extra)
+        latents = encode_copies(self.model, image, x_prevs, u_prevs, state)
         barrier, grad = self.model.barrier_with_gradient(latents[0])
         f, g = self.model.dynamics(latents[0])
         return latents, barrier, grad, f, g

@@ -401,11 +401,32 @@ def image_checks(image: torch.Tensor, bounds: torch.Tensor) -> torch.Tensor:
     return torch.stack([flat.sum(dim=1, dtype=torch.float32), unlike.float()], dim=1)
 
 
+def encode_copies(
+    model: nn.Module,
+    image: torch.Tensor,
+    x_prevs: torch.Tensor,
+    u_prevs: torch.Tensor,
+    state: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``latents (K, B, d)``, ``latents[k] = E(I, x_prevs[k], u_prevs[k])`` for ``image (B, C, H, W)``,
+    ``x_prevs (K, B, d)``, ``u_prevs (K, B, m)`` and, for an encoder with proprioception, the raw ``state
+    (B, s)``: one ``encode`` for ``K = 1``, else one CNN pass through ``encode_histories`` when the model
+    has it."""
+    extra = {} if state is None else {"state": state}
+    if x_prevs.shape[0] == 1:
+        return model.encode(image, x_prevs[0], u_prevs[0], **extra).unsqueeze(0)
+    if callable(getattr(model, "encode_histories", None)):
+        return model.encode_histories(image, x_prevs, u_prevs, **extra)
+    return torch.stack(
+        [model.encode(image, xp, up, **extra) for xp, up in zip(x_prevs, u_prevs, strict=True)]
+    )
+
+
 class StepGraph(nn.Module):
     """One filter step's networks: ``(image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m), oldest (B,)
     int64, bounds (3,)[, state (B, s)]) -> (latents (K, B, d), packed (B, d + 4 + m))``.
 
-    ``latents[k] = E(I_k, x_prevs[k], u_prevs[k])`` for the ``K`` copies of a ``LatentTracker`` (one CNN pass
+    ``latents = encode_copies(...)`` for the ``K`` copies of a ``LatentTracker`` (one CNN pass
     through ``encode_histories`` when the model has it; ``K = 1``: one ``encode``), ``x[b] =
     latents[oldest[b], b]`` the reported copy, and ``packed = [x | B(x) | dB/dx f | dB/dx g | sum | unlike]``
     with ``image_checks(image, bounds)`` of the image as given, so the filter moves everything to NumPy in
@@ -425,20 +446,10 @@ class StepGraph(nn.Module):
         bounds: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        extra = {} if state is None else {"state": state}
-        if x_prevs.shape[0] == 1:
-            x = self.model.encode(image, x_prevs[0], u_prevs[0], **extra)
-            latents = x.unsqueeze(0)
+        latents = encode_copies(self.model, image, x_prevs, u_prevs, state)
+        if latents.shape[0] == 1:
+            x = latents[0]
         else:
-            if callable(getattr(self.model, "encode_histories", None)):
-                latents = self.model.encode_histories(image, x_prevs, u_prevs, **extra)
-            else:
-                latents = torch.stack(
-                    [
-                        self.model.encode(image, xp, up, **extra)
-                        for xp, up in zip(x_prevs, u_prevs, strict=True)
-                    ]
-                )
             index = oldest.reshape(1, -1, 1).expand(1, latents.shape[1], latents.shape[2])
             x = latents.gather(0, index).squeeze(0)
         barrier, grad = self.model.barrier_with_gradient(x)

@@ -47,7 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from idbf_lr.filters.outcome import FALLBACK_STATUSES, FilterStatus
+from idbf_lr.filters.live_view import STATUS_COLORS, STATUS_ROWS
+from idbf_lr.filters.outcome import FilterStatus
 
 BARRIER = "barrier/B"
 BARRIER_ZERO = "barrier/zero"
@@ -60,33 +61,7 @@ INTERVENTION = "filter/intervention"
 STATUS = "status"
 CAMERA = "camera"
 
-KEPT_COLOR = (40, 170, 60)
-STATUS_COLORS: dict[FilterStatus, tuple[int, int, int]] = {
-    FilterStatus.UNCHANGED: KEPT_COLOR,  # u_ref kept
-    FilterStatus.CLAMPED: (230, 210, 50),  # the action box alone acted
-    FilterStatus.PROJECTED: (240, 140, 30),  # the barrier moved u_ref
-    FilterStatus.SAMPLED: (240, 140, 30),
-    FilterStatus.SOLVER_FAILED: (240, 140, 30),
-    FilterStatus.RELAXED: (220, 40, 40),  # the barrier condition could not be met
-    FilterStatus.NO_ADMISSIBLE: (220, 40, 40),
-    **dict.fromkeys(FALLBACK_STATUSES, (220, 40, 40)),
-}
-# the status's row in the status series: the further from 0, the more the filter had to do
-STATUS_ROWS: dict[FilterStatus, int] = {
-    status: row
-    for row, status in enumerate(
-        [
-            FilterStatus.UNCHANGED,
-            FilterStatus.CLAMPED,
-            FilterStatus.PROJECTED,
-            FilterStatus.SAMPLED,
-            FilterStatus.SOLVER_FAILED,
-            FilterStatus.RELAXED,
-            FilterStatus.NO_ADMISSIBLE,
-            *FALLBACK_STATUSES,
-        ]
-    )
-}
+KEPT_COLOR = STATUS_COLORS[FilterStatus.UNCHANGED]
 METHOD_COLORS = {"pi_ref": (230, 60, 230), "iDBF": (0, 230, 0)}  # the PNGs draw iDBF in lime
 _PALETTE = [(30, 200, 220), (250, 130, 200), (140, 90, 40), (120, 120, 255), (0, 150, 120)]
 # matplotlib's tab10 without its red, which the series keep for B = 0
