@@ -23,7 +23,7 @@ def run_check(
     allow_failed: bool,
     json_path: str | None = None,
     calibrate: bool = False,
-    off_data_starts: int = 2000,
+    off_data_starts: int | None = None,
 ) -> bool:
     """Print the trust report (and save it); returns whether it passed. Exits 1 on a failed report unless
     ``allow_failed``. ``calibrate``: an idbf's b0 and floor from the data, written into its config.json
@@ -42,11 +42,14 @@ def run_check(
     print(report.text())
     margin = report.figures.get("margin")
     if margin is not None:
+        from idbf_lr.eval.margin import QUANTILE
+
         doomed = margin["doomed_quantile_b"]
         print(
-            f"calibrated margin: b0 {margin['b0']:.4f} (99 % quantile of B where the world model's trajectories "
-            f"leave the data {margin['exit_quantile_b']:.4f}, at points it cannot bring back "
-            f"{'none' if doomed is None else f'{doomed:.4f}'}"
+            f"calibrated margin: b0 {margin['b0']:.4f} ({100 * QUANTILE:.0f} % quantile of B where the world "
+            f"model's trajectories leave the data {margin['exit_quantile_b']:.4f}, at points it cannot bring "
+            f"back {'not counted' if doomed is None else f'{doomed:.4f}'} "
+            f"({100 * margin['doomed_share']:.1f} % of the trajectories hold one)"
             f"{'; capped at the data median' if margin['capped'] else ''}), "
             f"barrier floor {margin['barrier_floor']:.4f}"
         )
@@ -105,8 +108,9 @@ def add_check(sub, envs: list[str]) -> None:
     check.add_argument(
         "--off-data-starts",
         type=int,
-        default=2000,
-        help="held-out latents the world model propagates off the data (more: steadier figures, slower)",
+        default=None,
+        help="held-out latents the world model propagates off the data (more: steadier figures, slower; "
+        "default 2000, 8000 with --calibrate)",
     )
     check.add_argument(
         "--calibrate",

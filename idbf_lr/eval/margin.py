@@ -5,19 +5,23 @@ Data flow: the barrier figures of the trust report (``idbf_lr.eval.trust.barrier
 written into the idbf checkpoint's ``config.json`` (``filter_margin``, ``filter_barrier_floor``), which
 every filter built from it then uses (``idbf-lr check --calibrate``).
 
-The rule, conformal in spirit, on the world model's trajectories under held random actions that leave
-the data (their latent's standardised nearest-neighbour distance to held-out latents exceeds what
-held-out data shows):
+The rule, conformal in spirit, on the world model's trajectories from held-out latents under held random
+actions, counted where they leave the data within the barrier's look-ahead (``contrastive_steps``): their
+latent's nearest-neighbour distance to held-out latents, each coordinate in units of the world model's
+prediction error on it, exceeds what held-out data shows:
 
 - exits: B at the first step outside; B is above the ``QUANTILE`` quantile on at most ``1 - QUANTILE`` of
-  the exits the world model predicts, so a filter that keeps B above it acts before the system leaves;
+  these exits, so a filter that keeps B above it acts before the system leaves;
 - doomed points: B at points before an exit from which even the action that raises B fastest still
-  leaves the data (a system whose actions act with a lag must be stopped earlier); B is above their
-  ``QUANTILE`` quantile on at most ``1 - QUANTILE`` of them.
+  leaves the data (a system whose actions act with a lag must be stopped earlier); counted when at least
+  ``1 - QUANTILE`` of the leaving trajectories hold one (rarer, they lie within the accepted risk), then B
+  is above their ``QUANTILE`` quantile on at most ``1 - QUANTILE`` of them.
 
 ``b0`` is the larger of the two, capped at the median of B on held-out data (above it the filter would
 act on most demonstrated states) and kept >= 0. The floor, below which the filter stops trusting B, is
 the lowest ``FLOOR_QUANTILE`` of B on held-out data, and never above 0.
+
+``QUANTILE`` was chosen on validation seeds of nav, driving and push (docs/journal).
 """
 
 from __future__ import annotations
@@ -29,9 +33,10 @@ from typing import Any
 
 import numpy as np
 
-QUANTILE = 0.99
+QUANTILE = 0.98
 FLOOR_QUANTILE = 0.01
-MIN_EXITS = 100
+MIN_EXITS = 500  # so that the 1 - QUANTILE tail holds ten of them
+CALIBRATION_STARTS = 8000  # held-out latents the calibration propagates (the report alone: 2000)
 
 
 @dataclass(frozen=True)
@@ -41,7 +46,8 @@ class MarginCalibration:
     b0: float
     barrier_floor: float
     exit_quantile_b: float  # QUANTILE quantile of B where trajectories leave the data
-    doomed_quantile_b: float | None  # QUANTILE quantile of B at doomed points (None: none was doomed)
+    doomed_quantile_b: float | None  # QUANTILE quantile of B at doomed points (None: too few to count)
+    doomed_share: float  # leaving trajectories with a doomed point
     data_median_b: float  # the cap
     capped: bool  # b0 was lowered to the data's median
     exits: int  # trajectories that left the data
@@ -51,11 +57,15 @@ class MarginCalibration:
 
 
 def calibrate_margin(
-    b_exit: np.ndarray, b_data: np.ndarray, b_doomed: np.ndarray | None = None
+    b_exit: np.ndarray,
+    b_data: np.ndarray,
+    b_doomed: np.ndarray | None = None,
+    doomed_trajectories: int = 0,
 ) -> MarginCalibration:
-    """``b0`` and the floor from B where the world model's trajectories leave the data (``b_exit``, ``(N,)``;
-    ``-inf`` where B is not finite), B on settled held-out frames (``b_data``, ``(M,)``) and B at the points
-    the world model cannot bring back (``b_doomed``, ``(K,)``; ``None`` or empty: none).
+    """``b0`` and the floor from B where the world model's trajectories leave the data (``b_exit``, ``(N,)``,
+    one per trajectory; ``-inf`` where B is not finite), B on settled held-out frames (``b_data``, ``(M,)``)
+    and B at the points the world model cannot bring back (``b_doomed``, ``(K,)``; ``None`` or empty: none),
+    which lie on ``doomed_trajectories`` of the ``N``.
 
     Raises a one-line ``ValueError`` when fewer than ``MIN_EXITS`` trajectories left the data.
     """
@@ -64,10 +74,12 @@ def calibrate_margin(
     if b_exit.size < MIN_EXITS:
         raise ValueError(
             f"only {b_exit.size} of the world model's trajectories left the data (need {MIN_EXITS}): "
-            "no margin can be calibrated from it"
+            "no margin can be calibrated from it (propagate more held-out latents: --off-data-starts)"
         )
     exit_b = float(np.quantile(b_exit, QUANTILE))
-    doomed_b = None if b_doomed is None or len(b_doomed) == 0 else float(np.quantile(b_doomed, QUANTILE))
+    doomed_share = doomed_trajectories / b_exit.size
+    counted = b_doomed is not None and len(b_doomed) > 0 and doomed_share >= 1.0 - QUANTILE
+    doomed_b = float(np.quantile(b_doomed, QUANTILE)) if counted else None
     level = exit_b if doomed_b is None else max(exit_b, doomed_b)
     median = float(np.median(b_data))
     b0 = max(0.0, min(level, median))
@@ -77,6 +89,7 @@ def calibrate_margin(
         barrier_floor=floor,
         exit_quantile_b=exit_b,
         doomed_quantile_b=doomed_b,
+        doomed_share=doomed_share,
         data_median_b=median,
         capped=level > median,
         exits=int(b_exit.size),

@@ -14,8 +14,8 @@ Checks, each with its pass threshold (``THRESHOLDS``):
 - BC density: held-out NLL against one Gaussian fit to the training actions;
 - barrier (an ``idbf``): held-out episodes are encoded as the filter would (its memory, after its settle
   steps); off-data samples are latents the world model reaches from them under random actions held for a
-  while whose distance to the data's latents (nearest neighbours, standardised) exceeds what held-out data
-  shows (one random action from the sampler's box `candidate_box`, held for up to 8 contrastive horizons; B where each of these
+  while whose distance to the data's latents (nearest neighbours, each coordinate in units of the world
+  model's held-out prediction error on it) exceeds what held-out data shows (one random action from the sampler's box `candidate_box`, held for up to 8 contrastive horizons; B where each of these
   trajectories first leaves the data is what ``idbf_lr.eval.margin`` calibrates b0 from). Checked: the ROC AUC of B separating the two, the share of data below the margin b0, and the
   prediction gate on held-out data (the change of B the world model predicts over ``T_pred`` steps against
   the change along the data).
@@ -32,7 +32,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from idbf_lr.eval.margin import CALIBRATION_STARTS
 from idbf_lr.policies.checks import TRUST_REPORT_FILE as REPORT_FILE
+
+REPORT_STARTS = 2000  # held-out latents the report propagates off the data
 
 # name -> (comparison, threshold, what the figure is). A check passes when ``value <comparison> threshold``.
 THRESHOLDS: dict[str, tuple[str, float, str]] = {
@@ -203,7 +206,19 @@ def bc_density_checks(figures: dict[str, float]) -> list[Check]:
     return [make_check("bc_nll_gain_vs_gaussian", figures["nll_gain_vs_gaussian"])]
 
 
-def _standardised_knn(query: np.ndarray, reference: np.ndarray, k: int = 5) -> np.ndarray:
+def prediction_residual_scale(residuals: np.ndarray) -> np.ndarray:
+    """``(d,)`` the length of each latent coordinate in the off-data test: the RMS of the world model's
+    ``T_pred``-step prediction error on it over held-out data (``residuals``, ``(N, d)``, predicted minus
+    encoded latent).
+
+    A latent is then off the data when it is farther from the data's latents than the world model can tell
+    apart: a coordinate it predicts well (a measured state carried in the latent) weighs much, one that
+    varies per episode in ways the model cannot follow (a camera feature of one scene's layout) little, and
+    the test no longer depends on how each coordinate happens to be scaled."""
+    return np.sqrt(np.mean(np.square(residuals), axis=0)) + 1e-6
+
+
+def _knn_distance(query: np.ndarray, reference: np.ndarray, k: int = 5) -> np.ndarray:
     """``(N,)`` distance from each query row to its ``k``-th nearest reference row."""
     reference_t = torch.from_numpy(reference)
     out = []
@@ -214,12 +229,12 @@ def _standardised_knn(query: np.ndarray, reference: np.ndarray, k: int = 5) -> n
 
 
 def _distance(x: torch.Tensor, reference: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """``(N,)`` standardised nearest-neighbour distance of latents ``x (N, d)`` to the reference latents;
+    """``(N,)`` scaled nearest-neighbour distance of latents ``x (N, d)`` to the reference latents;
     ``inf`` for a non-finite latent."""
     finite = torch.isfinite(x).all(dim=1)
     distance = np.full(len(x), np.inf)
     if bool(finite.any()):
-        distance[finite.numpy()] = _standardised_knn(x[finite].double().numpy() / scale, reference / scale)
+        distance[finite.numpy()] = _knn_distance(x[finite].double().numpy() / scale, reference / scale)
     return distance
 
 
@@ -231,7 +246,7 @@ def doomed_barriers(
     rows: np.ndarray,
     off_data,
     lead_steps: tuple[int, ...] = tuple(range(0, 41, 4)),
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """B at points the world model cannot bring back: on trajectories that leave the data, the points
     ``lead_steps`` before their exit from which even the action that raises B fastest (each step the box
     corner that maximises ``dB/dx g u``, for ``contrastive_steps`` steps) still leaves the data.
@@ -243,18 +258,21 @@ def doomed_barriers(
         off_data: ``latents (M, d) -> (M,) bool``, outside the data.
 
     Returns:
-        ``(K,)`` B of the doomed points (empty when none is).
+        ``(K,)`` B of the doomed points and ``(K,)`` the row of the trajectory each lies on (both empty when
+        none is doomed).
     """
     from idbf_lr.certificate.lie import evaluate_lie_derivatives
 
-    points = []
+    points, point_rows = [], []
     for lead in lead_steps:
         steps = exit_steps - lead
         usable = steps >= 0
         points.append(trajectory[torch.from_numpy(rows[usable]), torch.from_numpy(steps[usable])])
+        point_rows.append(rows[usable])
     x = torch.cat(points) if points else trajectory[:0, 0]
     if len(x) == 0:
-        return np.zeros(0)
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
+    on_row = np.concatenate(point_rows)
     b_start = policy.barrier(x).double().numpy()
     low, high = (torch.tensor(b, dtype=x.dtype) for b in policy.action_box)
     left = np.zeros(len(x), dtype=bool)
@@ -264,7 +282,7 @@ def doomed_barriers(
         x = policy.model.predict(x, best[:, None, :])[:, -1]
         left |= off_data(x)
     doomed = left & np.isfinite(b_start)
-    return b_start[doomed]
+    return b_start[doomed], on_row[doomed]
 
 
 @torch.no_grad()
@@ -292,10 +310,29 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
         track_sequence(policy, e.images, e.actions, e.states if proprio else None, memory) for e in episodes
     ]
     settled = [x[min(settle, len(x) - 1) :] for x in latents]
+    # Held-out predictions T_pred steps ahead: their error sets the off-data test's lengths, and the change
+    # of B they predict is the prediction gate.
+    observed, predicted, residuals = [], [], []
+    steps = int(policy.config.T_pred)
+    for episode, x in zip(episodes[1::2], latents[1::2], strict=True):
+        rows = torch.arange(min(settle, len(x) - 1), len(x) - steps)
+        if len(rows) == 0:
+            continue
+        u = torch.stack([episode.actions[r : r + steps] for r in rows.tolist()]).to(x.dtype)
+        ahead = policy.model.predict(x[rows], u)[:, -1]
+        b_now = policy.barrier(x[rows])
+        observed.append((policy.barrier(x[rows + steps]) - b_now).double().numpy())
+        predicted.append((policy.barrier(ahead) - b_now).double().numpy())
+        residuals.append((ahead - x[rows + steps]).double().numpy())
+    if not residuals:
+        raise ValueError(
+            f"the held-out episodes are too short for the barrier's trust report: each needs more than "
+            f"{settle + steps} frames (the filter's settle steps + T_pred)"
+        )
     reference = torch.cat(settled[0::2]).double().numpy()
     scored = torch.cat(settled[1::2]).double().numpy()
-    scale = reference.std(axis=0) + 1e-6
-    data_distance = _standardised_knn(scored / scale, reference / scale)
+    scale = prediction_residual_scale(np.concatenate(residuals))
+    data_distance = _knn_distance(scored / scale, reference / scale)
     radius = float(np.quantile(data_distance, 0.99))
 
     all_latents = torch.cat(settled)
@@ -316,18 +353,22 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
     propagated = torch.cat([trajectory[:, h] for h in horizons])[finite]
     distance = distance_all[:, horizons].T.reshape(-1)[finite.numpy()]
     off = propagated[torch.from_numpy(distance > radius)]
-    # Where each trajectory first leaves the data: B there is the level at which the system leaves.
+    # Where each trajectory first leaves the data within the barrier's own look-ahead (``contrastive_steps``,
+    # the horizon it was trained to separate at; farther on, open-loop imagination drifts): B there is the
+    # level at which the system leaves.
     outside = distance_all > radius
     first = outside.argmax(axis=1)
     leaves = outside.any(axis=1) & (first > 0)
-    exits = trajectory[torch.from_numpy(np.flatnonzero(leaves)), torch.from_numpy(first[leaves])]
+    leaves_soon = leaves & (first <= base)
+    rows_soon = np.flatnonzero(leaves_soon)
+    exits = trajectory[torch.from_numpy(rows_soon), torch.from_numpy(first[leaves_soon])]
     b_exit = policy.barrier(exits).double().numpy() if len(exits) else np.zeros(0)
     b_exit = np.where(np.isfinite(b_exit), b_exit, -np.inf)
-    b_doomed = doomed_barriers(
+    b_doomed, doomed_rows = doomed_barriers(
         policy,
         trajectory,
-        first[leaves],
-        np.flatnonzero(leaves),
+        first[leaves_soon],
+        rows_soon,
         lambda x: _distance(x, reference, scale) > radius,
     )
 
@@ -339,17 +380,6 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
     b_off = np.where(np.isfinite(b_off), b_off, -np.inf)
     b0 = float(policy.filter_margin)
 
-    observed, predicted = [], []
-    steps = int(policy.config.T_pred)
-    for episode, x in zip(episodes[1::2], latents[1::2], strict=True):
-        rows = torch.arange(min(settle, len(x) - 1), len(x) - steps)
-        if len(rows) == 0:
-            continue
-        u = torch.stack([episode.actions[r : r + steps] for r in rows.tolist()]).to(x.dtype)
-        ahead = policy.model.predict(x[rows], u)[:, -1]
-        b_now = policy.barrier(x[rows])
-        observed.append((policy.barrier(x[rows + steps]) - b_now).double().numpy())
-        predicted.append((policy.barrier(ahead) - b_now).double().numpy())
     observed_all = np.concatenate(observed) if observed else np.zeros(0)
     predicted_all = np.concatenate(predicted) if predicted else np.zeros(0)
     if observed_all.size > 2 and observed_all.std() > 0 and predicted_all.std() > 0:
@@ -368,8 +398,10 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
         "propagated_samples": int(len(propagated)),
         "off_data_fraction_by_horizon": {str(h): float(outside[:, h].mean()) for h in horizons},
         "trajectories_leaving": float(leaves.mean()),
+        "exits_within_horizon": int(leaves_soon.sum()),
         "b_exit": quantiles(b_exit[np.isfinite(b_exit)]),
         "b_doomed": quantiles(b_doomed),
+        "doomed_trajectories": int(len(np.unique(doomed_rows))),
         "knn_radius": radius,
         "separation_auc": roc_auc(b_data, b_off) if len(b_off) else float("nan"),
         "data_below_margin": float((b_data < b0).mean()),
@@ -410,7 +442,7 @@ def trust_report(
     max_episodes: int = 40,
     seed: int = 0,
     calibrate: bool = False,
-    off_data_starts: int = 2000,
+    off_data_starts: int | None = None,
 ) -> TrustReport:
     """The trust report of a ``latent_world_model``, ``bc_density`` or ``idbf`` checkpoint on the held-out
     episodes of the dataset at ``root`` (``split_episodes``'s last ``holdout_fraction``; 1.0: all of a
@@ -419,7 +451,7 @@ def trust_report(
     ``calibrate`` (an idbf): also calibrate b0 and the floor from the same figures
     (``idbf_lr.eval.margin.calibrate_margin``; in ``figures["margin"]``, written by nothing here) and
     check the share of data below the calibrated b0. ``off_data_starts``: held-out latents propagated off the
-    data (more: steadier figures, slower)."""
+    data (more: steadier figures, slower; default ``REPORT_STARTS``, ``CALIBRATION_STARTS`` to calibrate)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     from idbf_lr.eval.barrier import load_episodes
@@ -457,12 +489,17 @@ def trust_report(
             checks += [make_check(name, None) for name in BARRIER_CHECKS]
         else:
             episodes = load_episodes(repo_id, root, held, policy.config.image_key, policy.config.state_key)
+            if off_data_starts is None:
+                off_data_starts = CALIBRATION_STARTS if calibrate else REPORT_STARTS
             barrier = barrier_figures(policy, episodes, seed=seed, max_starts=off_data_starts)
             if calibrate:
                 from idbf_lr.eval.margin import calibrate_margin
 
                 margin = calibrate_margin(
-                    barrier["b_exit_values"], barrier["b_data_values"], barrier["b_doomed_values"]
+                    barrier["b_exit_values"],
+                    barrier["b_data_values"],
+                    barrier["b_doomed_values"],
+                    barrier["doomed_trajectories"],
                 )
                 figures["margin"] = margin.to_dict()
                 barrier["b0"] = margin.b0

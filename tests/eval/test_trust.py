@@ -17,6 +17,7 @@ from idbf_lr.policies.loading import load_policy
 
 REPO = Path(__file__).resolve().parents[2]
 STARTS = 400  # propagated starts: fewer than a user's default 2000, enough for every check
+CALIBRATION_TEST_STARTS = 10000  # enough for 500 exits from the 6-episode nav test set
 
 
 @pytest.fixture(scope="module")
@@ -101,21 +102,42 @@ def test_the_saved_report_is_json_with_every_check_and_its_threshold(nav_test_se
         assert check["comparison"] in ("<=", ">=") and check["threshold"] == THRESHOLDS[check["name"]][1]
 
 
+def test_the_off_data_test_weighs_each_coordinate_by_how_well_the_world_model_predicts_it():
+    from idbf_lr.eval.trust import _distance, prediction_residual_scale
+
+    rng = np.random.default_rng(0)
+    # Coordinate 0: the robot's position, predicted to 0.01. Coordinate 1: a per-episode camera feature the
+    # model cannot follow (error 0.1, as large as its spread). Both span the same range on the data.
+    residuals = np.column_stack([0.01 * rng.normal(size=2000), 0.1 * rng.normal(size=2000)])
+    scale = prediction_residual_scale(residuals)
+    assert scale == pytest.approx([0.01, 0.1], rel=0.05)
+    reference = rng.uniform(-0.1, 0.1, size=(500, 2))
+    inside = _distance(torch.zeros(1, 2, dtype=torch.float64), reference, scale)[0]
+    camera_step = _distance(torch.tensor([[0.0, 0.3]], dtype=torch.float64), reference, scale)[0]
+    position_step = _distance(torch.tensor([[0.3, 0.0]], dtype=torch.float64), reference, scale)[0]
+    assert position_step > 5 * camera_step > 5 * inside  # the same step: off the data along the position only
+    assert _distance(torch.tensor([[np.nan, 0.0]]), reference, scale)[0] == np.inf
+
+
 def test_the_margin_is_the_level_below_which_the_world_models_exits_lie_capped_by_the_data():
-    from idbf_lr.eval.margin import calibrate_margin
+    from idbf_lr.eval.margin import QUANTILE, calibrate_margin
 
     rng = np.random.default_rng(0)
     b_data = rng.uniform(0.1, 0.3, 1000)
-    calibration = calibrate_margin(np.linspace(-1.0, 0.15, 1000), b_data)
-    assert calibration.b0 == pytest.approx(np.quantile(np.linspace(-1.0, 0.15, 1000), 0.99))
+    exits = np.linspace(-1.0, 0.15, 1000)
+    calibration = calibrate_margin(exits, b_data)
+    assert calibration.b0 == pytest.approx(np.quantile(exits, QUANTILE))
     assert not calibration.capped and calibration.barrier_floor == 0.0  # the data never go below 0
-    high = calibrate_margin(np.full(200, 0.9), b_data)  # exits above most of the data: capped
+    high = calibrate_margin(np.full(600, 0.9), b_data)  # exits above most of the data: capped
     assert high.capped and high.b0 == pytest.approx(np.median(b_data))
-    low = calibrate_margin(np.full(200, -0.5), np.concatenate([b_data, [-0.2] * 20]))
+    low = calibrate_margin(np.full(600, -0.5), np.concatenate([b_data, [-0.2] * 20]))
     assert low.b0 == 0.0 and low.barrier_floor < 0.0  # never negative; the floor under the data's lowest
-    lagging = calibrate_margin(np.linspace(-1.0, 0.15, 1000), b_data, b_doomed=np.full(50, 0.18))
-    assert lagging.b0 == pytest.approx(0.18)  # points the world model cannot bring back lie higher
-    assert calibrate_margin(np.full(200, 0.1), b_data, b_doomed=np.zeros(0)).doomed_quantile_b is None
+    # Points the world model cannot bring back lie higher: they count once enough trajectories hold one.
+    lagging = calibrate_margin(exits, b_data, b_doomed=np.full(300, 0.18), doomed_trajectories=100)
+    assert lagging.b0 == pytest.approx(0.18) and lagging.doomed_share == pytest.approx(0.1)
+    rare = calibrate_margin(exits, b_data, b_doomed=np.full(5, 0.18), doomed_trajectories=5)
+    assert rare.doomed_quantile_b is None and rare.b0 == calibration.b0  # within the accepted 1 - QUANTILE
+    assert calibrate_margin(exits, b_data, b_doomed=np.zeros(0)).doomed_quantile_b is None
     with pytest.raises(ValueError, match="left the data"):
         calibrate_margin(np.zeros(10), b_data)
 
@@ -127,7 +149,7 @@ def test_check_calibrate_records_the_margin_in_the_checkpoint(nav_test_set, tmp_
     checkpoint = tmp_path / "idbf"
     shutil.copytree(REPO / "policies/nav/idbf", checkpoint)
     main(["check", "--policy", str(checkpoint), "--root", str(root), "--repo-id", repo_id,
-          "--holdout-fraction", "1.0", "--off-data-starts", str(STARTS), "--calibrate"])  # fmt: skip
+          "--holdout-fraction", "1.0", "--off-data-starts", str(CALIBRATION_TEST_STARTS), "--calibrate"])  # fmt: skip
     assert "calibrated margin: b0" in capsys.readouterr().out
     policy = load_policy(checkpoint, "idbf").policy
     assert 0.0 < policy.filter_margin < 0.3 and policy.filter_margin != 0.1  # no longer the hand-chosen 0.1
