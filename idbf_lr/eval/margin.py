@@ -12,8 +12,9 @@ prediction error on it, exceeds what held-out data shows:
 
 - exits: B at the first step outside; B is above the ``QUANTILE`` quantile on at most ``1 - QUANTILE`` of
   these exits, so a filter that keeps B above it acts before the system leaves;
-- doomed points: B at points before an exit from which even the action that raises B fastest still
-  leaves the data (a system whose actions act with a lag must be stopped earlier); counted when at least
+- doomed points: B at points before an exit from which even the action that raises B fastest, for twice
+  the look-ahead, still leaves the data (a system whose actions act with a lag must be stopped earlier;
+  ``idbf_lr.eval.trust.doomed_barriers``); counted when at least
   ``1 - QUANTILE`` of the leaving trajectories hold one (rarer, they lie within the accepted risk), then B
   is above their ``QUANTILE`` quantile on at most ``1 - QUANTILE`` of them.
 

@@ -36,6 +36,7 @@ from idbf_lr.eval.margin import CALIBRATION_STARTS
 from idbf_lr.policies.checks import TRUST_REPORT_FILE as REPORT_FILE
 
 REPORT_STARTS = 2000  # held-out latents the report propagates off the data
+RECOVERY_LOOKAHEADS = 2  # the doomed-point test's recovery, in barrier look-aheads (contrastive_steps)
 
 # name -> (comparison, threshold, what the figure is). A check passes when ``value <comparison> threshold``.
 THRESHOLDS: dict[str, tuple[str, float, str]] = {
@@ -228,7 +229,7 @@ def _knn_distance(query: np.ndarray, reference: np.ndarray, k: int = 5) -> np.nd
     return torch.cat(out).numpy()
 
 
-def _distance(x: torch.Tensor, reference: np.ndarray, scale: np.ndarray) -> np.ndarray:
+def latent_distance(x: torch.Tensor, reference: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """``(N,)`` scaled nearest-neighbour distance of latents ``x (N, d)`` to the reference latents;
     ``inf`` for a non-finite latent."""
     finite = torch.isfinite(x).all(dim=1)
@@ -249,7 +250,9 @@ def doomed_barriers(
 ) -> tuple[np.ndarray, np.ndarray]:
     """B at points the world model cannot bring back: on trajectories that leave the data, the points
     ``lead_steps`` before their exit from which even the action that raises B fastest (each step the box
-    corner that maximises ``dB/dx g u``, for ``contrastive_steps`` steps) still leaves the data.
+    corner that maximises ``dB/dx g u``, for ``RECOVERY_LOOKAHEADS`` x ``contrastive_steps`` steps) still
+    leaves the data. Longer than the look-ahead within which exits count: a recovery that only delays the
+    exit past that horizon is none (a car at speed turns away slowly).
 
     Args:
         policy: an ``IDBFPolicy``.
@@ -276,7 +279,7 @@ def doomed_barriers(
     b_start = policy.barrier(x).double().numpy()
     low, high = (torch.tensor(b, dtype=x.dtype) for b in policy.action_box)
     left = np.zeros(len(x), dtype=bool)
-    for _ in range(max(1, int(policy.config.contrastive_steps))):
+    for _ in range(RECOVERY_LOOKAHEADS * max(1, int(policy.config.contrastive_steps))):
         _, _, lie_g = evaluate_lie_derivatives(policy, x)
         best = torch.where(lie_g > 0, high, low).to(x.dtype)
         x = policy.model.predict(x, best[:, None, :])[:, -1]
@@ -347,7 +350,9 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
     n, steps_ahead = trajectory.shape[0], trajectory.shape[1]
     flat = trajectory.reshape(-1, trajectory.shape[-1])
     finite_rows = torch.isfinite(flat).all(dim=1)
-    distance_all = _distance(flat, reference, scale)  # a non-finite latent is as far off the data as can be
+    distance_all = latent_distance(
+        flat, reference, scale
+    )  # a non-finite latent is as far off the data as can be
     distance_all = distance_all.reshape(n, steps_ahead)
     finite = finite_rows.reshape(n, steps_ahead)[:, horizons].T.reshape(-1)  # (4 N,) in horizon order
     propagated = torch.cat([trajectory[:, h] for h in horizons])[finite]
@@ -369,7 +374,7 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
         trajectory,
         first[leaves_soon],
         rows_soon,
-        lambda x: _distance(x, reference, scale) > radius,
+        lambda x: latent_distance(x, reference, scale) > radius,
     )
 
     b_data = policy.barrier(torch.from_numpy(scored).to(all_latents.dtype)).double().numpy()

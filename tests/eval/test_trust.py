@@ -103,7 +103,7 @@ def test_the_saved_report_is_json_with_every_check_and_its_threshold(nav_test_se
 
 
 def test_the_off_data_test_weighs_each_coordinate_by_how_well_the_world_model_predicts_it():
-    from idbf_lr.eval.trust import _distance, prediction_residual_scale
+    from idbf_lr.eval.trust import latent_distance, prediction_residual_scale
 
     rng = np.random.default_rng(0)
     # Coordinate 0: the robot's position, predicted to 0.01. Coordinate 1: a per-episode camera feature the
@@ -112,11 +112,11 @@ def test_the_off_data_test_weighs_each_coordinate_by_how_well_the_world_model_pr
     scale = prediction_residual_scale(residuals)
     assert scale == pytest.approx([0.01, 0.1], rel=0.05)
     reference = rng.uniform(-0.1, 0.1, size=(500, 2))
-    inside = _distance(torch.zeros(1, 2, dtype=torch.float64), reference, scale)[0]
-    camera_step = _distance(torch.tensor([[0.0, 0.3]], dtype=torch.float64), reference, scale)[0]
-    position_step = _distance(torch.tensor([[0.3, 0.0]], dtype=torch.float64), reference, scale)[0]
+    inside = latent_distance(torch.zeros(1, 2, dtype=torch.float64), reference, scale)[0]
+    camera_step = latent_distance(torch.tensor([[0.0, 0.3]], dtype=torch.float64), reference, scale)[0]
+    position_step = latent_distance(torch.tensor([[0.3, 0.0]], dtype=torch.float64), reference, scale)[0]
     assert position_step > 5 * camera_step > 5 * inside  # the same step: off the data along the position only
-    assert _distance(torch.tensor([[np.nan, 0.0]]), reference, scale)[0] == np.inf
+    assert latent_distance(torch.tensor([[np.nan, 0.0]]), reference, scale)[0] == np.inf
 
 
 def test_the_margin_is_the_level_below_which_the_world_models_exits_lie_capped_by_the_data():
