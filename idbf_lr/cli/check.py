@@ -63,6 +63,8 @@ def run_check(
         print(f"saved {report.save(checkpoint)}")
     if json_path:
         Path(json_path).write_text(json.dumps(report.to_dict(), indent=2, default=float) + "\n")
+    if "margin_error" in report.figures:  # asked to calibrate, could not: nothing was recorded
+        raise ValueError(f"no margin calibrated: {report.figures['margin_error']}")
     if not report.passed and not allow_failed:
         raise SystemExit(1)
     return report.passed

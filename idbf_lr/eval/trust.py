@@ -454,8 +454,8 @@ def trust_report(
     separate test set).
 
     ``calibrate`` (an idbf): also calibrate b0 and the floor from the same figures
-    (``idbf_lr.eval.margin.calibrate_margin``; in ``figures["margin"]``, written by nothing here) and
-    check the share of data below the calibrated b0. ``off_data_starts``: held-out latents propagated off the
+    (``idbf_lr.eval.margin.calibrate_margin``; in ``figures["margin"]``, written by nothing here, or why not
+    in ``figures["margin_error"]``) and check the share of data below the calibrated b0. ``off_data_starts``: held-out latents propagated off the
     data (more: steadier figures, slower; default ``REPORT_STARTS``, ``CALIBRATION_STARTS`` to calibrate)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
@@ -500,15 +500,19 @@ def trust_report(
             if calibrate:
                 from idbf_lr.eval.margin import calibrate_margin
 
-                margin = calibrate_margin(
-                    barrier["b_exit_values"],
-                    barrier["b_data_values"],
-                    barrier["b_doomed_values"],
-                    barrier["doomed_trajectories"],
-                )
-                figures["margin"] = margin.to_dict()
-                barrier["b0"] = margin.b0
-                barrier["data_below_margin"] = float((barrier["b_data_values"] < margin.b0).mean())
+                try:
+                    margin = calibrate_margin(
+                        barrier["b_exit_values"],
+                        barrier["b_data_values"],
+                        barrier["b_doomed_values"],
+                        barrier["doomed_trajectories"],
+                    )
+                except ValueError as error:  # the report stands; no margin can be set from it
+                    figures["margin_error"] = str(error)
+                else:
+                    figures["margin"] = margin.to_dict()
+                    barrier["b0"] = margin.b0
+                    barrier["data_below_margin"] = float((barrier["b_data_values"] < margin.b0).mean())
             figures["barrier"] = {k: v for k, v in barrier.items() if not k.endswith("_values")}
             checks += barrier_checks(barrier)
     return TrustReport(policy_type, str(checkpoint), f"{repo_id} at {root}", checks, figures)

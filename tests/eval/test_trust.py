@@ -156,6 +156,25 @@ def test_check_calibrate_records_the_margin_in_the_checkpoint(nav_test_set, tmp_
     assert policy.filter_barrier_floor <= 0.0
 
 
+def test_check_calibrate_with_too_few_exits_prints_the_report_then_one_line_and_records_nothing(
+    nav_test_set, tmp_path, capsys
+):
+    import shutil
+
+    repo_id, root = nav_test_set
+    checkpoint = tmp_path / "idbf"
+    shutil.copytree(REPO / "policies/nav/idbf", checkpoint)
+    before = (checkpoint / "config.json").read_text()
+    with pytest.raises(SystemExit) as exit_info:
+        main(["check", "--policy", str(checkpoint), "--root", str(root), "--repo-id", repo_id,
+              "--holdout-fraction", "1.0", "--off-data-starts", str(STARTS), "--calibrate"])  # fmt: skip
+    captured = capsys.readouterr()
+    assert exit_info.value.code != 0
+    assert "trust report PASSED" in captured.out  # the report is printed whatever the calibration does
+    assert "no margin calibrated: only" in captured.err and "--off-data-starts" in captured.err
+    assert (checkpoint / "config.json").read_text() == before
+
+
 def _world_model_report(figures: dict[str, float], state_in_latent=None):
     from idbf_lr.eval.trust import TrustReport, world_model_checks
 
