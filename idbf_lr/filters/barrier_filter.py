@@ -5,7 +5,7 @@ through the ``LatentBarrierModel`` protocol and never trains, saves or loads any
 
 One step (``IDBFQPFilter.filter``) for ``B`` envs:
 
-1. check the image; flag NaN/inf pixels and images unlike the data (``outcome.images_unlike_data``);
+1. check the image; flag NaN/inf pixels and images unlike the data (``outcome.pixels_unlike_data``);
 2. the networks: ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (``LatentTracker``), ``B(x_k)``, ``dB/dx f``, ``dB/dx g``
    (``certificate.lie``; one frozen TorchScript graph where the model allows it, ``TracedFilterStep``);
 3. the constraint ``dB/dx (f + g u) + gamma(B) >= 0`` as ``a^T u >= b`` (``certificate.lie.qp_constraint``);
@@ -33,7 +33,10 @@ any parameter or buffer changed in place or moved; replacing parameter objects
 alternatives and the pieces of a step (docs/BENCHMARKS.md).
 
 After the networks a step is NumPy on ``(B,)`` arrays; an all-finite step without an image unlike the data
-skips the fallback masks and, where no env is below the barrier floor or infeasible, ``decide_fallback``.
+skips the fallback masks and, where no env is below the barrier floor or infeasible, ``decide_fallback``. A
+single env whose step needs none of them is answered in Python floats with the same numbers
+(``_filter_one_env``, ``BarrierQP.solve_one``, ``OneEnvDiagnostics``): at one env, each NumPy or torch call
+right after the networks costs 5-20 us, and a dozen of them cost more than the QP.
 """
 
 from __future__ import annotations
@@ -44,7 +47,7 @@ import operator
 import time
 import warnings
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -57,12 +60,14 @@ from idbf_lr.filters.outcome import (
     FallbackConfig,
     FilterDiagnostics,
     FilterStatus,
+    OneEnvDiagnostics,
     OutOfDistributionConfig,
     decide_fallback,
     fallback_action,
     falls_back,
     image_check_bounds,
     normalised_intervention,
+    pixels_unlike_data,
 )
 from idbf_lr.filters.qp import BarrierQP, QPConfig
 
@@ -161,6 +166,15 @@ def make_idbf_filter(model: LatentBarrierModel, config: SafetyFilteredConfig) ->
     )
 
 
+class GraphRun(NamedTuple):
+    """One call of ``TracedFilterStep.packed_histories``: ``latents (K, B, d)``, ``packed (B, d + 4 + m)`` and
+    its ``inputs`` (image, histories, oldest copy, state), for a rerun on a cleaned image."""
+
+    latents: torch.Tensor
+    packed: torch.Tensor
+    inputs: tuple
+
+
 class IDBFQPFilter:
     """The paper's iDBF-QP filter for a batch of envs (an ``ActionFilter``); see the module docstring.
 
@@ -217,8 +231,11 @@ class IDBFQPFilter:
         self.networks = (model,) if isinstance(model, torch.nn.Module) else ()
         self._image_shape = tuple(getattr(model, "image_shape", ()) or ())
         self._latent_dim = int(model.latent_dim)
-        self._image_bounds = torch.tensor(image_check_bounds(self.ood), dtype=torch.float32)
+        self._image_bounds = image_check_bounds(self.ood)
         self._relax = self.ood.on_infeasible != "fallback"
+        self._half_range = (0.5 * (self.qp.high - self.qp.low)).tolist()
+        # A single env in Python floats: the same numbers as NumPy for fewer than 8 action dims.
+        self.one_env_path = self.qp.action_dim < 8
 
     @property
     def class_k(self) -> ClassK:
@@ -244,22 +261,28 @@ class IDBFQPFilter:
         ``u`` has ``u_ref``'s dtype and device. Never raises on NaN/inf values (they get the fallback).
         """
         start = time.perf_counter()
-        # 1.-2. The image and the networks: ``values = [x | B | dB/dx f | dB/dx g | image sum | unlike]``
-        # (B, d + 4 + m) as float64 NumPy: the image's float32 sum is finite exactly when every pixel is
-        # (those envs' encoder saw a cleaned image and they get the fallback), ``unlike`` flags an image
-        # unlike the data (``outcome.images_unlike_data``). At one env a dozen torch ops cost more than the
-        # QP, so everything after the networks is NumPy, and an all-finite step skips the masks.
+        # 1.-2. The image and the networks: ``values = [x | B | dB/dx f | dB/dx g | pixel min | pixel max]``
+        # (B, d + 4 + m) as float64 NumPy: the pixel range is NaN/inf exactly where a pixel is (those envs'
+        # encoder saw a cleaned image and they get the fallback) and says whether an image is unlike the data
+        # (``outcome.pixels_unlike_data``). A dozen torch ops on (1,) tensors cost more than the QP, so
+        # everything after the networks is NumPy, an all-finite step skips the masks, and a single env
+        # whose step needs no mask at all is answered in Python floats (``_filter_one_env``).
         image = self.checked_image(batch)
-        x, latents, values = self._evaluate_networks(image, batch)
+        state = self.latent.observed_state(batch)
+        run = self._run_graph(image, state)
+        if run is not None and self.one_env_path and run.packed.shape[0] == 1:
+            answer = self._filter_one_env(run, u_ref, start)
+            if answer is not None:
+                return answer
+        x, latents, values = self._evaluate_networks(image, state, run)
         d, m = self._latent_dim, self.qp.action_dim
         barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 : d + 2 + m]
         u_ref_np = as_float64_numpy(u_ref)
         all_finite = bool(np.isfinite(values).all() and np.isfinite(u_ref_np).all())
-        if all_finite:
-            unlike_data = values[:, -1] > 0.0
-        else:
-            finite_image = np.isfinite(values[:, -2])
-            unlike_data = (values[:, -1] > 0.0) & finite_image
+        unlike_data = pixels_unlike_data(values[:, -2], values[:, -1], self._image_bounds)
+        if not all_finite:
+            finite_image = np.isfinite(values[:, -2:]).all(axis=1)
+            unlike_data &= finite_image
             finite = np.isfinite(values).all(axis=1) & np.isfinite(u_ref_np).all(axis=1)
             lost_frame = ~(finite_image & np.isfinite(values[:, :d]).all(axis=1))
             nonfinite = ~finite
@@ -333,38 +356,88 @@ class IDBFQPFilter:
             return True
         return not self._relax and bool((qp_status == _RELAXED).any())
 
+    def _filter_one_env(
+        self, run: GraphRun, u_ref: torch.Tensor, start: float
+    ) -> tuple[torch.Tensor, FilterDiagnostics] | None:
+        """``filter`` for one env in Python floats, for a step that needs no mask and no fallback decision:
+        all finite, the image like the data, B at or above the floor, the QP not relaxed where that falls
+        back; ``None`` for any other step (``filter`` then takes the NumPy path, whose numbers these equal:
+        the same float64 operations in the same order, tests/filters/test_one_env_path.py)."""
+        d, m = self._latent_dim, self.qp.action_dim
+        if u_ref.shape != (1, m):
+            return None
+        row, r = run.packed.tolist()[0], u_ref.tolist()[0]  # float32 -> float64 exactly, as NumPy's astype
+        if not math.isfinite(sum(row) + sum(r)) or pixels_unlike_data(row[-2], row[-1], self._image_bounds):
+            return None
+        barrier = row[d]
+        if barrier < self.settings.barrier_floor:
+            return None
+        a, b = qp_constraint(barrier, row[d + 1], row[d + 2 : d + 2 + m], self.class_k)
+        tic = time.perf_counter()
+        projection = self.qp.solve_one(r, a, b)
+        solve_time_s = time.perf_counter() - tic
+        if projection.status == _RELAXED and not self._relax:
+            return None
+        u = projection.u
+        u_out = torch.tensor([u], dtype=u_ref.dtype, device=u_ref.device)
+        self.latent.commit(run.packed[:, :d], u_out, latents=run.latents)
+        intervention = 0.0
+        for ui, ri, half in zip(u, r, self._half_range, strict=True):  # normalised_intervention's sum
+            q = (ui - ri) / half
+            intervention += q * q
+        diagnostics = OneEnvDiagnostics(
+            u_ref=r,
+            u=u,
+            intervention=intervention,
+            status=projection.status,
+            step_time_s=time.perf_counter() - start,
+            solve_time_s=solve_time_s,
+            barrier=barrier,
+            residual_before=projection.residual_before,
+            residual_after=projection.residual_after,
+            slack=projection.slack,
+        )
+        return u_out, diagnostics
+
+    def _run_graph(self, image: torch.Tensor, state: torch.Tensor | None) -> GraphRun | None:
+        """One call of the traced graph on ``image`` and the tracker's histories; ``None`` without a traced
+        step (or once tracing has failed: the filter then stays eager)."""
+        if self.traced_step is None:
+            return None
+        image, x_prevs, u_prevs, oldest = self.latent.histories(image)
+        if state is not None:
+            state = state.to(device=image.device, dtype=image.dtype)
+        inputs = (image, x_prevs, u_prevs, oldest, state)
+        try:
+            latents, packed = self.traced_step.packed_histories(*inputs)
+        except TracingError as error:  # a model TorchScript cannot trace: stay eager from now on
+            logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
+            self.traced_step = None
+            return None
+        return GraphRun(latents, packed, inputs)
+
     def _evaluate_networks(
-        self, image: torch.Tensor, batch: dict
+        self, image: torch.Tensor, state: torch.Tensor | None, run: GraphRun | None
     ) -> tuple[torch.Tensor, torch.Tensor | None, np.ndarray]:
         """``x_k (B, d)``, every copy's latents ``(K, B, d)`` for the tracker to keep (``None``: it has
-        them) and ``[x | B | dB/dx f | dB/dx g | image sum | unlike] (B, d + 4 + m)`` as float64 NumPy, the
-        image checks those of ``image`` as given: the traced graph where it runs, else eager PyTorch."""
-        state = self.latent.observed_state(batch)
-        if self.traced_step is not None:
-            image, x_prevs, u_prevs, oldest = self.latent.histories(image)
-            if state is not None:
-                state = state.to(device=image.device, dtype=image.dtype)
-            if self._image_bounds.device != image.device:
-                self._image_bounds = self._image_bounds.to(image.device)
-            bounds, step = self._image_bounds, self.traced_step
-            try:
-                latents, packed = step.packed_histories(image, x_prevs, u_prevs, oldest, bounds, state)
-                values = as_float64_numpy(packed)
-                if not np.isfinite(values[:, -2]).all():  # NaN/inf pixels: encode the cleaned image
-                    clean = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
-                    latents, packed = step.packed_histories(clean, x_prevs, u_prevs, oldest, bounds, state)
-                    values = np.concatenate([as_float64_numpy(packed)[:, :-2], values[:, -2:]], axis=1)
-            except TracingError as error:  # a model TorchScript cannot trace: stay eager from now on
-                logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
-                self.traced_step = None
-            else:
-                return packed[:, : x_prevs.shape[2]], latents, values
-        checks = image_checks(image, self._image_bounds.to(image.device))
-        if not torch.isfinite(checks[:, 0]).all():  # keep the encoder's input sane
+        them) and ``[x | B | dB/dx f | dB/dx g | pixel min | pixel max] (B, d + 4 + m)`` as float64 NumPy, the
+        pixel range that of ``image`` as given: from the traced graph's ``run`` where there is one, else
+        eager PyTorch."""
+        if run is not None:
+            latents, packed = run.latents, run.packed
+            values = as_float64_numpy(packed)
+            if not np.isfinite(values[:, -2:]).all():  # NaN/inf pixels: encode the cleaned image
+                image, *rest = run.inputs
+                clean = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
+                latents, packed = self.traced_step.packed_histories(clean, *rest)
+                values = np.concatenate([as_float64_numpy(packed)[:, :-2], values[:, -2:]], axis=1)
+            return packed[:, : self._latent_dim], latents, values
+        pixels = pixel_range(image)
+        if not torch.isfinite(pixels).all():  # keep the encoder's input sane
             image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
         x = self.latent.encode(image, state)
         barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
-        packed = torch.cat([x, barrier[:, None], lie_f[:, None], lie_g, checks.to(x.dtype)], dim=1)
+        packed = torch.cat([x, barrier[:, None], lie_f[:, None], lie_g, pixels.to(x.dtype)], dim=1)
         return x, None, as_float64_numpy(packed)
 
     def checked_image(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -390,15 +463,12 @@ class TracingError(RuntimeError):
     """``torch.jit.trace`` could not trace the model (not raised for bad inputs to a traced graph)."""
 
 
-def image_checks(image: torch.Tensor, bounds: torch.Tensor) -> torch.Tensor:
-    """``(B, 2)`` float32 ``[sum, unlike]`` of ``image (B, C, H, W)``: the pixel sum (in float32, so fp16
-    cannot overflow) is finite exactly when every pixel is; ``unlike`` is 1 for an image unlike the data
-    (``outcome.images_unlike_data``), 0 else, with ``bounds = (below, above, contrast)`` (3,) float32 from
-    ``outcome.image_check_bounds``."""
+def pixel_range(image: torch.Tensor) -> torch.Tensor:
+    """``(B, 2)`` ``[min, max]`` of each ``image (B, C, H, W)``'s pixels, in the image's dtype: both finite
+    exactly when every pixel is (``amin``/``amax`` propagate NaN and show an infinity), and with
+    ``outcome.pixels_unlike_data`` they say whether an image is unlike the data."""
     flat = image.reshape(image.shape[0], -1)
-    low, high = flat.amin(dim=1).float(), flat.amax(dim=1).float()
-    unlike = (low < bounds[0]) | (high > bounds[1]) | (high - low < bounds[2])
-    return torch.stack([flat.sum(dim=1, dtype=torch.float32), unlike.float()], dim=1)
+    return torch.stack([flat.amin(dim=1), flat.amax(dim=1)], dim=1)
 
 
 def encode_copies(
@@ -424,12 +494,12 @@ def encode_copies(
 
 class StepGraph(nn.Module):
     """One filter step's networks: ``(image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m), oldest (B,)
-    int64, bounds (3,)[, state (B, s)]) -> (latents (K, B, d), packed (B, d + 4 + m))``.
+    int64[, state (B, s)]) -> (latents (K, B, d), packed (B, d + 4 + m))``.
 
     ``latents = encode_copies(...)`` for the ``K`` copies of a ``LatentTracker`` (one CNN pass
     through ``encode_histories`` when the model has it; ``K = 1``: one ``encode``), ``x[b] =
-    latents[oldest[b], b]`` the reported copy, and ``packed = [x | B(x) | dB/dx f | dB/dx g | sum | unlike]``
-    with ``image_checks(image, bounds)`` of the image as given, so the filter moves everything to NumPy in
+    latents[oldest[b], b]`` the reported copy, and ``packed = [x | B(x) | dB/dx f | dB/dx g | pixel min | pixel max]``
+    with ``pixel_range(image)`` of the image as given, so the filter moves everything to NumPy in
     one conversion. ``state``: the raw observed state, for an encoder with proprioception.
     """
 
@@ -443,7 +513,6 @@ class StepGraph(nn.Module):
         x_prevs: torch.Tensor,
         u_prevs: torch.Tensor,
         oldest: torch.Tensor,
-        bounds: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         latents = encode_copies(self.model, image, x_prevs, u_prevs, state)
@@ -455,15 +524,15 @@ class StepGraph(nn.Module):
         barrier, grad = self.model.barrier_with_gradient(x)
         f, g = self.model.dynamics(x)
         lie_f, lie_g = lie_derivatives(grad, f, g)
-        checks = image_checks(image, bounds).to(x.dtype)
-        return latents, torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g, checks], dim=1)
+        pixels = pixel_range(image).to(x.dtype)
+        return latents, torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g, pixels], dim=1)
 
 
 class TracedFilterStep:
     """A filter step's networks (``StepGraph``) as one frozen TorchScript graph per input shape.
 
-    ``packed_histories(image, x_prevs, u_prevs, oldest, bounds, state)`` runs ``StepGraph``; ``packed(image,
-    x_prev, u_prev, state)`` is its one-copy form without image bounds and returns the packed
+    ``packed_histories(image, x_prevs, u_prevs, oldest, state)`` runs ``StepGraph``; ``packed(image,
+    x_prev, u_prev, state)`` is its one-copy form and returns the packed
     ``(B, d + 4 + m)`` tensor; calling the object returns ``(x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``,
     views of ``packed``'s output.
 
@@ -524,11 +593,10 @@ class TracedFilterStep:
         u_prev: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``[x | B | dB/dx f | dB/dx g | image sum | 0]`` as one ``(B, d + 4 + m)`` tensor, from one
+        """``[x | B | dB/dx f | dB/dx g | finite | 0]`` as one ``(B, d + 4 + m)`` tensor, from one
         recursion: ``x_prev (B, d)``, ``u_prev (B, m)``."""
         oldest = torch.zeros(image.shape[0], dtype=torch.long, device=image.device)
-        bounds = _NO_BOUNDS.to(image.device)
-        return self.packed_histories(image, x_prev[None], u_prev[None], oldest, bounds, state)[1]
+        return self.packed_histories(image, x_prev[None], u_prev[None], oldest, state)[1]
 
     def packed_histories(
         self,
@@ -536,7 +604,6 @@ class TracedFilterStep:
         x_prevs: torch.Tensor,
         u_prevs: torch.Tensor,
         oldest: torch.Tensor,
-        bounds: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``StepGraph``'s ``(latents (K, B, d), packed (B, d + 4 + m))`` from ``K`` copies of the recursion;
@@ -548,9 +615,7 @@ class TracedFilterStep:
         state_shape = None if state is None else state.shape
         key = (image.shape, x_prevs.shape, state_shape, image.dtype, image.device)
         inputs = (
-            (image, x_prevs, u_prevs, oldest, bounds)
-            if state is None
-            else (image, x_prevs, u_prevs, oldest, bounds, state)
+            (image, x_prevs, u_prevs, oldest) if state is None else (image, x_prevs, u_prevs, oldest, state)
         )
         graph = self._graphs.get(key)
         if graph is None:
@@ -593,7 +658,6 @@ class TracedFilterStep:
             return torch.jit.freeze(traced)
 
 
-_NO_BOUNDS = torch.tensor([-math.inf, math.inf, -math.inf])  # image checks that never flag
 _RELAXED = int(FilterStatus.RELAXED)
 _version = operator.attrgetter("_version")
 _data_ptr = operator.methodcaller("data_ptr")

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 from enum import IntEnum
+from functools import cached_property
 from typing import Literal, TypeVar
 
 import numpy as np
@@ -153,15 +154,23 @@ def images_unlike_data(image: torch.Tensor, ood: OutOfDistributionConfig) -> np.
         return np.zeros(image.shape[0], dtype=bool)
     # NumPy on the CPU image: ~10 us, where torch reductions cost ~70 us at batch 1.
     flat = image.detach().reshape(image.shape[0], -1).to("cpu", torch.float32).numpy()
-    low, high = flat.min(axis=1), flat.max(axis=1)
-    below, above, contrast = image_check_bounds(ood)
+    return pixels_unlike_data(flat.min(axis=1), flat.max(axis=1), image_check_bounds(ood))
+
+
+def pixels_unlike_data(
+    low: np.ndarray | float, high: np.ndarray | float, bounds: tuple[float, float, float]
+) -> np.ndarray | bool:
+    """``(B,)`` bool (or one bool for floats): an image whose smallest pixel is ``low`` and largest ``high``
+    is unlike the data, with ``bounds = (below, above, contrast)`` from ``image_check_bounds``; False where
+    ``low`` or ``high`` is NaN."""
+    below, above, contrast = bounds
     return (low < below) | (high > above) | (high - low < contrast)
 
 
 def image_check_bounds(ood: OutOfDistributionConfig) -> tuple[float, float, float]:
     """``(below, above, contrast)``: an image is unlike the data when its smallest pixel is below
-    ``below``, its largest above ``above`` or their difference below ``contrast`` (``images_unlike_data``;
-    a traced filter step takes them as a graph input); a check that is off gives a bound never crossed."""
+    ``below``, its largest above ``above`` or their difference below ``contrast`` (``pixels_unlike_data``);
+    a check that is off gives a bound never crossed."""
     below, above = (-math.inf, math.inf) if ood.image_range is None else ood.image_range
     contrast = -math.inf if ood.min_image_contrast is None else ood.min_image_contrast
     return below - 1e-3, above + 1e-3, contrast
@@ -313,6 +322,72 @@ class FilterDiagnostics:
         out["relaxed"] = self.relaxed
         out["nonfinite"] = self.nonfinite
         return out
+
+
+class OneEnvDiagnostics(FilterDiagnostics):
+    """``FilterDiagnostics`` of a one-env step, kept as the Python floats the step computed and made into
+    tensors (float64, int64 ``status``, shapes ``(1, m)`` and ``(1,)``) when a field is first read: right after
+    the networks each tensor construction costs 5-20 us, more than the rest of a one-env step."""
+
+    def __init__(
+        self,
+        u_ref: list[float],
+        u: list[float],
+        intervention: float,
+        status: int,
+        step_time_s: float,
+        solve_time_s: float,
+        barrier: float,
+        residual_before: float,
+        residual_after: float,
+        slack: float,
+    ) -> None:
+        self._values = {
+            "u_ref": [u_ref],
+            "u": [u],
+            "intervention": [intervention],
+            "barrier": [barrier],
+            "residual_before": [residual_before],
+            "residual_after": [residual_after],
+            "slack": [slack],
+        }
+        self._status = status
+        self.step_time_s, self.solve_time_s, self.n_admissible = step_time_s, solve_time_s, None
+
+    def _tensor(self, name: str) -> torch.Tensor:
+        return torch.tensor(self._values[name], dtype=torch.float64)
+
+    @cached_property
+    def u_ref(self) -> torch.Tensor:
+        return self._tensor("u_ref")
+
+    @cached_property
+    def u(self) -> torch.Tensor:
+        return self._tensor("u")
+
+    @cached_property
+    def intervention(self) -> torch.Tensor:
+        return self._tensor("intervention")
+
+    @cached_property
+    def status(self) -> torch.Tensor:
+        return torch.tensor([self._status], dtype=torch.int64)
+
+    @cached_property
+    def barrier(self) -> torch.Tensor:
+        return self._tensor("barrier")
+
+    @cached_property
+    def residual_before(self) -> torch.Tensor:
+        return self._tensor("residual_before")
+
+    @cached_property
+    def residual_after(self) -> torch.Tensor:
+        return self._tensor("residual_after")
+
+    @cached_property
+    def slack(self) -> torch.Tensor:
+        return self._tensor("slack")
 
 
 def normalised_intervention(u: ArrayT, u_ref: ArrayT, low: ArrayT, high: ArrayT) -> ArrayT:

@@ -117,6 +117,18 @@ class QPResult:
         return self.status == FilterStatus.RELAXED
 
 
+class OneProjection(NamedTuple):
+    """``BarrierQP.solve_one``'s answer for one env, in Python floats: ``u`` (``m`` floats), the ``FilterStatus``
+    code and the fields of ``QPResult`` for that env."""
+
+    u: list[float]
+    status: int
+    residual_before: float
+    residual_after: float
+    slack: float
+    n_solves: int
+
+
 class Projection(NamedTuple):
     """Closed-form solution: ``u (N, m)``, multiplier ``(N,)`` of ``a^T u + s >= b`` for the cost
     ``1/2 ||u - u_ref||^2 + rho/2 s^2`` (``inf`` when infeasible and ``rho = inf``), slack ``(N,)``."""
@@ -365,10 +377,24 @@ class BarrierQP:
         )
 
     def _solve_one(self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray, start: float) -> QPResult:
-        """``solve`` for one env in Python floats: the same steps in the same order as the batched path, so
-        the same float64 numbers (tests/filters/test_qp.py compares every field), in a fraction of its
-        time. NumPy sums fewer than 8 terms in order, hence ``m < 8``."""
-        r, row, offset = u_ref[0].tolist(), a[0].tolist(), float(b[0])
+        """``solve`` for one env through ``solve_one``, as a ``QPResult``."""
+        one = self.solve_one(u_ref[0].tolist(), a[0].tolist(), float(b[0]))
+        return QPResult(
+            u=np.array([one.u]),
+            status=np.array([one.status], dtype=np.int64),
+            residual_before=np.array([one.residual_before]),
+            residual_after=np.array([one.residual_after]),
+            slack=np.array([one.slack]),
+            solve_time_s=time.perf_counter() - start,
+            n_solves=one.n_solves,
+        )
+
+    def solve_one(self, u_ref: list[float], a: list[float], b: float) -> OneProjection:
+        """One env's projection in Python floats: ``u_ref``, ``a`` (``m`` floats each, finite), ``b``; the same
+        steps in the same order as the batched path of ``solve``, so the same float64 numbers
+        (tests/filters/test_qp.py compares every field), in a fraction of its time. NumPy sums fewer than 8
+        terms in order, hence only for ``m < 8`` (``solve`` checks; callers of this one must)."""
+        r, row, offset = u_ref, a, b
         low, high = self._low_list, self._high_list
         u = [min(max(v, lo), hi) for v, lo, hi in zip(r, low, high, strict=True)]
         at_clip = _dot(row, u)
@@ -390,26 +416,29 @@ class BarrierQP:
                 feasible = best_box >= b_n
                 if not feasible:
                     status = _RELAXED
-                rho = np.array([np.inf if feasible else self.config.slack_penalty])
                 if self.config.backend == "closed_form":
-                    u = self._closed_form(u_ref, np.array([a_n]), np.array([b_n]), rho)[0].tolist()
+                    u = self._closed_one(r, a_n, b_n, feasible)
                 else:
                     x = (self._hard if feasible else self._soft).solve(r, a_n, b_n)
                     n_solves = 1
                     if x is None:
-                        x = self._closed_form(u_ref, np.array([a_n]), np.array([b_n]), rho)[0].tolist()
+                        x = self._closed_one(r, a_n, b_n, feasible)
                         status = _SOLVER_FAILED
                     u = [min(max(v, lo), hi) for v, lo, hi in zip(x, low, high, strict=True)]
             residual_after = _dot(row, u) - offset
-        return QPResult(
-            u=np.array([u]),
-            status=np.array([status], dtype=np.int64),
-            residual_before=np.array([_dot(row, r) - offset]),
-            residual_after=np.array([residual_after]),
-            slack=np.array([max(0.0, -residual_after)]),
-            solve_time_s=time.perf_counter() - start,
+        return OneProjection(
+            u=u,
+            status=status,
+            residual_before=_dot(row, r) - offset,
+            residual_after=residual_after,
+            slack=max(0.0, -residual_after),
             n_solves=n_solves,
         )
+
+    def _closed_one(self, r: list[float], a_n: list[float], b_n: float, feasible: bool) -> list[float]:
+        """The closed-form answer of one normalised row, as floats."""
+        rho = np.array([np.inf if feasible else self.config.slack_penalty])
+        return self._closed_form(np.array([r]), np.array([a_n]), np.array([b_n]), rho)[0].tolist()
 
     def _closed_form(self, r: np.ndarray, a: np.ndarray, b: np.ndarray, rho: np.ndarray) -> np.ndarray:
         """Closed-form answers for rows with hard (``rho = inf``) or slack (finite ``rho``) constraints."""

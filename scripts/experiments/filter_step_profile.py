@@ -6,9 +6,10 @@
    `torch.export`'s module and (with `--compile`) under `torch.compile`; beside the bare-network floor of `idbf-lr bench filter`
    (one recursion, and the memory's K copies).
 3. The pieces of the step around the graph, each timed alone on the inputs of a real step: the image
-   check, the tracker's inputs, the weight-version check, the conversion to NumPy, the QP, the fallback
-   decision, the commit and the diagnostics; then the whole step, so "the rest" is what none of them
-   accounts for (Python between them).
+   check, the tracker's inputs, the weight-version check, the NumPy path's conversion, QP, fallback decision
+   and diagnostics, the one-env path's float conversion, QP and diagnostics, and the commit; then the whole
+   step (which takes the one-env path where it can), so "the rest" is what none of them accounts for. The
+   two paths' pieces overlap, so "the rest" is only a guide.
 4. B + dB/dx by autograd vs in closed form, and the K-head `EnsembleLinear` layer against the two
    formulations it replaced (broadcasting matmul, einsum) at batch 1, 64, 1024 and 5800.
 
@@ -32,9 +33,9 @@ from idbf_lr.filters.bare_networks import floor_call
 from idbf_lr.filters.barrier_filter import as_float64_numpy
 from idbf_lr.filters.outcome import (
     FilterDiagnostics,
+    OneEnvDiagnostics,
     decide_fallback,
     falls_back,
-    image_check_bounds,
     normalised_intervention,
 )
 
@@ -83,8 +84,7 @@ def state_at(i: int) -> torch.Tensor | None:
 
 x_prevs, u_prevs = torch.zeros(copies, 1, d), torch.zeros(copies, 1, m)
 oldest = torch.zeros(1, dtype=torch.long)
-bounds = torch.tensor(image_check_bounds(flt.ood), dtype=torch.float32)
-graph_inputs = (pool[:1], x_prevs, u_prevs, oldest, bounds) + ((states[:1],) if proprio else ())
+graph_inputs = (pool[:1], x_prevs, u_prevs, oldest) + ((states[:1],) if proprio else ())
 eager = StepGraph(model).eval()
 traced = TracedFilterStep(model)
 for size in (1, 8):  # 1. the one-off cost of tracing a new input shape
@@ -95,7 +95,6 @@ for size in (1, 8):  # 1. the one-off cost of tracing a new input shape
         torch.zeros(copies, size, d),
         torch.zeros(copies, size, m),
         torch.zeros(size, dtype=torch.long),
-        bounds,
         *extra,
     )
     print(f"first traced call at batch {size}: {time.perf_counter() - tic:.3f} s")
@@ -105,9 +104,9 @@ with torch.no_grad():
     floor_1 = floor_call(model, pool[:1], states[:1] if proprio else None, 1, trace=True)
     runs = {
         "floor: bare networks, one recursion (traced)": lambda i: floor_1(pool[i % 64][None], state_at(i)),
-        "eager StepGraph": lambda i: eager(pool[i % 64][None], x_prevs, u_prevs, oldest, bounds, state_at(i)),
+        "eager StepGraph": lambda i: eager(pool[i % 64][None], x_prevs, u_prevs, oldest, state_at(i)),
         "traced StepGraph (TorchScript, frozen)": lambda i: traced.packed_histories(
-            pool[i % 64][None], x_prevs, u_prevs, oldest, bounds, state_at(i)
+            pool[i % 64][None], x_prevs, u_prevs, oldest, state_at(i)
         ),
     }
     if copies > 1:
@@ -118,16 +117,14 @@ with torch.no_grad():
     if args.export:
         exported = torch.export.export(eager, graph_inputs).module()
         runs["torch.export module"] = lambda i: exported(
-            pool[i % 64][None], x_prevs, u_prevs, oldest, bounds, state_at(i)
+            pool[i % 64][None], x_prevs, u_prevs, oldest, state_at(i)
         )
     if args.compile:
         compiled = torch.compile(eager, dynamic=False)
         tic = time.perf_counter()
         compiled(*graph_inputs)
         print(f"torch.compile warm-up {time.perf_counter() - tic:.1f} s")
-        runs["torch.compile"] = lambda i: compiled(
-            pool[i % 64][None], x_prevs, u_prevs, oldest, bounds, state_at(i)
-        )
+        runs["torch.compile"] = lambda i: compiled(pool[i % 64][None], x_prevs, u_prevs, oldest, state_at(i))
     for fn in runs.values():
         fn(0)
     show("2. network half, batch 1, p50", interleaved_p50_ms(runs))
@@ -138,17 +135,18 @@ batches = [{"observation.image": pool[i][None], "observation.state": states[i][N
 u_refs = [torch.rand(1, m, generator=generator) * 2 - 1 for _ in range(64)]
 flt.filter(batches[0], u_refs[0])
 image, xs, us, old = flt.latent.histories(pool[:1])
-latents, packed = flt.traced_step.packed_histories(image, xs, us, old, bounds, state_at(0))
+latents, packed = flt.traced_step.packed_histories(image, xs, us, old, state_at(0))
 values = as_float64_numpy(packed)
 barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 : d + 2 + m]
 u_ref_np = as_float64_numpy(u_refs[0])
 a, b = lie_g, -(lie_f + flt.class_k(barrier))
 projection = flt.qp.solve(u_ref_np, a, b, checked=True)
 no = np.zeros(1, dtype=bool)
+row, a_row, b_row = u_ref_np[0].tolist(), a[0].tolist(), float(b[0])
 pieces = {
     "whole filter step": lambda i: flt.filter(batches[i % 64], u_refs[i % 64]),
     "its traced graph alone": lambda i: flt.traced_step.packed_histories(
-        pool[i % 64][None], xs, us, old, bounds, state_at(i)
+        pool[i % 64][None], xs, us, old, state_at(i)
     ),
     "checked_image": lambda i: flt.checked_image(batches[i % 64]),
     "observed_state + histories": lambda i: (
@@ -158,7 +156,12 @@ pieces = {
     "weight-version check": lambda i: flt.traced_step.weights_changed(),
     "packed -> float64 NumPy": lambda i: as_float64_numpy(packed),
     "finite check (NumPy)": lambda i: bool(np.isfinite(values).all() and np.isfinite(u_ref_np).all()),
-    "BarrierQP.solve (one env)": lambda i: flt.qp.solve(u_ref_np, a, b, checked=True),
+    "BarrierQP.solve (one env, NumPy path)": lambda i: flt.qp.solve(u_ref_np, a, b, checked=True),
+    "one-env path: packed + u_ref to floats": lambda i: (packed.tolist(), u_refs[i % 64].tolist()),
+    "one-env path: BarrierQP.solve_one": lambda i: flt.qp.solve_one(row, a_row, b_row),
+    "one-env path: OneEnvDiagnostics": lambda i: OneEnvDiagnostics(
+        row, row, 0.0, 0, 0.0, 0.0, b_row, 0.0, 0.0, 0.0
+    ),
     "decide_fallback + falls_back": lambda i: falls_back(
         decide_fallback(projection.status, no, no, barrier, ~no, flt.ood, flt.settings.barrier_floor)
     ),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -142,27 +143,36 @@ def test_traced_and_eager_filters_with_finite_memory_and_proprio_agree_over_a_ro
         torch.testing.assert_close(filters[0].latent.x_prev, filters[1].latent.x_prev)
 
 
-def test_the_graphs_image_checks_flag_what_images_unlike_data_flags():
-    """``image_checks`` (inside the traced graph) against ``outcome.images_unlike_data`` (NumPy): a dead
-    camera, an image left in 0..255, a faint one, a normal one; and its sum is NaN/inf exactly where the
-    image is not finite."""
-    from idbf_lr.filters.barrier_filter import image_checks
-    from idbf_lr.filters.outcome import OutOfDistributionConfig, image_check_bounds, images_unlike_data
+def test_the_graphs_pixel_range_flags_what_images_unlike_data_flags():
+    """``pixel_range`` (inside the traced graph) with ``pixels_unlike_data`` against ``outcome.images_unlike_data``:
+    a dead camera, an image left in 0..255, a faint one, a normal one; and the range is NaN/inf exactly where
+    the image is not finite (a NaN pixel anywhere, an infinity either way)."""
+    from idbf_lr.filters.barrier_filter import pixel_range
+    from idbf_lr.filters.outcome import (
+        OutOfDistributionConfig,
+        image_check_bounds,
+        images_unlike_data,
+        pixels_unlike_data,
+    )
 
     torch.manual_seed(0)
-    images = torch.rand(5, 3, 8, 8)
+    images = torch.rand(7, 3, 8, 8)
     images[0] = 0.5  # dead camera
     images[1] *= 255.0  # not scaled to [0, 1]
     images[2] = 0.5 + 1e-4 * images[2]  # contrast below 1e-3
     images[4, 0, 1, 1] = float("nan")
+    images[5, 2, 7, 7] = float("inf")
+    images[6, 0, 0, 0] = -float("inf")
+    pixels = pixel_range(images).double().numpy()
+    assert np.isfinite(pixels).all(axis=1).tolist() == [True] * 4 + [False] * 3
     for ood in (
         OutOfDistributionConfig(),
         OutOfDistributionConfig.off(),
         OutOfDistributionConfig(image_range=None),
     ):
-        checks = image_checks(images, torch.tensor(image_check_bounds(ood)))
-        finite = torch.isfinite(checks[:, 0])
-        assert finite.tolist() == [True, True, True, True, False]
+        bounds = image_check_bounds(ood)
         expected = images_unlike_data(images[:4], ood)
-        assert (checks[:4, 1] > 0).tolist() == expected.tolist()
+        assert pixels_unlike_data(pixels[:4, 0], pixels[:4, 1], bounds).tolist() == expected.tolist()
+        one_by_one = [bool(pixels_unlike_data(low, high, bounds)) for low, high in pixels[:4].tolist()]
+        assert one_by_one == expected.tolist()  # Python floats, as the one-env path reads them
     assert expected.tolist() == [True, False, True, False]  # image_range=None: 0..255 passes

@@ -1,0 +1,127 @@
+"""A single env's step in Python floats (``IDBFQPFilter._filter_one_env``) gives the NumPy path's numbers, field
+by field and bit for bit, and leaves every step it cannot answer to the NumPy path."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from idbf_lr.filters.barrier_filter import IDBFQPFilter
+from idbf_lr.filters.outcome import FilterStatus, OneEnvDiagnostics, OutOfDistributionConfig
+from idbf_lr.filters.qp import QPConfig
+from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
+from tests.tiny_models import tiny_idbf_config
+
+QP_STATUSES = {
+    int(s)
+    for s in (
+        FilterStatus.UNCHANGED,
+        FilterStatus.CLAMPED,
+        FilterStatus.PROJECTED,
+        FilterStatus.RELAXED,
+        FilterStatus.SOLVER_FAILED,  # PIQP gave up (b0 = 1e3 below): the closed form's answer
+    )
+}
+FIELDS = ("u_ref", "u", "intervention", "status", "barrier", "residual_before", "residual_after", "slack")
+
+
+def observations(steps: int, seed: int) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """``(image (1, 3, 64, 64), state (1, 2), u_ref (1, 2))`` per step, with a NaN image, a dead camera, an
+    image left in 0..255, a NaN action and actions outside the box among them."""
+    generator = torch.Generator().manual_seed(seed)
+    out = []
+    for step in range(steps):
+        image = torch.rand(1, 3, 64, 64, generator=generator)
+        u_ref = torch.rand(1, 2, generator=generator) * 3 - 1.5  # a third outside the box [-1, 1]
+        if step == 5:
+            image[0, 1, 3, 3] = float("nan")
+        if step == 8:
+            image[:] = 0.5
+        if step == 11:
+            image *= 255.0
+        if step == 13:
+            u_ref[0, 1] = float("nan")
+        out.append((image, torch.rand(1, 2, generator=generator), u_ref))
+    return out
+
+
+@pytest.mark.parametrize(
+    ("b0", "memory_frames", "ood", "backend", "min_one_env_steps"),
+    [
+        (0.0, 0, OutOfDistributionConfig(barrier_floor=-float("inf")), "piqp", 10),
+        (10.0, 0, OutOfDistributionConfig(barrier_floor=-float("inf"), on_infeasible="relax"), "piqp", 10),
+        (10.0, 8, OutOfDistributionConfig(on_infeasible="relax", settle_steps=3), "piqp", 1),
+        (1e3, 0, OutOfDistributionConfig(barrier_floor=-float("inf")), "piqp", 0),  # infeasible: fallback
+        (1e3, 0, OutOfDistributionConfig.off(), "closed_form", 10),  # infeasible: relaxed
+        (10.0, 8, OutOfDistributionConfig(on_infeasible="relax", settle_steps=0), "closed_form", 1),
+    ],
+)
+def test_the_one_env_path_equals_the_numpy_path_over_a_rollout(
+    b0, memory_frames, ood, backend, min_one_env_steps
+):
+    torch.manual_seed(0)
+    config = tiny_idbf_config(conv_channels=(4, 8), encoder_prior="dynamics", proprio_state_indices=(1,))
+    model = IDBFPolicy(config).eval()
+    if ood.barrier_floor is None:  # a floor that B crosses now and then along this rollout
+        probe = IDBFQPFilter(model, [-1, -1], [1, 1], b0=b0, ood=OutOfDistributionConfig.off())
+        barriers = [
+            float(probe.filter({"observation.image": image, "observation.state": state}, u_ref)[1].barrier[0])
+            for image, state, u_ref in observations(16, seed=1)
+        ]
+        ood = OutOfDistributionConfig(
+            barrier_floor=sorted(barriers)[8], on_infeasible=ood.on_infeasible, settle_steps=ood.settle_steps
+        )
+    filters = [
+        IDBFQPFilter(
+            model, [-1, -1], [1, 1], b0=b0, memory_frames=memory_frames, ood=ood, qp_config=QPConfig(backend)
+        )
+        for _ in range(2)
+    ]
+    filters[1].one_env_path = False
+    one_env_steps, statuses = 0, set()
+    for step, (image, state, u_ref) in enumerate(observations(16, seed=1)):
+        if step == 10:
+            for f in filters:
+                f.reset()
+        batch = {"observation.image": image, "observation.state": state}
+        (u_one, d_one), (u_numpy, d_numpy) = (f.filter(batch, u_ref) for f in filters)
+        status, barrier = int(d_numpy.status[0]), float(d_numpy.barrier[0])
+        answerable = status in QP_STATUSES and barrier >= filters[0].settings.barrier_floor
+        if status == int(FilterStatus.RELAXED) and ood.on_infeasible == "fallback":
+            answerable = False  # relaxed only because the env has not settled: the NumPy path decides
+        assert isinstance(d_one, OneEnvDiagnostics) == answerable, (step, status)
+        assert not isinstance(d_numpy, OneEnvDiagnostics)
+        one_env_steps += answerable
+        assert u_one.dtype == u_numpy.dtype and torch.equal(u_one, u_numpy)
+        for name in FIELDS:
+            one, numpy = getattr(d_one, name), getattr(d_numpy, name)
+            assert one.dtype == numpy.dtype and one.shape == numpy.shape, name
+            torch.testing.assert_close(one, numpy, rtol=0.0, atol=0.0, equal_nan=True, msg=name)
+        statuses.add(status)
+        for a, b in zip(
+            (filters[0].latent.x_prevs, filters[0].latent.u_prevs, filters[0].latent.x_prev),
+            (filters[1].latent.x_prevs, filters[1].latent.u_prevs, filters[1].latent.x_prev),
+            strict=True,
+        ):
+            assert torch.equal(a, b)
+        assert torch.equal(filters[0].latent.steps, filters[1].latent.steps)
+    assert one_env_steps >= min_one_env_steps
+    assert int(FilterStatus.NONFINITE) in statuses
+    assert (int(FilterStatus.OOD_OBSERVATION) in statuses) == (ood.image_range is not None)
+
+
+def test_one_env_diagnostics_read_like_filter_diagnostics():
+    torch.manual_seed(0)
+    model = IDBFPolicy(tiny_idbf_config(conv_channels=(4, 8))).eval()
+    flt = IDBFQPFilter(model, [-1, -1], [1, 1], b0=10.0, ood=OutOfDistributionConfig.off())
+    u, diagnostics = flt.filter({"observation.image": torch.rand(1, 3, 64, 64)}, torch.tensor([[0.5, -2.0]]))
+    assert isinstance(diagnostics, OneEnvDiagnostics)
+    logged = diagnostics.to_dict()
+    assert set(logged) >= {*FIELDS, "step_time_s", "solve_time_s", "relaxed", "nonfinite"}
+    assert (
+        logged["u"].shape == (1, 2)
+        and logged["barrier"].shape == (1,)
+        and logged["status"].dtype == torch.int64
+    )
+    assert torch.equal(logged["u"].float(), u)
+    assert bool(diagnostics.intervened[0]) and diagnostics.step_time_s >= diagnostics.solve_time_s > 0.0
