@@ -380,7 +380,7 @@ class IDBFQPFilter:
             return None
         u = projection.u
         u_out = torch.tensor([u], dtype=u_ref.dtype, device=u_ref.device)
-        self.latent.commit(run.packed[:, :d], u_out, latents=run.latents)
+        self.latent.commit_floats(run.latents, run.packed[:, :d], [u])
         intervention = 0.0
         for ui, ri, half in zip(u, r, self._half_range, strict=True):  # normalised_intervention's sum
             q = (ui - ri) / half

@@ -73,6 +73,8 @@ class LatentTracker:
         self._steps: np.ndarray | None = None  # (B,) int64, the memory behind ``steps``
         self._latents: torch.Tensor | None = None  # (K, B, d) of the step being filtered
         self._offsets = np.arange(self.copies)[:, None] * self.stride  # (K, 1) each copy's first restart
+        self._offset_list = self._offsets[:, 0].tolist()
+        self._copy_index: list[torch.Tensor] = []  # (1,) int64 tensors 0 .. K - 1, for one env
         self._envs: torch.Tensor | None = None  # (B,) arange, for picking the reported copy
         self._first_copy: torch.Tensor | None = None  # (B,) zeros: the reported copy when K = 1
 
@@ -117,6 +119,20 @@ class LatentTracker:
             return np.zeros(self._steps.shape[0], dtype=np.int64)
         return self._ages().argmax(axis=0)
 
+    def _ages_of_one_env(self) -> list[int]:
+        """``ages()[:, 0]`` of a one-env batch in Python ints (a NumPy call costs more than this)."""
+        t, cycle = int(self._steps[0]), self.cycle
+        return [t if t < offset else (t - offset) % cycle for offset in self._offset_list]
+
+    def _oldest_tensor(self) -> torch.Tensor:
+        """``oldest()`` as a ``(B,)`` int64 tensor on the state's device; one env: a kept tensor per copy."""
+        if self.copies == 1:
+            return self._first_copy
+        if self._steps.shape[0] == 1:
+            ages = self._ages_of_one_env()
+            return self._copy_index[ages.index(max(ages))]  # the first oldest, as argmax
+        return torch.from_numpy(self.oldest()).to(self.x_prevs.device)
+
     def inputs(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The unbounded recursion's inputs: ``image`` on the encoder's device, ``x_{k-1} (B, d)``,
         ``u_{k-1} (B, m)``; zeros at an episode's first step or after a change of batch size (LeRobot's
@@ -131,8 +147,7 @@ class LatentTracker:
         ``image`` on the encoder's device, ``x_prevs (K, B, d)``, ``u_prevs (K, B, m)`` and ``oldest (B,)``
         int64, the copy to report; the step's latents go back through ``commit(..., latents=...)``."""
         self._start(image)
-        oldest = self._first_copy if self.copies == 1 else torch.from_numpy(self.oldest())
-        return image.to(self.x_prevs.device), self.x_prevs, self.u_prevs, oldest.to(self.x_prevs.device)
+        return image.to(self.x_prevs.device), self.x_prevs, self.u_prevs, self._oldest_tensor()
 
     def encode(self, image: torch.Tensor, state: torch.Tensor | None = None) -> torch.Tensor:
         """``x_k (B, d)`` from ``image (B, C, H, W)`` and the stored state; ``state (B, s)``: the raw
@@ -199,6 +214,23 @@ class LatentTracker:
         else:
             self._commit(x, u_applied, valid, latents)
 
+    def commit_floats(self, latents: torch.Tensor, x: torch.Tensor, u_applied: list[list[float]]) -> None:
+        """``commit(x, u, latents=latents)`` for a traced step's own outputs, ``latents (K, B, d)`` and ``x (B, d)``
+        on the tracker's device and dtype (nothing else holds them), every env valid, and the applied ``u`` as
+        ``B`` rows of ``m`` Python floats: the same state in one tensor construction (each torch call right
+        after the networks costs 5-20 us)."""
+        assert self.x_prevs is not None
+        dtype, device = self.x_prevs.dtype, self.x_prevs.device
+        if torch.is_inference_mode_enabled():  # the state is updated in place later: no inference tensors
+            with torch.inference_mode(False):
+                u_prevs = torch.tensor([u_applied] * self.copies, dtype=dtype, device=device)
+        else:
+            u_prevs = torch.tensor([u_applied] * self.copies, dtype=dtype, device=device)
+        self.x_prevs, self.x_prev, self.u_prevs = latents, x, u_prevs
+        self._steps += 1  # in place: ``steps`` shares this memory
+        self._latents = None
+        self._restart_due_copies()
+
     def _commit(
         self,
         x: torch.Tensor,
@@ -223,12 +255,23 @@ class LatentTracker:
         self.u_prevs = u.clone()[None] if self.copies == 1 else u.expand(self.copies, *u.shape).clone()
         self._steps += 1  # in place: ``steps`` shares this memory
         self._latents = None
-        if self.memory_frames:
-            due = self._ages() == 0  # (K, B): at the start of a new window
-            if due.any():
-                mask = torch.from_numpy(due).to(device)
-                self.x_prevs[mask] = 0.0
-                self.u_prevs[mask] = 0.0
+        self._restart_due_copies()
+
+    def _restart_due_copies(self) -> None:
+        """With a finite memory, restart (zero) the copies whose new window starts at the next step."""
+        if not self.memory_frames:
+            return
+        if self._steps.shape[0] == 1:
+            due = [copy for copy, age in enumerate(self._ages_of_one_env()) if age == 0]
+            if due:
+                self.x_prevs[due] = 0.0
+                self.u_prevs[due] = 0.0
+            return
+        due = self._ages() == 0  # (K, B): at the start of a new window
+        if due.any():
+            mask = torch.from_numpy(due).to(self.x_prevs.device)
+            self.x_prevs[mask] = 0.0
+            self.u_prevs[mask] = 0.0
 
     def _start(self, image: torch.Tensor) -> None:
         """Zero state for a new batch (the first step, or a change of batch size)."""
@@ -243,6 +286,9 @@ class LatentTracker:
         self.steps = torch.from_numpy(self._steps)
         self._envs = torch.arange(n, device=device)
         self._first_copy = torch.zeros(n, dtype=torch.long, device=device)
+        self._copy_index = [
+            torch.full((1,), copy, dtype=torch.long, device=device) for copy in range(self.copies)
+        ]
 
 
 def track_sequence(

@@ -42,6 +42,28 @@ def test_finite_memory_latent_holds_between_three_quarters_and_all_of_its_frames
     assert frames_seen(LatentTracker(FrameCounter()), 60)[-1] == [60.0]  # unbounded, for contrast
 
 
+@pytest.mark.parametrize(("memory_frames", "copies"), [(8, 4), (10, 3), (40, 4)])
+def test_one_env_and_a_batch_keep_the_same_copies_and_report_the_same_one(memory_frames, copies):
+    """A one-env tracker works out ages, the reported copy and the restarts in Python ints, a batch in NumPy:
+    the same numbers, over several cycles and a reset."""
+    single, batch = (
+        LatentTracker(FrameCounter(), memory_frames=memory_frames, copies=copies) for _ in range(2)
+    )
+    for step in range(3 * memory_frames + 5):
+        if step == memory_frames + 2:
+            single.reset()
+            batch.reset([0])
+        reports = []
+        for tracker, n in ((single, 1), (batch, 2)):
+            image, x_prevs, u_prevs, oldest = tracker.histories(position_image(torch.zeros(n, 2)))
+            latents = x_prevs + torch.tensor([1.0, 0.0])  # FrameCounter, every copy
+            x = latents[oldest, torch.arange(n)]
+            tracker.commit(x, torch.zeros(n, 2), latents=latents)
+            reports.append((oldest[0].item(), x[0].tolist(), tracker.x_prevs[:, 0].tolist()))
+        assert reports[0] == reports[1], step
+    assert batch.steps[1] == 3 * memory_frames + 5  # env 1 was never reset
+
+
 def test_reset_of_one_env_restarts_only_its_memory():
     tracker = LatentTracker(FrameCounter(), memory_frames=8, copies=4)
     frames_seen(tracker, 20, batch=2)
