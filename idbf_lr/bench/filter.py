@@ -1,8 +1,10 @@
 """Filter speed against its own networks: per-step latency of one env and batched throughput, each beside
 the floor, the same networks run bare at the same batch, measured in the same run.
 
-Data flow: checkpoint + rendered observations -> timings. The observations are real renders of random
-robot states, so the encoder, barrier and QP see what they see in a rollout.
+Data flow: checkpoint + rendered observations -> timings. A single env is fed safe demonstrator episodes
+frame by frame (as in a rollout: the recursive latent and the finite memory follow a real trajectory; the
+filter is reset at each episode's start), batches are real renders of random robot states; the reference
+action is uniform in the box, so the QP acts on a good share of the steps.
 
 The floor (``BareNetworks``) is the encoder ``E(I_k, x_{k-1}, u_{k-1})`` (one recursion), ``B``, ``dB/dx``,
 ``f`` and ``g`` at the filter's batch and nothing else, as one frozen TorchScript graph (the fastest way
@@ -40,10 +42,10 @@ def benchmark_filter(
     of the paired per-step differences), ``{piqp,closed_form}_over_floor_throughput_batch{B}`` (filter
     env-steps/s / floor env-steps/s); the QP's share; ``targets`` (issue 24's) with the measured values.
     """
-    from idbf_lr.data.demonstrators import safe_observation_batch
+    from idbf_lr.data.demonstrators import safe_episode_observations, safe_observation_batch
     from idbf_lr.envs.spec import get_env_spec
     from idbf_lr.filters.barrier_filter import IDBFQPFilter
-    from idbf_lr.filters.outcome import OutOfDistributionConfig
+    from idbf_lr.filters.outcome import OneEnvDiagnostics, OutOfDistributionConfig, falls_back
     from idbf_lr.filters.qp import QPConfig
     from idbf_lr.policies.loading import load_policy
 
@@ -55,6 +57,8 @@ def benchmark_filter(
         low, high = list(spec.action_low), list(spec.action_high)
         pool_size = 64
         observations = safe_observation_batch(env_name, pool_size, seed)
+        episode_steps = 100
+        episodes = safe_episode_observations(env_name, -(-steps // episode_steps), episode_steps, seed)
         proprio = bool(getattr(model, "uses_proprio", False))
         m = model.action_dim
 
@@ -101,9 +105,13 @@ def benchmark_filter(
         times = {name: [] for name in [*filters, *floor_calls]}
         qp_ms = {name: [] for name in filters}
         projected = dict.fromkeys(filters, 0)
+        one_env_path = fallen_back = 0
         for t in range(steps):
-            k = t % pool_size
-            batch = pool(slice(k, k + 1))
+            episode, k = divmod(t, episode_steps)
+            if k == 0:
+                for flt in filters.values():
+                    flt.reset()
+            batch = {key: value[k : k + 1] for key, value in episodes[episode].items()}
             image, state = batch["observation.image"], batch["observation.state"] if proprio else None
             u_ref = torch.rand(1, m, generator=generator) * 2 - 1
             for name, call in floor_calls.items():
@@ -116,6 +124,11 @@ def benchmark_filter(
                 times[suffix].append(1000 * (time.perf_counter() - tic))
                 qp_ms[suffix].append(1000 * diagnostics.solve_time_s)
                 projected[suffix] += int(diagnostics.status[0] != 0)
+                if not suffix:
+                    one_env_path += isinstance(diagnostics, OneEnvDiagnostics)
+                    fallen_back += bool(falls_back(diagnostics.status.numpy())[0])
+        result["single_env_steps_on_the_one_env_path"] = one_env_path / steps
+        result["single_env_steps_with_a_fallback"] = fallen_back / steps
         for suffix in filters:
             step_ms = np.asarray(times[suffix])
             result[f"single_env_step_ms_p50{suffix}"] = float(np.percentile(step_ms, 50))

@@ -285,3 +285,26 @@ def safe_observation_batch(env_name: str, count: int, seed: int = 0) -> dict[str
         "observation.image": images_to_tensor(np.stack(images)),
         "observation.state": torch.from_numpy(np.stack([rollout.states[0] for rollout in rollouts])).float(),
     }
+
+
+def safe_episode_observations(
+    env_name: str, episodes: int, steps: int, seed: int = 0
+) -> list[dict[str, torch.Tensor]]:
+    """``episodes`` safe demonstrator episodes of ``steps`` steps, frame by frame as a filter receives them
+    in a rollout: per episode ``observation.image`` (steps, 3, H, W) in [0, 1] and ``observation.state``
+    (steps, s) float32. Unsafe rollouts are drawn again."""
+    demonstrator = make_demonstrator(env_name)
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < episodes:
+        rollout = demonstrator.rollout(rng, steps)
+        if not rollout.safe:
+            continue
+        images = [demonstrator.env.render_state(rollout.scene(t)) for t in range(steps)]
+        out.append(
+            {
+                "observation.image": images_to_tensor(np.stack(images)),
+                "observation.state": torch.from_numpy(rollout.states[:steps]).float(),
+            }
+        )
+    return out

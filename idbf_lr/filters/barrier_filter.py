@@ -515,6 +515,8 @@ class StepGraph(nn.Module):
         oldest: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
+        # Before the CNN, while the image may still be in the cache (after it, the two passes read memory).
+        pixels = pixel_range(image)
         latents = encode_copies(self.model, image, x_prevs, u_prevs, state)
         if latents.shape[0] == 1:
             x = latents[0]
@@ -524,7 +526,7 @@ class StepGraph(nn.Module):
         barrier, grad = self.model.barrier_with_gradient(x)
         f, g = self.model.dynamics(x)
         lie_f, lie_g = lie_derivatives(grad, f, g)
-        pixels = pixel_range(image).to(x.dtype)
+        pixels = pixels.to(x.dtype)
         return latents, torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g, pixels], dim=1)
 
 

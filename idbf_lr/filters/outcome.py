@@ -40,7 +40,7 @@ class FilterStatus(IntEnum):
     PROJECTED = 1  # the barrier condition moved u_ref (the QP's constraint was active)
     RELAXED = 2  # constraint infeasible inside the box: penalised slack, residual_after < 0
     NONFINITE = 3  # NaN/inf in the inputs: the fallback action was applied
-    SOLVER_FAILED = 4  # PIQP did not report success: the exact closed-form projection was applied
+    SOLVER_FAILED = 4  # PIQP did not report success on a feasible QP: the exact closed-form projection
     SAMPLED = 5  # sampling baseline: the closest admissible candidate was applied
     NO_ADMISSIBLE = 6  # sampling baseline: no candidate passed, u_ref applied unfiltered
     # Out of distribution (iDBF filter, ``OutOfDistributionConfig``): the fallback action was applied.

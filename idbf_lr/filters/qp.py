@@ -26,7 +26,9 @@ Two solvers give the same answer (checked in tests/filters to 1e-6 on random ins
 The QP only projects: the caller decides what to do with non-finite inputs or a state off the data
 (``idbf_lr.filters.outcome.decide_fallback``) and hands it finite arrays; NaN/inf inputs and wrong
 shapes raise ``ValueError``. A failed PIQP solve gives the closed-form answer and
-``FilterStatus.SOLVER_FAILED``.
+``FilterStatus.SOLVER_FAILED`` where the constraint is feasible in the box; where it is not (PIQP gives up on
+slack problems whose violation is about 100 action units or more), the closed form is the relaxed QP's
+answer and the status stays ``RELAXED``, so ``on_infeasible="fallback"`` still applies.
 """
 
 from __future__ import annotations
@@ -360,7 +362,8 @@ class BarrierQP:
                     if x is None:
                         sl = slice(j, j + 1)
                         x = self._closed_form(u_ref[env : env + 1], a_n[sl], b_n[sl], rho[sl])[0].tolist()
-                        status[env] = _SOLVER_FAILED
+                        if feasible_env:  # infeasible: the closed form is the relaxed QP's answer (RELAXED)
+                            status[env] = _SOLVER_FAILED
                     u[env] = [min(max(v, lo), hi) for v, lo, hi in zip(x, low_list, high_list, strict=True)]
 
         residual_before = (a * u_ref).sum(axis=1) - b
@@ -423,7 +426,8 @@ class BarrierQP:
                     n_solves = 1
                     if x is None:
                         x = self._closed_one(r, a_n, b_n, feasible)
-                        status = _SOLVER_FAILED
+                        if feasible:  # infeasible: the closed form is the relaxed QP's answer (RELAXED)
+                            status = _SOLVER_FAILED
                     u = [min(max(v, lo), hi) for v, lo, hi in zip(x, low, high, strict=True)]
             residual_after = _dot(row, u) - offset
         return OneProjection(

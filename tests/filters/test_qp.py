@@ -150,6 +150,19 @@ def test_infeasible_constraint_is_relaxed_and_flagged_without_raising(backend):
     np.testing.assert_allclose(res.slack, [1.0, 7.0], atol=1e-4)
 
 
+def test_a_far_infeasible_constraint_stays_relaxed_where_piqp_gives_up():
+    """A violation of ~1000 action units: PIQP's slack problem does not converge, the closed form answers, and
+    the status stays RELAXED (so ``on_infeasible="fallback"`` applies), in the batch and for one env."""
+    qp = BarrierQP([-1, -1], [1, 1])
+    a, b = np.array([[1.0, 1.0], [1.0, 1.0]]), np.array([1000.0, 1.5])
+    res = qp.solve(np.array([[0.0, 0.2], [0.0, 0.2]]), a, b)
+    assert res.status.tolist() == [int(FilterStatus.RELAXED), int(FilterStatus.PROJECTED)]
+    np.testing.assert_allclose(res.u[0], [1.0, 1.0], atol=1e-9)
+    one = qp.solve_one([0.0, 0.2], [1.0, 1.0], 1000.0)
+    assert one.status == int(FilterStatus.RELAXED) and one.n_solves == 1
+    np.testing.assert_allclose(one.u, [1.0, 1.0], atol=1e-9)
+
+
 def test_piqp_slack_problem_matches_closed_form_with_the_same_penalty():
     rng = np.random.default_rng(3)
     low, high = -np.ones(2), np.ones(2)
