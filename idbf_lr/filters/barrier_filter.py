@@ -55,6 +55,7 @@ from torch import nn
 
 from idbf_lr.certificate.lie import ClassK, evaluate_lie_derivatives, lie_derivatives, qp_constraint
 from idbf_lr.certificate.protocol import LatentBarrierModel
+from idbf_lr.filters.conversions import as_float64_numpy, tensor_of_floats
 from idbf_lr.filters.latent import LatentTracker
 from idbf_lr.filters.outcome import (
     FallbackConfig,
@@ -73,16 +74,6 @@ from idbf_lr.filters.qp import BarrierQP, QPConfig
 
 if TYPE_CHECKING:
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
-
-
-def as_float64_numpy(t: torch.Tensor) -> np.ndarray:
-    """``t`` as a new float64 NumPy array: one NumPy conversion for a CPU tensor of a dtype NumPy knows."""
-    if t.device.type == "cpu" and t.dtype in _NUMPY_FLOATS:
-        return t.detach().numpy().astype(np.float64)
-    return t.detach().to("cpu", torch.float64).numpy()
-
-
-_NUMPY_FLOATS = (torch.float32, torch.float64, torch.float16)
 
 
 @dataclass(frozen=True)
@@ -379,7 +370,7 @@ class IDBFQPFilter:
         if projection.status == _RELAXED and not self._relax:
             return None
         u = projection.u
-        u_out = torch.tensor([u], dtype=u_ref.dtype, device=u_ref.device)
+        u_out = tensor_of_floats([u], u_ref.dtype, u_ref.device)
         self.latent.commit_floats(run.latents, run.packed[:, :d], [u])
         intervention = 0.0
         for ui, ri, half in zip(u, r, self._half_range, strict=True):  # normalised_intervention's sum

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from idbf_lr.certificate.protocol import LatentEncoder
+from idbf_lr.filters.conversions import tensor_of_floats
 
 
 class LatentTracker:
@@ -223,9 +224,9 @@ class LatentTracker:
         dtype, device = self.x_prevs.dtype, self.x_prevs.device
         if torch.is_inference_mode_enabled():  # the state is updated in place later: no inference tensors
             with torch.inference_mode(False):
-                u_prevs = torch.tensor([u_applied] * self.copies, dtype=dtype, device=device)
+                u_prevs = tensor_of_floats([u_applied] * self.copies, dtype, device)
         else:
-            u_prevs = torch.tensor([u_applied] * self.copies, dtype=dtype, device=device)
+            u_prevs = tensor_of_floats([u_applied] * self.copies, dtype, device)
         self.x_prevs, self.x_prev, self.u_prevs = latents, x, u_prevs
         self._steps += 1  # in place: ``steps`` shares this memory
         self._latents = None

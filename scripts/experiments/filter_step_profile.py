@@ -30,7 +30,7 @@ import torch
 from idbf_lr import IDBFQPFilter, StepGraph, TracedFilterStep, load_policy
 from idbf_lr.data.demonstrators import safe_observation_batch
 from idbf_lr.filters.bare_networks import floor_call
-from idbf_lr.filters.barrier_filter import as_float64_numpy
+from idbf_lr.filters.conversions import as_float64_numpy
 from idbf_lr.filters.outcome import (
     FilterDiagnostics,
     OneEnvDiagnostics,
