@@ -34,9 +34,10 @@ alternatives and the pieces of a step (docs/BENCHMARKS.md).
 
 After the networks a step is NumPy on ``(B,)`` arrays; an all-finite step without an image unlike the data
 skips the fallback masks and, where no env is below the barrier floor or infeasible, ``decide_fallback``. A
-single env whose step needs none of them is answered in Python floats with the same numbers
-(``_filter_one_env``, ``BarrierQP.solve_one``, ``OneEnvDiagnostics``): at one env, each NumPy or torch call
-right after the networks costs 5-20 us, and a dozen of them cost more than the QP.
+single env whose step is finite and like the data is answered in Python floats with the same numbers
+(``_filter_one_env``, ``BarrierQP.solve_one``, ``OneEnvDiagnostics``; a fallback on B through the same
+``decide_fallback``): at one env, each NumPy or torch call right after the networks costs 5-20 us, and a
+dozen of them cost more than the QP.
 """
 
 from __future__ import annotations
@@ -257,7 +258,7 @@ class IDBFQPFilter:
         # encoder saw a cleaned image and they get the fallback) and says whether an image is unlike the data
         # (``outcome.pixels_unlike_data``). A dozen torch ops on (1,) tensors cost more than the QP, so
         # everything after the networks is NumPy, an all-finite step skips the masks, and a single env
-        # whose step needs no mask at all is answered in Python floats (``_filter_one_env``).
+        # whose step is finite and like the data is answered in Python floats (``_filter_one_env``).
         image = self.checked_image(batch)
         state = self.latent.observed_state(batch)
         run = self._run_graph(image, state)
@@ -350,10 +351,11 @@ class IDBFQPFilter:
     def _filter_one_env(
         self, run: GraphRun, u_ref: torch.Tensor, start: float
     ) -> tuple[torch.Tensor, FilterDiagnostics] | None:
-        """``filter`` for one env in Python floats, for a step that needs no mask and no fallback decision:
-        all finite, the image like the data, B at or above the floor, the QP not relaxed where that falls
-        back; ``None`` for any other step (``filter`` then takes the NumPy path, whose numbers these equal:
-        the same float64 operations in the same order, tests/filters/test_one_env_path.py)."""
+        """``filter`` for one env in Python floats, for a step that needs no mask: all finite, the image like
+        the data; ``None`` for any other step (``filter`` then takes the NumPy path). A fallback on B (below
+        the floor, infeasible) is decided by the same ``decide_fallback`` and ``fallback_action`` on
+        one-element arrays. The numbers equal the NumPy path's: the same float64 operations in the same
+        order (tests/filters/test_one_env_path.py)."""
         d, m = self._latent_dim, self.qp.action_dim
         if u_ref.shape != (1, m):
             return None
@@ -361,15 +363,13 @@ class IDBFQPFilter:
         if not math.isfinite(sum(row) + sum(r)) or pixels_unlike_data(row[-2], row[-1], self._image_bounds):
             return None
         barrier = row[d]
-        if barrier < self.settings.barrier_floor:
-            return None
         a, b = qp_constraint(barrier, row[d + 1], row[d + 2 : d + 2 + m], self.class_k)
         tic = time.perf_counter()
         projection = self.qp.solve_one(r, a, b)
         solve_time_s = time.perf_counter() - tic
-        if projection.status == _RELAXED and not self._relax:
-            return None
-        u = projection.u
+        u, status, residual_after = projection.u, projection.status, projection.residual_after
+        if barrier < self.settings.barrier_floor or (status == _RELAXED and not self._relax):
+            status, u, residual_after = self._one_env_fallback(status, barrier, r, a, b, u, residual_after)
         u_out = tensor_of_floats([u], u_ref.dtype, u_ref.device)
         self.latent.commit_floats(run.latents, run.packed[:, :d], [u])
         intervention = 0.0
@@ -380,15 +380,47 @@ class IDBFQPFilter:
             u_ref=r,
             u=u,
             intervention=intervention,
-            status=projection.status,
+            status=status,
             step_time_s=time.perf_counter() - start,
             solve_time_s=solve_time_s,
             barrier=barrier,
             residual_before=projection.residual_before,
-            residual_after=projection.residual_after,
+            residual_after=residual_after,
             slack=projection.slack,
         )
         return u_out, diagnostics
+
+    def _one_env_fallback(
+        self,
+        status: int,
+        barrier: float,
+        r: list[float],
+        a: list[float],
+        b: float,
+        u: list[float],
+        residual_after: float,
+    ) -> tuple[int, list[float], float]:
+        """The NumPy path's fallback decision for one finite env (``decide_fallback``, ``fallback_action``
+        on one-element arrays): ``(status, u, residual_after)``, the QP's where no fallback applies."""
+        no = np.zeros(1, dtype=bool)
+        settled = self.latent.steps.numpy() >= self.settle_steps
+        decided = decide_fallback(
+            np.array([status]), no, no, np.array([barrier]), settled, self.ood, self.settings.barrier_floor
+        )
+        if not falls_back(decided)[0]:
+            return int(decided[0]), u, residual_after
+        u_prev = self.latent.u_prev
+        u = fallback_action(
+            np.array([r]),
+            self.qp.low,
+            self.qp.high,
+            self.fallback,
+            None if u_prev is None else as_float64_numpy(u_prev),
+        )[0].tolist()
+        residual = 0.0
+        for ai, ui in zip(a, u, strict=True):  # (a * u).sum(axis=1) of the NumPy path, in order
+            residual += ai * ui
+        return int(decided[0]), u, residual - b
 
     def _run_graph(self, image: torch.Tensor, state: torch.Tensor | None) -> GraphRun | None:
         """One call of the traced graph on ``image`` and the tracker's histories; ``None`` without a traced

@@ -1,27 +1,25 @@
 """A single env's step in Python floats (``IDBFQPFilter._filter_one_env``) gives the NumPy path's numbers, field
-by field and bit for bit, and leaves every step it cannot answer to the NumPy path."""
+by field and bit for bit, fallbacks on B included, and leaves NaN/inf and unlike-data steps to the NumPy path."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import pytest
 import torch
 
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
-from idbf_lr.filters.outcome import FilterStatus, OneEnvDiagnostics, OutOfDistributionConfig
+from idbf_lr.filters.outcome import FallbackConfig, FilterStatus, OneEnvDiagnostics, OutOfDistributionConfig
 from idbf_lr.filters.qp import QPConfig
 from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
 from tests.tiny_models import tiny_idbf_config
 
-QP_STATUSES = {
-    int(s)
-    for s in (
-        FilterStatus.UNCHANGED,
-        FilterStatus.CLAMPED,
-        FilterStatus.PROJECTED,
-        FilterStatus.RELAXED,
-        FilterStatus.SOLVER_FAILED,  # PIQP gave up (b0 = 1e3 below): the closed form's answer
-    )
-}
+S = FilterStatus
+NO_FLOOR = OutOfDistributionConfig(barrier_floor=-float("inf"))
+# A backend, or the PIQP backend with this fallback.
+HELD = FallbackConfig(mode="constant", action=(float("nan"), 0.25))
+REFERENCE = FallbackConfig(mode="reference_clipped")
+MASKED = {int(FilterStatus.NONFINITE), int(FilterStatus.OOD_OBSERVATION)}  # the NumPy path's masks
 FIELDS = ("u_ref", "u", "intervention", "status", "barrier", "residual_before", "residual_after", "slack")
 
 
@@ -46,18 +44,27 @@ def observations(steps: int, seed: int) -> list[tuple[torch.Tensor, torch.Tensor
 
 
 @pytest.mark.parametrize(
-    ("b0", "memory_frames", "ood", "backend", "min_one_env_steps"),
+    ("b0", "memory_frames", "ood", "backend", "min_one_env_steps", "one_env_codes"),
     [
-        (0.0, 0, OutOfDistributionConfig(barrier_floor=-float("inf")), "piqp", 10),
-        (10.0, 0, OutOfDistributionConfig(barrier_floor=-float("inf"), on_infeasible="relax"), "piqp", 10),
-        (10.0, 8, OutOfDistributionConfig(on_infeasible="relax", settle_steps=3), "piqp", 1),
-        (1e3, 0, OutOfDistributionConfig(barrier_floor=-float("inf")), "piqp", 0),  # infeasible: fallback
-        (1e3, 0, OutOfDistributionConfig.off(), "closed_form", 10),  # infeasible: relaxed
-        (10.0, 8, OutOfDistributionConfig(on_infeasible="relax", settle_steps=0), "closed_form", 1),
+        (0.0, 0, NO_FLOOR, "piqp", 10, (S.UNCHANGED, S.CLAMPED)),
+        (0.4, 0, replace(NO_FLOOR, on_infeasible="relax"), "piqp", 10, (S.UNCHANGED, S.PROJECTED, S.CLAMPED)),
+        (10.0, 8, OutOfDistributionConfig(on_infeasible="relax", settle_steps=3), "piqp", 1, (S.RELAXED,)),
+        (1e3, 0, NO_FLOOR, "piqp", 10, (S.INFEASIBLE,)),  # PIQP gives up; the fallback still applies
+        (1e3, 0, replace(NO_FLOOR, settle_steps=0), HELD, 10, (S.INFEASIBLE,)),  # holds u_prev's dim 0
+        (1e3, 0, replace(NO_FLOOR, settle_steps=0), REFERENCE, 10, (S.INFEASIBLE,)),
+        (1e3, 0, OutOfDistributionConfig.off(), "closed_form", 10, (S.RELAXED,)),
+        (
+            10.0,
+            8,
+            OutOfDistributionConfig(on_infeasible="relax", settle_steps=0),
+            "closed_form",
+            1,
+            (S.BELOW_FLOOR,),
+        ),
     ],
 )
 def test_the_one_env_path_equals_the_numpy_path_over_a_rollout(
-    b0, memory_frames, ood, backend, min_one_env_steps
+    b0, memory_frames, ood, backend, min_one_env_steps, one_env_codes
 ):
     torch.manual_seed(0)
     config = tiny_idbf_config(conv_channels=(4, 8), encoder_prior="dynamics", proprio_state_indices=(1,))
@@ -71,27 +78,36 @@ def test_the_one_env_path_equals_the_numpy_path_over_a_rollout(
         ood = OutOfDistributionConfig(
             barrier_floor=sorted(barriers)[8], on_infeasible=ood.on_infeasible, settle_steps=ood.settle_steps
         )
+    fallback = backend if isinstance(backend, FallbackConfig) else None
+    qp_config = QPConfig("piqp" if fallback else backend)
     filters = [
         IDBFQPFilter(
-            model, [-1, -1], [1, 1], b0=b0, memory_frames=memory_frames, ood=ood, qp_config=QPConfig(backend)
+            model,
+            [-1, -1],
+            [1, 1],
+            b0=b0,
+            memory_frames=memory_frames,
+            ood=ood,
+            qp_config=qp_config,
+            fallback=fallback,
         )
         for _ in range(2)
     ]
     filters[1].one_env_path = False
-    one_env_steps, statuses = 0, set()
+    one_env_steps, statuses, one_env_statuses = 0, set(), set()
     for step, (image, state, u_ref) in enumerate(observations(16, seed=1)):
         if step == 10:
             for f in filters:
                 f.reset()
         batch = {"observation.image": image, "observation.state": state}
         (u_one, d_one), (u_numpy, d_numpy) = (f.filter(batch, u_ref) for f in filters)
-        status, barrier = int(d_numpy.status[0]), float(d_numpy.barrier[0])
-        answerable = status in QP_STATUSES and barrier >= filters[0].settings.barrier_floor
-        if status == int(FilterStatus.RELAXED) and ood.on_infeasible == "fallback":
-            answerable = False  # relaxed only because the env has not settled: the NumPy path decides
+        status = int(d_numpy.status[0])
+        answerable = status not in MASKED  # a fallback on B is decided inside the one-env path
         assert isinstance(d_one, OneEnvDiagnostics) == answerable, (step, status)
         assert not isinstance(d_numpy, OneEnvDiagnostics)
         one_env_steps += answerable
+        if answerable:
+            one_env_statuses.add(status)
         assert u_one.dtype == u_numpy.dtype and torch.equal(u_one, u_numpy)
         for name in FIELDS:
             one, numpy = getattr(d_one, name), getattr(d_numpy, name)
@@ -105,7 +121,7 @@ def test_the_one_env_path_equals_the_numpy_path_over_a_rollout(
         ):
             assert torch.equal(a, b)
         assert torch.equal(filters[0].latent.steps, filters[1].latent.steps)
-    assert one_env_steps >= min_one_env_steps
+    assert one_env_steps >= min_one_env_steps and {int(c) for c in one_env_codes} <= one_env_statuses
     assert int(FilterStatus.NONFINITE) in statuses
     assert (int(FilterStatus.OOD_OBSERVATION) in statuses) == (ood.image_range is not None)
 
