@@ -159,10 +159,12 @@ def make_idbf_filter(model: LatentBarrierModel, config: SafetyFilteredConfig) ->
 
 
 class GraphRun(NamedTuple):
-    """One call of ``TracedFilterStep.packed_histories``: ``latents (K, B, d)``, ``packed (B, d + 4 + m)`` and
-    its ``inputs`` (image, histories, oldest copy, state), for a rerun on a cleaned image."""
+    """One call of ``TracedFilterStep.packed_histories``: ``latents (K, B, d)``, the reported ``x (B, d)``,
+    ``packed (B, d + 4 + m)`` and its ``inputs`` (image, histories, oldest copy, state), for a rerun on a
+    cleaned image."""
 
     latents: torch.Tensor
+    x: torch.Tensor
     packed: torch.Tensor
     inputs: tuple
 
@@ -371,7 +373,7 @@ class IDBFQPFilter:
         if barrier < self.settings.barrier_floor or (status == _RELAXED and not self._relax):
             status, u, residual_after = self._one_env_fallback(status, barrier, r, a, b, u, residual_after)
         u_out = tensor_of_floats([u], u_ref.dtype, u_ref.device)
-        self.latent.commit_floats(run.latents, run.packed[:, :d], [u])
+        self.latent.commit_floats(run.latents, run.x, [u])
         intervention = 0.0
         for ui, ri, half in zip(u, r, self._half_range, strict=True):  # normalised_intervention's sum
             q = (ui - ri) / half
@@ -432,12 +434,12 @@ class IDBFQPFilter:
             state = state.to(device=image.device, dtype=image.dtype)
         inputs = (image, x_prevs, u_prevs, oldest, state)
         try:
-            latents, packed = self.traced_step.packed_histories(*inputs)
+            latents, x, packed = self.traced_step.packed_histories(*inputs)
         except TracingError as error:  # a model TorchScript cannot trace: stay eager from now on
             logging.warning("IDBFQPFilter: tracing failed (%s); running the eager model", error)
             self.traced_step = None
             return None
-        return GraphRun(latents, packed, inputs)
+        return GraphRun(latents, x, packed, inputs)
 
     def _evaluate_networks(
         self, image: torch.Tensor, state: torch.Tensor | None, run: GraphRun | None
@@ -447,14 +449,14 @@ class IDBFQPFilter:
         pixel range that of ``image`` as given: from the traced graph's ``run`` where there is one, else
         eager PyTorch."""
         if run is not None:
-            latents, packed = run.latents, run.packed
+            latents, x, packed = run.latents, run.x, run.packed
             values = as_float64_numpy(packed)
             if not np.isfinite(values[:, -2:]).all():  # NaN/inf pixels: encode the cleaned image
                 image, *rest = run.inputs
                 clean = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
-                latents, packed = self.traced_step.packed_histories(clean, *rest)
+                latents, x, packed = self.traced_step.packed_histories(clean, *rest)
                 values = np.concatenate([as_float64_numpy(packed)[:, :-2], values[:, -2:]], axis=1)
-            return packed[:, : self._latent_dim], latents, values
+            return x, latents, values
         pixels = pixel_range(image)
         if not torch.isfinite(pixels).all():  # keep the encoder's input sane
             image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
@@ -517,11 +519,11 @@ def encode_copies(
 
 class StepGraph(nn.Module):
     """One filter step's networks: ``(image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m), oldest (B,)
-    int64[, state (B, s)]) -> (latents (K, B, d), packed (B, d + 4 + m))``.
+    int64[, state (B, s)]) -> (latents (K, B, d), x (B, d), packed (B, d + 4 + m))``.
 
     ``latents = encode_copies(...)`` for the ``K`` copies of a ``LatentTracker`` (one CNN pass
     through ``encode_histories`` when the model has it; ``K = 1``: one ``encode``), ``x[b] =
-    latents[oldest[b], b]`` the reported copy, and ``packed = [x | B(x) | dB/dx f | dB/dx g | pixel min | pixel max]``
+    latents[oldest[b], b]`` the reported copy (returned on its own too, for the tracker to keep), and ``packed = [x | B(x) | dB/dx f | dB/dx g | pixel min | pixel max]``
     with ``pixel_range(image)`` of the image as given, so the filter moves everything to NumPy in
     one conversion. ``state``: the raw observed state, for an encoder with proprioception.
     """
@@ -537,7 +539,7 @@ class StepGraph(nn.Module):
         u_prevs: torch.Tensor,
         oldest: torch.Tensor,
         state: torch.Tensor | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         # Before the CNN, while the image may still be in the cache (after it, the two passes read memory).
         pixels = pixel_range(image)
         latents = encode_copies(self.model, image, x_prevs, u_prevs, state)
@@ -550,7 +552,7 @@ class StepGraph(nn.Module):
         f, g = self.model.dynamics(x)
         lie_f, lie_g = lie_derivatives(grad, f, g)
         pixels = pixels.to(x.dtype)
-        return latents, torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g, pixels], dim=1)
+        return latents, x, torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g, pixels], dim=1)
 
 
 class TracedFilterStep:
@@ -622,7 +624,7 @@ class TracedFilterStep:
         """``[x | B | dB/dx f | dB/dx g | finite | 0]`` as one ``(B, d + 4 + m)`` tensor, from one
         recursion: ``x_prev (B, d)``, ``u_prev (B, m)``."""
         oldest = torch.zeros(image.shape[0], dtype=torch.long, device=image.device)
-        return self.packed_histories(image, x_prev[None], u_prev[None], oldest, state)[1]
+        return self.packed_histories(image, x_prev[None], u_prev[None], oldest, state)[2]
 
     def packed_histories(
         self,
@@ -632,8 +634,8 @@ class TracedFilterStep:
         oldest: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``StepGraph``'s ``(latents (K, B, d), packed (B, d + 4 + m))`` from ``K`` copies of the recursion;
-        ``latents`` is the graph's own output, for the tracker to keep."""
+        """``StepGraph``'s ``(latents (K, B, d), x (B, d), packed (B, d + 4 + m))`` from ``K`` copies of the
+        recursion; ``latents`` and ``x`` are the graph's own outputs, for the tracker to keep."""
         versions = self._weight_versions()
         if versions != self._versions:  # weights changed in place: the frozen copies are stale
             self._graphs.clear()
@@ -665,12 +667,16 @@ class TracedFilterStep:
                 graph = self._trace(inputs)
             except (RuntimeError, TypeError) as error:
                 raise TracingError(str(error).splitlines()[0] if str(error) else repr(error)) from error
-            latents, packed = graph(*inputs)
+            latents, x, packed = graph(*inputs)
         width = x_prevs.shape[2] + 4 + u_prevs.shape[2]
-        if packed.shape != (image.shape[0], width) or latents.shape != x_prevs.shape:
+        if (
+            packed.shape != (image.shape[0], width)
+            or latents.shape != x_prevs.shape
+            or x.shape != x_prevs.shape[1:]
+        ):
             raise ValueError(
-                f"traced step returned shapes {tuple(latents.shape)}, {tuple(packed.shape)}, expected "
-                f"{tuple(x_prevs.shape)}, ({image.shape[0]}, {width})"
+                f"traced step returned shapes {tuple(latents.shape)}, {tuple(x.shape)}, {tuple(packed.shape)}, "
+                f"expected {tuple(x_prevs.shape)}, {tuple(x_prevs.shape[1:])}, ({image.shape[0]}, {width})"
             )
         return graph
 

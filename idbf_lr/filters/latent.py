@@ -228,7 +228,10 @@ class LatentTracker:
         else:
             u_prevs = tensor_of_floats([u_applied] * self.copies, dtype, device)
         self.x_prevs, self.x_prev, self.u_prevs = latents, x, u_prevs
-        self._steps += 1  # in place: ``steps`` shares this memory
+        if self._steps.shape[0] == 1:  # in place: ``steps`` shares this memory (``+=`` costs 3x this)
+            self._steps[0] = self._steps.item() + 1
+        else:
+            self._steps += 1
         self._latents = None
         self._restart_due_copies()
 

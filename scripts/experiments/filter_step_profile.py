@@ -5,11 +5,11 @@
    g): eagerly, as the frozen TorchScript graph `TracedFilterStep` builds, (with `--export`) as
    `torch.export`'s module and (with `--compile`) under `torch.compile`; beside the bare-network floor of `idbf-lr bench filter`
    (one recursion, and the memory's K copies).
-3. The pieces of the step around the graph, each timed alone on the inputs of a real step: the image
-   check, the tracker's inputs, the weight-version check, the NumPy path's conversion, QP, fallback decision
-   and diagnostics, the one-env path's float conversion, QP and diagnostics, and the commit; then the whole
-   step (which takes the one-env path where it can), so "the rest" is what none of them accounts for. The
-   two paths' pieces overlap, so "the rest" is only a guide.
+3. The pieces of a one-env step around the graph (the one-env path, ``IDBFQPFilter._filter_one_env``),
+   each timed alone on the inputs of a real step: the image check, the tracker's inputs, the weight-version
+   check, the conversion to floats, the QP, the action tensor and the commit, the diagnostics; then the
+   whole step, so "the rest" is what none of them accounts for (Python between them). Timed alone, each
+   piece runs with warm caches, which a real step does not give it.
 4. B + dB/dx by autograd vs in closed form, and the K-head `EnsembleLinear` layer against the two
    formulations it replaced (broadcasting matmul, einsum) at batch 1, 64, 1024 and 5800.
 
@@ -30,13 +30,9 @@ import torch
 from idbf_lr import IDBFQPFilter, StepGraph, TracedFilterStep, load_policy
 from idbf_lr.data.demonstrators import safe_observation_batch
 from idbf_lr.filters.bare_networks import floor_call
-from idbf_lr.filters.conversions import as_float64_numpy
+from idbf_lr.filters.conversions import as_float64_numpy, tensor_of_floats
 from idbf_lr.filters.outcome import (
-    FilterDiagnostics,
     OneEnvDiagnostics,
-    decide_fallback,
-    falls_back,
-    normalised_intervention,
 )
 
 parser = argparse.ArgumentParser()
@@ -135,14 +131,14 @@ batches = [{"observation.image": pool[i][None], "observation.state": states[i][N
 u_refs = [torch.rand(1, m, generator=generator) * 2 - 1 for _ in range(64)]
 flt.filter(batches[0], u_refs[0])
 image, xs, us, old = flt.latent.histories(pool[:1])
-latents, packed = flt.traced_step.packed_histories(image, xs, us, old, state_at(0))
+latents, x_step, packed = flt.traced_step.packed_histories(image, xs, us, old, state_at(0))
 values = as_float64_numpy(packed)
 barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 : d + 2 + m]
 u_ref_np = as_float64_numpy(u_refs[0])
 a, b = lie_g, -(lie_f + flt.class_k(barrier))
 projection = flt.qp.solve(u_ref_np, a, b, checked=True)
-no = np.zeros(1, dtype=bool)
 row, a_row, b_row = u_ref_np[0].tolist(), a[0].tolist(), float(b[0])
+u_row = projection.u[0].tolist()
 pieces = {
     "whole filter step": lambda i: flt.filter(batches[i % 64], u_refs[i % 64]),
     "its traced graph alone": lambda i: flt.traced_step.packed_histories(
@@ -154,32 +150,13 @@ pieces = {
         flt.latent.histories(image),
     ),
     "weight-version check": lambda i: flt.traced_step.weights_changed(),
-    "packed -> float64 NumPy": lambda i: as_float64_numpy(packed),
-    "finite check (NumPy)": lambda i: bool(np.isfinite(values).all() and np.isfinite(u_ref_np).all()),
-    "BarrierQP.solve (one env, NumPy path)": lambda i: flt.qp.solve(u_ref_np, a, b, checked=True),
-    "one-env path: packed + u_ref to floats": lambda i: (packed.tolist(), u_refs[i % 64].tolist()),
-    "one-env path: BarrierQP.solve_one": lambda i: flt.qp.solve_one(row, a_row, b_row),
-    "one-env path: OneEnvDiagnostics": lambda i: OneEnvDiagnostics(
-        row, row, 0.0, 0, 0.0, 0.0, b_row, 0.0, 0.0, 0.0
+    "packed + u_ref to floats": lambda i: (packed.tolist(), u_refs[i % 64].tolist()),
+    "BarrierQP.solve_one": lambda i: flt.qp.solve_one(row, a_row, b_row),
+    "u to a tensor + LatentTracker.commit_floats": lambda i: (
+        tensor_of_floats([u_row], torch.float32, torch.device("cpu")),
+        flt.latent.commit_floats(latents, x_step, [u_row]),
     ),
-    "decide_fallback + falls_back": lambda i: falls_back(
-        decide_fallback(projection.status, no, no, barrier, ~no, flt.ood, flt.settings.barrier_floor)
-    ),
-    "u to torch + commit": lambda i: flt.latent.commit(
-        packed[:, :d], torch.from_numpy(projection.u).float(), None, latents
-    ),
-    "diagnostics": lambda i: FilterDiagnostics(
-        u_ref=torch.from_numpy(u_ref_np),
-        u=torch.from_numpy(projection.u),
-        intervention=torch.from_numpy(
-            normalised_intervention(projection.u, u_ref_np, flt.qp.low, flt.qp.high)
-        ),
-        status=torch.from_numpy(projection.status),
-        barrier=torch.from_numpy(barrier.copy()),
-        residual_before=torch.from_numpy(projection.residual_before),
-        residual_after=torch.from_numpy(projection.residual_after),
-        slack=torch.from_numpy(projection.slack),
-    ),
+    "OneEnvDiagnostics": lambda i: OneEnvDiagnostics(row, u_row, 0.0, 0, 0.0, 0.0, b_row, 0.0, 0.0, 0.0),
 }
 p50 = interleaved_p50_ms(pieces)
 p50["the rest (whole step - graph - the pieces)"] = p50["whole filter step"] - sum(
