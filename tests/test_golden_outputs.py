@@ -27,6 +27,7 @@ from idbf_lr import (
     images_to_tensor,
     load_policy,
 )
+from idbf_lr.filters.outcome import OneEnvDiagnostics
 
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN = np.load(REPO / "tests" / "golden" / "shipped_outputs.npz")
@@ -87,6 +88,47 @@ def test_shipped_filter_with_its_fallback_on_is_unchanged(env, barrier_floor):
         np.testing.assert_allclose(u.numpy(), GOLDEN[tag.format("u")][t], atol=TOL, rtol=0)
         np.testing.assert_allclose(diagnostics.barrier.numpy(), GOLDEN[tag.format("B")][t], atol=TOL, rtol=0)
         np.testing.assert_array_equal(diagnostics.status.numpy(), GOLDEN[tag.format("status")][t])
+
+
+def test_shipped_filter_one_env_at_a_time_gives_the_recorded_batch(env):
+    """Each recorded env alone (batch 1: the one-env path in Python floats) gives its column of the recording,
+    with the fallback on and off. The networks at batch 1 differ from batch 2 by ~1e-6 in B, which the QP can
+    turn into ~5e-5 in u (driving), hence u to 1e-4; the one-env path itself equals the NumPy path bit for bit
+    (tests/filters/test_one_env_path.py)."""
+    images, states, u_ref = faulty_inputs(env)
+    tag = f"{env}_fallback_floor0.3_{{}}"
+    for column in range(images.shape[1]):
+        flt = fallback_filter(env, 0.3)
+        for t in range(STEPS):
+            batch = {
+                "observation.image": images[t][column : column + 1],
+                "observation.state": states[t][column : column + 1],
+            }
+            u, diagnostics = flt.filter(batch, u_ref[t][column : column + 1])
+            np.testing.assert_allclose(
+                u.numpy(), GOLDEN[tag.format("u")][t][column : column + 1], atol=1e-4, rtol=0
+            )
+            np.testing.assert_array_equal(
+                diagnostics.status.numpy(), GOLDEN[tag.format("status")][t][column : column + 1]
+            )
+    idbf = shipped(env, "idbf").policy
+    images, u_ref, states = observations(env), torch.from_numpy(GOLDEN[f"{env}_u_ref"]), states_by_step(env)
+    tag = f"{env}_filter_{{}}_trace1"
+    for column in range(images.shape[1]):
+        flt = IDBFQPFilter(idbf, [-1, -1], [1, 1], ood=OutOfDistributionConfig.off())
+        for t in range(STEPS):
+            batch = {
+                "observation.image": images[t][column : column + 1],
+                "observation.state": states[t][column : column + 1],
+            }
+            u, diagnostics = flt.filter(batch, u_ref[t][column : column + 1])
+            assert isinstance(diagnostics, OneEnvDiagnostics)
+            np.testing.assert_allclose(
+                u.numpy(), GOLDEN[tag.format("u")][t][column : column + 1], atol=1e-4, rtol=0
+            )
+            np.testing.assert_allclose(
+                diagnostics.barrier.numpy(), GOLDEN[tag.format("B")][t][column : column + 1], atol=TOL, rtol=0
+            )
 
 
 @pytest.mark.parametrize("trace", [True, False])
