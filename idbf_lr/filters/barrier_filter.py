@@ -160,7 +160,7 @@ def make_idbf_filter(model: LatentBarrierModel, config: SafetyFilteredConfig) ->
 
 class GraphRun(NamedTuple):
     """One call of ``TracedFilterStep.packed_histories``: ``latents (K, B, d)``, the reported ``x (B, d)``,
-    ``packed (B, d + 4 + m)`` and its ``inputs`` (image, histories, oldest copy, state), for a rerun on a
+    ``packed (B, d + 5 + m)`` and its ``inputs`` (image, histories, oldest copy, state), for a rerun on a
     cleaned image."""
 
     latents: torch.Tensor
@@ -225,7 +225,8 @@ class IDBFQPFilter:
         self.networks = (model,) if isinstance(model, torch.nn.Module) else ()
         self._image_shape = tuple(getattr(model, "image_shape", ()) or ())
         self._latent_dim = int(model.latent_dim)
-        self._image_bounds = image_check_bounds(self.ood)
+        # float32 bounds: the pixel range is float32, so comparing in float64 gives float32's answers
+        self._image_bounds = tuple(float(np.float32(bound)) for bound in image_check_bounds(self.ood))
         self._relax = self.ood.on_infeasible != "fallback"
         self._half_range = (0.5 * (self.qp.high - self.qp.low)).tolist()
         # A single env in Python floats: the same numbers as NumPy for fewer than 8 action dims.
@@ -255,13 +256,18 @@ class IDBFQPFilter:
         ``u`` has ``u_ref``'s dtype and device. Never raises on NaN/inf values (they get the fallback).
         """
         start = time.perf_counter()
-        # 1.-2. The image and the networks: ``values = [x | B | dB/dx f | dB/dx g | pixel min | pixel max]``
-        # (B, d + 4 + m) as float64 NumPy: the pixel range is NaN/inf exactly where a pixel is (those envs'
+        # 1.-2. The image and the networks: ``values = [x | B | dB/dx f | dB/dx g | pixel min, max, max - min]``
+        # (B, d + 5 + m) as float64 NumPy: the pixel range is NaN/inf exactly where a pixel is (those envs'
         # encoder saw a cleaned image and they get the fallback) and says whether an image is unlike the data
         # (``outcome.pixels_unlike_data``). A dozen torch ops on (1,) tensors cost more than the QP, so
         # everything after the networks is NumPy, an all-finite step skips the masks, and a single env
         # whose step is finite and like the data is answered in Python floats (``_filter_one_env``).
         image = self.checked_image(batch)
+        if u_ref.shape != (image.shape[0], self.qp.action_dim):
+            raise ValueError(
+                f"u_ref must have shape (B, m) = ({image.shape[0]}, {self.qp.action_dim}) for this batch, "
+                f"got {tuple(u_ref.shape)}"
+            )
         state = self.latent.observed_state(batch)
         run = self._run_graph(image, state)
         if run is not None and self.one_env_path and run.packed.shape[0] == 1:
@@ -273,9 +279,9 @@ class IDBFQPFilter:
         barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 : d + 2 + m]
         u_ref_np = as_float64_numpy(u_ref)
         all_finite = bool(np.isfinite(values).all() and np.isfinite(u_ref_np).all())
-        unlike_data = pixels_unlike_data(values[:, -2], values[:, -1], self._image_bounds)
+        unlike_data = pixels_unlike_data(values[:, -3], values[:, -2], values[:, -1], self._image_bounds)
         if not all_finite:
-            finite_image = np.isfinite(values[:, -2:]).all(axis=1)
+            finite_image = np.isfinite(values[:, -3:]).all(axis=1)
             unlike_data &= finite_image
             finite = np.isfinite(values).all(axis=1) & np.isfinite(u_ref_np).all(axis=1)
             lost_frame = ~(finite_image & np.isfinite(values[:, :d]).all(axis=1))
@@ -359,10 +365,10 @@ class IDBFQPFilter:
         one-element arrays. The numbers equal the NumPy path's: the same float64 operations in the same
         order (tests/filters/test_one_env_path.py)."""
         d, m = self._latent_dim, self.qp.action_dim
-        if u_ref.shape != (1, m):
+        if u_ref.dtype not in _EXACT_REFERENCE_DTYPES:  # float16 & co: the NumPy path's two roundings
             return None
         row, r = run.packed.tolist()[0], u_ref.tolist()[0]  # float32 -> float64 exactly, as NumPy's astype
-        if not math.isfinite(sum(row) + sum(r)) or pixels_unlike_data(row[-2], row[-1], self._image_bounds):
+        if not math.isfinite(sum(row) + sum(r)) or pixels_unlike_data(*row[-3:], self._image_bounds):
             return None
         barrier = row[d]
         a, b = qp_constraint(barrier, row[d + 1], row[d + 2 : d + 2 + m], self.class_k)
@@ -445,17 +451,17 @@ class IDBFQPFilter:
         self, image: torch.Tensor, state: torch.Tensor | None, run: GraphRun | None
     ) -> tuple[torch.Tensor, torch.Tensor | None, np.ndarray]:
         """``x_k (B, d)``, every copy's latents ``(K, B, d)`` for the tracker to keep (``None``: it has
-        them) and ``[x | B | dB/dx f | dB/dx g | pixel min | pixel max] (B, d + 4 + m)`` as float64 NumPy, the
+        them) and ``[x | B | dB/dx f | dB/dx g | pixel min, max, max - min] (B, d + 5 + m)`` as float64 NumPy, the
         pixel range that of ``image`` as given: from the traced graph's ``run`` where there is one, else
         eager PyTorch."""
         if run is not None:
             latents, x, packed = run.latents, run.x, run.packed
             values = as_float64_numpy(packed)
-            if not np.isfinite(values[:, -2:]).all():  # NaN/inf pixels: encode the cleaned image
+            if not np.isfinite(values[:, -3:]).all():  # NaN/inf pixels: encode the cleaned image
                 image, *rest = run.inputs
                 clean = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
                 latents, x, packed = self.traced_step.packed_histories(clean, *rest)
-                values = np.concatenate([as_float64_numpy(packed)[:, :-2], values[:, -2:]], axis=1)
+                values = np.concatenate([as_float64_numpy(packed)[:, :-3], values[:, -3:]], axis=1)
             return x, latents, values
         pixels = pixel_range(image)
         if not torch.isfinite(pixels).all():  # keep the encoder's input sane
@@ -489,11 +495,12 @@ class TracingError(RuntimeError):
 
 
 def pixel_range(image: torch.Tensor) -> torch.Tensor:
-    """``(B, 2)`` ``[min, max]`` of each ``image (B, C, H, W)``'s pixels, in the image's dtype: both finite
-    exactly when every pixel is (``amin``/``amax`` propagate NaN and show an infinity), and with
-    ``outcome.pixels_unlike_data`` they say whether an image is unlike the data."""
+    """``(B, 3)`` float32 ``[min, max, max - min]`` of each ``image (B, C, H, W)``'s pixels: finite exactly when
+    every pixel is (``amin``/``amax`` propagate NaN and show an infinity); with ``outcome.pixels_unlike_data``
+    they say whether an image is unlike the data, as ``images_unlike_data`` does in float32."""
     flat = image.reshape(image.shape[0], -1)
-    return torch.stack([flat.amin(dim=1), flat.amax(dim=1)], dim=1)
+    low, high = flat.amin(dim=1).float(), flat.amax(dim=1).float()
+    return torch.stack([low, high, high - low], dim=1)
 
 
 def encode_copies(
@@ -519,11 +526,11 @@ def encode_copies(
 
 class StepGraph(nn.Module):
     """One filter step's networks: ``(image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m), oldest (B,)
-    int64[, state (B, s)]) -> (latents (K, B, d), x (B, d), packed (B, d + 4 + m))``.
+    int64[, state (B, s)]) -> (latents (K, B, d), x (B, d), packed (B, d + 5 + m))``.
 
     ``latents = encode_copies(...)`` for the ``K`` copies of a ``LatentTracker`` (one CNN pass
     through ``encode_histories`` when the model has it; ``K = 1``: one ``encode``), ``x[b] =
-    latents[oldest[b], b]`` the reported copy (returned on its own too, for the tracker to keep), and ``packed = [x | B(x) | dB/dx f | dB/dx g | pixel min | pixel max]``
+    latents[oldest[b], b]`` the reported copy (returned on its own too, for the tracker to keep), and ``packed = [x | B(x) | dB/dx f | dB/dx g | pixel min, max, max - min]``
     with ``pixel_range(image)`` of the image as given, so the filter moves everything to NumPy in
     one conversion. ``state``: the raw observed state, for an encoder with proprioception.
     """
@@ -560,7 +567,7 @@ class TracedFilterStep:
 
     ``packed_histories(image, x_prevs, u_prevs, oldest, state)`` runs ``StepGraph``; ``packed(image,
     x_prev, u_prev, state)`` is its one-copy form and returns the packed
-    ``(B, d + 4 + m)`` tensor; calling the object returns ``(x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``,
+    ``(B, d + 5 + m)`` tensor; calling the object returns ``(x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``,
     views of ``packed``'s output.
 
     One graph per (shapes, dtype, device) of the inputs; the model must be in eval mode.
@@ -610,7 +617,7 @@ class TracedFilterStep:
         """``x (B, d)``, ``B (B,)``, ``dB/dx f (B,)``, ``dB/dx g (B, m)`` (views of ``packed``'s output)."""
         d, m = x_prev.shape[1], u_prev.shape[1]
         x, barrier, lie_f, lie_g, _ = torch.split(
-            self.packed(image, x_prev, u_prev, state), [d, 1, 1, m, 2], dim=1
+            self.packed(image, x_prev, u_prev, state), [d, 1, 1, m, 3], dim=1
         )
         return x, barrier.squeeze(1), lie_f.squeeze(1), lie_g
 
@@ -621,7 +628,7 @@ class TracedFilterStep:
         u_prev: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``[x | B | dB/dx f | dB/dx g | finite | 0]`` as one ``(B, d + 4 + m)`` tensor, from one
+        """``[x | B | dB/dx f | dB/dx g | pixel min, max, max - min]`` as one ``(B, d + 5 + m)`` tensor, from one
         recursion: ``x_prev (B, d)``, ``u_prev (B, m)``."""
         oldest = torch.zeros(image.shape[0], dtype=torch.long, device=image.device)
         return self.packed_histories(image, x_prev[None], u_prev[None], oldest, state)[2]
@@ -634,7 +641,7 @@ class TracedFilterStep:
         oldest: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``StepGraph``'s ``(latents (K, B, d), x (B, d), packed (B, d + 4 + m))`` from ``K`` copies of the
+        """``StepGraph``'s ``(latents (K, B, d), x (B, d), packed (B, d + 5 + m))`` from ``K`` copies of the
         recursion; ``latents`` and ``x`` are the graph's own outputs, for the tracker to keep."""
         versions = self._weight_versions()
         if versions != self._versions:  # weights changed in place: the frozen copies are stale
@@ -668,7 +675,7 @@ class TracedFilterStep:
             except (RuntimeError, TypeError) as error:
                 raise TracingError(str(error).splitlines()[0] if str(error) else repr(error)) from error
             latents, x, packed = graph(*inputs)
-        width = x_prevs.shape[2] + 4 + u_prevs.shape[2]
+        width = x_prevs.shape[2] + 5 + u_prevs.shape[2]
         if (
             packed.shape != (image.shape[0], width)
             or latents.shape != x_prevs.shape
@@ -691,4 +698,6 @@ class TracedFilterStep:
 
 
 _RELAXED = int(FilterStatus.RELAXED)
+# Reference dtypes whose action the one-env path rounds exactly as the NumPy path does.
+_EXACT_REFERENCE_DTYPES = (torch.float32, torch.float64)
 _version = operator.attrgetter("_version")

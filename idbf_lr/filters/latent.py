@@ -39,7 +39,8 @@ class LatentTracker:
     State (all of it; ``None`` before the first step): ``x_prevs (K, B, d)`` and ``u_prevs (K, B, m)`` of the
     ``K`` copies (``K = 1`` unbounded), ``steps (B,)`` committed since each env's reset (an int64 tensor
     sharing memory with a NumPy array, so the per-step bookkeeping stays in NumPy) and ``x_prev (B, d)`` the
-    latent reported at the last step.
+    latent reported at the last step. ``x_prev`` may share memory with ``x_prevs[0]`` (a traced step's outputs
+    with ``K = 1``): write both or neither in place, as ``reset`` does. None of it is an inference tensor.
     """
 
     def __init__(
@@ -97,10 +98,17 @@ class LatentTracker:
         if env_ids is None or self.steps is None:
             self.x_prevs = self.u_prevs = self.steps = self.x_prev = self._steps = None
             return
+        if torch.is_inference_mode_enabled():  # the state is no inference tensor (``_start``, ``commit``)
+            with torch.inference_mode(False):
+                self._reset_envs(env_ids)
+        else:
+            self._reset_envs(env_ids)
+
+    def _reset_envs(self, env_ids: torch.Tensor | list[int]) -> None:
         self.x_prevs[:, env_ids] = 0.0
         self.u_prevs[:, env_ids] = 0.0
         self.x_prev[env_ids] = 0.0
-        self.steps[env_ids] = 0
+        self._steps[np.asarray(env_ids.cpu() if isinstance(env_ids, torch.Tensor) else env_ids)] = 0
 
     def ages(self) -> torch.Tensor:
         """``(K, B)`` frames each copy has seen before the step being filtered."""
@@ -282,7 +290,14 @@ class LatentTracker:
         n = image.shape[0]
         if self.steps is not None and self.steps.shape[0] == n:
             return
-        device, dtype = self.device, image.dtype
+        if torch.is_inference_mode_enabled():  # the state is updated in place later: no inference tensors
+            with torch.inference_mode(False):
+                self._zero_state(n, image.dtype)
+        else:
+            self._zero_state(n, image.dtype)
+
+    def _zero_state(self, n: int, dtype: torch.dtype) -> None:
+        device = self.device
         self.x_prevs = torch.zeros(self.copies, n, self.encoder.latent_dim, dtype=dtype, device=device)
         self.u_prevs = torch.zeros(self.copies, n, self.encoder.action_dim, dtype=dtype, device=device)
         self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=dtype, device=device)

@@ -154,17 +154,21 @@ def images_unlike_data(image: torch.Tensor, ood: OutOfDistributionConfig) -> np.
         return np.zeros(image.shape[0], dtype=bool)
     # NumPy on the CPU image: ~10 us, where torch reductions cost ~70 us at batch 1.
     flat = image.detach().reshape(image.shape[0], -1).to("cpu", torch.float32).numpy()
-    return pixels_unlike_data(flat.min(axis=1), flat.max(axis=1), image_check_bounds(ood))
+    low, high = flat.min(axis=1), flat.max(axis=1)
+    return pixels_unlike_data(low, high, high - low, image_check_bounds(ood))
 
 
 def pixels_unlike_data(
-    low: np.ndarray | float, high: np.ndarray | float, bounds: tuple[float, float, float]
+    low: np.ndarray | float,
+    high: np.ndarray | float,
+    spread: np.ndarray | float,
+    bounds: tuple[float, float, float],
 ) -> np.ndarray | bool:
-    """``(B,)`` bool (or one bool for floats): an image whose smallest pixel is ``low`` and largest ``high``
-    is unlike the data, with ``bounds = (below, above, contrast)`` from ``image_check_bounds``; False where
-    ``low`` or ``high`` is NaN."""
+    """``(B,)`` bool (or one bool for floats): an image whose smallest pixel is ``low``, largest ``high`` and
+    ``spread = high - low`` (as the caller computed it) is unlike the data, with ``bounds = (below, above,
+    contrast)`` from ``image_check_bounds``; False where the values are NaN."""
     below, above, contrast = bounds
-    return (low < below) | (high > above) | (high - low < contrast)
+    return (low < below) | (high > above) | (spread < contrast)
 
 
 def image_check_bounds(ood: OutOfDistributionConfig) -> tuple[float, float, float]:

@@ -5,11 +5,18 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
-from idbf_lr.filters.outcome import FallbackConfig, FilterStatus, OneEnvDiagnostics, OutOfDistributionConfig
+from idbf_lr.filters.outcome import (
+    FallbackConfig,
+    FilterStatus,
+    OneEnvDiagnostics,
+    OutOfDistributionConfig,
+    images_unlike_data,
+)
 from idbf_lr.filters.qp import QPConfig
 from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
 from tests.tiny_models import tiny_idbf_config
@@ -141,3 +148,77 @@ def test_one_env_diagnostics_read_like_filter_diagnostics():
     )
     assert torch.equal(logged["u"].float(), u)
     assert bool(diagnostics.intervened[0]) and diagnostics.step_time_s >= diagnostics.solve_time_s > 0.0
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_a_low_precision_reference_takes_the_numpy_path_and_its_roundings(dtype):
+    """The NumPy path rounds the action to the reference's dtype and keeps that rounded action as u_{k-1}; a
+    float16 or bfloat16 reference is therefore left to it (the one-env path would round once, from float64)."""
+    torch.manual_seed(0)
+    model = IDBFPolicy(tiny_idbf_config(conv_channels=(4, 8))).eval()
+    filters = [
+        IDBFQPFilter(model, [-1, -1], [1, 1], b0=0.2, ood=OutOfDistributionConfig.off()) for _ in range(2)
+    ]
+    filters[1].one_env_path = False
+    generator = torch.Generator().manual_seed(3)
+    for _ in range(4):
+        image = torch.rand(1, 3, 64, 64, generator=generator)
+        u_ref = (torch.rand(1, 2, generator=generator) * 3 - 1.5).to(dtype)
+        (u_one, d_one), (u_numpy, _) = (f.filter({"observation.image": image}, u_ref) for f in filters)
+        assert not isinstance(d_one, OneEnvDiagnostics)
+        assert u_one.dtype == dtype and torch.equal(u_one, u_numpy)
+    assert torch.equal(filters[0].latent.u_prevs, filters[1].latent.u_prevs)
+
+
+def test_a_reference_of_the_wrong_shape_is_refused_in_one_line():
+    torch.manual_seed(0)
+    model = IDBFPolicy(tiny_idbf_config(conv_channels=(4, 8))).eval()
+    flt = IDBFQPFilter(model, [-1, -1], [1, 1])
+    for u_ref in (torch.zeros(2), torch.zeros(1, 3), torch.zeros(2, 2)):
+        with pytest.raises(ValueError, match=r"u_ref must have shape \(B, m\) = \(1, 2\)"):
+            flt.filter({"observation.image": torch.rand(1, 3, 64, 64)}, u_ref)
+
+
+def test_filtering_under_inference_mode_then_resetting_one_env_outside_it():
+    """LeRobot filters under ``torch.inference_mode()``; a reset of one env afterwards, outside it, must work."""
+    torch.manual_seed(0)
+    model = IDBFPolicy(tiny_idbf_config(conv_channels=(4, 8))).eval()
+    for batch in (1, 2):
+        flt = IDBFQPFilter(model, [-1, -1], [1, 1], memory_frames=8)
+        with torch.inference_mode():
+            for _ in range(3):
+                flt.filter({"observation.image": torch.rand(batch, 3, 64, 64)}, torch.zeros(batch, 2))
+        flt.reset([0])
+        assert int(flt.latent.steps[0]) == 0 and bool((flt.latent.x_prevs[:, 0] == 0).all())
+        with torch.inference_mode():
+            flt.reset([0])
+            flt.filter({"observation.image": torch.rand(batch, 3, 64, 64)}, torch.zeros(batch, 2))
+        assert int(flt.latent.steps[0]) == 1
+
+
+def test_images_at_the_bounds_are_flagged_as_images_unlike_data_flags_them():
+    """The pixel range is float32 and the bounds are kept as float32: a pixel exactly at float32(-0.001) or
+    float32(1.001), and a contrast at the threshold, are judged as ``images_unlike_data`` judges them, by the
+    one-env path and by the NumPy path."""
+    torch.manual_seed(0)
+    model = IDBFPolicy(tiny_idbf_config(conv_channels=(4, 8))).eval()
+    ood = OutOfDistributionConfig(barrier_floor=-float("inf"))
+    cases = []
+    for value in (-0.001, 1.001, -0.0011, 1.0011):
+        image = torch.rand(1, 3, 64, 64)
+        image[0, 0, 0, 0] = float(np.float32(value))
+        cases.append(image)
+    for spread in (1e-3, 0.99e-3, 1.01e-3):
+        image = torch.full((1, 3, 64, 64), 0.4)
+        image[0, 1, 2, 2] = 0.4 + spread
+        cases.append(image)
+    for image in cases:
+        expected = bool(images_unlike_data(image, ood)[0])
+        one = IDBFQPFilter(model, [-1, -1], [1, 1], ood=ood).filter(
+            {"observation.image": image}, torch.zeros(1, 2)
+        )
+        pair = IDBFQPFilter(model, [-1, -1], [1, 1], ood=ood).filter(
+            {"observation.image": image.expand(2, -1, -1, -1)}, torch.zeros(2, 2)
+        )
+        for status in (int(one[1].status[0]), int(pair[1].status[0])):
+            assert (status == int(FilterStatus.OOD_OBSERVATION)) == expected

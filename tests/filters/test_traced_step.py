@@ -170,9 +170,9 @@ def test_the_graphs_pixel_range_flags_what_images_unlike_data_flags():
         OutOfDistributionConfig.off(),
         OutOfDistributionConfig(image_range=None),
     ):
-        bounds = image_check_bounds(ood)
+        bounds = tuple(float(np.float32(b)) for b in image_check_bounds(ood))  # as the filter keeps them
         expected = images_unlike_data(images[:4], ood)
-        assert pixels_unlike_data(pixels[:4, 0], pixels[:4, 1], bounds).tolist() == expected.tolist()
-        one_by_one = [bool(pixels_unlike_data(low, high, bounds)) for low, high in pixels[:4].tolist()]
+        assert pixels_unlike_data(*pixels[:4].T, bounds).tolist() == expected.tolist()
+        one_by_one = [bool(pixels_unlike_data(*row, bounds)) for row in pixels[:4].tolist()]
         assert one_by_one == expected.tolist()  # Python floats, as the one-env path reads them
     assert expected.tolist() == [True, False, True, False]  # image_range=None: 0..255 passes
