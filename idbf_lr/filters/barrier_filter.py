@@ -322,7 +322,7 @@ class IDBFQPFilter:
 
         # 6. Commit the step; a frame the filter could not use is not kept, and with settle steps that
         # env's latent restarts (the robot moved under the fallback, so its latent no longer matches).
-        u_out = torch.from_numpy(u).to(dtype=u_ref.dtype, device=u_ref.device)
+        u_out = torch.from_numpy(u).to(dtype=u_ref.dtype, device=u_ref.device, copy=True)  # not diagnostics.u
         if all_finite and not any_unlike:
             self.latent.commit(x, u_out, latents=latents)
             barrier, slack = barrier.copy(), projection.slack

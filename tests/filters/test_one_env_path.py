@@ -222,3 +222,17 @@ def test_images_at_the_bounds_are_flagged_as_images_unlike_data_flags_them():
         )
         for status in (int(one[1].status[0]), int(pair[1].status[0])):
             assert (status == int(FilterStatus.OOD_OBSERVATION)) == expected
+
+
+@pytest.mark.parametrize(("batch", "dtype"), [(1, torch.float32), (1, torch.float64), (3, torch.float64)])
+def test_the_returned_action_shares_no_memory_with_the_diagnostics(batch, dtype):
+    """A caller may change the action in place (a postprocessor, a clamp): the diagnostics keep what was applied."""
+    torch.manual_seed(0)
+    model = IDBFPolicy(tiny_idbf_config(conv_channels=(4, 8))).eval()
+    flt = IDBFQPFilter(model, [-1, -1], [1, 1], b0=0.2, ood=OutOfDistributionConfig.off())
+    u, diagnostics = flt.filter(
+        {"observation.image": torch.rand(batch, 3, 64, 64)}, torch.zeros(batch, 2, dtype=dtype)
+    )
+    applied = diagnostics.u.clone()
+    u.add_(10.0)
+    assert torch.equal(diagnostics.u, applied)
