@@ -56,7 +56,7 @@ from torch import nn
 
 from idbf_lr.certificate.lie import ClassK, evaluate_lie_derivatives, lie_derivatives, qp_constraint
 from idbf_lr.certificate.protocol import LatentBarrierModel
-from idbf_lr.filters.conversions import as_float64_numpy, tensor_of_floats
+from idbf_lr.filters.conversions import as_float64_numpy, ordered_dot, tensor_of_floats
 from idbf_lr.filters.latent import LatentTracker
 from idbf_lr.filters.outcome import (
     FallbackConfig,
@@ -380,10 +380,8 @@ class IDBFQPFilter:
             status, u, residual_after = self._one_env_fallback(status, barrier, r, a, b, u, residual_after)
         u_out = tensor_of_floats([u], u_ref.dtype, u_ref.device)
         self.latent.commit_floats(run.latents, run.x, [u])
-        intervention = 0.0
-        for ui, ri, half in zip(u, r, self._half_range, strict=True):  # normalised_intervention's sum
-            q = (ui - ri) / half
-            intervention += q * q
+        scaled = [(ui - ri) / half for ui, ri, half in zip(u, r, self._half_range, strict=True)]
+        intervention = ordered_dot(scaled, scaled)  # normalised_intervention, in floats
         diagnostics = OneEnvDiagnostics(
             u_ref=r,
             u=u,
@@ -425,10 +423,7 @@ class IDBFQPFilter:
             self.fallback,
             None if u_prev is None else as_float64_numpy(u_prev),
         )[0].tolist()
-        residual = 0.0
-        for ai, ui in zip(a, u, strict=True):  # (a * u).sum(axis=1) of the NumPy path, in order
-            residual += ai * ui
-        return int(decided[0]), u, residual - b
+        return int(decided[0]), u, ordered_dot(a, u) - b
 
     def _run_graph(self, image: torch.Tensor, state: torch.Tensor | None) -> GraphRun | None:
         """One call of the traced graph on ``image`` and the tracker's histories; ``None`` without a traced

@@ -29,3 +29,12 @@ def tensor_of_floats(rows: list, dtype: torch.dtype, device: torch.device) -> to
 
 
 _NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64, torch.float16: np.float16}
+
+
+def ordered_dot(x: list[float], y: list[float]) -> float:
+    """``sum_i x_i y_i`` in order from 0.0, as NumPy sums fewer than 8 terms (``(a * u).sum(axis=1)``): the
+    one-env path's float sums equal the batched NumPy path's."""
+    total = 0.0
+    for xi, yi in zip(x, y, strict=True):
+        total += xi * yi
+    return total

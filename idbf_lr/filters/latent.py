@@ -8,6 +8,8 @@ Units and the first-step convention (``x_{-1} = 0``, ``u_{-1} = 0``) are the pro
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import torch
 
@@ -98,16 +100,10 @@ class LatentTracker:
         if env_ids is None or self.steps is None:
             self.x_prevs = self.u_prevs = self.steps = self.x_prev = self._steps = None
             return
-        if torch.is_inference_mode_enabled():  # the state is no inference tensor (``_start``, ``commit``)
-            with torch.inference_mode(False):
-                self._reset_envs(env_ids)
-        else:
-            self._reset_envs(env_ids)
-
-    def _reset_envs(self, env_ids: torch.Tensor | list[int]) -> None:
-        self.x_prevs[:, env_ids] = 0.0
-        self.u_prevs[:, env_ids] = 0.0
-        self.x_prev[env_ids] = 0.0
+        with _state_mode():
+            self.x_prevs[:, env_ids] = 0.0
+            self.u_prevs[:, env_ids] = 0.0
+            self.x_prev[env_ids] = 0.0
         self._steps[np.asarray(env_ids.cpu() if isinstance(env_ids, torch.Tensor) else env_ids)] = 0
 
     def ages(self) -> torch.Tensor:
@@ -217,10 +213,7 @@ class LatentTracker:
         (``histories``), kept as they are with ``x`` (a traced step's own outputs, which nothing else
         holds); ``None``: copies of those of the last ``encode`` (with ``K = 1``: of ``x``)."""
         assert self.x_prevs is not None
-        if torch.is_inference_mode_enabled():  # the state is updated in place later: no inference tensors
-            with torch.inference_mode(False):
-                self._commit(x, u_applied, valid, latents)
-        else:
+        with _state_mode():
             self._commit(x, u_applied, valid, latents)
 
     def commit_floats(self, latents: torch.Tensor, x: torch.Tensor, u_applied: list[list[float]]) -> None:
@@ -229,17 +222,10 @@ class LatentTracker:
         ``B`` rows of ``m`` Python floats: the same state in one tensor construction (each torch call right
         after the networks costs 5-20 us)."""
         assert self.x_prevs is not None
-        dtype, device = self.x_prevs.dtype, self.x_prevs.device
-        if torch.is_inference_mode_enabled():  # the state is updated in place later: no inference tensors
-            with torch.inference_mode(False):
-                u_prevs = tensor_of_floats([u_applied] * self.copies, dtype, device)
-        else:
-            u_prevs = tensor_of_floats([u_applied] * self.copies, dtype, device)
+        with _state_mode():
+            u_prevs = tensor_of_floats([u_applied] * self.copies, self.x_prevs.dtype, self.x_prevs.device)
         self.x_prevs, self.x_prev, self.u_prevs = latents, x, u_prevs
-        if self._steps.shape[0] == 1:  # in place: ``steps`` shares this memory (``+=`` costs 3x this)
-            self._steps[0] = self._steps.item() + 1
-        else:
-            self._steps += 1
+        self._count_step()
         self._latents = None
         self._restart_due_copies()
 
@@ -265,9 +251,16 @@ class LatentTracker:
         self.x_prevs, self.x_prev = latents, x
         u = u_applied.detach().to(dtype=dtype, device=device)
         self.u_prevs = u.clone()[None] if self.copies == 1 else u.expand(self.copies, *u.shape).clone()
-        self._steps += 1  # in place: ``steps`` shares this memory
+        self._count_step()
         self._latents = None
         self._restart_due_copies()
+
+    def _count_step(self) -> None:
+        """One more committed step for every env, in place (``steps`` shares this memory)."""
+        if self._steps.shape[0] == 1:  # ``+=`` on a one-element array costs 3x this right after the networks
+            self._steps[0] = self._steps.item() + 1
+        else:
+            self._steps += 1
 
     def _restart_due_copies(self) -> None:
         """With a finite memory, restart (zero) the copies whose new window starts at the next step."""
@@ -290,24 +283,24 @@ class LatentTracker:
         n = image.shape[0]
         if self.steps is not None and self.steps.shape[0] == n:
             return
-        if torch.is_inference_mode_enabled():  # the state is updated in place later: no inference tensors
-            with torch.inference_mode(False):
-                self._zero_state(n, image.dtype)
-        else:
-            self._zero_state(n, image.dtype)
+        device, dtype = self.device, image.dtype
+        with _state_mode():
+            self.x_prevs = torch.zeros(self.copies, n, self.encoder.latent_dim, dtype=dtype, device=device)
+            self.u_prevs = torch.zeros(self.copies, n, self.encoder.action_dim, dtype=dtype, device=device)
+            self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=dtype, device=device)
+            self._steps = np.zeros(n, dtype=np.int64)
+            self.steps = torch.from_numpy(self._steps)
+            self._envs = torch.arange(n, device=device)
+            self._first_copy = torch.zeros(n, dtype=torch.long, device=device)
+            self._copy_index = [
+                torch.full((1,), copy, dtype=torch.long, device=device) for copy in range(self.copies)
+            ]
 
-    def _zero_state(self, n: int, dtype: torch.dtype) -> None:
-        device = self.device
-        self.x_prevs = torch.zeros(self.copies, n, self.encoder.latent_dim, dtype=dtype, device=device)
-        self.u_prevs = torch.zeros(self.copies, n, self.encoder.action_dim, dtype=dtype, device=device)
-        self.x_prev = torch.zeros(n, self.encoder.latent_dim, dtype=dtype, device=device)
-        self._steps = np.zeros(n, dtype=np.int64)
-        self.steps = torch.from_numpy(self._steps)
-        self._envs = torch.arange(n, device=device)
-        self._first_copy = torch.zeros(n, dtype=torch.long, device=device)
-        self._copy_index = [
-            torch.full((1,), copy, dtype=torch.long, device=device) for copy in range(self.copies)
-        ]
+
+def _state_mode() -> contextlib.AbstractContextManager:
+    """``torch.inference_mode(False)`` under inference mode, else nothing: the tracker's state is updated in
+    place later, so it is never made of inference tensors (LeRobot filters under ``inference_mode``)."""
+    return torch.inference_mode(False) if torch.is_inference_mode_enabled() else contextlib.nullcontext()
 
 
 def track_sequence(

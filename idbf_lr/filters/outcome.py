@@ -328,6 +328,11 @@ class FilterDiagnostics:
         return out
 
 
+def _lazy_tensor(name: str, dtype: torch.dtype) -> cached_property:
+    """A ``OneEnvDiagnostics`` field: ``torch.tensor(self._values[name], dtype)``, made when first read."""
+    return cached_property(lambda self: torch.tensor(self._values[name], dtype=dtype))
+
+
 class OneEnvDiagnostics(FilterDiagnostics):
     """``FilterDiagnostics`` of a one-env step, kept as the Python floats the step computed and made into
     tensors (float64, int64 ``status``, shapes ``(1, m)`` and ``(1,)``) when a field is first read: right after
@@ -350,48 +355,22 @@ class OneEnvDiagnostics(FilterDiagnostics):
             "u_ref": [u_ref],
             "u": [u],
             "intervention": [intervention],
+            "status": [status],
             "barrier": [barrier],
             "residual_before": [residual_before],
             "residual_after": [residual_after],
             "slack": [slack],
         }
-        self._status = status
         self.step_time_s, self.solve_time_s, self.n_admissible = step_time_s, solve_time_s, None
 
-    def _tensor(self, name: str) -> torch.Tensor:
-        return torch.tensor(self._values[name], dtype=torch.float64)
-
-    @cached_property
-    def u_ref(self) -> torch.Tensor:
-        return self._tensor("u_ref")
-
-    @cached_property
-    def u(self) -> torch.Tensor:
-        return self._tensor("u")
-
-    @cached_property
-    def intervention(self) -> torch.Tensor:
-        return self._tensor("intervention")
-
-    @cached_property
-    def status(self) -> torch.Tensor:
-        return torch.tensor([self._status], dtype=torch.int64)
-
-    @cached_property
-    def barrier(self) -> torch.Tensor:
-        return self._tensor("barrier")
-
-    @cached_property
-    def residual_before(self) -> torch.Tensor:
-        return self._tensor("residual_before")
-
-    @cached_property
-    def residual_after(self) -> torch.Tensor:
-        return self._tensor("residual_after")
-
-    @cached_property
-    def slack(self) -> torch.Tensor:
-        return self._tensor("slack")
+    u_ref = _lazy_tensor("u_ref", torch.float64)
+    u = _lazy_tensor("u", torch.float64)
+    intervention = _lazy_tensor("intervention", torch.float64)
+    status = _lazy_tensor("status", torch.int64)
+    barrier = _lazy_tensor("barrier", torch.float64)
+    residual_before = _lazy_tensor("residual_before", torch.float64)
+    residual_after = _lazy_tensor("residual_after", torch.float64)
+    slack = _lazy_tensor("slack", torch.float64)
 
 
 def normalised_intervention(u: ArrayT, u_ref: ArrayT, low: ArrayT, high: ArrayT) -> ArrayT:

@@ -41,6 +41,7 @@ from typing import NamedTuple
 import numpy as np
 import piqp
 
+from idbf_lr.filters.conversions import ordered_dot
 from idbf_lr.filters.outcome import FilterStatus
 
 _TINY_NORM = 1e-12  # ||a|| below this: the constraint does not depend on u
@@ -199,14 +200,6 @@ def project_halfspace_box(
         u[beyond] = corner[beyond]
     slack = np.maximum(0.0, b - np.einsum("nm,nm->n", u, a))
     return Projection(u=u, multiplier=lam, slack=slack)
-
-
-def _dot(x: list[float], y: list[float]) -> float:
-    """``sum_i x_i y_i`` in order from 0.0, as NumPy sums fewer than 8 terms (``(a * u).sum(axis=1)``)."""
-    total = 0.0
-    for xi, yi in zip(x, y, strict=True):
-        total += xi * yi
-    return total
 
 
 class PiqpProblem:
@@ -400,20 +393,20 @@ class BarrierQP:
         r, row, offset = u_ref, a, b
         low, high = self._low_list, self._high_list
         u = [min(max(v, lo), hi) for v, lo, hi in zip(r, low, high, strict=True)]
-        at_clip = _dot(row, u)
+        at_clip = ordered_dot(row, u)
         n_solves = 0
         if at_clip >= offset:
             status = _UNCHANGED if u == r else _CLAMPED
             residual_after = at_clip - offset
         else:
             status = _PROJECTED
-            norm = math.sqrt(_dot(row, row))
+            norm = math.sqrt(ordered_dot(row, row))
             if norm <= _TINY_NORM:  # 0 >= b > 0: nothing u can do, keep clip(u_ref)
                 status = _RELAXED
             else:
                 a_n = [v / norm for v in row]
                 b_n = offset / norm
-                best_box = _dot(
+                best_box = ordered_dot(
                     a_n, [hi if v > 0.0 else lo for v, lo, hi in zip(a_n, low, high, strict=True)]
                 )
                 feasible = best_box >= b_n
@@ -429,11 +422,11 @@ class BarrierQP:
                         if feasible:  # infeasible: the closed form is the relaxed QP's answer (RELAXED)
                             status = _SOLVER_FAILED
                     u = [min(max(v, lo), hi) for v, lo, hi in zip(x, low, high, strict=True)]
-            residual_after = _dot(row, u) - offset
+            residual_after = ordered_dot(row, u) - offset
         return OneProjection(
             u=u,
             status=status,
-            residual_before=_dot(row, r) - offset,
+            residual_before=ordered_dot(row, r) - offset,
             residual_after=residual_after,
             slack=max(0.0, -residual_after),
             n_solves=n_solves,
