@@ -5,7 +5,9 @@ real robot's config such as ``so101_follower``. LeRobot's ``register_third_party
 ``lerobot_policy_idbf`` distribution, which imports this module, so the types are known to every LeRobot
 script without a ``--*.discover_packages_path`` flag. ``make_robot_from_config`` finds ``NavSimRobot`` /
 ``DrivingSimRobot`` in ``idbf_lr.robots`` by the config's class name (``NavSimRobotConfig`` -> ``NavSimRobot``).
-Imports no simulator: the robot builds it on ``connect()``.
+Imports no simulator: the robot builds it on ``connect()``. Holds settings only: the clock a robot measures
+its pauses on is the robot's constructor keyword (``SimRobot(config, clock=...)``), so every field parses
+from the command line (``--robot.idle_reset_s=0.2``).
 """
 
 from __future__ import annotations
@@ -29,7 +31,8 @@ class SimRobotConfig(RobotConfig):
             in m, rad, m/s); ``None``: drawn as the env draws it.
         idle_reset_s: an observation read at least this long (s) after the last action, and five times
             the loop's usual time from an action to the next read, starts a new episode: the loop paused
-            between two episodes (``lerobot-record`` saving one); 0: never.
+            between two episodes (``lerobot-record`` saving one); 0: never. Measured on the robot's clock
+            (``SimRobot(config, clock=...)``, default ``time.perf_counter``), which is not a config field.
     """
 
     seed: int | None = 0

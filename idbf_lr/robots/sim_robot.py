@@ -18,6 +18,11 @@ when it sees such a pause: an observation read ``idle_reset_s`` (0.1 s) or more 
 and five times later than the loop's usual (``lerobot-record`` saving the episode, 0.2 s for a short
 one), or a second observation read without an action in between (LeRobot's reset phase reads the robot
 without acting). ``new_episode()`` starts one directly.
+
+Time: the pause is measured on the robot's ``clock`` (s; default ``time.perf_counter``), a constructor
+keyword and attribute, not a config field: LeRobot's ``make_robot_from_config`` builds the robot from its
+config alone, so ``lerobot-record`` always runs it on real time. Tests pass a fake clock they advance
+(``SimRobot(config, clock=...)`` or ``robot.clock = ...``) and so see a pause exactly when they make one.
 """
 
 from __future__ import annotations
@@ -77,14 +82,24 @@ class SimRobot(Robot):
         episode_steps: actions sent in the current episode.
         collision_steps: of those, the steps that ended in collision (the env's ``in collision``).
         last_sent: the action applied by the last ``send_action`` (clipped to the box), ``(m,)``.
+        clock: what the pause between two episodes is measured with: a call gives the time in seconds
+            (any origin, never decreasing); ``time.perf_counter`` unless the constructor was given another.
     """
 
     config_class = SimRobotConfig
     spec: EnvSpec
     state_names: tuple[str, ...]
 
-    def __init__(self, config: SimRobotConfig) -> None:
+    def __init__(self, config: SimRobotConfig, clock: Callable[[], float] = time.perf_counter) -> None:
+        """Build the robot (no simulator yet: ``connect()`` makes it).
+
+        Args:
+            config: the robot's settings (``--robot.*``).
+            clock: gives the time in seconds (any origin, never decreasing); the pause that starts a new
+                episode is measured on it. LeRobot's factory passes none: real time.
+        """
         super().__init__(config)
+        self.clock = clock
         self.config = config
         self.env = None
         self.cameras = {
@@ -95,7 +110,7 @@ class SimRobot(Robot):
         self.collision_steps = 0
         self.last_sent: np.ndarray | None = None
         self._reads_without_action = 0
-        self._last_action_t = 0.0  # perf_counter of the last send_action
+        self._last_action_t = 0.0  # self.clock() at the last send_action (s)
         self._gap_sum, self._gaps = 0.0, 0  # times from an action to the next read, this episode (s)
         self._rng = np.random.default_rng(config.seed)
         self._frame: np.ndarray | None = None  # the render of the current state (None: not drawn yet)
@@ -157,14 +172,14 @@ class SimRobot(Robot):
     def get_observation(self) -> dict[str, Any]:
         """The state entries (floats, ``state_names``) and the camera frame ``(H, W, 3)`` uint8.
 
-        A read after a pause (``idle_reset_s`` since the last action, or a second read without an action in
-        between) starts a new episode first (module docstring).
+        A read after a pause (``idle_reset_s`` on ``clock`` since the last action, or a second read without an
+        action in between) starts a new episode first (module docstring).
         """
         if not self.is_connected:
             raise DeviceNotConnectedError(f"{self} is not connected: call connect() first")
         self._reads_without_action += 1
         if self.episode_steps:  # a fresh episode (no action yet) is not started again
-            idle = time.perf_counter() - self._last_action_t
+            idle = self.clock() - self._last_action_t
             if self._reads_without_action >= 2 or self._is_pause(idle):
                 logger.info("%s: a new episode after %.2f s without an action", self.name, idle)
                 self.new_episode()
@@ -199,7 +214,7 @@ class SimRobot(Robot):
         self.last_sent = sent
         self._frame = None
         self._reads_without_action = 0
-        self._last_action_t = time.perf_counter()
+        self._last_action_t = self.clock()
         return {name: float(value) for name, value in zip(self.action_names, sent, strict=True)}
 
     def new_episode(self) -> None:

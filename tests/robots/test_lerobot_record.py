@@ -1,17 +1,23 @@
 """LeRobot's own robot loop, in-process: ``lerobot-record --robot.type=idbf_nav_sim`` with the shipped
-filtered nav policy and ``--display_data=true``; the dataset it writes and the Rerun recording it shows."""
+filtered nav policy and ``--display_data=true``; the dataset it writes and the Rerun recording it shows.
+
+LeRobot's loop and the robot run on one fake clock (``conftest.FakeClock``): the loop's waits for its fps
+advance it, and so does saving an episode, by ``SAVE_S``; no real time is waited for or read, so a busy
+machine changes neither the episodes' lengths nor where the robot sees the pause between them."""
 
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 FPS, EPISODES = 50, 2
+EPISODE_S = 0.5  # --dataset.episode_time_s (s on the fake clock)
+SAVE_S = 2.0  # what saving an episode takes on the fake clock (s): a real save's time, over idle_reset_s
 
 
 @pytest.fixture
@@ -45,6 +51,7 @@ def recorded(tmp_path, monkeypatch, saved_lerobot_recording):
     import rerun as rr
 
     from idbf_lr.robots import NavSimRobotConfig
+    from tests.robots.conftest import FakeClock
 
     lerobot_record.register_third_party_plugins()  # what main() does first: imports lerobot_policy_idbf
     root = tmp_path / "eval_nav"
@@ -57,7 +64,7 @@ def recorded(tmp_path, monkeypatch, saved_lerobot_recording):
             single_task="reach the goal",
             root=root,
             fps=FPS,
-            episode_time_s=0.5,
+            episode_time_s=EPISODE_S,
             reset_time_s=0,
             num_episodes=EPISODES,
             push_to_hub=False,
@@ -66,25 +73,40 @@ def recorded(tmp_path, monkeypatch, saved_lerobot_recording):
         play_sounds=False,
     )
     assert config.policy.type == "safety_filtered"
-    # Saving a 0.5 s episode takes 0.1-0.2 s here, about the robot's pause threshold; a real episode's save
-    # takes longer: make it so, so that the robot sees the pause between the two episodes for sure.
+    # One fake clock for LeRobot's record_loop (its time.perf_counter, and precise_sleep moves it on) and for
+    # the robot (given through LeRobot's own factory); saving an episode moves it on by SAVE_S, so the robot
+    # sees the pause between the two episodes whatever the machine's load.
+    clock = FakeClock()
+    monkeypatch.setattr(lerobot_record, "time", SimpleNamespace(perf_counter=clock))
+    monkeypatch.setattr(lerobot_record, "precise_sleep", clock.advance)
+    robots = []
+    make_robot_from_config = lerobot_record.make_robot_from_config
+
+    def make_robot_on_the_fake_clock(robot_config):
+        robot = make_robot_from_config(robot_config)
+        robot.clock = clock
+        robots.append(robot)
+        return robot
+
+    monkeypatch.setattr(lerobot_record, "make_robot_from_config", make_robot_on_the_fake_clock)
     save_episode = lerobot_record.LeRobotDataset.save_episode
 
-    def slower_save_episode(self, *args, **kwargs):
-        time.sleep(0.3)
+    def save_episode_taking_save_s(self, *args, **kwargs):
+        clock.advance(SAVE_S)
         return save_episode(self, *args, **kwargs)
 
-    monkeypatch.setattr(lerobot_record.LeRobotDataset, "save_episode", slower_save_episode)
+    monkeypatch.setattr(lerobot_record.LeRobotDataset, "save_episode", save_episode_taking_save_s)
     lerobot_record.record(config)
     rr.get_global_data_recording().flush()
-    return root, saved_lerobot_recording
+    (robot,) = robots
+    return root, saved_lerobot_recording, robot
 
 
 def test_lerobot_record_writes_filtered_rollouts_and_shows_the_barrier_beside_lerobots_data(recorded):
     import rerun.dataframe as rdf
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    root, rrd = recorded
+    root, rrd, robot = recorded
     dataset = LeRobotDataset("me/eval_nav", root=root)
     assert dataset.num_episodes == EPISODES and dataset.fps == FPS
     assert dataset.meta.robot_type == "idbf_nav_sim"
@@ -96,9 +118,13 @@ def test_lerobot_record_writes_filtered_rollouts_and_shows_the_barrier_beside_le
     actions = np.stack(dataset.hf_dataset["action"])
     states = np.stack(dataset.hf_dataset["observation.state"])
     episode = np.asarray(dataset.hf_dataset["episode_index"])
-    assert len(actions) >= 2 * EPISODES and np.abs(actions).max() <= 1.0 + 1e-6  # inside the box
+    assert np.abs(actions).max() <= 1.0 + 1e-6  # inside the box
+    # The robot started one new episode for each pause: exactly one per saved episode but the last.
+    assert robot.episode == EPISODES - 1 and not robot.is_connected
     for k in range(EPISODES):  # a rollout per episode: one goal, moves of at most one step's travel
         steps = states[episode == k]
+        # episode_time_s at fps on the fake clock; +- 1 for the sum of 1/fps steps in floating point
+        assert abs(len(steps) - EPISODE_S * FPS) <= 1, f"episode {k}: {len(steps)} steps"
         assert len(np.unique(steps[:, 2:], axis=0)) == 1, (
             f"episode {k}: goals {np.unique(steps[:, 2:], axis=0)}"
         )

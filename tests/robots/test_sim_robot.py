@@ -1,9 +1,14 @@
-"""The simulated robots as LeRobot sees them: registry, features, connection, actions, episodes, errors."""
+"""The simulated robots as LeRobot sees them: registry, features, connection, actions, episodes, errors.
+
+Time is a fake clock the tests advance (``conftest.FakeClock``): no test sleeps or reads real time."""
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from dataclasses import dataclass
 
+import draccus
 import numpy as np
 import pytest
 from lerobot.robots import RobotConfig, make_robot_from_config
@@ -11,6 +16,9 @@ from lerobot.utils.errors import DeviceNotConnectedError
 
 from idbf_lr.envs.topdown_nav import NavGeometry
 from idbf_lr.robots import DrivingSimRobot, NavSimRobot, NavSimRobotConfig
+from tests.robots.conftest import FakeClock
+
+STOP = {"vx": 0.0, "vy": 0.0}
 
 
 def nav(tmp_path, **kwargs) -> NavSimRobot:
@@ -72,22 +80,24 @@ def test_observation_matches_its_features_and_actions_move_the_robot_clipped_to_
     assert not robot.is_connected
 
 
-def test_a_pause_or_a_read_without_an_action_starts_the_next_episode(tmp_path):
-    robot = nav(tmp_path, idle_reset_s=0.05)
+def test_a_pause_or_a_read_without_an_action_starts_the_next_episode(tmp_path, clock):
+    robot = NavSimRobot(NavSimRobotConfig(calibration_dir=tmp_path, idle_reset_s=0.05), clock=clock)
     robot.connect()
     first = robot.get_observation()
     for _ in range(3):
-        robot.send_action({"vx": 0.0, "vy": 0.0})
+        robot.send_action(STOP)
+        clock.advance(0.02)  # the loop's usual time from an action to the next read
         robot.get_observation()
     assert robot.episode == 0 and robot.episode_steps == 3
-    robot.send_action({"vx": 0.0, "vy": 0.0})
-    time.sleep(0.1)  # lerobot-record saving the episode
+    robot.send_action(STOP)
+    clock.advance(0.5)  # lerobot-record saving the episode
     second = robot.get_observation()
     assert robot.episode == 1 and robot.episode_steps == 0
     assert (second["goal_x"], second["goal_y"]) != (first["goal_x"], first["goal_y"])
+    clock.advance(0.5)
     robot.get_observation()  # a fresh episode is not started again
     assert robot.episode == 1
-    robot.send_action({"vx": 0.0, "vy": 0.0})
+    robot.send_action(STOP)
     robot.get_observation()
     robot.get_observation()  # the reset phase: read twice without an action
     assert robot.episode == 2
@@ -95,6 +105,64 @@ def test_a_pause_or_a_read_without_an_action_starts_the_next_episode(tmp_path):
     robot.new_episode()
     starts.append(robot.env.position)
     assert NavGeometry().obstacle_signed_distance(np.stack(starts)).min() >= 1.0  # drawn collision-free
+    robot.disconnect()
+
+
+def test_a_pause_is_idle_reset_s_and_five_times_the_loops_usual_gap(tmp_path, clock):
+    robot = NavSimRobot(NavSimRobotConfig(calibration_dir=tmp_path, idle_reset_s=0.1), clock=clock)
+    robot.connect()
+    robot.get_observation()
+
+    def step(gap_s: float) -> int:
+        """Act, let ``gap_s`` s pass, read; the episode the read landed in."""
+        robot.send_action(STOP)
+        clock.advance(gap_s)
+        robot.get_observation()
+        return robot.episode
+
+    assert [step(0.01) for _ in range(4)] == [0] * 4  # the loop's usual gap: 0.01 s
+    assert step(0.08) == 0  # 8x the usual gap but under idle_reset_s: no pause
+    assert robot.episode_steps == 5
+    assert step(0.15) == 1  # over idle_reset_s and over 5x the usual gap (0.024 s): a pause
+    # A slow loop (0.05 s from an action to the next read) pauses only at 5x its gap, not at idle_reset_s.
+    assert [step(0.05) for _ in range(4)] == [1] * 4
+    assert step(0.2) == 1 and robot.episode_steps == 5  # 0.2 s < 5 x 0.05 s: no pause
+    assert step(0.5) == 2  # 0.5 s > 5 x 0.08 s (the mean of 0.05 x 4 and 0.2): a pause
+
+    never = NavSimRobot(NavSimRobotConfig(calibration_dir=tmp_path, idle_reset_s=0.0), clock=FakeClock())
+    never.connect()
+    never.get_observation()
+    never.send_action(STOP)
+    never.clock.advance(1e6)
+    never.get_observation()
+    assert never.episode == 0 and never.episode_steps == 1  # idle_reset_s = 0: only a second read resets
+    never.get_observation()
+    assert never.episode == 1
+    never.disconnect()
+    robot.disconnect()
+
+
+def test_the_clock_is_the_robots_not_the_configs_and_real_time_by_default(tmp_path):
+    import lerobot_policy_idbf  # noqa: F401  (registers the types with draccus)
+
+    assert "clock" not in {field.name for field in dataclasses.fields(NavSimRobotConfig)}
+
+    @dataclass
+    class Command:  # what lerobot-record's config holds of the robot
+        robot: RobotConfig
+
+    parsed = draccus.parse(Command, args=["--robot.type=idbf_nav_sim", "--robot.idle_reset_s=0.2"])
+    assert type(parsed.robot) is NavSimRobotConfig and parsed.robot.idle_reset_s == 0.2
+    assert make_robot_from_config(parsed.robot).clock is time.perf_counter  # LeRobot's factory: real time
+    robot = nav(tmp_path)
+    robot.clock = clock = FakeClock(start=100.0, tick=0.25)  # an attribute: settable after the factory
+    robot.connect()
+    robot.get_observation()
+    robot.send_action(STOP)
+    robot.get_observation()
+    # The clock was read at the action and at the next read, 0.25 s apart on it: over the default
+    # idle_reset_s (0.1 s), a pause, though no real time passed.
+    assert clock.calls == 2 and robot.episode == 1
     robot.disconnect()
 
 
