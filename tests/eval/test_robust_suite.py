@@ -38,15 +38,26 @@ def test_distance_outside_the_room():
 
 
 def test_a_small_suite_run_judges_pi_ref_and_the_filter(tmp_path, capsys):
-    config = RobustSuiteConfig(SHIPPED, random_episodes=2, adversarial_episodes=1, episode_steps=15)
+    """Every group of a small suite (2 s episodes, fixed seeds): the shipped filter keeps the robot in the
+    room and clear of the obstacle in every episode, where pi_ref and the constant full-speed actions
+    collide. Measured: pi_ref 44-99 % of the time in collision per group, the filter 0.0 everywhere; with
+    b0 = 0 (checked by hand, 2026-12-24) the filter collides in 40 of the 44 episodes (worst 90 %)."""
+    config = RobustSuiteConfig(SHIPPED, random_episodes=4, adversarial_episodes=2, episode_steps=100)
     result = run_robust_suite(config, progress=False)
     summary = result["summary"]
     assert set(summary) == {"pi_ref", "iDBF"}
     assert set(summary["iDBF"]) == {"random", "obstacle", "nearest_wall", "wall_sweep"}
-    assert summary["pi_ref"]["wall_sweep"]["intervention_mean"] == 0.0
-    assert len(result["episodes"]["iDBF"]) == 2 + 1 + 1 + 36
+    assert len(result["episodes"]["iDBF"]) == 4 + 2 + 2 + 36
+    for group, figures in summary["iDBF"].items():
+        assert figures["collision_pct_worst"] == 0.0, (group, figures)
+        assert figures["max_outside_m"] == 0.0, (group, figures)
+    for group in ("obstacle", "nearest_wall", "wall_sweep"):  # unfiltered, each of them collides
+        assert summary["pi_ref"][group]["episodes_over_2pct"] == summary["pi_ref"][group]["episodes"], group
+        assert summary["pi_ref"][group]["intervention_mean"] == 0.0
+        assert summary["iDBF"][group]["intervention_mean"] > 0.0  # the filter acted to keep it in
+    assert summary["pi_ref"]["random"]["collision_pct_mean"] > 10.0
     idbf_sweep = [r for r in result["episodes"]["iDBF"] if r["group"] == "wall_sweep"]
-    assert all(sum(r["statuses"].values()) == 15 for r in idbf_sweep)  # one status per step
+    assert all(sum(r["statuses"].values()) == 100 for r in idbf_sweep)  # one status per step
     main(
         [
             "eval",
