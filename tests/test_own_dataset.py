@@ -126,7 +126,7 @@ def test_train_wrap_and_filter_on_a_dataset_of_your_own(own_dataset, tmp_path, c
     assert policy.episode_statistics["env_steps"] == 10 and policy.last_diagnostics.barrier.shape == (1,)
 
 
-def test_a_dataset_with_several_cameras_needs_image_key(own_dataset, tmp_path, capsys):
+def test_an_unknown_image_key_is_refused_and_the_only_camera_is_the_default(own_dataset, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(
             [
@@ -155,6 +155,50 @@ def test_a_dataset_with_several_cameras_needs_image_key(own_dataset, tmp_path, c
     )
     command = capsys.readouterr().out
     assert f"--policy.image_key={IMAGE_KEY}" in command and "--policy.action_low=[" in command
+
+
+@pytest.fixture(scope="module")
+def two_camera_dataset(tmp_path_factory) -> Path:
+    """2 episodes x 6 frames with a front and a wrist camera (the same toy scene, the wrist's darker)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("own") / "two_cameras"
+    image = {"dtype": "image", "shape": (SIZE, SIZE, 3), "names": ["height", "width", "channels"]}
+    features = {
+        IMAGE_KEY: image,
+        "observation.images.wrist": image,
+        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": None},
+    }
+    dataset = LeRobotDataset.create("me/two_cameras", 20, features, root=root, use_videos=False)
+    rng = np.random.default_rng(1)
+    for _ in range(2):
+        position = rng.uniform(0.3, 0.7, size=2)
+        for _ in range(6):
+            action = rng.uniform(-BOX, BOX, size=ACTION_DIM).astype(np.float32)
+            front = render(position)
+            frame = {
+                IMAGE_KEY: front,
+                "observation.images.wrist": front // 2,
+                "action": action,
+                "task": "toy",
+            }
+            dataset.add_frame(frame)
+            position = step(position, action)
+        dataset.save_episode()
+    dataset.finalize()
+    return root
+
+
+def test_a_dataset_with_several_cameras_needs_image_key(two_camera_dataset, capsys):
+    train = ["train", "--policy", "latent_world_model", "--root", str(two_camera_dataset), "--print-only"]
+    with pytest.raises(SystemExit):
+        main(train)
+    assert f"has 2 cameras ({IMAGE_KEY}, observation.images.wrist): choose one with --image-key" in (
+        capsys.readouterr().err
+    )
+    main([*train, "--image-key", "observation.images.wrist"])
+    command = capsys.readouterr().out
+    assert "--policy.image_key=observation.images.wrist" in command and IMAGE_KEY not in command
 
 
 def test_the_recipe_pools_the_toy_s_12_px_square_as_far_as_it_stays_3_px(own_dataset, capsys):

@@ -78,11 +78,13 @@ class CorridorGeometry:
         """Arc length (m) of the closest centre-line point to ``position`` (2,)."""
         h = self.centre_half_size
         x, y = float(position[0]), float(position[1])
+        cx, cy = float(np.clip(x, -h, h)), float(np.clip(y, -h, h))
+        # distances to each side's closest point (not to its line: beyond a corner the two differ)
         candidates = [
-            (abs(y + h), np.clip(x, -h, h)),  # bottom side, heading +x
-            (abs(x - h), 2 * h + np.clip(y, -h, h)),  # right side, heading +y
-            (abs(y - h), 4 * h - np.clip(x, -h, h)),  # top side, heading -x
-            (abs(x + h), 6 * h - np.clip(y, -h, h)),  # left side, heading -y
+            (np.hypot(x - cx, y + h), cx),  # bottom side, heading +x
+            (np.hypot(x - h, y - cy), 2 * h + cy),  # right side, heading +y
+            (np.hypot(x - cx, y - h), 4 * h - cx),  # top side, heading -x
+            (np.hypot(x + h, y - cy), 6 * h - cy),  # left side, heading -y
         ]
         _, s = min(candidates, key=lambda c: c[0])
         return float(np.mod(s, self.perimeter))

@@ -53,15 +53,50 @@ def test_reference_drives_forward_at_3_5_metres_per_second(env):
     assert obs["agent_pos"][2] == pytest.approx(0.0, abs=1e-9)
 
 
-def test_centre_line_and_projection_agree():
+def test_projecting_the_centre_line_gives_back_its_arc_length():
     g = CorridorGeometry()
     for s in np.linspace(0.0, g.perimeter, 17, endpoint=False):
         point, tangent = g.centre_line(s)
-        assert (
-            g.project(point) == pytest.approx(s % g.perimeter, abs=1e-9)
-            or abs(np.abs(point).max() - 15) < 1e-9
-        )
-        assert np.linalg.norm(tangent) == pytest.approx(1.0)
+        assert g.project(point) == pytest.approx(s, abs=1e-9)
+        ahead, _ = g.centre_line(s + 1e-4)  # the tangent is the direction the line runs in
+        np.testing.assert_allclose(tangent, (ahead - point) / 1e-4, atol=1e-6)
+
+
+# (point, arc length of its closest centre-line point, distance to it), worked out by hand on the square
+# with corners (+-15, +-15), arc 0 at (0, -15), counter-clockwise.
+OFF_THE_LINE = [
+    ((3.0, -13.0), 3.0, 2.0),  # inside, bottom side
+    ((-1.0, -15.5), 119.0, 0.5),  # just before arc 0: wraps to the end of the loop
+    ((16.0, 4.0), 34.0, 1.0),  # outside, right side: 2 * 15 + 4
+    ((-2.0, 17.0), 62.0, 2.0),  # outside, top side: 4 * 15 + 2
+    ((-14.0, -5.0), 95.0, 1.0),  # inside, left side: 6 * 15 + 5
+    ((12.0, -11.0), 19.0, 3.0),  # inside a corner: the right side (3 m) is nearer than the bottom (4 m)
+    # outside a corner, in the corridor: the bottom side's line is nearer (1 m), but its closest point,
+    # the corner (15, -15), is sqrt(1.5^2 + 1) = 1.80 m away; (15, -14) on the right side is 1.5 m away
+    ((16.5, -14.0), 16.0, 1.5),
+    ((-16.5, 14.0), 76.0, 1.5),  # the same at the top-left corner: (-15, 14), 6 * 15 - 14
+    ((17.0, -18.0), 15.0, np.sqrt(13.0)),  # beyond the corner diagonally: the corner itself
+]
+
+
+@pytest.mark.parametrize("position,arc,distance", OFF_THE_LINE)
+def test_project_finds_the_closest_centre_line_point(position, arc, distance):
+    g = CorridorGeometry()
+    assert g.project(np.array(position)) == pytest.approx(arc, abs=1e-9)
+    closest, _ = g.centre_line(arc)
+    assert np.linalg.norm(closest - np.array(position)) == pytest.approx(distance, abs=1e-9)
+
+
+def test_project_agrees_with_a_dense_search_anywhere_in_the_corridor():
+    g = CorridorGeometry()
+    rng = np.random.default_rng(0)
+    points = rng.uniform(-g.outer_half_size, g.outer_half_size, size=(400, 2))
+    points = points[np.abs(points).max(axis=1) > g.inner_half_size]  # in the corridor
+    line, _ = g.centre_line(np.linspace(0.0, g.perimeter, 12_001))  # every centimetre
+    for p in points:
+        nearest = np.linalg.norm(line - p, axis=1).min()
+        closest, _ = g.centre_line(g.project(p))
+        assert np.linalg.norm(closest - p) == pytest.approx(nearest, abs=5e-3)
 
 
 def test_same_seed_gives_identical_images():

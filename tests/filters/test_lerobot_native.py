@@ -3,6 +3,7 @@ and the ``idbf_safety_filter`` processor step in a LeRobot policy pipeline."""
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
@@ -28,11 +29,25 @@ from tests.test_golden_outputs import GOLDEN, REPO, observations
 SHIPPED = sorted(p.parent for p in (REPO / "policies").glob("*/*/config.json"))
 
 
+@functools.cache
+def recorded_images(env: str) -> torch.Tensor:
+    """(T, B, 3, 64, 64) recorded camera images of ``env``, converted once per test run."""
+    return observations(env)
+
+
 def nav_batch(t: int) -> dict[str, torch.Tensor]:
     return {
-        "observation.image": observations("nav")[t],
+        "observation.image": recorded_images("nav")[t].clone(),
         "observation.state": torch.from_numpy(GOLDEN["nav_states"][:2, t]),
         "observation.environment_state": torch.tensor([[9.0, 9.0], [1.0, 1.0]]),
+    }
+
+
+def driving_batch(t: int) -> dict[str, torch.Tensor]:
+    """Step ``t`` of the two recorded driving rollouts: the camera and the privileged state pi_ref reads."""
+    return {
+        "observation.image": recorded_images("driving")[t].clone(),
+        "observation.state": torch.from_numpy(GOLDEN["driving_states"][:2, t]),
     }
 
 
@@ -66,6 +81,7 @@ print(json.dumps({{
 def test_the_shipped_filtered_reference_acts_as_the_filter_built_in_python(env):
     saved = SafetyFilteredPolicy.from_pretrained(REPO / "policies" / env / "filtered_reference")
     idbf = load_policy(REPO / "policies" / env / "idbf", "idbf").policy
+    reference = ReferencePolicy(ReferenceConfig(task=env, device="cpu"))
     built = SafetyFilteredPolicy.from_barrier_model(
         ReferencePolicy(ReferenceConfig(task=env, device="cpu")),
         idbf,
@@ -73,9 +89,15 @@ def test_the_shipped_filtered_reference_acts_as_the_filter_built_in_python(env):
     )
     assert saved.config.action_low == built.config.action_low
     assert repr(saved.config.qp) == repr(built.config.qp)  # the env's fallback (driving: brake, NaN = hold)
-    if env == "nav":
-        for t in range(4):
-            torch.testing.assert_close(saved.select_action(nav_batch(t)), built.select_action(nav_batch(t)))
+    batch = nav_batch if env == "nav" else driving_batch
+    changed = 0
+    for t in range(4):  # the recorded latents carry over from step to step in both filters
+        action = saved.select_action(batch(t))
+        torch.testing.assert_close(action, built.select_action(batch(t)))
+        changed += int(not torch.allclose(action, reference.select_action(batch(t)), atol=1e-3))
+    # On these steps the barrier changes pi_ref's action (nav env 0, driving env 1), so the two filters
+    # agree on what the barrier does, not only on passing pi_ref through.
+    assert changed == 4
 
 
 def test_wrap_writes_one_checkpoint_that_loads_back(tmp_path, capsys):
@@ -254,7 +276,8 @@ def test_push_policy_uploads_what_from_pretrained_reads_back_and_the_card(
     if folder.endswith("filtered_reference"):  # the linked iDBF is uploaded as a copy
         assert (repo / "barrier" / "model.safetensors").is_file()
         loaded = SafetyFilteredPolicy.from_pretrained("me/pushed")
-        assert loaded.select_action(nav_batch(0)).shape == (2, 2)
+        local = SafetyFilteredPolicy.from_pretrained(REPO / "policies" / folder)
+        torch.testing.assert_close(loaded.select_action(nav_batch(0)), local.select_action(nav_batch(0)))
     else:
         assert (
             load_policy(repo, "idbf").policy.filter_margin

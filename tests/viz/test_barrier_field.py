@@ -3,17 +3,31 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 
-def test_barrier_field_covers_the_room_and_is_saved_as_png(tiny_idbf_checkpoint, tmp_path):
+def test_barrier_field_is_b_over_the_room_with_rows_along_y_and_is_saved_as_png(tmp_path):
     from PIL import Image
 
+    from idbf_lr.envs.spec import images_to_tensor
+    from idbf_lr.envs.topdown_nav import NavGeometry, TopDownRenderer
     from idbf_lr.policies.loading import load_policy
     from idbf_lr.viz.barrier_field import nav_barrier_field, save_barrier_field_png
+    from tests.test_golden_outputs import REPO
 
-    field = nav_barrier_field(load_policy(tiny_idbf_checkpoint, "idbf").policy, resolution=9)
+    policy = load_policy(REPO / "policies" / "nav" / "idbf", "idbf").policy  # trained: B varies over the room
+    field = nav_barrier_field(policy, resolution=9)
     assert field.values.shape == (9, 9) and np.isfinite(field.values).all()
-    assert field.xs[0] < 0 < 10 < field.xs[-1]
+    np.testing.assert_allclose(field.xs, np.linspace(-0.5, 10.5, 9))  # the 10 m room and 0.5 m around it
+    np.testing.assert_allclose(field.ys, np.linspace(-0.5, 10.5, 9))
+    # values[row, column] is B with the robot at (xs[column], ys[row]), rendered as the env renders it
+    renderer = TopDownRenderer(NavGeometry())
+    for row, column in ((3, 4), (4, 3)):
+        image = images_to_tensor(renderer.render(np.array([field.xs[column], field.ys[row]]))[None])
+        expected = policy.barrier(policy.encode_still(image)).item()
+        assert field.values[row, column] == pytest.approx(expected, abs=1e-5)
+    assert abs(field.values[3, 4] - field.values[4, 3]) > 0.1  # so a transposed grid would fail
+    assert field.values[4, 4] < 0 < field.values[1, 1]  # the obstacle in the middle, free space near a corner
     png = save_barrier_field_png(
         field, tmp_path / "field.png", trajectories=[np.array([[1.0, 1.0], [2.0, 1.5]])]
     )
