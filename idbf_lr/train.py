@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import os
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -25,6 +26,19 @@ from idbf_lr.data.collect import load_collection_config
 from idbf_lr.policies.checks import check_checkpoint_type
 from idbf_lr.recipes import SURVEYED_STAGES, Recipe, dataset_recipe, dataset_stage, recipe
 from idbf_lr.splits import split_episodes
+
+
+def is_main_process() -> bool:
+    """Whether this process is the one that writes: global rank 0 of a ``torchrun`` / ``accelerate launch``
+    run (LeRobot's trainer saves checkpoints there only), always True in a single process.
+
+    Once LeRobot's trainer has set up accelerate, accelerate's answer; before, the launcher's ``RANK``.
+    """
+    from accelerate.state import PartialState, is_initialized
+
+    if is_initialized():  # never PartialState() before: it would set up a process group itself
+        return PartialState().is_main_process
+    return int(os.environ.get("RANK", "0")) == 0
 
 
 def training_episodes(root: str | Path) -> list[int]:
@@ -209,6 +223,11 @@ def frame_cached_training(cache_dir: str | Path | None = None) -> Iterator[None]
     episodes, delta timestamps, transforms and stats) and restored on exit. ``lerobot-train`` run
     directly is never affected. Streaming datasets are passed through unchanged. For this package's
     policy types the items hold only the keys ``forward`` reads (the config's ``batch_keys``).
+
+    Several processes (``torchrun`` / ``accelerate launch``): LeRobot's trainer builds the dataset on the
+    main process first and the others after a barrier, so the main process builds the frame store and the
+    others open it; the store's file lock (``frame_cache.build_lock``) keeps it built once even where
+    processes reach it together (another node's local rank 0, two runs sharing a cache).
     """
     from lerobot.scripts import lerobot_train
 
@@ -243,6 +262,10 @@ def run_lerobot_train(
 
     ``frame_cache``: serve the dataset from its decoded frame store (``idbf_lr.data.frame_cache``; the
     store is built on first use, with a progress bar). ``False`` is plain ``lerobot-train``.
+
+    Launched as several processes (``torchrun`` / ``accelerate launch``), each process runs this; LeRobot's
+    trainer shards the batches (effective batch ``--batch_size`` x processes) and saves checkpoints from
+    the main process only (``is_main_process``). docs/training.md.
     """
     from lerobot.scripts.lerobot_train import main
 

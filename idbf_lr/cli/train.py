@@ -3,6 +3,10 @@
 The handler calls ``idbf_lr.train`` (``lerobot_train_argv``, ``run_lerobot_train``) once the command runs,
 then the trust report of the checkpoint it wrote (``idbf-lr check``): printed, saved beside it, and a
 failed report exits with status 1 unless ``--allow-failed-check``.
+
+Under ``torchrun`` / ``accelerate launch`` every process runs the handler; only the main process (global
+rank 0, the one LeRobot's trainer saves checkpoints from) prints the recipe's notes and writes the trust
+report; the others return once training ends (docs/training.md).
 """
 
 from __future__ import annotations
@@ -12,15 +16,22 @@ from pathlib import Path
 
 
 def _cmd_train(args: argparse.Namespace) -> None:
-    from idbf_lr.train import default_repo_id, lerobot_train_argv, run_lerobot_train, train_recipe
+    from idbf_lr.train import (
+        default_repo_id,
+        is_main_process,
+        lerobot_train_argv,
+        run_lerobot_train,
+        train_recipe,
+    )
 
     name = args.env or Path(args.root).name  # a dataset of your own: named by its folder
     repo_id = args.repo_id or default_repo_id(args.env, args.policy, args.stage, args.root)
     output_dir = args.output_dir or f"outputs/train/{name}_{args.stage or args.policy}"
     extra = [a for a in args.lerobot_args if a != "--"]
     stage = train_recipe(args.env, args.policy, repo_id, args.root, args.image_key, args.stage)
-    for line in stage.notes:  # what a recipe built from the dataset saw and chose
-        print(f"# recipe: {line}")
+    if is_main_process():  # what a recipe built from the dataset saw and chose, printed once
+        for line in stage.notes:
+            print(f"# recipe: {line}")
     argv = lerobot_train_argv(
         args.env,
         args.policy,
@@ -43,7 +54,8 @@ def _cmd_train(args: argparse.Namespace) -> None:
         )
         return
     run_lerobot_train(argv, frame_cache=args.frame_cache, frame_cache_dir=args.frame_cache_dir)
-    if args.check:
+    # Several processes: the checkpoint is the main process's, and so is its one trust report.
+    if args.check and is_main_process():
         _check_stage(args, repo_id, output_dir)
 
 

@@ -18,16 +18,23 @@ The store lives in ``<cache_dir>/<fingerprint>/`` (default ``$IDBF_LR_CACHE`` or
 works and ``idbf-lr push`` never uploads it. The fingerprint hashes the dataset's ``meta/`` files (info,
 episodes, tasks, stats), so a dataset that changes gets a new store; a store whose header disagrees
 with the dataset, or whose data file has the wrong size (an interrupted build), is rebuilt, never used.
+
+Several processes (the ranks of ``torchrun`` / ``accelerate launch``, or two trainings side by side) share
+one store: building takes the file lock ``<fingerprint>.lock`` beside it, so it is built once, by the
+first process to need it; the others wait for the lock, find the store valid and only read it (reads take
+no lock: a store is never changed once built, only replaced whole when it is found broken).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
 import os
 import shutil
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -103,7 +110,10 @@ class FrameStore:
         expected = cls._expected_header(dataset, fingerprint)
         header = cls._valid_header(folder, expected)
         if header is None:
-            header = build_frame_store(dataset, folder, expected, progress=progress)
+            with build_lock(folder):  # another process may be building it: wait, then look again
+                header = cls._valid_header(folder, expected)
+                if header is None:
+                    header = build_frame_store(dataset, folder, expected, progress=progress)
         return cls(folder, header)
 
     @staticmethod
@@ -164,6 +174,29 @@ class FrameStore:
         if getattr(self, "_pid", None) == os.getpid():
             for fd in getattr(self, "_files", {}).values():
                 os.close(fd)
+
+
+@contextlib.contextmanager
+def build_lock(folder: Path) -> Iterator[None]:
+    """Hold ``<folder>.lock``, the lock of the store in ``folder``: one process at a time builds it.
+
+    Several processes that open the same store (the ranks of a ``torchrun`` / ``accelerate launch`` run, two
+    trainings side by side) take it in turn; the first builds the store, the others find it valid once
+    the lock is theirs. A lock held by a process that died is released with it (an OS file lock).
+    """
+    from filelock import FileLock, Timeout
+
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(folder.with_name(f"{folder.name}.lock"))
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        logging.info("frame store %s: waiting for the process that is building it", folder)
+        lock.acquire()
+    try:
+        yield
+    finally:
+        lock.release()
 
 
 def build_frame_store(dataset: Any, folder: Path, header: StoreHeader, progress: bool = True) -> StoreHeader:

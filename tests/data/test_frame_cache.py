@@ -203,3 +203,42 @@ def test_training_serves_an_idbf_the_state_before_its_features_are_known(
     assert {"observation.image", "observation.state", "action"} <= set(served[0])
     assert torch.equal(served[0]["observation.state"], plain[3]["observation.state"])
     assert "observation.state" not in served[1] and "observation.image" in served[1]
+
+
+def test_processes_that_reach_a_missing_store_together_build_it_once(tiny_nav_dataset, tmp_path, monkeypatch):
+    """The ranks of a ``torchrun`` run, or two trainings, may open one missing store at once: the first
+    builds it under its lock, the others wait for the lock and read what it built."""
+    import threading
+    import time
+
+    from idbf_lr.data import frame_cache
+
+    repo_id, root = tiny_nav_dataset
+    plain = LeRobotDataset(repo_id, root=root)
+    builds: list[int] = []
+    build = frame_cache.build_frame_store
+
+    def slow_build(*args, **kwargs):
+        builds.append(threading.get_ident())
+        time.sleep(0.5)  # the others arrive while it builds
+        return build(*args, **kwargs)
+
+    monkeypatch.setattr(frame_cache, "build_frame_store", slow_build)
+    together = threading.Barrier(3)
+    stores: list[FrameStore] = []
+
+    def open_store() -> None:
+        together.wait()
+        stores.append(FrameStore.open_or_build(plain, tmp_path, progress=False))
+
+    threads = [threading.Thread(target=open_store) for _ in range(3)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=60)
+    assert len(builds) == 1 and len(stores) == 3
+    expected = stores[0].read("observation.image", 0, plain.num_frames)
+    for store in stores[1:]:
+        np.testing.assert_array_equal(store.read("observation.image", 0, plain.num_frames), expected)
+    fingerprint = dataset_fingerprint(root)
+    assert sorted(os.listdir(tmp_path)) == [fingerprint, f"{fingerprint}.lock"]
