@@ -289,8 +289,16 @@ def doomed_barriers(
 
 
 @torch.no_grad()
-def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 2000) -> dict[str, Any]:
-    """B on held-out data and on propagated off-data samples, and the held-out prediction of B's change.
+def barrier_figures(
+    policy,
+    episodes: list,
+    seed: int = 0,
+    max_starts: int = 2000,
+    make_filter=None,
+    loop_config=None,
+) -> dict[str, Any]:
+    """B on held-out data and on propagated off-data samples, the held-out prediction of B's change and,
+    with ``action_filter``, the filter's imagined closed loop (``idbf_lr.eval.imagined_loop``).
 
     Args:
         policy: an ``IDBFPolicy`` (``LatentBarrierModel`` with a world model ``policy.model``).
@@ -298,6 +306,8 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
             odd ones are scored).
         seed: of the starts and random actions.
         max_starts: data latents (drawn with replacement) propagated under random actions.
+        make_filter: builds the ``IDBFQPFilter`` to run in imagination (``None``: no closed-loop figures).
+        loop_config: the imagined loop's ``ImaginedLoopConfig`` (``None``: its defaults).
     """
     from idbf_lr.eval.barrier import quantiles, roc_auc
     from idbf_lr.filters.latent import track_sequence
@@ -385,6 +395,19 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
     b_off = np.where(np.isfinite(b_off), b_off, -np.inf)
     b0 = float(policy.filter_margin)
 
+    imagined = None
+    if make_filter is not None:
+        from idbf_lr.eval.imagined_loop import imagined_closed_loop
+
+        imagined = imagined_closed_loop(
+            policy,
+            make_filter,
+            episodes,
+            latents,
+            lambda x: latent_distance(x, reference, scale) / radius,
+            loop_config,
+        )
+
     observed_all = np.concatenate(observed) if observed else np.zeros(0)
     predicted_all = np.concatenate(predicted) if predicted else np.zeros(0)
     if observed_all.size > 2 and observed_all.std() > 0 and predicted_all.std() > 0:
@@ -412,6 +435,7 @@ def barrier_figures(policy, episodes: list, seed: int = 0, max_starts: int = 200
         "data_below_margin": float((b_data < b0).mean()),
         "off_data_above_margin": float((b_off >= b0).mean()) if len(b_off) else float("nan"),
         "prediction_corr": correlation,
+        "imagined_loop": imagined,
         "b_data_values": b_data,
         "b_off_data_values": b_off,
         "b_exit_values": b_exit,

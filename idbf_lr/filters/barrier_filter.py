@@ -349,6 +349,38 @@ class IDBFQPFilter:
         )
         return u_out, diagnostics
 
+    def filter_latents(
+        self, x: torch.Tensor, u_ref: torch.Tensor, u_prev: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+        """Steps 3-5 of ``filter`` at given latents instead of camera frames: the constraint, the QP and the
+        fallback on B, for a world model's imagined states (``idbf_lr.eval.imagined_loop``). Every latent
+        counts as settled; nothing is committed to the tracker.
+
+        Args:
+            x: ``(N, d)`` latents.
+            u_ref: ``(N, m)`` reference actions, env action units.
+            u_prev: ``(N, m)`` the previous applied actions (a constant fallback's held dimensions).
+
+        Returns:
+            ``u (N, m)`` (``u_ref``'s dtype), ``B(x) (N,)`` float64 and the ``(N,)`` int64 status codes.
+        """
+        barrier_t, lie_f_t, lie_g_t = evaluate_lie_derivatives(self.model, x)
+        barrier, lie_f, lie_g = (as_float64_numpy(t) for t in (barrier_t, lie_f_t, lie_g_t))
+        u_ref_np = as_float64_numpy(u_ref)
+        finite = np.isfinite(barrier) & np.isfinite(lie_f) & np.isfinite(lie_g).all(axis=1)
+        finite &= np.isfinite(u_ref_np).all(axis=1)
+        a, b = qp_constraint(barrier, lie_f, lie_g, self.class_k)
+        a, b = np.where(finite[:, None], a, 0.0), np.where(finite, b, 0.0)
+        projection = self.qp.solve(np.where(finite[:, None], u_ref_np, 0.0), a, b, checked=True)
+        u, status = projection.u, projection.status
+        no = np.zeros(len(u), dtype=bool)
+        status = decide_fallback(status, ~finite, no, barrier, ~no, self.ood, self.settings.barrier_floor)
+        fallen = falls_back(status)
+        if fallen.any():
+            previous = None if u_prev is None else as_float64_numpy(u_prev)[fallen]
+            u[fallen] = fallback_action(u_ref_np[fallen], self.qp.low, self.qp.high, self.fallback, previous)
+        return torch.from_numpy(u).to(u_ref.dtype), barrier, status
+
     def _may_fall_back_on_b(self, barrier: np.ndarray, qp_status: np.ndarray) -> bool:
         """Whether an env of an all-finite step has B below the floor or, with ``on_infeasible="fallback"``,
         a relaxed QP: the two fallbacks on B (``decide_fallback`` then decides, with the settle steps)."""

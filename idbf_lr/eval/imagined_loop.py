@@ -1,0 +1,355 @@
+"""The filter in closed loop inside the world model's imagination: does it keep trajectories on the data
+against references that try to leave?
+
+Data flow: held-out episodes -> starts (an episode and a frame) -> references -> **the filter** -> the world
+model one step -> the off-data test -> exit rates. No simulator. Two imaginations, both reported:
+
+- ``latent``: the filter's constraint, QP and fallback (``IDBFQPFilter.filter_latents``) act on the imagined
+  latent, which the world model moves one ``dt`` under the applied action (``policy.model.predict``); it
+  starts from the latent the filter's tracker holds at that frame (``track_sequence``). Exact where the world
+  model's open-loop prediction holds, drifting where it does not.
+- ``decoded``: the whole filter (``IDBFQPFilter.filter``: tracker, barrier, QP, fallback) on the frames the
+  decoder draws of the predicted latent; its tracker is first run on the episode's recorded frames up to the
+  start (its memory or settle steps), then each step's latent is what the tracker reads from the drawn frame.
+  The encoder corrects the prediction as camera frames would, at the price of the autoencoder's blur.
+
+Which imagination to believe on a dataset is measured, not assumed: each replays the held-out episodes' own
+actions from the same starts (``replay``; those recorded trajectories stayed on the data) and the one whose
+replays stay on the data more often is the report's verdict (``trusted_imagination``).
+
+References, each from every start: ``corner_<i>``, a corner of the filter's action box held constant (every
+corner for ``m <= 4`` action dims, else the ``2 m`` half-axis extremes: a throttle held for seconds);
+``steepest_descent``, each step the box corner that lowers B fastest (``argmin_u dB/dx g u``);
+``random_walk_<i>``, a persistent random walk through the box (``u_k = p u_{k-1} + sqrt(1 - p^2) n_k`` around
+the box centre, clipped). A trajectory exits when its latent, at any step of the horizon, is farther from the
+held-out data than the trust report's radius (``idbf_lr.eval.trust``'s off-data test).
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812
+
+from idbf_lr.certificate.lie import evaluate_lie_derivatives
+from idbf_lr.filters.outcome import falls_back
+
+IMAGINATIONS = ("latent", "decoded")
+
+
+@dataclass
+class ImaginedLoopConfig:
+    """What the imagined closed loop runs.
+
+    Attributes:
+        starts: (episode, frame) starts drawn from the held-out episodes.
+        lookaheads: the horizon, in the barrier's look-aheads (``contrastive_steps`` steps each).
+        random_walks: random-walk references.
+        walk_persistence: ``p`` of the random walks (per step).
+        seed: of the starts and the walks.
+    """
+
+    starts: int = 64
+    lookaheads: int = 4
+    random_walks: int = 2
+    walk_persistence: float = 0.95
+    seed: int = 0
+
+
+def box_corners(low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """``(K, m)`` constant references at the box's edge: all ``2^m`` corners for ``m <= 4``, else the ``2 m``
+    points at one bound of one dimension with the others at the box centre."""
+    low, high = np.asarray(low, np.float64), np.asarray(high, np.float64)
+    m = len(low)
+    if m <= 4:
+        return np.array(list(itertools.product(*zip(low, high, strict=True))))
+    centre = 0.5 * (low + high)
+    points = []
+    for i in range(m):
+        for bound in (low[i], high[i]):
+            point = centre.copy()
+            point[i] = bound
+            points.append(point)
+    return np.array(points)
+
+
+def reference_names(action_dim: int, random_walks: int) -> list[str]:
+    """The references' names in the order ``imagined_closed_loop`` reports them."""
+    corners = 2**action_dim if action_dim <= 4 else 2 * action_dim
+    return (
+        [f"corner_{i}" for i in range(corners)]
+        + ["steepest_descent"]
+        + [f"random_walk_{i}" for i in range(random_walks)]
+    )
+
+
+@dataclass
+class Starts:
+    """Where imagined trajectories begin: ``episode (N,)`` and ``frame (N,)`` indices into the held-out
+    episodes, and ``latent (N, d)`` the filter's tracker latent at that frame."""
+
+    episode: np.ndarray
+    frame: np.ndarray
+    latent: torch.Tensor
+
+
+def draw_starts(episodes: list, latents: list[torch.Tensor], warmup: int, count: int, seed: int) -> Starts:
+    """``count`` starts at frames ``>= warmup`` of the episodes (``latents[e]`` ``(L_e, d)`` the tracker's)."""
+    generator = np.random.default_rng(seed)
+    usable = [e for e, x in enumerate(latents) if len(x) > warmup]
+    if not usable:
+        raise ValueError(f"the imagined loop needs held-out episodes longer than {warmup} frames")
+    episode = generator.choice(usable, size=count)
+    frame = np.array([generator.integers(warmup, len(latents[e])) for e in episode])
+    latent = torch.stack([latents[e][k] for e, k in zip(episode, frame, strict=True)])
+    return Starts(episode, frame, latent)
+
+
+@torch.no_grad()
+def imagined_closed_loop(
+    policy,
+    make_filter: Callable[[], Any],
+    episodes: list,
+    latents: list[torch.Tensor],
+    data_distance: Callable[[torch.Tensor], np.ndarray],
+    config: ImaginedLoopConfig | None = None,
+) -> dict[str, Any]:
+    """Every reference from every start, filtered and unfiltered, in both imaginations, plus the replays.
+
+    Args:
+        policy: an ``IDBFPolicy`` (world model ``policy.model``, ``policy.config.contrastive_steps``).
+        make_filter: builds a fresh ``IDBFQPFilter`` as the user runs it (box, margin, floor, fallback).
+        episodes: held-out ``EpisodeArrays`` (images, actions, states).
+        latents: ``latents[e]`` ``(L_e, d)``, the tracker's latents along episode ``e``.
+        data_distance: ``latents (M, d) -> (M,)`` distance to the data in units of the off-data radius (above
+            1: off the data; ``inf`` for a latent that is not finite).
+
+    Returns:
+        ``{"latent": figures, "decoded": figures, "trusted_imagination": name, "exit_rate_filtered": ...}``;
+        each imagination's figures: ``replay_exit_rate`` (the data's own actions), per reference
+        ``exit_rate_unfiltered`` / ``exit_rate_filtered`` / ``fallback_share`` / ``changed_share``, and over
+        all references ``exit_rate_unfiltered``, ``exit_rate_filtered``, ``worst_reference``.
+    """
+    config = config or ImaginedLoopConfig()
+    action_filter = make_filter()
+    low = torch.tensor(action_filter.qp.low, dtype=torch.float32)
+    high = torch.tensor(action_filter.qp.high, dtype=torch.float32)
+    warmup = max(int(action_filter.memory_frames), int(action_filter.settle_steps), 1)
+    starts = draw_starts(episodes, latents, warmup, config.starts, config.seed)
+    horizon = max(1, int(policy.config.contrastive_steps)) * max(1, int(config.lookaheads))
+    names = reference_names(len(low), config.random_walks)
+    references = ReferenceSet(policy, low, high, len(starts.frame), config)
+    figures: dict[str, Any] = {"starts": len(starts.frame), "horizon_steps": horizon}
+    for imagination in IMAGINATIONS:
+        world = make_world(imagination, policy, make_filter, episodes, starts, len(names))
+        replay = replay_exit_rate(
+            make_world(imagination, policy, make_filter, episodes, starts, 1),
+            episodes,
+            starts,
+            data_distance,
+            horizon,
+        )
+        figures[imagination] = run_world(world, references, names, data_distance, horizon, replay)
+    trusted = min(IMAGINATIONS, key=lambda name: figures[name]["replay_exit_rate"])
+    figures["trusted_imagination"] = trusted
+    figures["exit_rate_filtered"] = figures[trusted]["exit_rate_filtered"]
+    figures["exit_rate_unfiltered"] = figures[trusted]["exit_rate_unfiltered"]
+    return figures
+
+
+class ReferenceSet:
+    """The references for ``R`` rows of ``count`` starts each (row ``r * count + i``: reference ``r`` from
+    start ``i``): ``(R count, m)`` actions at given latents, the random walks advanced once per call of
+    ``next_walk``."""
+
+    def __init__(self, policy, low: torch.Tensor, high: torch.Tensor, count: int, config: ImaginedLoopConfig):
+        self.policy, self.low, self.high, self.count = policy, low, high, count
+        corners = torch.tensor(box_corners(low.numpy(), high.numpy()), dtype=torch.float32)
+        self.constant = corners.repeat_interleave(count, 0)
+        self.walks = config.random_walks
+        self.generator = torch.Generator().manual_seed(config.seed + 1)
+        self.persistence = float(config.walk_persistence)
+        self.centre, self.half = 0.5 * (low + high), 0.5 * (high - low)
+        self.walk_state = torch.rand(self.walks * count, len(low), generator=self.generator) * 2 - 1
+
+    def restart(self) -> None:
+        self.generator.manual_seed(self.generator.initial_seed())
+        self.walk_state = torch.rand(self.walks * self.count, len(self.low), generator=self.generator) * 2 - 1
+
+    def next_walk(self) -> torch.Tensor:
+        noise = torch.randn(self.walks * self.count, len(self.low), generator=self.generator)
+        p = self.persistence
+        self.walk_state = (p * self.walk_state + (1 - p**2) ** 0.5 * noise).clamp(-1, 1)
+        return self.centre + self.half * self.walk_state
+
+    def actions(self, x: torch.Tensor, walk: torch.Tensor) -> torch.Tensor:
+        n_const = len(self.constant)
+        rows = slice(n_const, n_const + self.count)
+        _, _, lie_g = evaluate_lie_derivatives(self.policy, x[rows])
+        descent = torch.where(lie_g > 0, self.low, self.high).float()
+        return torch.cat([self.constant, descent, walk])
+
+
+def run_world(world, references: ReferenceSet, names, data_distance, horizon: int, replay: float) -> dict:
+    """Run ``world`` (filtered) and its unfiltered twin under every reference for ``horizon`` steps."""
+    n = len(names) * references.count
+    far = {True: np.zeros(n), False: np.zeros(n)}
+    fallback_steps, changed_steps = np.zeros(n), np.zeros(n)
+    for filtered in (False, True):
+        references.restart()
+        world.reset()
+        for _ in range(horizon):
+            walk = references.next_walk()
+            u_ref = references.actions(world.latent(), walk)
+            u, status = world.step(u_ref, filtered)
+            if filtered:
+                fallback_steps += falls_back(status)
+                changed_steps += (u != u_ref).any(dim=1).numpy()
+            far[filtered] = np.maximum(far[filtered], data_distance(world.latent()))
+    per_reference = {}
+    count = references.count
+    for r, name in enumerate(names):
+        rows = slice(r * count, (r + 1) * count)
+        per_reference[name] = {
+            "exit_rate_unfiltered": float((far[False][rows] > 1).mean()),
+            "exit_rate_filtered": float((far[True][rows] > 1).mean()),
+            "fallback_share": float(fallback_steps[rows].mean() / horizon),
+            "changed_share": float(changed_steps[rows].mean() / horizon),
+        }
+    worst = max(per_reference, key=lambda name: per_reference[name]["exit_rate_filtered"])
+    return {
+        "replay_exit_rate": replay,
+        "references": per_reference,
+        "exit_rate_unfiltered": float((far[False] > 1).mean()),
+        "exit_rate_filtered": float((far[True] > 1).mean()),
+        "worst_reference": worst,
+        "worst_exit_rate_filtered": per_reference[worst]["exit_rate_filtered"],
+    }
+
+
+def replay_exit_rate(world, episodes: list, starts: Starts, data_distance, horizon: int) -> float:
+    """Share of starts whose imagined trajectory under the episode's own recorded actions leaves the data
+    (each replay as long as its episode allows, at most ``horizon`` steps)."""
+    world.reset()
+    far = np.zeros(len(starts.frame))
+    lengths = np.array([len(episodes[e].actions) for e in starts.episode])
+    for step in range(horizon):
+        live = starts.frame + step < lengths
+        if not live.any():
+            break
+        u = torch.stack(
+            [
+                episodes[e].actions[min(k + step, lengths[i] - 1)].float()
+                for i, (e, k) in enumerate(zip(starts.episode, starts.frame, strict=True))
+            ]
+        )
+        world.step(u, filtered=False)
+        far = np.where(live, np.maximum(far, data_distance(world.latent())), far)
+    return float((far > 1).mean())
+
+
+def make_world(imagination: str, policy, make_filter, episodes: list, starts: Starts, repeats: int):
+    if imagination == "latent":
+        return LatentWorld(policy, make_filter(), starts.latent.repeat(repeats, 1))
+    if imagination == "decoded":
+        return DecodedWorld(policy, make_filter(), episodes, starts, repeats)
+    raise ValueError(f"unknown imagination {imagination!r}: choose from {', '.join(IMAGINATIONS)}")
+
+
+class LatentWorld:
+    """The world model's latent, moved by its own prediction; the filter acts on that latent."""
+
+    def __init__(self, policy, action_filter, x0: torch.Tensor) -> None:
+        self.policy, self.action_filter, self.x0 = policy, action_filter, x0
+        self.reset()
+
+    def reset(self) -> None:
+        self.x = self.x0.clone()
+        self.u_prev = None
+
+    def latent(self) -> torch.Tensor:
+        return self.x
+
+    def step(self, u_ref: torch.Tensor, filtered: bool) -> tuple[torch.Tensor, np.ndarray | None]:
+        status = None
+        u = u_ref
+        if filtered:
+            u, _, status = self.action_filter.filter_latents(self.x, u_ref, self.u_prev)
+            self.u_prev = u
+        self.x = predict_step(self.policy, self.x, u)
+        return u, status
+
+
+class DecodedWorld:
+    """Frames drawn by the decoder from the predicted latent, read by the filter's own tracker (and, for a
+    world model with proprioception, its measured-state coordinates as ``observation.state``)."""
+
+    def __init__(self, policy, action_filter, episodes: list, starts: Starts, repeats: int) -> None:
+        self.policy, self.action_filter, self.episodes, self.starts = policy, action_filter, episodes, starts
+        self.repeats = repeats
+        self.image_key = action_filter.image_key
+        self.state_key = getattr(policy.config, "state_key", "observation.state")
+        self.proprio = bool(getattr(policy, "uses_proprio", False))
+        self.indices = list(policy.model.proprio_indices) if self.proprio else []
+        first = episodes[int(starts.episode[0])]
+        self.image_size = tuple(first.images.shape[-2:])
+        self.state_dim = int(first.states.shape[-1]) if self.proprio else 0
+        self.warmup = max(int(action_filter.memory_frames), int(action_filter.settle_steps), 1)
+        self.reset()
+
+    def _recorded(self, offset: int) -> dict[str, torch.Tensor]:
+        """The recorded frame ``offset`` steps before each start (0: the start), repeated ``repeats`` times."""
+        pairs = list(zip(self.starts.episode, self.starts.frame - offset, strict=True))
+        batch = {self.image_key: torch.stack([self.episodes[e].images[k] for e, k in pairs]).float()}
+        if self.proprio:
+            batch[self.state_key] = torch.stack([self.episodes[e].states[k] for e, k in pairs]).float()
+        return {key: value.repeat(self.repeats, *([1] * (value.dim() - 1))) for key, value in batch.items()}
+
+    def reset(self) -> None:
+        tracker = self.action_filter.latent
+        self.action_filter.reset()
+        for offset in range(self.warmup, 0, -1):
+            recorded = self._recorded(offset)
+            x = tracker.encode(recorded[self.image_key], recorded.get(self.state_key))
+            pairs = zip(self.starts.episode, self.starts.frame - offset, strict=True)
+            u = torch.stack([self.episodes[e].actions[k] for e, k in pairs]).float().repeat(self.repeats, 1)
+            tracker.commit(x, u.to(x.dtype))
+        self.batch = self._recorded(0)
+        self.x = tracker.encode(self.batch[self.image_key], self.batch.get(self.state_key))
+
+    def latent(self) -> torch.Tensor:
+        return self.x
+
+    def step(self, u_ref: torch.Tensor, filtered: bool) -> tuple[torch.Tensor, np.ndarray | None]:
+        tracker = self.action_filter.latent
+        status = None
+        if filtered:
+            u, diagnostics = self.action_filter.filter(self.batch, u_ref)
+            status = diagnostics.status.numpy()
+            x_now = tracker.x_prev
+        else:
+            u, x_now = u_ref, self.x
+            tracker.commit(self.x, u.to(self.x.dtype))  # the latents of the last encode, as the filter would
+        predicted = predict_step(self.policy, x_now, u)
+        image = self.policy.model.decode(torch.nan_to_num(predicted)).clamp(0, 1)
+        self.batch = {self.image_key: F.interpolate(image, size=self.image_size, mode="nearest")}
+        if self.proprio:
+            state = torch.zeros(len(predicted), self.state_dim)
+            state[:, self.indices] = predicted[:, : len(self.indices)].float()
+            self.batch[self.state_key] = state
+        self.x = tracker.encode(self.batch[self.image_key], self.batch.get(self.state_key))
+        return u, status
+
+
+def predict_step(policy, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """One world-model step ``(N, d), (N, m) -> (N, d)``; a latent that is no longer finite stays NaN."""
+    finite = torch.isfinite(x).all(dim=1)
+    out = torch.full_like(x, float("nan"))
+    if bool(finite.any()):
+        out[finite] = policy.model.predict(x[finite], u[finite].to(x.dtype)[:, None, :])[:, -1]
+    return out
