@@ -14,7 +14,9 @@ from idbf_lr.train import default_repo_id, lerobot_train_argv
 from tests.policies.conftest import offline_env
 
 
-def test_argv_carries_the_plugin_the_dataset_and_the_per_env_defaults(random_nav_dataset, tmp_path) -> None:
+def test_argv_names_the_policy_type_the_dataset_and_the_per_env_defaults_with_user_flags_last(
+    random_nav_dataset, tmp_path
+) -> None:
     argv = lerobot_train_argv(
         "nav",
         "latent_world_model",
@@ -23,9 +25,9 @@ def test_argv_carries_the_plugin_the_dataset_and_the_per_env_defaults(random_nav
         tmp_path / "out",
         ["--steps=7"],
     )
-    assert (
-        argv[0] == "--policy.type=latent_world_model"
-    )  # no plugin flag: LeRobot discovers lerobot_policy_idbf
+    assert argv[0] == "--policy.type=latent_world_model"
+    # No plugin flag: LeRobot's register_third_party_plugins() imports the lerobot_policy_idbf distribution.
+    assert not any("discover_packages_path" in flag for flag in argv)
     assert f"--dataset.root={random_nav_dataset.root}" in argv
     assert all(flag in argv for flag in recipe("latent_world_model", "nav").flags())
     assert argv[-1] == "--steps=7"  # user flags come last, so they win
@@ -239,7 +241,9 @@ def test_every_recipe_field_names_a_config_field(stage) -> None:
     PreTrainedConfig.get_choice_class(stage.policy_type)(**stage.policy)
 
 
-def test_the_cli_trains_the_stage_it_is_told(random_driving_dataset, tmp_path, capsys) -> None:
+def test_the_cli_prints_the_lerobot_train_command_of_the_stage_it_is_told(
+    random_driving_dataset, tmp_path, capsys
+) -> None:
     from idbf_lr.cli import main
 
     ckpt = checkpoint(tmp_path / "wm_2", "latent_world_model")
