@@ -175,9 +175,10 @@ class ReferenceSet:
         self.generator = torch.Generator().manual_seed(config.seed + 1)
         self.persistence = float(config.walk_persistence)
         self.centre, self.half = 0.5 * (low + high), 0.5 * (high - low)
-        self.walk_state = torch.rand(self.walks * count, len(low), generator=self.generator) * 2 - 1
+        self.restart()
 
     def restart(self) -> None:
+        """The walks from their first draw again (filtered and unfiltered runs see the same walks)."""
         self.generator.manual_seed(self.generator.initial_seed())
         self.walk_state = torch.rand(self.walks * self.count, len(self.low), generator=self.generator) * 2 - 1
 
