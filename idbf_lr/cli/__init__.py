@@ -40,6 +40,12 @@ COMMANDS = (
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``idbf-lr`` parser with every subcommand."""
+    return build_parsers()[0]
+
+
+def build_parsers() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
+    """The ``idbf-lr`` parser and {command name: its parser}, in the order ``idbf-lr --help`` lists them."""
     parser = argparse.ArgumentParser(
         prog="idbf-lr",
         description="In-distribution barrier functions for LeRobot policies: collect safe demonstrations, "
@@ -50,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     envs = sorted(ENV_SPECS)
     for add_command in COMMANDS:
         add_command(sub, envs)
-    return parser
+    return parser, dict(sub.choices)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -65,4 +71,4 @@ def main(argv: list[str] | None = None) -> None:
         parser.exit(2, f"idbf-lr: error: {str(error).splitlines()[0]}\n")
 
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "build_parsers", "main"]
