@@ -17,16 +17,11 @@ import numpy as np
 import pytest
 import torch
 
-from idbf_lr import (
-    BCDensityFilter,
-    ClassK,
-    EnsembleVarianceFilter,
-    IDBFQPFilter,
-    OutOfDistributionConfig,
-    SamplingConfig,
-    images_to_tensor,
-    load_policy,
-)
+from idbf_lr import OutOfDistributionConfig, load_policy
+from idbf_lr.certificate.lie import ClassK
+from idbf_lr.envs.spec import images_to_tensor
+from idbf_lr.filters.barrier_filter import IDBFQPFilter
+from idbf_lr.filters.baselines import BCDensityFilter, EnsembleVarianceFilter, SamplingConfig
 from idbf_lr.filters.outcome import OneEnvDiagnostics
 
 REPO = Path(__file__).resolve().parents[1]

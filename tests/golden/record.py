@@ -16,10 +16,8 @@ import sys
 import numpy as np
 import torch
 
-from idbf_lr import (
-    IDBFQPFilter,
-    OutOfDistributionConfig,
-)
+from idbf_lr import OutOfDistributionConfig
+from idbf_lr.filters.barrier_filter import IDBFQPFilter
 from tests.test_golden_outputs import (
     GOLDEN,
     REPO,
