@@ -29,7 +29,7 @@ HORIZON_MODES = ("fixed", "uniform")
 @dataclass(frozen=True)
 class ContrastiveSamplerConfig:
     """How x_unsafe is made: the fields of the same names on ``IDBFConfig`` (defaults and docs there and in
-    the README), read off it by ``from_config``.
+    docs/training.md), read off it by ``from_config``.
     """
 
     num_candidates: int
