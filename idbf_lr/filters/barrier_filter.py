@@ -5,11 +5,14 @@ through the ``LatentBarrierModel`` protocol and never trains, saves or loads any
 
 One step (``IDBFQPFilter.filter``) for ``B`` envs:
 
-1. check the image; flag NaN/inf pixels and images unlike the data (``outcome.pixels_unlike_data``);
+1. check the image; flag NaN/inf pixels and images unlike the data (``outcome.pixels_unlike_data``), for a
+   batch from bounds on every image's pixel range (``pixel_bounds``: two whole-batch reductions and every 8th
+   row), and only where they flag something from each image's own range (``pixel_range``);
 2. the networks: ``x_k = E(I_k, x_{k-1}, u_{k-1})`` (``LatentTracker``), ``B(x_k)``, ``dB/dx f``, ``dB/dx g``
    (``certificate.lie``; one frozen TorchScript graph where the model allows it, ``TracedFilterStep``);
 3. the constraint ``dB/dx (f + g u) + gamma(B) >= 0`` as ``a^T u >= b`` (``certificate.lie.qp_constraint``);
-4. ``u = argmin ||u - u_ref||^2`` subject to it and the action box (``BarrierQP``);
+4. ``u = argmin ||u - u_ref||^2`` subject to it and the action box (``BarrierQP``: in closed form where
+   the half-space projection lies in the box, else PIQP), except where step 5's answer is already known;
 5. the fallback, decided once (``outcome.decide_fallback``): NaN/inf, image unlike the data, B below the
    floor, infeasible; those envs get ``outcome.fallback_action``;
 6. commit ``(x_k, u)`` as the next step's ``(x_{k-1}, u_{k-1})`` (an unusable frame is not kept).
@@ -25,7 +28,7 @@ most of an eager step is Python dispatch over some sixty small tensor ops. It tr
 (``torch.jit.trace`` + ``torch.jit.freeze``, 0.1-0.7 s, no compiler needed) and needs a model whose ``dB/dx``
 needs no autograd (the ``idbf`` policy's ``barrier_with_gradient``). The graph takes every copy of a
 finite-memory tracker's recursion (one CNN pass for all of them, the reported copy picked inside the
-graph), the observed state for an encoder with proprioception, and computes the image checks of step 1,
+graph), the observed state for an encoder with proprioception, and computes the pixel bounds of step 1,
 so one conversion to NumPy follows it. The frozen graph holds a copy of the weights; it is retraced when
 any parameter or buffer changed in place or moved; replacing parameter objects
 (``load_state_dict(assign=True)``) needs ``refresh()``. ``torch.jit.trace`` is deprecated in torch 2.10
@@ -228,6 +231,7 @@ class IDBFQPFilter:
         # float32 bounds: the pixel range is float32, so comparing in float64 gives float32's answers
         self._image_bounds = tuple(float(np.float32(bound)) for bound in image_check_bounds(self.ood))
         self._relax = self.ood.on_infeasible != "fallback"
+        self._falls_back_on_b = self.settings.barrier_floor > -math.inf or not self._relax
         self._half_range = (0.5 * (self.qp.high - self.qp.low)).tolist()
         # A single env in Python floats: the same numbers as NumPy for fewer than 8 action dims.
         self.one_env_path = self.qp.action_dim < 8
@@ -259,7 +263,7 @@ class IDBFQPFilter:
         # 1.-2. The image and the networks: ``values = [x | B | dB/dx f | dB/dx g | pixel min, max, max - min]``
         # (B, d + 5 + m) as float64 NumPy: the pixel range is NaN/inf exactly where a pixel is (those envs'
         # encoder saw a cleaned image and they get the fallback) and says whether an image is unlike the data
-        # (``outcome.pixels_unlike_data``). A dozen torch ops on (1,) tensors cost more than the QP, so
+        # (``outcome.pixels_unlike_data``; the graph's bounds on it where they clear every image). A dozen torch ops on (1,) tensors cost more than the QP, so
         # everything after the networks is NumPy, an all-finite step skips the masks, and a single env
         # whose step is finite and like the data is answered in Python floats (``_filter_one_env``).
         image = self.checked_image(batch)
@@ -287,22 +291,34 @@ class IDBFQPFilter:
             lost_frame = ~(finite_image & np.isfinite(values[:, :d]).all(axis=1))
             nonfinite = ~finite
 
-        # 3.-4. The constraint and the projection, on neutral finite values where the step is not finite.
+        # 3.-4. The constraint and the projection, on neutral finite values where the step is not finite; an
+        # env whose fallback is decided before the projection (B below the floor, an unusable input) is not
+        # projected, nor is an infeasible one that will fall back.
         a, b = qp_constraint(barrier, lie_f, lie_g, self.class_k)
-        if all_finite:
-            projection = self.qp.solve(u_ref_np, a, b, checked=True)
-        else:
-            a, b = np.where(finite[:, None], a, 0.0), np.where(finite, b, 0.0)
-            projection = self.qp.solve(np.where(finite[:, None], u_ref_np, 0.0), a, b, checked=True)
+        r = u_ref_np
+        if not all_finite:
+            a, b, r = (
+                np.where(finite[:, None], a, 0.0),
+                np.where(finite, b, 0.0),
+                np.where(finite[:, None], r, 0.0),
+            )
+        any_unlike = bool(unlike_data.any())
+        unusable = None  # (B,) the envs whose input gets the fallback, None: none
+        if not all_finite:
+            unusable = nonfinite | unlike_data
+        elif any_unlike:
+            unusable = unlike_data
+        settled, unused, relax = self._answers_needed(barrier, unusable)
+        projection = self.qp.solve(r, a, b, checked=True, unused=unused, relax=relax)
 
         # 5. The fallback, decided once (skipped where no reason to fall back can apply).
         u, status = projection.u, projection.status
-        residual_before, residual_after = projection.residual_before, projection.residual_after
-        any_unlike = bool(unlike_data.any())
-        if not all_finite or any_unlike or self._may_fall_back_on_b(barrier, status):
+        residual_before, residual_after, slack = projection.residual_before, projection.residual_after, None
+        if unused is not None or (relax is not None and bool((status == _RELAXED).any())):
             if all_finite:
                 nonfinite = lost_frame = np.zeros(u.shape[0], dtype=bool)
-            settled = self.latent.steps.numpy() >= self.settle_steps
+            if settled is None:
+                settled = self.latent.steps.numpy() >= self.settle_steps
             status = decide_fallback(
                 status, nonfinite, unlike_data, barrier, settled, self.ood, self.settings.barrier_floor
             )
@@ -319,13 +335,14 @@ class IDBFQPFilter:
                 )
                 residual_after[fallen] = (a[fallen] * u[fallen]).sum(axis=1) - b[fallen]
                 residual_after[nonfinite] = np.nan
+                slack = np.maximum(0.0, -residual_after)  # at the applied action
 
         # 6. Commit the step; a frame the filter could not use is not kept, and with settle steps that
         # env's latent restarts (the robot moved under the fallback, so its latent no longer matches).
         u_out = torch.from_numpy(u).to(dtype=u_ref.dtype, device=u_ref.device, copy=True)  # not diagnostics.u
         if all_finite and not any_unlike:
             self.latent.commit(x, u_out, latents=latents)
-            barrier, slack = barrier.copy(), projection.slack
+            barrier = barrier.copy()
         else:
             unusable = lost_frame | unlike_data
             any_unusable = bool(unusable.any())
@@ -333,7 +350,8 @@ class IDBFQPFilter:
             self.latent.commit(x, u_out, valid=valid, latents=latents)
             if self.settle_steps and any_unusable:
                 self.latent.reset(torch.from_numpy(np.flatnonzero(unusable)))
-            barrier, slack = np.where(lost_frame, np.nan, barrier), np.maximum(0.0, -residual_after)
+            barrier = np.where(lost_frame, np.nan, barrier)
+        slack = projection.slack if slack is None else slack
 
         diagnostics = FilterDiagnostics(
             u_ref=torch.from_numpy(u_ref_np),
@@ -346,6 +364,7 @@ class IDBFQPFilter:
             residual_before=torch.from_numpy(residual_before),
             residual_after=torch.from_numpy(residual_after),
             slack=torch.from_numpy(slack),
+            solver=torch.from_numpy(projection.solver),
         )
         return u_out, diagnostics
 
@@ -371,9 +390,12 @@ class IDBFQPFilter:
         finite &= np.isfinite(u_ref_np).all(axis=1)
         a, b = qp_constraint(barrier, lie_f, lie_g, self.class_k)
         a, b = np.where(finite[:, None], a, 0.0), np.where(finite, b, 0.0)
-        projection = self.qp.solve(np.where(finite[:, None], u_ref_np, 0.0), a, b, checked=True)
+        no = np.zeros(len(a), dtype=bool)
+        # Every latent is settled: no answer where B is below the floor, nor a relaxed one (as ``filter``).
+        unused = ~finite | (barrier < self.settings.barrier_floor)
+        r = np.where(finite[:, None], u_ref_np, 0.0)
+        projection = self.qp.solve(r, a, b, checked=True, unused=unused, relax=None if self._relax else no)
         u, status = projection.u, projection.status
-        no = np.zeros(len(u), dtype=bool)
         status = decide_fallback(status, ~finite, no, barrier, ~no, self.ood, self.settings.barrier_floor)
         fallen = falls_back(status)
         if fallen.any():
@@ -381,12 +403,22 @@ class IDBFQPFilter:
             u[fallen] = fallback_action(u_ref_np[fallen], self.qp.low, self.qp.high, self.fallback, previous)
         return torch.from_numpy(u).to(u_ref.dtype), barrier, status
 
-    def _may_fall_back_on_b(self, barrier: np.ndarray, qp_status: np.ndarray) -> bool:
-        """Whether an env of an all-finite step has B below the floor or, with ``on_infeasible="fallback"``,
-        a relaxed QP: the two fallbacks on B (``decide_fallback`` then decides, with the settle steps)."""
-        if (barrier < self.settings.barrier_floor).any():
-            return True
-        return not self._relax and bool((qp_status == _RELAXED).any())
+    def _answers_needed(
+        self, barrier: np.ndarray, unusable: np.ndarray | None
+    ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """``(settled, unused, relax)`` of a batch for ``BarrierQP.solve`` and ``decide_fallback``: ``settled``
+        ``(B,)`` the envs past their settle steps (``None`` when no fallback on B applies), ``unused`` the envs
+        whose fallback is decided before the projection (``unusable`` input, B below the floor and settled;
+        ``None``: none), ``relax`` the envs whose relaxed answer applies if infeasible (``None``: all)."""
+        if not self._falls_back_on_b:
+            return None, unusable, None
+        settled = self.latent.steps.numpy() >= self.settle_steps
+        relax = None if self._relax else ~settled
+        below = barrier < self.settings.barrier_floor
+        if below.any():
+            below &= settled
+            return settled, (below if unusable is None else below | unusable), relax
+        return settled, unusable, relax
 
     def _filter_one_env(
         self, run: GraphRun, u_ref: torch.Tensor, start: float
@@ -404,11 +436,14 @@ class IDBFQPFilter:
             return None
         barrier = row[d]
         a, b = qp_constraint(barrier, row[d + 1], row[d + 2 : d + 2 + m], self.class_k)
+        below = barrier < self.settings.barrier_floor
+        # as ``_answers_needed``: no answer where the fallback on B is decided (or follows infeasibility)
+        settled = (below or not self._relax) and int(self.latent.steps.numpy()[0]) >= self.settle_steps
         tic = time.perf_counter()
-        projection = self.qp.solve_one(r, a, b)
+        projection = self.qp.solve_one(r, a, b, unused=below and settled, relax=self._relax or not settled)
         solve_time_s = time.perf_counter() - tic
         u, status, residual_after = projection.u, projection.status, projection.residual_after
-        if barrier < self.settings.barrier_floor or (status == _RELAXED and not self._relax):
+        if below or (status == _RELAXED and not self._relax):
             status, u, residual_after = self._one_env_fallback(status, barrier, r, a, b, u, residual_after)
         u_out = tensor_of_floats([u], u_ref.dtype, u_ref.device)
         self.latent.commit_floats(run.latents, run.x, [u])
@@ -424,7 +459,8 @@ class IDBFQPFilter:
             barrier=barrier,
             residual_before=projection.residual_before,
             residual_after=residual_after,
-            slack=projection.slack,
+            slack=max(0.0, -residual_after),  # at the applied action
+            solver=projection.solver,
         )
         return u_out, diagnostics
 
@@ -484,6 +520,8 @@ class IDBFQPFilter:
         if run is not None:
             latents, x, packed = run.latents, run.x, run.packed
             values = as_float64_numpy(packed)
+            if values.shape[0] > 1 and self._bounds_flag(values[:, -3:]):  # which image: its own range
+                values[:, -3:] = as_float64_numpy(pixel_range(image))
             if not np.isfinite(values[:, -3:]).all():  # NaN/inf pixels: encode the cleaned image
                 image, *rest = run.inputs
                 clean = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
@@ -497,6 +535,14 @@ class IDBFQPFilter:
         barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
         packed = torch.cat([x, barrier[:, None], lie_f[:, None], lie_g, pixels.to(x.dtype)], dim=1)
         return x, None, as_float64_numpy(packed)
+
+    def _bounds_flag(self, bounds: np.ndarray) -> bool:
+        """Whether ``pixel_bounds``' ``(B, 3)`` bounds (float64) leave an image possibly unlike the data or not
+        finite: where they do not, every image is like the data and finite."""
+        low, high, spread = float(bounds[0, 0]), float(bounds[0, 1]), float(bounds[:, 2].min())
+        return not math.isfinite(low + high + spread) or bool(
+            pixels_unlike_data(low, high, spread, self._image_bounds)
+        )
 
     def checked_image(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """``batch[image_key]`` as ``(B, C, H, W)``; a one-line ValueError for a missing key or a wrong shape."""
@@ -530,6 +576,20 @@ def pixel_range(image: torch.Tensor) -> torch.Tensor:
     return torch.stack([low, high, high - low], dim=1)
 
 
+def pixel_bounds(image: torch.Tensor) -> torch.Tensor:
+    """``(B, 3)`` float32 ``[low, high, spread]`` bounding each image's pixel range from below and above at a
+    fraction of ``pixel_range``'s cost: ``low``/``high`` the whole batch's smallest/largest pixel (NaN/inf where
+    any pixel is), ``spread`` the max - min of every 8th row of each image (at most the image's). With
+    ``outcome.pixels_unlike_data`` the bounds clear every image they find like the data (each image's range
+    lies inside them); where they flag one, only ``pixel_range`` says which. One env: ``pixel_range`` itself."""
+    if image.shape[0] == 1:
+        return pixel_range(image)
+    low, high = image.amin().float(), image.amax().float()  # two whole-batch reductions: one pass each, cheap
+    rows = image[:, :, ::8]
+    spread = (rows.amax(dim=(1, 2, 3)) - rows.amin(dim=(1, 2, 3))).float()
+    return torch.stack([low.expand_as(spread), high.expand_as(spread), spread], dim=1)
+
+
 def encode_copies(
     model: nn.Module,
     image: torch.Tensor,
@@ -557,9 +617,10 @@ class StepGraph(nn.Module):
 
     ``latents = encode_copies(...)`` for the ``K`` copies of a ``LatentTracker`` (one CNN pass
     through ``encode_histories`` when the model has it; ``K = 1``: one ``encode``), ``x[b] =
-    latents[oldest[b], b]`` the reported copy (returned on its own too, for the tracker to keep), and ``packed = [x | B(x) | dB/dx f | dB/dx g | pixel min, max, max - min]``
-    with ``pixel_range(image)`` of the image as given, so the filter moves everything to NumPy in
-    one conversion. ``state``: the raw observed state, for an encoder with proprioception.
+    latents[oldest[b], b]`` the reported copy (returned on its own too, for the tracker to keep), and
+    ``packed = [x | B(x) | dB/dx f | dB/dx g | pixel min, max, max - min]`` with ``pixel_bounds(image)`` of the
+    image as given (one env: its exact range; a batch: bounds on each image's), so the filter moves everything
+    to NumPy in one conversion. ``state``: the raw observed state, for an encoder with proprioception.
     """
 
     def __init__(self, model: nn.Module) -> None:
@@ -574,8 +635,8 @@ class StepGraph(nn.Module):
         oldest: torch.Tensor,
         state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        # Before the CNN, while the image may still be in the cache (after it, the two passes read memory).
-        pixels = pixel_range(image)
+        # Before the CNN, while the image may still be in the cache (after it, the reductions read memory).
+        pixels = pixel_bounds(image)
         latents = encode_copies(self.model, image, x_prevs, u_prevs, state)
         if latents.shape[0] == 1:
             x = latents[0]

@@ -50,6 +50,17 @@ class FilterStatus(IntEnum):
     CLAMPED = 10  # only the action box acted: u = clip(u_ref) already met the barrier condition
 
 
+class QPSolver(IntEnum):
+    """Which step of ``BarrierQP`` answered an env (``FilterDiagnostics.solver``, int64 codes); the status says
+    what the answer did, this one how it was found."""
+
+    NONE = 0  # no projection: clip(u_ref) met the constraint, or the row does not depend on u
+    HALF_SPACE = 1  # the half-space projection of u_ref, inside the box: exact (KKT), in closed form
+    PIQP = 2  # PIQP's interior-point solve
+    BOX_CLOSED_FORM = 3  # project_halfspace_box: the closed-form backend, or the answer after PIQP failed
+    NOT_NEEDED = 4  # not projected: the env falls back (its fallback was decided before the answer)
+
+
 FALLBACK_STATUSES = (
     FilterStatus.NONFINITE,
     FilterStatus.OOD_OBSERVATION,
@@ -284,6 +295,8 @@ class FilterDiagnostics:
         residual_after: ``(B,)`` the same at the applied ``u``.
         slack: ``(B,)`` constraint violation left after the QP, ``max(0, -residual_after)``.
         n_admissible: ``(B,)`` int64 number of candidates that passed (sampling baselines).
+        solver: ``(B,)`` int64 ``QPSolver`` codes: which step of the QP answered (iDBF filter; also where a
+            fallback then replaced the answer).
     """
 
     u_ref: torch.Tensor
@@ -297,6 +310,7 @@ class FilterDiagnostics:
     residual_after: torch.Tensor | None = None
     slack: torch.Tensor | None = None
     n_admissible: torch.Tensor | None = None
+    solver: torch.Tensor | None = None
 
     @property
     def relaxed(self) -> torch.Tensor:
@@ -350,6 +364,7 @@ class OneEnvDiagnostics(FilterDiagnostics):
         residual_before: float,
         residual_after: float,
         slack: float,
+        solver: int,
     ) -> None:
         self._values = {
             "u_ref": [u_ref],
@@ -360,6 +375,7 @@ class OneEnvDiagnostics(FilterDiagnostics):
             "residual_before": [residual_before],
             "residual_after": [residual_after],
             "slack": [slack],
+            "solver": [solver],
         }
         self.step_time_s, self.solve_time_s, self.n_admissible = step_time_s, solve_time_s, None
 
@@ -371,6 +387,7 @@ class OneEnvDiagnostics(FilterDiagnostics):
     residual_before = _lazy_tensor("residual_before", torch.float64)
     residual_after = _lazy_tensor("residual_after", torch.float64)
     slack = _lazy_tensor("slack", torch.float64)
+    solver = _lazy_tensor("solver", torch.int64)
 
 
 def normalised_intervention(u: ArrayT, u_ref: ArrayT, low: ArrayT, high: ArrayT) -> ArrayT:

@@ -17,8 +17,11 @@ Two solvers give the same answer (checked in tests/filters to 1e-6 on random ins
 - ``BarrierQP``: PIQP ``DenseSolver`` problems set up once and ``update``-d every step. For a batch it
   loops over the envs with one solver for the hard problem and one for the slack problem: PIQP's
   interior-point method has no warm start and the Hessian is constant, so a solver per env would only
-  cost memory (``bench.benchmark_qp`` times both). Envs whose ``clip(u_ref)`` already satisfies the
-  constraint are answered without a solve (that is the exact optimum: KKT with zero multiplier).
+  cost memory (``bench.benchmark_qp`` times both). Two exact answers come first, vectorised over the
+  batch, and PIQP solves only the envs neither settles (``QPSolver`` says which answered each env):
+  an env whose ``clip(u_ref)`` already satisfies the constraint keeps it (KKT with a zero multiplier);
+  a feasible env whose half-space projection ``u_ref + max(0, b - a^T u_ref) a / ||a||^2`` lies inside
+  the box gets it (the optimum without the box is feasible for it, so KKT with zero box multipliers).
 - ``project_halfspace_box``: the exact, vectorised closed form. With multiplier ``lam >= 0`` the optimum
   is ``u(lam) = clip(u_ref + lam a, low, high)``; ``a^T u(lam)`` is piecewise linear and nondecreasing
   in ``lam``, so the root of ``a^T u(lam) + lam / rho = b`` is found exactly between sorted breakpoints.
@@ -42,7 +45,7 @@ import numpy as np
 import piqp
 
 from idbf_lr.filters.conversions import ordered_dot
-from idbf_lr.filters.outcome import FilterStatus
+from idbf_lr.filters.outcome import FilterStatus, QPSolver
 
 _TINY_NORM = 1e-12  # ||a|| below this: the constraint does not depend on u
 # Plain ints of the status codes (IntEnum attribute access costs microseconds in the per-step path).
@@ -51,6 +54,9 @@ _PROJECTED = int(FilterStatus.PROJECTED)
 _RELAXED = int(FilterStatus.RELAXED)
 _CLAMPED = int(FilterStatus.CLAMPED)
 _SOLVER_FAILED = int(FilterStatus.SOLVER_FAILED)
+_NO_SOLVE, _HALF_SPACE = int(QPSolver.NONE), int(QPSolver.HALF_SPACE)
+_PIQP, _BOX_CLOSED_FORM = int(QPSolver.PIQP), int(QPSolver.BOX_CLOSED_FORM)
+_NOT_NEEDED = int(QPSolver.NOT_NEEDED)
 
 
 @dataclass(frozen=True)
@@ -103,7 +109,8 @@ class QPResult:
         residual_after: ``(N,)`` ``a^T u - b``; >= 0 up to solver tolerance unless relaxed.
         slack: ``(N,)`` ``max(0, -residual_after)``: how far the constraint is violated.
         solve_time_s: wall time of the whole ``solve`` call, seconds.
-        n_solves: number of PIQP solves (0 for the closed form or when every u_ref was admissible).
+        n_solves: number of PIQP solves (0 for the closed form or when no env needed one).
+        solver: ``(N,)`` int64 ``QPSolver`` codes, which step answered each env.
     """
 
     u: np.ndarray
@@ -113,6 +120,7 @@ class QPResult:
     slack: np.ndarray
     solve_time_s: float
     n_solves: int
+    solver: np.ndarray
 
     @property
     def relaxed(self) -> np.ndarray:
@@ -122,7 +130,7 @@ class QPResult:
 
 class OneProjection(NamedTuple):
     """``BarrierQP.solve_one``'s answer for one env, in Python floats: ``u`` (``m`` floats), the ``FilterStatus``
-    code and the fields of ``QPResult`` for that env."""
+    code, the fields of ``QPResult`` for that env and the ``QPSolver`` code."""
 
     u: list[float]
     status: int
@@ -130,6 +138,7 @@ class OneProjection(NamedTuple):
     residual_after: float
     slack: float
     n_solves: int
+    solver: int
 
 
 class Projection(NamedTuple):
@@ -296,7 +305,15 @@ class BarrierQP:
             self._hard = PiqpProblem(self.low, self.high, self.config, with_slack=False)
             self._soft = PiqpProblem(self.low, self.high, self.config, with_slack=True)
 
-    def solve(self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray, checked: bool = False) -> QPResult:
+    def solve(
+        self,
+        u_ref: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        checked: bool = False,
+        unused: np.ndarray | None = None,
+        relax: np.ndarray | None = None,
+    ) -> QPResult:
         """Project a batch of reference actions.
 
         Args:
@@ -305,6 +322,12 @@ class BarrierQP:
             b: ``(N,)`` constraint offsets ``-(dB/dx f(x) + gamma(B(x)))``, finite.
             checked: the caller guarantees float64 arrays of these shapes, all finite (the filter
                 does); skips the checks, which cost about a third of a one-env solve.
+            unused: ``(N,)`` bool, envs whose answer the caller will not apply (it falls back there): not
+                projected (``u = clip(u_ref)``, ``QPSolver.NOT_NEEDED`` where that violates the constraint,
+                whose status stays ``PROJECTED``). ``None``: none.
+            relax: ``(N,)`` bool, envs whose relaxed answer the caller applies if infeasible; an infeasible
+                env outside it is ``RELAXED`` but not solved (``u = clip(u_ref)``, ``NOT_NEEDED``).
+                ``None``: every env.
 
         Returns:
             ``QPResult`` with ``u`` ``(N, m)`` float64.
@@ -313,68 +336,122 @@ class BarrierQP:
         if not checked:
             u_ref, a, b = self._check_inputs(u_ref, a, b)
         if u_ref.shape[0] == 1 and self.action_dim < 8:
-            return self._solve_one(u_ref, a, b, start)
-        low, high = self.low, self.high
-
+            one_unused = unused is not None and bool(unused[0])
+            return self._solve_one(u_ref, a, b, start, one_unused, relax is None or bool(relax[0]))
         # Exact shortcut: if clip(u_ref) meets the constraint it is the optimum (zero multiplier).
-        u = np.minimum(np.maximum(u_ref, low), high)
+        u = np.minimum(np.maximum(u_ref, self.low), self.high)
         at_clip = (a * u).sum(axis=1)
         admissible = at_clip >= b
         status = np.where(admissible, np.where((u == u_ref).all(axis=1), _UNCHANGED, _CLAMPED), _PROJECTED)
-
-        n_solves = 0
-        idx = np.flatnonzero(~admissible)
-        if idx.size:
-            # Normalise the active rows: ||a|| = 1 makes tolerances and rho action units.
-            norm = np.sqrt((a[idx] ** 2).sum(axis=1))
-            degenerate = norm <= _TINY_NORM  # 0 >= b > 0: nothing u can do, keep clip(u_ref)
-            status[idx[degenerate]] = _RELAXED
-            idx, norm = idx[~degenerate], norm[~degenerate]
-            a_n = a[idx] / norm[:, None]
-            b_n = b[idx] / norm
-            best_box = np.where(a_n > 0.0, a_n * high, a_n * low).sum(axis=1)  # max over the box of a^T u
-            feasible = best_box >= b_n
-            status[idx[~feasible]] = _RELAXED
-            rho = np.where(feasible, np.inf, self.config.slack_penalty)
-            if self.config.backend == "closed_form":
-                u[idx] = self._closed_form(u_ref[idx], a_n, b_n, rho)
-            else:
-                # Python floats in the loop: per env, NumPy indexing costs more than PIQP's solve.
-                rows = zip(
-                    idx.tolist(),
-                    u_ref[idx].tolist(),
-                    a_n.tolist(),
-                    b_n.tolist(),
-                    feasible.tolist(),
-                    strict=True,
-                )
-                low_list, high_list = self._low_list, self._high_list
-                for j, (env, r_env, a_env, b_env, feasible_env) in enumerate(rows):
-                    x = (self._hard if feasible_env else self._soft).solve(r_env, a_env, b_env)
-                    n_solves += 1
-                    if x is None:
-                        sl = slice(j, j + 1)
-                        x = self._closed_form(u_ref[env : env + 1], a_n[sl], b_n[sl], rho[sl])[0].tolist()
-                        if feasible_env:  # infeasible: the closed form is the relaxed QP's answer (RELAXED)
-                            status[env] = _SOLVER_FAILED
-                    u[env] = [min(max(v, lo), hi) for v, lo, hi in zip(x, low_list, high_list, strict=True)]
+        solver = np.zeros(u.shape[0], dtype=np.int64)  # QPSolver.NONE
+        violated = ~admissible
+        if unused is not None and unused.any():
+            solver[violated & unused] = _NOT_NEEDED
+            violated &= ~unused
+        active = np.flatnonzero(violated)
+        n_solves = self._project(u_ref, a, b, active, u, status, solver, relax) if active.size else 0
 
         residual_before = (a * u_ref).sum(axis=1) - b
-        residual_after = (a * u).sum(axis=1) - b if idx.size else at_clip - b
-        slack = np.maximum(0.0, -residual_after)
+        residual_after = (a * u).sum(axis=1) - b if active.size else at_clip - b
         return QPResult(
             u=u,
             status=status.astype(np.int64, copy=False),
             residual_before=residual_before,
             residual_after=residual_after,
-            slack=slack,
+            slack=np.maximum(0.0, -residual_after),
             solve_time_s=time.perf_counter() - start,
             n_solves=n_solves,
+            solver=solver,
         )
 
-    def _solve_one(self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray, start: float) -> QPResult:
+    def _project(
+        self,
+        u_ref: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        active: np.ndarray,
+        u: np.ndarray,
+        status: np.ndarray,
+        solver: np.ndarray,
+        relax: np.ndarray | None,
+    ) -> int:
+        """Answer the envs ``active`` (int indices) whose ``clip(u_ref)`` violates the constraint, in place in
+        ``u (N, m)``, ``status (N,)`` and ``solver (N,)``: the half-space projection where it lies in the box,
+        the backend for the others, nothing for an infeasible env outside ``relax``. Returns the number of
+        PIQP solves."""
+        a_active = a[active]
+        norm = np.sqrt((a_active * a_active).sum(axis=1))  # ||a|| = 1 makes tolerances and rho action units
+        degenerate = norm <= _TINY_NORM  # 0 >= b > 0: nothing u can do, keep clip(u_ref)
+        if degenerate.any():
+            status[active[degenerate]] = _RELAXED
+            active, norm, a_active = active[~degenerate], norm[~degenerate], a_active[~degenerate]
+        a_n = a_active / norm[:, None]
+        b_n = b[active] / norm
+        r = u_ref[active]
+        feasible = (
+            np.where(a_n > 0.0, a_n * self.high, a_n * self.low).sum(axis=1) >= b_n
+        )  # max_box a^T u >= b
+        lam = np.maximum(b_n - (a_n * r).sum(axis=1), 0.0)
+        half_space = r + lam[:, None] * a_n
+        inside = feasible & ((half_space >= self.low) & (half_space <= self.high)).all(axis=1)
+        if inside.all():
+            u[active] = half_space
+            solver[active] = _HALF_SPACE
+            return 0
+        rest = ~inside
+        if not feasible.all():
+            status[active[~feasible]] = _RELAXED
+            if relax is not None:
+                unrelaxed = ~feasible & ~relax[active]
+                solver[active[unrelaxed]] = _NOT_NEEDED
+                rest &= ~unrelaxed
+        if inside.any():
+            u[active[inside]] = half_space[inside]
+            solver[active[inside]] = _HALF_SPACE
+        if not rest.any():
+            return 0
+        active, r, a_n, b_n, feasible = active[rest], r[rest], a_n[rest], b_n[rest], feasible[rest]
+        rho = np.where(feasible, np.inf, self.config.slack_penalty)
+        if self.config.backend == "closed_form":
+            u[active] = self._closed_form(r, a_n, b_n, rho)
+            solver[active] = _BOX_CLOSED_FORM
+            return 0
+        return self._piqp_rows(active, r, a_n, b_n, feasible, rho, u, status, solver)
+
+    def _piqp_rows(
+        self,
+        active: np.ndarray,
+        r: np.ndarray,
+        a_n: np.ndarray,
+        b_n: np.ndarray,
+        feasible: np.ndarray,
+        rho: np.ndarray,
+        u: np.ndarray,
+        status: np.ndarray,
+        solver: np.ndarray,
+    ) -> int:
+        """PIQP for the envs ``active`` (normalised rows ``a_n``, ``b_n``), in place as ``_project``; a failed
+        solve gets the closed form (``SOLVER_FAILED`` where the row is feasible). Returns the solves."""
+        # Python floats in the loop: per env, NumPy indexing costs more than PIQP's solve.
+        rows = zip(active.tolist(), r.tolist(), a_n.tolist(), b_n.tolist(), feasible.tolist(), strict=True)
+        low_list, high_list = self._low_list, self._high_list
+        solver[active] = _PIQP
+        for j, (env, r_env, a_env, b_env, feasible_env) in enumerate(rows):
+            x = (self._hard if feasible_env else self._soft).solve(r_env, a_env, b_env)
+            if x is None:
+                sl = slice(j, j + 1)
+                x = self._closed_form(r[sl], a_n[sl], b_n[sl], rho[sl])[0].tolist()
+                solver[env] = _BOX_CLOSED_FORM
+                if feasible_env:  # infeasible: the closed form is the relaxed QP's answer (RELAXED)
+                    status[env] = _SOLVER_FAILED
+            u[env] = [min(max(v, lo), hi) for v, lo, hi in zip(x, low_list, high_list, strict=True)]
+        return len(active)
+
+    def _solve_one(
+        self, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray, start: float, unused: bool, relax: bool
+    ) -> QPResult:
         """``solve`` for one env through ``solve_one``, as a ``QPResult``."""
-        one = self.solve_one(u_ref[0].tolist(), a[0].tolist(), float(b[0]))
+        one = self.solve_one(u_ref[0].tolist(), a[0].tolist(), float(b[0]), unused, relax)
         return QPResult(
             u=np.array([one.u]),
             status=np.array([one.status], dtype=np.int64),
@@ -383,45 +460,36 @@ class BarrierQP:
             slack=np.array([one.slack]),
             solve_time_s=time.perf_counter() - start,
             n_solves=one.n_solves,
+            solver=np.array([one.solver], dtype=np.int64),
         )
 
-    def solve_one(self, u_ref: list[float], a: list[float], b: float) -> OneProjection:
-        """One env's projection in Python floats: ``u_ref``, ``a`` (``m`` floats each, finite), ``b``; the same
-        steps in the same order as the batched path of ``solve``, so the same float64 numbers
-        (tests/filters/test_qp.py compares every field), in a fraction of its time. NumPy sums fewer than 8
-        terms in order, hence only for ``m < 8`` (``solve`` checks; callers of this one must)."""
+    def solve_one(
+        self, u_ref: list[float], a: list[float], b: float, unused: bool = False, relax: bool = True
+    ) -> OneProjection:
+        """One env's projection in Python floats: ``u_ref``, ``a`` (``m`` floats each, finite), ``b``, and
+        ``solve``'s ``unused`` and ``relax`` for this env; the same steps in the same order as the batched
+        path of ``solve``, so the same float64 numbers (tests/filters/test_qp.py compares every field), in a
+        fraction of its time. NumPy sums fewer than 8 terms in order, hence only for ``m < 8`` (``solve``
+        checks; callers of this one must)."""
         r, row, offset = u_ref, a, b
         low, high = self._low_list, self._high_list
         u = [min(max(v, lo), hi) for v, lo, hi in zip(r, low, high, strict=True)]
         at_clip = ordered_dot(row, u)
-        n_solves = 0
+        n_solves, solver = 0, _NO_SOLVE
         if at_clip >= offset:
             status = _UNCHANGED if u == r else _CLAMPED
             residual_after = at_clip - offset
+        elif unused:
+            status, solver = _PROJECTED, _NOT_NEEDED
+            residual_after = at_clip - offset
         else:
-            status = _PROJECTED
             norm = math.sqrt(ordered_dot(row, row))
             if norm <= _TINY_NORM:  # 0 >= b > 0: nothing u can do, keep clip(u_ref)
                 status = _RELAXED
             else:
-                a_n = [v / norm for v in row]
-                b_n = offset / norm
-                best_box = ordered_dot(
-                    a_n, [hi if v > 0.0 else lo for v, lo, hi in zip(a_n, low, high, strict=True)]
+                u, status, solver, n_solves = self._active_one(
+                    r, [v / norm for v in row], offset / norm, u, relax
                 )
-                feasible = best_box >= b_n
-                if not feasible:
-                    status = _RELAXED
-                if self.config.backend == "closed_form":
-                    u = self._closed_one(r, a_n, b_n, feasible)
-                else:
-                    x = (self._hard if feasible else self._soft).solve(r, a_n, b_n)
-                    n_solves = 1
-                    if x is None:
-                        x = self._closed_one(r, a_n, b_n, feasible)
-                        if feasible:  # infeasible: the closed form is the relaxed QP's answer (RELAXED)
-                            status = _SOLVER_FAILED
-                    u = [min(max(v, lo), hi) for v, lo, hi in zip(x, low, high, strict=True)]
             residual_after = ordered_dot(row, u) - offset
         return OneProjection(
             u=u,
@@ -430,7 +498,41 @@ class BarrierQP:
             residual_after=residual_after,
             slack=max(0.0, -residual_after),
             n_solves=n_solves,
+            solver=solver,
         )
+
+    def _active_one(
+        self, r: list[float], a_n: list[float], b_n: float, clipped: list[float], relax: bool
+    ) -> tuple[list[float], int, int, int]:
+        """``_project`` for one env whose ``clipped = clip(u_ref)`` violates the normalised row: ``(u, status,
+        QPSolver code, PIQP solves)``."""
+        low, high = self._low_list, self._high_list
+        best_box = ordered_dot(a_n, [hi if v > 0.0 else lo for v, lo, hi in zip(a_n, low, high, strict=True)])
+        if best_box < b_n and not relax:  # infeasible, and the caller falls back: no relaxed answer
+            return clipped, _RELAXED, _NOT_NEEDED, 0
+        feasible = best_box >= b_n
+        u, solver, n_solves = self._project_one(r, a_n, b_n, feasible)
+        if not feasible:
+            return u, _RELAXED, solver, n_solves
+        failed = n_solves and solver == _BOX_CLOSED_FORM  # PIQP failed on a feasible row
+        return u, _SOLVER_FAILED if failed else _PROJECTED, solver, n_solves
+
+    def _project_one(
+        self, r: list[float], a_n: list[float], b_n: float, feasible: bool
+    ) -> tuple[list[float], int, int]:
+        """``_project`` for one env in floats: ``(u, QPSolver code, PIQP solves)`` of the normalised row."""
+        lam = max(b_n - ordered_dot(a_n, r), 0.0)
+        half_space = [ri + lam * ai for ri, ai in zip(r, a_n, strict=True)]
+        low, high = self._low_list, self._high_list
+        if feasible and all(lo <= v <= hi for v, lo, hi in zip(half_space, low, high, strict=True)):
+            return half_space, _HALF_SPACE, 0
+        if self.config.backend == "closed_form":
+            return self._closed_one(r, a_n, b_n, feasible), _BOX_CLOSED_FORM, 0
+        x = (self._hard if feasible else self._soft).solve(r, a_n, b_n)
+        solver = _PIQP
+        if x is None:
+            x, solver = self._closed_one(r, a_n, b_n, feasible), _BOX_CLOSED_FORM
+        return [min(max(v, lo), hi) for v, lo, hi in zip(x, low, high, strict=True)], solver, 1
 
     def _closed_one(self, r: list[float], a_n: list[float], b_n: float, feasible: bool) -> list[float]:
         """The closed-form answer of one normalised row, as floats."""

@@ -27,7 +27,17 @@ NO_FLOOR = OutOfDistributionConfig(barrier_floor=-float("inf"))
 HELD = FallbackConfig(mode="constant", action=(float("nan"), 0.25))
 REFERENCE = FallbackConfig(mode="reference_clipped")
 MASKED = {int(FilterStatus.NONFINITE), int(FilterStatus.OOD_OBSERVATION)}  # the NumPy path's masks
-FIELDS = ("u_ref", "u", "intervention", "status", "barrier", "residual_before", "residual_after", "slack")
+FIELDS = (
+    "u_ref",
+    "u",
+    "intervention",
+    "status",
+    "barrier",
+    "residual_before",
+    "residual_after",
+    "slack",
+    "solver",
+)
 
 
 def observations(steps: int, seed: int) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:

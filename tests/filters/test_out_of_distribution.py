@@ -187,3 +187,43 @@ def test_only_one_reason_is_reported_the_first_that_applies():
         0.0,
     )
     assert unsettled.tolist() == [FilterStatus.RELAXED] * 4  # settling: the QP's answer stands
+
+
+def test_an_env_that_falls_back_on_b_is_not_projected(monkeypatch):
+    """B below the floor, or an infeasible constraint with the fallback on: the fallback's action applies
+    whatever the QP would answer, so no answer is computed (``QPSolver.NOT_NEEDED``, PIQP not asked); the
+    other envs get the answers they get with the fallback off, and the slack is the applied action's."""
+    from idbf_lr.filters.outcome import QPSolver
+    from idbf_lr.filters.qp import PiqpProblem
+
+    solves = []
+    real_solve = PiqpProblem.solve
+    monkeypatch.setattr(PiqpProblem, "solve", lambda self, *args: solves.append(1) or real_solve(self, *args))
+    # b0 = 1.5: x = (0.6, 0) needs u1 <= -0.72 (in closed form), x = (0.1, 0) cannot be kept (infeasible),
+    # x = (1.2, 0) is outside the disc (B < 0 = the floor), x = (0.6, 0.6) needs the box (PIQP)
+    image = {"observation.image": position_image([[0.6, 0.0], [0.1, 0.0], [1.2, 0.0], [0.6, 0.6]])}
+    u_ref = torch.tensor([[0.5, 0.3], [0.2, 0.2], [0.4, -0.1], [0.9, -0.95]])
+    u, diagnostics = disc_filter(alpha=1.0, b0=1.5).filter(image, u_ref)
+    assert diagnostics.status.tolist() == [
+        FilterStatus.PROJECTED,
+        FilterStatus.INFEASIBLE,
+        FilterStatus.BELOW_FLOOR,
+        FilterStatus.PROJECTED,
+    ]
+    assert diagnostics.solver.tolist() == [
+        QPSolver.HALF_SPACE,
+        QPSolver.NOT_NEEDED,
+        QPSolver.NOT_NEEDED,
+        QPSolver.PIQP,
+    ]
+    assert len(solves) == 1
+    assert torch.equal(u[1:3], torch.zeros(2, 2))
+    torch.testing.assert_close(
+        diagnostics.slack, (-diagnostics.residual_after).clamp_min(0.0), rtol=0, atol=0
+    )
+    assert diagnostics.slack[1] > 0.5  # the stop does not meet the condition either: reported
+    off_u, off = disc_filter(alpha=1.0, b0=1.5, ood=OutOfDistributionConfig.off()).filter(image, u_ref)
+    assert off.status.tolist()[1:3] == [FilterStatus.RELAXED, FilterStatus.PROJECTED]
+    assert torch.equal(u[[0, 3]], off_u[[0, 3]])
+    assert off.solver.tolist() == [QPSolver.HALF_SPACE, QPSolver.PIQP, QPSolver.HALF_SPACE, QPSolver.PIQP]
+    assert len(solves) == 3  # off: env 1's relaxed answer is solved too

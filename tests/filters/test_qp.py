@@ -8,8 +8,8 @@ import itertools
 import numpy as np
 import pytest
 
-from idbf_lr.filters.outcome import FallbackConfig, FilterStatus
-from idbf_lr.filters.qp import BarrierQP, QPConfig, project_halfspace_box
+from idbf_lr.filters.outcome import FallbackConfig, FilterStatus, QPSolver
+from idbf_lr.filters.qp import BarrierQP, PiqpProblem, QPConfig, project_halfspace_box
 
 
 def enumerate_active_sets(r, a, b, low, high):
@@ -77,7 +77,7 @@ def assert_kkt(u, lam, r, a, b, low, high, tol=1e-6):
 
 def test_piqp_and_closed_form_match_active_set_enumeration_on_1000_random_instances():
     instances = random_instances(1000, seed=0)
-    n_active = 0
+    answered = np.zeros(len(QPSolver), dtype=int)
     for r, a, b, low, high in instances:
         exact = enumerate_active_sets(r, a, b, low, high)
         res = BarrierQP(low, high).solve(r[None], a[None], np.array([b]))
@@ -86,8 +86,113 @@ def test_piqp_and_closed_form_match_active_set_enumeration_on_1000_random_instan
         np.testing.assert_allclose(res.u[0], exact, atol=1e-6, rtol=0)
         np.testing.assert_allclose(closed.u[0], exact, atol=1e-6, rtol=0)
         assert_kkt(closed.u[0], closed.multiplier[0], r, a, b, low, high)
-        n_active += int(res.n_solves)
-    assert n_active > 700  # most instances really exercised PIQP
+        answered[res.solver[0]] += 1
+        assert res.n_solves == int(res.solver[0] == QPSolver.PIQP)
+    # both exact steps and PIQP really answered (184 / 304 / 512 of the 1000 at seed 0)
+    assert (
+        answered[QPSolver.NONE] > 100
+        and answered[QPSolver.HALF_SPACE] > 200
+        and answered[QPSolver.PIQP] > 400
+    )
+
+
+def adversarial_instances(
+    seed: int,
+) -> list[tuple[str, np.ndarray, np.ndarray, float, np.ndarray, np.ndarray]]:
+    """``(kind, u_ref, a, b, low, high)``, feasible and active (``clip(u_ref)`` violates ``a^T u >= b``): random;
+    degenerate rows (zero, 1e-15 or 1e-11-norm entries); u_ref and the half-space projection on the box's
+    boundary; tiny (1e-6) and huge (1e6) boxes with rows scaled by 1e-4 .. 1e8."""
+    rng = np.random.default_rng(seed)
+    out = []
+
+    def add(kind, r, a, low, high, depth):
+        """The instance whose offset lies ``depth`` of the way from a^T clip(r) to the box's best a^T u."""
+        best = np.where(a > 0, a * high, a * low).sum()
+        at_clip = a @ np.clip(r, low, high)
+        b = at_clip + depth * (best - at_clip)
+        # Active after rounding, and well-conditioned: not resting on a 1e-11 entry (where the answer moves
+        # by 1e-5 with b's last bit, for any solver).
+        if best - at_clip > 1e-6 * np.linalg.norm(a) * np.abs(high - low).max() and b > at_clip:
+            out.append((kind, r, a, b, low, high))
+
+    for _ in range(150):
+        m = int(rng.integers(2, 4))
+        low, high = -rng.uniform(0.2, 2.0, m), rng.uniform(0.2, 2.0, m)
+        r = rng.uniform(1.3 * low, 1.3 * high)
+        add("random", r, rng.normal(size=m), low, high, rng.uniform(0.01, 1.0))
+        a = rng.normal(size=m)
+        a[rng.integers(m)] = [0.0, 1e-15, 1e-11][int(rng.integers(3))]
+        if rng.uniform() < 0.3:
+            a = a / np.linalg.norm(a) * 2e-11  # a row just above the degenerate threshold
+        add("degenerate_a", r, a, low, high, rng.uniform(0.01, 1.0))
+        r_edge = r.copy()
+        i = int(rng.integers(m))
+        r_edge[i] = [low[i], high[i]][int(rng.integers(2))]  # u_ref on a face of the box
+        a_edge = rng.normal(size=m)
+        a_edge[i] = 0.0 if rng.uniform() < 0.5 else a_edge[i]  # the projection slides along that face
+        add("on_boundary", r_edge, a_edge, low, high, rng.uniform(0.01, 1.0))
+        j = int(rng.integers(m))
+        axis = np.zeros(m)
+        axis[j] = rng.choice([-1.0, 1.0]) * 10.0 ** rng.uniform(-2, 2)
+        inner = np.clip(r, 0.5 * low, 0.5 * high)
+        out.append(("onto_a_face", inner, axis, axis[j] * (high[j] if axis[j] > 0 else low[j]), low, high))
+        for kind, scale, row_scale in (("tiny", 1e-6, 10.0 ** rng.uniform(-4, 0)), ("huge", 1e6, 1e8)):
+            add(
+                kind,
+                r * scale,
+                rng.normal(size=m) * row_scale,
+                low * scale,
+                high * scale,
+                rng.uniform(0.01, 1),
+            )
+    return out
+
+
+def test_the_half_space_closed_form_is_piqps_and_the_active_set_answer_on_adversarial_problems():
+    """Where ``BarrierQP`` answers in closed form (the half-space projection inside the box) its answer is
+    the exact optimum, PIQP's to its tolerance and the active-set enumeration's to rounding, on random and
+    adversarial instances; the others go to PIQP, which gives the enumeration's answer; the batch and one env
+    at a time agree bit for bit. The reference is computed in units of the box; PIQP's answers hold to 1e-6
+    action units or 1e-6 of a large box (its tolerances are absolute: on a 1e-6 box it is off by up to 10 %
+    of the box), the closed form's to 1e-12 of the box at every scale."""
+    config = QPConfig()
+    answered: dict[str, list[int]] = {}
+    for kind, r, a, b, low, high in adversarial_instances(seed=11):
+        qp = BarrierQP(low, high, config)
+        two = qp.solve(np.stack([r, r]), np.stack([a, a]), np.array([b, b]))
+        one = qp.solve(r[None], a[None], np.array([b]))
+        for field in ("u", "status", "solver", "residual_after"):
+            np.testing.assert_array_equal(getattr(two, field)[:1], getattr(one, field), err_msg=kind)
+        status = int(one.status[0])
+        if status == FilterStatus.RELAXED:  # b is the box's best a^T u exactly: rounding calls it infeasible
+            # the least violation: ~1e-6 action units (rho = 1e6) in units of the normalised row
+            assert kind == "onto_a_face" and one.slack[0] <= 1e-5 * np.linalg.norm(a), kind
+        else:
+            assert status in (FilterStatus.PROJECTED, FilterStatus.SOLVER_FAILED), kind
+        # The reference in units of the box and of the row, where both are 1: the same problem, well scaled.
+        scale, norm = float(np.abs(np.concatenate([low, high])).max()), float(np.linalg.norm(a))
+        exact = scale * enumerate_active_sets(
+            r / scale, a / norm, b / norm / scale, low / scale, high / scale
+        )
+        piqp_answer = PiqpProblem(low, high, config, with_slack=False).solve(r, a / norm, b / norm)
+        u, solver = one.u[0], int(one.solver[0])
+        answered.setdefault(kind, []).append(solver)
+        piqp_tolerance = 1e-6 * max(1.0, scale)  # absolute: PIQP's tolerances are in action units
+        if status == FilterStatus.RELAXED:
+            piqp_tolerance = 1e-5  # the slack problem's answer, rho = 1e6 from the edge
+        np.testing.assert_allclose(u, exact, atol=piqp_tolerance, rtol=0, err_msg=kind)
+        np.testing.assert_allclose(piqp_answer, exact, atol=piqp_tolerance, rtol=0, err_msg=kind)
+        if solver == QPSolver.HALF_SPACE:
+            half_space = r + max(0.0, b - a @ r) / (a @ a) * a
+            np.testing.assert_allclose(u, half_space, atol=1e-12 * scale, rtol=0, err_msg=kind)
+            np.testing.assert_allclose(u, exact, atol=1e-12 * scale, rtol=0, err_msg=kind)
+            assert ((u >= low) & (u <= high)).all() and one.n_solves == 0
+        else:  # PIQP, or the closed form after PIQP failed
+            assert one.n_solves == 1 and solver == (
+                QPSolver.BOX_CLOSED_FORM if status == FilterStatus.SOLVER_FAILED else QPSolver.PIQP
+            ), kind
+    for kind, solvers in answered.items():  # every kind has both: the closed form settles some, PIQP the rest
+        assert solvers.count(QPSolver.HALF_SPACE) >= 10 and solvers.count(QPSolver.PIQP) >= 5, (kind, solvers)
 
 
 def test_batched_solve_matches_one_env_at_a_time_and_the_closed_form_backend():
@@ -252,3 +357,32 @@ def test_one_env_fast_path_gives_the_batched_answer_bit_for_bit(backend, dims):
     seen = set(batched.status.tolist())
     assert seen >= {int(FilterStatus.CLAMPED), int(FilterStatus.PROJECTED), int(FilterStatus.RELAXED)}
     assert int(FilterStatus.UNCHANGED) in seen or dims > 3  # r rarely lands inside a 7-dim box
+
+
+@pytest.mark.parametrize("n_envs", [1, 4], ids=["one_env_path", "batched_path"])
+def test_answers_the_caller_will_not_apply_are_not_computed(monkeypatch, n_envs):
+    """``unused`` envs are not projected (``clip(u_ref)``, ``NOT_NEEDED``), infeasible envs outside ``relax``
+    are ``RELAXED`` without a relaxed answer; every other env gets the answer it gets alone."""
+    qp = BarrierQP([-1, -1], [1, 1])
+    u_ref = np.array([[0.9, 0.0], [0.0, 1.5], [0.5, 0.5], [0.9, 0.0]])
+    a = np.array([[1.0, 2.0], [1.0, 1.0], [1.0, 1.0], [1.0, 2.0]])
+    b = np.array([2.5, 3.0, 3.0, 2.5])  # active & feasible (PIQP), infeasible, infeasible, as row 0
+    unused = np.array([True, False, False, False])
+    relax = np.array([True, False, True, True])
+    solves = []
+    real_solve = PiqpProblem.solve
+    monkeypatch.setattr(PiqpProblem, "solve", lambda self, *args: solves.append(1) or real_solve(self, *args))
+    alone = [qp.solve(u_ref[i : i + 1], a[i : i + 1], b[i : i + 1]) for i in range(n_envs)]
+    solves.clear()
+    sl = slice(0, n_envs)
+    result = qp.solve(u_ref[sl], a[sl], b[sl], unused=unused[sl], relax=relax[sl])
+    expected_solver = [QPSolver.NOT_NEEDED, QPSolver.NOT_NEEDED, QPSolver.PIQP, QPSolver.PIQP][:n_envs]
+    assert result.solver.tolist() == expected_solver
+    assert len(solves) == result.n_solves == expected_solver.count(QPSolver.PIQP)
+    status = [FilterStatus.PROJECTED, FilterStatus.RELAXED, FilterStatus.RELAXED, FilterStatus.PROJECTED]
+    assert result.status.tolist() == status[:n_envs]
+    np.testing.assert_array_equal(result.u[:2], np.clip(u_ref[: min(n_envs, 2)], -1, 1))
+    for i in range(2, n_envs):  # the envs whose answers are wanted: as alone
+        for field in ("u", "status", "residual_after", "solver"):
+            np.testing.assert_array_equal(getattr(result, field)[i], getattr(alone[i], field)[0])
+    np.testing.assert_array_equal(result.residual_before, np.concatenate([s.residual_before for s in alone]))

@@ -9,11 +9,11 @@ import numpy as np
 import piqp
 import pytest
 import torch
-from analytic_models import DiscBarrierModel, disc_projection, position_image
+from analytic_models import DiscBarrierModel, position_image
 
 import idbf_lr.filters.qp as qp_module
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
-from idbf_lr.filters.outcome import FilterStatus
+from idbf_lr.filters.outcome import FilterStatus, QPSolver
 from idbf_lr.filters.qp import BarrierQP, QPConfig, project_halfspace_box
 
 _REAL_DENSE_SOLVER = piqp.DenseSolver
@@ -59,18 +59,22 @@ def test_a_failed_solve_of_a_feasible_qp_is_solver_failed_with_the_exact_project
     failing_piqp, n_envs: int
 ):
     qp = BarrierQP(LOW, HIGH)
-    # feasible and active: u_ref violates a.u >= b; the half-space projection of row 0 leaves the box (the
-    # answer is then (1, 0.75)), those of rows 1 and 2 are inside it
-    u_ref = np.array([[0.9, 0.0], [0.0, 0.0], [0.2, -0.3]])[:n_envs]
-    a = np.array([[1.0, 2.0], [1.0, 1.0], [0.0, 2.0]])[:n_envs]
-    b = np.array([2.5, 1.8, 0.2])[:n_envs]
+    # feasible and active: u_ref violates a.u >= b; the half-space projections of rows 0 and 1 leave the box
+    # (PIQP is asked, and fails), that of row 2 is inside it (the closed form answers, PIQP is not asked)
+    u_ref = np.array([[0.9, 0.0], [0.0, 0.95], [0.0, 0.0]])[:n_envs]
+    a = np.array([[1.0, 2.0], [1.0, 1.0], [1.0, 1.0]])[:n_envs]
+    b = np.array([2.5, 1.95, 1.8])[:n_envs]
     result = qp.solve(u_ref, a, b)
 
-    assert failing_piqp.solves == n_envs and result.n_solves == n_envs  # PIQP was asked, and failed
-    assert result.status.tolist() == [FilterStatus.SOLVER_FAILED] * n_envs
+    asked = min(n_envs, 2)
+    assert failing_piqp.solves == asked and result.n_solves == asked  # PIQP was asked, and failed
+    statuses = [FilterStatus.SOLVER_FAILED] * 2 + [FilterStatus.PROJECTED]
+    assert result.status.tolist() == statuses[:n_envs]
+    solvers = [QPSolver.BOX_CLOSED_FORM] * 2 + [QPSolver.HALF_SPACE]
+    assert result.solver.tolist() == solvers[:n_envs]
     expected = project_halfspace_box(u_ref, a, b, LOW, HIGH).u
     np.testing.assert_allclose(result.u, expected, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(expected, [[1.0, 0.75], [0.9, 0.9], [0.2, 0.1]][:n_envs], atol=1e-12)
+    np.testing.assert_allclose(expected, [[1.0, 0.75], [0.95, 1.0], [0.9, 0.9]][:n_envs], atol=1e-12)
     assert (result.residual_after >= -1e-12).all() and (result.slack <= 1e-12).all()
     assert ((result.u >= LOW) & (result.u <= HIGH)).all()
 
@@ -95,15 +99,20 @@ def test_a_failed_solve_of_an_infeasible_qp_stays_relaxed_with_the_relaxed_answe
 
 @pytest.mark.parametrize("n_envs", [1, 2], ids=["one_env_path", "batched_path"])
 def test_the_filter_reports_solver_failed_and_applies_the_closed_form_action(failing_piqp, n_envs: int):
-    flt = IDBFQPFilter(DiscBarrierModel(), [-2.0, -2.0], [2.0, 2.0])
-    positions = torch.tensor([[0.9, 0.0], [0.0, -0.95]], dtype=torch.float64)[:n_envs]
-    u_ref = torch.tensor([[1.0, 0.3], [0.2, -1.5]], dtype=torch.float64)[:n_envs]
+    flt = IDBFQPFilter(DiscBarrierModel(), [-1.0, -1.0], [1.0, 1.0])
+    # env 0: the half-space projection of u_ref leaves the box (PIQP is asked, and fails); env 1: it lies
+    # inside (the closed form answers, PIQP is not asked)
+    positions = torch.tensor([[0.6, 0.6], [0.0, -0.95]], dtype=torch.float64)[:n_envs]
+    u_ref = torch.tensor([[1.8, -0.2], [0.2, -1.5]], dtype=torch.float64)[:n_envs]
     u, diagnostics = flt.filter({"observation.image": position_image(positions)}, u_ref)
 
-    assert failing_piqp.solves == n_envs
-    assert diagnostics.status.tolist() == [FilterStatus.SOLVER_FAILED] * n_envs
+    assert failing_piqp.solves == 1
+    assert diagnostics.status.tolist() == [FilterStatus.SOLVER_FAILED, FilterStatus.PROJECTED][:n_envs]
+    assert diagnostics.solver.tolist() == [QPSolver.BOX_CLOSED_FORM, QPSolver.HALF_SPACE][:n_envs]
     x = 4.0 * position_image(positions)[:, 0, 0, :2].double() - 2.0  # the position as the image stores it
-    torch.testing.assert_close(u, disc_projection(x, u_ref), atol=1e-7, rtol=0)  # not u_ref, not a fallback
+    a, b = -2.0 * x, -(1.0 - (x**2).sum(-1))  # DiscBarrierModel's constraint
+    exact = project_halfspace_box(u_ref.numpy(), a.numpy(), b.numpy(), [-1.0, -1.0], [1.0, 1.0]).u
+    torch.testing.assert_close(u, torch.from_numpy(exact), atol=1e-7, rtol=0)  # not u_ref, not a fallback
     assert (diagnostics.residual_after >= -1e-7).all()
 
 

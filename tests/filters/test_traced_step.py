@@ -176,3 +176,59 @@ def test_the_graphs_pixel_range_flags_what_images_unlike_data_flags():
         one_by_one = [bool(pixels_unlike_data(*row, bounds)) for row in pixels[:4].tolist()]
         assert one_by_one == expected.tolist()  # Python floats, as the one-env path reads them
     assert expected.tolist() == [True, False, True, False]  # image_range=None: 0..255 passes
+
+
+def test_a_batchs_pixel_bounds_flag_each_image_unlike_the_data_by_its_own_range(monkeypatch):
+    """``pixel_bounds`` bound each image's pixel range (the batch's smallest and largest pixel, the spread of
+    every 8th row); the traced filter checks a batch through them and reads each image's own range only
+    where they flag something, so it flags exactly the images ``images_unlike_data`` flags, as the eager
+    filter does: a pixel over 1 on a row the spread skips, an image constant on every 8th row but not
+    elsewhere (like the data), a dead camera, a NaN pixel."""
+    import idbf_lr.filters.barrier_filter as barrier_filter
+    from idbf_lr.filters.barrier_filter import pixel_bounds, pixel_range
+    from idbf_lr.filters.outcome import FilterStatus, OutOfDistributionConfig, images_unlike_data
+
+    generator = torch.Generator().manual_seed(3)
+    images = torch.rand(6, 3, 64, 64, generator=generator)
+    images[1, 0, 3, 5] = 1.5  # out of range, on a row the spread bound does not read
+    images[2, :, ::8] = 0.5  # the spread bound is 0, the image is not constant
+    images[3] = 0.25  # dead camera
+    images[4, 2, 9, 9] = float("nan")
+    finite = [0, 1, 2, 3, 5]
+    bounds, ranges = pixel_bounds(images[finite]), pixel_range(images[finite])
+    assert (bounds[:, 0] <= ranges[:, 0]).all() and (bounds[:, 1] >= ranges[:, 1]).all()
+    assert (bounds[:, 2] <= ranges[:, 2]).all() and bounds[2, 2] == 0.0 < ranges[2, 2]
+    assert torch.equal(pixel_bounds(images[2:3]), pixel_range(images[2:3]))  # one env: its own range
+    unlike = images_unlike_data(images[finite], OutOfDistributionConfig())
+    assert unlike.tolist() == [False, True, False, True, False]
+
+    exact_passes = []
+
+    def counted(image: torch.Tensor) -> torch.Tensor:
+        exact_passes.append(image.shape[0])
+        return pixel_range(image)
+
+    monkeypatch.setattr(barrier_filter, "pixel_range", counted)
+    model = tiny_idbf()
+    for trace in (True, False):
+        flt = IDBFQPFilter(model, [-1, -1], [1, 1], trace=trace)
+        _, diagnostics = flt.filter({"observation.image": images}, torch.zeros(6, 2))
+        status = diagnostics.status.tolist()
+        assert [code == FilterStatus.OOD_OBSERVATION for code in status] == [
+            False,
+            True,
+            False,
+            True,
+            False,
+            False,
+        ]
+        assert status[4] == FilterStatus.NONFINITE
+    assert exact_passes == [6, 6]  # traced: the bounds flagged the batch; eager: always each image's range
+    exact_passes.clear()
+    flt = IDBFQPFilter(model, [-1, -1], [1, 1])
+    for _ in range(3):  # a batch like the data: the bounds clear it, no pass over its images
+        _, diagnostics = flt.filter({"observation.image": images[[0, 5]]}, torch.zeros(2, 2))
+        assert FilterStatus.OOD_OBSERVATION not in diagnostics.status.tolist()
+    assert exact_passes == []
+    flt.filter({"observation.image": images[[0, 2]]}, torch.zeros(2, 2))  # image 2's spread bound flags it
+    assert exact_passes == [2]
