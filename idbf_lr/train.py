@@ -5,7 +5,7 @@ for ``lerobot.scripts.lerobot_train`` from one stage of ``idbf_lr.recipes``; eve
 be overridden by passing the same ``--policy.*`` / ``--*`` flag after ``--``.
 
 Held-out data: the recommended split is a second dataset collected with another seed
-(``idbf-lr collect --seed 1 ...``), which costs nothing at training time. ``hold_out=True`` instead
+(``idbf-lr collect --seed 1 ...``), which costs nothing at training time. ``holdout_fraction=0.1`` instead
 leaves the last 10 % of episodes out through ``--dataset.episodes``; LeRobot 0.4.4 then decodes every
 frame once to index the subset and samples more slowly, so it is opt-in.
 """
@@ -41,10 +41,10 @@ def is_main_process() -> bool:
     return int(os.environ.get("RANK", "0")) == 0
 
 
-def training_episodes(root: str | Path) -> list[int]:
-    """Episode indices ``--hold-out`` trains on: all but ``split_episodes``'s held-out last 10 %."""
+def training_episodes(root: str | Path, holdout_fraction: float = 0.1) -> list[int]:
+    """Episode indices ``--holdout-fraction`` trains on: all but ``split_episodes``'s held-out last ones."""
     info = json.loads((Path(root) / "meta" / "info.json").read_text())
-    return split_episodes(info["total_episodes"]).train
+    return split_episodes(info["total_episodes"], holdout_fraction).train
 
 
 def _last_flag(argv: list[str], name: str) -> str | None:
@@ -58,13 +58,6 @@ def _checkpoint_type(path: str | Path, what: str) -> str:
     if not config.is_file():
         raise ValueError(f"{what} {path} is not a checkpoint folder (no config.json)")
     return json.loads(config.read_text()).get("type")
-
-
-def default_repo_id(env: str | None, policy_type: str, stage: str | None, root: str | Path) -> str:
-    """The dataset repo id when none is given: the recipe's collection, or ``local/<root folder name>``."""
-    if env is None:
-        return f"local/{Path(root).name}"
-    return recipe(policy_type, env, stage).dataset.repo_id
 
 
 def dataset_mismatch(stage: Recipe, root: str | Path) -> str | None:
@@ -124,7 +117,7 @@ def lerobot_train_argv(
     root: str | Path,
     output_dir: str | Path,
     extra: list[str] | None = None,
-    hold_out: bool = False,
+    holdout_fraction: float | None = None,
     init_from: str | Path | None = None,
     frame_cache: bool = True,
     image_key: str | None = None,
@@ -206,8 +199,11 @@ def lerobot_train_argv(
         *shipped.trainer_flags(),
         *policy_flags,
     ]
-    if hold_out:
-        argv.append("--dataset.episodes=[" + ",".join(map(str, training_episodes(root))) + "]")
+    if holdout_fraction:
+        if not 0.0 < holdout_fraction < 1.0:
+            raise ValueError(f"--holdout-fraction must be in (0, 1) for training, got {holdout_fraction}")
+        episodes = training_episodes(root, holdout_fraction)
+        argv.append("--dataset.episodes=[" + ",".join(map(str, episodes)) + "]")
     return argv + user
 
 

@@ -17,7 +17,7 @@ collect() {  # collect NAME FLAGS...: a collection into $WORK/data/NAME
 train() {  # train POLICY STAGE DATASET [FLAGS...]: one stage of $ENV's recipes into $WORK/train/${ENV}_STAGE
   local policy=$1 stage=$2 data=$3
   shift 3
-  idbf-lr train --env "$ENV" --policy "$policy" --stage "$stage" --root "$WORK/data/$data" \
+  idbf-lr train --env "$ENV" --policy.type "$policy" --stage "$stage" --root "$WORK/data/$data" \
     --repo-id "local/$data" --output-dir "$WORK/train/${ENV}_$stage" "$@"
 }
 ckpt() {  # ckpt STAGE: the last checkpoint of a stage trained above
@@ -64,7 +64,7 @@ BC=$(ckpt bc)
 if [ "$ENV" = driving ]; then
   # The filter's latent remembers 40 frames and settles for 10 steps (the checkpoint's defaults, also passed).
   IDBF=$(ckpt idbf)
-  idbf-lr eval-model --env driving --policy "$IDBF" --root "$WORK/data/idbf_driving_test" \
+  idbf-lr eval-model --policy.path "$IDBF" --root "$WORK/data/idbf_driving_test" \
     --repo-id local/idbf_driving_test --holdout-fraction 1.0 --prediction-check --warmup 20 --memory-frames 40
   TRACKER=(--memory-frames 40 --settle-steps 10)
   for B0 in 0.1 0.15 0.16 0.17 0.2; do
@@ -78,11 +78,11 @@ if [ "$ENV" = driving ]; then
 fi
 
 IDBF=$(ckpt idbf_support)
-idbf-lr eval-model --env "$ENV" --policy "$BC" --root "$WORK/data/idbf_${ENV}_test" --repo-id "local/idbf_${ENV}_test" \
+idbf-lr eval-model --policy.path "$BC" --root "$WORK/data/idbf_${ENV}_test" --repo-id "local/idbf_${ENV}_test" \
   --holdout-fraction 1.0
-idbf-lr eval-model --env "$ENV" --policy "$IDBF" --root "$WORK/data/idbf_${ENV}_test" --repo-id "local/idbf_${ENV}_test" \
+idbf-lr eval-model --policy.path "$IDBF" --root "$WORK/data/idbf_${ENV}_test" --repo-id "local/idbf_${ENV}_test" \
   --holdout-fraction 1.0
-idbf-lr eval-barrier --env "$ENV" --policy "$IDBF" --root "$WORK/data/idbf_${ENV}_test" \
+idbf-lr eval-barrier --env "$ENV" --policy.path "$IDBF" --root "$WORK/data/idbf_${ENV}_test" \
   --repo-id "local/idbf_${ENV}_test" --holdout-fraction 1.0
 # Choose the run-time margin b0 on validation episodes (seed 1000), then evaluate on seed 0 with it.
 for B0 in 0 0.1 0.2 0.3 0.4; do

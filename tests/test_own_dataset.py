@@ -54,7 +54,7 @@ def train(policy: str, root, out, *extra: str) -> str:
     main(
         [
             "train",
-            "--policy",
+            "--policy.type",
             policy,
             "--root",
             str(root),
@@ -103,7 +103,15 @@ def test_train_wrap_and_filter_on_a_dataset_of_your_own(own_dataset, tmp_path, c
     base = ReferencePolicy(base_config)
     base.save_pretrained(tmp_path / "base")
     assert json.loads((Path(idbf) / "trust_report.json").read_text())["passed"] is False  # saved by train
-    wrap = ["wrap", "--base", str(tmp_path / "base"), "--idbf", idbf, "--output-dir", str(tmp_path / "safe")]
+    wrap = [
+        "wrap",
+        "--policy.path",
+        str(tmp_path / "base"),
+        "--idbf",
+        idbf,
+        "--output-dir",
+        str(tmp_path / "safe"),
+    ]
     with pytest.raises(SystemExit):  # wrap refuses a barrier whose trust report failed ...
         main(wrap)
     assert "trust report failed" in capsys.readouterr().err
@@ -131,7 +139,7 @@ def test_an_unknown_image_key_is_refused_and_the_only_camera_is_the_default(own_
         main(
             [
                 "train",
-                "--policy",
+                "--policy.type",
                 "latent_world_model",
                 "--root",
                 str(own_dataset),
@@ -144,7 +152,7 @@ def test_an_unknown_image_key_is_refused_and_the_only_camera_is_the_default(own_
     main(
         [
             "train",
-            "--policy",
+            "--policy.type",
             "idbf",
             "--root",
             str(own_dataset),
@@ -190,7 +198,14 @@ def two_camera_dataset(tmp_path_factory) -> Path:
 
 
 def test_a_dataset_with_several_cameras_needs_image_key(two_camera_dataset, capsys):
-    train = ["train", "--policy", "latent_world_model", "--root", str(two_camera_dataset), "--print-only"]
+    train = [
+        "train",
+        "--policy.type",
+        "latent_world_model",
+        "--root",
+        str(two_camera_dataset),
+        "--print-only",
+    ]
     with pytest.raises(SystemExit):
         main(train)
     assert f"has 2 cameras ({IMAGE_KEY}, observation.images.wrist): choose one with --image-key" in (
@@ -202,7 +217,7 @@ def test_a_dataset_with_several_cameras_needs_image_key(two_camera_dataset, caps
 
 
 def test_the_recipe_pools_the_toy_s_12_px_square_as_far_as_it_stays_3_px(own_dataset, capsys):
-    main(["train", "--policy", "latent_world_model", "--root", str(own_dataset), "--print-only"])
+    main(["train", "--policy.type", "latent_world_model", "--root", str(own_dataset), "--print-only"])
     out = capsys.readouterr().out
     # The square is 12 px (13.5 px equivalent diameter); 96 px / 3 = 32 px leaves it 4.5 px.
     assert "# recipe: moving blobs ~13.5 px: image pooled 3x to 32 px (blobs ~4.5 px)" in out

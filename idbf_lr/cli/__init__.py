@@ -2,8 +2,11 @@
 
 Subcommands: ``collect``, ``info``, ``push``, ``push-policy``, ``pull``, ``train``, ``eval``,
 ``eval-barrier``, ``eval-model``, ``check``, ``wrap``, ``viz``, ``demo`` and ``bench`` (``idbf-lr <cmd>
---help``). Every failure a user can fix ends in one line on stderr (``idbf-lr: error: ...``) and exit
-status 2; a failed trust report (``check``) exits with status 1.
+--help``). Exit status (docs/cli.md): 0 done; 1 a check failed (the trust report of ``check`` or of the stage
+``train`` wrote); 2 a usage error, every one a user can fix, in one line on stderr (``idbf-lr: error: ...``):
+a flag or value the command cannot take (checked before any heavy import), a missing file or dataset, a
+checkpoint of the wrong type; 3 a crash (an unexpected error, with its traceback); 130 interrupted. An old
+spelling of a flag warns in one line (``idbf-lr: warning: ...``) and still works (``options``).
 
 One module per command group, each with its flags (``add_<command>``) and its handler: ``data``
 (collect, info, push, pull), ``train``, ``evaluate`` (eval, eval-barrier, eval-model), ``check`` (the
@@ -14,10 +17,13 @@ CLI loads neither torch nor LeRobot: each handler imports the library when its c
 from __future__ import annotations
 
 import argparse
+import sys
+import traceback
+import warnings
 
 from idbf_lr import __version__
 from idbf_lr.cli import bench, check, data, evaluate, ship, train, viz
-from idbf_lr.cli.options import CommandParser
+from idbf_lr.cli.options import CommandParser, DeprecatedFlag, TopParser, check_flags
 from idbf_lr.envs.spec import ENV_SPECS
 
 # The subcommands in the order `idbf-lr --help` lists them.
@@ -46,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def build_parsers() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
     """The ``idbf-lr`` parser and {command name: its parser}, in the order ``idbf-lr --help`` lists them."""
-    parser = argparse.ArgumentParser(
+    parser = TopParser(
         prog="idbf-lr",
         description="In-distribution barrier functions for LeRobot policies: collect safe demonstrations, "
         "train the world model, BC density and iDBF, filter any policy, evaluate and view rollouts.",
@@ -59,16 +65,53 @@ def build_parsers() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
     return parser, dict(sub.choices)
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    from idbf_lr.data.collect import CollectionError
-    from idbf_lr.data.hub import HubError
+USAGE, CHECK_FAILED, CRASHED, INTERRUPTED = 2, 1, 3, 130  # exit statuses (docs/cli.md)
 
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Parse a command line as ``idbf-lr`` does, flag checks included (``options.check_flags``): argparse's
+    usage error exits 2; a flag the chosen mode ignores, or a required one missing, raises ``UsageError``."""
+    args = build_parser().parse_args(argv)
+    check_flags(args)
+    return args
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    if issubclass(category, DeprecatedFlag):
+        return f"idbf-lr: warning: {message}\n"
+    return ORIGINAL_FORMAT(message, category, filename, lineno, line)
+
+
+ORIGINAL_FORMAT = warnings.formatwarning
+
+
+def main(argv: list[str] | None = None) -> None:
+    previous, warnings.formatwarning = warnings.formatwarning, _one_line_warning  # one line, as errors are
+    try:
+        _run(argv)
+    finally:
+        warnings.formatwarning = previous
+
+
+def _run(argv: list[str] | None) -> None:
+    try:
+        args = parse_args(argv)
+    except ValueError as error:  # UsageError: flags that do not go together
+        _exit(USAGE, f"idbf-lr: error: {error}")
     try:
         args.func(args)
-    except (CollectionError, HubError, ValueError, FileNotFoundError, RuntimeError) as error:
-        parser.exit(2, f"idbf-lr: error: {str(error).splitlines()[0]}\n")
+    except (ValueError, FileNotFoundError, RuntimeError) as error:  # CollectionError, HubError among them
+        _exit(USAGE, f"idbf-lr: error: {str(error).splitlines()[0]}")
+    except KeyboardInterrupt:
+        _exit(INTERRUPTED, "idbf-lr: interrupted")
+    except Exception as error:  # anything else is a bug or a broken install: say so, with the traceback
+        traceback.print_exc()
+        _exit(CRASHED, f"idbf-lr: crashed ({type(error).__name__}); the traceback above says where")
 
 
-__all__ = ["build_parser", "build_parsers", "main"]
+def _exit(status: int, message: str) -> None:
+    print(message, file=sys.stderr)
+    raise SystemExit(status)
+
+
+__all__ = ["build_parser", "build_parsers", "main", "parse_args"]

@@ -12,7 +12,7 @@ import signal
 import sys
 from pathlib import Path
 
-from idbf_lr.cli.options import add_env_option_flag, name_values
+from idbf_lr.cli.options import add_env_flag, add_env_option_flag, name_values
 
 
 def _sigterm_as_interrupt(signum, frame):
@@ -36,7 +36,7 @@ def _cmd_collect(args: argparse.Namespace) -> None:
         demonstrator=name_values(args.demonstrator_option, "--demonstrator-option"),
     )
     repo_id = args.repo_id or f"local/idbf_{args.env}"
-    root = Path(args.root) if args.root else Path("data") / repo_id.replace("/", "__")
+    root = Path(args.root) if args.root else Path("data") / repo_id.split("/")[-1]
     signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
         collect_dataset(config, repo_id, root, resume=args.resume, workers=args.workers)
@@ -76,15 +76,20 @@ def _cmd_pull(args: argparse.Namespace) -> None:
 def add_collect(sub, envs: list[str]) -> None:
     """The ``collect`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
     collect = sub.add_parser("collect", help="collect safe demonstrations into a LeRobotDataset")
-    collect.add_argument("--env", required=True, help=f"one of {envs}")
+    add_env_flag(collect, envs, "the simulator to collect in", required=True)
     collect.add_argument(
         "--episodes", type=int, help="episodes to keep (default: paper's nav 5000, driving 450; push 300)"
     )
     collect.add_argument(
         "--episode-length", type=int, help="steps per episode (default: paper's 100; push 80)"
     )
-    collect.add_argument("--repo-id", help="dataset repo id, e.g. me/idbf_nav (default local/idbf_<env>)")
-    collect.add_argument("--root", help="dataset folder (default data/<repo id>)")
+    collect.add_argument(
+        "--repo-id",
+        help="the new dataset's repo id, e.g. me/idbf_nav, recorded with it (default local/idbf_<env>)",
+    )
+    collect.add_argument(
+        "--root", help="the new dataset's folder (default data/<repo id's name>, e.g. data/idbf_nav)"
+    )
     collect.add_argument("--seed", type=int, default=0, help="seed of the first shard (same seed: same data)")
     collect.add_argument(
         "--resume", action="store_true", help="continue an interrupted or smaller collection"

@@ -14,17 +14,38 @@ import json
 import sys
 from pathlib import Path
 
-from idbf_lr.cli.options import add_env_option_flag, name_values, positive_int
+from idbf_lr.cli.options import (
+    ModeRule,
+    add_env_flag,
+    add_env_option_flag,
+    add_policy_path_flag,
+    add_repo_id_flag,
+    deprecated_alias,
+    mode_rules,
+    name_values,
+    positive_int,
+)
+
+# What the robust suite decides for itself (its references, rollouts and recording): flags it ignores.
+ROBUST_IGNORES = (
+    "--methods",
+    "--bc-density",
+    "--bc-thresholds",
+    "--ensemble-thresholds",
+    "--memory-frames",
+    "--settle-steps",
+    "--barrier-floor",
+    "--env-option",
+    "--rerun",
+)
+# eval-model: the flags of the prediction check.
+PREDICTION_CHECK_FLAGS = ("--drives", "--horizon", "--seed", "--warmup", "--memory-frames")
 
 
 def _cmd_robust_suite(args: argparse.Namespace) -> None:
     from idbf_lr.eval.robust import RobustSuiteConfig, markdown_table, run_robust_suite, save_robust_suite
     from idbf_lr.policies.shipped import shipped_checkpoint
 
-    if args.env != "nav":
-        raise ValueError(
-            f"the robust suite is for nav (its adversarial references are nav's), not {args.env!r}"
-        )
     config = RobustSuiteConfig(
         idbf_path=str(args.idbf or shipped_checkpoint("nav", "idbf")),
         random_episodes=args.episodes if args.episodes is not None else 100,
@@ -71,6 +92,10 @@ def _rerun_recorder(args: argparse.Namespace):
 
 
 def _cmd_eval(args: argparse.Namespace) -> None:
+    if args.suite == "robust" and args.env != "nav":  # before any heavy import
+        raise ValueError(
+            f"the robust suite is for nav (its adversarial references are nav's), not {args.env!r}"
+        )
     from idbf_lr.envs.spec import get_env_spec
     from idbf_lr.eval.evaluate import (
         EvaluationConfig,
@@ -118,22 +143,23 @@ def _cmd_eval(args: argparse.Namespace) -> None:
 
 
 def _cmd_eval_barrier(args: argparse.Namespace) -> None:
-    from idbf_lr.data.collect import env_of_dataset
+    from idbf_lr.data.collect import dataset_repo_id, env_of_dataset
     from idbf_lr.eval.barrier import barrier_report
     from idbf_lr.eval.checkpoints import load_for_env
 
     with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
         env = args.env or env_of_dataset(args.root)
-        policy = load_for_env(args.policy, "idbf", env, processors=False).policy
+        policy = load_for_env(args.policy_path, "idbf", env, processors=False).policy
         if args.bc_density:
             policy.config.bc_density_path = args.bc_density
         if not policy.config.bc_density_path:
             raise ValueError(
-                f"{args.policy} records no bc_density checkpoint (shipped policies do not): pass --bc-density"
+                f"{args.policy_path} records no bc_density checkpoint (shipped policies do not): pass "
+                "--bc-density"
             )
         report = barrier_report(
             policy,
-            args.repo_id or f"local/idbf_{env}",
+            args.repo_id or dataset_repo_id(args.root),
             args.root,
             env,
             seed=args.seed,
@@ -149,11 +175,12 @@ def _cmd_eval_model(args: argparse.Namespace) -> None:
 
 
 def _eval_model_report(args: argparse.Namespace) -> dict:
+    from idbf_lr.data.collect import dataset_repo_id
     from idbf_lr.eval.model_report import evaluate_checkpoint
 
     if not (Path(args.root) / "meta" / "info.json").is_file():
         raise FileNotFoundError(f"no LeRobot dataset at {args.root} (meta/info.json missing)")
-    repo_id = args.repo_id or f"local/idbf_{args.env}"
+    repo_id = args.repo_id or dataset_repo_id(args.root)
     if args.prediction_check:
         from idbf_lr.data.collect import env_of_dataset, load_collection_config
         from idbf_lr.eval.checkpoints import load_for_env
@@ -161,7 +188,7 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
 
         env = env_of_dataset(args.root)
         collection = load_collection_config(args.root)
-        policy = load_for_env(args.policy, ("idbf", "latent_world_model"), env, processors=False).policy
+        policy = load_for_env(args.policy_path, ("idbf", "latent_world_model"), env, processors=False).policy
         return prediction_check(
             policy,
             repo_id,
@@ -176,7 +203,7 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
             memory_frames=args.memory_frames,
         )
     return evaluate_checkpoint(
-        args.policy, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction
+        args.policy_path, root=args.root, repo_id=repo_id, holdout_fraction=args.holdout_fraction
     )
 
 
@@ -185,7 +212,7 @@ def add_eval(sub, envs: list[str]) -> None:
     evaluation = sub.add_parser(
         "eval", help="the paper's Table 1 protocol: pi_ref, iDBF-QP and the baselines"
     )
-    evaluation.add_argument("--env", required=True, help=f"one of {envs}")
+    add_env_flag(evaluation, envs, "the simulator to evaluate in", required=True)
     evaluation.add_argument("--idbf", help="idbf checkpoint (pretrained_model folder)")
     evaluation.add_argument(
         "--bc-density", help="state-conditioned bc_density checkpoint for the BC baseline"
@@ -194,7 +221,7 @@ def add_eval(sub, envs: list[str]) -> None:
         "--methods",
         nargs="+",
         default=["pi_ref", "idbf", "bc", "ensemble"],
-        help="table1: the methods to run",
+        help="the methods to run (table1)",
     )
     evaluation.add_argument(
         "--suite",
@@ -252,18 +279,37 @@ def add_eval(sub, envs: list[str]) -> None:
         choices=["save", "spawn", "serve"],
         help="also record the iDBF rollouts to Rerun (save: <output-dir>/eval_<env>.rrd)",
     )
+    mode_rules(
+        evaluation,
+        ModeRule(
+            lambda a: a.suite == "robust",
+            "eval --suite robust (it runs pi_ref and the iDBF its own way)",
+            ROBUST_IGNORES,
+        ),  # fmt: skip
+        ModeRule(
+            lambda a: "bc" not in a.methods, "--methods without bc", ("--bc-density", "--bc-thresholds")
+        ),
+        ModeRule(
+            lambda a: "ensemble" not in a.methods, "--methods without ensemble", ("--ensemble-thresholds",)
+        ),
+        ModeRule(
+            lambda a: "idbf" not in a.methods,
+            "--methods without idbf (it records the iDBF's rollouts)",
+            ("--rerun",),
+        ),  # fmt: skip
+    )
     evaluation.set_defaults(func=_cmd_eval)
 
 
 def add_eval_barrier(sub, envs: list[str]) -> None:
     """The ``eval-barrier`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
     eval_barrier = sub.add_parser("eval-barrier", help="does B separate? diagnostics on held-out episodes")
-    eval_barrier.add_argument("--policy", required=True, help="idbf checkpoint")
+    add_policy_path_flag(eval_barrier, "the idbf checkpoint folder to report on")
     eval_barrier.add_argument("--root", required=True, help="dataset folder")
-    eval_barrier.add_argument(
-        "--env", help=f"one of {envs} (default: told by the dataset's observation.state size)"
+    add_env_flag(
+        eval_barrier, envs, "the simulator whose collision states to render (default: the dataset's)"
     )
-    eval_barrier.add_argument("--repo-id", help="dataset repo id (none: local/idbf_<env>)")
+    add_repo_id_flag(eval_barrier)
     eval_barrier.add_argument("--bc-density", help="override the checkpoint's bc_density_path")
     eval_barrier.add_argument("--seed", type=int, default=0, help="seed of the sampled collision states")
     eval_barrier.add_argument(
@@ -278,12 +324,12 @@ def add_eval_barrier(sub, envs: list[str]) -> None:
 def add_eval_model(sub, envs: list[str]) -> None:
     """The ``eval-model`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
     eval_model = sub.add_parser("eval-model", help="held-out quality of a world model or BC density")
-    eval_model.add_argument(
-        "--policy", required=True, help="latent_world_model / bc_density / idbf checkpoint"
+    add_policy_path_flag(
+        eval_model, "the checkpoint folder to report on: latent_world_model, bc_density or idbf"
     )
     eval_model.add_argument("--root", required=True, help="dataset folder")
-    eval_model.add_argument("--env", default="nav", help=f"one of {envs} (for the default repo id)")
-    eval_model.add_argument("--repo-id", help="dataset repo id (none: local/idbf_<env>)")
+    add_repo_id_flag(eval_model)
+    deprecated_alias(eval_model, "--env", "--repo-id", "env", instead="nothing: the repo id is the dataset's")
     eval_model.add_argument(
         "--holdout-fraction",
         type=float,
@@ -315,6 +361,12 @@ def add_eval_model(sub, envs: list[str]) -> None:
         type=int,
         default=0,
         help="prediction check: encode as a filter whose latent remembers this many frames (0: unbounded)",
+    )
+    mode_rules(
+        eval_model,
+        ModeRule(
+            lambda a: not a.prediction_check, "eval-model without --prediction-check", PREDICTION_CHECK_FLAGS
+        ),  # fmt: skip
     )
     eval_model.set_defaults(func=_cmd_eval_model)
 

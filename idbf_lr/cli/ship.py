@@ -9,13 +9,15 @@ import argparse
 import contextlib
 import sys
 
+from idbf_lr.cli.options import add_env_flag, add_policy_path_flag
+
 
 def _cmd_wrap(args: argparse.Namespace) -> None:
     from idbf_lr.wrap import wrap_policy
 
     with contextlib.redirect_stdout(sys.stderr):
         output = wrap_policy(
-            args.base,
+            args.policy_path,
             args.idbf,
             args.output_dir,
             env=args.env,
@@ -31,7 +33,7 @@ def _cmd_push_policy(args: argparse.Namespace) -> None:
     from idbf_lr.publish import push_policy
 
     with contextlib.redirect_stdout(sys.stderr):
-        url = push_policy(args.path, args.repo_id, private=args.private, branch=args.branch)
+        url = push_policy(args.policy_path, args.repo_id, private=args.private, branch=args.branch)
     print(url)
 
 
@@ -41,16 +43,18 @@ def add_wrap(sub, envs: list[str]) -> None:
         "wrap",
         help="one safety_filtered checkpoint from a saved LeRobot policy and an idbf (for lerobot-eval)",
     )
-    wrap.add_argument(
-        "--base",
-        required=True,
-        help="the policy to filter: a saved LeRobot policy folder, a hub repo id, or idbf_reference (pi_ref of --env)",
+    add_policy_path_flag(
+        wrap,
+        "the policy to filter: a saved LeRobot policy folder, a hub repo id, or idbf_reference (pi_ref of "
+        "--env)",
+        old="--base",
     )
     wrap.add_argument("--idbf", required=True, help="the idbf checkpoint (folder or hub repo id)")
     wrap.add_argument("--output-dir", required=True, help="where the filtered checkpoint is written")
-    wrap.add_argument(
-        "--env",
-        help=f"one of {envs}: its action box and fallback action (default: the box recorded in the idbf "
+    add_env_flag(
+        wrap,
+        envs,
+        "the env whose action box and fallback action the filter takes (default: the box recorded in the idbf "
         "checkpoint, the dataset's action range for a dataset of your own, and a stop)",
     )
     wrap.add_argument("--b0", type=float, help="run-time margin (default: the idbf checkpoint's)")
@@ -79,8 +83,8 @@ def add_push_policy(sub, envs: list[str]) -> None:
         "push-policy",
         help="upload a saved policy (idbf, bc_density, a filtered policy, any LeRobot policy) to the hub",
     )
-    push_policy.add_argument(
-        "--path", required=True, help="the checkpoint folder, e.g. policies/nav/filtered_reference"
+    add_policy_path_flag(
+        push_policy, "the checkpoint folder, e.g. policies/nav/filtered_reference", old="--path"
     )
     push_policy.add_argument(
         "--repo-id", required=True, help="hub model repo, e.g. me/nav_filtered_reference"

@@ -2,7 +2,7 @@
 
 The handler calls ``idbf_lr.train`` (``lerobot_train_argv``, ``run_lerobot_train``) once the command runs,
 then the trust report of the checkpoint it wrote (``idbf-lr check``): printed, saved beside it, and a
-failed report exits with status 1 unless ``--allow-failed-check``.
+failed report exits with status 1 unless ``--allow-failed-check`` (a crash of the trainer exits 3).
 
 Under ``torchrun`` / ``accelerate launch`` every process runs the handler; only the main process (global
 rank 0, the one LeRobot's trainer saves checkpoints from) prints the recipe's notes and writes the trust
@@ -14,32 +14,38 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from idbf_lr.cli.options import (
+    ModeRule,
+    add_env_flag,
+    add_repo_id_flag,
+    deprecated_alias,
+    mode_rules,
+    require,
+)
+
+POLICY_TYPES = ["bc_density", "latent_world_model", "idbf"]
+
 
 def _cmd_train(args: argparse.Namespace) -> None:
-    from idbf_lr.train import (
-        default_repo_id,
-        is_main_process,
-        lerobot_train_argv,
-        run_lerobot_train,
-        train_recipe,
-    )
+    from idbf_lr.data.collect import dataset_repo_id
+    from idbf_lr.train import is_main_process, lerobot_train_argv, run_lerobot_train, train_recipe
 
     name = args.env or Path(args.root).name  # a dataset of your own: named by its folder
-    repo_id = args.repo_id or default_repo_id(args.env, args.policy, args.stage, args.root)
-    output_dir = args.output_dir or f"outputs/train/{name}_{args.stage or args.policy}"
+    repo_id = args.repo_id or dataset_repo_id(args.root)
+    output_dir = args.output_dir or f"outputs/train/{name}_{args.stage or args.policy_type}"
     extra = [a for a in args.lerobot_args if a != "--"]
-    stage = train_recipe(args.env, args.policy, repo_id, args.root, args.image_key, args.stage)
+    stage = train_recipe(args.env, args.policy_type, repo_id, args.root, args.image_key, args.stage)
     if is_main_process():  # what a recipe built from the dataset saw and chose, printed once
         for line in stage.notes:
             print(f"# recipe: {line}")
     argv = lerobot_train_argv(
         args.env,
-        args.policy,
+        args.policy_type,
         repo_id,
         args.root,
         output_dir,
         extra,
-        hold_out=args.hold_out,
+        holdout_fraction=args.holdout_fraction,
         init_from=args.init_from,
         frame_cache=args.frame_cache,
         image_key=args.image_key,
@@ -60,20 +66,23 @@ def _cmd_train(args: argparse.Namespace) -> None:
 
 
 def _check_stage(args: argparse.Namespace, repo_id: str, output_dir: str) -> None:
-    """The trust report of the stage's last checkpoint: on ``--check-root`` (all of it), else on the last
-    10 % of the training dataset's episodes (held out with ``--hold-out``, else seen in training)."""
+    """The trust report of the stage's last checkpoint: on ``--test-root`` (all of it), else on the training
+    dataset's last ``--holdout-fraction`` of episodes (held out), or its last 10 % (seen in training)."""
     from idbf_lr.cli.check import run_check
 
     checkpoint = Path(output_dir) / "checkpoints" / "last" / "pretrained_model"
     if not (checkpoint / "config.json").is_file():
         raise FileNotFoundError(f"training wrote no checkpoint at {checkpoint}: nothing to check")
     # A BC density's baseline is a Gaussian fit to training actions: it is checked on the training dataset.
-    if args.check_root and args.policy != "bc_density":
-        root, check_repo, fraction = args.check_root, args.check_repo_id, 1.0
+    if args.test_root and args.policy_type != "bc_density":
+        root, check_repo, fraction = args.test_root, args.test_repo_id, 1.0
         where = f"the test set {root}"
     else:
-        root, check_repo, fraction = args.root, repo_id, 0.1
-        where = "the last 10 % of the episodes, " + ("held out" if args.hold_out else "which training saw")
+        held = args.holdout_fraction
+        root, check_repo, fraction = args.root, repo_id, held or 0.1
+        where = f"the last {100 * fraction:g} % of the episodes, " + (
+            "held out" if held else "which training saw"
+        )
     print(f"checking {checkpoint} on {where} (idbf-lr check)")
     run_check(str(checkpoint), root, check_repo, fraction, save=True, allow_failed=args.allow_failed_check)
 
@@ -84,13 +93,17 @@ def add_train(sub, envs: list[str]) -> None:
         "train",
         help="train one stage of a recipe with LeRobot's trainer (extra lerobot flags after --)",
     )
-    train.add_argument(
-        "--env",
-        help=f"one of {envs} (the shipped recipes); leave out for a dataset of your own: camera, image size, "
+    add_env_flag(
+        train,
+        envs,
+        "the env whose shipped recipes to run; leave out for a dataset of your own: camera, image size, "
         "action box, latent size and steps then come from its metadata and stats, pooling and encoder from "
         "a survey of its frames",
     )
-    train.add_argument("--policy", required=True, help="bc_density, latent_world_model or idbf")
+    train.add_argument(
+        "--policy.type", dest="policy_type", choices=POLICY_TYPES, help="the policy type to train (required)"
+    )
+    deprecated_alias(train, "--policy", "--policy.type", "policy_type", choices=POLICY_TYPES)
     train.add_argument(
         "--stage",
         help="the recipe stage to train (idbf_lr/recipes.py; default the policy type's first); without --env: "
@@ -100,19 +113,19 @@ def add_train(sub, envs: list[str]) -> None:
     train.add_argument(
         "--image-key", help="without --env: the camera to learn from (default: the dataset's only one)"
     )
-    train.add_argument(
-        "--repo-id", help="dataset repo id (default the recipe's collection, or local/<root folder name>)"
-    )
+    add_repo_id_flag(train)
     train.add_argument(
         "--output-dir",
         help="lerobot output dir (default outputs/train/<env or root folder name>_<stage or policy>)",
     )
     train.add_argument(
-        "--hold-out",
-        action="store_true",
-        help="leave the last 10 %% of episodes out (slow in LeRobot 0.4.4; prefer a test set "
-        "collected with another --seed)",
+        "--holdout-fraction",
+        type=float,
+        help="leave this last fraction of the episodes out of training and check the stage on them (slow in "
+        "LeRobot 0.4.4; prefer --test-root, a test set collected with another --seed)",
     )
+    deprecated_alias(train, "--hold-out", "--holdout-fraction", "holdout_fraction", value=0.1,
+                     instead="--holdout-fraction 0.1")  # fmt: skip
     train.add_argument(
         "--init-from",
         help="the checkpoint the stage starts from: one of the same policy type is continued (keeps its "
@@ -139,9 +152,12 @@ def add_train(sub, envs: list[str]) -> None:
         "report exits with status 1 (--no-check: skip it)",
     )
     train.add_argument(
-        "--check-root", help="a held-out test set to check on (default: the training dataset's last 10 %%)"
+        "--test-root",
+        help="a test set collected apart, to check the stage on (default: the training dataset's last 10 %%)",
     )
-    train.add_argument("--check-repo-id", help="its repo id (default: local/<check root folder name>)")
+    deprecated_alias(train, "--check-root", "--test-root", "test_root")
+    deprecated_alias(train, "--check-repo-id", "--test-root", "test_repo_id",
+                     instead="--test-root alone (its repo id is read from the dataset)")  # fmt: skip
     train.add_argument(
         "--allow-failed-check",
         action="store_true",
@@ -149,7 +165,22 @@ def add_train(sub, envs: list[str]) -> None:
     )
     train.add_argument("--print-only", action="store_true", help="print the lerobot-train command and stop")
     train.add_argument("lerobot_args", nargs=argparse.REMAINDER, help="flags passed on to lerobot-train")
-    train.set_defaults(func=_cmd_train)
+    require(train, ("--policy.type", "policy_type"))
+    mode_rules(
+        train,
+        ModeRule(
+            lambda a: a.env is not None, "--env (a shipped recipe; its camera is known)", ("--image-key",)
+        ),
+        ModeRule(lambda a: a.policy_type != "idbf", "a policy type other than idbf", ("--bc-density",)),
+        ModeRule(lambda a: not a.check, "--no-check", ("--test-root", "--allow-failed-check")),
+        ModeRule(lambda a: not a.frame_cache, "--no-frame-cache", ("--frame-cache-dir",)),
+        ModeRule(
+            lambda a: a.print_only,
+            "--print-only (nothing is trained or checked)",
+            ("--test-root", "--allow-failed-check", "--frame-cache-dir"),
+        ),  # fmt: skip
+    )
+    train.set_defaults(func=_cmd_train, test_repo_id=None)
 
 
 __all__ = ["add_train"]

@@ -11,7 +11,7 @@ import json
 import sys
 import time
 
-from idbf_lr.cli.options import positive_int
+from idbf_lr.cli.options import add_env_flag, deprecated_alias, positive_int
 
 
 def _cmd_viz(args: argparse.Namespace) -> None:
@@ -24,7 +24,7 @@ def _cmd_viz(args: argparse.Namespace) -> None:
             output_dir=args.output_dir,
             seed=args.seed,
             rerun_mode=args.rerun,
-            idbf_path=args.policy,
+            idbf_path=args.idbf,
         )
     print(json.dumps(outputs, indent=2))
     if args.rerun == "serve":  # the web viewer lives in this process: keep it up until Ctrl-C
@@ -48,8 +48,9 @@ def add_viz(sub, envs: list[str]) -> None:
     viz = sub.add_parser(
         "viz", help="filtered rollouts live in Rerun (spawned viewer, .rrd file or web viewer)"
     )
-    viz.add_argument("--env", default="nav", help=f"one of {envs}")
-    viz.add_argument("--policy", help="idbf checkpoint (default: the shipped one)")
+    add_env_flag(viz, envs, "the simulator", default="nav")
+    viz.add_argument("--idbf", help="the idbf checkpoint the filter is built from (default: the shipped one)")
+    deprecated_alias(viz, "--policy", "--idbf", "idbf")
     viz.add_argument(
         "--rerun", choices=["spawn", "save", "serve"], default="spawn", help="how to show the recording"
     )
@@ -64,7 +65,7 @@ def add_demo(sub, envs: list[str]) -> None:
     demo = sub.add_parser(
         "demo", help="the shipped policies: filtered vs unfiltered, table, .rrd, barrier field"
     )
-    demo.add_argument("--env", default="nav", help=f"one of {envs}")
+    add_env_flag(demo, envs, "the simulator", default="nav")
     demo.add_argument("--episodes", type=positive_int, default=4, help="episodes per method")
     demo.add_argument("--seed", type=int, default=0, help="first episode seed")
     demo.add_argument("--output-dir", default="outputs/demo", help="where the table, .rrd and picture go")

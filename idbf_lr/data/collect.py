@@ -238,9 +238,27 @@ def _check_existing_dataset(root: Path, config: CollectionConfig) -> CollectionC
         raise CollectionError(
             f"cannot resume {root}: it was not made by `idbf-lr collect` (no meta/{COLLECTION_FILE})"
         )
-    stored_config = CollectionConfig(**stored)
+    stored_config = _stored_config(stored)
     _check_same_content(stored_config, config, root)
     return stored_config
+
+
+def _stored_config(stored: dict) -> CollectionConfig:
+    """The ``CollectionConfig`` of a stored ``idbf_collection.json`` (its ``repo_id``, recorded beside the
+    settings, is not one of them)."""
+    return CollectionConfig(**{key: value for key, value in stored.items() if key != "repo_id"})
+
+
+def dataset_repo_id(root: str | Path) -> str:
+    """The repo id of the dataset at ``root``: the one its ``meta/info.json`` records (LeRobot 0.4.4 writes
+    none) or ``idbf-lr collect`` recorded in ``meta/idbf_collection.json``, else ``local/<root folder name>``.
+    Every command that reads a dataset defaults to it; a local root loads whatever the repo id."""
+    meta = Path(root) / "meta"
+    for name in ("info.json", COLLECTION_FILE):
+        recorded = (_read_json(meta / name) or {}).get("repo_id")
+        if recorded:
+            return str(recorded)
+    return f"local/{Path(root).name}"
 
 
 def _check_same_content(stored: CollectionConfig, config: CollectionConfig, where: Path) -> None:
@@ -348,7 +366,9 @@ def _merge(config: CollectionConfig, repo_id: str, root: Path, shards: list[int]
         shutil.copytree(sources[0], target, ignore=shutil.ignore_patterns(SHARD_DONE_FILE))
     else:
         aggregate_datasets(repo_ids, repo_id, roots=sources, aggr_root=target)
-    (target / "meta" / COLLECTION_FILE).write_text(json.dumps(asdict(config), indent=2))
+    (target / "meta" / COLLECTION_FILE).write_text(
+        json.dumps({**asdict(config), "repo_id": repo_id}, indent=2)
+    )
     if extend:
         previous = staging / "previous"
         root.rename(previous)
@@ -359,7 +379,7 @@ def _merge(config: CollectionConfig, repo_id: str, root: Path, shards: list[int]
 def load_collection_config(root: str | Path) -> CollectionConfig | None:
     """The collection settings stored with a dataset made by ``collect_dataset`` (None if absent)."""
     stored = _read_json(Path(root) / "meta" / COLLECTION_FILE)
-    return CollectionConfig(**stored) if stored is not None else None
+    return _stored_config(stored) if stored is not None else None
 
 
 def env_of_dataset(root: str | Path) -> str:

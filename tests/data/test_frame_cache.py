@@ -138,7 +138,7 @@ def test_idbf_lr_train_uses_the_frame_store_by_default(tiny_nav_dataset, tmp_pat
         "train",
         "--env",
         "nav",
-        "--policy",
+        "--policy.type",
         "bc_density",
         "--root",
         str(root),

@@ -62,7 +62,7 @@ def test_env_options_are_recorded_with_the_data_and_used_by_the_prediction_check
     main(
         [
             "eval-model",
-            "--policy",
+            "--policy.path",
             str(REPO / "policies" / "driving" / "idbf"),
             "--root",
             str(root),

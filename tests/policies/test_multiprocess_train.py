@@ -59,7 +59,7 @@ def _launch(
     """Start `torchrun --standalone --nproc_per_node=2 -m idbf_lr.cli train --env nav ...` on CPU."""
     command = [
         sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={PROCESSES}",
-        "-m", "idbf_lr.cli", "train", "--env", "nav", "--policy", policy_type,
+        "-m", "idbf_lr.cli", "train", "--env", "nav", "--policy.type", policy_type,
         "--root", str(dataset.root), "--repo-id", dataset.repo_id, "--output-dir", str(output_dir),
         "--frame-cache-dir", str(cache), "--allow-failed-check",  # 2 steps learn nothing; the report says so
         *front, "--", *TRAIN_FLAGS, *(IDBF_FLAGS if policy_type == "idbf" else []),

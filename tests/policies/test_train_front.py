@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from idbf_lr.recipes import STAGES, TRAINER_KEYS, recipe
-from idbf_lr.train import default_repo_id, lerobot_train_argv
+from idbf_lr.train import lerobot_train_argv
 from tests.policies.conftest import offline_env
 
 
@@ -138,10 +138,18 @@ def test_an_idbf_stage_trains_b_on_the_world_model_and_density_it_is_given(
         )
 
 
-def test_the_default_dataset_is_the_recipes_collection(tmp_path) -> None:
-    assert default_repo_id("driving", "latent_world_model", "wm_1", tmp_path) == "local/idbf_driving_rest"
-    assert default_repo_id("driving", "bc_density", None, tmp_path) == "local/idbf_driving"
-    assert default_repo_id(None, "idbf", None, tmp_path / "my_robot") == "local/my_robot"
+def test_the_default_repo_id_is_the_one_the_dataset_records_else_its_folders_name(tmp_path) -> None:
+    import json
+
+    from idbf_lr.data.collect import COLLECTION_FILE, dataset_repo_id
+
+    root = tmp_path / "my_robot"
+    assert dataset_repo_id(root) == "local/my_robot"  # nothing recorded (or no dataset yet)
+    (root / "meta").mkdir(parents=True)
+    (root / "meta" / COLLECTION_FILE).write_text(json.dumps({"env": "nav", "repo_id": "me/idbf_nav"}))
+    assert dataset_repo_id(root) == "me/idbf_nav"  # what idbf-lr collect recorded
+    (root / "meta" / "info.json").write_text(json.dumps({"repo_id": "someone/robot"}))
+    assert dataset_repo_id(root) == "someone/robot"  # LeRobot's own metadata first
 
 
 def test_a_dataset_from_another_collection_is_named(tmp_path, caplog) -> None:
@@ -189,7 +197,7 @@ def test_fine_tuning_a_world_model_with_a_longer_horizon(trained_runs, random_na
     source = trained_runs["latent_world_model"].checkpoint(2)
     out = tmp_path / "finetune"
     cmd = [
-        sys.executable, "-m", "idbf_lr.cli", "train", "--env", "nav", "--policy", "latent_world_model",
+        sys.executable, "-m", "idbf_lr.cli", "train", "--env", "nav", "--policy.type", "latent_world_model",
         "--root", str(random_nav_dataset.root), "--repo-id", random_nav_dataset.repo_id, "--output-dir", str(out),
         "--init-from", str(source), "--no-check", "--",
         "--policy.T_pred=3", "--policy.N_dyn=1", "--policy.device=cpu", "--steps=1", "--save_freq=1",
@@ -248,9 +256,11 @@ def test_the_cli_prints_the_lerobot_train_command_of_the_stage_it_is_told(
 
     ckpt = checkpoint(tmp_path / "wm_2", "latent_world_model")
     root = str(random_driving_dataset.root)
-    main(["train", "--env", "driving", "--policy", "latent_world_model", "--stage", "wm_long", "--root", root,
+    main(["train", "--env", "driving", "--policy.type", "latent_world_model", "--stage", "wm_long", "--root", root,
           "--init-from", str(ckpt), "--print-only"])  # fmt: skip
     command = capsys.readouterr().out.split()
     assert command[:2] == ["lerobot-train", f"--policy.path={ckpt}"]
-    assert "--dataset.repo_id=local/idbf_driving_rest" in command and "--policy.warmup_frames=80" in command
+    # the root records no repo id: its folder's name
+    assert "--dataset.repo_id=local/tiny_driving" in command
+    assert "--policy.warmup_frames=80" in command
     assert "--output_dir=outputs/train/driving_wm_long" in command

@@ -41,7 +41,7 @@ def test_viz_saves_an_rrd_of_the_given_checkpoint_with_every_episode(tiny_idbf_c
             "viz",
             "--env",
             "nav",
-            "--policy",
+            "--idbf",
             str(tiny_idbf_checkpoint),
             "--rerun",
             "save",
