@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
 import pytest
 
 from idbf_lr import __version__
-from idbf_lr.cli import build_parser, main
+from idbf_lr.cli import build_parser, main, parse_args
+from idbf_lr.cli.options import DeprecatedFlag
 
 
 def test_the_cli_starts_without_torch_or_lerobot():
@@ -38,14 +40,17 @@ def test_version_and_defaults_in_help(capsys):
     ("argv", "message"),
     [
         (["demo", "--episodes", "0"], "must be a positive integer, got 0"),
-        (["eval-model", "--policy", "policies/nav/idbf", "--root", "/no/such/dataset"], "no LeRobot dataset"),
+        (
+            ["eval-model", "--policy.path", "policies/nav/idbf", "--root", "/no/such/dataset"],
+            "no LeRobot dataset",
+        ),
         (["info", "--root", "/no/such/dataset"], "is not a LeRobotDataset"),
         (
-            ["eval-barrier", "--policy", "policies/nav/idbf", "--root", "/no/such/dataset"],
+            ["eval-barrier", "--policy.path", "policies/nav/idbf", "--root", "/no/such/dataset"],
             "no LeRobot dataset",
         ),
         (
-            ["train", "--env", "nav", "--policy", "idbf", "--root", "/no/such/dataset"],
+            ["train", "--env", "nav", "--policy.type", "idbf", "--root", "/no/such/dataset"],
             "is not a LeRobotDataset",
         ),
         (["bench", "train", "--envs", "nav"], "bench train needs --root"),
@@ -71,3 +76,218 @@ def test_every_flag_of_every_command_has_help_text():
     ]
     assert not missing, missing
     assert {"wrap", "push-policy", "train", "eval", "eval-model"} <= set(commands)
+
+
+# --- one vocabulary: new spellings, deprecated aliases, flags a mode ignores, exit statuses ---------------
+
+
+@pytest.mark.parametrize(
+    ("argv", "dest", "value", "old"),
+    [
+        (["train", "--policy", "idbf", "--root", "d"], "policy_type", "idbf", "--policy"),
+        (["check", "--policy", "c", "--root", "d"], "policy_path", "c", "--policy"),
+        (["eval-model", "--policy", "c", "--root", "d"], "policy_path", "c", "--policy"),
+        (["eval-barrier", "--policy", "c", "--root", "d"], "policy_path", "c", "--policy"),
+        (["wrap", "--base", "b", "--idbf", "i", "--output-dir", "o"], "policy_path", "b", "--base"),
+        (["push-policy", "--path", "p", "--repo-id", "me/p"], "policy_path", "p", "--path"),
+        (["viz", "--policy", "c"], "idbf", "c", "--policy"),
+        (
+            ["train", "--policy.type", "idbf", "--root", "d", "--hold-out"],
+            "holdout_fraction",
+            0.1,
+            "--hold-out",
+        ),
+        (
+            ["train", "--policy.type", "idbf", "--root", "d", "--check-root", "t"],
+            "test_root",
+            "t",
+            "--check-root",
+        ),
+    ],
+)
+def test_an_old_spelling_warns_in_one_line_and_does_what_the_new_one_does(argv, dest, value, old):
+    with pytest.warns(DeprecatedFlag, match=f"^{old} is deprecated: use --"):
+        args = parse_args(argv)
+    assert getattr(args, dest) == value
+
+
+def test_the_deprecation_warning_a_user_sees_is_one_line():
+    argv = [sys.executable, "-m", "idbf_lr.cli", "eval-model", "--policy", "c", "--root", "/no/x"]
+    done = subprocess.run(
+        argv, capture_output=True, text=True
+    )  # stops at the missing dataset, after the warning
+    assert done.returncode == 2
+    lines = [line for line in done.stderr.splitlines() if "pybullet build time" not in line]
+    assert lines == [
+        "idbf-lr: warning: --policy is deprecated: use --policy.path",
+        "idbf-lr: error: no LeRobot dataset at /no/x (meta/info.json missing)",
+    ]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["eval", "--env", "nav", "--suite", "robust", "--rerun", "save"], "--rerun has no effect with eval --suite"),
+        (["eval", "--env", "nav", "--suite", "robust", "--memory-frames", "40", "--methods", "idbf"], "--methods, --memory-frames have"),
+        (["eval", "--env", "nav", "--methods", "pi_ref", "idbf", "--bc-thresholds", "0.3"], "--bc-thresholds has no effect"),
+        (["eval-model", "--policy.path", "c", "--root", "d", "--drives", "3"], "--drives has no effect with eval-model without --prediction-check"),
+        (["check", "--policy.path", "c", "--root", "d", "--output-dir", "o"], "--output-dir has no effect with check without --calibrate"),
+        (["check", "--policy.path", "c", "--root", "d", "--calibrate"], "--calibrate (it writes a calibrated copy) needs --output-dir"),
+        (["train", "--env", "nav", "--policy.type", "idbf", "--root", "d", "--image-key", "k"], "--image-key has no effect with --env"),
+        (["train", "--policy.type", "bc_density", "--root", "d", "--bc-density", "b"], "--bc-density has no effect"),
+        (["train", "--policy.type", "idbf", "--root", "d", "--no-check", "--test-root", "t"], "--test-root has no effect with --no-check"),
+        (["train", "--root", "d"], "the following argument is required: --policy.type"),
+        (["wrap", "--idbf", "i", "--output-dir", "o"], "the following argument is required: --policy.path"),
+    ],
+)  # fmt: skip
+def test_a_flag_the_mode_ignores_or_a_missing_one_is_a_one_line_usage_error(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2 and len(err) == 1 and err[0].startswith("idbf-lr: error: ")
+    assert message in err[0]
+
+
+def test_a_bad_env_is_refused_before_torch_or_lerobot_is_imported():
+    code = (
+        "import sys\nfrom idbf_lr.cli import main\ntry:\n    main(['eval', '--env', 'moon'])\n"
+        "except SystemExit as e:\n    print(e.code, sorted(m for m in ('torch', 'lerobot') if m in sys.modules))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "2 []"
+    assert done.stderr.strip().startswith(
+        "idbf-lr: error: argument --env: unknown env 'moon': one of driving"
+    )
+
+
+def test_a_crash_exits_3_with_its_traceback_a_failed_check_1(monkeypatch, capsys):
+    import idbf_lr.cli.viz as viz
+
+    def broken(args):
+        raise KeyError("a bug")
+
+    monkeypatch.setattr(viz, "_cmd_demo", broken)
+    with pytest.raises(SystemExit) as crashed:
+        main(["demo"])  # the parser, built by main, binds the broken handler
+    err = capsys.readouterr().err
+    assert crashed.value.code == 3 and "Traceback" in err and "KeyError: 'a bug'" in err
+    assert err.strip().splitlines()[-1].startswith("idbf-lr: crashed (KeyError)")
+
+
+class StubReport:
+    """What ``trust_report`` returns, for the CLI's side of ``check``: passed or not, with a margin."""
+
+    def __init__(self, passed: bool, margin: dict | None = None, margin_error: str | None = None):
+        self.passed = passed
+        self.figures = {} if margin is None else {"margin": margin}
+        if margin_error:
+            self.figures["margin_error"] = margin_error
+
+    def text(self) -> str:
+        return f"trust report {'PASSED' if self.passed else 'FAILED'}: stub"
+
+    def save(self, folder):
+        from pathlib import Path
+
+        path = Path(folder) / "trust_report.json"
+        path.write_text(json.dumps({"passed": self.passed}))
+        return path
+
+    def to_dict(self) -> dict:
+        return {"passed": self.passed}
+
+
+MARGIN = {
+    "b0": 0.12345,
+    "barrier_floor": -0.01,
+    "exit_quantile_b": 0.12,
+    "doomed_quantile_b": None,
+    "doomed_share": 0.0,
+    "data_median_b": 0.2,
+    "capped": False,
+    "exits": 900,
+}
+
+
+@pytest.fixture
+def checkpoint_copy(tmp_path):
+    import shutil
+
+    from tests.test_golden_outputs import REPO
+
+    folder = tmp_path / "idbf"
+    shutil.copytree(REPO / "policies" / "nav" / "idbf", folder)
+    return folder
+
+
+def stub_trust_report(monkeypatch, report: StubReport, seen: dict):
+    import idbf_lr.eval.trust as trust
+
+    def fake(checkpoint, root, repo_id, **kwargs):
+        seen.update(repo_id=repo_id, **kwargs)
+        return report
+
+    monkeypatch.setattr(trust, "trust_report", fake)
+
+
+def test_check_calibrate_writes_a_calibrated_copy_and_leaves_the_checkpoint_alone(
+    checkpoint_copy, tmp_path, monkeypatch, capsys
+):
+    seen: dict = {}
+    stub_trust_report(monkeypatch, StubReport(True, MARGIN), seen)
+    before = {p.name: p.read_bytes() for p in checkpoint_copy.iterdir()}
+    out = tmp_path / "calibrated"
+    main(["check", "--policy.path", str(checkpoint_copy), "--root", str(tmp_path / "my_test"), "--calibrate",
+          "--output-dir", str(out), "--save"])  # fmt: skip
+    assert {p.name: p.read_bytes() for p in checkpoint_copy.iterdir()} == before  # not edited in place
+    config = json.loads((out / "config.json").read_text())
+    assert config["filter_margin"] == 0.1235 and config["filter_barrier_floor"] == -0.01
+    assert (out / "model.safetensors").read_bytes() == before["model.safetensors"]
+    assert json.loads((out / "trust_report.json").read_text()) == {"passed": True}  # the copy's report
+    assert (
+        seen["calibrate"] is True and seen["repo_id"] == "local/my_test"
+    )  # the root's name: nothing recorded
+    assert f"calibrated copy written to {out}" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as refused:  # never into a folder that holds something
+        main(
+            [
+                "check",
+                "--policy.path",
+                str(checkpoint_copy),
+                "--root",
+                "d",
+                "--calibrate",
+                "--output-dir",
+                str(out),
+            ]
+        )
+    assert refused.value.code == 2 and "is not empty" in capsys.readouterr().err
+
+
+def test_check_calibrate_writes_nothing_when_the_report_fails_or_no_margin_could_be_set(
+    checkpoint_copy, tmp_path, monkeypatch, capsys
+):
+    for report, status in [
+        (StubReport(False, MARGIN), 1),
+        (StubReport(True, None, margin_error="only 12 trajectories left the data"), 1),
+    ]:
+        stub_trust_report(monkeypatch, report, {})
+        out = tmp_path / f"out_{status}_{report.passed}"
+        with pytest.raises(SystemExit) as exit_info:
+            main(["check", "--policy.path", str(checkpoint_copy), "--root", "d", "--calibrate",
+                  "--output-dir", str(out), "--save"])  # fmt: skip
+        captured = capsys.readouterr()
+        assert exit_info.value.code == status and not out.exists()
+        assert "report not saved" in captured.out
+        assert not (checkpoint_copy / "trust_report.json").read_text().startswith('{"passed": false')
+    assert "no margin calibrated: only 12 trajectories" in captured.err
+
+
+def test_collect_records_its_repo_id_and_its_default_root_is_data_slash_the_repo_name(tmp_path, monkeypatch):
+    from idbf_lr.data.collect import dataset_repo_id
+
+    monkeypatch.chdir(tmp_path)
+    main(["collect", "--env", "nav", "--episodes", "1", "--episode-length", "5", "--repo-id", "me/recorded"])
+    assert (
+        dataset_repo_id(tmp_path / "data" / "recorded") == "me/recorded"
+    )  # what check, train, ... default to

@@ -2,7 +2,8 @@
 
 The handler calls ``idbf_lr.eval.trust.trust_report`` once the command runs; a failed report exits with
 status 1 after printing it (``--allow-failed-check``: 0), and ``--save`` writes ``trust_report.json`` into the
-checkpoint folder, where ``idbf-lr wrap`` reads it.
+checkpoint folder, where ``idbf-lr wrap`` reads it. ``--calibrate`` never edits the checkpoint: when the report
+passes, it writes a calibrated copy to ``--output-dir`` (with the report, under ``--save``).
 """
 
 from __future__ import annotations
@@ -10,8 +11,18 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import shutil
 import sys
 from pathlib import Path
+
+from idbf_lr.cli.options import (
+    ModeRule,
+    NeedsFlag,
+    UsageError,
+    add_policy_path_flag,
+    add_repo_id_flag,
+    mode_rules,
+)
 
 
 def run_check(
@@ -24,57 +35,78 @@ def run_check(
     json_path: str | None = None,
     calibrate: bool = False,
     off_data_starts: int | None = None,
+    output_dir: str | None = None,
 ) -> bool:
     """Print the trust report (and save it); returns whether it passed. Exits 1 on a failed report unless
-    ``allow_failed``. ``calibrate``: an idbf's b0 and floor from the data, written into its config.json
-    when the report passes."""
+    ``allow_failed``, and when asked to calibrate but no margin could be. ``calibrate``: an idbf's b0 and floor
+    from the data, written into a copy of the checkpoint at ``output_dir`` when the report passes (the
+    checkpoint itself is never edited); ``save`` then saves the report there."""
+    if calibrate and output_dir is None:
+        raise UsageError("--calibrate writes a calibrated copy of the checkpoint: pass --output-dir")
+    if calibrate and Path(output_dir).exists() and any(Path(output_dir).iterdir()):
+        raise UsageError(
+            f"--output-dir {output_dir} is not empty: choose a new folder for the calibrated copy"
+        )
+    from idbf_lr.data.collect import dataset_repo_id
     from idbf_lr.eval.trust import trust_report
 
     with contextlib.redirect_stdout(sys.stderr):
         report = trust_report(
             checkpoint,
             root,
-            repo_id or f"local/{Path(root).name}",
+            repo_id or dataset_repo_id(root),
             holdout_fraction=holdout_fraction,
             calibrate=calibrate,
             off_data_starts=off_data_starts,
         )
     print(report.text())
     margin = report.figures.get("margin")
+    saved_in = checkpoint
     if margin is not None:
-        from idbf_lr.eval.margin import QUANTILE
-
-        doomed = margin["doomed_quantile_b"]
-        print(
-            f"calibrated margin: b0 {margin['b0']:.4f} ({100 * QUANTILE:.0f} % quantile of B where the world "
-            f"model's trajectories leave the data {margin['exit_quantile_b']:.4f}, at points it cannot bring "
-            f"back {'not counted' if doomed is None else f'{doomed:.4f}'} "
-            f"({100 * margin['doomed_share']:.1f} % of the trajectories hold one)"
-            f"{'; capped at the data median' if margin['capped'] else ''}), "
-            f"barrier floor {margin['barrier_floor']:.4f}"
-        )
+        print(_margin_line(margin))
         if report.passed:
             from idbf_lr.eval.margin import MarginCalibration, write_margin
 
-            print(f"recorded in {write_margin(checkpoint, MarginCalibration(**margin))}")
+            shutil.copytree(checkpoint, output_dir, dirs_exist_ok=True)
+            saved_in = output_dir
+            written = write_margin(output_dir, MarginCalibration(**margin))
+            print(f"calibrated copy written to {output_dir} ({written.name}; {checkpoint} is unchanged)")
         else:
-            print("not recorded: the report failed")
-    if save:
-        print(f"saved {report.save(checkpoint)}")
+            print("no calibrated copy written: the report failed")
+    if save and calibrate and saved_in == checkpoint:
+        print(f"report not saved: no calibrated copy was written ({checkpoint} is unchanged)")
+    elif save:
+        print(f"saved {report.save(saved_in)}")
     if json_path:
         Path(json_path).write_text(json.dumps(report.to_dict(), indent=2, default=float) + "\n")
-    if "margin_error" in report.figures:  # asked to calibrate, could not: nothing was recorded
-        raise ValueError(f"no margin calibrated: {report.figures['margin_error']}")
+    if "margin_error" in report.figures:  # asked to calibrate, could not: nothing was written
+        print(f"idbf-lr: no margin calibrated: {report.figures['margin_error']}", file=sys.stderr)
+        raise SystemExit(1)
     if not report.passed and not allow_failed:
         raise SystemExit(1)
     return report.passed
 
 
+def _margin_line(margin: dict) -> str:
+    """The line after the report that says what the calibration found."""
+    from idbf_lr.eval.margin import QUANTILE
+
+    doomed = margin["doomed_quantile_b"]
+    return (
+        f"calibrated margin: b0 {margin['b0']:.4f} ({100 * QUANTILE:.0f} % quantile of B where the world "
+        f"model's trajectories leave the data {margin['exit_quantile_b']:.4f}, at points it cannot bring "
+        f"back {'not counted' if doomed is None else f'{doomed:.4f}'} "
+        f"({100 * margin['doomed_share']:.1f} % of the trajectories hold one)"
+        f"{'; capped at the data median' if margin['capped'] else ''}), "
+        f"barrier floor {margin['barrier_floor']:.4f}"
+    )
+
+
 def _cmd_check(args: argparse.Namespace) -> None:
-    if not (Path(args.policy) / "config.json").is_file():
-        raise FileNotFoundError(f"no checkpoint at {args.policy} (a folder with config.json)")
+    if not (Path(args.policy_path) / "config.json").is_file():
+        raise FileNotFoundError(f"no checkpoint at {args.policy_path} (a folder with config.json)")
     run_check(
-        args.policy,
+        args.policy_path,
         args.root,
         args.repo_id,
         args.holdout_fraction,
@@ -83,6 +115,7 @@ def _cmd_check(args: argparse.Namespace) -> None:
         args.json,
         args.calibrate,
         args.off_data_starts,
+        args.output_dir,
     )
 
 
@@ -92,9 +125,11 @@ def add_check(sub, envs: list[str]) -> None:
         "check",
         help="trust report of a world model, BC density or idbf checkpoint on held-out episodes (no simulator)",
     )
-    check.add_argument("--policy", required=True, help="the checkpoint folder (…/pretrained_model)")
+    add_policy_path_flag(
+        check, "the checkpoint folder (…/pretrained_model): latent_world_model, bc_density or idbf"
+    )
     check.add_argument("--root", required=True, help="the LeRobotDataset root with the held-out episodes")
-    check.add_argument("--repo-id", help="its repo id (default: local/<root folder name>)")
+    add_repo_id_flag(check)
     check.add_argument(
         "--holdout-fraction",
         type=float,
@@ -104,7 +139,8 @@ def add_check(sub, envs: list[str]) -> None:
     check.add_argument(
         "--save",
         action="store_true",
-        help="write trust_report.json into the checkpoint folder (read by wrap)",
+        help="write trust_report.json into the checkpoint folder (read by wrap; with --calibrate: into the "
+        "calibrated copy)",
     )
     check.add_argument("--json", help="also write the report to this file")
     check.add_argument(
@@ -118,11 +154,20 @@ def add_check(sub, envs: list[str]) -> None:
         "--calibrate",
         action="store_true",
         help="an idbf: set its run-time margin b0 and barrier floor from the held-out data and the world "
-        "model's trajectories off it (written into its config.json when the report passes)",
+        "model's trajectories off it; when the report passes, a copy of the checkpoint with them goes to "
+        "--output-dir (the checkpoint itself is never changed)",
     )
+    check.add_argument("--output-dir", help="with --calibrate: the new folder for the calibrated copy")
     check.add_argument(
         "--allow-failed-check",
         action="store_true",
         help="exit 0 even when a check fails (the report says so)",
+    )
+    mode_rules(
+        check,
+        ModeRule(lambda a: not a.calibrate, "check without --calibrate", ("--output-dir",)),
+        NeedsFlag(
+            lambda a: a.calibrate, "--calibrate (it writes a calibrated copy)", "--output-dir", "output_dir"
+        ),
     )
     check.set_defaults(func=_cmd_check)
