@@ -82,11 +82,11 @@ NOTES = {
     (
         "nav",
         "bc_density",
-    ): "Measured with `idbf-lr eval-model --env nav --policy policies/nav/bc_density --root "
+    ): "Measured with `idbf-lr eval-model --policy.path policies/nav/bc_density --root "
     "data/idbf_nav`. For scale: one Gaussian fit to the same actions scores 1.299 nats, a uniform density "
     "on [-1, 1]^2 1.386: the nav density is barely "
     "state-dependent, which is why the iDBF's sampler thresholds its ratio to the action marginal.",
-    ("driving", "bc_density"): "Measured with `idbf-lr eval-model --env driving --policy "
+    ("driving", "bc_density"): "Measured with `idbf-lr eval-model --policy.path "
     "policies/driving/bc_density --root data/idbf_driving`. For scale: one Gaussian fit to the same actions scores 0.218 nats, a uniform "
     "density on [-1, 1]^2 1.386.",
 }
@@ -94,7 +94,7 @@ NOTES = {
 
 def wrap_command(env: str) -> str:
     return (
-        f"idbf-lr wrap --base idbf_reference --idbf policies/{env}/idbf --env {env} \\\n"
+        f"idbf-lr wrap --policy.path idbf_reference --idbf policies/{env}/idbf --env {env} \\\n"
         f"  --output-dir policies/{env}/filtered_reference --link-idbf"
     )
 

@@ -22,12 +22,14 @@ import os
 import re
 import shlex
 import subprocess
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from idbf_lr.cli import build_parser
+from idbf_lr.cli import parse_args
+from idbf_lr.cli.options import DeprecatedFlag
 
 REPO = Path(__file__).resolve().parents[1]
 EXEMPT = {"RESULTS.md", "BENCHMARKS.md", "cli.md"}  # measurement records; cli.md holds --help text only
@@ -159,15 +161,22 @@ def command_problems(blocks: list[Block]) -> list[str]:
             argv = idbf_lr_argv(command)
             if argv is None or any("$" in a for a in argv):
                 continue  # not ours, or a shell variable the page defines
-            err = io.StringIO()
-            try:
-                with contextlib.redirect_stderr(err):
-                    build_parser().parse_args(argv)
-            except SystemExit:
-                problems.append(
-                    f"{block.where}: {shlex.join(command)}: {err.getvalue().strip().splitlines()[-1]}"
-                )
+            problems += [f"{block.where}: {shlex.join(command)}: {why}" for why in parse_problems(argv)]
     return problems
+
+
+def parse_problems(argv: list[str]) -> list[str]:
+    """Why the CLI refuses ``argv`` (its one-line usage error), or what in it is deprecated; [] when fine."""
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err), warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", DeprecatedFlag)
+            parse_args(argv)
+    except SystemExit:
+        return [err.getvalue().strip().splitlines()[-1]]
+    except ValueError as error:  # options.UsageError: flags that do not go together
+        return [str(error)]
+    return [str(w.message) for w in caught if issubclass(w.category, DeprecatedFlag)]
 
 
 def test_every_command_block_is_tested_or_illustrative():
@@ -184,7 +193,8 @@ def test_a_block_without_a_marker_or_with_a_stale_command_is_reported(tmp_path):
     page = tmp_path / "page.md"
     page.write_text(
         "```bash\nidbf-lr demo\n```\n\n<!-- illustrative: a viewer -->\n```bash\n"
-        "idbf-lr demo --no-such-flag  # comment\nlerobot-record --robot.type=x \\\n  --display_data=true\n```\n"
+        "idbf-lr demo --no-such-flag  # comment\nlerobot-record --robot.type=x \\\n  --display_data=true\n"
+        "idbf-lr viz --policy p\nidbf-lr eval --env nav --suite robust --rerun save\n```\n"
         "<!-- tested: tests/test_docs_commands.py::no_such_test -->\n```python\nprint(1)\n```\n"
         "```text\nidbf-lr --not-a-command output\n```\n"
     )
@@ -196,11 +206,15 @@ def test_a_block_without_a_marker_or_with_a_stale_command_is_reported(tmp_path):
     ]
     assert marker_problems(blocks) == [
         f"{page}:1: a bash block without <!-- tested: ... --> or <!-- illustrative: ... -->",
-        f"{page}:12: tests/test_docs_commands.py has no test no_such_test",
+        f"{page}:14: tests/test_docs_commands.py has no test no_such_test",
     ]
-    assert command_problems(blocks) == [
-        f"{page}:6: idbf-lr demo --no-such-flag: idbf-lr: error: unrecognized arguments: --no-such-flag",
+    problems = command_problems(blocks)
+    assert problems[0].startswith(f"{page}:6: idbf-lr demo --no-such-flag: idbf-lr: error: unrecognized arg")
+    assert problems[1:] == [
         f"{page}:6: lerobot-record without --play_sounds=false",
+        f"{page}:6: idbf-lr viz --policy p: --policy is deprecated: use --idbf",
+        f"{page}:6: idbf-lr eval --env nav --suite robust --rerun save: --rerun has no effect with eval --suite "
+        "robust (it runs pi_ref and the iDBF its own way): leave it out",
     ]
     assert shell_commands("A=1 B= torchrun -m idbf_lr.cli train --env nav && idbf-lr info --root d  # x") == [
         ["torchrun", "-m", "idbf_lr.cli", "train", "--env", "nav"],

@@ -23,13 +23,32 @@ rewrites this page; `tests/test_cli_reference.py` fails when it drifts from `idb
 workflows that use them: [training](training.md), [the trust report](trust-report.md),
 [evaluation](evaluation.md), [data](data.md), [LeRobot integration](lerobot.md).
 
+## One vocabulary
+
+| concept | flag |
+|---|---|
+| the checkpoint a command reports on or ships | `--policy.path` (LeRobot's spelling): `check`, `eval-model`, `eval-barrier`, `wrap` (the policy to filter), `push-policy` |
+| the barrier a filter is built from | `--idbf`: `eval`, `wrap`, `viz` |
+| the policy type to train | `--policy.type`: `train` |
+| a BC density checkpoint / a stage's starting checkpoint | `--bc-density` / `--init-from` |
+| a dataset | `--root`; its repo id, `--repo-id`, defaults to the one the dataset records (`idbf-lr collect` records it), else `local/<root folder name>` |
+| held-out data | `--holdout-fraction` (the last fraction of the episodes; 1.0: a test set collected on its own); `train --test-root` (a test set to check each stage on) |
+| a simulator | `--env`, checked by the parser |
+
+Old spellings still work for now, hidden from `--help`, each with a one-line `idbf-lr: warning: ... is deprecated`:
+`--policy` (`--policy.type` in `train`, `--policy.path` in `check`, `eval-model`, `eval-barrier`; `--idbf` in
+`viz`), `wrap --base`, `push-policy --path`, `train --hold-out` (`--holdout-fraction 0.1`), `train --check-root`
+(`--test-root`), `train --check-repo-id` and `eval-model --env` (the repo id comes from the dataset). A flag the
+chosen mode ignores is an error, not a silent no-op.
+
 ## Exit status
 
 | status | meaning |
 |---|---|
 | 0 | the command did what it was asked |
-| 1 | a check failed: the trust report of `check`, or of the stage `train` just wrote (the report is printed first; `--allow-failed-check` exits 0); also an unexpected crash (Python's traceback) |
-| 2 | an error a user can fix: a flag or value the command cannot take, a missing file or dataset, a checkpoint of the wrong type; one line on stderr, `idbf-lr: error: ...` |
+| 1 | a check failed: the trust report of `check`, or of the stage `train` just wrote (the report is printed first; `--allow-failed-check` exits 0), or `check --calibrate` could calibrate no margin |
+| 2 | a usage error, one line on stderr (`idbf-lr: error: ...`): a flag or value the command cannot take, a flag the chosen mode ignores (`eval --suite robust --rerun save`), a missing file or dataset, a checkpoint of the wrong type; flags are checked before anything heavy is imported |
+| 3 | a crash: an unexpected error, with its traceback (a bug, a broken install: please report it) |
 | 130 | interrupted (Ctrl-C or SIGTERM); `collect --resume` continues |
 """
 

@@ -208,13 +208,13 @@ or write one filtered checkpoint that `lerobot-eval` and `lerobot-record` load a
 
 <!-- illustrative: outputs/my_policy is a saved LeRobot policy of your own -->
 ```bash
-idbf-lr wrap --base outputs/my_policy --idbf {folder} --env {env} --output-dir outputs/my_policy_filtered
+idbf-lr wrap --policy.path outputs/my_policy --idbf {folder} --env {env} --output-dir outputs/my_policy_filtered
 ```"""
     return f"""It is a part of the iDBF's training, and the BC baseline of the evaluation:
 
 <!-- illustrative: the flags name this checkpoint in the other commands -->
 ```bash
-idbf-lr train --env {env} --policy idbf --root data/idbf_{env} --bc-density {folder} \\
+idbf-lr train --env {env} --policy.type idbf --root data/idbf_{env} --bc-density {folder} \\
   --init-from outputs/{env}_wm/checkpoints/last/pretrained_model    # the contrastive sampler reads it
 idbf-lr eval --env {env} --bc-density {folder} --methods pi_ref bc  # the BC density filter baseline
 ```
