@@ -12,6 +12,12 @@ this project runs them; ``_eager``: plain module calls). A checkpoint with a fin
 the memory floor: the same networks with the ``K`` copies of the recursion the filter runs. Every timed
 call alternates with the others (one floor call, one call of each filter, next observation), so a
 machine that gets busier slows all of them alike and the ratios stay readable; absolute times are not.
+
+The bench also counts which step of the QP answered each env (``QPSolver``: none needed, the half-space
+projection in closed form, PIQP, the box closed form, not needed because the env falls back) and times a
+batch of imagined rollouts as the trust report's closed-loop check runs them (``LatentWorld``: the filter on
+the world model's latents, ``IDBFQPFilter.filter_latents``, each step's latent predicted under the applied
+action) against the same rollouts unfiltered.
 """
 
 from __future__ import annotations
@@ -22,16 +28,36 @@ import numpy as np
 import torch
 
 from idbf_lr.filters.bare_networks import floor_call
+from idbf_lr.filters.outcome import QPSolver
 
-# What issue 24 asks of the filter (quiet machine, one thread); the bench reports, it does not judge.
-TARGETS = {
+# What issues 24 and 34 ask of the filter (one thread); the bench reports, it does not judge. A finite memory's
+# batch target is against its memory floor (the bare networks with the K copies of the recursion).
+TARGETS = {"single_env_over_floor_p50": ("<=", 1.3), "piqp_over_floor_throughput_batch64": (">=", 0.9)}
+MEMORY_TARGETS = {
     "single_env_over_floor_p50": ("<=", 1.3),
-    "piqp_over_floor_throughput_batch64": (">=", 0.9),
+    "piqp_over_memory_floor_throughput_batch64": (">=", 0.85),
 }
 
 
+def solver_shares(counts: np.ndarray) -> dict[str, float]:
+    """``{QPSolver name: share of the envs it answered}`` from ``(len(QPSolver),)`` counts."""
+    total = max(int(counts.sum()), 1)
+    return {solver.name.lower(): float(counts[solver]) / total for solver in QPSolver}
+
+
+def count_solvers(diagnostics: list) -> np.ndarray:
+    """``(len(QPSolver),)`` counts of the ``solver`` codes over a list of ``FilterDiagnostics``."""
+    codes = np.concatenate([d.solver.numpy() for d in diagnostics])
+    return np.bincount(codes, minlength=len(QPSolver))
+
+
 def benchmark_filter(
-    policy_path: str, env_name: str = "nav", steps: int = 300, batch_sizes=(1, 64, 1024), seed: int = 0
+    policy_path: str,
+    env_name: str = "nav",
+    steps: int = 300,
+    batch_sizes=(1, 64, 1024),
+    seed: int = 0,
+    imagined_steps: int = 20,
 ) -> dict:
     """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` beside its bare networks, one thread.
 
@@ -40,7 +66,9 @@ def benchmark_filter(
     ratios ``single_env_over_floor_p50`` (filter p50 / floor p50; ``_p10`` the same from the 10th
     percentiles, less disturbed by other processes), ``single_env_overhead_ms_p50`` (median
     of the paired per-step differences), ``{piqp,closed_form}_over_floor_throughput_batch{B}`` (filter
-    env-steps/s / floor env-steps/s); the QP's share; ``targets`` (issue 24's) with the measured values.
+    env-steps/s / floor env-steps/s); the QP's share; ``{piqp,closed_form}_solver_share_batch{B}`` and
+    ``single_env_solver_share`` (``solver_shares``); ``imagined_rollouts`` (``benchmark_imagined_rollouts``,
+    ``imagined_steps`` steps; 0: none); ``targets`` (issues 24 and 34) with the measured values.
     """
     from idbf_lr.data.demonstrators import safe_episode_observations, safe_observation_batch
     from idbf_lr.envs.spec import get_env_spec
@@ -106,6 +134,7 @@ def benchmark_filter(
         qp_ms = {name: [] for name in filters}
         projected = dict.fromkeys(filters, 0)
         one_env_path = fallen_back = 0
+        single_env_diagnostics = []
         for t in range(steps):
             episode, k = divmod(t, episode_steps)
             if k == 0:
@@ -127,8 +156,10 @@ def benchmark_filter(
                 if not suffix:
                     one_env_path += isinstance(diagnostics, OneEnvDiagnostics)
                     fallen_back += bool(falls_back(diagnostics.status.numpy())[0])
+                    single_env_diagnostics.append(diagnostics)
         result["single_env_steps_on_the_one_env_path"] = one_env_path / steps
         result["single_env_steps_with_a_fallback"] = fallen_back / steps
+        result["single_env_solver_share"] = solver_shares(count_solvers(single_env_diagnostics))
         for suffix in filters:
             step_ms = np.asarray(times[suffix])
             result[f"single_env_step_ms_p50{suffix}"] = float(np.percentile(step_ms, 50))
@@ -185,6 +216,7 @@ def benchmark_filter(
             repeats = max(1, min(20, 700 // size))  # per block
             elapsed = dict.fromkeys([*backends, *size_floors], 0.0)
             qp_s = dict.fromkeys(backends, 0.0)
+            answered = {backend: [] for backend in backends}
             for _ in range(rounds):
                 for name, call in size_floors.items():
                     tic = time.perf_counter()
@@ -197,6 +229,7 @@ def benchmark_filter(
                         u_ref = torch.rand(size, m, generator=generator) * 2 - 1
                         _, diagnostics = flt.filter(batch, u_ref)
                         qp_s[backend] += diagnostics.solve_time_s
+                        answered[backend].append(diagnostics)  # read after the block
                     elapsed[backend] += time.perf_counter() - tic
             rate = {name: size * repeats * rounds / seconds for name, seconds in elapsed.items()}
             result[f"floor_env_steps_per_s_batch{size}"] = rate["floor"]
@@ -205,6 +238,9 @@ def benchmark_filter(
             for backend in backends:
                 result[f"{backend}_env_steps_per_s_batch{size}"] = rate[backend]
                 result[f"{backend}_qp_share_batch{size}"] = qp_s[backend] / elapsed[backend]
+                result[f"{backend}_solver_share_batch{size}"] = solver_shares(
+                    count_solvers(answered[backend])
+                )
                 result[f"{backend}_over_floor_throughput_batch{size}"] = rate[backend] / rate["floor"]
                 if "floor_memory" in rate:
                     result[f"{backend}_over_memory_floor_throughput_batch{size}"] = (
@@ -218,11 +254,74 @@ def benchmark_filter(
         u_piqp, _ = piqp.filter(batch, u_ref)
         u_closed, _ = closed.filter(batch, u_ref)
         result["piqp_vs_closed_form_max_abs_diff"] = float((u_piqp - u_closed).abs().max())
+        if imagined_steps:
+            result["imagined_rollouts"] = benchmark_imagined_rollouts(
+                model, env_name, observations, imagined_steps, seed
+            )
+        targets = MEMORY_TARGETS if copies > 1 else TARGETS
         result["targets"] = {
             name: {"target": f"{op} {bound}", "measured": result[name]}
-            for name, (op, bound) in TARGETS.items()
+            for name, (op, bound) in targets.items()
             if name in result
         }
         return result
     finally:
         torch.set_num_threads(threads)
+
+
+def benchmark_imagined_rollouts(
+    model,
+    env_name: str,
+    observations: dict[str, torch.Tensor],
+    steps: int = 20,
+    seed: int = 0,
+    rounds: int = 3,
+) -> dict:
+    """Env-steps per second of a batch of imagined rollouts as the trust report's closed-loop check runs them
+    (``idbf_lr.eval.imagined_loop``): every reference (the box corners, steepest descent of B, two random
+    walks) from each of the ``observations``' latents, filtered (``LatentWorld``: ``filter_latents`` then the
+    world model's step under the applied action) and unfiltered (the same loop without the filter), in
+    alternating blocks of ``steps`` steps, ``rounds`` each. The filter is built as an evaluation builds it
+    (``env_filter_config``: the env's box and fallback action, the checkpoint's margin).
+
+    Returns ``rows`` (trajectories per step), ``steps``, ``env_steps_per_s_{filtered,unfiltered}``,
+    ``filtered_over_unfiltered`` and the filtered steps' ``fallback_share``.
+    """
+    from idbf_lr.eval.evaluate import env_filter_config
+    from idbf_lr.eval.imagined_loop import ImaginedLoopConfig, LatentWorld, ReferenceSet, reference_names
+    from idbf_lr.filters.barrier_filter import make_idbf_filter
+    from idbf_lr.filters.outcome import falls_back
+
+    action_filter = make_idbf_filter(model, env_filter_config(env_name))
+    low = torch.tensor(action_filter.qp.low, dtype=torch.float32)
+    high = torch.tensor(action_filter.qp.high, dtype=torch.float32)
+    image = observations["observation.image"]
+    state = observations["observation.state"] if action_filter.latent.uses_proprio else None
+    with torch.no_grad():
+        starts = action_filter.latent.encode(image, state)  # each observation's first-frame latent
+        action_filter.reset()
+        config = ImaginedLoopConfig(starts=len(starts), seed=seed)
+        names = reference_names(len(low), config.random_walks)
+        references = ReferenceSet(model, low, high, len(starts), config)
+        world = LatentWorld(model, action_filter, starts.repeat(len(names), 1))
+        elapsed, statuses = {False: 0.0, True: 0.0}, []
+        for _ in range(rounds):
+            for filtered in (False, True):
+                references.restart()
+                world.reset()
+                tic = time.perf_counter()
+                for _ in range(steps):
+                    u_ref = references.actions(world.latent(), references.next_walk())
+                    statuses.append(world.step(u_ref, filtered)[1])
+                elapsed[filtered] += time.perf_counter() - tic
+    fallbacks = sum(int(falls_back(status).sum()) for status in statuses if status is not None)
+    rows = len(starts) * len(names)
+    rate = {filtered: rows * steps * rounds / seconds for filtered, seconds in elapsed.items()}
+    return {
+        "rows": rows,
+        "steps": steps,
+        "env_steps_per_s_filtered": rate[True],
+        "env_steps_per_s_unfiltered": rate[False],
+        "filtered_over_unfiltered": rate[True] / rate[False],
+        "fallback_share": fallbacks / (rows * steps * rounds),
+    }

@@ -62,6 +62,7 @@ from idbf_lr.certificate.protocol import LatentBarrierModel
 from idbf_lr.filters.conversions import as_float64_numpy, ordered_dot, tensor_of_floats
 from idbf_lr.filters.latent import LatentTracker
 from idbf_lr.filters.outcome import (
+    BatchDiagnostics,
     FallbackConfig,
     FilterDiagnostics,
     FilterStatus,
@@ -71,7 +72,6 @@ from idbf_lr.filters.outcome import (
     fallback_action,
     falls_back,
     image_check_bounds,
-    normalised_intervention,
     pixels_unlike_data,
 )
 from idbf_lr.filters.qp import BarrierQP, QPConfig
@@ -263,9 +263,10 @@ class IDBFQPFilter:
         # 1.-2. The image and the networks: ``values = [x | B | dB/dx f | dB/dx g | pixel min, max, max - min]``
         # (B, d + 5 + m) as float64 NumPy: the pixel range is NaN/inf exactly where a pixel is (those envs'
         # encoder saw a cleaned image and they get the fallback) and says whether an image is unlike the data
-        # (``outcome.pixels_unlike_data``; the graph's bounds on it where they clear every image). A dozen torch ops on (1,) tensors cost more than the QP, so
-        # everything after the networks is NumPy, an all-finite step skips the masks, and a single env
-        # whose step is finite and like the data is answered in Python floats (``_filter_one_env``).
+        # (``outcome.pixels_unlike_data``; bounds on it where they clear every image). A dozen torch ops on (1,)
+        # tensors cost more than the QP, so everything after the networks is NumPy, an all-finite step skips the
+        # masks, and a single env whose step is finite and like the data is answered in Python floats
+        # (``_filter_one_env``).
         image = self.checked_image(batch)
         if u_ref.shape != (image.shape[0], self.qp.action_dim):
             raise ValueError(
@@ -278,12 +279,16 @@ class IDBFQPFilter:
             answer = self._filter_one_env(run, u_ref, start)
             if answer is not None:
                 return answer
-        x, latents, values = self._evaluate_networks(image, state, run)
+        x, latents, values, cleared = self._evaluate_networks(image, state, run)
         d, m = self._latent_dim, self.qp.action_dim
         barrier, lie_f, lie_g = values[:, d], values[:, d + 1], values[:, d + 2 : d + 2 + m]
         u_ref_np = as_float64_numpy(u_ref)
-        all_finite = bool(np.isfinite(values).all() and np.isfinite(u_ref_np).all())
-        unlike_data = pixels_unlike_data(values[:, -3], values[:, -2], values[:, -1], self._image_bounds)
+        if cleared:  # finite pixels, every image like the data; a finite sum: every value finite
+            all_finite = math.isfinite(values.sum() + u_ref_np.sum())
+            unlike_data = np.zeros(values.shape[0], dtype=bool)
+        else:
+            all_finite = bool(np.isfinite(values).all() and np.isfinite(u_ref_np).all())
+            unlike_data = pixels_unlike_data(values[:, -3], values[:, -2], values[:, -1], self._image_bounds)
         if not all_finite:
             finite_image = np.isfinite(values[:, -3:]).all(axis=1)
             unlike_data &= finite_image
@@ -302,7 +307,7 @@ class IDBFQPFilter:
                 np.where(finite, b, 0.0),
                 np.where(finite[:, None], r, 0.0),
             )
-        any_unlike = bool(unlike_data.any())
+        any_unlike = not cleared and bool(unlike_data.any())
         unusable = None  # (B,) the envs whose input gets the fallback, None: none
         if not all_finite:
             unusable = nonfinite | unlike_data
@@ -313,7 +318,6 @@ class IDBFQPFilter:
 
         # 5. The fallback, decided once (skipped where no reason to fall back can apply).
         u, status = projection.u, projection.status
-        residual_before, residual_after, slack = projection.residual_before, projection.residual_after, None
         if unused is not None or (relax is not None and bool((status == _RELAXED).any())):
             if all_finite:
                 nonfinite = lost_frame = np.zeros(u.shape[0], dtype=bool)
@@ -322,7 +326,6 @@ class IDBFQPFilter:
             status = decide_fallback(
                 status, nonfinite, unlike_data, barrier, settled, self.ood, self.settings.barrier_floor
             )
-            residual_before = np.where(nonfinite, np.nan, residual_before)
             fallen = falls_back(status)
             if fallen.any():
                 u_prev = self.latent.u_prev
@@ -333,16 +336,12 @@ class IDBFQPFilter:
                     self.fallback,
                     None if u_prev is None else as_float64_numpy(u_prev)[fallen],
                 )
-                residual_after[fallen] = (a[fallen] * u[fallen]).sum(axis=1) - b[fallen]
-                residual_after[nonfinite] = np.nan
-                slack = np.maximum(0.0, -residual_after)  # at the applied action
 
         # 6. Commit the step; a frame the filter could not use is not kept, and with settle steps that
         # env's latent restarts (the robot moved under the fallback, so its latent no longer matches).
         u_out = torch.from_numpy(u).to(dtype=u_ref.dtype, device=u_ref.device, copy=True)  # not diagnostics.u
         if all_finite and not any_unlike:
             self.latent.commit(x, u_out, latents=latents)
-            barrier = barrier.copy()
         else:
             unusable = lost_frame | unlike_data
             any_unusable = bool(unusable.any())
@@ -351,20 +350,17 @@ class IDBFQPFilter:
             if self.settle_steps and any_unusable:
                 self.latent.reset(torch.from_numpy(np.flatnonzero(unusable)))
             barrier = np.where(lost_frame, np.nan, barrier)
-        slack = projection.slack if slack is None else slack
-
-        diagnostics = FilterDiagnostics(
-            u_ref=torch.from_numpy(u_ref_np),
-            u=torch.from_numpy(u),
-            intervention=torch.from_numpy(normalised_intervention(u, u_ref_np, self.qp.low, self.qp.high)),
-            status=torch.from_numpy(status),
+        diagnostics = BatchDiagnostics(  # residuals and slack at the applied u, NaN where not finite
+            u_ref=u_ref_np,
+            u=u,
+            status=status,
+            solver=projection.solver,
+            barrier=barrier,
+            constraint=(a, b, r),
+            nonfinite=None if all_finite else nonfinite,
+            box=(self.qp.low, self.qp.high),
             step_time_s=time.perf_counter() - start,
             solve_time_s=projection.solve_time_s,
-            barrier=torch.from_numpy(barrier),
-            residual_before=torch.from_numpy(residual_before),
-            residual_after=torch.from_numpy(residual_after),
-            slack=torch.from_numpy(slack),
-            solver=torch.from_numpy(projection.solver),
         )
         return u_out, diagnostics
 
@@ -512,34 +508,47 @@ class IDBFQPFilter:
 
     def _evaluate_networks(
         self, image: torch.Tensor, state: torch.Tensor | None, run: GraphRun | None
-    ) -> tuple[torch.Tensor, torch.Tensor | None, np.ndarray]:
+    ) -> tuple[torch.Tensor, torch.Tensor | None, np.ndarray, bool]:
         """``x_k (B, d)``, every copy's latents ``(K, B, d)`` for the tracker to keep (``None``: it has
-        them) and ``[x | B | dB/dx f | dB/dx g | pixel min, max, max - min] (B, d + 5 + m)`` as float64 NumPy, the
-        pixel range that of ``image`` as given: from the traced graph's ``run`` where there is one, else
-        eager PyTorch."""
-        if run is not None:
-            latents, x, packed = run.latents, run.x, run.packed
-            values = as_float64_numpy(packed)
-            if values.shape[0] > 1 and self._bounds_flag(values[:, -3:]):  # which image: its own range
-                values[:, -3:] = as_float64_numpy(pixel_range(image))
-            if not np.isfinite(values[:, -3:]).all():  # NaN/inf pixels: encode the cleaned image
-                image, *rest = run.inputs
-                clean = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
-                latents, x, packed = self.traced_step.packed_histories(clean, *rest)
-                values = np.concatenate([as_float64_numpy(packed)[:, :-3], values[:, -3:]], axis=1)
-            return x, latents, values
-        pixels = pixel_range(image)
-        if not torch.isfinite(pixels).all():  # keep the encoder's input sane
-            image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
+        them), ``[x | B | dB/dx f | dB/dx g | pixel min, max, max - min] (B, d + 5 + m)`` as float64 NumPy
+        and whether ``pixel_bounds`` cleared every image (all finite and like the data; the last three columns
+        are then the bounds, else each image's own range): from the traced graph's ``run`` where there is
+        one, else eager PyTorch."""
+        if run is None:
+            return self._evaluate_eagerly(image, state)
+        latents, x, packed = run.latents, run.x, run.packed
+        values = as_float64_numpy(packed)
+        if not self._bounds_flag(values[:, -3:]):
+            return x, latents, values, True
+        if values.shape[0] > 1:  # which image: its own range
+            values[:, -3:] = as_float64_numpy(pixel_range(image))
+        if not np.isfinite(values[:, -3:]).all():  # NaN/inf pixels: encode the cleaned image
+            image, *rest = run.inputs
+            clean = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
+            latents, x, packed = self.traced_step.packed_histories(clean, *rest)
+            values = np.concatenate([as_float64_numpy(packed)[:, :-3], values[:, -3:]], axis=1)
+        return x, latents, values, False
+
+    def _evaluate_eagerly(
+        self, image: torch.Tensor, state: torch.Tensor | None
+    ) -> tuple[torch.Tensor, None, np.ndarray, bool]:
+        """``_evaluate_networks`` without a traced graph."""
+        pixels = pixel_bounds(image)
+        cleared = not self._bounds_flag(pixels)
+        if not cleared:
+            pixels = pixel_range(image)
+            if not torch.isfinite(pixels).all():  # keep the encoder's input sane
+                image = torch.nan_to_num(image, nan=0.0, posinf=1.0, neginf=0.0)
         x = self.latent.encode(image, state)
         barrier, lie_f, lie_g = evaluate_lie_derivatives(self.model, x)
         packed = torch.cat([x, barrier[:, None], lie_f[:, None], lie_g, pixels.to(x.dtype)], dim=1)
-        return x, None, as_float64_numpy(packed)
+        return x, None, as_float64_numpy(packed), cleared
 
-    def _bounds_flag(self, bounds: np.ndarray) -> bool:
-        """Whether ``pixel_bounds``' ``(B, 3)`` bounds (float64) leave an image possibly unlike the data or not
-        finite: where they do not, every image is like the data and finite."""
-        low, high, spread = float(bounds[0, 0]), float(bounds[0, 1]), float(bounds[:, 2].min())
+    def _bounds_flag(self, bounds: np.ndarray | torch.Tensor) -> bool:
+        """Whether ``pixel_bounds``' ``(B, 3)`` bounds leave an image possibly unlike the data or not finite:
+        where they do not, every image is like the data and finite."""
+        low, high, _ = bounds[0].tolist()
+        spread = float(bounds[:, 2].min())
         return not math.isfinite(low + high + spread) or bool(
             pixels_unlike_data(low, high, spread, self._image_bounds)
         )

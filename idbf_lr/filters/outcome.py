@@ -390,6 +390,76 @@ class OneEnvDiagnostics(FilterDiagnostics):
     solver = _lazy_tensor("solver", torch.int64)
 
 
+def _from_array(name: str) -> cached_property:
+    """A ``BatchDiagnostics`` field: ``self._arrays[name]`` as a (contiguous) tensor, made when first read."""
+    return cached_property(lambda self: torch.from_numpy(np.ascontiguousarray(self._arrays[name])))
+
+
+class BatchDiagnostics(FilterDiagnostics):
+    """``FilterDiagnostics`` of a batch step, kept as the float64/int64 NumPy arrays the step computed; each field
+    becomes a tensor when first read, and the derived ones (intervention, residuals, slack) are computed then:
+    right after the networks each NumPy or torch call costs several microseconds, and a caller that reads a
+    few fields should not pay for all of them.
+
+    Args:
+        u_ref: ``(B, m)`` the reference as given (NaN/inf kept).
+        u: ``(B, m)`` the applied action.
+        status, solver: ``(B,)`` int64 ``FilterStatus`` and ``QPSolver`` codes.
+        barrier: ``(B,)`` ``B(x_k)``, NaN where the frame was lost.
+        constraint: ``(a (B, m), b (B,), r (B, m))``, the constraint rows, offsets and reference the QP saw
+            (neutral zeros where the step was not finite): ``residual_before = a^T r - b``, ``residual_after =
+            a^T u - b``.
+        nonfinite: ``(B,)`` bool, residuals and slack are NaN there; ``None``: none.
+        box: ``(low, high)``, ``(m,)`` each, the action box (for the intervention).
+    """
+
+    def __init__(
+        self,
+        *,
+        u_ref: np.ndarray,
+        u: np.ndarray,
+        status: np.ndarray,
+        solver: np.ndarray,
+        barrier: np.ndarray,
+        constraint: tuple[np.ndarray, np.ndarray, np.ndarray],
+        nonfinite: np.ndarray | None,
+        box: tuple[np.ndarray, np.ndarray],
+        step_time_s: float,
+        solve_time_s: float,
+    ) -> None:
+        self._arrays = {"u_ref": u_ref, "u": u, "status": status, "solver": solver, "barrier": barrier}
+        self._constraint, self._nonfinite, self._box = constraint, nonfinite, box
+        self.step_time_s, self.solve_time_s, self.n_admissible = step_time_s, solve_time_s, None
+
+    u_ref = _from_array("u_ref")
+    u = _from_array("u")
+    status = _from_array("status")
+    solver = _from_array("solver")
+    barrier = _from_array("barrier")
+
+    @cached_property
+    def intervention(self) -> torch.Tensor:
+        return torch.from_numpy(normalised_intervention(self._arrays["u"], self._arrays["u_ref"], *self._box))
+
+    @cached_property
+    def residual_before(self) -> torch.Tensor:
+        a, b, r = self._constraint
+        return torch.from_numpy(self._masked((a * r).sum(axis=1) - b))
+
+    @cached_property
+    def residual_after(self) -> torch.Tensor:
+        a, b, _ = self._constraint
+        return torch.from_numpy(self._masked((a * self._arrays["u"]).sum(axis=1) - b))
+
+    @cached_property
+    def slack(self) -> torch.Tensor:
+        return torch.from_numpy(np.maximum(0.0, -self.residual_after.numpy()))
+
+    def _masked(self, values: np.ndarray) -> np.ndarray:
+        """``values`` with NaN where the step was not finite."""
+        return values if self._nonfinite is None else np.where(self._nonfinite, np.nan, values)
+
+
 def normalised_intervention(u: ArrayT, u_ref: ArrayT, low: ArrayT, high: ArrayT) -> ArrayT:
     """``(B,)`` ``||u - u_ref||^2`` with each dimension scaled so the box ``[low, high]`` maps to ``[-1, 1]``.
 

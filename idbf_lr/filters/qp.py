@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -97,7 +98,6 @@ class QPConfig:
             raise ValueError(f"QPConfig.slack_penalty must be > 0, got {self.slack_penalty!r}")
 
 
-@dataclass
 class QPResult:
     """Solution of a batch of ``N`` projections (float64 numpy arrays, env action units).
 
@@ -111,16 +111,37 @@ class QPResult:
         solve_time_s: wall time of the whole ``solve`` call, seconds.
         n_solves: number of PIQP solves (0 for the closed form or when no env needed one).
         solver: ``(N,)`` int64 ``QPSolver`` codes, which step answered each env.
+
+    The residuals and the slack are computed when first read (the filter computes its own, at the action it
+    applies), ``residual_after`` at ``u`` as it is then: read them before writing into ``u``.
     """
 
-    u: np.ndarray
-    status: np.ndarray
-    residual_before: np.ndarray
-    residual_after: np.ndarray
-    slack: np.ndarray
-    solve_time_s: float
-    n_solves: int
-    solver: np.ndarray
+    def __init__(
+        self,
+        u: np.ndarray,
+        status: np.ndarray,
+        solve_time_s: float,
+        n_solves: int,
+        solver: np.ndarray,
+        constraint: tuple[np.ndarray, np.ndarray, np.ndarray],
+    ) -> None:
+        self.u, self.status, self.solver = u, status, solver
+        self.solve_time_s, self.n_solves = solve_time_s, n_solves
+        self._constraint = constraint  # (a, b, u_ref) as solved
+
+    @cached_property
+    def residual_before(self) -> np.ndarray:
+        a, b, u_ref = self._constraint
+        return (a * u_ref).sum(axis=1) - b
+
+    @cached_property
+    def residual_after(self) -> np.ndarray:
+        a, b, _ = self._constraint
+        return (a * self.u).sum(axis=1) - b
+
+    @cached_property
+    def slack(self) -> np.ndarray:
+        return np.maximum(0.0, -self.residual_after)
 
     @property
     def relaxed(self) -> np.ndarray:
@@ -351,18 +372,7 @@ class BarrierQP:
         active = np.flatnonzero(violated)
         n_solves = self._project(u_ref, a, b, active, u, status, solver, relax) if active.size else 0
 
-        residual_before = (a * u_ref).sum(axis=1) - b
-        residual_after = (a * u).sum(axis=1) - b if active.size else at_clip - b
-        return QPResult(
-            u=u,
-            status=status.astype(np.int64, copy=False),
-            residual_before=residual_before,
-            residual_after=residual_after,
-            slack=np.maximum(0.0, -residual_after),
-            solve_time_s=time.perf_counter() - start,
-            n_solves=n_solves,
-            solver=solver,
-        )
+        return QPResult(u, status, time.perf_counter() - start, n_solves, solver, (a, b, u_ref))
 
     def _project(
         self,
@@ -380,37 +390,47 @@ class BarrierQP:
         the backend for the others, nothing for an infeasible env outside ``relax``. Returns the number of
         PIQP solves."""
         a_active = a[active]
-        norm = np.sqrt((a_active * a_active).sum(axis=1))  # ||a|| = 1 makes tolerances and rho action units
-        degenerate = norm <= _TINY_NORM  # 0 >= b > 0: nothing u can do, keep clip(u_ref)
+        squared_norm = (a_active * a_active).sum(axis=1)
+        degenerate = squared_norm <= _TINY_NORM**2  # 0 >= b > 0: nothing u can do, keep clip(u_ref)
         if degenerate.any():
             status[active[degenerate]] = _RELAXED
-            active, norm, a_active = active[~degenerate], norm[~degenerate], a_active[~degenerate]
-        a_n = a_active / norm[:, None]
-        b_n = b[active] / norm
-        r = u_ref[active]
-        feasible = (
-            np.where(a_n > 0.0, a_n * self.high, a_n * self.low).sum(axis=1) >= b_n
-        )  # max_box a^T u >= b
-        lam = np.maximum(b_n - (a_n * r).sum(axis=1), 0.0)
-        half_space = r + lam[:, None] * a_n
-        inside = feasible & ((half_space >= self.low) & (half_space <= self.high)).all(axis=1)
+            keep = ~degenerate
+            active, a_active, squared_norm = active[keep], a_active[keep], squared_norm[keep]
+        b_active, r = b[active], u_ref[active]
+        # The half-space projection; inside the box it is the answer (and proves the row feasible).
+        lam = np.maximum((b_active - (a_active * r).sum(axis=1)) / squared_norm, 0.0)
+        half_space = r + lam[:, None] * a_active
+        inside = ((half_space >= self.low) & (half_space <= self.high)).all(axis=1)
         if inside.all():
             u[active] = half_space
             solver[active] = _HALF_SPACE
             return 0
-        rest = ~inside
+        if inside.any():
+            u[active[inside]] = half_space[inside]
+            solver[active[inside]] = _HALF_SPACE
+            rest = ~inside
+            active, a_active, b_active, r, squared_norm = (
+                active[rest],
+                a_active[rest],
+                b_active[rest],
+                r[rest],
+                squared_norm[rest],
+            )
+        # The others, normalised: ||a|| = 1 makes tolerances and rho action units.
+        norm = np.sqrt(squared_norm)
+        a_n, b_n = a_active / norm[:, None], b_active / norm
+        feasible = (
+            np.where(a_n > 0.0, a_n * self.high, a_n * self.low).sum(axis=1) >= b_n
+        )  # max_box a^T u >= b
         if not feasible.all():
             status[active[~feasible]] = _RELAXED
             if relax is not None:
                 unrelaxed = ~feasible & ~relax[active]
                 solver[active[unrelaxed]] = _NOT_NEEDED
-                rest &= ~unrelaxed
-        if inside.any():
-            u[active[inside]] = half_space[inside]
-            solver[active[inside]] = _HALF_SPACE
-        if not rest.any():
-            return 0
-        active, r, a_n, b_n, feasible = active[rest], r[rest], a_n[rest], b_n[rest], feasible[rest]
+                keep = ~unrelaxed
+                active, r, a_n, b_n, feasible = active[keep], r[keep], a_n[keep], b_n[keep], feasible[keep]
+                if not active.size:
+                    return 0
         rho = np.where(feasible, np.inf, self.config.slack_penalty)
         if self.config.backend == "closed_form":
             u[active] = self._closed_form(r, a_n, b_n, rho)
@@ -452,16 +472,14 @@ class BarrierQP:
     ) -> QPResult:
         """``solve`` for one env through ``solve_one``, as a ``QPResult``."""
         one = self.solve_one(u_ref[0].tolist(), a[0].tolist(), float(b[0]), unused, relax)
-        return QPResult(
-            u=np.array([one.u]),
-            status=np.array([one.status], dtype=np.int64),
-            residual_before=np.array([one.residual_before]),
-            residual_after=np.array([one.residual_after]),
-            slack=np.array([one.slack]),
-            solve_time_s=time.perf_counter() - start,
-            n_solves=one.n_solves,
-            solver=np.array([one.solver], dtype=np.int64),
+        status, solver = np.array([one.status], dtype=np.int64), np.array([one.solver], dtype=np.int64)
+        result = QPResult(
+            np.array([one.u]), status, time.perf_counter() - start, one.n_solves, solver, (a, b, u_ref)
         )
+        result.residual_before = np.array([one.residual_before])  # solve_one has them, in floats
+        result.residual_after = np.array([one.residual_after])
+        result.slack = np.array([one.slack])
+        return result
 
     def solve_one(
         self, u_ref: list[float], a: list[float], b: float, unused: bool = False, relax: bool = True
@@ -483,13 +501,11 @@ class BarrierQP:
             status, solver = _PROJECTED, _NOT_NEEDED
             residual_after = at_clip - offset
         else:
-            norm = math.sqrt(ordered_dot(row, row))
-            if norm <= _TINY_NORM:  # 0 >= b > 0: nothing u can do, keep clip(u_ref)
+            squared_norm = ordered_dot(row, row)
+            if squared_norm <= _TINY_NORM**2:  # 0 >= b > 0: nothing u can do, keep clip(u_ref)
                 status = _RELAXED
             else:
-                u, status, solver, n_solves = self._active_one(
-                    r, [v / norm for v in row], offset / norm, u, relax
-                )
+                u, status, solver, n_solves = self._active_one(r, row, offset, squared_norm, u, relax)
             residual_after = ordered_dot(row, u) - offset
         return OneProjection(
             u=u,
@@ -502,37 +518,36 @@ class BarrierQP:
         )
 
     def _active_one(
-        self, r: list[float], a_n: list[float], b_n: float, clipped: list[float], relax: bool
+        self, r: list[float], a: list[float], b: float, squared_norm: float, clipped: list[float], relax: bool
     ) -> tuple[list[float], int, int, int]:
-        """``_project`` for one env whose ``clipped = clip(u_ref)`` violates the normalised row: ``(u, status,
-        QPSolver code, PIQP solves)``."""
+        """``_project`` for one env whose ``clipped = clip(u_ref)`` violates ``a^T u >= b``: ``(u, status,
+        QPSolver code, PIQP solves)``, the same float64 steps in the same order."""
         low, high = self._low_list, self._high_list
+        lam = max((b - ordered_dot(a, r)) / squared_norm, 0.0)
+        half_space = [ri + lam * ai for ri, ai in zip(r, a, strict=True)]
+        if all(lo <= v <= hi for v, lo, hi in zip(half_space, low, high, strict=True)):
+            return half_space, _PROJECTED, _HALF_SPACE, 0
+        norm = math.sqrt(squared_norm)
+        a_n, b_n = [v / norm for v in a], b / norm
         best_box = ordered_dot(a_n, [hi if v > 0.0 else lo for v, lo, hi in zip(a_n, low, high, strict=True)])
-        if best_box < b_n and not relax:  # infeasible, and the caller falls back: no relaxed answer
-            return clipped, _RELAXED, _NOT_NEEDED, 0
         feasible = best_box >= b_n
-        u, solver, n_solves = self._project_one(r, a_n, b_n, feasible)
-        if not feasible:
-            return u, _RELAXED, solver, n_solves
-        failed = n_solves and solver == _BOX_CLOSED_FORM  # PIQP failed on a feasible row
-        return u, _SOLVER_FAILED if failed else _PROJECTED, solver, n_solves
-
-    def _project_one(
-        self, r: list[float], a_n: list[float], b_n: float, feasible: bool
-    ) -> tuple[list[float], int, int]:
-        """``_project`` for one env in floats: ``(u, QPSolver code, PIQP solves)`` of the normalised row."""
-        lam = max(b_n - ordered_dot(a_n, r), 0.0)
-        half_space = [ri + lam * ai for ri, ai in zip(r, a_n, strict=True)]
-        low, high = self._low_list, self._high_list
-        if feasible and all(lo <= v <= hi for v, lo, hi in zip(half_space, low, high, strict=True)):
-            return half_space, _HALF_SPACE, 0
+        if not feasible and not relax:  # infeasible, and the caller falls back: no relaxed answer
+            return clipped, _RELAXED, _NOT_NEEDED, 0
         if self.config.backend == "closed_form":
-            return self._closed_one(r, a_n, b_n, feasible), _BOX_CLOSED_FORM, 0
+            return (
+                self._closed_one(r, a_n, b_n, feasible),
+                _PROJECTED if feasible else _RELAXED,
+                _BOX_CLOSED_FORM,
+                0,
+            )
         x = (self._hard if feasible else self._soft).solve(r, a_n, b_n)
-        solver = _PIQP
+        status, solver = (_PROJECTED if feasible else _RELAXED), _PIQP
         if x is None:
             x, solver = self._closed_one(r, a_n, b_n, feasible), _BOX_CLOSED_FORM
-        return [min(max(v, lo), hi) for v, lo, hi in zip(x, low, high, strict=True)], solver, 1
+            status = (
+                _SOLVER_FAILED if feasible else _RELAXED
+            )  # infeasible: the closed form is the relaxed answer
+        return [min(max(v, lo), hi) for v, lo, hi in zip(x, low, high, strict=True)], status, solver, 1
 
     def _closed_one(self, r: list[float], a_n: list[float], b_n: float, feasible: bool) -> list[float]:
         """The closed-form answer of one normalised row, as floats."""

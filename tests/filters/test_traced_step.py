@@ -223,12 +223,16 @@ def test_a_batchs_pixel_bounds_flag_each_image_unlike_the_data_by_its_own_range(
             False,
         ]
         assert status[4] == FilterStatus.NONFINITE
-    assert exact_passes == [6, 6]  # traced: the bounds flagged the batch; eager: always each image's range
+    assert exact_passes == [6, 6]  # traced and eager: the bounds flagged the batch, one pass over its images
     exact_passes.clear()
-    flt = IDBFQPFilter(model, [-1, -1], [1, 1])
-    for _ in range(3):  # a batch like the data: the bounds clear it, no pass over its images
-        _, diagnostics = flt.filter({"observation.image": images[[0, 5]]}, torch.zeros(2, 2))
-        assert FilterStatus.OOD_OBSERVATION not in diagnostics.status.tolist()
-    assert exact_passes == []
-    flt.filter({"observation.image": images[[0, 2]]}, torch.zeros(2, 2))  # image 2's spread bound flags it
-    assert exact_passes == [2]
+    for trace in (True, False):
+        flt = IDBFQPFilter(model, [-1, -1], [1, 1], trace=trace)
+        for _ in range(3):  # a batch like the data: the bounds clear it, no pass over its images
+            _, diagnostics = flt.filter({"observation.image": images[[0, 5]]}, torch.zeros(2, 2))
+            assert FilterStatus.OOD_OBSERVATION not in diagnostics.status.tolist()
+        assert exact_passes == []
+        flt.filter(
+            {"observation.image": images[[0, 2]]}, torch.zeros(2, 2)
+        )  # image 2's spread bound flags it
+        assert exact_passes == [2]
+        exact_passes.clear()
