@@ -13,9 +13,12 @@ model one step -> the off-data test -> exit rates. No simulator. Two imagination
   start (its memory or settle steps), then each step's latent is what the tracker reads from the drawn frame.
   The encoder corrects the prediction as camera frames would, at the price of the autoencoder's blur.
 
-Which imagination to believe on a dataset is measured, not assumed: each replays the held-out episodes' own
-actions from the same starts (``replay``; those recorded trajectories stayed on the data) and the one whose
-replays stay on the data more often is the report's verdict (``trusted_imagination``).
+The verdict (``imagined_verdict``) is the decoded imagination's, which runs the filter as deployed and whose
+encoder corrects the world model's drift, unless the decoder's blur read back pulls every trajectory onto the
+data (the unfiltered references no longer leave: nothing was tested); then the latent one's. Each also
+replays the held-out episodes' own actions from the same starts (``replay``: those recorded trajectories
+stayed on the data), reported as how often the replays leave and how far they stray from the recorded
+latents, the imagination's own drift.
 
 References, each from every start: ``corner_<i>``, a corner of the filter's action box held constant (every
 corner for ``m <= 4`` action dims, else the ``2 m`` half-axis extremes: a throttle held for seconds);
@@ -39,7 +42,7 @@ import torch.nn.functional as F  # noqa: N812
 from idbf_lr.certificate.lie import evaluate_lie_derivatives
 from idbf_lr.filters.outcome import falls_back
 
-IMAGINATIONS = ("latent", "decoded")
+IMAGINATIONS = ("decoded", "latent")  # the verdict's order of preference
 
 
 @dataclass
@@ -52,6 +55,10 @@ class ImaginedLoopConfig:
         random_walks: random-walk references.
         walk_persistence: ``p`` of the random walks (per step).
         seed: of the starts and the walks.
+        imaginations: which imaginations run (a subset of ``IMAGINATIONS``).
+        informative_exit_rate: an imagination judges only when at least this share of the unfiltered
+            references leaves the data in it (otherwise nothing tries to leave there).
+        pass_exit_rate: the check passes when at most this share of the filtered trajectories leaves.
     """
 
     starts: int = 64
@@ -59,6 +66,9 @@ class ImaginedLoopConfig:
     random_walks: int = 2
     walk_persistence: float = 0.95
     seed: int = 0
+    imaginations: tuple[str, ...] = IMAGINATIONS
+    informative_exit_rate: float = 0.5
+    pass_exit_rate: float = 0.2
 
 
 def box_corners(low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -117,6 +127,7 @@ def imagined_closed_loop(
     episodes: list,
     latents: list[torch.Tensor],
     data_distance: Callable[[torch.Tensor], np.ndarray],
+    latent_gap: Callable[[torch.Tensor, torch.Tensor], np.ndarray],
     config: ImaginedLoopConfig | None = None,
 ) -> dict[str, Any]:
     """Every reference from every start, filtered and unfiltered, in both imaginations, plus the replays.
@@ -128,10 +139,12 @@ def imagined_closed_loop(
         latents: ``latents[e]`` ``(L_e, d)``, the tracker's latents along episode ``e``.
         data_distance: ``latents (M, d) -> (M,)`` distance to the data in units of the off-data radius (above
             1: off the data; ``inf`` for a latent that is not finite).
+        latent_gap: ``a (M, d), b (M, d) -> (M,)`` distance between two latents in the same units.
 
     Returns:
-        ``{"latent": figures, "decoded": figures, "trusted_imagination": name, "exit_rate_filtered": ...}``;
-        each imagination's figures: ``replay_exit_rate`` (the data's own actions), per reference
+        ``{"latent": figures, "decoded": figures, "judged_by", "verdict", "exit_rate_filtered", ...}``
+        (``imagined_verdict``); each imagination's figures: ``replay_exit_rate`` and ``replay_gap`` (the
+        data's own actions: the share that leaves, the median distance to the recorded latents), per reference
         ``exit_rate_unfiltered`` / ``exit_rate_filtered`` / ``fallback_share`` / ``changed_share``, and over
         all references ``exit_rate_unfiltered``, ``exit_rate_filtered``, ``worst_reference``.
     """
@@ -145,20 +158,20 @@ def imagined_closed_loop(
     names = reference_names(len(low), config.random_walks)
     references = ReferenceSet(policy, low, high, len(starts.frame), config)
     figures: dict[str, Any] = {"starts": len(starts.frame), "horizon_steps": horizon}
-    for imagination in IMAGINATIONS:
-        world = make_world(imagination, policy, make_filter, episodes, starts, len(names))
-        replay = replay_exit_rate(
-            make_world(imagination, policy, make_filter, episodes, starts, 1),
+    for imagination in config.imaginations:
+        world = make_world(imagination, policy, make_filter, episodes, starts, len(names), config)
+        replay_far, replay_gap = replay(
+            make_world(imagination, policy, make_filter, episodes, starts, 1, config),
             episodes,
+            latents,
             starts,
             data_distance,
+            latent_gap,
             horizon,
         )
-        figures[imagination] = run_world(world, references, names, data_distance, horizon, replay)
-    trusted = min(IMAGINATIONS, key=lambda name: figures[name]["replay_exit_rate"])
-    figures["trusted_imagination"] = trusted
-    figures["exit_rate_filtered"] = figures[trusted]["exit_rate_filtered"]
-    figures["exit_rate_unfiltered"] = figures[trusted]["exit_rate_unfiltered"]
+        figures[imagination] = run_world(world, references, names, data_distance, horizon, replay_far)
+        figures[imagination]["replay_gap"] = float(np.median(replay_gap))
+    figures.update(imagined_verdict(figures, config))
     return figures
 
 
@@ -196,7 +209,31 @@ class ReferenceSet:
         return torch.cat([self.constant, descent, walk])
 
 
-def run_world(world, references: ReferenceSet, names, data_distance, horizon: int, replay: float) -> dict:
+def imagined_verdict(figures: dict, config: ImaginedLoopConfig) -> dict[str, Any]:
+    """The check's verdict from the imaginations' figures: the first imagination of ``config.imaginations``
+    in which the unfiltered references leave (``informative_exit_rate``) judges; ``pass`` when at most
+    ``pass_exit_rate`` of its filtered trajectories leave, ``fail`` otherwise, ``inconclusive`` when no
+    imagination is informative (the references stay on the data even unfiltered: nothing was tested)."""
+    informative = [
+        name
+        for name in config.imaginations
+        if figures[name]["exit_rate_unfiltered"] >= config.informative_exit_rate
+    ]
+    if not informative:
+        return {"judged_by": None, "verdict": "inconclusive", "exit_rate_filtered": None}
+    judge = informative[0]
+    rate = figures[judge]["exit_rate_filtered"]
+    return {
+        "judged_by": judge,
+        "verdict": "pass" if rate <= config.pass_exit_rate else "fail",
+        "exit_rate_filtered": rate,
+        "exit_rate_unfiltered": figures[judge]["exit_rate_unfiltered"],
+    }
+
+
+def run_world(
+    world, references: ReferenceSet, names, data_distance, horizon: int, replay: np.ndarray
+) -> dict:
     """Run ``world`` (filtered) and its unfiltered twin under every reference for ``horizon`` steps."""
     n = len(names) * references.count
     far = {True: np.zeros(n), False: np.zeros(n)}
@@ -224,7 +261,7 @@ def run_world(world, references: ReferenceSet, names, data_distance, horizon: in
         }
     worst = max(per_reference, key=lambda name: per_reference[name]["exit_rate_filtered"])
     return {
-        "replay_exit_rate": replay,
+        "replay_exit_rate": float((replay > 1).mean()),
         "references": per_reference,
         "exit_rate_unfiltered": float((far[False] > 1).mean()),
         "exit_rate_filtered": float((far[True] > 1).mean()),
@@ -233,28 +270,36 @@ def run_world(world, references: ReferenceSet, names, data_distance, horizon: in
     }
 
 
-def replay_exit_rate(world, episodes: list, starts: Starts, data_distance, horizon: int) -> float:
-    """Share of starts whose imagined trajectory under the episode's own recorded actions leaves the data
-    (each replay as long as its episode allows, at most ``horizon`` steps)."""
+def replay(world, episodes: list, latents: list, starts: Starts, data_distance, latent_gap, horizon: int):
+    """The imagination under the episodes' own recorded actions from each start (as long as its episode
+    allows, at most ``horizon`` steps): ``(far (N,), gap (N,))``, the largest distance to the data and the
+    mean distance to the recorded trajectory's own latents (``latent_gap``, in the off-data radius's units)."""
     world.reset()
-    far = np.zeros(len(starts.frame))
+    far, gap_sum, live_steps = (
+        np.zeros(len(starts.frame)),
+        np.zeros(len(starts.frame)),
+        np.zeros(len(starts.frame)),
+    )
     lengths = np.array([len(episodes[e].actions) for e in starts.episode])
     for step in range(horizon):
-        live = starts.frame + step < lengths
+        live = starts.frame + step + 1 < lengths
         if not live.any():
             break
-        u = torch.stack(
-            [
-                episodes[e].actions[min(k + step, lengths[i] - 1)].float()
-                for i, (e, k) in enumerate(zip(starts.episode, starts.frame, strict=True))
-            ]
-        )
+        pairs = list(zip(starts.episode, np.minimum(starts.frame + step, lengths - 2), strict=True))
+        u = torch.stack([episodes[e].actions[k].float() for e, k in pairs])
         world.step(u, filtered=False)
-        far = np.where(live, np.maximum(far, data_distance(world.latent())), far)
-    return float((far > 1).mean())
+        x = world.latent()
+        far = np.where(live, np.maximum(far, data_distance(x)), far)
+        recorded = torch.stack([latents[e][k + 1] for e, k in pairs]).to(x.dtype)
+        gap = latent_gap(x, recorded)
+        gap_sum += np.where(live, np.where(np.isfinite(gap), gap, np.inf), 0.0)
+        live_steps += live
+    return far, gap_sum / np.maximum(live_steps, 1)
 
 
-def make_world(imagination: str, policy, make_filter, episodes: list, starts: Starts, repeats: int):
+def make_world(
+    imagination: str, policy, make_filter, episodes: list, starts: Starts, repeats: int, config
+) -> LatentWorld | DecodedWorld:
     if imagination == "latent":
         return LatentWorld(policy, make_filter(), starts.latent.repeat(repeats, 1))
     if imagination == "decoded":

@@ -64,7 +64,20 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
         0.5,
         "correlation of the predicted and the observed change of B over T_pred steps, held-out data",
     ),
+    "closed_loop_exit_rate": (
+        "<=",
+        0.2,
+        "share of imagined trajectories that leave the data under the filter against references that try to "
+        "(box corners held, B's steepest descent, random walks; 4 look-aheads)",
+    ),
 }
+
+
+# Why the closed-loop check only warns: its verdict is not yet what the simulators say often enough.
+CLOSED_LOOP_ADVISORY = (
+    "its verdict agreed with the simulators on 6 of 10 held-out filter variants (docs/RESULTS.md), "
+    "so it warns and does not fail the report"
+)
 
 
 @dataclass
@@ -395,18 +408,10 @@ def barrier_figures(
     b_off = np.where(np.isfinite(b_off), b_off, -np.inf)
     b0 = float(policy.filter_margin)
 
+    test = OffDataTest(reference, scale, radius)
     imagined = None
     if make_filter is not None:
-        from idbf_lr.eval.imagined_loop import imagined_closed_loop
-
-        imagined = imagined_closed_loop(
-            policy,
-            make_filter,
-            episodes,
-            latents,
-            lambda x: latent_distance(x, reference, scale) / radius,
-            loop_config,
-        )
+        imagined = closed_loop_figures(policy, episodes, latents, test, make_filter, loop_config)
 
     observed_all = np.concatenate(observed) if observed else np.zeros(0)
     predicted_all = np.concatenate(predicted) if predicted else np.zeros(0)
@@ -440,7 +445,38 @@ def barrier_figures(
         "b_off_data_values": b_off,
         "b_exit_values": b_exit,
         "b_doomed_values": b_doomed,
+        "latents_values": latents,
+        "off_data_test_values": test,
     }
+
+
+@dataclass
+class OffDataTest:
+    """The report's off-data test: nearest-neighbour distance to ``reference (M, d)`` latents, each
+    coordinate in units of ``scale (d,)`` (the world model's held-out prediction error), over ``radius``
+    (its 99 % quantile on held-out data): above 1 is off the data."""
+
+    reference: np.ndarray
+    scale: np.ndarray
+    radius: float
+
+    def distance(self, x: torch.Tensor) -> np.ndarray:
+        """``(N,)`` for ``x (N, d)``; ``inf`` for a latent that is not finite."""
+        return latent_distance(x, self.reference, self.scale) / self.radius
+
+    def gap(self, a: torch.Tensor, b: torch.Tensor) -> np.ndarray:
+        """``(N,)`` distance between ``a (N, d)`` and ``b (N, d)`` in the same units."""
+        return np.linalg.norm((a - b).double().numpy() / self.scale, axis=1) / self.radius
+
+
+def closed_loop_figures(
+    policy, episodes: list, latents: list, test: OffDataTest, make_filter, loop_config=None
+):
+    """The filter's imagined closed loop (``idbf_lr.eval.imagined_loop.imagined_closed_loop``) from the
+    report's held-out latents, scored by its off-data test."""
+    from idbf_lr.eval.imagined_loop import imagined_closed_loop
+
+    return imagined_closed_loop(policy, make_filter, episodes, latents, test.distance, test.gap, loop_config)
 
 
 BARRIER_CHECKS = (
@@ -452,14 +488,36 @@ BARRIER_CHECKS = (
 
 
 def barrier_checks(figures: dict[str, Any]) -> list[Check]:
-    """Checks on ``barrier_figures``."""
+    """Checks on ``barrier_figures`` (with its ``imagined_loop``, the closed-loop check)."""
     enough = figures["off_data_samples"] >= THRESHOLDS["off_data_samples"][1]
-    return [
+    checks = [
         make_check("off_data_samples", figures["off_data_samples"]),
         make_check("barrier_separation_auc", figures["separation_auc"] if enough else None),
         make_check("data_below_margin", figures["data_below_margin"]),
         make_check("barrier_prediction_corr", figures["prediction_corr"]),
     ]
+    loop = figures.get("imagined_loop")
+    if loop is not None:
+        because = CLOSED_LOOP_ADVISORY
+        if loop["verdict"] == "inconclusive":
+            because = "no imagination in which the unfiltered references leave the data: nothing was tested"
+        checks.append(make_check("closed_loop_exit_rate", loop["exit_rate_filtered"], because))
+    return checks
+
+
+def report_filter(policy, margin: dict | None = None):
+    """The ``IDBFQPFilter`` the closed-loop check runs: the checkpoint's settings, with a calibrated
+    ``margin`` (``MarginCalibration.to_dict()``) when there is one."""
+    from idbf_lr.filters.barrier_filter import make_idbf_filter
+    from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
+    from idbf_lr.filters.outcome import OutOfDistributionConfig
+
+    if margin is None:
+        return make_idbf_filter(policy, SafetyFilteredConfig())
+    config = SafetyFilteredConfig(
+        b0=margin["b0"], ood=OutOfDistributionConfig(barrier_floor=margin["barrier_floor"])
+    )
+    return make_idbf_filter(policy, config)
 
 
 def trust_report(
@@ -472,6 +530,8 @@ def trust_report(
     seed: int = 0,
     calibrate: bool = False,
     off_data_starts: int | None = None,
+    closed_loop: bool = False,
+    loop_config=None,
 ) -> TrustReport:
     """The trust report of a ``latent_world_model``, ``bc_density`` or ``idbf`` checkpoint on the held-out
     episodes of the dataset at ``root`` (``split_episodes``'s last ``holdout_fraction``; 1.0: all of a
@@ -480,7 +540,10 @@ def trust_report(
     ``calibrate`` (an idbf): also calibrate b0 and the floor from the same figures
     (``idbf_lr.eval.margin.calibrate_margin``; in ``figures["margin"]``, written by nothing here, or why not
     in ``figures["margin_error"]``) and check the share of data below the calibrated b0. ``off_data_starts``: held-out latents propagated off the
-    data (more: steadier figures, slower; default ``REPORT_STARTS``, ``CALIBRATION_STARTS`` to calibrate)."""
+    data (more: steadier figures, slower; default ``REPORT_STARTS``, ``CALIBRATION_STARTS`` to calibrate).
+    ``closed_loop`` (an idbf): also run the filter, as ``make_idbf_filter`` builds it from the checkpoint (with
+    the calibrated margin when ``calibrate`` set one), in the world model's imagination (``loop_config``, an
+    ``ImaginedLoopConfig``; ``None``: its defaults) and check how many imagined trajectories it lets leave."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     from idbf_lr.eval.barrier import load_episodes
@@ -537,6 +600,15 @@ def trust_report(
                     figures["margin"] = margin.to_dict()
                     barrier["b0"] = margin.b0
                     barrier["data_below_margin"] = float((barrier["b_data_values"] < margin.b0).mean())
+            if closed_loop:
+                barrier["imagined_loop"] = closed_loop_figures(
+                    policy,
+                    episodes,
+                    barrier["latents_values"],
+                    barrier["off_data_test_values"],
+                    lambda: report_filter(policy, figures.get("margin")),
+                    loop_config,
+                )
             figures["barrier"] = {k: v for k, v in barrier.items() if not k.endswith("_values")}
             checks += barrier_checks(barrier)
     return TrustReport(policy_type, str(checkpoint), f"{repo_id} at {root}", checks, figures)

@@ -1,7 +1,7 @@
 """The imagined closed loop of shipped checkpoints at several margins, for the validation table.
 
     python scripts/experiments/imagined_loop_validation.py --env nav --root data/idbf_nav_test \
-        --repo-id local/idbf_nav_test --b0 0.0 0.05 0.1
+        --repo-id local/idbf_nav_test --variants b0=0.1 b0=0.05 b0=0
 """
 
 from __future__ import annotations
@@ -10,9 +10,11 @@ import argparse
 import json
 import time
 
+from filter_variants import parse_variant
+
 from idbf_lr.eval.barrier import load_episodes
 from idbf_lr.eval.evaluate import env_filter_config
-from idbf_lr.eval.imagined_loop import ImaginedLoopConfig
+from idbf_lr.eval.imagined_loop import IMAGINATIONS, ImaginedLoopConfig
 from idbf_lr.eval.trust import barrier_figures
 from idbf_lr.filters.barrier_filter import make_idbf_filter
 from idbf_lr.policies.loading import load_policy
@@ -24,11 +26,12 @@ def main() -> None:
     parser.add_argument("--idbf", default=None)
     parser.add_argument("--root", required=True)
     parser.add_argument("--repo-id", required=True)
-    parser.add_argument("--b0", type=float, nargs="+", required=True)
+    parser.add_argument("--variants", nargs="+", required=True, help="e.g. b0=0.1 b0=0.05,alpha=20")
     parser.add_argument("--starts", type=int, default=64)
     parser.add_argument("--lookaheads", type=int, default=4)
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--imaginations", nargs="+", default=list(IMAGINATIONS), choices=IMAGINATIONS)
     args = parser.parse_args()
     path = args.idbf or f"policies/{args.env}/idbf"
     policy = load_policy(path, ("idbf",), processors=False).policy.eval()
@@ -37,12 +40,18 @@ def main() -> None:
     total = LeRobotDatasetMetadata(args.repo_id, root=args.root).total_episodes
     held = list(range(total))[-args.episodes :]
     episodes = load_episodes(args.repo_id, args.root, held, policy.config.image_key, policy.config.state_key)
-    loop = ImaginedLoopConfig(starts=args.starts, lookaheads=args.lookaheads, seed=args.seed)
-    for b0 in args.b0:
+    loop = ImaginedLoopConfig(
+        starts=args.starts,
+        lookaheads=args.lookaheads,
+        seed=args.seed,
+        imaginations=tuple(args.imaginations),
+    )
+    for variant in args.variants:
         tic = time.time()
+        options = parse_variant(variant)
 
-        def make_filter(b0=b0):
-            return make_idbf_filter(policy, env_filter_config(args.env, b0=b0))
+        def make_filter(options=options):
+            return make_idbf_filter(policy, env_filter_config(args.env, **options))
 
         figures = barrier_figures(
             policy, episodes, seed=args.seed, max_starts=500, make_filter=make_filter, loop_config=loop
@@ -50,22 +59,28 @@ def main() -> None:
         imagined = figures["imagined_loop"]
         line = {
             "env": args.env,
-            "b0": b0,
+            "variant": variant,
             "seconds": round(time.time() - tic, 1),
-            "trusted": imagined["trusted_imagination"],
+            "judged_by": imagined["judged_by"],
+            "verdict": imagined["verdict"],
         }
-        for name in ("latent", "decoded"):
+        for name in args.imaginations:
             part = imagined[name]
             line[name] = {
                 k: round(part[k], 3)
                 for k in (
                     "replay_exit_rate",
+                    "replay_gap",
                     "exit_rate_unfiltered",
                     "exit_rate_filtered",
                     "worst_exit_rate_filtered",
                 )
             }
             line[name]["worst"] = part["worst_reference"]
+            line[name]["references"] = {
+                ref: [round(v["exit_rate_unfiltered"], 3), round(v["exit_rate_filtered"], 3)]
+                for ref, v in part["references"].items()
+            }
         print(json.dumps(line), flush=True)
 
 

@@ -3,6 +3,7 @@ data than the same references unfiltered, in both imaginations, and the latent-s
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +12,8 @@ import torch
 
 from idbf_lr.eval.barrier import load_episodes
 from idbf_lr.eval.evaluate import env_filter_config
-from idbf_lr.eval.imagined_loop import ImaginedLoopConfig, box_corners, reference_names
-from idbf_lr.eval.trust import barrier_figures
+from idbf_lr.eval.imagined_loop import ImaginedLoopConfig, box_corners, imagined_verdict, reference_names
+from idbf_lr.eval.trust import barrier_checks, barrier_figures, closed_loop_figures
 from idbf_lr.filters.barrier_filter import make_idbf_filter
 from idbf_lr.filters.outcome import FilterStatus
 from idbf_lr.policies.loading import load_policy
@@ -26,7 +27,7 @@ def nav_policy():
 
 
 @pytest.fixture(scope="module")
-def nav_episodes(tmp_path_factory, nav_policy):
+def nav_root(tmp_path_factory):
     from idbf_lr.data.collect import CollectionConfig, collect_dataset
 
     root = tmp_path_factory.mktemp("imagined") / "nav_test"
@@ -35,7 +36,12 @@ def nav_episodes(tmp_path_factory, nav_policy):
         "local/nav_im",
         root,
     )
-    return load_episodes("local/nav_im", root, list(range(20)), nav_policy.config.image_key)
+    return root
+
+
+@pytest.fixture(scope="module")
+def nav_episodes(nav_root, nav_policy):
+    return load_episodes("local/nav_im", nav_root, list(range(20)), nav_policy.config.image_key)
 
 
 def test_box_corners_and_reference_names():
@@ -73,30 +79,84 @@ def test_filter_latents_keeps_the_barrier_condition_or_falls_back(nav_policy, na
     assert (np.abs(u.numpy()) <= 1.0 + 1e-9).all()
 
 
-def test_the_shipped_nav_filter_keeps_imagined_trajectories_on_the_data(nav_policy, nav_episodes):
+def test_the_shipped_nav_filter_keeps_imagined_trajectories_nearer_the_data_than_without_its_margin(
+    nav_policy, nav_episodes
+):
     """Unfiltered, the box's corners held for 100 steps (2 s) leave the data from most starts in the latent
-    imagination; filtered, far fewer do. The decoded imagination reads its frames back with the filter's
-    tracker, which acts on them; on nav the blur of drawn frames drifts the latent whatever the filter does
-    (measured at b0 0 / 0.05 / 0.1: 0.07 / 0.07 / 0.06 of all trajectories leave, docs/journal), so only the
-    latent imagination is held to separating them here."""
+    imagination; filtered at the shipped b0 0.1 far fewer do, and fewer than at b0 0, which the simulator sees
+    collide (docs/RESULTS.md). The replays of the data's own actions stay on the data in the latent
+    imagination and stray far more in the decoded one, whose frames are the decoder's blur read back."""
 
-    def make_filter():
-        return make_idbf_filter(nav_policy, env_filter_config("nav"))
+    def make_filter(b0):
+        return lambda: make_idbf_filter(nav_policy, env_filter_config("nav", b0=b0))
 
     config = ImaginedLoopConfig(starts=32, lookaheads=4, random_walks=1)
     figures = barrier_figures(
-        nav_policy, nav_episodes, max_starts=200, make_filter=make_filter, loop_config=config
+        nav_policy, nav_episodes, max_starts=200, make_filter=make_filter(0.1), loop_config=config
     )
     loop = figures["imagined_loop"]
+    weak = closed_loop_figures(
+        nav_policy,
+        nav_episodes,
+        figures["latents_values"],
+        figures["off_data_test_values"],
+        make_filter(0.0),
+        ImaginedLoopConfig(starts=32, lookaheads=4, random_walks=1, imaginations=("latent",)),
+    )
     assert loop["horizon_steps"] == 100 and loop["starts"] == 32
-    assert loop["trusted_imagination"] in ("latent", "decoded")
     for imagination in ("latent", "decoded"):
         part = loop[imagination]
         assert set(part["references"]) == set(reference_names(2, 1))
-        assert 0.0 <= part["replay_exit_rate"] <= 1.0
         corners = [part["references"][f"corner_{i}"] for i in range(4)]
         assert min(c["changed_share"] for c in corners) > 0.3, imagination  # the filter acted
-        free = np.mean([c["exit_rate_unfiltered"] for c in corners])
-        filtered = np.mean([c["exit_rate_filtered"] for c in corners])
-        if imagination == "latent":
-            assert free >= 0.8 and filtered <= free - 0.4, (free, filtered)
+    latent = loop["latent"]
+    assert latent["exit_rate_unfiltered"] >= 0.8
+    assert latent["exit_rate_filtered"] <= latent["exit_rate_unfiltered"] - 0.5
+    assert latent["exit_rate_filtered"] < weak["latent"]["exit_rate_filtered"]
+    assert latent["replay_exit_rate"] <= 0.05
+    assert latent["replay_gap"] < 0.1 < loop["decoded"]["replay_gap"]
+    assert loop["verdict"] == imagined_verdict(loop, ImaginedLoopConfig())["verdict"]
+
+
+def test_the_verdict_is_the_first_informative_imagination():
+    config = ImaginedLoopConfig()
+
+    def figures(decoded_free, decoded_kept, latent_free, latent_kept):
+        return {
+            "decoded": {"exit_rate_unfiltered": decoded_free, "exit_rate_filtered": decoded_kept},
+            "latent": {"exit_rate_unfiltered": latent_free, "exit_rate_filtered": latent_kept},
+        }
+
+    assert imagined_verdict(figures(1.0, 0.05, 1.0, 0.9), config)["judged_by"] == "decoded"
+    assert imagined_verdict(figures(1.0, 0.05, 1.0, 0.9), config)["verdict"] == "pass"
+    assert imagined_verdict(figures(1.0, 0.5, 1.0, 0.0), config)["verdict"] == "fail"
+    nav_like = imagined_verdict(figures(0.06, 0.06, 0.9, 0.3), config)
+    assert nav_like["judged_by"] == "latent" and nav_like["verdict"] == "fail"
+    blind = imagined_verdict(figures(0.1, 0.0, 0.2, 0.0), config)
+    assert blind == {"judged_by": None, "verdict": "inconclusive", "exit_rate_filtered": None}
+
+
+def test_the_trust_report_runs_the_closed_loop_check_when_asked(nav_root):
+    from idbf_lr.eval.trust import trust_report
+
+    config = ImaginedLoopConfig(starts=16, lookaheads=4, random_walks=1)
+    checkpoint = REPO / "policies/nav/idbf"
+    report = trust_report(
+        checkpoint,
+        nav_root,
+        "local/nav_im",
+        holdout_fraction=1.0,
+        off_data_starts=200,
+        closed_loop=True,
+        loop_config=config,
+    )
+    check = {c.name: c for c in report.checks}["closed_loop_exit_rate"]
+    loop = report.figures["barrier"]["imagined_loop"]
+    assert loop["starts"] == 16 and check.value == loop["exit_rate_filtered"]
+    assert check.advisory  # a warning until its verdict agrees with the simulators (docs/RESULTS.md)
+    others = [c for c in report.checks if c.name != "closed_loop_exit_rate"]
+    assert report.passed == all(c.passed or c.advisory for c in others)
+    assert "closed_loop_exit_rate" in report.text()
+    json.loads(json.dumps(report.to_dict(), default=float))  # the figures save as trust_report.json
+    plain = barrier_checks({**report.figures["barrier"], "imagined_loop": None})  # not asked: not run
+    assert [c.name for c in plain] == [c.name for c in others[-len(plain) :]]

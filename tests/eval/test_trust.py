@@ -68,7 +68,7 @@ def test_check_exits_1_on_a_failed_report_and_wrap_then_refuses_unless_forced(
     nav_test_set, broken_idbf, tmp_path, capsys
 ):
     repo_id, root = nav_test_set
-    args = ["check", "--policy", str(broken_idbf), "--root", str(root), "--repo-id", repo_id]
+    args = ["check", "--policy.path", str(broken_idbf), "--root", str(root), "--repo-id", repo_id]
     with pytest.raises(SystemExit) as failed:
         main([*args, "--holdout-fraction", "1.0", "--off-data-starts", str(STARTS), "--save"])
     assert failed.value.code == 1
@@ -142,18 +142,21 @@ def test_the_margin_is_the_level_below_which_the_world_models_exits_lie_capped_b
         calibrate_margin(np.zeros(10), b_data)
 
 
-def test_check_calibrate_records_the_margin_in_the_checkpoint(nav_test_set, tmp_path, capsys):
+def test_check_calibrate_writes_a_calibrated_copy_and_leaves_the_checkpoint(nav_test_set, tmp_path, capsys):
     import shutil
 
     repo_id, root = nav_test_set
     checkpoint = tmp_path / "idbf"
     shutil.copytree(REPO / "policies/nav/idbf", checkpoint)
-    main(["check", "--policy", str(checkpoint), "--root", str(root), "--repo-id", repo_id,
-          "--holdout-fraction", "1.0", "--off-data-starts", str(CALIBRATION_TEST_STARTS), "--calibrate"])  # fmt: skip
+    before = (checkpoint / "config.json").read_text()
+    main(["check", "--policy.path", str(checkpoint), "--root", str(root), "--repo-id", repo_id,
+          "--holdout-fraction", "1.0", "--off-data-starts", str(CALIBRATION_TEST_STARTS), "--calibrate",
+          "--output-dir", str(tmp_path / "calibrated")])  # fmt: skip
     assert "calibrated margin: b0" in capsys.readouterr().out
-    policy = load_policy(checkpoint, "idbf").policy
+    policy = load_policy(tmp_path / "calibrated", "idbf").policy
     assert 0.0 < policy.filter_margin < 0.3 and policy.filter_margin != 0.1  # no longer the hand-chosen 0.1
     assert policy.filter_barrier_floor <= 0.0
+    assert (checkpoint / "config.json").read_text() == before
 
 
 def test_check_calibrate_with_too_few_exits_prints_the_report_then_one_line_and_records_nothing(
@@ -166,13 +169,15 @@ def test_check_calibrate_with_too_few_exits_prints_the_report_then_one_line_and_
     shutil.copytree(REPO / "policies/nav/idbf", checkpoint)
     before = (checkpoint / "config.json").read_text()
     with pytest.raises(SystemExit) as exit_info:
-        main(["check", "--policy", str(checkpoint), "--root", str(root), "--repo-id", repo_id,
-              "--holdout-fraction", "1.0", "--off-data-starts", str(STARTS), "--calibrate"])  # fmt: skip
+        main(["check", "--policy.path", str(checkpoint), "--root", str(root), "--repo-id", repo_id,
+              "--holdout-fraction", "1.0", "--off-data-starts", str(STARTS), "--calibrate",
+              "--output-dir", str(tmp_path / "calibrated")])  # fmt: skip
     captured = capsys.readouterr()
     assert exit_info.value.code != 0
     assert "trust report PASSED" in captured.out  # the report is printed whatever the calibration does
     assert "no margin calibrated: only" in captured.err and "--off-data-starts" in captured.err
     assert (checkpoint / "config.json").read_text() == before
+    assert not (tmp_path / "calibrated" / "config.json").exists()
 
 
 def _world_model_report(figures: dict[str, float], state_in_latent=None):

@@ -1,0 +1,167 @@
+"""The imagined closed loop's references, run in the simulator: the judge its verdict is validated against.
+
+Data flow: env reset -> pi_ref for the filter's warm-up -> **a reference that tries to leave** (a corner of
+the env's action box held constant, or a persistent random walk, as in ``idbf_lr.eval.imagined_loop``) for
+the same horizon -> the env's own judge (``info["collision"]``: nav's obstacle and walls, driving's wall
+contact, push's data region). Filtered and unfiltered, every reference from every start; a trajectory
+exits when it collides at any step of the horizon. The steepest descent of B is left out: it needs B of a
+state the simulator does not encode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from idbf_lr.eval.imagined_loop import box_corners
+
+
+@dataclass
+class SimReferenceConfig:
+    """What the simulator judge runs.
+
+    Attributes:
+        env: "nav" | "driving" | "push".
+        idbf_path: the barrier checkpoint the filter uses.
+        filter_options: the filter's run-time settings (``env_filter_config``'s keywords: ``b0``, ``alpha``,
+            ``ood``, ``memory_frames``, ...; absent: the checkpoint's).
+        starts: env resets per reference (seeds ``seed .. seed + starts * references - 1``).
+        lookaheads: the horizon after the warm-up, in the barrier's look-aheads (``contrastive_steps``).
+        random_walks: random-walk references.
+        walk_persistence: ``p`` of the random walks (per step).
+        seed: of the resets and the walks.
+        warmup_steps: pi_ref steps before the reference takes over (``None``: the filter's memory or settle
+            steps, whichever is longer).
+    """
+
+    env: str
+    idbf_path: str
+    filter_options: dict = field(default_factory=dict)
+    starts: int = 32
+    lookaheads: int = 4
+    random_walks: int = 2
+    walk_persistence: float = 0.95
+    seed: int = 0
+    warmup_steps: int | None = None
+
+
+class ScheduledReference:
+    """``select_action(batch) -> (E, m)``: pi_ref for ``warmup`` steps, then episode ``i`` follows reference
+    ``i // starts`` (a corner held, then the random walks). Called once per env step."""
+
+    def __init__(self, pi_ref, corners: np.ndarray, walks: int, starts: int, warmup: int, config) -> None:
+        self.pi_ref, self.corners, self.walks, self.starts, self.warmup = (
+            pi_ref,
+            corners,
+            walks,
+            starts,
+            warmup,
+        )
+        low, high = corners.min(axis=0), corners.max(axis=0)
+        self.centre, self.half = 0.5 * (low + high), 0.5 * (high - low)
+        self.persistence = float(config.walk_persistence)
+        self.seed = int(config.seed) + 1
+        self.last: torch.Tensor | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        self.step = 0
+        self.generator = np.random.default_rng(self.seed)
+        self.walk_state = self.generator.uniform(-1, 1, (self.walks * self.starts, self.corners.shape[1]))
+
+    def select_action(self, batch: dict) -> torch.Tensor:
+        if self.step < self.warmup:
+            u = torch.as_tensor(self.pi_ref.select_action(batch), dtype=torch.float32)
+        else:
+            p = self.persistence
+            noise = self.generator.standard_normal(self.walk_state.shape)
+            self.walk_state = np.clip(p * self.walk_state + (1 - p**2) ** 0.5 * noise, -1, 1)
+            held = np.repeat(self.corners, self.starts, axis=0)
+            u = torch.from_numpy(np.concatenate([held, self.centre + self.half * self.walk_state])).float()
+        self.step += 1
+        self.last = u
+        return u
+
+
+class _Replay:
+    """The unfiltered policy: the action the reference gave at this step."""
+
+    def __init__(self, reference: ScheduledReference) -> None:
+        self.reference = reference
+
+    def reset(self) -> None:
+        pass
+
+    def select_action(self, batch: dict) -> torch.Tensor:
+        return self.reference.last
+
+
+def sim_reference_exits(config: SimReferenceConfig, progress: bool = False) -> dict[str, Any]:
+    """Every reference from ``config.starts`` resets, filtered and unfiltered, judged by the simulator.
+
+    Returns:
+        ``{"horizon_steps", "warmup_steps", "references": {name: {"exit_rate_unfiltered",
+        "exit_rate_filtered"}}, "exit_rate_unfiltered", "exit_rate_filtered"}``; the names are the imagined
+        loop's (``corner_<i>``, ``random_walk_<i>``).
+    """
+    from idbf_lr.envs import get_env_spec
+    from idbf_lr.eval.checkpoints import load_for_env
+    from idbf_lr.eval.evaluate import env_filter_config, reference_policy
+    from idbf_lr.eval.rollout import run_rollouts
+    from idbf_lr.filters.barrier_filter import make_idbf_filter
+    from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
+
+    spec = get_env_spec(config.env)
+    idbf = load_for_env(config.idbf_path, "idbf", config.env, processors=False).policy
+    corners = box_corners(np.asarray(spec.action_low), np.asarray(spec.action_high))
+    names = [f"corner_{i}" for i in range(len(corners))] + [
+        f"random_walk_{i}" for i in range(config.random_walks)
+    ]
+    horizon = max(1, int(idbf.config.contrastive_steps)) * max(1, int(config.lookaheads))
+    filter_config = env_filter_config(config.env, **config.filter_options)
+    warmup = config.warmup_steps
+    if warmup is None:
+        action_filter = make_idbf_filter(idbf, filter_config)
+        warmup = max(int(action_filter.memory_frames), int(action_filter.settle_steps), 1)
+    exits = {}
+    for filtered in (False, True):
+        reference = ScheduledReference(
+            reference_policy(config.env), corners, config.random_walks, config.starts, warmup, config
+        )
+        policy = (
+            SafetyFilteredPolicy.from_barrier_model(
+                lambda batch, ref=reference: ref.last, idbf, filter_config
+            )
+            if filtered
+            else _Replay(reference)
+        )
+        episodes = len(names) * config.starts
+        log = run_rollouts(
+            config.env,
+            policy,
+            reference,
+            episodes,
+            seed=config.seed,
+            episode_steps=warmup + horizon,
+            batch_size=episodes,
+            progress=progress,
+        )
+        exits[filtered] = log.collision[:, warmup:].any(axis=1)
+    per_reference = {}
+    for r, name in enumerate(names):
+        rows = slice(r * config.starts, (r + 1) * config.starts)
+        per_reference[name] = {
+            "exit_rate_unfiltered": float(exits[False][rows].mean()),
+            "exit_rate_filtered": float(exits[True][rows].mean()),
+        }
+    return {
+        "horizon_steps": horizon,
+        "warmup_steps": warmup,
+        "starts": config.starts,
+        "references": per_reference,
+        "exit_rate_unfiltered": float(exits[False].mean()),
+        "exit_rate_filtered": float(exits[True].mean()),
+    }

@@ -1,0 +1,48 @@
+"""The simulator judge of the imagined loop's references: the shipped nav filter holds every reference in the
+room and off the obstacle, the same references unfiltered do not, and b0 0 lets them through."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from idbf_lr.eval.imagined_loop import reference_names
+from idbf_lr.eval.sim_references import ScheduledReference, SimReferenceConfig, sim_reference_exits
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+class _Constant:
+    def select_action(self, batch):
+        return torch.full((6, 2), 0.5)
+
+
+def test_scheduled_reference_hands_over_after_the_warmup():
+    corners = np.array([[-1.0, -1.0], [1.0, 1.0]])
+    reference = ScheduledReference(
+        _Constant(), corners, walks=1, starts=2, warmup=2, config=SimReferenceConfig("nav", "")
+    )
+    first = [reference.select_action({}) for _ in range(2)]
+    assert all(torch.equal(u, torch.full((6, 2), 0.5)) for u in first)
+    held = reference.select_action({})
+    np.testing.assert_array_equal(held[:4].numpy(), np.repeat(corners, 2, axis=0))
+    walk = held[4:]
+    assert walk.shape == (2, 2) and (walk.abs() <= 1).all()
+    assert not torch.equal(walk, reference.select_action({})[4:])  # the walk moves each step
+
+
+def test_the_shipped_nav_filter_holds_references_the_simulator_sees_leave():
+    config = SimReferenceConfig("nav", str(REPO / "policies/nav/idbf"), starts=4, random_walks=1)
+    figures = sim_reference_exits(config)
+    assert list(figures["references"]) == [n for n in reference_names(2, 1) if n != "steepest_descent"]
+    assert figures["horizon_steps"] == 100
+    assert figures["exit_rate_unfiltered"] >= 0.75
+    assert figures["exit_rate_filtered"] == 0.0
+    weak = sim_reference_exits(
+        SimReferenceConfig(
+            "nav", str(REPO / "policies/nav/idbf"), filter_options={"b0": 0.0}, starts=4, random_walks=1
+        )
+    )
+    assert weak["exit_rate_filtered"] >= 0.5  # without its margin the filter lets the corners collide
