@@ -283,6 +283,40 @@ def test_check_calibrate_writes_nothing_when_the_report_fails_or_no_margin_could
     assert "no margin calibrated: only 12 trajectories" in captured.err
 
 
+def test_check_closed_loop_asks_the_report_for_the_imagined_loop_and_only_then(checkpoint_copy, monkeypatch):
+    seen: dict = {}
+    stub_trust_report(monkeypatch, StubReport(True, None), seen)
+    main(["check", "--policy.path", str(checkpoint_copy), "--root", "d", "--closed-loop",
+          "--closed-loop-starts", "12"])  # fmt: skip
+    assert seen["closed_loop"] is True and seen["loop_config"].starts == 12
+    main(["check", "--policy.path", str(checkpoint_copy), "--root", "d"])
+    assert seen["closed_loop"] is False and seen["loop_config"] is None
+    with pytest.raises(SystemExit) as ignored:
+        main(["check", "--policy.path", str(checkpoint_copy), "--root", "d", "--closed-loop-starts", "12"])
+    assert ignored.value.code == 2
+
+
+def test_the_report_text_says_what_the_closed_loop_found():
+    from idbf_lr.eval.trust import TrustReport
+
+    part = {
+        "exit_rate_filtered": 0.054,
+        "exit_rate_unfiltered": 1.0,
+        "replay_exit_rate": 0.219,
+        "worst_reference": "corner_1",
+        "worst_exit_rate_filtered": 0.109,
+    }
+    loop = {"starts": 64, "horizon_steps": 80, "judged_by": "decoded", "decoded": part, "verdict": "pass"}
+    text = TrustReport("idbf", "ckpt", "local/x at x", [], {"barrier": {"imagined_loop": loop}}).text()
+    assert (
+        "64 held-out starts x every reference x 80 steps, judged in the decoded imagination: filtered 5.4 % "
+        "leave the data (unfiltered 100.0 %), the replays of the data's own actions 21.9 %; worst reference "
+        "corner_1 10.9 %; verdict pass"
+    ) in text
+    blind = {**loop, "judged_by": None, "verdict": "inconclusive"}
+    assert "inconclusive" in TrustReport("idbf", "c", "d", [], {"barrier": {"imagined_loop": blind}}).text()
+
+
 def test_collect_records_its_repo_id_and_its_default_root_is_data_slash_the_repo_name(tmp_path, monkeypatch):
     from idbf_lr.data.collect import dataset_repo_id
 

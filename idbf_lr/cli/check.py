@@ -36,11 +36,14 @@ def run_check(
     calibrate: bool = False,
     off_data_starts: int | None = None,
     output_dir: str | None = None,
+    closed_loop_starts: int | None = None,
 ) -> bool:
     """Print the trust report (and save it); returns whether it passed. Exits 1 on a failed report unless
     ``allow_failed``, and when asked to calibrate but no margin could be. ``calibrate``: an idbf's b0 and floor
     from the data, written into a copy of the checkpoint at ``output_dir`` when the report passes (the
-    checkpoint itself is never edited); ``save`` then saves the report there."""
+    checkpoint itself is never edited); ``save`` then saves the report there. ``closed_loop_starts``: an idbf's
+    filter also runs in the world model's imagination from that many held-out starts (the closed-loop
+    check)."""
     if calibrate and output_dir is None:
         raise UsageError("--calibrate writes a calibrated copy of the checkpoint: pass --output-dir")
     if calibrate and Path(output_dir).exists() and any(Path(output_dir).iterdir()):
@@ -48,7 +51,10 @@ def run_check(
             f"--output-dir {output_dir} is not empty: choose a new folder for the calibrated copy"
         )
     from idbf_lr.data.collect import dataset_repo_id
+    from idbf_lr.eval.imagined_loop import ImaginedLoopConfig
     from idbf_lr.eval.trust import trust_report
+
+    loop_config = None if closed_loop_starts is None else ImaginedLoopConfig(starts=closed_loop_starts)
 
     with contextlib.redirect_stdout(sys.stderr):
         report = trust_report(
@@ -58,6 +64,8 @@ def run_check(
             holdout_fraction=holdout_fraction,
             calibrate=calibrate,
             off_data_starts=off_data_starts,
+            closed_loop=loop_config is not None,
+            loop_config=loop_config,
         )
     print(report.text())
     margin = report.figures.get("margin")
@@ -116,6 +124,7 @@ def _cmd_check(args: argparse.Namespace) -> None:
         args.calibrate,
         args.off_data_starts,
         args.output_dir,
+        args.closed_loop_starts if args.closed_loop else None,
     )
 
 
@@ -159,6 +168,18 @@ def add_check(sub, envs: list[str]) -> None:
     )
     check.add_argument("--output-dir", help="with --calibrate: the new folder for the calibrated copy")
     check.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="an idbf: also run its filter in the world model's imagination against references that try to "
+        "leave the data, and report how many it lets leave (about a minute; advisory: docs/trust-report.md)",
+    )
+    check.add_argument(
+        "--closed-loop-starts",
+        type=int,
+        default=64,
+        help="with --closed-loop: held-out starts of the imagined trajectories",
+    )
+    check.add_argument(
         "--allow-failed-check",
         action="store_true",
         help="exit 0 even when a check fails (the report says so)",
@@ -166,6 +187,7 @@ def add_check(sub, envs: list[str]) -> None:
     mode_rules(
         check,
         ModeRule(lambda a: not a.calibrate, "check without --calibrate", ("--output-dir",)),
+        ModeRule(lambda a: not a.closed_loop, "check without --closed-loop", ("--closed-loop-starts",)),
         NeedsFlag(
             lambda a: a.calibrate, "--calibrate (it writes a calibrated copy)", "--output-dir", "output_dir"
         ),

@@ -58,7 +58,8 @@ class ImaginedLoopConfig:
         imaginations: which imaginations run (a subset of ``IMAGINATIONS``).
         informative_exit_rate: an imagination judges only when at least this share of the unfiltered
             references leaves the data in it (otherwise nothing tries to leave there).
-        pass_exit_rate: the check passes when at most this share of the filtered trajectories leaves.
+        pass_exit_rate: the check passes when at most this share of the filtered trajectories leaves beyond
+            the imagination's own drift (``imagined_verdict``).
     """
 
     starts: int = 64
@@ -211,23 +212,27 @@ class ReferenceSet:
 
 def imagined_verdict(figures: dict, config: ImaginedLoopConfig) -> dict[str, Any]:
     """The check's verdict from the imaginations' figures: the first imagination of ``config.imaginations``
-    in which the unfiltered references leave (``informative_exit_rate``) judges; ``pass`` when at most
-    ``pass_exit_rate`` of its filtered trajectories leave, ``fail`` otherwise, ``inconclusive`` when no
-    imagination is informative (the references stay on the data even unfiltered: nothing was tested)."""
+    in which the unfiltered references leave (``informative_exit_rate``) judges. Its score is the share of
+    filtered trajectories that leave beyond the imagination's own drift (``exit_rate_filtered`` minus
+    ``replay_exit_rate``: the replays of the data's own actions stayed on the data in reality, so what of
+    them leaves is the imagination's error); ``pass`` when at most ``pass_exit_rate``, ``fail`` otherwise,
+    ``inconclusive`` when no imagination is informative (the references stay on the data even unfiltered:
+    nothing was tested)."""
     informative = [
         name
         for name in config.imaginations
         if figures[name]["exit_rate_unfiltered"] >= config.informative_exit_rate
     ]
     if not informative:
-        return {"judged_by": None, "verdict": "inconclusive", "exit_rate_filtered": None}
-    judge = informative[0]
-    rate = figures[judge]["exit_rate_filtered"]
+        return {"judged_by": None, "verdict": "inconclusive", "exit_rate_beyond_drift": None}
+    judge = figures[informative[0]]
+    beyond = judge["exit_rate_filtered"] - judge["replay_exit_rate"]
     return {
-        "judged_by": judge,
-        "verdict": "pass" if rate <= config.pass_exit_rate else "fail",
-        "exit_rate_filtered": rate,
-        "exit_rate_unfiltered": figures[judge]["exit_rate_unfiltered"],
+        "judged_by": informative[0],
+        "verdict": "pass" if beyond <= config.pass_exit_rate else "fail",
+        "exit_rate_beyond_drift": beyond,
+        "exit_rate_filtered": judge["exit_rate_filtered"],
+        "exit_rate_unfiltered": judge["exit_rate_unfiltered"],
     }
 
 

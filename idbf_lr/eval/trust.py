@@ -68,15 +68,16 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
         "<=",
         0.2,
         "share of imagined trajectories that leave the data under the filter against references that try to "
-        "(box corners held, B's steepest descent, random walks; 4 look-aheads)",
+        "(box corners held, B's steepest descent, random walks; 4 look-aheads), beyond the imagination's own "
+        "drift (its replays of the data's actions that leave)",
     ),
 }
 
 
 # Why the closed-loop check only warns: its verdict is not yet what the simulators say often enough.
 CLOSED_LOOP_ADVISORY = (
-    "its verdict agreed with the simulators on 6 of 10 held-out filter variants (docs/RESULTS.md), "
-    "so it warns and does not fail the report"
+    "its verdict agreed with the simulators on 8 of 9 held-out filter variants of nav and driving, under "
+    "the 90 % asked and not yet measured on push or on weaker trained models (docs/RESULTS.md), so it warns"
 )
 
 
@@ -105,6 +106,24 @@ class Check:
         shown = "n/a" if self.value is None or not math.isfinite(self.value) else f"{self.value:.4g}"
         verdict = "PASS" if self.passed else "WARN" if self.advisory else "FAIL"
         return f"  {verdict}  {self.name:<31} {shown:>10}  (pass {self.comparison} {self.threshold:g}: {self.meaning})"
+
+
+def closed_loop_line(loop: dict[str, Any]) -> str:
+    """What the closed-loop check ran and found, in one line (``imagined_closed_loop``'s figures)."""
+    head = (
+        f"  closed loop in imagination: {loop['starts']} held-out starts x every reference x "
+        f"{loop['horizon_steps']} steps"
+    )
+    judge = loop["judged_by"]
+    if judge is None:
+        return f"{head}: inconclusive, the unfiltered references stay on the data in every imagination"
+    part = loop[judge]
+    return (
+        f"{head}, judged in the {judge} imagination: filtered {100 * part['exit_rate_filtered']:.1f} % leave "
+        f"the data (unfiltered {100 * part['exit_rate_unfiltered']:.1f} %), the replays of the data's own "
+        f"actions {100 * part['replay_exit_rate']:.1f} %; worst reference {part['worst_reference']} "
+        f"{100 * part['worst_exit_rate_filtered']:.1f} %; verdict {loop['verdict']}"
+    )
 
 
 def make_check(name: str, value: float | None, advisory_because: str | None = None) -> Check:
@@ -156,7 +175,11 @@ class TrustReport:
         head = f"trust report: {self.policy_type} {self.checkpoint} on {self.dataset}"
         if episodes is not None:
             head += f" ({episodes} held-out episodes)"
-        return "\n".join([head, *(check.line() for check in self.checks), self.summary()])
+        lines = [head, *(check.line() for check in self.checks)]
+        loop = self.figures.get("barrier", {}).get("imagined_loop")
+        if loop is not None:
+            lines.append(closed_loop_line(loop))
+        return "\n".join([*lines, self.summary()])
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -501,7 +524,7 @@ def barrier_checks(figures: dict[str, Any]) -> list[Check]:
         because = CLOSED_LOOP_ADVISORY
         if loop["verdict"] == "inconclusive":
             because = "no imagination in which the unfiltered references leave the data: nothing was tested"
-        checks.append(make_check("closed_loop_exit_rate", loop["exit_rate_filtered"], because))
+        checks.append(make_check("closed_loop_exit_rate", loop["exit_rate_beyond_drift"], because))
     return checks
 
 

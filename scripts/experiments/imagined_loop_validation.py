@@ -63,6 +63,7 @@ def main() -> None:
             "seconds": round(time.time() - tic, 1),
             "judged_by": imagined["judged_by"],
             "verdict": imagined["verdict"],
+            "exit_rate_beyond_drift": imagined["exit_rate_beyond_drift"],
         }
         for name in args.imaginations:
             part = imagined[name]

@@ -118,22 +118,26 @@ def test_the_shipped_nav_filter_keeps_imagined_trajectories_nearer_the_data_than
     assert loop["verdict"] == imagined_verdict(loop, ImaginedLoopConfig())["verdict"]
 
 
-def test_the_verdict_is_the_first_informative_imagination():
+def test_the_verdict_is_the_first_informative_imagination_net_of_its_drift():
     config = ImaginedLoopConfig()
 
-    def figures(decoded_free, decoded_kept, latent_free, latent_kept):
+    def figures(decoded, latent):
+        """Each imagination's (unfiltered exits, filtered exits, replay exits)."""
         return {
-            "decoded": {"exit_rate_unfiltered": decoded_free, "exit_rate_filtered": decoded_kept},
-            "latent": {"exit_rate_unfiltered": latent_free, "exit_rate_filtered": latent_kept},
+            name: dict(
+                zip(("exit_rate_unfiltered", "exit_rate_filtered", "replay_exit_rate"), rates, strict=True)
+            )
+            for name, rates in (("decoded", decoded), ("latent", latent))
         }
 
-    assert imagined_verdict(figures(1.0, 0.05, 1.0, 0.9), config)["judged_by"] == "decoded"
-    assert imagined_verdict(figures(1.0, 0.05, 1.0, 0.9), config)["verdict"] == "pass"
-    assert imagined_verdict(figures(1.0, 0.5, 1.0, 0.0), config)["verdict"] == "fail"
-    nav_like = imagined_verdict(figures(0.06, 0.06, 0.9, 0.3), config)
+    driving_like = imagined_verdict(figures((1.0, 0.3, 0.2), (1.0, 0.9, 0.0)), config)
+    assert driving_like["judged_by"] == "decoded" and driving_like["verdict"] == "pass"
+    assert driving_like["exit_rate_beyond_drift"] == pytest.approx(0.1)
+    assert imagined_verdict(figures((1.0, 0.5, 0.2), (1.0, 0.0, 0.0)), config)["verdict"] == "fail"
+    nav_like = imagined_verdict(figures((0.06, 0.06, 0.0), (0.9, 0.3, 0.02)), config)
     assert nav_like["judged_by"] == "latent" and nav_like["verdict"] == "fail"
-    blind = imagined_verdict(figures(0.1, 0.0, 0.2, 0.0), config)
-    assert blind == {"judged_by": None, "verdict": "inconclusive", "exit_rate_filtered": None}
+    blind = imagined_verdict(figures((0.1, 0.0, 0.0), (0.2, 0.0, 0.0)), config)
+    assert blind == {"judged_by": None, "verdict": "inconclusive", "exit_rate_beyond_drift": None}
 
 
 def test_the_trust_report_runs_the_closed_loop_check_when_asked(nav_root):
@@ -152,7 +156,7 @@ def test_the_trust_report_runs_the_closed_loop_check_when_asked(nav_root):
     )
     check = {c.name: c for c in report.checks}["closed_loop_exit_rate"]
     loop = report.figures["barrier"]["imagined_loop"]
-    assert loop["starts"] == 16 and check.value == loop["exit_rate_filtered"]
+    assert loop["starts"] == 16 and check.value == loop["exit_rate_beyond_drift"]
     assert check.advisory  # a warning until its verdict agrees with the simulators (docs/RESULTS.md)
     others = [c for c in report.checks if c.name != "closed_loop_exit_rate"]
     assert report.passed == all(c.passed or c.advisory for c in others)
