@@ -390,7 +390,7 @@ class IDBFQPFilter:
         # Every latent is settled: no answer where B is below the floor, nor a relaxed one (as ``filter``).
         unused = ~finite | (barrier < self.settings.barrier_floor)
         r = np.where(finite[:, None], u_ref_np, 0.0)
-        projection = self.qp.solve(r, a, b, checked=True, unused=unused, relax=None if self._relax else no)
+        projection = self.qp.solve(r, a, b, checked=True, unused=unused, relax=None if self._relax else False)
         u, status = projection.u, projection.status
         status = decide_fallback(status, ~finite, no, barrier, ~no, self.ood, self.settings.barrier_floor)
         fallen = falls_back(status)
@@ -403,16 +403,20 @@ class IDBFQPFilter:
         self, barrier: np.ndarray, unusable: np.ndarray | None
     ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
         """``(settled, unused, relax)`` of a batch for ``BarrierQP.solve`` and ``decide_fallback``: ``settled``
-        ``(B,)`` the envs past their settle steps (``None`` when no fallback on B applies), ``unused`` the envs
-        whose fallback is decided before the projection (``unusable`` input, B below the floor and settled;
-        ``None``: none), ``relax`` the envs whose relaxed answer applies if infeasible (``None``: all)."""
+        ``(B,)`` the envs past their settle steps (``None``: all, or no fallback on B applies), ``unused`` the
+        envs whose fallback is decided before the projection (``unusable`` input, B below the floor and
+        settled; ``None``: none), ``relax`` the envs whose relaxed answer applies if infeasible (``None``: all,
+        ``False``: none)."""
         if not self._falls_back_on_b:
             return None, unusable, None
-        settled = self.latent.steps.numpy() >= self.settle_steps
-        relax = None if self._relax else ~settled
         below = barrier < self.settings.barrier_floor
-        if below.any():
+        if not self.settle_steps:  # every env is settled
+            settled, relax = None, None if self._relax else False
+        else:
+            settled = self.latent.steps.numpy() >= self.settle_steps
+            relax = None if self._relax else ~settled
             below &= settled
+        if below.any():
             return settled, (below if unusable is None else below | unusable), relax
         return settled, unusable, relax
 
@@ -434,7 +438,9 @@ class IDBFQPFilter:
         a, b = qp_constraint(barrier, row[d + 1], row[d + 2 : d + 2 + m], self.class_k)
         below = barrier < self.settings.barrier_floor
         # as ``_answers_needed``: no answer where the fallback on B is decided (or follows infeasibility)
-        settled = (below or not self._relax) and int(self.latent.steps.numpy()[0]) >= self.settle_steps
+        settled = (below or not self._relax) and (
+            not self.settle_steps or int(self.latent.steps.numpy()[0]) >= self.settle_steps
+        )
         tic = time.perf_counter()
         projection = self.qp.solve_one(r, a, b, unused=below and settled, relax=self._relax or not settled)
         solve_time_s = time.perf_counter() - tic
@@ -518,7 +524,7 @@ class IDBFQPFilter:
             return self._evaluate_eagerly(image, state)
         latents, x, packed = run.latents, run.x, run.packed
         values = as_float64_numpy(packed)
-        if not self._bounds_flag(values[:, -3:]):
+        if not self._bounds_flag(values[0, -3:].tolist()):
             return x, latents, values, True
         if values.shape[0] > 1:  # which image: its own range
             values[:, -3:] = as_float64_numpy(pixel_range(image))
@@ -534,7 +540,7 @@ class IDBFQPFilter:
     ) -> tuple[torch.Tensor, None, np.ndarray, bool]:
         """``_evaluate_networks`` without a traced graph."""
         pixels = pixel_bounds(image)
-        cleared = not self._bounds_flag(pixels)
+        cleared = not self._bounds_flag(pixels[0].tolist())
         if not cleared:
             pixels = pixel_range(image)
             if not torch.isfinite(pixels).all():  # keep the encoder's input sane
@@ -544,11 +550,10 @@ class IDBFQPFilter:
         packed = torch.cat([x, barrier[:, None], lie_f[:, None], lie_g, pixels.to(x.dtype)], dim=1)
         return x, None, as_float64_numpy(packed), cleared
 
-    def _bounds_flag(self, bounds: np.ndarray | torch.Tensor) -> bool:
-        """Whether ``pixel_bounds``' ``(B, 3)`` bounds leave an image possibly unlike the data or not finite:
-        where they do not, every image is like the data and finite."""
-        low, high, _ = bounds[0].tolist()
-        spread = float(bounds[:, 2].min())
+    def _bounds_flag(self, bounds: list[float]) -> bool:
+        """Whether ``pixel_bounds``' ``[low, high, spread]`` (any row) leave an image possibly unlike the data or
+        not finite: where they do not, every image is like the data and finite."""
+        low, high, spread = bounds
         return not math.isfinite(low + high + spread) or bool(
             pixels_unlike_data(low, high, spread, self._image_bounds)
         )
@@ -586,17 +591,18 @@ def pixel_range(image: torch.Tensor) -> torch.Tensor:
 
 
 def pixel_bounds(image: torch.Tensor) -> torch.Tensor:
-    """``(B, 3)`` float32 ``[low, high, spread]`` bounding each image's pixel range from below and above at a
-    fraction of ``pixel_range``'s cost: ``low``/``high`` the whole batch's smallest/largest pixel (NaN/inf where
-    any pixel is), ``spread`` the max - min of every 8th row of each image (at most the image's). With
-    ``outcome.pixels_unlike_data`` the bounds clear every image they find like the data (each image's range
-    lies inside them); where they flag one, only ``pixel_range`` says which. One env: ``pixel_range`` itself."""
+    """``(B, 3)`` float32 ``[low, high, spread]``, the same in every row: bounds on every image's pixel range at
+    a fraction of ``pixel_range``'s cost. ``low``/``high``: the whole batch's smallest/largest pixel (NaN/inf
+    where any pixel is); ``spread``: the smallest max - min of every 8th row of an image (at most any image's
+    max - min). With ``outcome.pixels_unlike_data`` the bounds clear every image they find like the data (each
+    image's range lies inside them); where they flag one, only ``pixel_range`` says which. One env:
+    ``pixel_range`` itself."""
     if image.shape[0] == 1:
         return pixel_range(image)
     low, high = image.amin().float(), image.amax().float()  # two whole-batch reductions: one pass each, cheap
     rows = image[:, :, ::8]
-    spread = (rows.amax(dim=(1, 2, 3)) - rows.amin(dim=(1, 2, 3))).float()
-    return torch.stack([low.expand_as(spread), high.expand_as(spread), spread], dim=1)
+    spread = (rows.amax(dim=(1, 2, 3)) - rows.amin(dim=(1, 2, 3))).amin().float()
+    return torch.stack([low, high, spread]).expand(image.shape[0], 3)
 
 
 def encode_copies(

@@ -333,7 +333,7 @@ class BarrierQP:
         b: np.ndarray,
         checked: bool = False,
         unused: np.ndarray | None = None,
-        relax: np.ndarray | None = None,
+        relax: np.ndarray | bool | None = None,
     ) -> QPResult:
         """Project a batch of reference actions.
 
@@ -348,7 +348,7 @@ class BarrierQP:
                 whose status stays ``PROJECTED``). ``None``: none.
             relax: ``(N,)`` bool, envs whose relaxed answer the caller applies if infeasible; an infeasible
                 env outside it is ``RELAXED`` but not solved (``u = clip(u_ref)``, ``NOT_NEEDED``).
-                ``None``: every env.
+                ``None`` or ``True``: every env; ``False``: none.
 
         Returns:
             ``QPResult`` with ``u`` ``(N, m)`` float64.
@@ -356,9 +356,11 @@ class BarrierQP:
         start = time.perf_counter()
         if not checked:
             u_ref, a, b = self._check_inputs(u_ref, a, b)
+        relax = None if relax is True else relax
         if u_ref.shape[0] == 1 and self.action_dim < 8:
             one_unused = unused is not None and bool(unused[0])
-            return self._solve_one(u_ref, a, b, start, one_unused, relax is None or bool(relax[0]))
+            one_relax = relax is None or (relax is not False and bool(relax[0]))
+            return self._solve_one(u_ref, a, b, start, one_unused, one_relax)
         # Exact shortcut: if clip(u_ref) meets the constraint it is the optimum (zero multiplier).
         u = np.minimum(np.maximum(u_ref, self.low), self.high)
         at_clip = (a * u).sum(axis=1)
@@ -383,7 +385,7 @@ class BarrierQP:
         u: np.ndarray,
         status: np.ndarray,
         solver: np.ndarray,
-        relax: np.ndarray | None,
+        relax: np.ndarray | bool | None,
     ) -> int:
         """Answer the envs ``active`` (int indices) whose ``clip(u_ref)`` violates the constraint, in place in
         ``u (N, m)``, ``status (N,)`` and ``solver (N,)``: the half-space projection where it lies in the box,
@@ -425,7 +427,7 @@ class BarrierQP:
         if not feasible.all():
             status[active[~feasible]] = _RELAXED
             if relax is not None:
-                unrelaxed = ~feasible & ~relax[active]
+                unrelaxed = ~feasible if relax is False else ~feasible & ~relax[active]
                 solver[active[unrelaxed]] = _NOT_NEEDED
                 keep = ~unrelaxed
                 active, r, a_n, b_n, feasible = active[keep], r[keep], a_n[keep], b_n[keep], feasible[keep]

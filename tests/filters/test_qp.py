@@ -386,3 +386,8 @@ def test_answers_the_caller_will_not_apply_are_not_computed(monkeypatch, n_envs)
         for field in ("u", "status", "residual_after", "solver"):
             np.testing.assert_array_equal(getattr(result, field)[i], getattr(alone[i], field)[0])
     np.testing.assert_array_equal(result.residual_before, np.concatenate([s.residual_before for s in alone]))
+    none_relaxed = qp.solve(u_ref[sl], a[sl], b[sl], relax=False)  # one bool for every env
+    as_mask = qp.solve(u_ref[sl], a[sl], b[sl], relax=np.zeros(n_envs, dtype=bool))
+    for field in ("u", "status", "solver"):
+        np.testing.assert_array_equal(getattr(none_relaxed, field), getattr(as_mask, field))
+    assert (none_relaxed.solver[none_relaxed.status == FilterStatus.RELAXED] == QPSolver.NOT_NEEDED).all()
