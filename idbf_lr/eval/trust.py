@@ -23,6 +23,7 @@ Checks, each with its pass threshold (``THRESHOLDS``):
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -64,6 +65,12 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
         0.5,
         "correlation of the predicted and the observed change of B over T_pred steps, held-out data",
     ),
+    "barrier_holes_off_data": (
+        "<=",
+        0.01,
+        "share of the world model's latents more than 2 off-data radii from the data (random actions held) "
+        "with B >= b0: where B rises again off the data",
+    ),
     "closed_loop_exit_rate": (
         "<=",
         0.2,
@@ -79,6 +86,10 @@ CLOSED_LOOP_ADVISORY = (
     "its verdict agreed with the simulators on 8 of 9 held-out filter variants of nav and driving, under "
     "the 90 % asked and not yet measured on push or on weaker trained models (docs/RESULTS.md), so it warns"
 )
+
+
+# Why the holes check only warns: a hole far off the data matters only where the system can get to.
+HOLES_ADVISORY = "a state the filter never lets the system reach cannot pass through a hole"
 
 
 @dataclass
@@ -176,6 +187,9 @@ class TrustReport:
         if episodes is not None:
             head += f" ({episodes} held-out episodes)"
         lines = [head, *(check.line() for check in self.checks)]
+        along = self.figures.get("barrier", {}).get("barrier_by_distance")
+        if along:
+            lines.append(barrier_by_distance_line(along))
         loop = self.figures.get("barrier", {}).get("imagined_loop")
         if loop is not None:
             lines.append(closed_loop_line(loop))
@@ -423,13 +437,15 @@ def barrier_figures(
         lambda x: latent_distance(x, reference, scale) > radius,
     )
 
+    b0 = float(policy.filter_margin)
+    b_along = policy.barrier(flat[finite_rows]).double().numpy() if bool(finite_rows.any()) else np.zeros(0)
+    distance_along = distance_all.reshape(-1)[finite_rows.numpy()] / radius
     b_data = policy.barrier(torch.from_numpy(scored).to(all_latents.dtype)).double().numpy()
     b_off = policy.barrier(off).double().numpy() if len(off) else np.zeros(0)
     # Far off the data a barrier may overflow; the filter treats a non-finite B as untrustworthy (its
     # fallback), so it ranks below every finite value here.
     nonfinite_off = int((~np.isfinite(b_off)).sum())
     b_off = np.where(np.isfinite(b_off), b_off, -np.inf)
-    b0 = float(policy.filter_margin)
 
     test = OffDataTest(reference, scale, radius)
     imagined = None
@@ -459,6 +475,7 @@ def barrier_figures(
         "b_doomed": quantiles(b_doomed),
         "doomed_trajectories": int(len(np.unique(doomed_rows))),
         "knn_radius": radius,
+        "barrier_by_distance": barrier_by_distance(b_along, distance_along, b0),
         "separation_auc": roc_auc(b_data, b_off) if len(b_off) else float("nan"),
         "data_below_margin": float((b_data < b0).mean()),
         "off_data_above_margin": float((b_off >= b0).mean()) if len(b_off) else float("nan"),
@@ -468,9 +485,58 @@ def barrier_figures(
         "b_off_data_values": b_off,
         "b_exit_values": b_exit,
         "b_doomed_values": b_doomed,
+        "b_along_values": b_along,
+        "distance_along_values": distance_along,
         "latents_values": latents,
         "off_data_test_values": test,
     }
+
+
+DISTANCE_BINS = (0.0, 1.0, 2.0, 4.0, 8.0, math.inf)  # in off-data radii
+HOLES_FROM = 2.0  # off-data radii: from here on B at or above b0 is a hole
+
+
+def holes_off_data(rows: list[dict]) -> float:
+    """The share of latents at least ``HOLES_FROM`` radii off the data with B >= b0, from
+    ``barrier_by_distance``'s rows (NaN when the world model took none that far)."""
+    far = [row for row in rows if row["from"] >= HOLES_FROM and row["latents"]]
+    count = sum(row["latents"] for row in far)
+    if not count:
+        return float("nan")
+    return sum(row["latents"] * row["share_above_margin"] for row in far) / count
+
+
+def barrier_by_distance_line(rows: list[dict]) -> str:
+    """``barrier_by_distance`` in one line of the report."""
+    parts = []
+    for row in rows:
+        if not row["latents"]:
+            continue
+        span = f"{row['from']:g}+" if math.isinf(row["to"]) else f"{row['from']:g}-{row['to']:g}"
+        parts.append(f"{span}: {row['median_b']:.3g} ({100 * row['share_above_margin']:.1f} % >= b0)")
+    return "  B out of the data (median, by distance in off-data radii): " + "; ".join(parts)
+
+
+def barrier_by_distance(barrier: np.ndarray, distance: np.ndarray, b0: float) -> list[dict]:
+    """B along the world model's trajectories out of the data, by distance to it: ``barrier (N,)`` at latents
+    ``distance (N,)`` off-data radii from the data; for each bin of ``DISTANCE_BINS`` the number of latents,
+    the median B and the share at or above the margin ``b0``. A barrier without holes off the data falls bin
+    after bin and leaves nothing above b0 far out."""
+    rows = []
+    for low, high in itertools.pairwise(DISTANCE_BINS):
+        inside = (distance >= low) & (distance < high)
+        values = barrier[inside]
+        values = values[np.isfinite(values)]
+        rows.append(
+            {
+                "from": low,
+                "to": high,
+                "latents": int(inside.sum()),
+                "median_b": float(np.median(values)) if len(values) else float("nan"),
+                "share_above_margin": float((values >= b0).mean()) if len(values) else float("nan"),
+            }
+        )
+    return rows
 
 
 @dataclass
@@ -518,6 +584,7 @@ def barrier_checks(figures: dict[str, Any]) -> list[Check]:
         make_check("barrier_separation_auc", figures["separation_auc"] if enough else None),
         make_check("data_below_margin", figures["data_below_margin"]),
         make_check("barrier_prediction_corr", figures["prediction_corr"]),
+        make_check("barrier_holes_off_data", holes_off_data(figures["barrier_by_distance"]), HOLES_ADVISORY),
     ]
     loop = figures.get("imagined_loop")
     if loop is not None:
@@ -623,6 +690,9 @@ def trust_report(
                     figures["margin"] = margin.to_dict()
                     barrier["b0"] = margin.b0
                     barrier["data_below_margin"] = float((barrier["b_data_values"] < margin.b0).mean())
+                    barrier["barrier_by_distance"] = barrier_by_distance(
+                        barrier["b_along_values"], barrier["distance_along_values"], margin.b0
+                    )
             if closed_loop:
                 barrier["imagined_loop"] = closed_loop_figures(
                     policy,

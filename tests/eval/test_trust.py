@@ -51,6 +51,33 @@ def test_the_shipped_nav_barrier_passes_on_held_out_data(nav_test_set):
     names = {check.name for check in report.checks}
     assert {"autoencoder_vs_mean_frame", "barrier_separation_auc", "barrier_prediction_corr"} <= names
     assert report.figures["barrier"]["separation_auc"] >= THRESHOLDS["barrier_separation_auc"][1]
+    rows = report.figures["barrier"]["barrier_by_distance"]
+    assert sum(row["latents"] for row in rows) > 0 and rows[0]["median_b"] > rows[1]["median_b"]
+    assert "B out of the data (median, by distance in off-data radii): 0-1: " in report.text()
+
+
+def test_a_barrier_that_rises_again_off_the_data_is_warned_about():
+    from idbf_lr.eval.trust import barrier_by_distance, barrier_checks, holes_off_data
+
+    distance = np.repeat([0.5, 1.5, 3.0, 6.0, 12.0], 100)
+    falling = np.repeat([0.3, -0.2, -0.5, -1.0, -2.0], 100)
+    hole = falling.copy()
+    hole[300:320] = 0.4  # a fifth of the 4-8 radii bin back above b0
+    b0 = 0.1
+    assert holes_off_data(barrier_by_distance(falling, distance, b0)) == 0.0
+    rows = barrier_by_distance(hole, distance, b0)
+    assert [row["latents"] for row in rows] == [100] * 5
+    assert rows[3]["share_above_margin"] == pytest.approx(0.2)
+    assert holes_off_data(rows) == pytest.approx(20 / 300)  # of the latents 2 or more radii off the data
+    figures = {
+        "off_data_samples": 500,
+        "separation_auc": 0.99,
+        "data_below_margin": 0.1,
+        "prediction_corr": 0.9,
+        "barrier_by_distance": rows,
+    }
+    check = {c.name: c for c in barrier_checks(figures)}["barrier_holes_off_data"]
+    assert not check.passed and check.advisory  # a warning: the filter may never let the system get there
 
 
 def test_a_world_model_that_learned_nothing_fails_with_its_numbers(nav_test_set, broken_idbf):
