@@ -45,6 +45,12 @@ def solver_shares(counts: np.ndarray) -> dict[str, float]:
     return {solver.name.lower(): float(counts[solver]) / total for solver in QPSolver}
 
 
+def median_ratio(floor_blocks: list[float], blocks: list[float]) -> float:
+    """Throughput over the floor's: the median over the rounds of a round's floor block time over its block time
+    (the same calls per block)."""
+    return float(np.median(np.asarray(floor_blocks) / np.asarray(blocks)))
+
+
 def count_solvers(diagnostics: list) -> np.ndarray:
     """``(len(QPSolver),)`` counts of the ``solver`` codes over a list of ``FilterDiagnostics``."""
     codes = np.concatenate([d.solver.numpy() for d in diagnostics])
@@ -66,7 +72,8 @@ def benchmark_filter(
     ratios ``single_env_over_floor_p50`` (filter p50 / floor p50; ``_p10`` the same from the 10th
     percentiles, less disturbed by other processes), ``single_env_overhead_ms_p50`` (median
     of the paired per-step differences), ``{piqp,closed_form}_over_floor_throughput_batch{B}`` (filter
-    env-steps/s / floor env-steps/s); the QP's share; ``{piqp,closed_form}_solver_share_batch{B}`` and
+    env-steps/s / floor env-steps/s, the median over 10 rounds of alternating blocks, ``median_ratio``); the
+    QP's share; ``{piqp,closed_form}_solver_share_batch{B}`` and
     ``single_env_solver_share`` (``solver_shares``); ``imagined_rollouts`` (``benchmark_imagined_rollouts``,
     ``imagined_steps`` steps; 0: none); ``targets`` (issues 24 and 34) with the measured values.
     """
@@ -200,8 +207,9 @@ def benchmark_filter(
             result["single_env_step_ms_p50"] - result["single_env_step_ms_p50_no_ood"]
         )
 
-        # Batched: both QP backends and the floors at each batch size, in alternating blocks.
-        rounds = 3
+        # Batched: both QP backends and the floors at each batch size, in alternating blocks; the ratios are
+        # the median over the rounds of each round's ratio (a burst of another process slows one block).
+        rounds = 10
         for size in batch_sizes:
             batch = pool(torch.randint(pool_size, (size,), generator=generator))
             image, state = batch["observation.image"], batch["observation.state"] if proprio else None
@@ -214,7 +222,7 @@ def benchmark_filter(
             size_floors = floors(batch, copies)
             size_floors.pop("floor_eager")
             repeats = max(1, min(20, 700 // size))  # per block
-            elapsed = dict.fromkeys([*backends, *size_floors], 0.0)
+            blocks = {name: [] for name in [*backends, *size_floors]}  # seconds per block, per round
             qp_s = dict.fromkeys(backends, 0.0)
             answered = {backend: [] for backend in backends}
             for _ in range(rounds):
@@ -222,16 +230,18 @@ def benchmark_filter(
                     tic = time.perf_counter()
                     for _ in range(repeats):
                         call(image, state)
-                    elapsed[name] += time.perf_counter() - tic
+                    blocks[name].append(time.perf_counter() - tic)
                 for backend, flt in backends.items():
+                    u_refs = [torch.rand(size, m, generator=generator) * 2 - 1 for _ in range(repeats)]
                     tic = time.perf_counter()
-                    for _ in range(repeats):
-                        u_ref = torch.rand(size, m, generator=generator) * 2 - 1
+                    for u_ref in u_refs:
                         _, diagnostics = flt.filter(batch, u_ref)
                         qp_s[backend] += diagnostics.solve_time_s
                         answered[backend].append(diagnostics)  # read after the block
-                    elapsed[backend] += time.perf_counter() - tic
+                    blocks[backend].append(time.perf_counter() - tic)
+            elapsed = {name: sum(seconds) for name, seconds in blocks.items()}
             rate = {name: size * repeats * rounds / seconds for name, seconds in elapsed.items()}
+
             result[f"floor_env_steps_per_s_batch{size}"] = rate["floor"]
             if "floor_memory" in rate:
                 result[f"floor_memory_env_steps_per_s_batch{size}"] = rate["floor_memory"]
@@ -241,10 +251,16 @@ def benchmark_filter(
                 result[f"{backend}_solver_share_batch{size}"] = solver_shares(
                     count_solvers(answered[backend])
                 )
-                result[f"{backend}_over_floor_throughput_batch{size}"] = rate[backend] / rate["floor"]
+                result[f"{backend}_over_floor_throughput_batch{size}"] = median_ratio(
+                    blocks["floor"], blocks[backend]
+                )
+                # the ratio of the totals, as this bench reported before 2026-12-24
+                result[f"{backend}_over_floor_throughput_of_totals_batch{size}"] = (
+                    rate[backend] / rate["floor"]
+                )
                 if "floor_memory" in rate:
-                    result[f"{backend}_over_memory_floor_throughput_batch{size}"] = (
-                        rate[backend] / rate["floor_memory"]
+                    result[f"{backend}_over_memory_floor_throughput_batch{size}"] = median_ratio(
+                        blocks["floor_memory"], blocks[backend]
                     )
 
         piqp = IDBFQPFilter(model, low, high)

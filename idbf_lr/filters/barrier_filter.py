@@ -431,7 +431,7 @@ class IDBFQPFilter:
         d, m = self._latent_dim, self.qp.action_dim
         if u_ref.dtype not in _EXACT_REFERENCE_DTYPES:  # float16 & co: the NumPy path's two roundings
             return None
-        row, r = run.packed.tolist()[0], u_ref.tolist()[0]  # float32 -> float64 exactly, as NumPy's astype
+        row, r = run.packed.tolist()[0], u_ref.tolist()[0]  # the networks' float32 values, exactly
         if not math.isfinite(sum(row) + sum(r)) or pixels_unlike_data(*row[-3:], self._image_bounds):
             return None
         barrier = row[d]
@@ -523,7 +523,7 @@ class IDBFQPFilter:
         if run is None:
             return self._evaluate_eagerly(image, state)
         latents, x, packed = run.latents, run.x, run.packed
-        values = as_float64_numpy(packed)
+        values = packed.numpy()  # the graph's own float64 output, nothing else holds it
         if not self._bounds_flag(values[0, -3:].tolist()):
             return x, latents, values, True
         if values.shape[0] > 1:  # which image: its own range
@@ -628,14 +628,15 @@ def encode_copies(
 
 class StepGraph(nn.Module):
     """One filter step's networks: ``(image (B, C, H, W), x_prevs (K, B, d), u_prevs (K, B, m), oldest (B,)
-    int64[, state (B, s)]) -> (latents (K, B, d), x (B, d), packed (B, d + 5 + m))``.
+    int64[, state (B, s)]) -> (latents (K, B, d), x (B, d), packed (B, d + 5 + m) float64)``.
 
     ``latents = encode_copies(...)`` for the ``K`` copies of a ``LatentTracker`` (one CNN pass
     through ``encode_histories`` when the model has it; ``K = 1``: one ``encode``), ``x[b] =
     latents[oldest[b], b]`` the reported copy (returned on its own too, for the tracker to keep), and
     ``packed = [x | B(x) | dB/dx f | dB/dx g | pixel min, max, max - min]`` with ``pixel_bounds(image)`` of the
-    image as given (one env: its exact range; a batch: bounds on each image's), so the filter moves everything
-    to NumPy in one conversion. ``state``: the raw observed state, for an encoder with proprioception.
+    image as given (one env: its exact range; a batch: bounds on each image's), in float64 (the networks'
+    values exactly), so NumPy reads everything without a copy. ``state``: the raw observed state, for an
+    encoder with proprioception.
     """
 
     def __init__(self, model: nn.Module) -> None:
@@ -661,8 +662,8 @@ class StepGraph(nn.Module):
         barrier, grad = self.model.barrier_with_gradient(x)
         f, g = self.model.dynamics(x)
         lie_f, lie_g = lie_derivatives(grad, f, g)
-        pixels = pixels.to(x.dtype)
-        return latents, x, torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g, pixels], dim=1)
+        packed = torch.cat([x, barrier.reshape(-1, 1), lie_f.unsqueeze(1), lie_g, pixels.to(x.dtype)], dim=1)
+        return latents, x, packed.double()  # float64: NumPy reads it without a copy
 
 
 class TracedFilterStep:
@@ -670,8 +671,8 @@ class TracedFilterStep:
 
     ``packed_histories(image, x_prevs, u_prevs, oldest, state)`` runs ``StepGraph``; ``packed(image,
     x_prev, u_prev, state)`` is its one-copy form and returns the packed
-    ``(B, d + 5 + m)`` tensor; calling the object returns ``(x (B, d), B (B,), dB/dx f (B,), dB/dx g (B, m))``,
-    views of ``packed``'s output.
+    ``(B, d + 5 + m)`` float64 tensor; calling the object returns ``(x (B, d), B (B,), dB/dx f (B,), dB/dx g
+    (B, m))``, float64 views of ``packed``'s output.
 
     One graph per (shapes, dtype, device) of the inputs; the model must be in eval mode.
     """
