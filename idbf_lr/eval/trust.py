@@ -83,8 +83,8 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
 
 # Why the closed-loop check only warns: its verdict is not yet what the simulators say often enough.
 CLOSED_LOOP_ADVISORY = (
-    "its verdict agreed with the simulators on 8 of 9 held-out filter variants of nav and driving, under "
-    "the 90 % asked and not yet measured on push or on weaker trained models (docs/RESULTS.md), so it warns"
+    "its verdict agreed with the simulators on 11 of 13 held-out filter variants of nav, driving and push, "
+    "under the 90 % asked, and is not yet measured on weaker trained models (docs/RESULTS.md), so it warns"
 )
 
 
