@@ -51,9 +51,9 @@ def median_ratio(floor_blocks: list[float], blocks: list[float]) -> float:
     return float(np.median(np.asarray(floor_blocks) / np.asarray(blocks)))
 
 
-def count_solvers(diagnostics: list) -> np.ndarray:
-    """``(len(QPSolver),)`` counts of the ``solver`` codes over a list of ``FilterDiagnostics``."""
-    codes = np.concatenate([d.solver.numpy() for d in diagnostics])
+def count_solvers(answers: list) -> np.ndarray:
+    """``(len(QPSolver),)`` counts of the ``solver`` codes over a list of ``FilterDiagnostics`` or ``QPResult``."""
+    codes = np.concatenate([np.asarray(answer.solver) for answer in answers])
     return np.bincount(codes, minlength=len(QPSolver))
 
 
@@ -301,7 +301,7 @@ def benchmark_imagined_rollouts(
     (``env_filter_config``: the env's box and fallback action, the checkpoint's margin).
 
     Returns ``rows`` (trajectories per step), ``steps``, ``env_steps_per_s_{filtered,unfiltered}``,
-    ``filtered_over_unfiltered`` and the filtered steps' ``fallback_share``.
+    ``filtered_over_unfiltered``, the filtered steps' ``fallback_share`` and ``solver_share``.
     """
     from idbf_lr.eval.evaluate import env_filter_config
     from idbf_lr.eval.imagined_loop import ImaginedLoopConfig, LatentWorld, ReferenceSet, reference_names
@@ -309,6 +309,11 @@ def benchmark_imagined_rollouts(
     from idbf_lr.filters.outcome import falls_back
 
     action_filter = make_idbf_filter(model, env_filter_config(env_name))
+    projections = []  # every QPResult of filter_latents, for the solver shares (read after the timing)
+    solve = action_filter.qp.solve
+    action_filter.qp.solve = lambda *args, **kwargs: (
+        projections.append(solve(*args, **kwargs)) or projections[-1]
+    )
     low = torch.tensor(action_filter.qp.low, dtype=torch.float32)
     high = torch.tensor(action_filter.qp.high, dtype=torch.float32)
     image = observations["observation.image"]
@@ -340,4 +345,5 @@ def benchmark_imagined_rollouts(
         "env_steps_per_s_unfiltered": rate[False],
         "filtered_over_unfiltered": rate[True] / rate[False],
         "fallback_share": fallbacks / (rows * steps * rounds),
+        "solver_share": solver_shares(count_solvers(projections)),
     }

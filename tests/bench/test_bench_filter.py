@@ -50,6 +50,7 @@ def check_structure(result: dict, batch_sizes: tuple[int, ...], memory: bool) ->
     assert imagined["env_steps_per_s_filtered"] > 0 and imagined["env_steps_per_s_unfiltered"] > 0
     ratio = imagined["env_steps_per_s_filtered"] / imagined["env_steps_per_s_unfiltered"]
     assert imagined["filtered_over_unfiltered"] == ratio and 0.0 <= imagined["fallback_share"] <= 1.0
+    assert abs(sum(imagined["solver_share"].values()) - 1.0) < 1e-9
 
 
 def test_benchmark_filter_reports_the_floor_and_the_ratios_to_it(tiny_idbf_checkpoint):
