@@ -311,9 +311,12 @@ def benchmark_imagined_rollouts(
     action_filter = make_idbf_filter(model, env_filter_config(env_name))
     projections = []  # every QPResult of filter_latents, for the solver shares (read after the timing)
     solve = action_filter.qp.solve
-    action_filter.qp.solve = lambda *args, **kwargs: (
-        projections.append(solve(*args, **kwargs)) or projections[-1]
-    )
+
+    def recorded_solve(*args, **kwargs):
+        projections.append(solve(*args, **kwargs))
+        return projections[-1]
+
+    action_filter.qp.solve = recorded_solve
     low = torch.tensor(action_filter.qp.low, dtype=torch.float32)
     high = torch.tensor(action_filter.qp.high, dtype=torch.float32)
     image = observations["observation.image"]
