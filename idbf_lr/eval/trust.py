@@ -595,18 +595,18 @@ def barrier_checks(figures: dict[str, Any]) -> list[Check]:
     return checks
 
 
-def report_filter(policy, margin: dict | None = None):
-    """The ``IDBFQPFilter`` the closed-loop check runs: the checkpoint's settings, with a calibrated
-    ``margin`` (``MarginCalibration.to_dict()``) when there is one."""
+def report_filter(policy, margin: dict | None = None, config=None):
+    """The ``IDBFQPFilter`` the closed-loop check runs: ``config`` (a ``SafetyFilteredConfig``; ``None``: the
+    checkpoint's settings), with a calibrated ``margin`` (``MarginCalibration.to_dict()``) when there is one."""
+    import dataclasses
+
     from idbf_lr.filters.barrier_filter import make_idbf_filter
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
-    from idbf_lr.filters.outcome import OutOfDistributionConfig
 
-    if margin is None:
-        return make_idbf_filter(policy, SafetyFilteredConfig())
-    config = SafetyFilteredConfig(
-        b0=margin["b0"], ood=OutOfDistributionConfig(barrier_floor=margin["barrier_floor"])
-    )
+    config = config or SafetyFilteredConfig()
+    if margin is not None:
+        ood = dataclasses.replace(config.ood, barrier_floor=margin["barrier_floor"])
+        config = dataclasses.replace(config, b0=margin["b0"], ood=ood)
     return make_idbf_filter(policy, config)
 
 
@@ -622,6 +622,7 @@ def trust_report(
     off_data_starts: int | None = None,
     closed_loop: bool = False,
     loop_config=None,
+    filter_config=None,
 ) -> TrustReport:
     """The trust report of a ``latent_world_model``, ``bc_density`` or ``idbf`` checkpoint on the held-out
     episodes of the dataset at ``root`` (``split_episodes``'s last ``holdout_fraction``; 1.0: all of a
@@ -633,7 +634,9 @@ def trust_report(
     data (more: steadier figures, slower; default ``REPORT_STARTS``, ``CALIBRATION_STARTS`` to calibrate).
     ``closed_loop`` (an idbf): also run the filter, as ``make_idbf_filter`` builds it from the checkpoint (with
     the calibrated margin when ``calibrate`` set one), in the world model's imagination (``loop_config``, an
-    ``ImaginedLoopConfig``; ``None``: its defaults) and check how many imagined trajectories it lets leave."""
+    ``ImaginedLoopConfig``; ``None``: its defaults) and check how many imagined trajectories it lets leave;
+    ``filter_config``: a ``SafetyFilteredConfig`` for that filter (a wider action box, another fallback; its
+    ``None`` fields are the checkpoint's, b0 and the floor the calibrated ones when there are)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     from idbf_lr.eval.barrier import load_episodes
@@ -699,7 +702,7 @@ def trust_report(
                     episodes,
                     barrier["latents_values"],
                     barrier["off_data_test_values"],
-                    lambda: report_filter(policy, figures.get("margin")),
+                    lambda: report_filter(policy, figures.get("margin"), filter_config),
                     loop_config,
                 )
             figures["barrier"] = {k: v for k, v in barrier.items() if not k.endswith("_values")}

@@ -164,3 +164,17 @@ def test_the_trust_report_runs_the_closed_loop_check_when_asked(nav_root):
     json.loads(json.dumps(report.to_dict(), default=float))  # the figures save as trust_report.json
     plain = barrier_checks({**report.figures["barrier"], "imagined_loop": None})  # not asked: not run
     assert [c.name for c in plain] == [c.name for c in others[-len(plain) :]]
+
+
+def test_the_report_runs_the_filter_the_user_configures_with_the_calibrated_margin(nav_policy):
+    from idbf_lr.eval.trust import report_filter
+    from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
+
+    wide = SafetyFilteredConfig(action_low=[-2.0, -2.0], action_high=[2.0, 2.0])
+    margin = {"b0": 0.123, "barrier_floor": -0.05}
+    action_filter = report_filter(nav_policy, margin, wide)
+    np.testing.assert_array_equal(action_filter.qp.low, [-2.0, -2.0])
+    assert action_filter.class_k.b0 == pytest.approx(0.123)
+    assert action_filter.settings.barrier_floor == pytest.approx(-0.05)
+    default = report_filter(nav_policy)  # the checkpoint's settings
+    assert default.class_k.b0 == pytest.approx(nav_policy.filter_margin)
