@@ -91,6 +91,7 @@ def test_every_flag_of_every_command_has_help_text():
         (["wrap", "--base", "b", "--idbf", "i", "--output-dir", "o"], "policy_path", "b", "--base"),
         (["push-policy", "--path", "p", "--repo-id", "me/p"], "policy_path", "p", "--path"),
         (["viz", "--policy", "c"], "idbf", "c", "--policy"),
+        (["bench", "filter", "--policy", "c"], "idbf", "c", "--policy"),
         (
             ["train", "--policy.type", "idbf", "--root", "d", "--hold-out"],
             "holdout_fraction",
@@ -138,6 +139,10 @@ def test_the_deprecation_warning_a_user_sees_is_one_line():
         (["train", "--policy.type", "idbf", "--root", "d", "--no-check", "--test-root", "t"], "--test-root has no effect with --no-check"),
         (["train", "--root", "d"], "the following argument is required: --policy.type"),
         (["wrap", "--idbf", "i", "--output-dir", "o"], "the following argument is required: --policy.path"),
+        (["bench", "train", "--idbf", "i"], "--idbf has no effect with bench cli / collect / train"),
+        (["bench", "filter", "--root", "d"], "--root has no effect with bench cli / collect / filter"),
+        (["bench", "filter", "--workers", "4"], "--workers has no effect with bench cli / filter / train"),
+        (["check", "--policy.path", "c", "--root", "d", "--closed-loop-starts", "8"], "--closed-loop-starts has no effect"),
     ],
 )  # fmt: skip
 def test_a_flag_the_mode_ignores_or_a_missing_one_is_a_one_line_usage_error(argv, message, capsys):

@@ -11,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 
+from idbf_lr.cli.options import ModeRule, deprecated_alias, mode_rules
+
 
 def _cmd_bench(args: argparse.Namespace) -> None:
     all_envs = args.all_envs
@@ -24,11 +26,12 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         print(json.dumps(results, indent=2))
     elif args.what == "train":
         from idbf_lr.bench.train import benchmark_recipes
+        from idbf_lr.data.collect import dataset_repo_id
 
         env = args.envs[0] if args.envs and len(args.envs) == 1 else "nav"
-        repo_id = args.repo_id or f"local/idbf_{env}"
         if not args.root or not (Path(args.root) / "meta" / "info.json").is_file():
             raise FileNotFoundError(f"bench train needs --root with a LeRobot dataset (got {args.root})")
+        repo_id = args.repo_id or dataset_repo_id(args.root)
         with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
             results = benchmark_recipes(env, repo_id, args.root, args.steps)
         print(json.dumps(results, indent=2))
@@ -42,17 +45,17 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
         if args.envs is not None:
             envs = args.envs
-        elif args.policy:
+        elif args.idbf:
             envs = ["nav"]
         else:  # every env with a shipped idbf checkpoint
             envs = [
                 env for env in args.all_envs if (SHIPPED_POLICIES / env / "idbf" / "config.json").exists()
             ]
-        if args.policy and len(envs) != 1:
-            raise ValueError(f"bench filter --policy times one checkpoint: give one --envs (got {envs})")
+        if args.idbf and len(envs) != 1:
+            raise ValueError(f"bench filter --idbf times one checkpoint: give one --envs (got {envs})")
         results = []
         for env in envs:
-            path = args.policy or shipped_checkpoint(env, "idbf")
+            path = args.idbf or shipped_checkpoint(env, "idbf")
             with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout stays pure JSON
                 results.append(benchmark_filter(str(path), env, steps=args.steps))
         print(json.dumps(results, indent=2))
@@ -63,8 +66,11 @@ def add_bench(sub, envs: list[str]) -> None:
     bench = sub.add_parser("bench", help="measure throughput against a baseline in the same run")
     bench.add_argument("what", choices=["cli", "collect", "filter", "train"], help="what to time")
     bench.add_argument("--root", help="train bench: dataset folder")
-    bench.add_argument("--repo-id", help="train bench: dataset repo id")
-    bench.add_argument("--policy", help="filter bench: idbf checkpoint (default: the shipped one)")
+    bench.add_argument(
+        "--repo-id", help="train bench: dataset repo id (default: the one the dataset records)"
+    )
+    bench.add_argument("--idbf", help="filter bench: idbf checkpoint (default: the shipped one)")
+    deprecated_alias(bench, "--policy", "--idbf", "idbf")
     bench.add_argument(
         "--steps", type=int, default=300, help="filter bench: single-env steps to time (each variant)"
     )
@@ -72,12 +78,22 @@ def add_bench(sub, envs: list[str]) -> None:
         "--envs",
         nargs="+",
         choices=envs,
-        help="envs to time (default: all; filter: every env with a shipped idbf, nav with --policy)",
+        help="envs to time (default: all; filter: every env with a shipped idbf, nav with --idbf)",
     )
     bench.add_argument("--episodes", type=int, default=20, help="collect bench: episodes per run")
     bench.add_argument("--episode-length", type=int, default=100, help="collect bench: steps per episode")
     bench.add_argument(
         "--workers", type=int, default=2, help="also measure collection with this many workers"
+    )
+    mode_rules(
+        bench,
+        ModeRule(lambda a: a.what != "filter", "bench cli / collect / train", ("--idbf",)),
+        ModeRule(lambda a: a.what != "train", "bench cli / collect / filter", ("--root", "--repo-id")),
+        ModeRule(
+            lambda a: a.what != "collect",
+            "bench cli / filter / train",
+            ("--episodes", "--episode-length", "--workers"),
+        ),
     )
     bench.set_defaults(func=_cmd_bench, all_envs=list(envs))
 

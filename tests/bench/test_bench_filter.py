@@ -95,6 +95,6 @@ def test_bench_filter_without_envs_times_every_shipped_env(monkeypatch, capsys):
     args.func(args)
     assert timed == ["driving", "nav"]
     assert capsys.readouterr().out.count("{}") == 2
-    args = build_parser().parse_args(["bench", "filter", "--policy", "p", "--envs", "nav", "driving"])
+    args = build_parser().parse_args(["bench", "filter", "--idbf", "p", "--envs", "nav", "driving"])
     with pytest.raises(ValueError, match="one --envs"):
         args.func(args)
