@@ -42,10 +42,12 @@ ALLOWED: dict[str, set[str]] = {
     "idbf_lr.wrap": {"idbf_lr.envs", "idbf_lr.filters", "idbf_lr.policies"},
     "idbf_lr.publish": {"idbf_lr.filters", "idbf_lr.policies"},
     "idbf_lr.demo": {"idbf_lr.envs", "idbf_lr.eval", "idbf_lr.policies", "idbf_lr.viz"},
+    # bench -> eval: the filter bench times the trust report's imagined closed loop as the report runs it.
     "idbf_lr.bench": {
         "idbf_lr.certificate",
         "idbf_lr.data",
         "idbf_lr.envs",
+        "idbf_lr.eval",
         "idbf_lr.filters",
         "idbf_lr.policies",
         "idbf_lr.recipes",
