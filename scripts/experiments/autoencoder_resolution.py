@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from idbf_lr import images_to_tensor, make_sim_env
+from idbf_lr.envs.spec import images_to_tensor, make_sim_env
 from idbf_lr.policies.networks import ConvImageDecoder, SpatialSoftmaxImageEncoder, mlp
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -15,10 +15,11 @@ import argparse
 
 import numpy as np
 
-from idbf_lr import EvaluationConfig, FilterStatus, run_rollouts
+from idbf_lr import EvaluationConfig, FilterStatus
 from idbf_lr.envs.ego_driving import CorridorGeometry
 from idbf_lr.eval.driving_progress import corridor_coordinates
 from idbf_lr.eval.evaluate import build_methods, env_filter_config, reference_policy
+from idbf_lr.eval.rollout import run_rollouts
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--idbf", default="policies/driving/idbf")

@@ -13,9 +13,11 @@ import argparse
 import numpy as np
 import torch
 
-from idbf_lr import EvaluationConfig, FilterStatus, get_env_spec, run_rollouts
+from idbf_lr import EvaluationConfig, FilterStatus
+from idbf_lr.envs.spec import get_env_spec
 from idbf_lr.eval.driving_progress import driving_progress
 from idbf_lr.eval.evaluate import build_methods, env_filter_config, reference_policy
+from idbf_lr.eval.rollout import run_rollouts
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--idbf", default="policies/driving/idbf")

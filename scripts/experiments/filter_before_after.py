@@ -18,10 +18,11 @@ import numpy as np
 import torch
 
 import idbf_lr
-from idbf_lr import IDBFQPFilter, load_policy
+from idbf_lr import load_policy
 from idbf_lr.data.demonstrators import images_to_tensor, make_demonstrator, safe_observation_batch
 from idbf_lr.envs.spec import get_env_spec
 from idbf_lr.filters.bare_networks import floor_call
+from idbf_lr.filters.barrier_filter import IDBFQPFilter
 
 warnings.simplefilter("ignore")
 torch.set_num_threads(1)

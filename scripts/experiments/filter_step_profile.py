@@ -27,9 +27,10 @@ import warnings
 import numpy as np
 import torch
 
-from idbf_lr import IDBFQPFilter, StepGraph, TracedFilterStep, load_policy
+from idbf_lr import load_policy
 from idbf_lr.data.demonstrators import safe_observation_batch
 from idbf_lr.filters.bare_networks import floor_call
+from idbf_lr.filters.barrier_filter import IDBFQPFilter, StepGraph, TracedFilterStep
 from idbf_lr.filters.conversions import as_float64_numpy, tensor_of_floats
 from idbf_lr.filters.outcome import (
     OneEnvDiagnostics,
@@ -156,7 +157,7 @@ pieces = {
         tensor_of_floats([u_row], torch.float32, torch.device("cpu")),
         flt.latent.commit_floats(latents, x_step, [u_row]),
     ),
-    "OneEnvDiagnostics": lambda i: OneEnvDiagnostics(row, u_row, 0.0, 0, 0.0, 0.0, b_row, 0.0, 0.0, 0.0),
+    "OneEnvDiagnostics": lambda i: OneEnvDiagnostics(row, u_row, 0.0, 0, 0.0, 0.0, b_row, 0.0, 0.0, 0.0, 0),
 }
 p50 = interleaved_p50_ms(pieces)
 p50["the rest (whole step - graph - the pieces)"] = p50["whole filter step"] - sum(

@@ -12,7 +12,7 @@ import psutil
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from idbf_lr import FrameCachedDataset
+from idbf_lr.data.frame_cache import FrameCachedDataset
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--root", required=True)

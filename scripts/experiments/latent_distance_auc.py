@@ -15,7 +15,10 @@ import argparse
 import numpy as np
 import torch
 
-from idbf_lr import get_judge, load_episodes, load_policy, roc_auc, split_episodes
+from idbf_lr import load_policy
+from idbf_lr.envs.judge import get_judge
+from idbf_lr.eval.barrier import load_episodes, roc_auc
+from idbf_lr.splits import split_episodes
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--policy", required=True, help="idbf checkpoint")

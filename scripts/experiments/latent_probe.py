@@ -17,7 +17,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import torch
 
-from idbf_lr import get_judge, load_policy, roc_auc
+from idbf_lr import load_policy
+from idbf_lr.envs.judge import get_judge
+from idbf_lr.eval.barrier import roc_auc
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--env", default="driving", choices=["nav", "driving"])

@@ -21,7 +21,8 @@ import argparse
 import numpy as np
 import torch
 
-from idbf_lr import images_to_tensor, load_policy, make_sim_env
+from idbf_lr import load_policy
+from idbf_lr.envs.spec import images_to_tensor, make_sim_env
 
 parser = argparse.ArgumentParser()
 parser.add_argument("--idbf", default="policies/nav/idbf")

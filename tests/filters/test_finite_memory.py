@@ -7,7 +7,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from idbf_lr import FilterStatus, IDBFQPFilter, OutOfDistributionConfig
+from idbf_lr import FilterStatus, OutOfDistributionConfig
+from idbf_lr.filters.barrier_filter import IDBFQPFilter
 from idbf_lr.filters.latent import LatentTracker
 from tests.filters.analytic_models import DiscBarrierModel, position_image
 

@@ -8,13 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from idbf_lr import (
-    FallbackConfig,
-    FilterStatus,
-    IDBFQPFilter,
-    OutOfDistributionConfig,
-    load_policy,
-)
+from idbf_lr import FallbackConfig, FilterStatus, OutOfDistributionConfig, load_policy
+from idbf_lr.filters.barrier_filter import IDBFQPFilter
 from idbf_lr.filters.outcome import fallback_action
 from tests.filters.analytic_models import DiscBarrierModel, position_image
 from tests.test_golden_outputs import REPO, observations
