@@ -124,7 +124,8 @@ class CardContent:
 
 
 def card_data(kind: str, env: str, datasets: list[str], metrics: list[Metric] | tuple[Metric, ...] = ()):
-    """The ``ModelCardData`` of a shipped policy of type ``kind`` for ``env``."""
+    """The ``ModelCardData`` of a shipped policy of type ``kind`` for ``env``; of ``datasets`` the header
+    lists only those on the hub (a ``local/...`` one is named in the card's text, not as a hub dataset)."""
     from huggingface_hub import EvalResult, ModelCardData
 
     results = [
@@ -144,7 +145,7 @@ def card_data(kind: str, env: str, datasets: list[str], metrics: list[Metric] | 
         library_name="lerobot",
         pipeline_tag="robotics",
         tags=["lerobot", "idbf-lr", "safety-filter", "in-distribution-barrier-function", kind, env],
-        datasets=list(datasets),
+        datasets=[d for d in datasets if not d.startswith("local/")] or None,
         model_name=f"idbf-lr {kind} ({env})",
         eval_results=results or None,
         model_description=DESCRIPTIONS.get(kind, kind),

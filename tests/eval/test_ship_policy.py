@@ -67,7 +67,11 @@ def test_shipped_model_cards_carry_hub_metadata(folder) -> None:
     assert card.data.license == "apache-2.0" and card.data.library_name == "lerobot"
     assert card.data.pipeline_tag == "robotics"
     assert {"lerobot", "idbf-lr", folder.split("/")[0]} <= set(card.data.tags)
-    assert card.data.datasets and all(d.startswith("local/idbf_") for d in card.data.datasets)
+    assert not any(
+        d.startswith("local/") for d in card.data.datasets or []
+    )  # not on the hub: not in the header
+    if not folder.endswith("filtered_reference"):  # a wrapped pi_ref: nothing trained on a dataset
+        assert "local/idbf_" in card.text  # the body names the local dataset it was trained on
     assert card.data.eval_results and all(isinstance(r.metric_value, float) for r in card.data.eval_results)
     assert "Metrics {}" not in card.text and "```json\n{}\n```" not in card.text
     assert json.loads((REPO / "policies" / folder / "config.json").read_text())["pretrained_path"] is None
