@@ -27,6 +27,7 @@ from idbf_lr.filters.outcome import (
     FilterDiagnostics,
     FilterStatus,
     OutOfDistributionConfig,
+    QPSolver,
 )
 from idbf_lr.filters.qp import BarrierQP, QPConfig, QPResult, project_halfspace_box
 
@@ -42,6 +43,7 @@ __all__ = [
     "OutOfDistributionConfig",
     "QPConfig",
     "QPResult",
+    "QPSolver",
     "SamplingConfig",
     "TracedFilterStep",
     "closest_admissible",
