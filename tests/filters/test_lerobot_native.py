@@ -268,7 +268,7 @@ def test_push_policy_uploads_what_from_pretrained_reads_back_and_the_card(
     from huggingface_hub import ModelCard
 
     hub = FakeHub(tmp_path / "hub").install(monkeypatch)
-    main(["push-policy", "--path", str(REPO / "policies" / folder), "--repo-id", "me/pushed"])
+    main(["push-policy", "--policy.path", str(REPO / "policies" / folder), "--repo-id", "me/pushed"])
     assert capsys.readouterr().out.strip() == "https://huggingface.co/me/pushed"
     repo = hub.repo_dir("me/pushed")
     assert ModelCard.load(repo / "README.md").data.library_name == "lerobot"
