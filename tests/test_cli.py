@@ -299,6 +299,20 @@ def test_check_closed_loop_asks_the_report_for_the_imagined_loop_and_only_then(c
     with pytest.raises(SystemExit) as ignored:
         main(["check", "--policy.path", str(checkpoint_copy), "--root", "d", "--closed-loop-starts", "12"])
     assert ignored.value.code == 2
+    with pytest.raises(SystemExit) as none:
+        main(
+            [
+                "check",
+                "--policy.path",
+                str(checkpoint_copy),
+                "--root",
+                "d",
+                "--closed-loop",
+                "--closed-loop-starts",
+                "0",
+            ]
+        )
+    assert none.value.code == 2
 
 
 def test_the_report_text_says_what_the_closed_loop_found():

@@ -44,6 +44,8 @@ def run_check(
     checkpoint itself is never edited); ``save`` then saves the report there. ``closed_loop_starts``: an idbf's
     filter also runs in the world model's imagination from that many held-out starts (the closed-loop
     check)."""
+    if closed_loop_starts is not None and closed_loop_starts < 1:
+        raise UsageError(f"--closed-loop-starts must be at least 1, got {closed_loop_starts}")
     if calibrate and output_dir is None:
         raise UsageError("--calibrate writes a calibrated copy of the checkpoint: pass --output-dir")
     if calibrate and Path(output_dir).exists() and any(Path(output_dir).iterdir()):

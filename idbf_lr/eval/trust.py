@@ -646,6 +646,10 @@ def trust_report(
 
     loaded = load_policy(checkpoint, ("latent_world_model", "bc_density", "idbf"), processors=False)
     policy_type = loaded.policy.config.type
+    if closed_loop and policy_type != "idbf":
+        raise ValueError(
+            f"the closed-loop check runs a barrier's filter: {checkpoint} is a {policy_type}, not an idbf"
+        )
     figures: dict[str, Any] = {}
     if policy_type == "bc_density":
         bc = evaluate_bc_density(checkpoint, root, repo_id, holdout_fraction=holdout_fraction)

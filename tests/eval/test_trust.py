@@ -242,3 +242,9 @@ def test_a_carried_state_does_not_excuse_dynamics_that_predict_nothing():
     assert not report.passed
     assert [c.name for c in report.failures] == ["prediction_vs_constant_latent"]
     assert report.summary().startswith("trust report FAILED")
+
+
+def test_the_closed_loop_check_of_a_checkpoint_without_a_barrier_is_a_one_line_error(nav_test_set):
+    repo_id, root = nav_test_set
+    with pytest.raises(ValueError, match="is a bc_density, not an idbf"):
+        trust_report(REPO / "policies/nav/bc_density", root, repo_id, closed_loop=True)
