@@ -160,9 +160,9 @@ def imagined_closed_loop(
     references = ReferenceSet(policy, low, high, len(starts.frame), config)
     figures: dict[str, Any] = {"starts": len(starts.frame), "horizon_steps": horizon}
     for imagination in config.imaginations:
-        world = make_world(imagination, policy, make_filter, episodes, starts, len(names), config)
+        world = make_world(imagination, policy, make_filter, episodes, starts, len(names))
         replay_far, replay_gap = replay(
-            make_world(imagination, policy, make_filter, episodes, starts, 1, config),
+            make_world(imagination, policy, make_filter, episodes, starts, 1),
             episodes,
             latents,
             starts,
@@ -303,7 +303,7 @@ def replay(world, episodes: list, latents: list, starts: Starts, data_distance, 
 
 
 def make_world(
-    imagination: str, policy, make_filter, episodes: list, starts: Starts, repeats: int, config
+    imagination: str, policy, make_filter, episodes: list, starts: Starts, repeats: int
 ) -> LatentWorld | DecodedWorld:
     if imagination == "latent":
         return LatentWorld(policy, make_filter(), starts.latent.repeat(repeats, 1))
