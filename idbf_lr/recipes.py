@@ -449,6 +449,7 @@ def dataset_architecture(spec, survey=None) -> tuple[dict[str, object], str]:
     architecture.update(latent_dim=latent, image_downsample=pool, image_key=spec.image_key)
     if with_state:
         architecture.update(proprio_state_indices=tuple(range(spec.state_dim)), proprio_in_latent=True)
+    architecture.update(dataset_units(spec, with_state))
     size = f"{h // pool} px" if h == w else f"{h // pool} x {w // pool} px"
     image = f"image kept at {size}" if pool == 1 else f"image pooled {pool}x to {size}"
     if with_state:
@@ -463,6 +464,22 @@ def dataset_architecture(spec, survey=None) -> tuple[dict[str, object], str]:
     )
     encoder_name = "spatial-softmax (keypoint) encoder" if keypoints else "conv encoder"
     return architecture, f"{head}: {image}, {encoder_name}, {latent}-D latent ({source})"
+
+
+def dataset_units(spec, with_state: bool) -> dict[str, tuple[float, ...]]:
+    """The world model's ``action_offset`` / ``action_scale`` (the action box's centre and half-widths) and,
+    with the state in the latent, ``state_offset`` / ``state_scale`` (its mean and std; a constant entry
+    gets scale 1): the networks see actions in ``[-1, 1]`` and states of unit spread, whatever the data's
+    units. ``spec``: a ``DatasetSpec``."""
+    low, high = spec.action_low, spec.action_high
+    units: dict[str, tuple[float, ...]] = {
+        "action_offset": tuple((hi + lo) / 2.0 for lo, hi in zip(low, high, strict=True)),
+        "action_scale": tuple((hi - lo) / 2.0 for lo, hi in zip(low, high, strict=True)),
+    }
+    if with_state and len(spec.state_mean) == spec.state_dim and len(spec.state_std) == spec.state_dim:
+        units["state_offset"] = tuple(float(v) for v in spec.state_mean)
+        units["state_scale"] = tuple(float(v) if v > 1e-6 else 1.0 for v in spec.state_std)
+    return units
 
 
 def dataset_steps(stage: str, frames: int) -> tuple[int, str]:

@@ -481,3 +481,27 @@ def test_an_env_without_shipped_recipes_points_to_the_data_adaptive_one():
 
     with pytest.raises(ValueError, match="push has no shipped recipe: train on its dataset without --env"):
         recipe("latent_world_model", "push")
+
+
+def test_a_dataset_in_pixels_gets_a_world_model_that_sees_normalised_actions_and_states() -> None:
+    """Actions in pixels ([0, 96]) and a state in pixels: the world model's and the barrier's configs carry the
+    box's centre and half-widths and the state's mean and std, so their networks see unit-sized inputs."""
+    import dataclasses
+
+    from idbf_lr.recipes import dataset_recipe
+
+    spec = dataclasses.replace(
+        own_spec(),
+        action_low=(0.0, 10.0),
+        action_high=(96.0, 50.0),
+        state_mean=(40.0, 30.0),
+        state_std=(12.0, 0.0),
+    )
+    for policy_type, stage in (("latent_world_model", "wm_1"), ("idbf", "idbf")):
+        policy = dataset_recipe(policy_type, spec, None, stage).policy
+        assert policy["action_offset"] == (48.0, 30.0) and policy["action_scale"] == (48.0, 20.0)
+        assert policy["state_offset"] == (40.0, 30.0) and policy["state_scale"] == (12.0, 1.0)
+    without_state = dataset_recipe(
+        "latent_world_model", dataclasses.replace(spec, state_key=None, state_dim=0)
+    )
+    assert "state_scale" not in without_state.policy and without_state.policy["action_scale"] == (48.0, 20.0)

@@ -12,12 +12,15 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class DatasetSpec:
     """Attributes: image_key and image_shape ``(C, H, W)``; action_low / action_high ``(m,)`` in dataset
     units; state_key (``None`` if the dataset has no ``observation.state``) and state_dim (its size, 0
-    without one); fps (frames per second); total_frames (over all episodes)."""
+    without one); state_mean / state_std ``(state_dim,)`` from the dataset's stats, state units (empty
+    without a state or stats); fps (frames per second); total_frames (over all episodes)."""
 
     image_key: str
     image_shape: tuple[int, int, int]
@@ -27,6 +30,8 @@ class DatasetSpec:
     fps: float
     state_dim: int = 0
     total_frames: int = 0
+    state_mean: tuple[float, ...] = ()
+    state_std: tuple[float, ...] = ()
 
     @property
     def action_dim(self) -> int:
@@ -67,6 +72,10 @@ def dataset_spec(repo_id: str, root: str | Path, image_key: str | None = None) -
     high = [float(v) for v in stats["max"]]
     high = [hi if hi > lo else lo + 1e-3 for lo, hi in zip(low, high, strict=True)]  # a constant dimension
     state = meta.features.get("observation.state")
+    state_stats = (meta.stats or {}).get("observation.state", {})
+    has_moments = state is not None and "mean" in state_stats and "std" in state_stats
+    state_mean = tuple(float(v) for v in np.ravel(state_stats["mean"])) if has_moments else ()
+    state_std = tuple(float(v) for v in np.ravel(state_stats["std"])) if has_moments else ()
     return DatasetSpec(
         image_key=image_key,
         image_shape=(int(c), int(h), int(w)),
@@ -76,4 +85,6 @@ def dataset_spec(repo_id: str, root: str | Path, image_key: str | None = None) -
         fps=float(meta.fps),
         state_dim=math.prod(state["shape"]) if state is not None else 0,
         total_frames=int(meta.total_frames),
+        state_mean=state_mean,
+        state_std=state_std,
     )

@@ -391,7 +391,7 @@ class DecodedWorld:
         self.batch = {self.image_key: F.interpolate(image, size=self.image_size, mode="nearest")}
         if self.proprio:
             state = torch.zeros(len(predicted), self.state_dim)
-            state[:, self.indices] = predicted[:, : len(self.indices)].float()
+            state[:, self.indices] = self.policy.model.measured_state(predicted).float()
             self.batch[self.state_key] = state
         self.x = tracker.encode(self.batch[self.image_key], self.batch.get(self.state_key))
         return u, status

@@ -6,7 +6,13 @@ it knows nothing of models, tensors, LeRobot or envs, and must not reach back in
 
 Per env the problem is (``m`` action dims, env action units)::
 
-    min_u ||u - u_ref||^2   s.t.   a^T u >= b,   low <= u <= high
+    min_u ||(u - u_ref) / h||^2   s.t.   a^T u >= b,   low <= u <= high
+
+with ``h = (high - low) / 2`` the box's half-widths: the distance is measured in the box's own units, so
+actions in mixed units (radians and pixels, a throttle in [0, 1]) weigh alike. ``BarrierQP`` solves it in
+those normalised units, ``v = (u - c) / h`` with ``c`` the box's centre (the box becomes ``[-1, 1]^m``),
+and converts at the boundary; inputs and answers are in env units. For the box ``[-1, 1]^m`` (every env of
+the project) the two coincide.
 
 with ``a = dB/dx g(x)`` and ``b = -(dB/dx f(x) + gamma(B(x)))``. When no ``u`` in the box meets the
 constraint, it is relaxed with a penalised slack, ``a^T u + s >= b, s >= 0``, cost ``+ rho s^2``
@@ -321,6 +327,13 @@ class BarrierQP:
             raise ValueError(f"action box needs finite low < high, got low={self.low}, high={self.high}")
         self.config = config or QPConfig()
         self.action_dim = self.low.shape[0]
+        self.center, self.half_width = (self.high + self.low) / 2.0, (self.high - self.low) / 2.0
+        unit_box = bool(np.all(self.low == -1.0) and np.all(self.high == 1.0))
+        # Any other box: the same problem in normalised units, v = (u - center) / half_width in [-1, 1]^m.
+        self._normalised = (
+            None if unit_box else BarrierQP(-np.ones(self.action_dim), np.ones(self.action_dim), config)
+        )
+        self._center_list, self._half_list = self.center.tolist(), self.half_width.tolist()
         self._low_list, self._high_list = self.low.tolist(), self.high.tolist()
         if self.config.backend == "piqp":
             self._hard = PiqpProblem(self.low, self.high, self.config, with_slack=False)
@@ -357,6 +370,8 @@ class BarrierQP:
         if not checked:
             u_ref, a, b = self._check_inputs(u_ref, a, b)
         relax = None if relax is True else relax
+        if self._normalised is not None and not (u_ref.shape[0] == 1 and self.action_dim < 8):
+            return self._solve_normalised(u_ref, a, b, start, unused, relax)
         if u_ref.shape[0] == 1 and self.action_dim < 8:
             one_unused = unused is not None and bool(unused[0])
             one_relax = relax is None or (relax is not False and bool(relax[0]))
@@ -374,6 +389,41 @@ class BarrierQP:
         active = np.flatnonzero(violated)
         n_solves = self._project(u_ref, a, b, active, u, status, solver, relax) if active.size else 0
 
+        return QPResult(u, status, time.perf_counter() - start, n_solves, solver, (a, b, u_ref))
+
+    def _solve_normalised(
+        self,
+        u_ref: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        start: float,
+        unused: np.ndarray | None,
+        relax: np.ndarray | bool | None,
+    ) -> QPResult:
+        """``solve`` of a box other than ``[-1, 1]^m``. Whether ``clip(u_ref)`` meets the constraint is decided
+        in env units (so ``UNCHANGED`` envs keep ``u_ref`` and ``CLAMPED`` ones ``clip(u_ref)`` exactly); the
+        others are the unit-box problem in ``v = (u - c) / h`` (``a_v = a h``, ``b_v = b - a^T c``), mapped
+        back."""
+        u = np.minimum(np.maximum(u_ref, self.low), self.high)
+        admissible = (a * u).sum(axis=1) >= b
+        status = np.where(admissible, np.where((u == u_ref).all(axis=1), _UNCHANGED, _CLAMPED), _PROJECTED)
+        solver = np.zeros(u.shape[0], dtype=np.int64)  # QPSolver.NONE
+        n_solves = 0
+        rows = np.flatnonzero(~admissible)
+        if rows.size:
+            c, h, a_rows = self.center, self.half_width, a[rows]
+            inner = self._normalised.solve(
+                (u_ref[rows] - c) / h,
+                a_rows * h,
+                b[rows] - (a_rows * c).sum(axis=1),
+                checked=True,
+                unused=None if unused is None else unused[rows],
+                relax=relax if relax is None or relax is False else relax[rows],
+            )
+            u[rows] = np.clip(c + h * inner.u, self.low, self.high)
+            # rounding in v may find clip(v_ref) admissible where it is not in env units: still PROJECTED
+            status[rows] = np.where(np.isin(inner.status, (_UNCHANGED, _CLAMPED)), _PROJECTED, inner.status)
+            solver[rows], n_solves = inner.solver, inner.n_solves
         return QPResult(u, status, time.perf_counter() - start, n_solves, solver, (a, b, u_ref))
 
     def _project(
@@ -491,6 +541,8 @@ class BarrierQP:
         path of ``solve``, so the same float64 numbers (tests/filters/test_qp.py compares every field), in a
         fraction of its time. NumPy sums fewer than 8 terms in order, hence only for ``m < 8`` (``solve``
         checks; callers of this one must)."""
+        if self._normalised is not None:
+            return self._solve_one_normalised(u_ref, a, b, unused, relax)
         r, row, offset = u_ref, a, b
         low, high = self._low_list, self._high_list
         u = [min(max(v, lo), hi) for v, lo, hi in zip(r, low, high, strict=True)]
@@ -513,6 +565,42 @@ class BarrierQP:
             u=u,
             status=status,
             residual_before=ordered_dot(row, r) - offset,
+            residual_after=residual_after,
+            slack=max(0.0, -residual_after),
+            n_solves=n_solves,
+            solver=solver,
+        )
+
+    def _solve_one_normalised(
+        self, u_ref: list[float], a: list[float], b: float, unused: bool, relax: bool
+    ) -> OneProjection:
+        """``solve_one`` of a box other than ``[-1, 1]^m``, the same steps as ``_solve_normalised``."""
+        low, high = self._low_list, self._high_list
+        u = [min(max(v, lo), hi) for v, lo, hi in zip(u_ref, low, high, strict=True)]
+        at_clip = ordered_dot(a, u)
+        n_solves, solver = 0, _NO_SOLVE
+        if at_clip >= b:
+            status = _UNCHANGED if u == u_ref else _CLAMPED
+        else:
+            c, h = self._center_list, self._half_list
+            one = self._normalised.solve_one(
+                [(v - ci) / hi for v, ci, hi in zip(u_ref, c, h, strict=True)],
+                [ai * hi for ai, hi in zip(a, h, strict=True)],
+                b - ordered_dot(a, c),
+                unused,
+                relax,
+            )
+            u = [
+                min(max(ci + hi * v, lo), up)
+                for v, ci, hi, lo, up in zip(one.u, c, h, low, high, strict=True)
+            ]
+            status = _PROJECTED if one.status in (_UNCHANGED, _CLAMPED) else one.status
+            n_solves, solver = one.n_solves, one.solver
+        residual_after = ordered_dot(a, u) - b
+        return OneProjection(
+            u=u,
+            status=status,
+            residual_before=ordered_dot(a, u_ref) - b,
             residual_after=residual_after,
             slack=max(0.0, -residual_after),
             n_solves=n_solves,

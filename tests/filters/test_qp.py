@@ -43,6 +43,16 @@ def enumerate_active_sets(r, a, b, low, high):
     return best
 
 
+def enumerate_in_box_units(r, a, b, low, high):
+    """The exact answer of ``BarrierQP``'s problem, min ||(u - r) / h||^2 (``h`` the box's half-widths), by
+    ``enumerate_active_sets`` in ``v = (u - c) / h`` on the unit box, with the row normalised there."""
+    c, h = (high + low) / 2.0, (high - low) / 2.0
+    a_v, b_v = a * h, b - a @ c
+    norm = max(float(np.linalg.norm(a_v)), 1e-300)
+    ones = np.ones_like(c)
+    return c + h * enumerate_active_sets((r - c) / h, a_v / norm, b_v / norm, -ones, ones)
+
+
 def random_instances(n: int, seed: int):
     """Mostly active, feasible instances with varied dims, boxes, scales and u_ref inside or outside the box."""
     rng = np.random.default_rng(seed)
@@ -55,7 +65,9 @@ def random_instances(n: int, seed: int):
         a = rng.normal(size=m) * 10.0 ** rng.uniform(-2, 2)
         best = np.where(a > 0, a * high, a * low).sum()
         at_clip = a @ np.clip(r, low, high)
-        b = at_clip + rng.uniform(-0.2, 1.0) * (best - at_clip)  # 1/6 inactive, the rest active & feasible
+        # 1/6 inactive, the rest active & feasible (short of the box's best, where rounding in the QP's
+        # normalised units may call it infeasible)
+        b = at_clip + rng.uniform(-0.2, 0.999) * (best - at_clip)
         out.append((r, a, b, low, high))
     return out
 
@@ -83,7 +95,7 @@ def test_piqp_and_closed_form_match_active_set_enumeration_on_1000_random_instan
         res = BarrierQP(low, high).solve(r[None], a[None], np.array([b]))
         closed = project_halfspace_box(r[None], a[None], np.array([b]), low, high)
         assert res.status[0] in (FilterStatus.UNCHANGED, FilterStatus.CLAMPED, FilterStatus.PROJECTED)
-        np.testing.assert_allclose(res.u[0], exact, atol=1e-6, rtol=0)
+        np.testing.assert_allclose(res.u[0], enumerate_in_box_units(r, a, b, low, high), atol=1e-6, rtol=0)
         np.testing.assert_allclose(closed.u[0], exact, atol=1e-6, rtol=0)
         assert_kkt(closed.u[0], closed.multiplier[0], r, a, b, low, high)
         answered[res.solver[0]] += 1
@@ -169,21 +181,25 @@ def test_the_half_space_closed_form_is_piqps_and_the_active_set_answer_on_advers
             assert kind == "onto_a_face" and one.slack[0] <= 1e-5 * np.linalg.norm(a), kind
         else:
             assert status in (FilterStatus.PROJECTED, FilterStatus.SOLVER_FAILED), kind
-        # The reference in units of the box and of the row, where both are 1: the same problem, well scaled.
-        scale, norm = float(np.abs(np.concatenate([low, high])).max()), float(np.linalg.norm(a))
-        exact = scale * enumerate_active_sets(
-            r / scale, a / norm, b / norm / scale, low / scale, high / scale
-        )
-        piqp_answer = PiqpProblem(low, high, config, with_slack=False).solve(r, a / norm, b / norm)
+        # The reference in units of the box (the QP's own) and of the row, where both are 1.
+        scale = float(np.abs(np.concatenate([low, high])).max())
+        exact = enumerate_in_box_units(r, a, b, low, high)
+        c, h = (high + low) / 2.0, (high - low) / 2.0
+        a_v, b_v = a * h, b - a @ c
+        norm = float(np.linalg.norm(a_v))
+        ones = np.ones_like(c)
+        v_piqp = PiqpProblem(-ones, ones, config, with_slack=False).solve((r - c) / h, a_v / norm, b_v / norm)
+        piqp_answer = c + h * np.asarray(v_piqp)
         u, solver = one.u[0], int(one.solver[0])
         answered.setdefault(kind, []).append(solver)
-        piqp_tolerance = 1e-6 * max(1.0, scale)  # absolute: PIQP's tolerances are in action units
+        piqp_tolerance = 1e-6 * scale  # PIQP's tolerances are absolute, in units of the box
         if status == FilterStatus.RELAXED:
-            piqp_tolerance = 1e-5  # the slack problem's answer, rho = 1e6 from the edge
+            piqp_tolerance = 1e-5 * scale  # the slack problem's answer, rho = 1e6 from the edge
         np.testing.assert_allclose(u, exact, atol=piqp_tolerance, rtol=0, err_msg=kind)
         np.testing.assert_allclose(piqp_answer, exact, atol=piqp_tolerance, rtol=0, err_msg=kind)
         if solver == QPSolver.HALF_SPACE:
-            half_space = r + max(0.0, b - a @ r) / (a @ a) * a
+            v_ref = (r - c) / h
+            half_space = c + h * (v_ref + max(0.0, b_v - a_v @ v_ref) / (a_v @ a_v) * a_v)
             np.testing.assert_allclose(u, half_space, atol=1e-12 * scale, rtol=0, err_msg=kind)
             np.testing.assert_allclose(u, exact, atol=1e-12 * scale, rtol=0, err_msg=kind)
             assert ((u >= low) & (u <= high)).all() and one.n_solves == 0
@@ -391,3 +407,26 @@ def test_answers_the_caller_will_not_apply_are_not_computed(monkeypatch, n_envs)
     for field in ("u", "status", "solver"):
         np.testing.assert_array_equal(getattr(none_relaxed, field), getattr(as_mask, field))
     assert (none_relaxed.solver[none_relaxed.status == FilterStatus.RELAXED] == QPSolver.NOT_NEEDED).all()
+
+
+@pytest.mark.parametrize("n_envs", [1, 64], ids=["one_env_path", "batched_path"])
+def test_the_projection_does_not_depend_on_the_units_of_each_action(n_envs):
+    """An action box in other units per dimension (pixels, a throttle in [0, 1], milliradians) gives the same
+    filtered action, converted: the QP measures distance in units of the box, not of the raw numbers."""
+    rng = np.random.default_rng(5)
+    r = rng.uniform(-1.5, 1.5, (n_envs, 3))
+    a = rng.normal(size=(n_envs, 3))
+    at_clip, best = (a * np.clip(r, -1, 1)).sum(axis=1), np.abs(a).sum(axis=1)
+    b = at_clip + rng.uniform(0.05, 0.9, n_envs) * (best - at_clip)  # active and feasible
+    unit = BarrierQP(-np.ones(3), np.ones(3)).solve(r, a, b)
+    scale, offset = np.array([48.0, 0.5, 1e-3]), np.array([48.0, 0.5, 0.0])  # [0, 96] px, [0, 1], mrad
+    # u = offset + scale v: the constraint a^T v >= b in the new units is (a / scale)^T u >= b + (a / scale)^T offset
+    a_units = a / scale
+    b_units = b + (a_units * offset).sum(axis=1)
+    other = BarrierQP(offset - scale, offset + scale).solve(offset + scale * r, a_units, b_units)
+    np.testing.assert_allclose((other.u - offset) / scale, unit.u, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(other.status, unit.status)
+    assert (other.status == FilterStatus.PROJECTED).all()
+    # the raw-number metric (what the QP solved before it worked in units of the box) gives another answer
+    raw = project_halfspace_box(offset + scale * r, a_units, b_units, offset - scale, offset + scale).u
+    assert np.abs(raw - other.u).max() > 1e-2

@@ -649,3 +649,70 @@ def test_proprio_in_latent_makes_the_first_coordinates_the_measured_state(encode
 def test_proprio_in_latent_needs_state_entries_and_room_in_the_latent(overrides, match) -> None:
     with pytest.raises(ValueError, match=match):
         tiny_config(**overrides)
+
+
+def test_a_world_model_in_the_datas_units_is_the_same_model_as_one_on_normalised_data() -> None:
+    """With action_offset / action_scale and state_offset / state_scale (pixels here), the model on data in
+    those units equals, weight for weight, the model without them on the normalised data: latents, the
+    loss, f and g (for u in the data's units), predictions; and measured_state converts back."""
+    torch.manual_seed(0)
+    common = {
+        "latent_dim": 3,
+        "proprio_state_indices": (0, 1),
+        "proprio_in_latent": False,
+        "ensemble_size": 2,
+    }
+    plain = LatentWorldModelPolicy(tiny_config(**common)).eval()
+    # A first frame's u_prev is 0 in the data's units (as a tracker's reset), so the sequences compare with
+    # no action offset; f, g and predictions below take one.
+    units = {"action_offset": (0.0, 0.0), "action_scale": (48.0, 0.25)}
+    units |= {"state_offset": (30.0, -2.0), "state_scale": (10.0, 0.1)}
+    scaled = LatentWorldModelPolicy(tiny_config(**common, **units)).eval()
+    scaled.load_state_dict(plain.state_dict())  # the units are no weights: the same keys load
+    images, actions = random_sequences(plain.config, batch=2)
+    states = torch.randn(2, plain.config.sequence_length, 2)
+    a_off, a_scale = torch.tensor(units["action_offset"]), torch.tensor(units["action_scale"])
+    s_off, s_scale = torch.tensor(units["state_offset"]), torch.tensor(units["state_scale"])
+    actions_px, states_px = a_off + a_scale * actions, s_off + s_scale * states
+    with torch.no_grad():
+        latents = plain.model.encode_sequence(images, actions, states)
+        torch.testing.assert_close(scaled.model.encode_sequence(images, actions_px, states_px), latents)
+        torch.testing.assert_close(
+            scaled.model.loss(images, actions_px, states=states_px)[0],
+            plain.model.loss(images, actions, states=states)[0],
+        )
+        x = latents[:, 0]
+        units["action_offset"] = (48.0, 0.5)
+        scaled = LatentWorldModelPolicy(tiny_config(**common, **units)).eval()
+        scaled.load_state_dict(plain.state_dict())
+        a_off = torch.tensor(units["action_offset"])
+        actions_px = a_off + a_scale * actions
+        f, g = plain.model.dynamics(x)
+        f_px, g_px = scaled.model.dynamics(x)
+        u = actions[:, 0]
+        torch.testing.assert_close(
+            f_px + (g_px @ (a_off + a_scale * u).unsqueeze(-1)).squeeze(-1),
+            f + (g @ u.unsqueeze(-1)).squeeze(-1),
+        )
+        torch.testing.assert_close(g_px, g / a_scale)
+        torch.testing.assert_close(scaled.predict(x, actions_px[:, :3]), plain.predict(x, actions[:, :3]))
+        assert not torch.allclose(plain.predict(x, actions_px[:, :3]), plain.predict(x, actions[:, :3]))
+
+    in_latent = LatentWorldModelPolicy(tiny_config(**{**common, "proprio_in_latent": True, **units})).eval()
+    x = in_latent.model.encode(images[:, 0], torch.zeros(2, 3), torch.zeros(2, 2), states_px[:, 0])
+    torch.testing.assert_close(x[:, :2], states[:, 0])  # the measured coordinates, normalised
+    torch.testing.assert_close(in_latent.model.measured_state(x), states_px[:, 0])
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        ({"action_offset": (0.0,), "action_scale": (1.0, 1.0)}, "one entry each"),
+        ({"action_offset": (0.0, 0.0), "action_scale": (1.0, 0.0)}, "action_scale.*> 0"),
+        ({"action_offset": (0.0, 0.0, 0.0), "action_scale": (1.0, 1.0, 1.0)}, "action.*has 2"),
+        ({"state_offset": (0.0,), "state_scale": (1.0,)}, "proprio_state_indices"),
+    ],
+)
+def test_units_that_do_not_fit_the_data_are_a_one_line_error(overrides, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        LatentWorldModelPolicy(tiny_config(**overrides))

@@ -8,6 +8,7 @@ else. It must not import environments, filters or the CLI.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from lerobot.configs.policies import PreTrainedConfig
@@ -52,6 +53,15 @@ class LatentWorldModelConfig(PreTrainedConfig):
     # The first p = len(proprio_state_indices) latent coordinates ARE those state entries, as measured
     # (x_k = [s_k[proprio_state_indices], z_k], E outputs only z_k). Off: the paper.
     proprio_in_latent: bool = False
+    # Units the data brings (pixels, radians, metres, mixed scales): the networks see the action as
+    # (u - action_offset) / action_scale and the state entries they read as (s - state_offset) / state_scale
+    # (one value per action dim / per `proprio_state_indices` entry; empty: raw). Everything the model
+    # returns stays in the data's units: f, g and predictions take u in them, and with `proprio_in_latent`
+    # the measured coordinates are the normalised entries (`LatentWorldModel.measured_state` converts back).
+    action_offset: tuple[float, ...] = ()
+    action_scale: tuple[float, ...] = ()
+    state_offset: tuple[float, ...] = ()
+    state_scale: tuple[float, ...] = ()
 
     # Time and sequences.
     dt: float | None = None  # seconds per frame; None = 1 / fps of the training dataset
@@ -129,6 +139,23 @@ class LatentWorldModelConfig(PreTrainedConfig):
             raise ValueError(
                 f"`proprio_in_latent` needs 1 <= len(proprio_state_indices) < latent_dim, got "
                 f"{len(self.proprio_state_indices)} entries and latent_dim {self.latent_dim}."
+            )
+        for offset, scale in (("action_offset", "action_scale"), ("state_offset", "state_scale")):
+            offsets, scales = tuple(getattr(self, offset)), tuple(getattr(self, scale))
+            if len(offsets) != len(scales):
+                raise ValueError(
+                    f"`{offset}` and `{scale}` need one entry each per dimension, got {len(offsets)} and {len(scales)}."
+                )
+            if not all(math.isfinite(v) for v in offsets) or not all(
+                math.isfinite(v) and v > 0 for v in scales
+            ):
+                raise ValueError(
+                    f"`{scale}` must be finite and > 0 and `{offset}` finite, got {scales} and {offsets}."
+                )
+        if self.state_scale and len(self.state_scale) != len(self.proprio_state_indices):
+            raise ValueError(
+                f"`state_scale` has {len(self.state_scale)} entries, `proprio_state_indices` "
+                f"{tuple(self.proprio_state_indices)} reads {len(self.proprio_state_indices)}."
             )
         if not isinstance(self.warmup_frames, int) or self.warmup_frames < 0:
             raise ValueError(f"`warmup_frames` must be an integer >= 0, got {self.warmup_frames!r}.")
@@ -272,5 +299,8 @@ class LatentWorldModelConfig(PreTrainedConfig):
     def validate_features(self) -> None:
         """Raise a one-line ValueError if the image, action or proprioceptive state is missing or badly shaped."""
         _ = self.image_shape
-        _ = self.action_dim
         _ = self.proprio_dim
+        if len(self.action_scale) not in (0, self.action_dim):
+            raise ValueError(
+                f"`action_scale` has {len(self.action_scale)} entries, the action '{ACTION}' has {self.action_dim}."
+            )

@@ -7,7 +7,9 @@ and `from_pretrained` loads. Filters use `encode`, `dynamics`, `predict`, `decod
 `ensemble_velocity`; nothing here reaches into filters, environments or the CLI.
 
 Notation and units: B batch, L = warmup_frames + N_dyn * T_pred + 1 frames per sequence, K ensemble heads,
-d latent_dim, m action dim; images (C, H, W) in [0, 1]; `dt` in seconds.
+d latent_dim, m action dim; images (C, H, W) in [0, 1]; `dt` in seconds. Actions and states are in the
+data's units at every public method; the networks see them normalised by the config's `action_offset` /
+`action_scale` and `state_offset` / `state_scale` (`AffineUnits`).
 """
 
 from __future__ import annotations
@@ -74,11 +76,33 @@ def ensemble_mlp(
     return nn.Sequential(*layers)
 
 
+class AffineUnits(nn.Module):
+    """The data's units -> the networks' units: ``(v - offset) / scale`` per entry (..., n) -> (..., n).
+
+    ``offset``, ``scale``: ``(n,)`` each, or both empty (the identity). Buffers that are not saved: they come
+    from the config, so a checkpoint's weights are the same whatever units its data had."""
+
+    def __init__(self, offset: tuple[float, ...], scale: tuple[float, ...]) -> None:
+        super().__init__()
+        self.identity = len(scale) == 0
+        self.register_buffer("offset", torch.tensor(tuple(offset), dtype=torch.float32), persistent=False)
+        self.register_buffer("scale", torch.tensor(tuple(scale), dtype=torch.float32), persistent=False)
+
+    def forward(self, value: Tensor) -> Tensor:
+        return value if self.identity else (value - self.offset) / self.scale
+
+    def inverse(self, normalised: Tensor) -> Tensor:
+        """The networks' units -> the data's: ``offset + scale * v``."""
+        return normalised if self.identity else self.offset + self.scale * normalised
+
+
 class ControlAffineDynamics(nn.Module):
     """K heads of dx/dt = f_k(x) + g_k(x) u.
 
     `forward(x)` takes x (..., K, d) (head k sees x[..., k, :]) and returns f (..., K, d) and
-    g (..., K, d, m), both in latent units per second.
+    g (..., K, d, m), both in latent units per second, for u (m,) in the data's action units: the networks
+    act on ``v = (u - offset) / scale`` (``action_units``), so f = f_v - g_v (offset / scale) and
+    g = g_v / scale, still control-affine and exact.
     """
 
     def __init__(
@@ -88,16 +112,21 @@ class ControlAffineDynamics(nn.Module):
         ensemble_size: int,
         hidden_dims: tuple[int, ...],
         activation: str,
+        action_units: AffineUnits | None = None,
     ) -> None:
         super().__init__()
         self.latent_dim, self.action_dim, self.ensemble_size = latent_dim, action_dim, ensemble_size
         self.f = ensemble_mlp(ensemble_size, latent_dim, hidden_dims, latent_dim, activation)
         self.g = ensemble_mlp(ensemble_size, latent_dim, hidden_dims, latent_dim * action_dim, activation)
+        self.action_units = action_units if action_units is not None else AffineUnits((), ())
 
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor]:
         f = self.f(x)
         g = self.g(x).unflatten(-1, (self.latent_dim, self.action_dim))
-        return f, g
+        units = self.action_units
+        if units.identity:
+            return f, g
+        return f - g @ (units.offset / units.scale), g / units.scale
 
     def velocity(self, x: Tensor, u: Tensor) -> Tensor:
         """dx/dt = f(x) + g(x) u for x (..., K, d) and u (..., m) shared by all heads -> (..., K, d)."""
@@ -196,12 +225,15 @@ class LatentWorldModel(nn.Module):
             config.decoder_hidden_dim,
             config.activation,
         )
+        self.action_units = AffineUnits(config.action_offset, config.action_scale)
+        self.state_units = AffineUnits(config.state_offset, config.state_scale)
         self.dynamics_net = ControlAffineDynamics(
             config.latent_dim,
             self.action_dim,
             config.ensemble_size,
             config.dynamics_hidden_dims,
             config.dynamics_activation,
+            self.action_units,
         )
 
     # --- encoder / decoder -------------------------------------------------------------------------
@@ -221,7 +253,8 @@ class LatentWorldModel(nn.Module):
         return self.proprio_dim > 0
 
     def proprio(self, state: Tensor | None, batch: int | None = None) -> Tensor | None:
-        """The encoder's proprioceptive input: state (..., s) -> (..., p), or None without proprioception.
+        """The encoder's proprioceptive input: state (..., s) in the data's units -> (..., p), the entries
+        ``proprio_state_indices`` in the networks' units (``state_units``), or None without proprioception.
 
         A one-line ValueError when the model needs the state and gets none or one too short."""
         if not self.uses_proprio:
@@ -237,7 +270,12 @@ class LatentWorldModel(nn.Module):
                 f"'{key}' must have shape (B={batch}, s > {max(self.proprio_indices)}) for proprio_state_indices "
                 f"{self.proprio_indices}, got {tuple(state.shape)}"
             )
-        return state[..., list(self.proprio_indices)]
+        return self.state_units(state[..., list(self.proprio_indices)])
+
+    def measured_state(self, x: Tensor) -> Tensor:
+        """With ``proprio_in_latent``: the measured coordinates of latents x (..., d) in the data's state
+        units, (..., p) (the entries ``proprio_state_indices`` of the state)."""
+        return self.state_units.inverse(x[..., : self.measured_dim])
 
     def image_features(self, image: Tensor) -> Tensor:
         """The CNN part of E: image (N, C, H, W) in [0, 1] -> features (N, image_feature_dim)."""
@@ -277,7 +315,8 @@ class LatentWorldModel(nn.Module):
         x_k[:, :p] is ``proprio`` itself and only x_k[:, p:] is encoded (and corrected)."""
         prior = self.one_step(x_prev, u_prev) if self.uses_dynamics_prior else None
         base = x_prev if prior is None else prior
-        parts = [features, base, u_prev] if proprio is None else [features, proprio, base, u_prev]
+        v_prev = self.action_units(u_prev)
+        parts = [features, base, v_prev] if proprio is None else [features, proprio, base, v_prev]
         out = self.encoder_head(torch.cat(parts, dim=-1))
         if prior is not None:
             out = prior[..., self.measured_dim :] + out
