@@ -22,6 +22,11 @@ own processors (``make_safety_filtered_pre_post_processors``) only rename nothin
     policy.last_diagnostics  # FilterDiagnostics of the latest step
     policy.episode_statistics  # steps, interventions and status counts since the last reset
 
+Whole chunks: ``predict_action_chunk(batch)`` returns the base policy's chunk ``(B, T, m)`` filtered as a
+whole, each action after the first projected at the latent the world model imagines for it
+(``idbf_lr.filters.chunks``; ``last_chunk_diagnostics``), for code that asks a policy for chunks (LeRobot's
+async policy server); ``select_action`` is the stronger filter where each observation reaches it.
+
 ``save_pretrained(folder)`` writes one checkpoint of the whole filtered policy: its ``config.json`` (a
 ``SafetyFilteredConfig`` that points at ``base_policy/`` and ``barrier/``), the wrapper's processor JSON,
 the base policy with its processors under ``base_policy/`` and the barrier model under ``barrier/``, each
@@ -53,6 +58,7 @@ from torch import nn
 
 from idbf_lr.certificate.protocol import LatentBarrierModel
 from idbf_lr.filters.barrier_filter import IDBFQPFilter, check_action_dim, make_idbf_filter
+from idbf_lr.filters.chunks import ChunkDiagnostics, check_chunk_filter, filter_chunk
 from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
 from idbf_lr.filters.live_view import LiveFilterView, RobotKeys
 from idbf_lr.filters.outcome import FilterDiagnostics, FilterStatus, falls_back
@@ -113,6 +119,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         self.base_preprocessor = base_preprocessor
         self.base_postprocessor = base_postprocessor
         self.last_diagnostics: FilterDiagnostics | None = None
+        self.last_chunk_diagnostics: ChunkDiagnostics | None = None  # of the latest predict_action_chunk
         self.episode_statistics: dict[str, Any] = _empty_statistics()
         self.live_view = None if config.rerun.mode == "off" else _make_live_view(config, action_filter, robot)
         # Loops such as lerobot-eval never reset after their last batch: log it when the policy goes away.
@@ -251,8 +258,46 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         """``PreTrainedPolicy`` API: the filtered action ``(B, m)``; diagnostics in ``last_diagnostics``."""
         return self.filter_step(batch)[0]
 
+    def reference_chunk(self, batch: Batch) -> torch.Tensor:
+        """The base policy's chunk ``u_ref (B, T, m)`` in env units: its ``predict_action_chunk`` after its
+        preprocessor, each action ``(B, m)`` through its postprocessor (as ``select_action``'s and LeRobot's
+        policy server do). A base without ``predict_action_chunk`` (a plain callable) or whose chunk is
+        ``(B, m)`` gives a chunk of one action."""
+        base_batch = self.base_preprocessor(dict(batch)) if self.base_preprocessor else batch
+        predict = getattr(self.base_policy, "predict_action_chunk", None)
+        chunk = torch.as_tensor(predict(base_batch) if callable(predict) else self.base_policy(base_batch))
+        if chunk.ndim == 1:  # (m,): one env, one action
+            chunk = chunk[None, None]
+        elif chunk.ndim == 2:  # (B, m): one action
+            chunk = chunk[:, None]
+        elif chunk.ndim != 3:
+            raise ValueError(f"the base policy's chunk must be (B, T, m), got {tuple(chunk.shape)}")
+        if self.base_postprocessor is None:
+            return chunk
+        actions = [torch.as_tensor(self.base_postprocessor(chunk[:, t])) for t in range(chunk.shape[1])]
+        return torch.stack([a.unsqueeze(0) if a.ndim == 1 else a for a in actions], dim=1)
+
     def predict_action_chunk(self, batch: Batch, **kwargs: Any) -> torch.Tensor:
-        raise NotImplementedError("a safety filter acts one step at a time: call select_action")
+        """``PreTrainedPolicy`` API: the base policy's chunk filtered as a whole, ``(B, T, m)`` env units
+        (``idbf_lr.filters.chunks.filter_chunk``): action 0 filtered on this observation as ``select_action``
+        filters it (and committed to the filter's latent as it commits it), each later action projected at the
+        latent the world model imagines under the filtered actions before it; a fallback where an imagined
+        latent leaves the data. Diagnostics: ``last_chunk_diagnostics`` (``ChunkDiagnostics``: B, statuses and
+        actions along the chunk) and ``last_diagnostics`` (the observed step's). A base policy without
+        ``predict_action_chunk``, or whose chunk is ``(B, m)``, gives a chunk of one: ``(B, 1, m)``.
+
+        The chunk trusts the world model's imagination for ``T - 1`` steps; ``select_action`` re-encodes every
+        real observation (docs/filtering.md, "Whole action chunks")."""
+        u_ref = self.reference_chunk(batch)
+        check_chunk_filter(self.action_filter, u_ref.shape[1])  # before the base's chunk reaches the state
+        u, chunk = filter_chunk(self.action_filter, batch, u_ref)
+        self.last_diagnostics = chunk.first
+        self.last_chunk_diagnostics = chunk
+        _count(self.episode_statistics, chunk.first)
+        _count_chunk(self.episode_statistics, chunk)
+        if self.live_view is not None:
+            self.live_view.log_step(batch, chunk.first)
+        return u
 
     def forward(self, batch: Batch) -> tuple[torch.Tensor, dict | None]:
         raise NotImplementedError("SafetyFilteredPolicy is not trained; train the base policy and the iDBF")
@@ -351,6 +396,15 @@ def _log_statistics(stats: dict[str, Any], enabled: bool) -> None:
         stats["intervention_sum"],
         statuses,
     )
+    if stats["chunks"]:
+        logger.info(
+            "safety filter: %d action chunks (the env steps above count their first actions): of the %d "
+            "imagined actions after them the filter changed %d, by a fallback %d",
+            stats["chunks"],
+            stats["imagined_actions"],
+            stats["imagined_changed"],
+            stats["imagined_fallback"],
+        )
 
 
 def _empty_statistics() -> dict[str, Any]:
@@ -361,6 +415,10 @@ def _empty_statistics() -> dict[str, Any]:
         "fallback": 0,
         "intervention_sum": 0.0,
         "status_counts": Counter(),
+        "chunks": 0,  # predict_action_chunk calls; their first actions count as env steps above
+        "imagined_actions": 0,  # the chunks' actions after the first (projected at imagined latents)
+        "imagined_changed": 0,
+        "imagined_fallback": 0,
     }
 
 
@@ -374,3 +432,11 @@ def _count(stats: dict[str, Any], diagnostics: FilterDiagnostics) -> None:
     stats["intervention_sum"] += float(finite.sum())
     for code in diagnostics.status.tolist():
         stats["status_counts"][FilterStatus(int(code)).name] += 1
+
+
+def _count_chunk(stats: dict[str, Any], chunk: ChunkDiagnostics) -> None:
+    """Add a chunk's imagined actions (all but the first, which ``_count`` counts) to ``episode_statistics``."""
+    stats["chunks"] += 1
+    stats["imagined_actions"] += int(chunk.status[:, 1:].numel())
+    stats["imagined_changed"] += int(chunk.changed[:, 1:].sum())
+    stats["imagined_fallback"] += int(chunk.fallback[:, 1:].sum())

@@ -187,8 +187,6 @@ def test_training_entry_points_fail_with_clear_errors_and_the_box_defaults_to_th
     policy = SafetyFilteredPolicy.from_barrier_model(
         ConstantPolicy(torch.zeros(2)), DiscBarrierModel(), config()
     )
-    with pytest.raises(NotImplementedError, match="select_action"):
-        policy.predict_action_chunk({})
     with pytest.raises(NotImplementedError, match="not trained"):
         policy.forward({})
     model = DiscBarrierModel()
