@@ -10,6 +10,7 @@ state the simulator does not encode.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,6 +47,59 @@ class SimReferenceConfig:
     walk_persistence: float = 0.95
     seed: int = 0
     warmup_steps: int | None = None
+    units: UnitsMap | None = None
+
+
+@dataclass(frozen=True)
+class UnitsMap:
+    """The simulator's units -> those of the barrier's data, ``data = offset + scale * sim`` per entry, for a
+    barrier trained on the same task recorded in other units (push in pixels): the filter then gets the
+    state and the reference in the data's units and its action goes back to the simulator's.
+
+    Attributes:
+        action_offset, action_scale: ``(m,)`` each (a negative scale flips an axis).
+        state_offset, state_scale: ``(s,)`` each, of ``observation.state``.
+    """
+
+    action_offset: tuple[float, ...]
+    action_scale: tuple[float, ...]
+    state_offset: tuple[float, ...]
+    state_scale: tuple[float, ...]
+
+    def action_to_data(self, u: torch.Tensor) -> torch.Tensor:
+        return torch.tensor(self.action_offset) + torch.tensor(self.action_scale) * u
+
+    def action_to_sim(self, u: torch.Tensor) -> torch.Tensor:
+        return (u - torch.tensor(self.action_offset)) / torch.tensor(self.action_scale)
+
+    def state_to_data(self, state: torch.Tensor) -> torch.Tensor:
+        return torch.tensor(self.state_offset) + torch.tensor(self.state_scale) * state
+
+    def box_to_data(self, low, high) -> tuple[list[float], list[float]]:
+        """The simulator's action box ``(m,)`` bounds in the data's units."""
+        a = self.action_to_data(torch.tensor(low, dtype=torch.float32))
+        b = self.action_to_data(torch.tensor(high, dtype=torch.float32))
+        return torch.minimum(a, b).tolist(), torch.maximum(a, b).tolist()
+
+
+class InDataUnits:
+    """A filtered policy trained in the data's units, stepped in the simulator's (``UnitsMap``)."""
+
+    def __init__(self, policy, units: UnitsMap, state_key: str = "observation.state") -> None:
+        self.policy, self.units, self.state_key = policy, units, state_key
+
+    @property
+    def last_diagnostics(self):
+        return getattr(self.policy, "last_diagnostics", None)
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def select_action(self, batch: dict) -> torch.Tensor:
+        batch = dict(batch)
+        if self.state_key in batch:
+            batch[self.state_key] = self.units.state_to_data(batch[self.state_key].float())
+        return self.units.action_to_sim(self.policy.select_action(batch).float())
 
 
 class ScheduledReference:
@@ -122,6 +176,13 @@ def sim_reference_exits(config: SimReferenceConfig, progress: bool = False) -> d
     ]
     horizon = max(1, int(idbf.config.contrastive_steps)) * max(1, int(config.lookaheads))
     filter_config = env_filter_config(config.env, **config.filter_options)
+    units = config.units
+    if units is not None:
+        low, high = units.box_to_data(spec.action_low, spec.action_high)
+        filter_config = dataclasses.replace(filter_config, action_low=low, action_high=high)
+        held = np.isnan(np.asarray(filter_config.fallback.action or (), dtype=float))
+        if filter_config.fallback.mode == "constant" and not held.all():
+            raise ValueError("UnitsMap: only a fallback that holds every dimension (NaN) converts as it is")
     warmup = config.warmup_steps
     if warmup is None:
         action_filter = make_idbf_filter(idbf, filter_config)
@@ -131,13 +192,19 @@ def sim_reference_exits(config: SimReferenceConfig, progress: bool = False) -> d
         reference = ScheduledReference(
             reference_policy(config.env), corners, config.random_walks, config.starts, warmup, config
         )
-        policy = (
-            SafetyFilteredPolicy.from_barrier_model(
+        if not filtered:
+            policy = _Replay(reference)
+        elif units is None:
+            policy = SafetyFilteredPolicy.from_barrier_model(
                 lambda batch, ref=reference: ref.last, idbf, filter_config
             )
-            if filtered
-            else _Replay(reference)
-        )
+        else:
+            policy = InDataUnits(
+                SafetyFilteredPolicy.from_barrier_model(
+                    lambda batch, ref=reference: units.action_to_data(ref.last), idbf, filter_config
+                ),
+                units,
+            )
         episodes = len(names) * config.starts
         log = run_rollouts(
             config.env,

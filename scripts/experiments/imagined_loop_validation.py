@@ -2,15 +2,20 @@
 
     python scripts/experiments/imagined_loop_validation.py --env nav --root data/idbf_nav_test \
         --repo-id local/idbf_nav_test --variants b0=0.1 b0=0.05 b0=0
+
+``--pixel-units``: the barrier was trained on push re-recorded in pixels (``units_dataset.py``): the env's
+full box is taken in pixels.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
 from filter_variants import parse_variant
+from sim_reference_validation import PIXELS
 
 from idbf_lr.eval.barrier import load_episodes
 from idbf_lr.eval.evaluate import env_filter_config
@@ -32,6 +37,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--imaginations", nargs="+", default=list(IMAGINATIONS), choices=IMAGINATIONS)
+    parser.add_argument("--pixel-units", action="store_true", help="the barrier's data is push in pixels")
     args = parser.parse_args()
     path = args.idbf or f"policies/{args.env}/idbf"
     policy = load_policy(path, ("idbf",), processors=False).policy.eval()
@@ -51,7 +57,11 @@ def main() -> None:
         options = parse_variant(variant)
 
         def make_filter(options=options):
-            return make_idbf_filter(policy, env_filter_config(args.env, **options))
+            config = env_filter_config(args.env, **options)
+            if args.pixel_units:
+                low, high = PIXELS.box_to_data(config.action_low, config.action_high)
+                config = dataclasses.replace(config, action_low=low, action_high=high)
+            return make_idbf_filter(policy, config)
 
         figures = barrier_figures(
             policy, episodes, seed=args.seed, max_starts=500, make_filter=make_filter, loop_config=loop

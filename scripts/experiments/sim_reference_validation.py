@@ -1,6 +1,8 @@
 """The imagined loop's references in the simulator, at several margins: the judge of the validation table.
 
 python scripts/experiments/sim_reference_validation.py --env nav --variants b0=0.1 b0=0.05 b0=0
+
+``--pixel-units``: the barrier was trained on push re-recorded in pixels (``units_dataset.py``).
 """
 
 from __future__ import annotations
@@ -10,8 +12,13 @@ import json
 import time
 
 from filter_variants import parse_variant
+from units_dataset import PIXEL_OFFSET, PIXEL_SCALE
 
-from idbf_lr.eval.sim_references import SimReferenceConfig, sim_reference_exits
+from idbf_lr.eval.sim_references import SimReferenceConfig, UnitsMap, sim_reference_exits
+
+PIXELS = UnitsMap(
+    *(tuple(float(v) for v in a) for a in (PIXEL_OFFSET, PIXEL_SCALE, PIXEL_OFFSET, PIXEL_SCALE))
+)
 
 
 def main() -> None:
@@ -22,6 +29,7 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=32)
     parser.add_argument("--lookaheads", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pixel-units", action="store_true", help="the barrier's data is push in pixels")
     args = parser.parse_args()
     for variant in args.variants:
         tic = time.time()
@@ -32,6 +40,7 @@ def main() -> None:
             starts=args.starts,
             lookaheads=args.lookaheads,
             seed=args.seed,
+            units=PIXELS if args.pixel_units else None,
         )
         figures = sim_reference_exits(config)
         figures["references"] = {

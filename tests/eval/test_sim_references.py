@@ -46,3 +46,28 @@ def test_the_shipped_nav_filter_holds_references_the_simulator_sees_leave():
         )
     )
     assert weak["exit_rate_filtered"] >= 0.5  # without its margin the filter lets the corners collide
+
+
+def test_a_barrier_recorded_in_other_units_gets_the_state_and_reference_in_them_and_steps_the_sim_in_its_own():
+    """``UnitsMap`` (push in pixels: rows grow downwards): the filtered policy sees the state and returns
+    actions in the data's units, the simulator gets them back in metres, the box converts with its flip."""
+    from idbf_lr.eval.sim_references import InDataUnits, UnitsMap
+
+    units = UnitsMap((48.0, 48.0), (48.0, -48.0), (48.0, 48.0), (48.0, -48.0))
+    seen = {}
+
+    class InPixels:
+        def reset(self):
+            seen["reset"] = True
+
+        def select_action(self, batch):
+            seen["state"] = batch["observation.state"].clone()
+            return torch.tensor([[96.0, 0.0]])  # the top-right pixel
+
+    policy = InDataUnits(InPixels(), units)
+    policy.reset()
+    u = policy.select_action({"observation.state": torch.tensor([[0.5, -0.5]]), "observation.image": None})
+    torch.testing.assert_close(seen["state"], torch.tensor([[72.0, 72.0]]))
+    torch.testing.assert_close(u, torch.tensor([[1.0, 1.0]]))  # top right of the scene, metres
+    assert seen["reset"]
+    assert units.box_to_data((-1.0, -1.0), (1.0, 1.0)) == ([0.0, 0.0], [96.0, 96.0])
