@@ -18,6 +18,12 @@ projection in closed form, PIQP, the box closed form, not needed because the env
 batch of imagined rollouts as the trust report's closed-loop check runs them (``LatentWorld``: the filter on
 the world model's latents, ``IDBFQPFilter.filter_latents``, each step's latent predicted under the applied
 action) against the same rollouts unfiltered.
+
+Whole chunks (issue 35): ``SafetyFilteredPolicy.predict_action_chunk`` of a 10-action chunk (one filter step on
+the observation, then nine imagined steps: the world model's step and ``filter_latents``) beside ten single
+filtered steps (``select_action`` on ten consecutive frames), the same reference actions, alternating, in the
+same run (``benchmark_chunks``); the base policy is a replay of precomputed actions, so neither side pays for
+a network of its own.
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ MEMORY_TARGETS = {
     "single_env_over_floor_p50": ("<=", 1.3),
     "piqp_over_memory_floor_throughput_batch64": (">=", 0.85),
 }
+# Issue 35: a 10-action chunk through predict_action_chunk against ten single filtered steps.
+CHUNK_TARGETS = {"chunk_over_single_steps_p50": ("<=", 1.5)}
 
 
 def solver_shares(counts: np.ndarray) -> dict[str, float]:
@@ -64,6 +72,7 @@ def benchmark_filter(
     batch_sizes=(1, 64, 1024),
     seed: int = 0,
     imagined_steps: int = 20,
+    chunk_length: int = 10,
 ) -> dict:
     """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` beside its bare networks, one thread.
 
@@ -75,7 +84,9 @@ def benchmark_filter(
     env-steps/s / floor env-steps/s, the median over 10 rounds of alternating blocks, ``median_ratio``); the
     QP's share; ``{piqp,closed_form}_solver_share_batch{B}`` and
     ``single_env_solver_share`` (``solver_shares``); ``imagined_rollouts`` (``benchmark_imagined_rollouts``,
-    ``imagined_steps`` steps; 0: none); ``targets`` (issues 24 and 34) with the measured values.
+    ``imagined_steps`` steps; 0: none); ``chunks`` (``benchmark_chunks``: ``max(2, steps // 5)`` chunks of
+    ``chunk_length`` actions; 0: none) and its ``chunk_over_single_steps_p50``; ``targets`` (issues 24, 34 and
+    35) with the measured values.
     """
     from idbf_lr.data.demonstrators import safe_episode_observations, safe_observation_batch
     from idbf_lr.envs.spec import get_env_spec
@@ -274,7 +285,12 @@ def benchmark_filter(
             result["imagined_rollouts"] = benchmark_imagined_rollouts(
                 model, env_name, observations, imagined_steps, seed
             )
-        targets = MEMORY_TARGETS if copies > 1 else TARGETS
+        if chunk_length:
+            result["chunks"] = benchmark_chunks(
+                model, env_name, episodes, max(2, steps // 5), chunk_length, seed
+            )
+            result["chunk_over_single_steps_p50"] = result["chunks"]["chunk_over_single_steps_p50"]
+        targets = {**(MEMORY_TARGETS if copies > 1 else TARGETS), **CHUNK_TARGETS}
         result["targets"] = {
             name: {"target": f"{op} {bound}", "measured": result[name]}
             for name, (op, bound) in targets.items()
@@ -349,4 +365,124 @@ def benchmark_imagined_rollouts(
         "filtered_over_unfiltered": rate[True] / rate[False],
         "fallback_share": fallbacks / (rows * steps * rounds),
         "solver_share": solver_shares(count_solvers(projections)),
+    }
+
+
+class ReplayPolicy:
+    """A base policy that replays given actions: ``predict_action_chunk`` the next ``(1, T, m)`` chunk,
+    ``select_action`` the next ``(1, m)`` action (no network: the chunk bench times the filter alone)."""
+
+    def __init__(self) -> None:
+        self.chunk: torch.Tensor | None = None
+        self.actions: list[torch.Tensor] = []
+
+    def predict_action_chunk(self, batch: dict) -> torch.Tensor:
+        return self.chunk
+
+    def select_action(self, batch: dict) -> torch.Tensor:
+        return self.actions.pop(0)
+
+
+def benchmark_chunks(
+    model,
+    env_name: str,
+    episodes: list[dict[str, torch.Tensor]],
+    chunks: int = 60,
+    chunk_length: int = 10,
+    seed: int = 0,
+) -> dict:
+    """A whole chunk against as many single steps, one env, in the same run (issue 35's target).
+
+    For each of ``chunks`` windows of ``chunk_length`` consecutive frames of the safe ``episodes`` and a reference
+    chunk uniform in the box: ``predict_action_chunk`` on the window's first frame (``filter_chunk``: one filter
+    step, then ``chunk_length - 1`` imagined steps) and ``select_action`` on each of its frames with the same
+    actions, one after the other, the order alternating from window to window; each policy is reset at an
+    episode's start. Both wrap the checkpoint as ``SafetyFilteredPolicy`` does (the env's box, the checkpoint's
+    margin, the default checks; no statistics log, no Rerun) around a ``ReplayPolicy``.
+
+    Returns ``chunk_length``, ``chunks``, ``chunk_ms_p50`` / ``p10``, ``single_steps_ms_p50`` / ``p10`` (the
+    ``chunk_length`` steps together), ``chunk_over_single_steps_p50`` (the median over the windows of a window's
+    chunk time over its single steps' time) and ``_p10`` (the ratio of the 10th percentiles), and what the filter
+    did along the chunks: ``imagined_changed_share`` and ``imagined_fallback_share`` of the actions after the
+    first.
+    """
+    from idbf_lr.envs.spec import get_env_spec
+    from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
+    from idbf_lr.filters.live_view import RerunViewConfig
+    from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
+
+    spec = get_env_spec(env_name)
+    config = SafetyFilteredConfig(
+        action_low=list(spec.action_low),
+        action_high=list(spec.action_high),
+        log_statistics=False,
+        rerun=RerunViewConfig(mode="off"),
+    )
+    chunked_base, stepped_base = ReplayPolicy(), ReplayPolicy()
+    chunked = SafetyFilteredPolicy.from_barrier_model(chunked_base, model, config)
+    stepped = SafetyFilteredPolicy.from_barrier_model(stepped_base, model, config)
+    low = torch.tensor(config.action_low, dtype=torch.float32)
+    high = torch.tensor(config.action_high, dtype=torch.float32)
+    generator = torch.Generator().manual_seed(seed + 2)
+    windows = [
+        (e, k)
+        for e, episode in enumerate(episodes)
+        for k in range(0, len(episode["observation.image"]) - chunk_length + 1, chunk_length)
+    ]
+    if not windows:
+        raise ValueError(f"the chunk bench needs episodes of at least {chunk_length} frames")
+
+    def frame(e: int, k: int) -> dict[str, torch.Tensor]:
+        return {key: value[k : k + 1] for key, value in episodes[e].items()}
+
+    def run_chunk(e: int, k: int, u_ref: torch.Tensor) -> float:
+        chunked_base.chunk = u_ref[None]
+        batch = frame(e, k)
+        tic = time.perf_counter()
+        chunked.predict_action_chunk(batch)
+        return time.perf_counter() - tic
+
+    def run_steps(e: int, k: int, u_ref: torch.Tensor) -> float:
+        stepped_base.actions = list(u_ref[:, None, :])
+        batches = [frame(e, k + t) for t in range(chunk_length)]
+        tic = time.perf_counter()
+        for batch in batches:
+            stepped.select_action(batch)
+        return time.perf_counter() - tic
+
+    for policy in (chunked, stepped):  # warm up: trace the one-env graph, first calls
+        policy.reset()
+    u_warm = low + (high - low) * torch.rand(chunk_length, len(low), generator=generator)
+    run_chunk(0, 0, u_warm)
+    run_steps(0, 0, u_warm)
+    chunk_s, steps_s, changed, fallback = [], [], 0, 0
+    with torch.no_grad():
+        for i in range(chunks):
+            e, k = windows[i % len(windows)]
+            if k == 0:
+                chunked.reset()
+                stepped.reset()
+            u_ref = low + (high - low) * torch.rand(chunk_length, len(low), generator=generator)
+            if i % 2:
+                steps_s.append(run_steps(e, k, u_ref))
+                chunk_s.append(run_chunk(e, k, u_ref))
+            else:
+                chunk_s.append(run_chunk(e, k, u_ref))
+                steps_s.append(run_steps(e, k, u_ref))
+            diagnostics = chunked.last_chunk_diagnostics
+            changed += int(diagnostics.changed[:, 1:].sum())
+            fallback += int(diagnostics.fallback[:, 1:].sum())
+    chunk_ms, steps_ms = 1000 * np.asarray(chunk_s), 1000 * np.asarray(steps_s)
+    imagined = max(chunks * (chunk_length - 1), 1)
+    return {
+        "chunk_length": chunk_length,
+        "chunks": chunks,
+        "chunk_ms_p50": float(np.percentile(chunk_ms, 50)),
+        "chunk_ms_p10": float(np.percentile(chunk_ms, 10)),
+        "single_steps_ms_p50": float(np.percentile(steps_ms, 50)),
+        "single_steps_ms_p10": float(np.percentile(steps_ms, 10)),
+        "chunk_over_single_steps_p50": float(np.median(chunk_ms / steps_ms)),
+        "chunk_over_single_steps_p10": float(np.percentile(chunk_ms, 10) / np.percentile(steps_ms, 10)),
+        "imagined_changed_share": changed / imagined,
+        "imagined_fallback_share": fallback / imagined,
     }

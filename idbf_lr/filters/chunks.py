@@ -20,16 +20,21 @@ real observation (docs/filtering.md, "Whole action chunks").
 
 from __future__ import annotations
 
+import operator
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 from idbf_lr.filters.outcome import FilterDiagnostics, FilterStatus, falls_back
 
 # The first step's statuses that leave no latent of the observation to imagine from.
 _UNUSABLE_INPUT = (int(FilterStatus.NONFINITE), int(FilterStatus.OOD_OBSERVATION))
+_version = operator.attrgetter("_version")
 
 
 @dataclass
@@ -102,6 +107,83 @@ def imagine_step(model: Any, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     return out
 
 
+class PredictGraph(nn.Module):
+    """``(x (N, d), u (N, m)) -> x' (N, d)``: the world model's ``predict`` over one step."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.model.predict(x, u[:, None, :])[:, -1]
+
+
+class WorldModelStep:
+    """``imagine_step`` of one world model, as a frozen TorchScript graph per input shape where that gives the
+    same numbers: an ``nn.Module`` in eval mode whose integrator takes fixed steps (``config.ode_method``: rk4 &
+    co; an adaptive one's step count depends on the input, so it stays eager). At one env the eager step is
+    mostly Python dispatch (0.5 ms of the shipped models' rk4 against 0.1-0.2 ms traced). As ``TracedFilterStep``,
+    the graph holds a copy of the weights and is retraced when any of them changed in place or moved.
+
+    Args:
+        model: the barrier model with the world model's ``predict``.
+        trace: ``False``: always eager.
+    """
+
+    def __init__(self, model: Any, trace: bool = True) -> None:
+        self.model = model
+        self.traced = bool(trace) and fixed_step_module(model)
+        self._graphs: dict[tuple, torch.jit.ScriptModule] = {}
+        if self.traced:
+            self._tensors = [*model.parameters(), *model.buffers()]
+            self._versions = self._weight_versions()
+
+    def _weight_versions(self) -> list[int]:
+        return [*map(_version, self._tensors), *(t.data_ptr() for t in self._tensors)]
+
+    def __call__(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """``x (N, d)``, the applied ``u (N, m)`` (env units) -> ``x' (N, d)``; NaN where ``x`` or ``u`` is not
+        finite."""
+        if not self.traced or self.model.training:
+            return imagine_step(self.model, x, u)
+        u = u.to(device=x.device, dtype=x.dtype)
+        versions = self._weight_versions()
+        if versions != self._versions:  # weights changed in place: the frozen copies are stale
+            self._graphs.clear()
+            self._versions = versions
+        key = (x.shape, u.shape, x.dtype, x.device)
+        graph = self._graphs.get(key)
+        if graph is None:
+            graph = self._graphs[key] = _freeze(PredictGraph(self.model), (x, u))
+        finite = torch.isfinite(x).all(dim=1) & torch.isfinite(u).all(dim=1)
+        if not bool(finite.all()):  # the rows that are not finite stay NaN, as imagine_step's
+            clean = (torch.where(finite[:, None], x, 0.0), torch.where(finite[:, None], u, 0.0))
+            return torch.where(finite[:, None], graph.forward(*clean), float("nan"))
+        return graph.forward(x, u)
+
+
+def fixed_step_module(model: object) -> bool:
+    """Whether ``WorldModelStep`` may trace ``model``'s ``predict``: an ``nn.Module`` whose ``config.ode_method``
+    is a fixed-step integrator."""
+    method = getattr(getattr(model, "config", None), "ode_method", None)
+    if not (isinstance(model, nn.Module) and has_world_model_step(model) and isinstance(method, str)):
+        return False
+    # filters import policies lazily (the config module only: which integrators take fixed steps)
+    from idbf_lr.policies.latent_world_model.configuration_latent_world_model import FIXED_STEP_METHODS
+
+    return method in FIXED_STEP_METHODS
+
+
+def _freeze(module: nn.Module, inputs: tuple[torch.Tensor, ...]) -> torch.jit.ScriptModule:
+    """``torch.jit.trace`` + ``torch.jit.freeze`` of ``module`` at ``inputs`` (its deprecation warning
+    silenced, as ``TracedFilterStep`` does)."""
+    with torch.inference_mode(False), torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", category=torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", category=DeprecationWarning)
+        inputs = tuple(t.clone() for t in inputs)  # not inference tensors
+        return torch.jit.freeze(torch.jit.trace(module.eval(), inputs, check_trace=False))
+
+
 def check_chunk_filter(action_filter: object, steps: int) -> None:
     """A one-line ``ValueError`` when ``action_filter`` cannot filter a chunk of ``steps`` actions: more than one
     needs ``filter_latents`` (the iDBF-QP filter) and a barrier model with a world-model step (``predict``)."""
@@ -121,11 +203,16 @@ def check_chunk_filter(action_filter: object, steps: int) -> None:
 
 
 def filter_chunk(
-    action_filter: Any, batch: dict[str, torch.Tensor], u_ref: torch.Tensor
+    action_filter: Any,
+    batch: dict[str, torch.Tensor],
+    u_ref: torch.Tensor,
+    world_step: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, ChunkDiagnostics]:
     """Filter a whole chunk (module docstring): ``u_ref (B, T, m)`` env units, ``batch`` the current observation
     (``batch[image_key] (B, 3, H, W)`` in ``[0, 1]``) -> ``u (B, T, m)`` (``u_ref``'s dtype) and diagnostics.
 
+    ``world_step``: ``x (B, d), u (B, m) -> x' (B, d)``, the world model's step (a ``WorldModelStep`` kept
+    between calls, so its graphs are traced once); ``None``: ``imagine_step`` of the filter's model, eager.
     The tracker advances by the observed step alone (as ``select_action`` would, with ``u[:, 0]``).
     """
     if u_ref.ndim != 3:
@@ -146,9 +233,11 @@ def filter_chunk(
         if bool(unusable.any()):
             x[unusable.to(x.device)] = float("nan")
     u, barrier, status, latents = [u_first], [barrier0], [status0], [x]
-    model = getattr(action_filter, "model", None)
+    if world_step is None and steps > 1:
+        model = action_filter.model
+        world_step = lambda x, u: imagine_step(model, x, u)  # noqa: E731
     for t in range(1, steps):
-        x = imagine_step(model, x, u[-1])
+        x = world_step(x, u[-1])
         u_t, barrier_t, status_t = action_filter.filter_latents(x, u_ref[:, t], u[-1])
         u.append(u_t.to(device=u_ref.device))
         barrier.append(torch.from_numpy(np.asarray(barrier_t, dtype=np.float64)))

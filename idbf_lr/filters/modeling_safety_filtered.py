@@ -58,7 +58,7 @@ from torch import nn
 
 from idbf_lr.certificate.protocol import LatentBarrierModel
 from idbf_lr.filters.barrier_filter import IDBFQPFilter, check_action_dim, make_idbf_filter
-from idbf_lr.filters.chunks import ChunkDiagnostics, check_chunk_filter, filter_chunk
+from idbf_lr.filters.chunks import ChunkDiagnostics, WorldModelStep, check_chunk_filter, filter_chunk
 from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
 from idbf_lr.filters.live_view import LiveFilterView, RobotKeys
 from idbf_lr.filters.outcome import FilterDiagnostics, FilterStatus, falls_back
@@ -120,6 +120,9 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         self.base_postprocessor = base_postprocessor
         self.last_diagnostics: FilterDiagnostics | None = None
         self.last_chunk_diagnostics: ChunkDiagnostics | None = None  # of the latest predict_action_chunk
+        self.world_model_step: WorldModelStep | None = (
+            None  # a chunk's imagined step, made at the first chunk
+        )
         self.episode_statistics: dict[str, Any] = _empty_statistics()
         self.live_view = None if config.rerun.mode == "off" else _make_live_view(config, action_filter, robot)
         # Loops such as lerobot-eval never reset after their last batch: log it when the policy goes away.
@@ -290,7 +293,9 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         real observation (docs/filtering.md, "Whole action chunks")."""
         u_ref = self.reference_chunk(batch)
         check_chunk_filter(self.action_filter, u_ref.shape[1])  # before the base's chunk reaches the state
-        u, chunk = filter_chunk(self.action_filter, batch, u_ref)
+        if u_ref.shape[1] > 1 and self.world_model_step is None:
+            self.world_model_step = WorldModelStep(self.action_filter.model, trace=self.config.trace)
+        u, chunk = filter_chunk(self.action_filter, batch, u_ref, self.world_model_step)
         self.last_diagnostics = chunk.first
         self.last_chunk_diagnostics = chunk
         _count(self.episode_statistics, chunk.first)

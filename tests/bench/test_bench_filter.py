@@ -60,7 +60,8 @@ def test_benchmark_filter_reports_the_floor_and_the_ratios_to_it(tiny_idbf_check
         str(tiny_idbf_checkpoint), "nav", steps=20, batch_sizes=(1, 4), imagined_steps=2
     )
     check_structure(result, (1, 4), memory=False)
-    assert set(result["targets"]) == {"single_env_over_floor_p50"}  # no batch of 64 timed
+    # no batch of 64 timed; the chunk against ten single steps (issue 35)
+    assert set(result["targets"]) == {"single_env_over_floor_p50", "chunk_over_single_steps_p50"}
     assert result["traced"] and result["latent_copies"] == 1
     assert result["b0"] == 0.0  # the tiny checkpoint ships no margin
 
@@ -82,6 +83,7 @@ def test_benchmark_filter_times_a_finite_memory_with_the_state_against_its_memor
     assert set(result["targets"]) == {
         "single_env_over_floor_p50",
         "piqp_over_memory_floor_throughput_batch64",
+        "chunk_over_single_steps_p50",
     }
 
 

@@ -97,7 +97,10 @@ def test_a_chunk_is_each_action_projected_at_its_imagined_latent_in_order():
     torch.testing.assert_close(diagnostics.latents, rollout, atol=1e-6, rtol=0)
 
 
-def test_the_chunk_equals_filter_then_filter_latents_along_the_world_models_rollout(tiny_idbf_checkpoint):
+@pytest.mark.parametrize("trace", [False, True], ids=["eager", "traced"])
+def test_the_chunk_equals_filter_then_filter_latents_along_the_world_models_rollout(
+    tiny_idbf_checkpoint, trace
+):
     from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
 
     model = IDBFPolicy.from_pretrained(tiny_idbf_checkpoint).eval()
@@ -107,7 +110,8 @@ def test_the_chunk_equals_filter_then_filter_latents_along_the_world_models_roll
         "observation.image": torch.rand(3, 3, 64, 64, generator=generator),
         "observation.state": torch.zeros(3, 2),
     }
-    settings = SafetyFilteredConfig(b0=0.2976)  # about the random barrier's value: the constraint binds
+    # b0 about the random barrier's value: the constraint binds. trace: the world model's step as a frozen graph
+    settings = SafetyFilteredConfig(b0=0.2976, trace=trace)
     policy = SafetyFilteredPolicy.from_barrier_model(ChunkPolicy(reference[0]), model, settings)
     policy.select_action(observation)  # one step of history, so the latent is a recursion's
     chunk = policy.predict_action_chunk(observation)
@@ -121,7 +125,8 @@ def test_the_chunk_equals_filter_then_filter_latents_along_the_world_models_roll
         u, _, status = twin.filter_latents(x, reference[0, t].expand(3, 2).clone(), expected[-1])
         expected.append(u)
         statuses.append(status)
-    torch.testing.assert_close(chunk, torch.stack(expected, dim=1), atol=0, rtol=0)
+    assert policy.world_model_step.traced == trace  # rk4: a fixed-step integrator, traced when asked
+    torch.testing.assert_close(chunk, torch.stack(expected, dim=1), atol=0, rtol=0)  # the same numbers
     status = policy.last_chunk_diagnostics.status
     assert status.T.tolist() == [s.tolist() for s in statuses]
     assert FilterStatus.PROJECTED in status.flatten().tolist()  # the barrier acted on imagined latents
@@ -423,3 +428,30 @@ def test_diffusion_with_observation_history_through_select_action_and_reset_clea
     reference.reset()
     twin.reset()
     run(range(4, 5))  # from a fresh start again: equal to a fresh reference and a fresh filter
+
+
+def test_the_traced_world_model_step_gives_the_eager_numbers_nan_rows_and_follows_the_weights(
+    tiny_idbf_checkpoint,
+):
+    from idbf_lr.filters.chunks import WorldModelStep
+    from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
+
+    model = IDBFPolicy.from_pretrained(tiny_idbf_checkpoint).eval()
+    step = WorldModelStep(model)
+    assert step.traced
+    generator = torch.Generator().manual_seed(7)
+    x = torch.randn(3, model.latent_dim, generator=generator)
+    u = torch.rand(3, 2, generator=generator) * 2 - 1
+    torch.testing.assert_close(step(x, u), imagine_step(model, x, u), atol=0, rtol=0)
+    x[1, 0] = float("nan")
+    out = step(x, u)
+    assert bool(out[1].isnan().all()) and bool(torch.isfinite(out[[0, 2]]).all())
+    torch.testing.assert_close(out[[0, 2]], imagine_step(model, x, u)[[0, 2]], atol=0, rtol=0)
+    with torch.no_grad():  # new weights in place: the frozen graph is stale and is traced again
+        for parameter in model.parameters():
+            parameter.mul_(1.5)
+    x = torch.randn(3, model.latent_dim, generator=generator)
+    torch.testing.assert_close(step(x, u), imagine_step(model, x, u), atol=0, rtol=0)
+    model.config.ode_method = "dopri5"  # an adaptive integrator's step count depends on the input
+    assert not WorldModelStep(model).traced
+    assert not WorldModelStep(DiscWorldModel()).traced  # no integrator named: eager
