@@ -1,5 +1,5 @@
 """How safe demonstrations are generated: a random-action process for nav, a scripted driver for driving,
-randomly wandering targets for push.
+randomly wandering targets for push, a careful road follower for road.
 
 Data flow: env -> **demonstrator** -> collector -> LeRobotDataset. A demonstrator only proposes
 actions and simulates states (physics, no rendering); the collector decides what to keep and renders
@@ -16,16 +16,18 @@ import torch
 
 from idbf_lr.envs.ego_driving import EgoDrivingEnv
 from idbf_lr.envs.push import PushEnv
+from idbf_lr.envs.road import RoadEnv, RoadFollowerGains, road_reference_action
 from idbf_lr.envs.spec import get_env_spec, images_to_tensor
 from idbf_lr.envs.topdown_nav import TopDownNavEnv, sample_free_position
 
 
 @dataclass
 class Rollout:
-    """One simulated trajectory: ``states`` (T+1, state_dim), ``actions`` (T, 2) in the action box, ``safe``.
+    """One simulated trajectory: ``states`` (T+1, state_dim), ``actions`` (T, m) in the action box, ``safe``.
 
     ``scenes`` (T+1, k): what the env's ``render_state`` draws each step from, where the state alone does
-    not fix the image (push: the robot and every object's pose); ``None``: the states themselves.
+    not fix the image (push: the robot and every object's pose; road: the privileged road coordinates, the
+    state being what the car measures); ``None``: the states themselves.
     """
 
     states: np.ndarray
@@ -237,11 +239,111 @@ class PushRandomTargets:
         return Rollout(states, actions, True, scenes)
 
 
+@dataclass
+class RoadDemonstratorConfig:
+    """A careful driver on ``RoadEnv``'s road: pi_ref's road follower (``road_reference_action``) at a lateral
+    offset and a cruise speed that wander, slowing for the curves ahead.
+
+    Lateral offset (m) and cruise speed (m/s) follow Ornstein-Uhlenbeck processes (``correlation_time``);
+    the speed actually aimed at is ``min(cruise, sqrt(comfort_lateral_accel / |kappa_preview|))`` (the
+    preview is ``environment_state``'s curvature of the next 25 m), so the driver brakes before tight curves.
+    The steering and the commanded acceleration get white noise. Each rollout starts at a random arc on a
+    fresh road, at a random offset and speed in the band. A rollout is kept only if the footprint stays
+    ``edge_margin`` m inside the road edge and the speed never exceeds ``speed_cap`` (m/s).
+    """
+
+    offset_std: float = 0.8  # m
+    max_offset: float = 1.6  # m; the centre may go 2.6 m off before a wheel touches the edge
+    speed_mean: float = 5.5  # m/s
+    speed_std: float = 1.5
+    min_speed: float = 2.5
+    max_speed: float = 7.5
+    speed_cap: float = 8.0  # m/s: no kept frame is faster
+    comfort_lateral_accel: float = 2.5  # m/s^2, below the tyres' 4
+    correlation_time: float = 2.0  # s, of both OU processes
+    steering_noise: float = 0.04  # normalised steer units
+    accel_noise: float = 0.4  # m/s^2 of commanded acceleration
+    max_start_arc: float = 300.0  # m: starts are uniform on [start_arc, max_start_arc] of a 400 m road
+    edge_margin: float = 0.2  # m
+
+    def __post_init__(self) -> None:
+        if not 0 < self.min_speed <= self.speed_mean <= self.max_speed <= self.speed_cap:
+            raise ValueError(
+                "need 0 < min_speed <= speed_mean <= max_speed <= speed_cap, got "
+                f"{self.min_speed}, {self.speed_mean}, {self.max_speed}, {self.speed_cap}"
+            )
+        if self.offset_std < 0 or self.max_offset < 0 or self.comfort_lateral_accel <= 0:
+            raise ValueError(
+                f"need offset_std, max_offset >= 0 and comfort_lateral_accel > 0, got {self.offset_std}, "
+                f"{self.max_offset}, {self.comfort_lateral_accel}"
+            )
+
+
+class RoadDemonstrator:
+    """Scripted, varied, on-road demonstrations in ``RoadEnv``: ``states`` are what the car measures (speed,
+    yaw rate), ``scenes`` the privileged road coordinates (s, d, e, v, r) the camera is drawn from."""
+
+    def __init__(self, env: RoadEnv, config: RoadDemonstratorConfig | None = None):
+        self.env = env
+        self.config = config or RoadDemonstratorConfig()
+
+    def _ou_step(self, value: float, mean: float, std: float, rng: np.random.Generator) -> float:
+        decay = np.exp(-self.env.dt / self.config.correlation_time)
+        return mean + decay * (value - mean) + np.sqrt(1 - decay**2) * std * rng.standard_normal()
+
+    def action(self, offset: float, cruise: float, rng: np.random.Generator | None = None) -> np.ndarray:
+        """``(3,)`` (steer, throttle, brake): the follower at ``offset`` m, aiming at ``cruise`` m/s capped for
+        the curvature ahead; with ``rng``, noise on steering and commanded acceleration."""
+        env, cfg = self.env, self.config
+        road = env.road_observation()
+        curve_speed = np.sqrt(cfg.comfort_lateral_accel / max(abs(road[3]), 1e-6))
+        target = min(cruise, curve_speed)
+        if rng is None:
+            return road_reference_action(env.measured_state(), road, target, offset).astype(np.float64)
+        speed_noise = cfg.accel_noise * rng.standard_normal() / RoadFollowerGains().speed_gain
+        action = road_reference_action(env.measured_state(), road, target + speed_noise, offset)
+        action = action.astype(np.float64)
+        action[0] = np.clip(action[0] + cfg.steering_noise * rng.standard_normal(), -1.0, 1.0)
+        return action
+
+    def rollout(self, rng: np.random.Generator, steps: int) -> Rollout:
+        env, cfg = self.env, self.config
+        offset = float(rng.uniform(-cfg.max_offset, cfg.max_offset))
+        cruise = float(rng.uniform(cfg.min_speed, cfg.max_speed))
+        start = [
+            rng.uniform(env.geometry.start_arc, cfg.max_start_arc),
+            offset,
+            rng.normal(0.0, 0.03),
+            cruise,
+        ]
+        env.reset(options={"state": start, "road_seed": int(rng.integers(2**31))})
+        states = np.empty((steps + 1, 2))
+        scenes = np.empty((steps + 1, 5))
+        actions = np.empty((steps, 3), dtype=np.float32)
+        states[0], scenes[0] = env.measured_state(), env.state
+        for t in range(steps):
+            offset = float(
+                np.clip(self._ou_step(offset, 0.0, cfg.offset_std, rng), -cfg.max_offset, cfg.max_offset)
+            )
+            cruise = float(
+                np.clip(
+                    self._ou_step(cruise, cfg.speed_mean, cfg.speed_std, rng), cfg.min_speed, cfg.max_speed
+                )
+            )
+            actions[t] = self.action(offset, cruise, rng)
+            env.advance(actions[t])
+            states[t + 1], scenes[t + 1] = env.measured_state(), env.state
+            if env.road_margin() < cfg.edge_margin or env.speed > cfg.speed_cap:
+                return Rollout(states[: t + 2], actions[: t + 1], safe=False, scenes=scenes[: t + 2])
+        return Rollout(states, actions, True, scenes)
+
+
 # env name -> (simulator, demonstrator, demonstrator config)
 DEMONSTRATORS = {
     "nav": (TopDownNavEnv, NavRandomActions, NavRandomActionConfig),
     "driving": (EgoDrivingEnv, DrivingDemonstrator, DrivingDemonstratorConfig),
     "push": (PushEnv, PushRandomTargets, PushRandomTargetConfig),
+    "road": (RoadEnv, RoadDemonstrator, RoadDemonstratorConfig),
 }
 
 
@@ -261,9 +363,9 @@ def check_demonstrator_options(env_name: str, overrides: dict) -> None:
 
 def make_demonstrator(
     env_name: str, overrides: dict | None = None, env_options: dict | None = None
-) -> NavRandomActions | DrivingDemonstrator | PushRandomTargets:
+) -> NavRandomActions | DrivingDemonstrator | PushRandomTargets | RoadDemonstrator:
     """The env (built with ``env_options``) and its demonstrator (nav: random actions; driving: scripted;
-    push: wandering targets)."""
+    push: wandering targets; road: a careful road follower)."""
     get_env_spec(env_name)
     simulator, demonstrator, config_class = DEMONSTRATORS[env_name]
     return demonstrator(simulator(**(env_options or {})), config_class(**(overrides or {})))

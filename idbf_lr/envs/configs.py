@@ -14,14 +14,16 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 from idbf_lr.envs.spec import ENV_SPECS, EnvSpec
 
 
-def _features(spec: EnvSpec, with_goal: bool) -> dict[str, PolicyFeature]:
+def _features(
+    spec: EnvSpec, with_goal: bool, env_state_shape: tuple[int, ...] = (2,)
+) -> dict[str, PolicyFeature]:
     features = {
         ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(spec.action_dim,)),
         "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(spec.state_dim,)),
         "pixels": PolicyFeature(type=FeatureType.VISUAL, shape=spec.image_shape),
     }
     if with_goal:
-        features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(2,))
+        features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=env_state_shape)
     return features
 
 
@@ -105,8 +107,30 @@ class PushEnvConfig(_IdbfEnvConfig):
         return {"max_episode_steps": self.episode_length, "goal_inside_fraction": self.goal_inside_fraction}
 
 
+@EnvConfig.register_subclass("idbf_road")
+@dataclass
+class RoadEnvConfig(_IdbfEnvConfig):
+    """``--env.type=idbf_road``: a car with throttle and brake on a winding road, 15 s episodes; its
+    ``environment_state`` (4,) is what pi_ref reads (lateral offset, heading error, curvature here and ahead)."""
+
+    task: str | None = "Road-v0"
+    fps: int = ENV_SPECS["road"].fps
+    episode_length: int = ENV_SPECS["road"].eval_episode_steps
+    # Share of the curves that are tight (radius 12-25 m); see RoadGeometry.
+    tight_fraction: float = 0.3
+    features: dict[str, PolicyFeature] = field(
+        default_factory=lambda: _features(ENV_SPECS["road"], True, env_state_shape=(4,))
+    )
+    features_map: dict[str, str] = field(default_factory=lambda: dict(_FEATURES_MAP))
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {"max_episode_steps": self.episode_length, "tight_fraction": self.tight_fraction}
+
+
 ENV_CONFIGS: dict[str, type[EnvConfig]] = {
     "nav": TopDownNavEnvConfig,
     "driving": EgoDrivingEnvConfig,
     "push": PushEnvConfig,
+    "road": RoadEnvConfig,
 }

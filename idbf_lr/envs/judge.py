@@ -3,7 +3,7 @@
 Data flow: used by evaluation (``eval-barrier``, the experiment scripts) to *judge* a barrier with the
 simulator's true geometry and renderer, never to compute it. One class per env, so no caller branches
 on the env's name; ``get_judge(name)`` picks it. For push, "collision" means the robot is outside the region
-its demonstrations stayed in ("out of data").
+its demonstrations stayed in ("out of data"); for road, a wheel beyond the road's edge.
 """
 
 from __future__ import annotations
@@ -213,7 +213,81 @@ class PushJudge(PointRobotJudge):
         return self.env.geometry.goal_reached(np.asarray(states, dtype=np.float64)[..., :2], goals)
 
 
-_JUDGES: dict[str, type[EnvJudge]] = {"nav": NavJudge, "driving": DrivingJudge, "push": PushJudge}
+class RoadJudge(EnvJudge):
+    """Road: the road's edges. States are the privileged road coordinates (s m, d m, e rad, v m/s, r rad/s);
+    the state a dataset records is (v, r), what the car measures. Rendered states lie on the judge's own
+    road (drawn once from seed 0, unless a caller resets the env; ``reached_collision_states`` draws a fresh
+    road for each try, the states being road-relative)."""
+
+    name = "road"
+    near_far_m = (0.3, 1.0)  # the demonstrations keep the footprint >= 0.2 m inside; 2.6 m of play each side
+
+    def __init__(self, **env_options: Any) -> None:
+        super().__init__(**env_options)
+        self.env.reset(seed=0)
+
+    def boundary_distance(self, states: np.ndarray) -> np.ndarray:
+        states = _road_states(states)
+        return self.env.geometry.road_margin(states[:, 1], states[:, 2])
+
+    def collision_states(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        g, found = self.env.geometry, []
+        while len(found) < count:
+            side = rng.choice([-1.0, 1.0])
+            state = np.array(
+                [
+                    rng.uniform(g.start_arc, g.length - 50.0),
+                    side * rng.uniform(g.half_width - 1.5, g.half_width + 1.5),
+                    rng.uniform(-0.5, 0.5),
+                    rng.uniform(0.0, 13.0),
+                    0.0,
+                ]
+            )
+            if g.road_margin(state[1], state[2]) <= 0.0:
+                found.append(state)
+        return np.stack(found)
+
+    def is_contact(self, outcome: object) -> bool:
+        return bool(outcome)
+
+    def _pose(self) -> np.ndarray:
+        return self.env.state
+
+    def observed_state(self) -> np.ndarray:
+        return self.env.measured_state().astype(np.float32)
+
+    def probe_targets(self) -> dict[str, float]:
+        """Speed (m/s) and yaw rate (rad/s), which one frame does not show, and the pose on the road."""
+        s, d, e, v, r = self.env.state
+        return {
+            "speed": float(v),
+            "yaw_rate": float(r),
+            "lateral_offset": float(d),
+            "heading_error": float(e),
+        }
+
+    def off_road(self, states: np.ndarray) -> np.ndarray:
+        """``(...,)`` bool: each state ``(..., 5)`` has a wheel beyond the road edge (this task's collision)."""
+        states = _road_states(states)
+        return self.env.geometry.road_margin(states[..., 1], states[..., 2]) < 0.0
+
+
+def _road_states(states: np.ndarray) -> np.ndarray:
+    states = np.asarray(states, dtype=np.float64)
+    if states.shape[-1] != 5:
+        raise ValueError(
+            f"the road judge takes privileged states (s, d, e, v, r), got {states.shape[-1]} values per state "
+            "(a road dataset records (speed, yaw rate), which does not place the car on the road)"
+        )
+    return states
+
+
+_JUDGES: dict[str, type[EnvJudge]] = {
+    "nav": NavJudge,
+    "driving": DrivingJudge,
+    "push": PushJudge,
+    "road": RoadJudge,
+}
 
 
 def get_judge(name: str, **env_options: Any) -> EnvJudge:

@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 class EnvSpec:
     """What the collector, trainer and evaluator need to know about one simulator."""
 
-    name: str  # short CLI name: "nav", "driving" or "push"
+    name: str  # short CLI name: "nav", "driving", "push" or "road"
     gym_id: str
     entry_point: str
     dt: float  # seconds per step
@@ -96,11 +96,28 @@ ENV_SPECS: dict[str, EnvSpec] = {
         demo_episode_steps=80,
         eval_episode_steps=100,
     ),
+    "road": EnvSpec(
+        name="road",
+        gym_id="idbf_lr/Road-v0",
+        entry_point="idbf_lr.envs.road:RoadEnv",
+        dt=0.05,
+        state_dim=2,
+        state_names=("speed", "yaw_rate"),  # what a car measures (m/s, rad/s), not its position
+        action_names=("steer", "throttle", "brake"),
+        task="Drive along the winding road without leaving it.",
+        action_low=(-1.0, 0.0, 0.0),
+        action_high=(1.0, 1.0, 1.0),
+        fallback_action=(float("nan"), 0.0, 1.0),  # brake: steering held, throttle 0, full brake
+        image_shape=(96, 96, 3),
+        demo_episodes=300,
+        demo_episode_steps=150,
+        eval_episode_steps=300,
+    ),
 }
 
 
 def get_env_spec(name: str) -> EnvSpec:
-    """The spec for ``name`` ("nav", "driving" or "push"); a one-line ValueError for anything else."""
+    """The spec for ``name`` ("nav", "driving", "push" or "road"); a one-line ValueError for anything else."""
     if name not in ENV_SPECS:
         raise ValueError(f"unknown env {name!r}: choose one of {sorted(ENV_SPECS)}")
     return ENV_SPECS[name]
@@ -118,8 +135,8 @@ def check_env_options(name: str, options: dict) -> None:
 
 
 def make_sim_env(name: str, **kwargs: Any):
-    """The bare simulator of env ``name`` (``TopDownNavEnv``, ``EgoDrivingEnv`` or ``PushEnv``), built with
-    ``kwargs``."""
+    """The bare simulator of env ``name`` (``TopDownNavEnv``, ``EgoDrivingEnv``, ``PushEnv`` or ``RoadEnv``),
+    built with ``kwargs``."""
     module, _, cls = get_env_spec(name).entry_point.partition(":")
     return getattr(importlib.import_module(module), cls)(**kwargs)
 

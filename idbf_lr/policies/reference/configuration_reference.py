@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import NormalizationMode
 
-REFERENCE_TASKS = ("nav", "driving", "push")
+REFERENCE_TASKS = ("nav", "driving", "push", "road")
 
 
 @PreTrainedConfig.register_subclass("idbf_reference")
@@ -18,13 +18,17 @@ REFERENCE_TASKS = ("nav", "driving", "push")
 class ReferenceConfig(PreTrainedConfig):
     """nav: velocity toward the goal with speed ``nav_gain * distance`` (m/s); driving: constant speed;
     push: the goal itself as the absolute target (m), clipped to the scene ``[-push_scene_half_size,
-    push_scene_half_size]^2``.
+    push_scene_half_size]^2``; road: a lane follower at ``road_speed`` m/s that does not brake for curves
+    (12.8 m/s, 1.6 x the demonstrations' cap of 8 m/s, leaves the road in tight curves; 6 m/s is the good
+    driver, inside the data).
 
     nav reads the robot position from ``observation.state`` (m) and the goal from
     ``observation.environment_state`` (m), which is what ``TopDownNavEnv`` provides (a LeRobot robot has one
     state vector: without ``observation.environment_state`` nav reads ``(x, y, goal_x, goal_y)`` from
     ``observation.state``, as ``idbf_nav_sim`` presents it); push reads the goal
-    from ``observation.environment_state`` (m), as ``PushEnv`` provides it.
+    from ``observation.environment_state`` (m), as ``PushEnv`` provides it; road reads the speed (m/s) from
+    ``observation.state`` and (lateral offset m, heading error rad, curvature 1/m, curvature ahead 1/m) from
+    ``observation.environment_state``, as ``RoadEnv`` provides them.
     """
 
     task: str = "nav"
@@ -33,12 +37,15 @@ class ReferenceConfig(PreTrainedConfig):
     driving_speed: float = 3.5  # m/s (paper)
     driving_max_speed: float = 5.0  # m/s, the env's action scale
     push_scene_half_size: float = 1.0  # m, the env's action box
+    road_speed: float = 12.8  # m/s cruise (RoadEnv: idbf_lr.envs.road.FAST_SPEED; GOOD_SPEED 6.0)
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.task not in REFERENCE_TASKS:
             raise ValueError(f"`task` must be one of {REFERENCE_TASKS}, got {self.task!r}")
+        if self.road_speed < 0:
+            raise ValueError(f"road_speed must be >= 0, got {self.road_speed}")
         if self.push_scene_half_size <= 0:
             raise ValueError(f"push_scene_half_size must be positive, got {self.push_scene_half_size}")
         if self.nav_gain <= 0 or not 0 <= self.driving_speed <= self.driving_max_speed:

@@ -25,9 +25,38 @@ def push_reference(goal: Tensor, scene_half_size: float = 1.0) -> Tensor:
     return goal.clamp(-scene_half_size, scene_half_size)
 
 
+def road_reference(
+    speed: Tensor,
+    road: Tensor,
+    cruise_speed: float,
+    wheelbase: float = 2.5,
+    max_steer: float = 0.5,
+    throttle_accel: float = 4.0,
+    brake_decel: float = 8.0,
+    drag: float = 0.01,
+    rolling: float = 0.1,
+) -> Tensor:
+    """(B, 3) (steer, throttle, brake) of road's lane follower at ``cruise_speed`` m/s, from the speed (B,) m/s
+    and ``road`` (B, 4) = (lateral offset m, heading error rad, curvature 1/m, curvature ahead 1/m); the
+    same law as ``idbf_lr.envs.road.road_reference_action`` (Stanley steering with curvature feed-forward,
+    gains 1.0 and 0.5 / (v + 1 m/s); speed gain 1.5 1/s with drag compensation), the car's constants
+    ``RoadEnv``'s."""
+    d, e, kappa = road[..., 0], road[..., 1], road[..., 2]
+    angle = torch.atan(wheelbase * kappa) - e - torch.atan(0.5 * d / (speed.clamp(min=0.0) + 1.0))
+    command = 1.5 * (cruise_speed - speed) + drag * speed**2 + rolling
+    return torch.stack(
+        [
+            (angle / max_steer).clamp(-1.0, 1.0),
+            (command / throttle_accel).clamp(0.0, 1.0),
+            (-command / brake_decel).clamp(0.0, 1.0),
+        ],
+        dim=-1,
+    )
+
+
 class ReferencePolicy(PreTrainedPolicy):
-    """pi_ref of the paper (nav, driving) and of the push task; ``select_action(batch) -> (B, 2)`` actions
-    in the env's action box."""
+    """pi_ref of the paper (nav, driving) and of the push and road tasks; ``select_action(batch) -> (B, m)``
+    actions in the env's action box."""
 
     config_class = ReferenceConfig
     name = "idbf_reference"
@@ -55,10 +84,15 @@ class ReferencePolicy(PreTrainedPolicy):
         if self.config.task == "nav" and OBS_ENV_STATE not in batch and state.shape[-1] >= 4:
             # A LeRobot robot presents one state vector: the nav robot's is (x, y, goal_x, goal_y).
             batch = {**batch, OBS_ENV_STATE: state[..., 2:4]}
-        if self.config.task in ("nav", "push") and OBS_ENV_STATE not in batch:
-            source = "TopDownNavEnv" if self.config.task == "nav" else "PushEnv"
+        if self.config.task in ("nav", "push", "road") and OBS_ENV_STATE not in batch:
+            source = {"nav": "TopDownNavEnv", "push": "PushEnv", "road": "RoadEnv"}[self.config.task]
+            needed = "the road ahead" if self.config.task == "road" else "the goal"
             raise KeyError(
-                f"{self.config.task} reference needs the goal in {OBS_ENV_STATE!r} ({source} provides it)"
+                f"{self.config.task} reference needs {needed} in {OBS_ENV_STATE!r} ({source} provides it)"
+            )
+        if self.config.task == "road":
+            return road_reference(
+                state[..., 0], batch[OBS_ENV_STATE][..., :4].to(state.dtype), self.config.road_speed
             )
         if self.config.task == "push":
             return push_reference(
@@ -73,4 +107,4 @@ class ReferencePolicy(PreTrainedPolicy):
         return action
 
 
-__all__ = ["ACTION", "ReferencePolicy", "nav_reference", "push_reference"]
+__all__ = ["ACTION", "ReferencePolicy", "nav_reference", "push_reference", "road_reference"]
