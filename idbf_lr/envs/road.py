@@ -128,6 +128,13 @@ class Road:
         self.spacing = float(s[1] - s[0])
         self._tree: cKDTree | None = None
 
+    @classmethod
+    def straight(cls, length: float = 400.0, spacing: float = 0.25) -> Road:
+        """A straight road ``length`` m long from the origin along +y (for tests and calibration)."""
+        s = np.arange(int(round(length / spacing)) + 1) * spacing
+        xy = np.stack([np.zeros_like(s), s], axis=-1)
+        return cls(s, xy, np.full_like(s, 0.5 * np.pi), np.zeros_like(s))
+
     @property
     def length(self) -> float:
         return float(self.s[-1])
@@ -263,8 +270,9 @@ class RoadEnv(gym.Env):
     The privileged state ``state`` is ``(s, d, e, v, r)``: arc length (m), lateral offset (m), heading error
     (rad), speed (m/s), yaw rate (rad/s); ``render_state`` draws it on the current road.
 
-    ``reset(options={"state": (s, d, e, v[, r]), "road_seed": k})`` pins the start (on the current road
-    seed's road) and draws the road from seed ``k``. Otherwise the road comes from the episode's RNG and the
+    ``reset(options={"state": (s, d, e, v[, r]), "road_seed": k, "road": road})`` pins the start (road
+    coordinates on the episode's road), draws the road from seed ``k``, or drives on a given ``Road``
+    (e.g. ``Road.straight()``). Otherwise the road comes from the episode's RNG and the
     car starts at arc ``start_arc`` with d ~ U(-1, 1) m, e ~ U(-0.05, 0.05) rad, v ~ U(3, 7) m/s, r 0.
     """
 
@@ -333,9 +341,12 @@ class RoadEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         options = options or {}
-        road_seed = options.get("road_seed")
-        rng = self.np_random if road_seed is None else np.random.default_rng(int(road_seed))
-        self.road = generate_road(rng, self.geometry)
+        road, road_seed = options.get("road"), options.get("road_seed")
+        if road is not None:
+            self.road = road
+        else:
+            rng = self.np_random if road_seed is None else np.random.default_rng(int(road_seed))
+            self.road = generate_road(rng, self.geometry)
         start = options.get("state")
         if start is not None:
             start = np.asarray(start, dtype=np.float64).reshape(-1)
