@@ -114,7 +114,8 @@ def test_the_chunk_equals_filter_then_filter_latents_along_the_world_models_roll
     settings = SafetyFilteredConfig(b0=0.2976, trace=trace)
     policy = SafetyFilteredPolicy.from_barrier_model(ChunkPolicy(reference[0]), model, settings)
     policy.select_action(observation)  # one step of history, so the latent is a recursion's
-    chunk = policy.predict_action_chunk(observation)
+    with torch.inference_mode():  # as LeRobot's loops call it
+        chunk = policy.predict_action_chunk(observation)
 
     twin = make_idbf_filter(model, settings)  # the same filter, computed step by step here
     twin.filter(observation, reference[0, :1].expand(3, 2))
