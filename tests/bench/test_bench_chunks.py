@@ -21,12 +21,3 @@ def test_benchmark_chunks_times_a_chunk_beside_as_many_single_steps(tiny_idbf_ch
     assert 0.0 <= result["imagined_changed_share"] <= 1.0 and 0.0 <= result["imagined_fallback_share"] <= 1.0
     with pytest.raises(ValueError, match="episodes of at least 20 frames"):
         benchmark_chunks(model, "nav", episodes, chunks=1, chunk_length=20)
-
-
-def test_bench_filter_reports_the_chunk_target(tiny_idbf_checkpoint):
-    from idbf_lr.bench.filter import benchmark_filter
-
-    result = benchmark_filter(str(tiny_idbf_checkpoint), "nav", steps=10, batch_sizes=(2,), imagined_steps=0)
-    assert result["chunks"]["chunks"] == 2 and result["chunks"]["chunk_length"] == 10
-    target = result["targets"]["chunk_over_single_steps_p50"]
-    assert target == {"target": "<= 1.5", "measured": result["chunks"]["chunk_over_single_steps_p50"]}

@@ -62,6 +62,9 @@ def test_benchmark_filter_reports_the_floor_and_the_ratios_to_it(tiny_idbf_check
     check_structure(result, (1, 4), memory=False)
     # no batch of 64 timed; the chunk against ten single steps (issue 35)
     assert set(result["targets"]) == {"single_env_over_floor_p50", "chunk_over_single_steps_p50"}
+    assert result["chunks"]["chunks"] == 4 and result["chunks"]["chunk_length"] == 10  # steps // 5 chunks
+    chunk_target = result["targets"]["chunk_over_single_steps_p50"]
+    assert chunk_target == {"target": "<= 1.5", "measured": result["chunks"]["chunk_over_single_steps_p50"]}
     assert result["traced"] and result["latent_copies"] == 1
     assert result["b0"] == 0.0  # the tiny checkpoint ships no margin
 
