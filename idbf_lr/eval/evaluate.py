@@ -121,11 +121,12 @@ def env_filter_config(
     memory_frames: int | None = None,
     settle_steps: int | None = None,
     barrier_floor: float | None = None,
+    fallback: str | None = None,
 ) -> SafetyFilteredConfig:
-    """The iDBF filter's settings for ``env``: its action box and fallback action, the run-time overrides
-    of alpha, b0, the tracker's memory and settle steps (``None``: the checkpoint's) and the
-    out-of-distribution fallback on (with ``barrier_floor``; ``None``: the checkpoint's) or off (the paper's
-    filter)."""
+    """The iDBF filter's settings for ``env``: its action box and fallback action (``fallback``: a
+    ``FallbackConfig`` mode instead, e.g. ``"ascent"``), the run-time overrides of alpha, b0, the tracker's
+    memory and settle steps (``None``: the checkpoint's) and the out-of-distribution fallback on (with
+    ``barrier_floor``; ``None``: the checkpoint's) or off (the paper's filter)."""
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
     from idbf_lr.filters.outcome import FallbackConfig, OutOfDistributionConfig
 
@@ -135,7 +136,9 @@ def env_filter_config(
         action_high=list(spec.action_high),
         alpha=alpha,
         b0=b0,
-        fallback=FallbackConfig(mode="constant", action=spec.fallback_action),
+        fallback=FallbackConfig(mode="constant", action=spec.fallback_action)
+        if fallback is None
+        else FallbackConfig(mode=fallback),
         ood=OutOfDistributionConfig(barrier_floor=barrier_floor, settle_steps=settle_steps)
         if ood
         else OutOfDistributionConfig.off(),

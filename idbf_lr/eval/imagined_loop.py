@@ -40,7 +40,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 
 from idbf_lr.certificate.lie import evaluate_lie_derivatives
-from idbf_lr.filters.outcome import falls_back
+from idbf_lr.filters.outcome import TrustedRows, falls_back
 
 IMAGINATIONS = ("decoded", "latent")  # the verdict's order of preference
 
@@ -322,6 +322,7 @@ class LatentWorld:
     def reset(self) -> None:
         self.x = self.x0.clone()
         self.u_prev = None
+        self.trusted_rows = TrustedRows()  # the "ascent" fallback's memory, per trajectory
 
     def latent(self) -> torch.Tensor:
         return self.x
@@ -330,7 +331,7 @@ class LatentWorld:
         status = None
         u = u_ref
         if filtered:
-            u, _, status = self.action_filter.filter_latents(self.x, u_ref, self.u_prev)
+            u, _, status = self.action_filter.filter_latents(self.x, u_ref, self.u_prev, self.trusted_rows)
             self.u_prev = u
         self.x = predict_step(self.policy, self.x, u)
         return u, status

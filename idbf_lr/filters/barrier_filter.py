@@ -68,6 +68,7 @@ from idbf_lr.filters.outcome import (
     FilterStatus,
     OneEnvDiagnostics,
     OutOfDistributionConfig,
+    TrustedRows,
     decide_fallback,
     fallback_action,
     falls_back,
@@ -233,6 +234,8 @@ class IDBFQPFilter:
         self._relax = self.ood.on_infeasible != "fallback"
         self._falls_back_on_b = self.settings.barrier_floor > -math.inf or not self._relax
         self._half_range = (0.5 * (self.qp.high - self.qp.low)).tolist()
+        # The "ascent" fallback follows dB/dx g at each env's last trusted step.
+        self.trusted_rows = TrustedRows() if self.fallback.mode == "ascent" else None
         # A single env in Python floats: the same numbers as NumPy for fewer than 8 action dims.
         self.one_env_path = self.qp.action_dim < 8
 
@@ -251,6 +254,8 @@ class IDBFQPFilter:
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Start new episodes: all envs, or the listed ones."""
         self.latent.reset(env_ids)
+        if self.trusted_rows is not None:
+            self.trusted_rows.reset(None if env_ids is None else torch.as_tensor(env_ids).tolist())
 
     def filter(
         self, batch: dict[str, torch.Tensor], u_ref: torch.Tensor
@@ -335,7 +340,10 @@ class IDBFQPFilter:
                     self.qp.high,
                     self.fallback,
                     None if u_prev is None else as_float64_numpy(u_prev)[fallen],
+                    None if self.trusted_rows is None else self.trusted_rows.get(fallen),
                 )
+        if self.trusted_rows is not None:
+            self.trusted_rows.update(a, ~falls_back(status) & (finite if not all_finite else True))
 
         # 6. Commit the step; a frame the filter could not use is not kept, and with settle steps that
         # env's latent restarts (the robot moved under the fallback, so its latent no longer matches).
@@ -365,7 +373,11 @@ class IDBFQPFilter:
         return u_out, diagnostics
 
     def filter_latents(
-        self, x: torch.Tensor, u_ref: torch.Tensor, u_prev: torch.Tensor | None = None
+        self,
+        x: torch.Tensor,
+        u_ref: torch.Tensor,
+        u_prev: torch.Tensor | None = None,
+        trusted_rows: TrustedRows | None = None,
     ) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
         """Steps 3-5 of ``filter`` at given latents instead of camera frames: the constraint, the QP and the
         fallback on B, for a world model's imagined states (``idbf_lr.eval.imagined_loop``). Every latent
@@ -375,6 +387,8 @@ class IDBFQPFilter:
             x: ``(N, d)`` latents.
             u_ref: ``(N, m)`` reference actions, env action units.
             u_prev: ``(N, m)`` the previous applied actions (a constant fallback's held dimensions).
+            trusted_rows: the ``"ascent"`` fallback's memory of these ``N`` trajectories (read, then updated
+                with the latents it trusts); ``None``: it follows ``dB/dx g`` at the current latent.
 
         Returns:
             ``u (N, m)`` (``u_ref``'s dtype), ``B(x) (N,)`` float64 and the ``(N,)`` int64 status codes.
@@ -396,7 +410,12 @@ class IDBFQPFilter:
         fallen = falls_back(status)
         if fallen.any():
             previous = None if u_prev is None else as_float64_numpy(u_prev)[fallen]
-            u[fallen] = fallback_action(u_ref_np[fallen], self.qp.low, self.qp.high, self.fallback, previous)
+            rows = a[fallen] if trusted_rows is None else trusted_rows.get(fallen)
+            u[fallen] = fallback_action(
+                u_ref_np[fallen], self.qp.low, self.qp.high, self.fallback, previous, rows
+            )
+        if trusted_rows is not None:
+            trusted_rows.update(a, ~fallen & finite)
         return torch.from_numpy(u).to(u_ref.dtype), barrier, status
 
     def _answers_needed(
@@ -447,6 +466,8 @@ class IDBFQPFilter:
         u, status, residual_after = projection.u, projection.status, projection.residual_after
         if below or (status == _RELAXED and not self._relax):
             status, u, residual_after = self._one_env_fallback(status, barrier, r, a, b, u, residual_after)
+        if self.trusted_rows is not None:
+            self.trusted_rows.update(np.array([a]), np.array([not falls_back(np.array([status]))[0]]))
         u_out = tensor_of_floats([u], u_ref.dtype, u_ref.device)
         self.latent.commit_floats(run.latents, run.x, [u])
         scaled = [(ui - ri) / half for ui, ri, half in zip(u, r, self._half_range, strict=True)]
@@ -492,6 +513,7 @@ class IDBFQPFilter:
             self.qp.high,
             self.fallback,
             None if u_prev is None else as_float64_numpy(u_prev),
+            None if self.trusted_rows is None else self.trusted_rows.get(np.array([0])),
         )[0].tolist()
         return int(decided[0]), u, ordered_dot(a, u) - b
 

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 ArrayT = TypeVar("ArrayT", torch.Tensor, np.ndarray)
-FallbackMode = Literal["zero", "reference_clipped", "constant"]
+FallbackMode = Literal["zero", "reference_clipped", "constant", "ascent"]
 OnInfeasible = Literal["fallback", "relax"]
 
 
@@ -85,6 +85,12 @@ class FallbackConfig:
             the default). ``"reference_clipped"`` applies the base policy's action clipped to the box,
             with its NaN entries set to 0 and +-inf to the bound (use it when only the barrier model
             is suspect). ``"constant"`` applies ``clip(action, low, high)`` for a user-given vector.
+            ``"ascent"``: the action that raises B fastest, from the data's own barrier: at the last step
+            the filter trusted (no fallback), with ``a = dB/dx g`` there, ``u = c + h * (a h) / ||a h||``
+            (``c``, ``h`` the box's centre and half-widths): the point of the box's inscribed ellipsoid
+            where ``a^T u`` is largest, each dimension in proportion to how much it raises B (the box centre
+            before any trusted step). A system with momentum brakes and steers back where B says the data
+            is; an absolute position target aims back into the data, whatever the action's units.
         action: the constant action, shape ``(m,)``, env action units; only for ``mode="constant"``.
             A NaN entry holds that dimension at the previous step's applied action.
     """
@@ -93,9 +99,10 @@ class FallbackConfig:
     action: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
-        if self.mode not in ("zero", "reference_clipped", "constant"):
+        if self.mode not in ("zero", "reference_clipped", "constant", "ascent"):
             raise ValueError(
-                f"FallbackConfig.mode must be 'zero', 'reference_clipped' or 'constant', got {self.mode!r}"
+                "FallbackConfig.mode must be 'zero', 'reference_clipped', 'constant' or 'ascent', "
+                f"got {self.mode!r}"
             )
         if self.mode == "constant":
             if self.action is None or np.any(np.isinf(self.action)):
@@ -244,6 +251,7 @@ def fallback_action(
     high: np.ndarray,
     config: FallbackConfig,
     u_prev: np.ndarray | None = None,
+    ascent_rows: np.ndarray | None = None,
 ) -> np.ndarray:
     """Fallback actions for a batch, always finite and inside the box.
 
@@ -253,11 +261,15 @@ def fallback_action(
         config: which fallback.
         u_prev: ``(N, m)`` the actions applied at the previous step, for the held (NaN) dimensions of a
             constant fallback; ``None``: 0.
+        ascent_rows: ``(N, m)`` ``dB/dx g`` at each env's last trusted step, for ``mode="ascent"`` (``None``
+            or a zero or non-finite row: the box centre).
 
     Returns:
         ``(N, m)`` float64 actions in ``[low, high]``.
     """
     u_ref = np.asarray(u_ref, dtype=np.float64)
+    if config.mode == "ascent":
+        return ascent_action(ascent_rows, low, high, u_ref.shape[0])
     if config.mode == "zero":
         u = np.zeros_like(u_ref)
     elif config.mode == "reference_clipped":
@@ -274,6 +286,46 @@ def fallback_action(
             previous = np.zeros_like(u) if u_prev is None else np.nan_to_num(np.asarray(u_prev, np.float64))
             u[held] = previous[held]
     return np.clip(u, low, high)
+
+
+def ascent_action(rows: np.ndarray | None, low: np.ndarray, high: np.ndarray, n: int) -> np.ndarray:
+    """``(n, m)`` float64: ``c + h * (a h) / ||a h||`` per row ``a`` of ``rows (n, m)`` (``FallbackConfig``'s
+    ``"ascent"``), the box centre ``c`` where a row is ``None``, zero or not finite."""
+    low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    centre, half = (high + low) / 2.0, (high - low) / 2.0
+    u = np.broadcast_to(centre, (n, centre.shape[0])).copy()
+    if rows is None:
+        return u
+    scaled = np.asarray(rows, dtype=np.float64) * half
+    norm = np.linalg.norm(scaled, axis=1)
+    usable = np.isfinite(norm) & (norm > 1e-12)
+    u[usable] += half * scaled[usable] / norm[usable, None]
+    return np.clip(u, low, high)
+
+
+class TrustedRows:
+    """Per env, ``dB/dx g`` ``(m,)`` at the last step the filter trusted (applied no fallback): what the
+    ``"ascent"`` fallback follows once B stops being trustworthy. Zero rows (the box centre) until then."""
+
+    def __init__(self) -> None:
+        self.rows: np.ndarray | None = None
+
+    def update(self, rows: np.ndarray, trusted: np.ndarray) -> None:
+        """Keep ``rows (B, m)`` of the ``trusted (B,)`` envs (a new batch size starts from zeros)."""
+        if self.rows is None or self.rows.shape != rows.shape:
+            self.rows = np.zeros(rows.shape, dtype=np.float64)
+        self.rows[trusted] = rows[trusted]
+
+    def get(self, envs: np.ndarray) -> np.ndarray | None:
+        """The rows of ``envs`` (bool mask or indices), ``None`` before any step."""
+        return None if self.rows is None else self.rows[envs]
+
+    def reset(self, env_ids=None) -> None:
+        """Forget every env, or the listed ones."""
+        if self.rows is None or env_ids is None:
+            self.rows = None
+        else:
+            self.rows[np.asarray(env_ids, dtype=np.int64)] = 0.0
 
 
 @dataclass

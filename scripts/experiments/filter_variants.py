@@ -1,4 +1,5 @@
-"""Filter variants named on the command line, e.g. ``b0=0.05,alpha=20`` or ``b0=0.16,memory_frames=0,ood=off``:
+"""Filter variants named on the command line, e.g. ``b0=0.05,alpha=20``, ``b0=0.16,memory_frames=0,ood=off`` or
+``fallback=ascent``:
 keyword arguments of ``idbf_lr.eval.evaluate.env_filter_config``."""
 
 from __future__ import annotations
@@ -18,6 +19,10 @@ def parse_variant(text: str) -> dict:
             options[key] = int(value)
         elif key == "ood":
             options[key] = value == "on"
+        elif key == "fallback":
+            options[key] = value  # a FallbackConfig mode: zero, ascent, reference_clipped
         else:
-            raise SystemExit(f"unknown variant key {key!r}: choose from {FLOAT_KEYS + INT_KEYS + ('ood',)}")
+            raise SystemExit(
+                f"unknown variant key {key!r}: choose from {FLOAT_KEYS + INT_KEYS + ('ood', 'fallback')}"
+            )
     return options

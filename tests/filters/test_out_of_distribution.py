@@ -10,7 +10,7 @@ import torch
 
 from idbf_lr import FallbackConfig, FilterStatus, OutOfDistributionConfig, load_policy
 from idbf_lr.filters.barrier_filter import IDBFQPFilter
-from idbf_lr.filters.outcome import fallback_action
+from idbf_lr.filters.outcome import fallback_action, falls_back
 from tests.filters.analytic_models import DiscBarrierModel, position_image
 from tests.test_golden_outputs import REPO, observations
 
@@ -222,3 +222,40 @@ def test_an_env_that_falls_back_on_b_is_not_projected(monkeypatch):
     assert torch.equal(u[[0, 3]], off_u[[0, 3]])
     assert off.solver.tolist() == [QPSolver.HALF_SPACE, QPSolver.PIQP, QPSolver.HALF_SPACE, QPSolver.PIQP]
     assert len(solves) == 3  # off: env 1's relaxed answer is solved too
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_the_ascent_fallback_raises_b_along_its_last_trusted_gradient(n_envs):
+    """FallbackConfig("ascent"): off the data the filter applies c + h (a h) / ||a h|| with a = dB/dx g at the
+    env's last trusted step (not the gradient where B means nothing), the box centre after a reset."""
+    flt = IDBFQPFilter(DiscBarrierModel(), [-1.0, -1.0], [1.0, 1.0], fallback=FallbackConfig(mode="ascent"))
+    trusted = torch.tensor([[0.6, 0.0], [0.0, -0.5]])[:n_envs]  # a = -2 x: (-1.2, 0) and (0, 1)
+    off = torch.tensor([[1.5, 0.3], [0.4, -1.2]])[:n_envs]  # B < 0: below the floor
+    u_ref = torch.full((n_envs, 2), 0.3)
+    _, first = flt.filter({"observation.image": position_image(trusted)}, u_ref)
+    assert not falls_back(first.status.numpy()).any()
+    u, diagnostics = flt.filter({"observation.image": position_image(off)}, u_ref)
+    assert diagnostics.status.tolist() == [FilterStatus.BELOW_FLOOR] * n_envs
+    torch.testing.assert_close(u, torch.tensor([[-1.0, 0.0], [0.0, 1.0]])[:n_envs])
+    flt.reset()
+    u, _ = flt.filter({"observation.image": position_image(off)}, u_ref)
+    torch.testing.assert_close(u, torch.zeros(n_envs, 2))  # nothing trusted since the reset: the centre
+
+
+def test_the_ascent_fallback_takes_the_boxs_units_and_imagined_trajectories_keep_their_own_memory():
+    box = (np.array([0.0, 0.0]), np.array([96.0, 1.0]))
+    u = fallback_action(
+        np.zeros((2, 2)), *box, FallbackConfig(mode="ascent"), ascent_rows=np.array([[1.0, 0.0], [0.0, 0.0]])
+    )
+    np.testing.assert_allclose(u, [[96.0, 0.5], [48.0, 0.5]])  # the far edge; no gradient: the centre
+    from idbf_lr.filters.outcome import TrustedRows
+
+    flt = IDBFQPFilter(DiscBarrierModel(), [-1.0, -1.0], [1.0, 1.0], fallback=FallbackConfig(mode="ascent"))
+    memory = TrustedRows()
+    u_ref = torch.full((1, 2), 0.3)
+    flt.filter_latents(torch.tensor([[0.0, 0.5]]), u_ref, trusted_rows=memory)  # trusted: a = (0, -1)
+    u, _, status = flt.filter_latents(torch.tensor([[1.5, 0.0]]), u_ref, trusted_rows=memory)
+    assert status.tolist() == [FilterStatus.BELOW_FLOOR]
+    torch.testing.assert_close(u, torch.tensor([[0.0, -1.0]]))
+    u, _, _ = flt.filter_latents(torch.tensor([[1.5, 0.0]]), u_ref)  # no memory: the gradient where it is
+    torch.testing.assert_close(u, torch.tensor([[-1.0, 0.0]]))

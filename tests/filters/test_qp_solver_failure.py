@@ -48,10 +48,14 @@ def failing_piqp(monkeypatch) -> type[FailingSolver]:
 LOW, HIGH = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
 
 
-def _halfspace_projection(u_ref: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``u_ref + max(0, b - a.u_ref) / |a|^2 a``, row by row."""
-    step = np.maximum(0.0, b - (a * u_ref).sum(-1)) / (a**2).sum(-1)
-    return u_ref + step[:, None] * a
+def _halfspace_projection(
+    u_ref: np.ndarray, a: np.ndarray, b: np.ndarray, half_width: np.ndarray | None = None
+) -> np.ndarray:
+    """``u_ref + max(0, b - a.u_ref) / |h a|^2 h^2 a``, row by row: the projection in units of a box of
+    half-widths ``h`` (``None``: 1, the plain Euclidean projection)."""
+    h2 = np.ones(a.shape[-1]) if half_width is None else np.asarray(half_width) ** 2
+    step = np.maximum(0.0, b - (a * u_ref).sum(-1)) / (h2 * a**2).sum(-1)
+    return u_ref + step[:, None] * h2 * a
 
 
 @pytest.mark.parametrize("n_envs", [1, 3], ids=["one_env_path", "batched_path"])
@@ -125,7 +129,7 @@ def test_a_half_space_projection_inside_the_box_is_barrier_qps_answer_on_random_
         u_ref = rng.uniform(1.3 * low, 1.3 * high)[None]  # inside the box or a little outside
         a = (rng.normal(size=m) * 10.0 ** rng.uniform(-1, 1))[None]
         b = (a * u_ref).sum(-1) + rng.uniform(0.0, 0.5) * np.abs(a).sum()  # violated by u_ref
-        projection = _halfspace_projection(u_ref, a, b)
+        projection = _halfspace_projection(u_ref, a, b, (high - low) / 2)  # BarrierQP's metric
         if not ((projection >= low) & (projection <= high)).all():
             continue
         inside += 1

@@ -1,0 +1,95 @@
+"""`idbf-lr eval --env push --methods pi_ref idbf` for a barrier whose data may be in pixels, with filter variants.
+
+    python scripts/experiments/units_eval.py --idbf outputs/units/push_px/idbf_calibrated --pixel-units \
+        --variants fallback=ascent "" --episodes 50 --seed 0
+
+Every variant (``filter_variants.parse_variant``; ``""``: the env's settings) runs the same seeded episodes
+with the env's full action box (in the data's units); one JSON line per method: out of the data region (mean,
+worst episode, episodes over 2 %), intervention, goals reached inside / outside the region, share of steps
+the filter left unchanged (a clamp into the box counted as unchanged).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+from filter_variants import parse_variant
+from sim_reference_validation import PIXELS
+
+from idbf_lr.eval.checkpoints import load_for_env
+from idbf_lr.eval.evaluate import MethodResult, env_filter_config, reference_policy
+from idbf_lr.eval.rollout import run_rollouts
+from idbf_lr.eval.sim_references import InDataUnits
+from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
+from idbf_lr.filters.outcome import FilterStatus
+
+
+class ReferenceInPixels(InDataUnits):
+    """The filter of a barrier trained in pixels around pi_ref in metres: pi_ref reads the simulator's batch,
+    the filter the batch and pi_ref's action in pixels."""
+
+    def __init__(self, reference, idbf, config) -> None:
+        self.reference, self.u_ref = reference, None
+        filtered = SafetyFilteredPolicy.from_barrier_model(lambda batch: self.u_ref, idbf, config)
+        super().__init__(filtered, PIXELS)
+
+    def select_action(self, batch: dict):
+        self.u_ref = PIXELS.action_to_data(self.reference.select_action(batch).float())
+        return super().select_action(batch)
+
+
+def summary(name: str, result: MethodResult, status: np.ndarray | None, seconds: float) -> dict:
+    rates = np.asarray(result.collision_rate)
+    inside, reached = np.asarray(result.goal_in_data, bool), np.asarray(result.goal_reached, bool)
+    line = {
+        "method": name,
+        "out_of_data_pct": round(100 * float(rates.mean()), 2),
+        "worst_episode_pct": round(100 * float(rates.max()), 1),
+        "episodes_over_2pct": int((rates > 0.02).sum()),
+        "intervention": round(result.intervention_mean, 1),
+        "goals_inside_pct": round(100 * float(reached[inside].mean()), 1) if inside.any() else None,
+        "goals_outside_pct": round(100 * float(reached[~inside].mean()), 1) if (~inside).any() else None,
+        "seconds": round(seconds, 1),
+    }
+    if status is not None:
+        kept = np.isin(status, [int(FilterStatus.UNCHANGED), int(FilterStatus.CLAMPED)])
+        line["unchanged_pct"] = round(100 * float(kept.mean()), 1)
+        line["fallback_pct"] = round(100 * float(np.isin(status, [7, 8, 9, 3]).mean()), 2)
+    return line
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--idbf", required=True)
+    parser.add_argument("--pixel-units", action="store_true", help="the barrier's data is push in pixels")
+    parser.add_argument("--variants", nargs="+", default=[""])
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-reference", action="store_true", help="skip the unfiltered pi_ref")
+    args = parser.parse_args()
+    env = "push"
+    reference = reference_policy(env)
+    idbf = load_for_env(args.idbf, "idbf", env, processors=False).policy
+    runs = [] if args.no_reference else [("pi_ref", reference)]
+    for variant in args.variants:
+        config = env_filter_config(env, **parse_variant(variant))
+        if args.pixel_units:
+            low, high = PIXELS.box_to_data(config.action_low, config.action_high)
+            config = dataclasses.replace(config, action_low=low, action_high=high)
+            policy = ReferenceInPixels(reference, idbf, config)
+        else:
+            policy = SafetyFilteredPolicy.from_barrier_model(reference, idbf, config)
+        runs.append((f"iDBF {variant or 'as the env sets it'}", policy))
+    for name, policy in runs:
+        tic = time.time()
+        log = run_rollouts(env, policy, reference, args.episodes, args.seed, batch_size=25, progress=False)
+        result = MethodResult.from_log(name, log, 25, env)
+        print(json.dumps(summary(name, result, log.status, time.time() - tic)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
