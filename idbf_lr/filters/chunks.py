@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from idbf_lr.filters.outcome import FilterDiagnostics, FilterStatus, falls_back
+from idbf_lr.filters.outcome import FilterDiagnostics, FilterStatus, TrustedRows, falls_back
 
 # The first step's statuses that leave no latent of the observation to imagine from.
 _UNUSABLE_INPUT = (int(FilterStatus.NONFINITE), int(FilterStatus.OOD_OBSERVATION))
@@ -236,9 +236,16 @@ def filter_chunk(
     if world_step is None and steps > 1:
         model = action_filter.model
         world_step = lambda x, u: imagine_step(model, x, u)  # noqa: E731
+    # The "ascent" fallback follows its last trusted gradient along the imagined chunk too (a copy: nothing
+    # imagined is committed).
+    observed_rows = getattr(action_filter, "trusted_rows", None)
+    trusted_rows = None
+    if observed_rows is not None:
+        trusted_rows = TrustedRows()
+        trusted_rows.rows = None if observed_rows.rows is None else observed_rows.rows.copy()
     for t in range(1, steps):
         x = world_step(x, u[-1])
-        u_t, barrier_t, status_t = action_filter.filter_latents(x, u_ref[:, t], u[-1])
+        u_t, barrier_t, status_t = action_filter.filter_latents(x, u_ref[:, t], u[-1], trusted_rows)
         u.append(u_t.to(device=u_ref.device))
         barrier.append(torch.from_numpy(np.asarray(barrier_t, dtype=np.float64)))
         status.append(torch.from_numpy(np.asarray(status_t, dtype=np.int64)))

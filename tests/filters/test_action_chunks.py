@@ -179,6 +179,29 @@ def test_an_imagined_latent_below_the_floor_gets_the_fallback_for_the_rest_of_th
     assert policy.episode_statistics["imagined_fallback"] == 4
 
 
+def test_the_ascent_fallback_of_a_chunk_follows_the_last_trusted_gradient_along_the_imagination():
+    """With FallbackConfig("ascent") an imagined latent below the floor gets c + h (a h) / ||a h|| with a the
+    gradient at the chunk's last trusted (imagined) latent, and nothing imagined reaches the filter's memory."""
+    from idbf_lr.filters.outcome import FallbackConfig
+
+    settings = config(
+        b0=-100.0, ood=OutOfDistributionConfig(barrier_floor=0.5), fallback=FallbackConfig(mode="ascent")
+    )
+    policy = SafetyFilteredPolicy.from_barrier_model(ChunkPolicy(OUTWARD), DiscWorldModel(), settings)
+    chunk = policy.predict_action_chunk(disc_observation([[0.55, 0.3]]))  # B = 0.61, then 0.49: below
+    diagnostics = policy.last_chunk_diagnostics
+    assert diagnostics.status[0].tolist()[:2] == [FilterStatus.UNCHANGED, FilterStatus.BELOW_FLOOR]
+
+    def ascent(x: torch.Tensor) -> torch.Tensor:  # a = -2 x, h = 1
+        return -x / x.norm()
+
+    trusted, imagined = diagnostics.latents[0, 0], diagnostics.latents[0, 1]
+    torch.testing.assert_close(chunk[0, 1], ascent(trusted).float())
+    assert (ascent(imagined) - ascent(trusted)).abs().max() > 0.03  # not the gradient where B is untrusted
+    observed = policy.action_filter.trusted_rows.rows
+    torch.testing.assert_close(torch.from_numpy(observed), -2.0 * latent_of([[0.55, 0.3]]).double())
+
+
 def test_an_unusable_observation_gives_the_fallback_for_the_whole_chunk():
     policy = SafetyFilteredPolicy.from_barrier_model(ChunkPolicy(OUTWARD), DiscWorldModel(), config())
     observation = disc_observation([[0.2, 0.0], [0.2, 0.0]])
