@@ -482,6 +482,20 @@ def dataset_units(spec, with_state: bool) -> dict[str, tuple[float, ...]]:
     return units
 
 
+def units_note(architecture: dict[str, object]) -> str:
+    """One line on the units the networks see (``dataset_units``' entries of ``architecture``)."""
+
+    def values(key: str) -> str:
+        return ", ".join(f"{v:.4g}" for v in architecture[key])
+
+    line = (
+        f"units: action = ({values('action_offset')}) + ({values('action_scale')}) x [-1, 1] for the networks"
+    )
+    if "state_scale" in architecture:
+        line += f"; state mean ({values('state_offset')}), std ({values('state_scale')})"
+    return line
+
+
 def dataset_steps(stage: str, frames: int) -> tuple[int, str]:
     """``lerobot-train --steps`` for stage ``stage`` of a dataset of ``frames`` frames, and a line saying how.
 
@@ -516,6 +530,7 @@ def dataset_recipe(policy_type: str, spec, survey=None, stage: str | None = None
     if stage in SURVEYED_STAGES:
         architecture, choice = dataset_architecture(spec, survey)
         notes += [choice] + ([f"frame survey of {spec.image_key}: {survey.describe()}"] if survey else [])
+        notes.append(units_note(architecture))
     notes.append(steps_note)
     trainer = {"steps": steps, "batch_size": batch}
     init_from = bc_density_from = None
