@@ -16,6 +16,7 @@ from pathlib import Path
 
 from idbf_lr.cli.options import (
     ModeRule,
+    NeedsFlag,
     add_env_flag,
     add_env_option_flag,
     add_policy_path_flag,
@@ -37,7 +38,11 @@ ROBUST_IGNORES = (
     "--barrier-floor",
     "--env-option",
     "--rerun",
+    "--policy.path",
+    "--shift",
 )
+# eval --policy.path without --methods: the learned policy unfiltered and filtered.
+LEARNED_POLICY_METHODS = ("base", "idbf")
 # eval-model: the flags of the prediction check.
 PREDICTION_CHECK_FLAGS = ("--drives", "--horizon", "--seed", "--warmup", "--memory-frames")
 
@@ -105,15 +110,19 @@ def _cmd_eval(args: argparse.Namespace) -> None:
         save_results,
     )
     from idbf_lr.eval.plots import plot_nav_trajectories, plot_time_series
+    from idbf_lr.eval.shifts import parse_shifts
 
     if args.suite == "robust":
         _cmd_robust_suite(args)
         return
+    methods = tuple(args.methods)
+    if args.policy_path and "--methods" not in getattr(args, "given_flags", {}):
+        methods = LEARNED_POLICY_METHODS
     config = EvaluationConfig(
         env=args.env,
         idbf_path=args.idbf,
         bc_density_path=args.bc_density,
-        methods=tuple(args.methods),
+        methods=methods,
         num_episodes=args.episodes if args.episodes is not None else 20,
         episode_steps=args.steps,
         seed=args.seed if args.seed is not None else 0,
@@ -129,16 +138,19 @@ def _cmd_eval(args: argparse.Namespace) -> None:
         env_options=name_values(args.env_option),
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
         ensemble_thresholds=tuple(args.ensemble_thresholds) if args.ensemble_thresholds else None,
+        policy_path=args.policy_path,
+        shifts=parse_shifts(args.shift, args.env),
     )
     logger, on_step_for = _rerun_recorder(args)
-    results, logs = evaluate(config, on_step_for=on_step_for)
+    with contextlib.redirect_stdout(sys.stderr):  # LeRobot's loaders print; stdout keeps the table
+        results, logs = evaluate(config, on_step_for=on_step_for)
     if logger is not None:
         logger.close()
     output_dir = save_results(args.output_dir, config, results)
     plot_time_series(logs, output_dir / f"time_series_{args.env}.png", get_env_spec(args.env).dt)
     if args.env == "nav":
         plot_nav_trajectories(logs, output_dir / "trajectories_nav.png")
-    print(markdown_table(args.env, results))
+    print(markdown_table(args.env, results, config.shifts, "base" if config.policy_path else "pi_ref"))
     print(f"results, table and plots in {output_dir}")
 
 
@@ -210,10 +222,30 @@ def _eval_model_report(args: argparse.Namespace) -> dict:
 def add_eval(sub, envs: list[str]) -> None:
     """The ``eval`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
     evaluation = sub.add_parser(
-        "eval", help="the paper's Table 1 protocol: pi_ref, iDBF-QP and the baselines"
+        "eval",
+        help="the paper's Table 1 protocol: pi_ref (or your own policy), iDBF-QP and the baselines, under shift",
     )
     add_env_flag(evaluation, envs, "the simulator to evaluate in", required=True)
     evaluation.add_argument("--idbf", help="idbf checkpoint (pretrained_model folder)")
+    evaluation.add_argument(
+        "--policy.path",
+        dest="policy_path",
+        metavar="PATH",
+        help="a saved LeRobot policy (ACT, Diffusion, a safety_filtered, ...: a pretrained_model folder or hub "
+        "repo id, with its processors) that replaces pi_ref as the reference: method base runs it unfiltered, "
+        "the filters wrap it, intervention is measured against its own action (default --methods: base idbf)",
+    )
+    evaluation.add_argument(
+        "--shift",
+        action="append",
+        type=_shift_text,
+        metavar="NAME[=VALUE]",
+        help="a distribution shift, the same for every method (repeatable; idbf_lr/eval/shifts.py): "
+        "actuator_bias=B (added to the action after the filter; one value or one per action dimension), "
+        "observation_noise=STD (on the image, [0, 1] units; default 0.05), start_shift=D / goal_shift=D (added "
+        "to the drawn start / goal: nav, push; start also driving, road), horizon=STEPS (default: twice the "
+        "env's episode)",
+    )
     evaluation.add_argument(
         "--bc-density", help="state-conditioned bc_density checkpoint for the BC baseline"
     )
@@ -221,7 +253,8 @@ def add_eval(sub, envs: list[str]) -> None:
         "--methods",
         nargs="+",
         default=["pi_ref", "idbf", "bc", "ensemble"],
-        help="the methods to run (table1)",
+        help="the methods to run (table1): pi_ref, base (--policy.path unfiltered), idbf, bc, ensemble "
+        "(with --policy.path: default base idbf)",
     )
     evaluation.add_argument(
         "--suite",
@@ -297,8 +330,26 @@ def add_eval(sub, envs: list[str]) -> None:
             "--methods without idbf (it records the iDBF's rollouts)",
             ("--rerun",),
         ),  # fmt: skip
+        NeedsFlag(
+            lambda a: a.suite != "robust" and "base" in a.methods,
+            "--methods base",
+            "--policy.path",
+            "policy_path",
+        ),
     )
     evaluation.set_defaults(func=_cmd_eval)
+
+
+def _shift_text(text: str) -> str:
+    """An argparse ``type`` for ``--shift``: the text, once its name and value parse (the env's own checks
+    come when the command runs)."""
+    from idbf_lr.eval.shifts import parse_shift
+
+    try:
+        parse_shift(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return text
 
 
 def add_eval_barrier(sub, envs: list[str]) -> None:
