@@ -61,7 +61,9 @@ class ResetCoordinates:
         return len({name.split(" ", 1)[-1] for name in self.names}) == 1
 
 
-_PUSH_REACH = 0.93  # m, PushGeometry().reach: where the robot's centre can be inside the walls
+# m, PushGeometry().reach: where the robot's centre can be inside the walls (kept here, so that the CLI checks a
+# --shift without importing the simulators; tests/eval/test_shifts.py holds it to the geometry)
+_PUSH_REACH = 0.93
 START_COORDINATES: dict[str, ResetCoordinates] = {
     "nav": ResetCoordinates("state", "state", ("x m", "y m"), (0.0, 0.0), (10.0, 10.0)),
     "push": ResetCoordinates("state", "state", ("x m", "y m"), (-_PUSH_REACH,) * 2, (_PUSH_REACH,) * 2),

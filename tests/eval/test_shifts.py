@@ -80,6 +80,14 @@ def test_start_and_goal_shifts_move_exactly_what_they_name():
     start = reset("push", parse_shifts(["start_shift=0.5"], "push"))
     np.testing.assert_allclose(start["state"], np.clip(plain["state"] + 0.5, -0.93, 0.93))
     np.testing.assert_array_equal(start["goal"], plain["goal"])
+    # the bounds shifts.py keeps (the CLI reads it without the simulators) are the simulators' own
+    from idbf_lr.envs.push import PushGeometry
+    from idbf_lr.envs.topdown_nav import NavGeometry
+    from idbf_lr.eval.shifts import GOAL_COORDINATES, START_COORDINATES
+
+    reach = pytest.approx((PushGeometry().reach,) * 2)
+    assert START_COORDINATES["push"].high == reach and GOAL_COORDINATES["push"].high == reach
+    assert START_COORDINATES["nav"].high == (NavGeometry().room_size,) * 2
     nav_plain = reset("nav", None)
     nav = reset("nav", parse_shifts(["start_shift=3,-3"], "nav"))
     np.testing.assert_allclose(nav["state"], np.clip(nav_plain["state"] + [3.0, -3.0], 0.0, 10.0))
