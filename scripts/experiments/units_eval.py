@@ -1,12 +1,15 @@
-"""`idbf-lr eval --env push --methods pi_ref idbf` for a barrier whose data may be in pixels, with filter variants.
+"""`idbf-lr eval --methods pi_ref idbf` for a barrier whose data may be in pixels, with filter variants.
 
     python scripts/experiments/units_eval.py --idbf outputs/units/push_px/idbf_calibrated --pixel-units \
         --variants fallback=ascent "" --episodes 50 --seed 0
+    python scripts/experiments/units_eval.py --env road --idbf outputs/units/road/idbf_calibrated \
+        --reference-option road_speed=6.0 --variants "" --episodes 20 --seed 1000
 
 Every variant (``filter_variants.parse_variant``; ``""``: the env's settings) runs the same seeded episodes
 with the env's full action box (in the data's units); one JSON line per method: out of the data region (mean,
 worst episode, episodes over 2 %), intervention, goals reached inside / outside the region, share of steps
-the filter left unchanged (a clamp into the box counted as unchanged).
+the filter left unchanged (a clamp into the box counted as unchanged); road: the distance driven (m, the
+measured speed integrated) mean and worst.
 """
 
 from __future__ import annotations
@@ -20,12 +23,14 @@ import numpy as np
 from filter_variants import parse_variant
 from sim_reference_validation import PIXELS
 
+from idbf_lr.envs import get_env_spec
 from idbf_lr.eval.checkpoints import load_for_env
-from idbf_lr.eval.evaluate import MethodResult, env_filter_config, reference_policy
+from idbf_lr.eval.evaluate import MethodResult, env_filter_config
 from idbf_lr.eval.rollout import run_rollouts
 from idbf_lr.eval.sim_references import InDataUnits
 from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
 from idbf_lr.filters.outcome import FilterStatus
+from idbf_lr.policies.reference import ReferenceConfig, ReferencePolicy
 
 
 class ReferenceInPixels(InDataUnits):
@@ -42,19 +47,28 @@ class ReferenceInPixels(InDataUnits):
         return super().select_action(batch)
 
 
-def summary(name: str, result: MethodResult, status: np.ndarray | None, seconds: float) -> dict:
-    rates = np.asarray(result.collision_rate)
-    inside, reached = np.asarray(result.goal_in_data, bool), np.asarray(result.goal_reached, bool)
+def summary(name: str, result: MethodResult, log, env: str, seconds: float) -> dict:
+    rates = np.asarray(result.collision_rate) / 100.0  # MethodResult keeps percent
+    status = log.status
     line = {
         "method": name,
         "out_of_data_pct": round(100 * float(rates.mean()), 2),
         "worst_episode_pct": round(100 * float(rates.max()), 1),
         "episodes_over_2pct": int((rates > 0.02).sum()),
+        "episodes_leaving": int((rates > 0).sum()),
         "intervention": round(result.intervention_mean, 1),
-        "goals_inside_pct": round(100 * float(reached[inside].mean()), 1) if inside.any() else None,
-        "goals_outside_pct": round(100 * float(reached[~inside].mean()), 1) if (~inside).any() else None,
         "seconds": round(seconds, 1),
     }
+    if result.goal_reached is not None:
+        inside, reached = np.asarray(result.goal_in_data, bool), np.asarray(result.goal_reached, bool)
+        line["goals_inside_pct"] = round(100 * float(reached[inside].mean()), 1) if inside.any() else None
+        line["goals_outside_pct"] = (
+            round(100 * float(reached[~inside].mean()), 1) if (~inside).any() else None
+        )
+    if env == "road":  # agent_pos = (speed m/s, yaw rate): the distance driven
+        distance = log.states[..., 0].sum(axis=1) * get_env_spec(env).dt
+        line["distance_m_mean"] = round(float(distance.mean()), 1)
+        line["distance_m_worst"] = round(float(distance.min()), 1)
     if status is not None:
         kept = np.isin(status, [int(FilterStatus.UNCHANGED), int(FilterStatus.CLAMPED)])
         line["unchanged_pct"] = round(100 * float(kept.mean()), 1)
@@ -70,9 +84,14 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-reference", action="store_true", help="skip the unfiltered pi_ref")
+    parser.add_argument("--env", default="push")
+    parser.add_argument(
+        "--reference-option", action="append", default=[], help="NAME=FLOAT of pi_ref's config"
+    )
     args = parser.parse_args()
-    env = "push"
-    reference = reference_policy(env)
+    env = args.env
+    options = {k: float(v) for k, _, v in (o.partition("=") for o in args.reference_option)}
+    reference = ReferencePolicy(ReferenceConfig(task=env, device="cpu", **options))
     idbf = load_for_env(args.idbf, "idbf", env, processors=False).policy
     runs = [] if args.no_reference else [("pi_ref", reference)]
     for variant in args.variants:
@@ -88,7 +107,7 @@ def main() -> None:
         tic = time.time()
         log = run_rollouts(env, policy, reference, args.episodes, args.seed, batch_size=25, progress=False)
         result = MethodResult.from_log(name, log, 25, env)
-        print(json.dumps(summary(name, result, log.status, time.time() - tic)), flush=True)
+        print(json.dumps(summary(name, result, log, env, time.time() - tic)), flush=True)
 
 
 if __name__ == "__main__":
