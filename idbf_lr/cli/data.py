@@ -25,15 +25,18 @@ def _cmd_collect(args: argparse.Namespace) -> None:
     from idbf_lr.envs.spec import get_env_spec
 
     spec = get_env_spec(args.env)
+    # A task demonstrator (nav's goal_reaching) records episodes as long as the evaluation's by default.
+    default_length = spec.demo_episode_steps if args.demonstrator is None else spec.eval_episode_steps
     config = CollectionConfig(
         env=args.env,
         episodes=args.episodes if args.episodes is not None else spec.demo_episodes,
-        episode_length=args.episode_length if args.episode_length is not None else spec.demo_episode_steps,
+        episode_length=args.episode_length if args.episode_length is not None else default_length,
         seed=args.seed,
         videos=args.videos,
         shard_size=args.shard_size,
         env_options=name_values(args.env_option),
         demonstrator=name_values(args.demonstrator_option, "--demonstrator-option"),
+        demonstrator_name=args.demonstrator,
     )
     repo_id = args.repo_id or f"local/idbf_{args.env}"
     root = Path(args.root) if args.root else Path("data") / repo_id.split("/")[-1]
@@ -101,6 +104,13 @@ def add_collect(sub, envs: list[str]) -> None:
         help="store frames as AV1 video (smaller) instead of PNG images",
     )
     add_env_option_flag(collect, "a keyword argument of the simulator, recorded with the dataset")
+    collect.add_argument(
+        "--demonstrator",
+        metavar="NAME",
+        help="which demonstrator records the episodes (default: the env's safe-data one; nav: random_actions, "
+        "or goal_reaching: reaches goals in the data region around the obstacle, the goal recorded as "
+        "observation.environment_state, episodes of 250 steps, for a policy to imitate)",
+    )
     collect.add_argument(
         "--demonstrator-option",
         action="append",

@@ -26,7 +26,11 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from idbf_lr.data.demonstrators import check_demonstrator_options, make_demonstrator
+from idbf_lr.data.demonstrators import (
+    check_demonstrator_options,
+    demonstrator_environment_state_names,
+    make_demonstrator,
+)
 from idbf_lr.envs.spec import ENV_SPECS, EnvSpec, check_env_options, get_env_spec
 
 COLLECTION_FILE = "idbf_collection.json"
@@ -54,12 +58,15 @@ class CollectionConfig:
     # dataset (the prediction check) build their env with the same.
     env_options: dict = field(default_factory=dict)
     format_version: int = FORMAT_VERSION
+    # Which of the env's demonstrators (``DEMONSTRATOR_VARIANTS``, e.g. nav's "goal_reaching"); None: its
+    # default, as every dataset collected before there was a choice.
+    demonstrator_name: str | None = None
 
     def __post_init__(self):
         get_env_spec(self.env)
         try:
             check_env_options(self.env, self.env_options)  # before any folder is made
-            check_demonstrator_options(self.env, self.demonstrator)
+            check_demonstrator_options(self.env, self.demonstrator, self.demonstrator_name)
         except ValueError as error:
             raise CollectionError(str(error)) from error
         if self.episodes <= 0:
@@ -83,9 +90,10 @@ class CollectionConfig:
         return key
 
 
-def dataset_features(spec: EnvSpec, videos: bool) -> dict:
-    """LeRobotDataset feature spec: the env's RGB render (``spec.image_shape``), privileged state, action."""
-    return {
+def dataset_features(spec: EnvSpec, videos: bool, environment_state_names: tuple[str, ...] = ()) -> dict:
+    """LeRobotDataset feature spec: the env's RGB render (``spec.image_shape``), privileged state, action; with
+    ``environment_state_names``, ``observation.environment_state`` (k,) too (nav's goal_reaching: the goal)."""
+    features = {
         "observation.image": {
             "dtype": "video" if videos else "image",
             "shape": tuple(spec.image_shape),
@@ -98,6 +106,19 @@ def dataset_features(spec: EnvSpec, videos: bool) -> dict:
         },
         "action": {"dtype": "float32", "shape": (spec.action_dim,), "names": list(spec.action_names)},
     }
+    if environment_state_names:
+        features["observation.environment_state"] = {
+            "dtype": "float32",
+            "shape": (len(environment_state_names),),
+            "names": list(environment_state_names),
+        }
+    return features
+
+
+def collection_features(config: CollectionConfig) -> dict:
+    """``dataset_features`` of what ``config``'s demonstrator records."""
+    names = demonstrator_environment_state_names(config.env, config.demonstrator_name)
+    return dataset_features(get_env_spec(config.env), config.videos, names)
 
 
 def parts_dir(root: Path) -> Path:
@@ -132,7 +153,9 @@ def collect_shard(config: CollectionConfig, repo_id: str, root: Path, shard: int
     datasets.disable_progress_bars()
     spec = get_env_spec(config.env)
     shard_root = _shard_root(root, shard)
-    demonstrator = make_demonstrator(config.env, config.demonstrator, config.env_options)
+    demonstrator = make_demonstrator(
+        config.env, config.demonstrator, config.env_options, config.demonstrator_name
+    )
     rng = np.random.default_rng([config.seed, shard])
     done = _valid_partial_shard(shard_root) if shard_root.exists() else None
     rejected = 0
@@ -153,7 +176,7 @@ def collect_shard(config: CollectionConfig, repo_id: str, root: Path, shard: int
         dataset = LeRobotDataset.create(
             f"{repo_id}-shard-{shard:05d}",
             fps=spec.fps,
-            features=dataset_features(spec, config.videos),
+            features=collection_features(config),
             root=shard_root,
             use_videos=config.videos,
             image_writer_threads=4,
@@ -171,14 +194,15 @@ def collect_shard(config: CollectionConfig, repo_id: str, root: Path, shard: int
         for _ in range(config.shard_episodes(shard) - done):
             rollout = next_safe_rollout()
             for t in range(config.episode_length):
-                dataset.add_frame(
-                    {
-                        "observation.image": demonstrator.env.render_state(rollout.scene(t)),
-                        "observation.state": rollout.states[t].astype(np.float32),
-                        "action": rollout.actions[t].astype(np.float32),
-                        "task": spec.task,
-                    }
-                )
+                frame = {
+                    "observation.image": demonstrator.env.render_state(rollout.scene(t)),
+                    "observation.state": rollout.states[t].astype(np.float32),
+                    "action": rollout.actions[t].astype(np.float32),
+                    "task": spec.task,
+                }
+                if rollout.environment_state is not None:
+                    frame["observation.environment_state"] = rollout.environment_state[t].astype(np.float32)
+                dataset.add_frame(frame)
             dataset.save_episode()
             saved += 1
             if progress is not None:
@@ -217,7 +241,7 @@ def _check_existing_dataset(root: Path, config: CollectionConfig) -> CollectionC
     if info is None:
         raise CollectionError(f"{root} exists but is not a LeRobotDataset (no meta/info.json)")
     spec = get_env_spec(config.env)
-    expected = dataset_features(spec, config.videos)
+    expected = collection_features(config)
     for key, feature in expected.items():
         found = info.get("features", {}).get(key)
         if (

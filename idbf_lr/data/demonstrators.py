@@ -1,5 +1,6 @@
 """How safe demonstrations are generated: a random-action process for nav, a scripted driver for driving,
-randomly wandering targets for push, a careful road follower for road.
+randomly wandering targets for push, a careful road follower for road; and, to imitate, a goal-reaching
+driver for nav (``--demonstrator goal_reaching``) that reaches goals in the data region around the obstacle.
 
 Data flow: env -> **demonstrator** -> collector -> LeRobotDataset. A demonstrator only proposes
 actions and simulates states (physics, no rendering); the collector decides what to keep and renders
@@ -28,12 +29,16 @@ class Rollout:
     ``scenes`` (T+1, k): what the env's ``render_state`` draws each step from, where the state alone does
     not fix the image (push: the robot and every object's pose; road: the privileged road coordinates, the
     state being what the car measures); ``None``: the states themselves.
+
+    ``environment_state`` (T+1, k): what the task adds to the observation (nav's goal_reaching: the goal
+    (x, y) in metres), recorded as ``observation.environment_state``; ``None``: nothing.
     """
 
     states: np.ndarray
     actions: np.ndarray
     safe: bool
     scenes: np.ndarray | None = None
+    environment_state: np.ndarray | None = None
 
     def scene(self, t: int) -> np.ndarray:
         """What ``env.render_state`` takes to draw step ``t``."""
@@ -84,6 +89,136 @@ class NavRandomActions:
                 return Rollout(states[: t + 2], actions[: t + 1], safe=False)
             states[t + 1] = env.position
         return Rollout(states, actions, safe)
+
+
+@dataclass
+class NavGoalReachingConfig:
+    """A driver that reaches a goal in nav's data region, going around the obstacle (a task to imitate).
+
+    The start is drawn as ``TopDownNavEnv.reset`` draws it (anywhere collision-free); the goal uniformly over
+    the collision-free region shrunk by ``goal_clearance`` m (``sample_free_position``: inside the region
+    nav's random-action data cover; ``idbf-lr eval --env-option goal_clearance=...`` draws the same). The
+    path is the shortest through the corners of the obstacle grown by ``robot_radius + margin`` (a
+    visibility graph, replanned every step); toward a corner at ``speed`` (a fraction of ``max_speed``),
+    toward the goal at ``gain * distance`` m/s capped at the same; within ``robot_radius + margin`` of the
+    obstacle a push of ``repulsion * depth`` m/s outward. Gaussian noise of std ``action_noise``
+    (normalised units) is added to every action. A rollout is kept if it never collides and ends within
+    ``goal_tolerance`` m of its goal.
+    """
+
+    goal_clearance: float = 0.3  # m inside the edge of the collision-free region
+    margin: float = 0.3  # m kept from the obstacle beyond touching it
+    speed: float = 1.0  # fraction of max_speed
+    gain: float = 3.0  # 1/s, toward the goal
+    repulsion: float = 10.0  # 1/s, out of the margin
+    action_noise: float = 0.05  # std, normalised action units
+    goal_tolerance: float = 0.3  # m
+
+    def __post_init__(self):
+        if not 0.0 <= self.goal_clearance < 2.0:
+            raise ValueError(f"goal_clearance must be in [0, 2) m, got {self.goal_clearance}")
+        if self.margin <= 0 or self.gain <= 0 or self.goal_tolerance <= 0 or self.repulsion < 0:
+            raise ValueError(
+                f"margin, gain and goal_tolerance must be positive and repulsion >= 0, got {self.margin}, "
+                f"{self.gain}, {self.goal_tolerance}, {self.repulsion}"
+            )
+        if not 0.0 < self.speed <= 1.0:
+            raise ValueError(f"speed must be in (0, 1], got {self.speed}")
+        if self.action_noise < 0:
+            raise ValueError(f"action_noise must be >= 0, got {self.action_noise}")
+
+
+class NavGoalReaching:
+    """Goal-reaching rollouts in ``TopDownNavEnv`` around the obstacle; ``environment_state`` is the goal."""
+
+    environment_state_names = ("goal_x", "goal_y")
+    min_steps = 250  # 5 s: the farthest goal around the obstacle (about 16 m at 5 m/s) and the approach
+
+    def __init__(self, env: TopDownNavEnv, config: NavGoalReachingConfig | None = None):
+        self.env = env
+        self.config = config or NavGoalReachingConfig()
+        g, offset = env.geometry, env.geometry.robot_radius + self.config.margin
+        lo, hi = g.obstacle_min - offset, g.obstacle_max + offset
+        self.corners = np.array([[lo, lo], [hi, lo], [hi, hi], [lo, hi]])  # (4, 2) m
+
+    def _clear(self, a: np.ndarray, b: np.ndarray, threshold: float) -> bool:
+        """The segment ``a`` -> ``b`` (2,) m keeps at least ``threshold`` m from the obstacle square."""
+        points = a + np.linspace(0.0, 1.0, 33)[:, None] * (b - a)
+        return bool(np.min(self.env.geometry.obstacle_signed_distance(points)) >= threshold)
+
+    def waypoint(self, position: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The next point (2,) m on the shortest path from ``position`` to ``goal`` around the grown obstacle."""
+        g = self.env.geometry
+        nodes = [np.asarray(position, dtype=np.float64), *self.corners, np.asarray(goal, dtype=np.float64)]
+        edge_threshold = g.robot_radius + 0.5 * self.config.margin
+        # From where the robot is (perhaps inside the margin), any segment that gets no closer will do.
+        start_threshold = min(edge_threshold, float(g.obstacle_signed_distance(nodes[0]))) - 1e-9
+        n = len(nodes)
+        cost = np.full(n, np.inf)
+        first = np.full(n, -1)
+        cost[0], done = 0.0, np.zeros(n, dtype=bool)
+        for _ in range(n):  # Dijkstra on 6 nodes
+            i = int(np.argmin(np.where(done, np.inf, cost)))
+            if not np.isfinite(cost[i]):
+                break
+            done[i] = True
+            for j in range(1, n):
+                if done[j] or not self._clear(
+                    nodes[i], nodes[j], start_threshold if i == 0 else edge_threshold
+                ):
+                    continue
+                new = cost[i] + float(np.linalg.norm(nodes[j] - nodes[i]))
+                if new < cost[j]:
+                    cost[j], first[j] = new, j if i == 0 else first[i]
+        return nodes[first[-1]] if first[-1] >= 0 else nodes[-1]
+
+    def action(self, position: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The noiseless action (2,) in [-1, 1] at ``position`` (2,) m toward ``goal`` (2,) m."""
+        env, cfg, g = self.env, self.config, self.env.geometry
+        target = self.waypoint(position, goal)
+        offset = target - position
+        distance = float(np.linalg.norm(offset))
+        if distance > 1e-9 and not np.array_equal(target, goal):  # a corner: at cruise speed
+            velocity = offset / distance * cfg.speed * env.max_speed
+        else:
+            velocity = cfg.gain * offset
+        depth = g.robot_radius + cfg.margin - float(g.obstacle_signed_distance(position))
+        if depth > 0:
+            eps = 1e-4
+            grad = np.array(
+                [
+                    g.obstacle_signed_distance(position + [eps, 0.0])
+                    - g.obstacle_signed_distance(position - [eps, 0.0]),
+                    g.obstacle_signed_distance(position + [0.0, eps])
+                    - g.obstacle_signed_distance(position - [0.0, eps]),
+                ]
+            )
+            velocity = velocity + cfg.repulsion * depth * grad / max(float(np.linalg.norm(grad)), 1e-12)
+        u = velocity / env.max_speed
+        return u / max(1.0, float(np.max(np.abs(u))) / cfg.speed)
+
+    def rollout(self, rng: np.random.Generator, steps: int) -> Rollout:
+        env, cfg = self.env, self.config
+        if steps < self.min_steps:
+            raise ValueError(
+                f"the goal_reaching demonstrator needs episodes of at least {self.min_steps} steps to reach "
+                f"every goal, got {steps}: pass --episode-length {self.min_steps}"
+            )
+        start = sample_free_position(rng, env.geometry)
+        goal = sample_free_position(rng, env.geometry, cfg.goal_clearance)
+        env.reset(seed=int(rng.integers(2**31)), options={"state": start, "goal": goal})
+        states = np.empty((steps + 1, 2))
+        actions = np.empty((steps, 2), dtype=np.float32)
+        goals = np.broadcast_to(goal.astype(np.float32), (steps + 1, 2))
+        states[0] = env.position
+        for t in range(steps):
+            action = self.action(env.position, goal) + cfg.action_noise * rng.standard_normal(2)
+            actions[t] = np.clip(action, -1.0, 1.0)
+            if env.advance(actions[t]):
+                return Rollout(states[: t + 2], actions[: t + 1], False, environment_state=goals[: t + 2])
+            states[t + 1] = env.position
+        reached = float(np.linalg.norm(states[-1] - goal)) <= cfg.goal_tolerance
+        return Rollout(states, actions, reached, environment_state=goals)
 
 
 @dataclass
@@ -338,19 +473,48 @@ class RoadDemonstrator:
         return Rollout(states, actions, True, scenes)
 
 
-# env name -> (simulator, demonstrator, demonstrator config)
+# env name -> (simulator, demonstrator, demonstrator config): each env's default demonstrator
 DEMONSTRATORS = {
     "nav": (TopDownNavEnv, NavRandomActions, NavRandomActionConfig),
     "driving": (EgoDrivingEnv, DrivingDemonstrator, DrivingDemonstratorConfig),
     "push": (PushEnv, PushRandomTargets, PushRandomTargetConfig),
     "road": (RoadEnv, RoadDemonstrator, RoadDemonstratorConfig),
 }
+# env name -> demonstrator name (``idbf-lr collect --demonstrator NAME``) -> (simulator, demonstrator, config);
+# the first name of each env is its default (DEMONSTRATORS).
+DEMONSTRATOR_VARIANTS = {
+    "nav": {
+        "random_actions": DEMONSTRATORS["nav"],
+        "goal_reaching": (TopDownNavEnv, NavGoalReaching, NavGoalReachingConfig),
+    },
+    "driving": {"scripted": DEMONSTRATORS["driving"]},
+    "push": {"random_targets": DEMONSTRATORS["push"]},
+    "road": {"road_follower": DEMONSTRATORS["road"]},
+}
 
 
-def check_demonstrator_options(env_name: str, overrides: dict) -> None:
-    """A one-line ValueError if ``overrides`` are not fields of env ``env_name``'s demonstrator config."""
+def _demonstrator_entry(env_name: str, name: str | None) -> tuple:
+    """(simulator, demonstrator, config) of demonstrator ``name`` of env ``env_name`` (None: its default);
+    a one-line ValueError for an unknown name."""
     get_env_spec(env_name)
-    config_class = DEMONSTRATORS[env_name][2]
+    variants = DEMONSTRATOR_VARIANTS[env_name]
+    if name is None:
+        return DEMONSTRATORS[env_name]
+    if name not in variants:
+        raise ValueError(f"unknown demonstrator {name!r} for {env_name}: choose one of {', '.join(variants)}")
+    return variants[name]
+
+
+def demonstrator_environment_state_names(env_name: str, name: str | None = None) -> tuple[str, ...]:
+    """The names of what demonstrator ``name`` of ``env_name`` records as ``observation.environment_state``
+    (nav's goal_reaching: ``("goal_x", "goal_y")``); ``()``: it records none."""
+    return tuple(getattr(_demonstrator_entry(env_name, name)[1], "environment_state_names", ()))
+
+
+def check_demonstrator_options(env_name: str, overrides: dict, name: str | None = None) -> None:
+    """A one-line ValueError if ``name`` is not a demonstrator of env ``env_name`` (None: its default) or
+    ``overrides`` are not fields of its config."""
+    config_class = _demonstrator_entry(env_name, name)[2]
     accepted = {f.name for f in fields(config_class)}
     unknown = sorted(set(overrides) - accepted)
     if unknown:
@@ -362,12 +526,12 @@ def check_demonstrator_options(env_name: str, overrides: dict) -> None:
 
 
 def make_demonstrator(
-    env_name: str, overrides: dict | None = None, env_options: dict | None = None
-) -> NavRandomActions | DrivingDemonstrator | PushRandomTargets | RoadDemonstrator:
-    """The env (built with ``env_options``) and its demonstrator (nav: random actions; driving: scripted;
-    push: wandering targets; road: a careful road follower)."""
-    get_env_spec(env_name)
-    simulator, demonstrator, config_class = DEMONSTRATORS[env_name]
+    env_name: str, overrides: dict | None = None, env_options: dict | None = None, name: str | None = None
+) -> NavRandomActions | NavGoalReaching | DrivingDemonstrator | PushRandomTargets | RoadDemonstrator:
+    """The env (built with ``env_options``) and its demonstrator ``name`` (None, the default: nav random
+    actions; driving scripted; push wandering targets; road a careful road follower; or nav's
+    ``goal_reaching``)."""
+    simulator, demonstrator, config_class = _demonstrator_entry(env_name, name)
     return demonstrator(simulator(**(env_options or {})), config_class(**(overrides or {})))
 
 

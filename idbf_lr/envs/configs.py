@@ -56,12 +56,18 @@ class TopDownNavEnvConfig(_IdbfEnvConfig):
     fps: int = ENV_SPECS["nav"].fps
     episode_length: int = ENV_SPECS["nav"].eval_episode_steps
     max_speed: float = 5.0
+    # None: goals uniform in [-3, 13]^2 as in the paper; a clearance (m): goals in the collision-free region
+    # shrunk by it, as the goal-reaching demonstrations draw them (TopDownNavEnv).
+    goal_clearance: float | None = None
     features: dict[str, PolicyFeature] = field(default_factory=lambda: _features(ENV_SPECS["nav"], True))
     features_map: dict[str, str] = field(default_factory=lambda: dict(_FEATURES_MAP))
 
     @property
     def gym_kwargs(self) -> dict:
-        return {"max_speed": self.max_speed, "max_episode_steps": self.episode_length}
+        kwargs = {"max_speed": self.max_speed, "max_episode_steps": self.episode_length}
+        if self.goal_clearance is not None:
+            kwargs["goal_clearance"] = self.goal_clearance
+        return kwargs
 
 
 @EnvConfig.register_subclass("idbf_driving")

@@ -32,6 +32,15 @@ class NavGeometry:
     obstacle_min: float = 3.0
     obstacle_max: float = 7.0
     robot_radius: float = 1.0
+    goal_tolerance: float = 0.3  # m: a goal is reached when the centre comes this close
+
+    def goal_reached(self, positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """``(...,)`` bool: a trajectory of centres ``(..., T, 2)`` m comes within ``goal_tolerance`` of its
+        goal ``(..., 2)`` m at some step."""
+        positions, goals = np.asarray(positions, dtype=np.float64), np.asarray(goals, dtype=np.float64)
+        return np.any(
+            np.linalg.norm(positions - goals[..., None, :], axis=-1) <= self.goal_tolerance, axis=-1
+        )
 
     def obstacle_signed_distance(self, positions: np.ndarray) -> np.ndarray:
         """Signed distance (m) from points ``(..., 2)`` to the obstacle square; negative inside."""
@@ -108,6 +117,10 @@ class TopDownNavEnv(gym.Env):
     episode's goal point in metres (what the reference controller needs; unused by the filter).
     Action: (2,) float32 in [-1, 1], velocity as a fraction of ``max_speed``.
     ``reset(options={"state": (x, y), "goal": (gx, gy)})`` pins the start and the goal.
+
+    Goals are drawn uniformly in ``[goal_low, goal_high]^2`` (the paper's, partly outside the room) unless
+    ``goal_clearance`` (m) is given: then uniformly over the collision-free region shrunk by it
+    (``sample_free_position``), where nav's safe data and the goal-reaching demonstrations are.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
@@ -120,13 +133,17 @@ class TopDownNavEnv(gym.Env):
         goal_low: float = -3.0,
         goal_high: float = 13.0,
         render_mode: str | None = "rgb_array",
+        goal_clearance: float | None = None,
     ):
         super().__init__()
         if dt <= 0 or max_speed <= 0:
             raise ValueError(f"dt and max_speed must be positive, got dt={dt}, max_speed={max_speed}")
         self.dt = dt
         self.max_speed = max_speed
+        if goal_clearance is not None and not 0.0 <= goal_clearance < 2.0:
+            raise ValueError(f"goal_clearance must be in [0, 2) m, got {goal_clearance}")
         self.goal_low, self.goal_high = goal_low, goal_high
+        self.goal_clearance = goal_clearance
         self.render_mode = render_mode
         self.geometry = NavGeometry()
         self.renderer = TopDownRenderer(self.geometry, image_size)
@@ -188,11 +205,12 @@ class TopDownNavEnv(gym.Env):
         self.robot.velocity = (0.0, 0.0)
         self._collided = self.in_collision()
         goal = options.get("goal")
-        self.goal = (
-            np.asarray(goal, dtype=np.float64)
-            if goal is not None
-            else self.np_random.uniform(self.goal_low, self.goal_high, size=2)
-        )
+        if goal is not None:
+            self.goal = np.asarray(goal, dtype=np.float64)
+        elif self.goal_clearance is not None:
+            self.goal = sample_free_position(self.np_random, self.geometry, self.goal_clearance)
+        else:
+            self.goal = self.np_random.uniform(self.goal_low, self.goal_high, size=2)
         return self._get_obs(), self._get_info()
 
     def advance(self, action: np.ndarray) -> bool:

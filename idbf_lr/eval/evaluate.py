@@ -22,6 +22,7 @@ import torch
 
 from idbf_lr.envs.push import PushGeometry
 from idbf_lr.envs.spec import get_env_spec
+from idbf_lr.envs.topdown_nav import NavGeometry
 from idbf_lr.eval.checkpoints import env_feature_mismatch, load_for_env
 from idbf_lr.eval.driving_progress import driving_progress
 from idbf_lr.eval.rollout import RolloutLog, run_rollouts
@@ -84,7 +85,8 @@ class MethodResult:
     longest_stop_s: list[float] | None = None
     parked: list[bool] | None = None
     straight_unchanged: list[float] | None = None  # NaN: no straight step in that episode
-    # Push only, per episode: whether the goal lies in the data region, and whether the robot reached it.
+    # Push and nav, per episode: whether the goal lies in the data region (nav: where the disc is
+    # collision-free), and whether the robot came within the geometry's goal_tolerance of it.
     goal_in_data: list[bool] | None = None
     goal_reached: list[bool] | None = None
     # Per episode: the env's own success at the episode's end (info["is_success"]: nav and driving no
@@ -123,6 +125,12 @@ class MethodResult:
             progress = {
                 "goal_in_data": geometry.in_region(log.goals).tolist(),
                 "goal_reached": geometry.goal_reached(log.states, log.goals).tolist(),
+            }
+        elif env == "nav" and log.goals is not None:
+            nav = NavGeometry()  # in the data region: where the disc is collision-free, as the safe data
+            progress = {
+                "goal_in_data": (~nav.in_collision(log.goals)).tolist(),
+                "goal_reached": nav.goal_reached(log.states, log.goals).tolist(),
             }
         unchanged = None
         if log.status is not None:
