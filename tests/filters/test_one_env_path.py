@@ -26,6 +26,7 @@ NO_FLOOR = OutOfDistributionConfig(barrier_floor=-float("inf"))
 # A backend, or the PIQP backend with this fallback.
 HELD = FallbackConfig(mode="constant", action=(float("nan"), 0.25))
 REFERENCE = FallbackConfig(mode="reference_clipped")
+ASCENT = FallbackConfig(mode="ascent")
 MASKED = {int(FilterStatus.NONFINITE), int(FilterStatus.OOD_OBSERVATION)}  # the NumPy path's masks
 FIELDS = (
     "u_ref",
@@ -70,6 +71,14 @@ def observations(steps: int, seed: int) -> list[tuple[torch.Tensor, torch.Tensor
         (1e3, 0, replace(NO_FLOOR, settle_steps=0), HELD, 10, (S.INFEASIBLE,)),  # holds u_prev's dim 0
         (1e3, 0, replace(NO_FLOOR, settle_steps=0), REFERENCE, 10, (S.INFEASIBLE,)),
         (1e3, 0, OutOfDistributionConfig.off(), "closed_form", 10, (S.RELAXED,)),
+        (
+            10.0,
+            8,
+            OutOfDistributionConfig(on_infeasible="relax", settle_steps=0),
+            ASCENT,
+            1,
+            (S.BELOW_FLOOR,),
+        ),
         (
             10.0,
             8,
