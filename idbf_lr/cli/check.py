@@ -37,13 +37,15 @@ def run_check(
     off_data_starts: int | None = None,
     output_dir: str | None = None,
     closed_loop_starts: int | None = None,
+    against: str | None = None,
 ) -> bool:
     """Print the trust report (and save it); returns whether it passed. Exits 1 on a failed report unless
     ``allow_failed``, and when asked to calibrate but no margin could be. ``calibrate``: an idbf's b0 and floor
     from the data, written into a copy of the checkpoint at ``output_dir`` when the report passes (the
     checkpoint itself is never edited); ``save`` then saves the report there. ``closed_loop_starts``: an idbf's
     filter also runs in the world model's imagination from that many held-out starts (the closed-loop
-    check)."""
+    check). ``against``: a second idbf trained on the same data with another seed, compared on the same
+    held-out frames (two advisory checks)."""
     if closed_loop_starts is not None and closed_loop_starts < 1:
         raise UsageError(f"--closed-loop-starts must be at least 1, got {closed_loop_starts}")
     if calibrate and output_dir is None:
@@ -69,6 +71,10 @@ def run_check(
             closed_loop=loop_config is not None,
             loop_config=loop_config,
         )
+        if against is not None:
+            from idbf_lr.eval.seed_agreement import compare_with_seed
+
+            compare_with_seed(report, against, root, repo_id or dataset_repo_id(root), holdout_fraction)
     print(report.text())
     margin = report.figures.get("margin")
     saved_in = checkpoint
@@ -113,8 +119,14 @@ def _margin_line(margin: dict) -> str:
 
 
 def _cmd_check(args: argparse.Namespace) -> None:
-    if not (Path(args.policy_path) / "config.json").is_file():
-        raise FileNotFoundError(f"no checkpoint at {args.policy_path} (a folder with config.json)")
+    for path in (args.policy_path, args.against):
+        if path is not None and not (Path(path) / "config.json").is_file():
+            raise FileNotFoundError(f"no checkpoint at {path} (a folder with config.json)")
+    if args.against is not None:  # before the report runs: both must be barriers
+        for path in (args.policy_path, args.against):
+            kind = json.loads((Path(path) / "config.json").read_text()).get("type")
+            if kind != "idbf":
+                raise UsageError(f"--against compares two barriers: {path} is a {kind}, not an idbf")
     run_check(
         args.policy_path,
         args.root,
@@ -127,6 +139,7 @@ def _cmd_check(args: argparse.Namespace) -> None:
         args.off_data_starts,
         args.output_dir,
         args.closed_loop_starts if args.closed_loop else None,
+        args.against,
     )
 
 
@@ -180,6 +193,11 @@ def add_check(sub, envs: list[str]) -> None:
         type=int,
         default=64,
         help="with --closed-loop: held-out starts of the imagined trajectories",
+    )
+    check.add_argument(
+        "--against",
+        help="an idbf: a second barrier trained on the same data with another seed; the report adds how far "
+        "the two agree on the held-out frames (B's rank correlation, where B >= b0 differs; advisory)",
     )
     check.add_argument(
         "--allow-failed-check",

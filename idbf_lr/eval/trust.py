@@ -71,6 +71,16 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
         "share of the world model's latents more than 2 off-data radii from the data (random actions held) "
         "with B >= b0: where B rises again off the data",
     ),
+    "seed_rank_correlation": (
+        ">=",
+        0.8,
+        "Spearman correlation of B with a second training seed's barrier on the same settled held-out frames",
+    ),
+    "seed_decision_disagreement": (
+        "<=",
+        0.1,
+        "share of those frames where one barrier has B >= b0 and the other not (each at its own b0)",
+    ),
     "closed_loop_exit_rate": (
         "<=",
         0.2,
@@ -193,6 +203,11 @@ class TrustReport:
         loop = self.figures.get("barrier", {}).get("imagined_loop")
         if loop is not None:
             lines.append(closed_loop_line(loop))
+        against = self.figures.get("seed_agreement")
+        if against is not None:
+            from idbf_lr.eval.seed_agreement import seed_line
+
+            lines.append(seed_line(against, against["against"]))
         return "\n".join([*lines, self.summary()])
 
     def to_dict(self) -> dict[str, Any]:

@@ -248,3 +248,48 @@ def test_the_closed_loop_check_of_a_checkpoint_without_a_barrier_is_a_one_line_e
     repo_id, root = nav_test_set
     with pytest.raises(ValueError, match="is a bc_density, not an idbf"):
         trust_report(REPO / "policies/nav/bc_density", root, repo_id, closed_loop=True)
+
+
+def test_two_seeds_agree_when_they_are_the_same_barrier_and_the_report_warns_when_not(
+    nav_test_set, broken_idbf
+):
+    """``seed_agreement``: the shipped nav barrier against itself agrees exactly; against a barrier whose
+    world model learned nothing (B one constant) it does not, and the two advisory checks warn."""
+    from idbf_lr.eval.barrier import load_episodes
+    from idbf_lr.eval.seed_agreement import seed_agreement, seed_checks
+
+    repo_id, root = nav_test_set
+    shipped = load_policy(REPO / "policies/nav/idbf", "idbf").policy.eval()
+    episodes = load_episodes(repo_id, root, list(range(6)))
+    same = seed_agreement(shipped, shipped, episodes)
+    assert same["rank_correlation"] == pytest.approx(1.0) and same["decision_disagreement"] == 0.0
+    assert same["frames"] > 200 and all(check.passed for check in seed_checks(same))
+    other = load_policy(broken_idbf, "idbf").policy.eval()
+    different = seed_agreement(shipped, other, episodes)
+    checks = {check.name: check for check in seed_checks(different)}
+    assert not checks["seed_rank_correlation"].passed and checks["seed_rank_correlation"].advisory
+    assert different["decision_disagreement"] > 0.1
+
+
+def test_check_against_a_second_seed_prints_the_agreement_and_refuses_a_world_model(
+    nav_test_set, broken_idbf, capsys
+):
+    repo_id, root = nav_test_set
+    args = [
+        "check",
+        "--policy.path",
+        str(REPO / "policies/nav/idbf"),
+        "--root",
+        str(root),
+        "--repo-id",
+        repo_id,
+    ]
+    args += ["--holdout-fraction", "1.0", "--off-data-starts", "200"]
+    main([*args, "--against", str(broken_idbf), "--allow-failed-check"])
+    out = capsys.readouterr().out
+    assert f"against {broken_idbf}: B rank correlation" in out
+    assert "WARN  seed_rank_correlation" in out and "trust report PASSED" in out  # advisory: a warning
+    with pytest.raises(SystemExit) as exit_info:
+        main([*args, "--against", str(REPO / "policies/nav/bc_density")])
+    assert exit_info.value.code == 2
+    assert "--against compares two barriers: " in capsys.readouterr().err

@@ -1,0 +1,122 @@
+"""Two barriers trained on the same data with different training seeds: do they agree where the data ends?
+
+Data flow: held-out episodes -> each checkpoint's own tracker (its world model) -> B along the settled frames
+-> **rank correlation of the two B's and the share of frames where one filter holds ``B >= b0`` and the other
+does not** -> two advisory checks of ``idbf-lr check --against``. A barrier the data determines is nearly the
+same function whatever the seed; where two seeds disagree, the report of either says more about its seed than
+about the data, so read both (and the closed loop) before trusting one.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from idbf_lr.eval.trust import Check, make_check
+
+SEED_ADVISORY = "a second training seed's barrier on the same held-out frames (idbf-lr check --against)"
+
+
+def _ranks(values: np.ndarray) -> np.ndarray:
+    """``(N,)`` ranks 0..N-1, ties broken by order (enough for continuous B)."""
+    ranks = np.empty(len(values), dtype=np.float64)
+    ranks[np.argsort(values, kind="stable")] = np.arange(len(values))
+    return ranks
+
+
+def settled_barrier(policy, episodes: list) -> np.ndarray:
+    """``B`` (float64) at every settled frame of ``episodes`` (``EpisodeArrays``), as the filter's tracker
+    of ``policy`` (an ``IDBFPolicy``: its memory and settle steps) encodes them, concatenated."""
+    from idbf_lr.filters.latent import track_sequence
+
+    memory, settle = int(policy.filter_memory_frames), int(policy.filter_settle_steps)
+    proprio = bool(getattr(policy, "uses_proprio", False))
+    values = []
+    with torch.no_grad():
+        for episode in episodes:
+            x = track_sequence(
+                policy, episode.images, episode.actions, episode.states if proprio else None, memory
+            )
+            values.append(policy.barrier(x[min(settle, len(x) - 1) :]).double().numpy())
+    return np.concatenate(values)
+
+
+def seed_agreement(first, second, episodes: list) -> dict[str, Any]:
+    """How two barriers (``IDBFPolicy``, the same data, two training seeds) agree on ``episodes``.
+
+    Returns:
+        ``{"frames", "rank_correlation" (Spearman's, of B over the settled frames), "decision_disagreement"
+        (share of frames where exactly one of ``B >= b0`` holds, each with its own ``filter_margin``), "b0":
+        [first, second], "barrier_floor": [first, second]}``.
+    """
+    b_first, b_second = settled_barrier(first, episodes), settled_barrier(second, episodes)
+    if b_first.shape != b_second.shape:
+        raise ValueError(
+            f"the two barriers settle after different frames ({len(b_first)} and {len(b_second)} settled frames): "
+            "compare checkpoints with the same filter_settle_steps"
+        )
+    r1, r2 = _ranks(b_first), _ranks(b_second)
+    spread = r1.std() * r2.std()
+    rank_corr = float(((r1 - r1.mean()) * (r2 - r2.mean())).mean() / spread) if spread > 0 else float("nan")
+    margins = (float(first.filter_margin), float(second.filter_margin))
+    disagree = (b_first >= margins[0]) != (b_second >= margins[1])
+    return {
+        "frames": int(len(b_first)),
+        "rank_correlation": rank_corr,
+        "decision_disagreement": float(disagree.mean()),
+        "b0": list(margins),
+        "barrier_floor": [float(first.filter_barrier_floor), float(second.filter_barrier_floor)],
+    }
+
+
+def seed_checks(figures: dict[str, Any]) -> list[Check]:
+    """The two advisory checks of ``seed_agreement``'s figures."""
+    return [
+        make_check("seed_rank_correlation", figures["rank_correlation"], SEED_ADVISORY),
+        make_check("seed_decision_disagreement", figures["decision_disagreement"], SEED_ADVISORY),
+    ]
+
+
+def seed_line(figures: dict[str, Any], other: str) -> str:
+    """One line of the report: what the comparison with ``other`` found."""
+    b0, floor = figures["b0"], figures["barrier_floor"]
+    return (
+        f"  against {other}: B rank correlation {figures['rank_correlation']:.3f} over {figures['frames']} "
+        f"settled held-out frames; B >= b0 differs on {100 * figures['decision_disagreement']:.1f} % of them "
+        f"(b0 {b0[0]:.4g} and {b0[1]:.4g}, floors {floor[0]:.4g} and {floor[1]:.4g})"
+    )
+
+
+def compare_with_seed(
+    report, against: str, root: str, repo_id: str, holdout_fraction: float, max_episodes: int = 40
+):
+    """Add ``seed_agreement`` of ``report``'s idbf checkpoint and the idbf at ``against`` on the report's
+    held-out episodes to ``report`` (its figures and two advisory checks); the first barrier's b0 is the
+    calibrated one when the report calibrated one. One-line ``ValueError`` for a checkpoint that is no idbf."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from idbf_lr.eval.barrier import load_episodes
+    from idbf_lr.policies.loading import load_policy
+    from idbf_lr.splits import split_episodes
+
+    policies = []
+    for path in (report.checkpoint, against):
+        policy = load_policy(path, ("latent_world_model", "bc_density", "idbf"), processors=False).policy
+        if policy.config.type != "idbf":
+            raise ValueError(
+                f"--against compares two barriers: {path} is a {policy.config.type}, not an idbf"
+            )
+        policies.append(policy.eval())
+    first, second = policies
+    margin = report.figures.get("margin")
+    if margin is not None:
+        first.config.filter_margin, first.config.filter_barrier_floor = margin["b0"], margin["barrier_floor"]
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    held = split_episodes(meta.total_episodes, holdout_fraction).held_out[-max_episodes:]
+    episodes = load_episodes(repo_id, root, held, first.config.image_key, first.config.state_key)
+    figures = {**seed_agreement(first, second, episodes), "against": str(against)}
+    report.figures["seed_agreement"] = figures
+    report.checks.extend(seed_checks(figures))
+    return report
