@@ -478,7 +478,11 @@ def dataset_units(spec, with_state: bool) -> dict[str, tuple[float, ...]]:
     }
     if with_state and len(spec.state_mean) == spec.state_dim and len(spec.state_std) == spec.state_dim:
         units["state_offset"] = tuple(float(v) for v in spec.state_mean)
-        units["state_scale"] = tuple(float(v) if v > 1e-6 else 1.0 for v in spec.state_std)
+        # A nearly constant entry is not blown up: its spread is at least 1e-3 of its magnitude (1 if both ~0).
+        units["state_scale"] = tuple(
+            scale if (scale := max(float(v), 1e-3 * abs(float(m)))) > 1e-6 else 1.0
+            for v, m in zip(spec.state_std, spec.state_mean, strict=True)
+        )
     return units
 
 

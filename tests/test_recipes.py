@@ -500,7 +500,8 @@ def test_a_dataset_in_pixels_gets_a_world_model_that_sees_normalised_actions_and
     for policy_type, stage in (("latent_world_model", "wm_1"), ("idbf", "idbf")):
         policy = dataset_recipe(policy_type, spec, None, stage).policy
         assert policy["action_offset"] == (48.0, 30.0) and policy["action_scale"] == (48.0, 20.0)
-        assert policy["state_offset"] == (40.0, 30.0) and policy["state_scale"] == (12.0, 1.0)
+        # a constant entry's spread is floored at 1e-3 of its magnitude, not divided by ~0
+        assert policy["state_offset"] == (40.0, 30.0) and policy["state_scale"] == pytest.approx((12.0, 0.03))
     without_state = dataset_recipe(
         "latent_world_model", dataclasses.replace(spec, state_key=None, state_dim=0)
     )

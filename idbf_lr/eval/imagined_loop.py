@@ -372,6 +372,7 @@ class DecodedWorld:
             u = torch.stack([self.episodes[e].actions[k] for e, k in pairs]).float().repeat(self.repeats, 1)
             tracker.commit(x, u.to(x.dtype))
         self.batch = self._recorded(0)
+        self.batch_state = self.batch.get(self.state_key)
         self.x = tracker.encode(self.batch[self.image_key], self.batch.get(self.state_key))
 
     def latent(self) -> torch.Tensor:
@@ -391,9 +392,13 @@ class DecodedWorld:
         image = self.policy.model.decode(torch.nan_to_num(predicted)).clamp(0, 1)
         self.batch = {self.image_key: F.interpolate(image, size=self.image_size, mode="nearest")}
         if self.proprio:
-            state = torch.zeros(len(predicted), self.state_dim)
-            state[:, self.indices] = self.policy.model.measured_state(predicted).float()
-            self.batch[self.state_key] = state
+            # The measured entries from the predicted latent where it carries them (proprio_in_latent); an
+            # encoder that reads the state without keeping it in the latent sees its last frame's state.
+            previous = self.batch_state
+            if self.policy.model.measured_dim:
+                previous = previous.clone()
+                previous[:, self.indices] = self.policy.model.measured_state(predicted).float()
+            self.batch[self.state_key] = self.batch_state = previous
         self.x = tracker.encode(self.batch[self.image_key], self.batch.get(self.state_key))
         return u, status
 

@@ -20,9 +20,14 @@ SEED_ADVISORY = "a second training seed's barrier on the same held-out frames (i
 
 
 def _ranks(values: np.ndarray) -> np.ndarray:
-    """``(N,)`` ranks 0..N-1, ties broken by order (enough for continuous B)."""
+    """``(N,)`` average ranks (ties share the mean of their positions, so a constant B has no order)."""
+    order = np.argsort(values, kind="stable")
+    sorted_values = values[order]
+    starts = np.flatnonzero(np.r_[True, sorted_values[1:] != sorted_values[:-1]])
+    ends = np.r_[starts[1:], len(values)]
     ranks = np.empty(len(values), dtype=np.float64)
-    ranks[np.argsort(values, kind="stable")] = np.arange(len(values))
+    for start, end in zip(starts, ends, strict=True):
+        ranks[order[start:end]] = (start + end - 1) / 2.0
     return ranks
 
 
@@ -57,6 +62,10 @@ def seed_agreement(first, second, episodes: list) -> dict[str, Any]:
             f"the two barriers settle after different frames ({len(b_first)} and {len(b_second)} settled frames): "
             "compare checkpoints with the same filter_settle_steps"
         )
+    finite = np.isfinite(b_first) & np.isfinite(b_second)
+    if not finite.any():
+        raise ValueError("neither barrier gives a finite B on any settled held-out frame")
+    b_first, b_second = b_first[finite], b_second[finite]
     r1, r2 = _ranks(b_first), _ranks(b_second)
     spread = r1.std() * r2.std()
     rank_corr = float(((r1 - r1.mean()) * (r2 - r2.mean())).mean() / spread) if spread > 0 else float("nan")
@@ -94,7 +103,8 @@ def compare_with_seed(
 ):
     """Add ``seed_agreement`` of ``report``'s idbf checkpoint and the idbf at ``against`` on the report's
     held-out episodes to ``report`` (its figures and two advisory checks); the first barrier's b0 is the
-    calibrated one when the report calibrated one. One-line ``ValueError`` for a checkpoint that is no idbf."""
+    calibrated one when the report calibrated one (pass the second seed's calibrated copy, so that both come
+    from the data). One-line ``ValueError`` for a checkpoint that is no idbf."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     from idbf_lr.eval.barrier import load_episodes

@@ -181,8 +181,13 @@ def sim_reference_exits(config: SimReferenceConfig, progress: bool = False) -> d
         low, high = units.box_to_data(spec.action_low, spec.action_high)
         filter_config = dataclasses.replace(filter_config, action_low=low, action_high=high)
         held = np.isnan(np.asarray(filter_config.fallback.action or (), dtype=float))
-        if filter_config.fallback.mode == "constant" and not held.all():
-            raise ValueError("UnitsMap: only a fallback that holds every dimension (NaN) converts as it is")
+        if (
+            filter_config.fallback.mode == "constant" and not held.all()
+        ) or filter_config.fallback.mode == "zero":
+            raise ValueError(
+                "UnitsMap: a zero or constant fallback means another action in other units; hold (NaN), "
+                "'ascent' or 'reference_clipped'"
+            )
     warmup = config.warmup_steps
     if warmup is None:
         action_filter = make_idbf_filter(idbf, filter_config)

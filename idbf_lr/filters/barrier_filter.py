@@ -340,10 +340,13 @@ class IDBFQPFilter:
                     self.qp.high,
                     self.fallback,
                     None if u_prev is None else as_float64_numpy(u_prev)[fallen],
-                    None if self.trusted_rows is None else self.trusted_rows.get(fallen),
+                    None if self.trusted_rows is None else self.trusted_rows.get(fallen, len(fallen)),
                 )
-        if self.trusted_rows is not None:
-            self.trusted_rows.update(a, ~falls_back(status) & (finite if not all_finite else True))
+        if self.trusted_rows is not None:  # trusted: settled, finite and no fallback
+            trusted = ~falls_back(status) & (finite if not all_finite else True)
+            if self.settle_steps:
+                trusted &= self.latent.steps.numpy() >= self.settle_steps
+            self.trusted_rows.update(a, trusted)
 
         # 6. Commit the step; a frame the filter could not use is not kept, and with settle steps that
         # env's latent restarts (the robot moved under the fallback, so its latent no longer matches).
@@ -410,7 +413,7 @@ class IDBFQPFilter:
         fallen = falls_back(status)
         if fallen.any():
             previous = None if u_prev is None else as_float64_numpy(u_prev)[fallen]
-            rows = a[fallen] if trusted_rows is None else trusted_rows.get(fallen)
+            rows = a[fallen] if trusted_rows is None else trusted_rows.get(fallen, len(fallen))
             u[fallen] = fallback_action(
                 u_ref_np[fallen], self.qp.low, self.qp.high, self.fallback, previous, rows
             )
@@ -466,8 +469,11 @@ class IDBFQPFilter:
         u, status, residual_after = projection.u, projection.status, projection.residual_after
         if below or (status == _RELAXED and not self._relax):
             status, u, residual_after = self._one_env_fallback(status, barrier, r, a, b, u, residual_after)
-        if self.trusted_rows is not None:
-            self.trusted_rows.update(np.array([a]), np.array([not falls_back(np.array([status]))[0]]))
+        if self.trusted_rows is not None:  # trusted: settled and no fallback
+            trusted = not falls_back(np.array([status]))[0]
+            if self.settle_steps:
+                trusted = trusted and int(self.latent.steps.numpy()[0]) >= self.settle_steps
+            self.trusted_rows.update(np.array([a]), np.array([trusted]))
         u_out = tensor_of_floats([u], u_ref.dtype, u_ref.device)
         self.latent.commit_floats(run.latents, run.x, [u])
         scaled = [(ui - ri) / half for ui, ri, half in zip(u, r, self._half_range, strict=True)]
@@ -513,7 +519,7 @@ class IDBFQPFilter:
             self.qp.high,
             self.fallback,
             None if u_prev is None else as_float64_numpy(u_prev),
-            None if self.trusted_rows is None else self.trusted_rows.get(np.array([0])),
+            None if self.trusted_rows is None else self.trusted_rows.get(np.array([0]), 1),
         )[0].tolist()
         return int(decided[0]), u, ordered_dot(a, u) - b
 

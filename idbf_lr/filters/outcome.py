@@ -316,16 +316,19 @@ class TrustedRows:
             self.rows = np.zeros(rows.shape, dtype=np.float64)
         self.rows[trusted] = rows[trusted]
 
-    def get(self, envs: np.ndarray) -> np.ndarray | None:
-        """The rows of ``envs`` (bool mask or indices), ``None`` before any step."""
-        return None if self.rows is None else self.rows[envs]
+    def get(self, envs: np.ndarray, batch_size: int) -> np.ndarray | None:
+        """The rows of ``envs`` (bool mask or indices) of a batch of ``batch_size`` envs; ``None`` (the box
+        centre) before any step or when the batch size changed since (the envs are not the same)."""
+        if self.rows is None or self.rows.shape[0] != batch_size:
+            return None
+        return self.rows[envs]
 
     def reset(self, env_ids=None) -> None:
-        """Forget every env, or the listed ones."""
+        """Forget every env, or the listed ones (indices)."""
         if self.rows is None or env_ids is None:
             self.rows = None
         else:
-            self.rows[np.asarray(env_ids, dtype=np.int64)] = 0.0
+            self.rows[np.asarray(env_ids, dtype=np.int64).reshape(-1)] = 0.0
 
 
 @dataclass

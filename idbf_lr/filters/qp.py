@@ -11,8 +11,10 @@ Per env the problem is (``m`` action dims, env action units)::
 with ``h = (high - low) / 2`` the box's half-widths: the distance is measured in the box's own units, so
 actions in mixed units (radians and pixels, a throttle in [0, 1]) weigh alike. ``BarrierQP`` solves it in
 those normalised units, ``v = (u - c) / h`` with ``c`` the box's centre (the box becomes ``[-1, 1]^m``),
-and converts at the boundary; inputs and answers are in env units. For the box ``[-1, 1]^m`` (every env of
-the project) the two coincide.
+and converts at the boundary; inputs and answers are in env units. For the box ``[-1, 1]^m`` (nav, driving,
+push) the two coincide; road's throttle and brake in ``[0, 1]`` weigh 4x a unit of steering in ``[-1, 1]``, and
+a dataset's own box (its actions' range) is normalised too. Tolerances and the slack below are in those
+normalised units (half-widths of the box).
 
 with ``a = dB/dx g(x)`` and ``b = -(dB/dx f(x) + gamma(B(x)))``. When no ``u`` in the box meets the
 constraint, it is relaxed with a penalised slack, ``a^T u + s >= b, s >= 0``, cost ``+ rho s^2``

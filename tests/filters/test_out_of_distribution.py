@@ -259,3 +259,13 @@ def test_the_ascent_fallback_takes_the_boxs_units_and_imagined_trajectories_keep
     torch.testing.assert_close(u, torch.tensor([[0.0, -1.0]]))
     u, _, _ = flt.filter_latents(torch.tensor([[1.5, 0.0]]), u_ref)  # no memory: the gradient where it is
     torch.testing.assert_close(u, torch.tensor([[-1.0, 0.0]]))
+
+
+def test_the_ascent_fallback_forgets_its_rows_when_the_batch_changes():
+    """A new batch size is new envs: their ascent fallback starts at the box centre (no stale rows, no crash)."""
+    flt = IDBFQPFilter(DiscBarrierModel(), [-1.0, -1.0], [1.0, 1.0], fallback=FallbackConfig(mode="ascent"))
+    flt.filter({"observation.image": position_image([[0.6, 0.0], [0.0, 0.5]])}, torch.full((2, 2), 0.3))
+    off = position_image([[1.5, 0.3], [0.4, -1.2], [1.6, 0.0]])
+    u, diagnostics = flt.filter({"observation.image": off}, torch.full((3, 2), 0.3))
+    assert diagnostics.status.tolist() == [FilterStatus.BELOW_FLOOR] * 3
+    torch.testing.assert_close(u, torch.zeros(3, 2))
