@@ -89,7 +89,7 @@ def test_the_tutorial_runs_at_tiny_scale(tmp_path):
     wrapped = json.loads((tmp_path / "outputs" / "act_nav_goal_filtered" / "config.json").read_text())
     assert wrapped["type"] == "safety_filtered"
     evals = tmp_path / "outputs" / "eval" / "act_nav_goal"
-    for run in ("in_distribution", "actuator_bias", "goal_shift", "recording"):
+    for run in ("in_distribution", "actuator_bias", "goal_shift", "observation_noise", "recording"):
         table = (evals / run / "table_nav.md").read_text()
         assert table.startswith("| nav | base | iDBF |") and "goals reached" in table
         results = json.loads((evals / run / "results_nav.json").read_text())
