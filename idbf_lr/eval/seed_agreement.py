@@ -16,7 +16,10 @@ import torch
 
 from idbf_lr.eval.trust import Check, make_check
 
-SEED_ADVISORY = "a second training seed's barrier on the same held-out frames (idbf-lr check --against)"
+SEED_ADVISORY = (
+    "two seeds may differ where the data says little; read both reports and both closed loops before trusting "
+    "either"
+)
 
 
 def _ranks(values: np.ndarray) -> np.ndarray:
