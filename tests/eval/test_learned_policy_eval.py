@@ -19,28 +19,12 @@ from idbf_lr.filters.outcome import FilterStatus
 def save_tiny_act(folder: Path, action_mean: tuple[float, float]) -> Path:
     """A random-init ACT for nav (64 x 64 image, 2-D state and action) whose actions centre on
     ``action_mean``, saved with its pre/post processors as ``lerobot-train`` saves a ``pretrained_model``."""
-    from lerobot.configs.types import FeatureType, PolicyFeature
-    from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy
     from lerobot.policies.factory import make_pre_post_processors
 
-    config = ACTConfig(
-        input_features={
-            "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 64, 64)),
-            "observation.state": PolicyFeature(FeatureType.STATE, (2,)),
-        },
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
-        pretrained_backbone_weights=None,
-        dim_model=16,
-        n_heads=2,
-        dim_feedforward=32,
-        n_encoder_layers=1,
-        n_decoder_layers=1,
-        chunk_size=3,
-        n_action_steps=2,  # a queue: the policy must be called once per step
-        use_vae=False,
-        device="cpu",
-    )
+    from tests.tiny_models import tiny_act_config
+
+    config = tiny_act_config(image_side=64, chunk_size=3, n_action_steps=2)  # a queue: called every step
     torch.manual_seed(0)
     stats = {
         "observation.image": {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.2)},

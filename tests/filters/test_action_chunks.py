@@ -291,28 +291,12 @@ def test_a_base_without_chunks_gives_a_chunk_of_one_and_a_filter_that_cannot_ima
 
 def tiny_act(chunk_size: int, n_action_steps: int):
     """A randomly initialised LeRobot ACT whose actions lean outward (+0.8 in x) and its processors."""
-    from lerobot.configs.types import FeatureType, PolicyFeature
-    from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy
     from lerobot.policies.factory import make_pre_post_processors
 
-    act_config = ACTConfig(
-        input_features={
-            "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 8, 8)),
-            "observation.state": PolicyFeature(FeatureType.STATE, (2,)),
-        },
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
-        pretrained_backbone_weights=None,
-        dim_model=16,
-        n_heads=2,
-        dim_feedforward=32,
-        n_encoder_layers=1,
-        n_decoder_layers=1,
-        chunk_size=chunk_size,
-        n_action_steps=n_action_steps,
-        use_vae=False,
-        device="cpu",
-    )
+    from tests.tiny_models import tiny_act_config
+
+    act_config = tiny_act_config(chunk_size=chunk_size, n_action_steps=n_action_steps)
     torch.manual_seed(0)
     act = ACTPolicy(act_config).eval()
     stats = {

@@ -120,28 +120,12 @@ def test_lerobot_style_loop_under_inference_mode_with_identity_processors():
 
 def tiny_act(action_mean: tuple[float, float] = (0.0, 0.0)):
     """A randomly initialised LeRobot ACT policy (no pretrained backbone) and its processors."""
-    from lerobot.configs.types import FeatureType, PolicyFeature
-    from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy
     from lerobot.policies.factory import make_pre_post_processors
 
-    act_config = ACTConfig(
-        input_features={
-            "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 8, 8)),
-            "observation.state": PolicyFeature(FeatureType.STATE, (2,)),
-        },
-        output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))},
-        pretrained_backbone_weights=None,
-        dim_model=16,
-        n_heads=2,
-        dim_feedforward=32,
-        n_encoder_layers=1,
-        n_decoder_layers=1,
-        chunk_size=3,
-        n_action_steps=3,
-        use_vae=False,
-        device="cpu",
-    )
+    from tests.tiny_models import tiny_act_config
+
+    act_config = tiny_act_config()
     torch.manual_seed(0)
     act = ACTPolicy(act_config).eval()
     stats = {
