@@ -170,6 +170,28 @@ class OneProjection(NamedTuple):
     solver: int
 
 
+def _one_projection(
+    u: list[float],
+    status: int,
+    u_ref: list[float],
+    a: list[float],
+    b: float,
+    residual_after: float,
+    n_solves: int,
+    solver: int,
+) -> OneProjection:
+    """``OneProjection`` of one env's answer ``u``, with ``a^T u_ref - b`` and the slack at ``residual_after``."""
+    return OneProjection(
+        u=u,
+        status=status,
+        residual_before=ordered_dot(a, u_ref) - b,
+        residual_after=residual_after,
+        slack=max(0.0, -residual_after),
+        n_solves=n_solves,
+        solver=solver,
+    )
+
+
 class Projection(NamedTuple):
     """Closed-form solution: ``u (N, m)``, multiplier ``(N,)`` of ``a^T u + s >= b`` for the cost
     ``1/2 ||u - u_ref||^2 + rho/2 s^2`` (``inf`` when infeasible and ``rho = inf``), slack ``(N,)``."""
@@ -563,15 +585,7 @@ class BarrierQP:
             else:
                 u, status, solver, n_solves = self._active_one(r, row, offset, squared_norm, u, relax)
             residual_after = ordered_dot(row, u) - offset
-        return OneProjection(
-            u=u,
-            status=status,
-            residual_before=ordered_dot(row, r) - offset,
-            residual_after=residual_after,
-            slack=max(0.0, -residual_after),
-            n_solves=n_solves,
-            solver=solver,
-        )
+        return _one_projection(u, status, r, row, offset, residual_after, n_solves, solver)
 
     def _solve_one_normalised(
         self, u_ref: list[float], a: list[float], b: float, unused: bool, relax: bool
@@ -598,16 +612,7 @@ class BarrierQP:
             ]
             status = _PROJECTED if one.status in (_UNCHANGED, _CLAMPED) else one.status
             n_solves, solver = one.n_solves, one.solver
-        residual_after = ordered_dot(a, u) - b
-        return OneProjection(
-            u=u,
-            status=status,
-            residual_before=ordered_dot(a, u_ref) - b,
-            residual_after=residual_after,
-            slack=max(0.0, -residual_after),
-            n_solves=n_solves,
-            solver=solver,
-        )
+        return _one_projection(u, status, u_ref, a, b, ordered_dot(a, u) - b, n_solves, solver)
 
     def _active_one(
         self, r: list[float], a: list[float], b: float, squared_norm: float, clipped: list[float], relax: bool
