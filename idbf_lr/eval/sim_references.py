@@ -53,18 +53,28 @@ class SimReferenceConfig:
 @dataclass(frozen=True)
 class UnitsMap:
     """The simulator's units -> those of the barrier's data, ``data = offset + scale * sim`` per entry, for a
-    barrier trained on the same task recorded in other units (push in pixels): the filter then gets the
-    state and the reference in the data's units and its action goes back to the simulator's.
+    barrier trained on the same task recorded in other units (push in pixels) or with fewer state entries
+    (what a robot measures: driving's speed alone): the filter then gets the state and the reference in the
+    data's units and its action goes back to the simulator's.
 
     Attributes:
         action_offset, action_scale: ``(m,)`` each (a negative scale flips an axis).
-        state_offset, state_scale: ``(s,)`` each, of ``observation.state``.
+        state_offset, state_scale: ``(s,)`` each, of ``observation.state`` (after ``state_indices``).
+        state_indices: the simulator's state entries the data keeps, in order (``None``: all; empty: the
+            data has no ``observation.state``).
     """
 
     action_offset: tuple[float, ...]
     action_scale: tuple[float, ...]
     state_offset: tuple[float, ...]
     state_scale: tuple[float, ...]
+    state_indices: tuple[int, ...] | None = None
+
+    @classmethod
+    def keep_state(cls, action_dim: int, state_indices: tuple[int, ...]) -> UnitsMap:
+        """Units unchanged, the state cut to the entries ``state_indices``."""
+        ones, zeros = (1.0,) * len(state_indices), (0.0,) * len(state_indices)
+        return cls((0.0,) * action_dim, (1.0,) * action_dim, zeros, ones, tuple(state_indices))
 
     def action_to_data(self, u: torch.Tensor) -> torch.Tensor:
         return torch.tensor(self.action_offset) + torch.tensor(self.action_scale) * u
@@ -72,7 +82,20 @@ class UnitsMap:
     def action_to_sim(self, u: torch.Tensor) -> torch.Tensor:
         return (u - torch.tensor(self.action_offset)) / torch.tensor(self.action_scale)
 
+    @property
+    def changes_actions(self) -> bool:
+        """True when the data's actions are in other units than the simulator's."""
+        return any(o != 0.0 for o in self.action_offset) or any(c != 1.0 for c in self.action_scale)
+
+    @property
+    def drops_state(self) -> bool:
+        """True when the data records no ``observation.state``."""
+        return self.state_indices is not None and len(self.state_indices) == 0
+
     def state_to_data(self, state: torch.Tensor) -> torch.Tensor:
+        """``(..., s_sim)`` -> ``(..., s_data)``."""
+        if self.state_indices is not None:
+            state = state[..., list(self.state_indices)]
         return torch.tensor(self.state_offset) + torch.tensor(self.state_scale) * state
 
     def box_to_data(self, low, high) -> tuple[list[float], list[float]]:
@@ -97,7 +120,9 @@ class InDataUnits:
 
     def select_action(self, batch: dict) -> torch.Tensor:
         batch = dict(batch)
-        if self.state_key in batch:
+        if self.state_key in batch and self.units.drops_state:
+            del batch[self.state_key]
+        elif self.state_key in batch:
             batch[self.state_key] = self.units.state_to_data(batch[self.state_key].float())
         return self.units.action_to_sim(self.policy.select_action(batch).float())
 
@@ -167,9 +192,13 @@ def sim_reference_exits(config: SimReferenceConfig, progress: bool = False) -> d
     from idbf_lr.eval.rollout import run_rollouts
     from idbf_lr.filters.barrier_filter import make_idbf_filter
     from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
+    from idbf_lr.policies.loading import load_policy
 
     spec = get_env_spec(config.env)
-    idbf = load_for_env(config.idbf_path, "idbf", config.env, processors=False).policy
+    if config.units is not None and config.units.state_indices is not None:
+        idbf = load_policy(config.idbf_path, "idbf", processors=False).policy
+    else:
+        idbf = load_for_env(config.idbf_path, "idbf", config.env, processors=False).policy
     corners = box_corners(np.asarray(spec.action_low), np.asarray(spec.action_high))
     names = [f"corner_{i}" for i in range(len(corners))] + [
         f"random_walk_{i}" for i in range(config.random_walks)
@@ -181,9 +210,10 @@ def sim_reference_exits(config: SimReferenceConfig, progress: bool = False) -> d
         low, high = units.box_to_data(spec.action_low, spec.action_high)
         filter_config = dataclasses.replace(filter_config, action_low=low, action_high=high)
         held = np.isnan(np.asarray(filter_config.fallback.action or (), dtype=float))
-        if (
-            filter_config.fallback.mode == "constant" and not held.all()
-        ) or filter_config.fallback.mode == "zero":
+        if units.changes_actions and (
+            (filter_config.fallback.mode == "constant" and not held.all())
+            or filter_config.fallback.mode == "zero"
+        ):
             raise ValueError(
                 "UnitsMap: a zero or constant fallback means another action in other units; hold (NaN), "
                 "'ascent' or 'reference_clipped'"

@@ -4,6 +4,11 @@
         --variants fallback=ascent "" --episodes 50 --seed 0
     python scripts/experiments/units_eval.py --env road --idbf outputs/units/road/idbf_calibrated \
         --reference-option road_speed=6.0 --variants "" --episodes 20 --seed 1000
+    python scripts/experiments/units_eval.py --env driving --idbf outputs/own/driving/idbf_calibrated \
+        --keep-state speed --episodes 20 --seed 1000
+
+``--keep-state NAME ...`` is for a barrier whose data records only those entries of the simulator's
+``observation.state`` (what a robot measures; no name: the data has no state).
 
 Every variant (``filter_variants.parse_variant``; ``""``: the env's settings) runs the same seeded episodes
 with the env's full action box (in the data's units); one JSON line per method: out of the data region (mean,
@@ -27,24 +32,45 @@ from idbf_lr.envs import get_env_spec
 from idbf_lr.eval.checkpoints import load_for_env
 from idbf_lr.eval.evaluate import MethodResult, env_filter_config
 from idbf_lr.eval.rollout import run_rollouts
-from idbf_lr.eval.sim_references import InDataUnits
+from idbf_lr.eval.sim_references import InDataUnits, UnitsMap
 from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
 from idbf_lr.filters.outcome import FilterStatus
+from idbf_lr.policies.loading import load_policy
 from idbf_lr.policies.reference import ReferenceConfig, ReferencePolicy
 
 
-class ReferenceInPixels(InDataUnits):
-    """The filter of a barrier trained in pixels around pi_ref in metres: pi_ref reads the simulator's batch,
-    the filter the batch and pi_ref's action in pixels."""
+class ReferenceInDataUnits(InDataUnits):
+    """The filter of a barrier trained on data in other units or with fewer state entries (``UnitsMap``) around
+    pi_ref in the simulator's: pi_ref reads the simulator's batch, the filter the batch and pi_ref's action in
+    the data's units."""
 
-    def __init__(self, reference, idbf, config) -> None:
+    def __init__(self, reference, idbf, config, units: UnitsMap) -> None:
         self.reference, self.u_ref = reference, None
         filtered = SafetyFilteredPolicy.from_barrier_model(lambda batch: self.u_ref, idbf, config)
-        super().__init__(filtered, PIXELS)
+        super().__init__(filtered, units)
 
     def select_action(self, batch: dict):
-        self.u_ref = PIXELS.action_to_data(self.reference.select_action(batch).float())
+        self.u_ref = self.units.action_to_data(self.reference.select_action(batch).float())
         return super().select_action(batch)
+
+
+def kept_state_units(env: str, names: list[str], idbf) -> UnitsMap:
+    """``UnitsMap`` that cuts ``env``'s state to the entries ``names`` the barrier ``idbf`` was trained on.
+
+    Raises:
+        ValueError: (one line) a name ``env``'s state does not have, or a checkpoint of another state size.
+    """
+    spec = get_env_spec(env)
+    missing = [name for name in names if name not in spec.state_names]
+    if missing:
+        raise ValueError(f"env {env}'s state has no entries {missing}: it has {list(spec.state_names)}")
+    feature = (idbf.config.input_features or {}).get("observation.state")
+    trained = 0 if feature is None else int(feature.shape[0])
+    if trained != len(names):
+        raise ValueError(
+            f"the barrier was trained on a {trained}-D observation.state, --keep-state names {names}"
+        )
+    return UnitsMap.keep_state(spec.action_dim, tuple(spec.state_names.index(name) for name in names))
 
 
 def summary(name: str, result: MethodResult, log, env: str, seconds: float) -> dict:
@@ -86,20 +112,34 @@ def main() -> None:
     parser.add_argument("--no-reference", action="store_true", help="skip the unfiltered pi_ref")
     parser.add_argument("--env", default="push")
     parser.add_argument(
+        "--keep-state",
+        nargs="*",
+        default=None,
+        metavar="NAME",
+        help="the barrier's data keeps only these entries of the env's observation.state (none named: no state)",
+    )
+    parser.add_argument(
         "--reference-option", action="append", default=[], help="NAME=FLOAT of pi_ref's config"
     )
     args = parser.parse_args()
     env = args.env
     options = {k: float(v) for k, _, v in (o.partition("=") for o in args.reference_option)}
     reference = ReferencePolicy(ReferenceConfig(task=env, device="cpu", **options))
-    idbf = load_for_env(args.idbf, "idbf", env, processors=False).policy
+    if args.pixel_units and args.keep_state is not None:
+        parser.error("--pixel-units and --keep-state are two datasets: choose one")
+    units = PIXELS if args.pixel_units else None
+    if args.keep_state is None:
+        idbf = load_for_env(args.idbf, "idbf", env, processors=False).policy
+    else:
+        idbf = load_policy(args.idbf, "idbf", device="cpu", processors=False).policy
+        units = kept_state_units(env, args.keep_state, idbf)
     runs = [] if args.no_reference else [("pi_ref", reference)]
     for variant in args.variants:
         config = env_filter_config(env, **parse_variant(variant))
-        if args.pixel_units:
-            low, high = PIXELS.box_to_data(config.action_low, config.action_high)
+        if units is not None:
+            low, high = units.box_to_data(config.action_low, config.action_high)
             config = dataclasses.replace(config, action_low=low, action_high=high)
-            policy = ReferenceInPixels(reference, idbf, config)
+            policy = ReferenceInDataUnits(reference, idbf, config, units)
         else:
             policy = SafetyFilteredPolicy.from_barrier_model(reference, idbf, config)
         runs.append((f"iDBF {variant or 'as the env sets it'}", policy))

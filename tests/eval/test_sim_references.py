@@ -71,3 +71,32 @@ def test_a_barrier_recorded_in_other_units_gets_the_state_and_reference_in_them_
     torch.testing.assert_close(u, torch.tensor([[1.0, 1.0]]))  # top right of the scene, metres
     assert seen["reset"]
     assert units.box_to_data((-1.0, -1.0), (1.0, 1.0)) == ([0.0, 0.0], [96.0, 96.0])
+
+
+def test_a_barrier_on_fewer_state_entries_gets_only_those_and_none_when_its_data_has_no_state():
+    """``UnitsMap.keep_state``: driving's (x, y, heading, speed) cut to the speed a robot measures; an empty
+    selection removes ``observation.state`` from the batch; actions pass unchanged."""
+    from idbf_lr.eval.sim_references import InDataUnits, UnitsMap
+
+    seen = {}
+
+    class Recorder:
+        def reset(self):
+            pass
+
+        def select_action(self, batch):
+            seen["keys"] = set(batch)
+            seen["state"] = batch.get("observation.state")
+            return torch.tensor([[0.3, -0.2]])
+
+    state = torch.tensor([[1.0, 2.0, 0.5, 3.5]])
+    speed = UnitsMap.keep_state(2, (3,))
+    u = InDataUnits(Recorder(), speed).select_action({"observation.state": state, "observation.image": None})
+    torch.testing.assert_close(seen["state"], torch.tensor([[3.5]]))
+    torch.testing.assert_close(u, torch.tensor([[0.3, -0.2]]))
+    assert not speed.changes_actions and not speed.drops_state
+
+    camera_only = UnitsMap.keep_state(2, ())
+    InDataUnits(Recorder(), camera_only).select_action({"observation.state": state, "observation.image": None})
+    assert seen["keys"] == {"observation.image"} and camera_only.drops_state
+    assert UnitsMap((48.0, 48.0), (48.0, -48.0), (48.0, 48.0), (48.0, -48.0)).changes_actions
