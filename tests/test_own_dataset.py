@@ -223,3 +223,91 @@ def test_the_recipe_pools_the_toy_s_12_px_square_as_far_as_it_stays_3_px(own_dat
     assert "# recipe: moving blobs ~13.5 px: image pooled 3x to 32 px (blobs ~4.5 px)" in out
     assert "8-D latent (no observation.state)" in out
     assert "--policy.image_downsample=3" in out and "--policy.T_pred=1" in out
+
+
+@pytest.fixture(scope="module")
+def one_entry_dataset(tmp_path_factory) -> Path:
+    """A cart on a rail: a 1-entry ``observation.state`` (its speed) and a 1-entry ``action``, which LeRobot
+    stores as scalar columns."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path_factory.mktemp("own") / "cart"
+    features = {
+        "observation.image": {
+            "dtype": "image",
+            "shape": (64, 64, 3),
+            "names": ["height", "width", "channels"],
+        },
+        "observation.state": {"dtype": "float32", "shape": (1,), "names": ["speed"]},
+        "action": {"dtype": "float32", "shape": (1,), "names": ["force"]},
+    }
+    dataset = LeRobotDataset.create("me/cart", 20, features, root=root, use_videos=False)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        x, v = rng.uniform(0.3, 0.7), 0.0
+        for _ in range(24):
+            force = np.float32(rng.uniform(-1.0, 1.0))
+            image = np.full((64, 64, 3), 30, dtype=np.uint8)
+            col = int(np.clip(x, 0.0, 1.0) * 52)
+            image[26:38, col : col + 12] = (250, 200, 40)
+            frame = {"observation.image": image, "observation.state": np.array([v], np.float32)}
+            dataset.add_frame({**frame, "action": np.array([force], np.float32), "task": "cart"})
+            v = 0.9 * v + 0.05 * float(force)
+            x = float(np.clip(x + 0.05 * v, 0.0, 1.0))
+        dataset.save_episode()
+    dataset.finalize()
+    return root
+
+
+def test_a_one_entry_state_and_action_train_through_every_stage_and_filter(one_entry_dataset, tmp_path):
+    """The scalar columns come back as (B,) / (B, L) batches; every stage trains on them and the filter
+    steps on a (1, 1) state."""
+    from idbf_lr import SafetyFilteredConfig, SafetyFilteredPolicy, load_policy
+
+    def stage(policy: str, out: str, *extra: str) -> str:
+        main(
+            [
+                "train", "--policy.type", policy, "--root", str(one_entry_dataset), "--repo-id", "me/cart",
+                "--output-dir", str(tmp_path / out), "--allow-failed-check", "--",
+                "--steps=2", "--save_freq=2", "--batch_size=4", "--policy.device=cpu", *extra,
+            ]
+        )  # fmt: skip
+        return str(tmp_path / out / "checkpoints" / "000002" / "pretrained_model")
+
+    world_model = stage("latent_world_model", "wm")
+    bc = stage("bc_density", "bc")
+    idbf = stage(
+        "idbf", "idbf", f"--policy.world_model_path={world_model}", f"--policy.bc_density_path={bc}",
+        "--policy.T_pred=2", "--policy.N_dyn=1",
+    )  # fmt: skip
+    barrier = load_policy(idbf, "idbf").policy
+    assert barrier.config.action_dim == 1 and barrier.model.proprio_dim == 1
+    config = SafetyFilteredConfig(action_low=[-1.0], action_high=[1.0])
+    policy = SafetyFilteredPolicy.from_barrier_model(lambda batch: torch.full((1, 1), 3.0), barrier, config)
+    policy.reset()
+    image = torch.full((1, 3, 64, 64), 0.2)
+    for _ in range(3):
+        action = policy.select_action(
+            {"observation.image": image, "observation.state": torch.tensor([[0.1]])}
+        )
+        assert action.shape == (1, 1) and -1.0 - 1e-6 <= float(action) <= 1.0 + 1e-6
+
+
+def test_one_entry_features_get_their_entry_dimension_back():
+    """(B,) and (B, L) batches of a shape-(1,) feature get a trailing 1; (B, 1), (1,) and other keys pass."""
+    from lerobot.processor.converters import batch_to_transition, transition_to_batch
+
+    from idbf_lr.policies.processors import OneEntryFeaturesStep
+
+    step = OneEntryFeaturesStep(keys=["observation.state", "action"])
+    batch = {
+        "observation.state": torch.zeros(8),
+        "observation.image": torch.zeros(8, 3, 4, 4),
+        "action": torch.zeros(8, 5),
+    }
+    out = transition_to_batch(step(batch_to_transition(batch)))
+    assert out["observation.state"].shape == (8, 1) and out["action"].shape == (8, 5, 1)
+    assert out["observation.image"].shape == (8, 3, 4, 4)
+    for shape in [(8, 1), (1,)]:
+        out = transition_to_batch(step(batch_to_transition({"observation.state": torch.zeros(shape)})))
+        assert out["observation.state"].shape == shape

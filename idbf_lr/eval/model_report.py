@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+from lerobot.datasets.utils import DEFAULT_FEATURES
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import PolicyProcessorPipeline
 from lerobot.utils.constants import ACTION, OBS_STATE
@@ -45,9 +46,14 @@ def _resolve(
 
 
 def _columns(dataset: LeRobotDataset, keys: list[str]) -> dict[str, np.ndarray]:
-    """Whole columns of the dataset's parquet data, without decoding images."""
+    """Whole columns of the dataset's parquet data, without decoding images: (N,) for LeRobot's index
+    columns, (N, *shape) for the dataset's features (a shape-(1,) feature is stored as a scalar column)."""
     table = dataset.hf_dataset.with_format(None).select_columns(keys)[:]
-    return {k: np.asarray(table[k]) for k in keys}
+    columns = {k: np.asarray(table[k]) for k in keys}
+    for k in keys:
+        if k not in DEFAULT_FEATURES and k in dataset.meta.features:
+            columns[k] = columns[k].reshape(len(columns[k]), *dataset.meta.features[k]["shape"])
+    return columns
 
 
 @torch.no_grad()

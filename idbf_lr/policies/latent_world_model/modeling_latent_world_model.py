@@ -252,11 +252,13 @@ class LatentWorldModel(nn.Module):
         """True when the encoder also reads entries of the state (``proprio_state_indices``)."""
         return self.proprio_dim > 0
 
-    def proprio(self, state: Tensor | None, batch: int | None = None) -> Tensor | None:
+    def proprio(self, state: Tensor | None, batch: int | None = None, lead_dims: int = 1) -> Tensor | None:
         """The encoder's proprioceptive input: state (..., s) in the data's units -> (..., p), the entries
         ``proprio_state_indices`` in the networks' units (``state_units``), or None without proprioception.
 
-        A one-line ValueError when the model needs the state and gets none or one too short."""
+        ``lead_dims``: the dimensions before s (1 for (B, s), 2 for (B, L, s)); a state with only those (a
+        one-entry state whose entry dimension was squeezed, as LeRobot returns a shape-(1,) feature) is read
+        as s = 1. A one-line ValueError when the model needs the state and gets none or one too short."""
         if not self.uses_proprio:
             return None
         key = self.config.state_key
@@ -265,6 +267,8 @@ class LatentWorldModel(nn.Module):
                 f"this world model's encoder reads '{key}' entries {self.proprio_indices} (proprio_state_indices): "
                 "pass the state"
             )
+        if state.dim() == lead_dims:
+            state = state.unsqueeze(-1)
         if state.shape[-1] <= max(self.proprio_indices) or (batch is not None and state.shape[0] != batch):
             raise ValueError(
                 f"'{key}' must have shape (B={batch}, s > {max(self.proprio_indices)}) for proprio_state_indices "
@@ -358,7 +362,7 @@ class LatentWorldModel(nn.Module):
         it corrected (index 0: Phi(0, 0)); None without one."""
         b, length = images.shape[:2]
         features = self.image_features(images.flatten(0, 1)).unflatten(0, (b, length))
-        proprio = self.proprio(states, b)
+        proprio = self.proprio(states, b, lead_dims=2)
         x = images.new_zeros(b, self.latent_dim)
         u = images.new_zeros(b, self.action_dim)
         latents, priors = [], []
