@@ -105,6 +105,27 @@ class UnitsMap:
         return torch.minimum(a, b).tolist(), torch.maximum(a, b).tolist()
 
 
+def kept_state_units(env: str, names: list[str], idbf) -> UnitsMap:
+    """``UnitsMap`` that cuts ``env``'s state to the entries ``names`` the barrier ``idbf`` was trained on.
+
+    Raises:
+        ValueError: (one line) a name ``env``'s state does not have, or a checkpoint of another state size.
+    """
+    from idbf_lr.envs import get_env_spec
+
+    spec = get_env_spec(env)
+    missing = [name for name in names if name not in spec.state_names]
+    if missing:
+        raise ValueError(f"env {env}'s state has no entries {missing}: it has {list(spec.state_names)}")
+    feature = (idbf.config.input_features or {}).get("observation.state")
+    trained = 0 if feature is None else int(feature.shape[0])
+    if trained != len(names):
+        raise ValueError(
+            f"the barrier was trained on a {trained}-D observation.state, --keep-state names {names}"
+        )
+    return UnitsMap.keep_state(spec.action_dim, tuple(spec.state_names.index(name) for name in names))
+
+
 class InDataUnits:
     """A filtered policy trained in the data's units, stepped in the simulator's (``UnitsMap``)."""
 

@@ -2,7 +2,8 @@
 
 python scripts/experiments/sim_reference_validation.py --env nav --variants b0=0.1 b0=0.05 b0=0
 
-``--pixel-units``: the barrier was trained on push re-recorded in pixels (``units_dataset.py``).
+``--pixel-units``: the barrier was trained on push re-recorded in pixels (``units_dataset.py``);
+``--keep-state NAME ...``: on data that keeps only those state entries (``measured_state_dataset.py``).
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import time
 from filter_variants import parse_variant
 from units_dataset import PIXEL_OFFSET, PIXEL_SCALE
 
-from idbf_lr.eval.sim_references import SimReferenceConfig, UnitsMap, sim_reference_exits
+from idbf_lr.eval.sim_references import SimReferenceConfig, UnitsMap, kept_state_units, sim_reference_exits
+from idbf_lr.policies.loading import load_policy
 
 PIXELS = UnitsMap(
     *(tuple(float(v) for v in a) for a in (PIXEL_OFFSET, PIXEL_SCALE, PIXEL_OFFSET, PIXEL_SCALE))
@@ -30,7 +32,18 @@ def main() -> None:
     parser.add_argument("--lookaheads", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--pixel-units", action="store_true", help="the barrier's data is push in pixels")
+    parser.add_argument(
+        "--keep-state",
+        nargs="*",
+        default=None,
+        metavar="NAME",
+        help="the barrier's data keeps only these entries of the env's observation.state (none named: no state)",
+    )
     args = parser.parse_args()
+    units = PIXELS if args.pixel_units else None
+    if args.keep_state is not None:
+        idbf = load_policy(args.idbf, "idbf", processors=False).policy
+        units = kept_state_units(args.env, args.keep_state, idbf)
     for variant in args.variants:
         tic = time.time()
         config = SimReferenceConfig(
@@ -40,7 +53,7 @@ def main() -> None:
             starts=args.starts,
             lookaheads=args.lookaheads,
             seed=args.seed,
-            units=PIXELS if args.pixel_units else None,
+            units=units,
         )
         figures = sim_reference_exits(config)
         figures["references"] = {

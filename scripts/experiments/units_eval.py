@@ -32,7 +32,7 @@ from idbf_lr.envs import get_env_spec
 from idbf_lr.eval.checkpoints import load_for_env
 from idbf_lr.eval.evaluate import MethodResult, env_filter_config
 from idbf_lr.eval.rollout import run_rollouts
-from idbf_lr.eval.sim_references import InDataUnits, UnitsMap
+from idbf_lr.eval.sim_references import InDataUnits, UnitsMap, kept_state_units
 from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
 from idbf_lr.filters.outcome import FilterStatus
 from idbf_lr.policies.loading import load_policy
@@ -52,25 +52,6 @@ class ReferenceInDataUnits(InDataUnits):
     def select_action(self, batch: dict):
         self.u_ref = self.units.action_to_data(self.reference.select_action(batch).float())
         return super().select_action(batch)
-
-
-def kept_state_units(env: str, names: list[str], idbf) -> UnitsMap:
-    """``UnitsMap`` that cuts ``env``'s state to the entries ``names`` the barrier ``idbf`` was trained on.
-
-    Raises:
-        ValueError: (one line) a name ``env``'s state does not have, or a checkpoint of another state size.
-    """
-    spec = get_env_spec(env)
-    missing = [name for name in names if name not in spec.state_names]
-    if missing:
-        raise ValueError(f"env {env}'s state has no entries {missing}: it has {list(spec.state_names)}")
-    feature = (idbf.config.input_features or {}).get("observation.state")
-    trained = 0 if feature is None else int(feature.shape[0])
-    if trained != len(names):
-        raise ValueError(
-            f"the barrier was trained on a {trained}-D observation.state, --keep-state names {names}"
-        )
-    return UnitsMap.keep_state(spec.action_dim, tuple(spec.state_names.index(name) for name in names))
 
 
 def summary(name: str, result: MethodResult, log, env: str, seconds: float) -> dict:

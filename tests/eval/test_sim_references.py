@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from idbf_lr.eval.imagined_loop import reference_names
@@ -97,6 +98,31 @@ def test_a_barrier_on_fewer_state_entries_gets_only_those_and_none_when_its_data
     assert not speed.changes_actions and not speed.drops_state
 
     camera_only = UnitsMap.keep_state(2, ())
-    InDataUnits(Recorder(), camera_only).select_action({"observation.state": state, "observation.image": None})
+    InDataUnits(Recorder(), camera_only).select_action(
+        {"observation.state": state, "observation.image": None}
+    )
     assert seen["keys"] == {"observation.image"} and camera_only.drops_state
     assert UnitsMap((48.0, 48.0), (48.0, -48.0), (48.0, 48.0), (48.0, -48.0)).changes_actions
+
+
+def test_kept_state_units_names_the_env_entries_and_refuses_a_mismatch():
+    """driving's speed is its entry 3; a name driving lacks or a barrier of another state size is a
+    one-line error."""
+    from types import SimpleNamespace
+
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    from idbf_lr.eval.sim_references import kept_state_units
+
+    def barrier(state_dim: int | None):
+        features = (
+            {} if state_dim is None else {"observation.state": PolicyFeature(FeatureType.STATE, (state_dim,))}
+        )
+        return SimpleNamespace(config=SimpleNamespace(input_features=features))
+
+    assert kept_state_units("driving", ["speed"], barrier(1)).state_indices == (3,)
+    assert kept_state_units("nav", [], barrier(None)).drops_state
+    with pytest.raises(ValueError, match=r"has no entries \['yaw'\]"):
+        kept_state_units("driving", ["yaw"], barrier(1))
+    with pytest.raises(ValueError, match="trained on a 2-D observation.state"):
+        kept_state_units("driving", ["speed"], barrier(2))
