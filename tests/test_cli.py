@@ -179,6 +179,36 @@ def test_a_crash_exits_3_with_its_traceback_a_failed_check_1(monkeypatch, capsys
     assert err.strip().splitlines()[-1].startswith("idbf-lr: crashed (KeyError)")
 
 
+def test_a_runtime_error_from_torch_is_a_crash_and_one_of_ours_a_one_line_error(monkeypatch, capsys):
+    """A shape error deep in torch is a bug (exit 3, traceback); a RuntimeError this package raises with a
+    message is a one-line error (exit 2)."""
+    import torch
+
+    import idbf_lr.cli.viz as viz
+
+    def shapes(args):
+        torch.cat([torch.zeros(2, 3), torch.zeros(3)])
+
+    monkeypatch.setattr(viz, "_cmd_demo", shapes)
+    with pytest.raises(SystemExit) as crashed:
+        main(["demo"])
+    err = capsys.readouterr().err
+    assert crashed.value.code == 3 and "Traceback" in err
+    assert err.strip().splitlines()[-1].startswith("idbf-lr: crashed (RuntimeError)")
+
+    def ours(args):
+        from idbf_lr.policies.idbf.sampler import LatentSupportBank
+
+        LatentSupportBank(4).distance(torch.zeros(1, 2))
+
+    monkeypatch.setattr(viz, "_cmd_demo", ours)
+    with pytest.raises(SystemExit) as refused:
+        main(["demo"])
+    err = capsys.readouterr().err
+    assert refused.value.code == 2 and "Traceback" not in err
+    assert err.strip() == "idbf-lr: error: LatentSupportBank.distance before any latent was added"
+
+
 class StubReport:
     """What ``trust_report`` returns, for the CLI's side of ``check``: passed or not, with a margin."""
 

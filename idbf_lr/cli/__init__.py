@@ -20,12 +20,14 @@ import argparse
 import sys
 import traceback
 import warnings
+from pathlib import Path
 
 from idbf_lr import __version__
 from idbf_lr.cli import bench, check, data, evaluate, ship, train, viz
 from idbf_lr.cli.options import CommandParser, DeprecatedFlag, TopParser, check_flags
 from idbf_lr.envs.spec import ENV_SPECS
 
+_PACKAGE = Path(__file__).resolve().parents[1]  # idbf_lr/
 # The subcommands in the order `idbf-lr --help` lists them.
 COMMANDS = (
     data.add_collect,
@@ -93,6 +95,14 @@ def main(argv: list[str] | None = None) -> None:
         warnings.formatwarning = previous
 
 
+def _raised_here(error: BaseException) -> bool:
+    """True when ``error`` was raised by this package's code (its innermost frame is in ``idbf_lr``)."""
+    tb = error.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    return tb is not None and Path(tb.tb_frame.f_code.co_filename).resolve().is_relative_to(_PACKAGE)
+
+
 def _run(argv: list[str] | None) -> None:
     try:
         args = parse_args(argv)
@@ -101,6 +111,9 @@ def _run(argv: list[str] | None) -> None:
     try:
         args.func(args)
     except (ValueError, FileNotFoundError, RuntimeError) as error:  # CollectionError, HubError among them
+        if isinstance(error, RuntimeError) and not _raised_here(error):  # torch's shape errors: a bug
+            traceback.print_exc()
+            _exit(CRASHED, f"idbf-lr: crashed ({type(error).__name__}); the traceback above says where")
         _exit(USAGE, f"idbf-lr: error: {str(error).splitlines()[0]}")
     except KeyboardInterrupt:
         _exit(INTERRUPTED, "idbf-lr: interrupted")
