@@ -311,3 +311,18 @@ def test_one_entry_features_get_their_entry_dimension_back():
     for shape in [(8, 1), (1,)]:
         out = transition_to_batch(step(batch_to_transition({"observation.state": torch.zeros(shape)})))
         assert out["observation.state"].shape == shape
+
+
+def test_lerobots_plugin_import_registers_the_saved_pipeline_steps():
+    """A fresh process that imports only the plugin package (as LeRobot's discovery does) can rebuild a
+    saved preprocessor that names ``idbf_lr_one_entry_features``."""
+    import subprocess
+    import sys
+
+    code = (
+        "import idbf_lr.policies\n"
+        "from lerobot.processor import ProcessorStepRegistry\n"
+        "print(ProcessorStepRegistry.get('idbf_lr_one_entry_features').__name__)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "OneEntryFeaturesStep"

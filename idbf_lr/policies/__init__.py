@@ -6,6 +6,8 @@ the config classes with `PreTrainedConfig`; LeRobot's factory then finds `<X>Pol
 `make_<type>_pre_post_processors` in `processor_<type>` by naming convention.
 """
 
+# Registers the pipeline steps saved policies name (OneEntryFeaturesStep) before LeRobot reloads a pipeline.
+import idbf_lr.policies.processors  # noqa: F401
 from idbf_lr.policies.bc_density.configuration_bc_density import BCDensityConfig
 from idbf_lr.policies.idbf.configuration_idbf import IDBFConfig
 from idbf_lr.policies.latent_world_model.configuration_latent_world_model import LatentWorldModelConfig
