@@ -71,6 +71,13 @@ def load_episodes(
         raise ValueError(f"dataset {repo_id} has no camera '{image_key}' (cameras: {cameras})")
     has_state = state_key in dataset.meta.features
     index = np.asarray(dataset.hf_dataset["episode_index"])
+
+    def column(frames: list[dict], key: str) -> torch.Tensor:
+        """(T, *shape): a shape-(1,) feature comes back from LeRobot as scalars."""
+        return torch.stack([f[key] for f in frames]).reshape(
+            len(frames), *dataset.meta.features[key]["shape"]
+        )
+
     out = []
     for episode in tqdm(episodes, desc="loading episodes", leave=False):
         rows = np.nonzero(index == episode)[0]
@@ -78,8 +85,8 @@ def load_episodes(
         out.append(
             EpisodeArrays(
                 images=torch.stack([f[image_key] for f in frames]),
-                actions=torch.stack([f["action"] for f in frames]),
-                states=torch.stack([f[state_key] for f in frames]) if has_state else None,
+                actions=column(frames, "action"),
+                states=column(frames, state_key) if has_state else None,
             )
         )
     return out
