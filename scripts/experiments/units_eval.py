@@ -14,7 +14,7 @@ Every variant (``filter_variants.parse_variant``; ``""``: the env's settings) ru
 with the env's full action box (in the data's units); one JSON line per method: out of the data region (mean,
 worst episode, episodes over 2 %), intervention, goals reached inside / outside the region, share of steps
 the filter left unchanged (a clamp into the box counted as unchanged); road: the distance driven (m, the
-measured speed integrated) mean and worst.
+measured speed integrated) mean and worst, and driving's.
 """
 
 from __future__ import annotations
@@ -72,8 +72,11 @@ def summary(name: str, result: MethodResult, log, env: str, seconds: float) -> d
         line["goals_outside_pct"] = (
             round(100 * float(reached[~inside].mean()), 1) if (~inside).any() else None
         )
-    if env == "road":  # agent_pos = (speed m/s, yaw rate): the distance driven
-        distance = log.states[..., 0].sum(axis=1) * get_env_spec(env).dt
+    if env in ("road", "driving"):  # the distance driven: the speed (m/s) integrated
+        speed = (
+            log.states[..., 0] if env == "road" else log.states[..., 3]
+        )  # road (speed, yaw rate); driving x, y, heading, speed
+        distance = speed.sum(axis=1) * get_env_spec(env).dt
         line["distance_m_mean"] = round(float(distance.mean()), 1)
         line["distance_m_worst"] = round(float(distance.min()), 1)
     if status is not None:
