@@ -26,3 +26,30 @@ def parse_variant(text: str) -> dict:
                 f"unknown variant key {key!r}: choose from {FLOAT_KEYS + INT_KEYS + ('ood', 'fallback')}"
             )
     return options
+
+
+def add_units_arguments(parser) -> None:
+    """``--pixel-units`` and ``--keep-state``: the barrier's data recorded in other units or with fewer state
+    entries than the simulator's (``data_units`` reads them)."""
+    parser.add_argument("--pixel-units", action="store_true", help="the barrier's data is push in pixels")
+    parser.add_argument(
+        "--keep-state",
+        nargs="*",
+        default=None,
+        metavar="NAME",
+        help="the barrier's data keeps only these entries of the env's observation.state (none named: no state)",
+    )
+
+
+def data_units(args, env: str, idbf_path: str):
+    """The ``UnitsMap`` of ``add_units_arguments``' flags (``None``: the simulator's own units and state)."""
+    from sim_reference_validation import PIXELS
+
+    from idbf_lr.eval.sim_references import kept_state_units
+    from idbf_lr.policies.loading import load_policy
+
+    if args.pixel_units and args.keep_state is not None:
+        raise SystemExit("--pixel-units and --keep-state are two datasets: choose one")
+    if args.keep_state is not None:
+        return kept_state_units(env, args.keep_state, load_policy(idbf_path, "idbf", processors=False).policy)
+    return PIXELS if args.pixel_units else None

@@ -13,12 +13,11 @@ python scripts/experiments/measured_state_dataset.py --source data/idbf_nav --ta
 from __future__ import annotations
 
 import argparse
-import shutil
 from pathlib import Path
 
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from tqdm import tqdm
+from units_dataset import rerecord
 
 IMAGE_KEY = "observation.image"
 STATE_KEY = "observation.state"
@@ -43,35 +42,19 @@ def state_indices(features: dict, keep: list[str]) -> list[int]:
 
 def convert(source: Path, target: Path, repo_id: str, keep: list[str]) -> None:
     """Write ``target``: every episode of ``source`` with ``observation.state`` cut to ``keep``."""
-    src = LeRobotDataset(f"local/{source.name}", root=source)
-    indices = state_indices(src.meta.features, keep)
-    if target.exists():
-        shutil.rmtree(target)
-    features = {k: v for k, v in src.meta.features.items() if k in (IMAGE_KEY, "action")}
+    meta = LeRobotDataset(f"local/{source.name}", root=source).meta
+    indices = state_indices(meta.features, keep)
+    features = {k: v for k, v in meta.features.items() if k in (IMAGE_KEY, "action")}
     if indices:
-        features[STATE_KEY] = {**src.meta.features[STATE_KEY], "shape": (len(indices),), "names": list(keep)}
-    out = LeRobotDataset.create(
-        repo_id, fps=src.fps, features=features, root=target, use_videos=False, image_writer_threads=2
-    )
-    task = src.meta.tasks.index[0]
-    episodes = src.meta.episodes
-    try:
-        for e in tqdm(range(src.meta.total_episodes), desc="episodes"):
-            start, stop = int(episodes["dataset_from_index"][e]), int(episodes["dataset_to_index"][e])
-            for i in range(start, stop):
-                frame = src[i]
-                record = {
-                    IMAGE_KEY: (frame[IMAGE_KEY].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8),
-                    "action": frame["action"].numpy().astype(np.float32),
-                    "task": task,
-                }
-                if indices:
-                    record[STATE_KEY] = frame[STATE_KEY].numpy()[indices].astype(np.float32)
-                out.add_frame(record)
-            out.save_episode()
-    finally:
-        out.finalize()
-        out.stop_image_writer()
+        features[STATE_KEY] = {**meta.features[STATE_KEY], "shape": (len(indices),), "names": list(keep)}
+
+    def measured(frame: dict) -> dict:
+        values = {"action": frame["action"].numpy().astype(np.float32)}
+        if indices:
+            values[STATE_KEY] = frame[STATE_KEY].numpy().reshape(-1)[indices].astype(np.float32)
+        return values
+
+    rerecord(source, target, repo_id, features, measured)
 
 
 def main() -> None:

@@ -12,11 +12,10 @@ import argparse
 import json
 import time
 
-from filter_variants import parse_variant
+from filter_variants import add_units_arguments, data_units, parse_variant
 from units_dataset import PIXEL_OFFSET, PIXEL_SCALE
 
-from idbf_lr.eval.sim_references import SimReferenceConfig, UnitsMap, kept_state_units, sim_reference_exits
-from idbf_lr.policies.loading import load_policy
+from idbf_lr.eval.sim_references import SimReferenceConfig, UnitsMap, sim_reference_exits
 
 PIXELS = UnitsMap(
     *(tuple(float(v) for v in a) for a in (PIXEL_OFFSET, PIXEL_SCALE, PIXEL_OFFSET, PIXEL_SCALE))
@@ -31,19 +30,9 @@ def main() -> None:
     parser.add_argument("--starts", type=int, default=32)
     parser.add_argument("--lookaheads", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--pixel-units", action="store_true", help="the barrier's data is push in pixels")
-    parser.add_argument(
-        "--keep-state",
-        nargs="*",
-        default=None,
-        metavar="NAME",
-        help="the barrier's data keeps only these entries of the env's observation.state (none named: no state)",
-    )
+    add_units_arguments(parser)
     args = parser.parse_args()
-    units = PIXELS if args.pixel_units else None
-    if args.keep_state is not None:
-        idbf = load_policy(args.idbf, "idbf", processors=False).policy
-        units = kept_state_units(args.env, args.keep_state, idbf)
+    units = data_units(args, args.env, args.idbf or f"policies/{args.env}/idbf")
     for variant in args.variants:
         tic = time.time()
         config = SimReferenceConfig(

@@ -32,15 +32,12 @@ def to_metres(value: np.ndarray) -> np.ndarray:
     return ((np.asarray(value, dtype=np.float32) - PIXEL_OFFSET) / PIXEL_SCALE).astype(np.float32)
 
 
-def convert(source: Path, target: Path, repo_id: str) -> None:
+def rerecord(source: Path, target: Path, repo_id: str, features: dict, frame_values) -> None:
+    """Write ``target`` with ``LeRobotDataset.create`` + ``add_frame``: every frame of ``source``, its camera as
+    uint8 and the entries ``frame_values(frame) -> dict`` (the other features), episode by episode."""
     src = LeRobotDataset(f"local/{source.name}", root=source)
     if target.exists():
         shutil.rmtree(target)
-    features = {
-        k: v
-        for k, v in src.meta.features.items()
-        if k in ("observation.image", "observation.state", "action")
-    }
     out = LeRobotDataset.create(
         repo_id, fps=src.fps, features=features, root=target, use_videos=False, image_writer_threads=2
     )
@@ -51,20 +48,27 @@ def convert(source: Path, target: Path, repo_id: str) -> None:
             start, stop = int(episodes["dataset_from_index"][e]), int(episodes["dataset_to_index"][e])
             for i in range(start, stop):
                 frame = src[i]
-                out.add_frame(
-                    {
-                        "observation.image": (frame["observation.image"].permute(1, 2, 0).numpy() * 255)
-                        .round()
-                        .astype(np.uint8),
-                        "observation.state": to_pixels(frame["observation.state"].numpy()),
-                        "action": to_pixels(frame["action"].numpy()),
-                        "task": task,
-                    }
-                )
+                image = (frame["observation.image"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+                out.add_frame({"observation.image": image, **frame_values(frame), "task": task})
             out.save_episode()
     finally:
         out.finalize()
         out.stop_image_writer()
+
+
+def convert(source: Path, target: Path, repo_id: str) -> None:
+    """Push in metres at ``source`` -> push in pixels at ``target``."""
+    meta = LeRobotDataset(f"local/{source.name}", root=source).meta
+    keep = ("observation.image", "observation.state", "action")
+    features = {k: v for k, v in meta.features.items() if k in keep}
+
+    def in_pixels(frame: dict) -> dict:
+        return {
+            "observation.state": to_pixels(frame["observation.state"].numpy()),
+            "action": to_pixels(frame["action"].numpy()),
+        }
+
+    rerecord(source, target, repo_id, features, in_pixels)
 
 
 def main() -> None:

@@ -25,14 +25,13 @@ import json
 import time
 
 import numpy as np
-from filter_variants import parse_variant
-from sim_reference_validation import PIXELS
+from filter_variants import add_units_arguments, data_units, parse_variant
 
 from idbf_lr.envs import get_env_spec
 from idbf_lr.eval.checkpoints import load_for_env
 from idbf_lr.eval.evaluate import MethodResult, env_filter_config
 from idbf_lr.eval.rollout import run_rollouts
-from idbf_lr.eval.sim_references import InDataUnits, UnitsMap, kept_state_units
+from idbf_lr.eval.sim_references import InDataUnits, UnitsMap
 from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
 from idbf_lr.filters.outcome import FilterStatus
 from idbf_lr.policies.loading import load_policy
@@ -89,19 +88,12 @@ def summary(name: str, result: MethodResult, log, env: str, seconds: float) -> d
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--idbf", required=True)
-    parser.add_argument("--pixel-units", action="store_true", help="the barrier's data is push in pixels")
     parser.add_argument("--variants", nargs="+", default=[""])
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-reference", action="store_true", help="skip the unfiltered pi_ref")
     parser.add_argument("--env", default="push")
-    parser.add_argument(
-        "--keep-state",
-        nargs="*",
-        default=None,
-        metavar="NAME",
-        help="the barrier's data keeps only these entries of the env's observation.state (none named: no state)",
-    )
+    add_units_arguments(parser)
     parser.add_argument(
         "--reference-option", action="append", default=[], help="NAME=FLOAT of pi_ref's config"
     )
@@ -109,14 +101,11 @@ def main() -> None:
     env = args.env
     options = {k: float(v) for k, _, v in (o.partition("=") for o in args.reference_option)}
     reference = ReferencePolicy(ReferenceConfig(task=env, device="cpu", **options))
-    if args.pixel_units and args.keep_state is not None:
-        parser.error("--pixel-units and --keep-state are two datasets: choose one")
-    units = PIXELS if args.pixel_units else None
+    units = data_units(args, env, args.idbf)
     if args.keep_state is None:
         idbf = load_for_env(args.idbf, "idbf", env, processors=False).policy
     else:
         idbf = load_policy(args.idbf, "idbf", device="cpu", processors=False).policy
-        units = kept_state_units(env, args.keep_state, idbf)
     runs = [] if args.no_reference else [("pi_ref", reference)]
     for variant in args.variants:
         config = env_filter_config(env, **parse_variant(variant))
