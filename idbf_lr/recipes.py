@@ -203,11 +203,10 @@ OWN_DATASET_TRAINING: dict[str, tuple[int, float, int, int]] = {
     "wm_2": (16, 1.0, 300, 1500),
     "idbf": (32, 1.5, 300, 2500),
 }
-# With observation.state in the latent, the world model's image errors in units of the dataset's mean-frame
-# error (w_rec1 = w_rec2 = 1 / the survey's mean_frame_mse): per-pixel errors are ~1e-3 and the latent error
-# beside them (the measured state in units of its spread) drowns them, so the camera part learns nothing
-# (road: autoencoder 0.935 of the mean frame at weight 1, 0.215 at 109). Camera-only latents have no such
-# coordinates and keep weight 1 (nav: the barrier's report passed at 109 and its closed loop got worse; journal).
+# The world model's image errors in units of the dataset's mean-frame error (w_rec1 = w_rec2 = 1 / the
+# survey's mean_frame_mse): per-pixel errors of a camera that varies little (a textured floor, a thin road)
+# are ~1e-3 and the latent error beside them (a measured state in units of its spread) drowns them, so the
+# camera part learns nothing (road: autoencoder 0.935 of the mean frame at weight 1, 0.258 at 200; journal).
 MIN_MEAN_FRAME_MSE = 1e-4  # a camera that varies less gets the weight of one that varies this much
 # The stages whose networks are chosen from the dataset's frames (a fine-tune keeps its checkpoint's).
 SURVEYED_STAGES = ("wm_1", "idbf")
@@ -492,12 +491,9 @@ def dataset_units(spec, with_state: bool) -> dict[str, tuple[float, ...]]:
     return units
 
 
-def image_loss_weights(survey, with_state: bool) -> tuple[dict[str, float], str]:
-    """``w_rec1`` / ``w_rec2`` of a dataset's world model from its ``FrameSurvey``, and one line saying how:
-    with the state in the latent ``1 / max(mean_frame_mse, MIN_MEAN_FRAME_MSE)``; camera only or no survey,
-    the per-pixel mean (weight 1)."""
-    if not with_state:
-        return {}, "image loss: per-pixel MSE (weight 1; a camera-only latent)"
+def image_loss_weights(survey) -> tuple[dict[str, float], str]:
+    """``w_rec1`` / ``w_rec2`` of a dataset's world model from its ``FrameSurvey`` (``None``: the per-pixel
+    mean, weight 1), and one line saying how: ``1 / max(mean_frame_mse, MIN_MEAN_FRAME_MSE)``."""
     mse = None if survey is None else survey.mean_frame_mse
     if mse is None or not math.isfinite(mse):
         return {}, "image loss: per-pixel MSE (weight 1; no frame survey)"
@@ -564,7 +560,7 @@ def dataset_recipe(policy_type: str, spec, survey=None, stage: str | None = None
         condition = "state" if spec.state_key else "image"
         policy = {**_BC, "condition_on": condition, "image_key": spec.image_key}
     elif stage == "wm_1":
-        weights, weights_note = image_loss_weights(survey, bool(spec.state_key and spec.state_dim))
+        weights, weights_note = image_loss_weights(survey)
         policy = {**_WM_1, **architecture, **weights}
         notes.insert(len(notes) - 1, weights_note)
     elif stage == "wm_2":

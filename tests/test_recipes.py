@@ -509,9 +509,8 @@ def test_a_dataset_in_pixels_gets_a_world_model_that_sees_normalised_actions_and
 
 
 def test_the_world_models_image_loss_is_in_units_of_the_datasets_mean_frame_error() -> None:
-    """With a state in the latent, wm_1's w_rec1 = w_rec2 = 1 / the survey's mean-frame MSE (floored at
-    MIN_MEAN_FRAME_MSE); camera only or no survey: the per-pixel mean (weight 1); the survey measures it on
-    the frames it samples."""
+    """wm_1's w_rec1 = w_rec2 = 1 / the survey's mean-frame MSE (floored at MIN_MEAN_FRAME_MSE); no survey:
+    the per-pixel mean (weight 1); the survey measures it on the frames it samples."""
     import dataclasses
 
     import numpy as np
@@ -529,8 +528,6 @@ def test_the_world_models_image_loss_is_in_units_of_the_datasets_mean_frame_erro
     unsurveyed = dataset_recipe("latent_world_model", spec, None)
     assert "w_rec1" not in unsurveyed.policy and any("weight 1" in note for note in unsurveyed.notes)
     assert "w_rec1" not in dataset_recipe("idbf", spec, survey).policy  # B trains on the frozen world model
-    camera_only = dataset_recipe("latent_world_model", own_spec(state_dim=None), survey)
-    assert "w_rec1" not in camera_only.policy and any("camera-only" in note for note in camera_only.notes)
 
     # Half the frames 0, half 1 in every pixel: each pixel is 0.5 +- 0.5 about the mean frame.
     first = np.zeros((4, 8, 8, 3), np.uint8)
