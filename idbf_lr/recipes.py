@@ -203,11 +203,6 @@ OWN_DATASET_TRAINING: dict[str, tuple[int, float, int, int]] = {
     "wm_2": (16, 1.0, 300, 1500),
     "idbf": (32, 1.5, 300, 2500),
 }
-# The world model's image errors in units of the dataset's mean-frame error (w_rec1 = w_rec2 = 1 / the
-# survey's mean_frame_mse): per-pixel errors of a camera that varies little (a textured floor, a thin road)
-# are ~1e-3 and the latent error beside them (a measured state in units of its spread) drowns them, so the
-# camera part learns nothing (road: autoencoder 0.935 of the mean frame at weight 1, 0.258 at 200; journal).
-MIN_MEAN_FRAME_MSE = 1e-4  # a camera that varies less gets the weight of one that varies this much
 # The stages whose networks are chosen from the dataset's frames (a fine-tune keeps its checkpoint's).
 SURVEYED_STAGES = ("wm_1", "idbf")
 
@@ -491,19 +486,6 @@ def dataset_units(spec, with_state: bool) -> dict[str, tuple[float, ...]]:
     return units
 
 
-def image_loss_weights(survey) -> tuple[dict[str, float], str]:
-    """``w_rec1`` / ``w_rec2`` of a dataset's world model from its ``FrameSurvey`` (``None``: the per-pixel
-    mean, weight 1), and one line saying how: ``1 / max(mean_frame_mse, MIN_MEAN_FRAME_MSE)``."""
-    mse = None if survey is None else survey.mean_frame_mse
-    if mse is None or not math.isfinite(mse):
-        return {}, "image loss: per-pixel MSE (weight 1; no frame survey)"
-    weight = 1.0 / max(mse, MIN_MEAN_FRAME_MSE)
-    return (
-        {"w_rec1": weight, "w_rec2": weight},
-        f"image loss in units of the mean frame's error: weight {weight:.4g} = 1 / {mse:.3g} (surveyed frames)",
-    )
-
-
 def units_note(architecture: dict[str, object]) -> str:
     """One line on the units the networks see (``dataset_units``' entries of ``architecture``)."""
 
@@ -560,9 +542,7 @@ def dataset_recipe(policy_type: str, spec, survey=None, stage: str | None = None
         condition = "state" if spec.state_key else "image"
         policy = {**_BC, "condition_on": condition, "image_key": spec.image_key}
     elif stage == "wm_1":
-        weights, weights_note = image_loss_weights(survey)
-        policy = {**_WM_1, **architecture, **weights}
-        notes.insert(len(notes) - 1, weights_note)
+        policy = {**_WM_1, **architecture}
     elif stage == "wm_2":
         policy, init_from = dict(_WM_2), "wm_1"
         notes.insert(0, "wm_2 fine-tunes wm_1's checkpoint (--init-from): its networks, T_pred 4, N_dyn 2")

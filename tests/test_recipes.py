@@ -506,30 +506,3 @@ def test_a_dataset_in_pixels_gets_a_world_model_that_sees_normalised_actions_and
         "latent_world_model", dataclasses.replace(spec, state_key=None, state_dim=0)
     )
     assert "state_scale" not in without_state.policy and without_state.policy["action_scale"] == (48.0, 20.0)
-
-
-def test_the_world_models_image_loss_is_in_units_of_the_datasets_mean_frame_error() -> None:
-    """wm_1's w_rec1 = w_rec2 = 1 / the survey's mean-frame MSE (floored at MIN_MEAN_FRAME_MSE); no survey:
-    the per-pixel mean (weight 1); the survey measures it on the frames it samples."""
-    import dataclasses
-
-    import numpy as np
-
-    from idbf_lr.data.frame_survey import survey_frames
-    from idbf_lr.recipes import MIN_MEAN_FRAME_MSE, dataset_recipe
-
-    spec = own_spec(state_dim=2)
-    survey = dataclasses.replace(own_survey(3.4, 3.6), mean_frame_mse=0.004)
-    stage = dataset_recipe("latent_world_model", spec, survey)
-    assert stage.policy["w_rec1"] == stage.policy["w_rec2"] == pytest.approx(250.0)
-    assert any("weight 250 = 1 / 0.004" in note for note in stage.notes)
-    static = dataclasses.replace(survey, mean_frame_mse=1e-9)
-    assert dataset_recipe("latent_world_model", spec, static).policy["w_rec1"] == 1.0 / MIN_MEAN_FRAME_MSE
-    unsurveyed = dataset_recipe("latent_world_model", spec, None)
-    assert "w_rec1" not in unsurveyed.policy and any("weight 1" in note for note in unsurveyed.notes)
-    assert "w_rec1" not in dataset_recipe("idbf", spec, survey).policy  # B trains on the frozen world model
-
-    # Half the frames 0, half 1 in every pixel: each pixel is 0.5 +- 0.5 about the mean frame.
-    first = np.zeros((4, 8, 8, 3), np.uint8)
-    second = np.full((4, 8, 8, 3), 255, np.uint8)
-    assert survey_frames(first, second).mean_frame_mse == pytest.approx(0.25)

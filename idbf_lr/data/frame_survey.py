@@ -41,8 +41,6 @@ class FrameSurvey:
         small_blob_px: the ``SMALL_BLOB_QUANTILE`` quantile of their equivalent diameters, px (None: nothing
             moved); median_blob_px: the median diameter over the moving pixels (blobs weighted by area).
         change_threshold: the per-pixel change (images in [0, 1]) above which a pixel counts as changed.
-        mean_frame_mse: the per-pixel squared error (images in [0, 1], mean over H, W and C) of the sampled
-            frames about their mean frame: what a decoder that draws only the mean frame scores.
     """
 
     image_size: tuple[int, int]
@@ -53,7 +51,6 @@ class FrameSurvey:
     small_blob_px: float | None
     median_blob_px: float | None
     change_threshold: float
-    mean_frame_mse: float = float("nan")
 
     @property
     def moves(self) -> bool:
@@ -89,8 +86,7 @@ def survey_frames(first: np.ndarray, second: np.ndarray, change_threshold: float
         raise ValueError(
             f"frame pairs must be two equal (N, H, W, C) stacks with N >= 1, got {first.shape} and {second.shape}"
         )
-    frames = np.concatenate([first, second])
-    background = np.median(frames, axis=0)
+    background = np.median(np.concatenate([first, second]), axis=0)
     connectivity = np.ones((3, 3), dtype=bool)
     areas: list[int] = []
     fractions = []
@@ -116,7 +112,6 @@ def survey_frames(first: np.ndarray, second: np.ndarray, change_threshold: float
         small_blob_px=float(np.quantile(diameter, SMALL_BLOB_QUANTILE)) if area.size else None,
         median_blob_px=float(np.median(np.repeat(diameter, area))) if area.size else None,
         change_threshold=change_threshold,
-        mean_frame_mse=float(((frames - frames.mean(axis=0)) ** 2).mean()),
     )
 
 
