@@ -28,6 +28,7 @@ def wrap_policy(
     env: str | None = None,
     b0: float | None = None,
     ood: bool = True,
+    fallback: str | None = None,
     link_idbf: bool = False,
     force: bool = False,
 ) -> Path:
@@ -40,6 +41,8 @@ def wrap_policy(
             zero action).
         b0: the run-time margin (``None``: the idbf checkpoint's ``filter_margin``).
         ood: the out-of-distribution fallback on (default) or off (the paper's filter).
+        fallback: a ``FallbackConfig`` mode for the fallback action (``None``: the env's, else ``"zero"``);
+            ``"data"`` needs a barrier with a demonstration bank (``idbf-lr check --calibrate``).
         link_idbf: record the idbf folder's path relative to ``output_dir`` instead of copying it into
             ``barrier/`` (how the shipped filtered policies share the shipped idbf; ``push_to_hub`` still
             uploads a copy).
@@ -69,17 +72,21 @@ def wrap_policy(
         loaded = LoadedPolicy(ReferencePolicy(ReferenceConfig(task=env, device="cpu")), None, None)
     else:
         loaded = load_policy(resolve_checkpoint(base))
-    (low, high), fallback = barrier.config.action_box, None
+    (low, high), env_fallback = barrier.config.action_box, None
     if spec is not None:
-        low, high, fallback = list(spec.action_low), list(spec.action_high), spec.fallback_action
+        low, high, env_fallback = list(spec.action_low), list(spec.action_high), spec.fallback_action
+    if fallback is not None:
+        fallback_config = FallbackConfig(mode=fallback)
+    elif env_fallback is not None:
+        fallback_config = FallbackConfig(mode="constant", action=tuple(env_fallback))
+    else:
+        fallback_config = FallbackConfig()
     config = SafetyFilteredConfig(
         image_key=barrier.config.image_key,
         action_low=list(low),
         action_high=list(high),
         b0=b0,
-        fallback=FallbackConfig(mode="constant", action=tuple(fallback))
-        if fallback is not None
-        else FallbackConfig(),
+        fallback=fallback_config,
         ood=OutOfDistributionConfig() if ood else OutOfDistributionConfig.off(),
         input_features={**(loaded.policy.config.input_features or {}), **barrier.config.input_features},
         output_features=dict(barrier.config.output_features),

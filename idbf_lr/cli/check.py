@@ -86,6 +86,15 @@ def run_check(
             shutil.copytree(checkpoint, output_dir, dirs_exist_ok=True)
             saved_in = output_dir
             written = write_margin(output_dir, MarginCalibration(**margin))
+            bank = report.demonstration_bank
+            if bank is not None:
+                from idbf_lr.eval.demonstration_bank import write_demonstration_bank
+
+                write_demonstration_bank(output_dir, bank)
+                print(
+                    f"demonstration bank: {bank.size} (latent, action) pairs of the held-out episodes, for "
+                    "FallbackConfig(mode='data')"
+                )
             print(f"calibrated copy written to {output_dir} ({written.name}; {checkpoint} is unchanged)")
         else:
             print("no calibrated copy written: the report failed")

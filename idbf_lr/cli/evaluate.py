@@ -19,6 +19,7 @@ from idbf_lr.cli.options import (
     NeedsFlag,
     add_env_flag,
     add_env_option_flag,
+    add_fallback_flag,
     add_policy_path_flag,
     add_repo_id_flag,
     deprecated_alias,
@@ -134,6 +135,7 @@ def _cmd_eval(args: argparse.Namespace) -> None:
             memory_frames=args.memory_frames,
             settle_steps=args.settle_steps,
             barrier_floor=args.barrier_floor,
+            fallback=args.fallback,
         ),
         env_options=name_values(args.env_option),
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
@@ -290,6 +292,7 @@ def add_eval(sub, envs: list[str]) -> None:
         help="B below this is off the data: the fallback action (with the fallback on; default: the "
         "checkpoint's filter_barrier_floor)",
     )
+    add_fallback_flag(evaluation)
     add_env_option_flag(evaluation, "a simulator option, as the data were collected with")
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
     evaluation.add_argument(

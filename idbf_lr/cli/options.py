@@ -72,6 +72,21 @@ def add_env_flag(parser: argparse.ArgumentParser, envs: list[str], help: str, **
     parser.add_argument("--env", type=env_name, metavar="{" + ",".join(envs) + "}", help=help, **kwargs)
 
 
+FALLBACK_MODES = ("zero", "reference_clipped", "ascent", "data")
+
+
+def add_fallback_flag(parser: argparse.ArgumentParser) -> None:
+    """``--fallback``: the ``FallbackConfig`` mode the filter applies where it does not trust its inputs."""
+    parser.add_argument(
+        "--fallback",
+        choices=FALLBACK_MODES,
+        help="the action where the filter does not trust its inputs (default: the env's with --env, else zero): "
+        "data = the demonstrations' action at the nearest data latent (needs a barrier calibrated by "
+        "idbf-lr check --calibrate), ascent = the box's action that raises B fastest, reference_clipped = "
+        "the base policy's, clipped (docs/filtering.md)",
+    )
+
+
 def add_repo_id_flag(parser: argparse.ArgumentParser, what: str = "the dataset's repo id") -> None:
     """``--repo-id`` of a dataset that exists at ``--root`` (default: the one the folder records)."""
     parser.add_argument(

@@ -9,7 +9,7 @@ import argparse
 import contextlib
 import sys
 
-from idbf_lr.cli.options import add_env_flag, add_policy_path_flag
+from idbf_lr.cli.options import add_env_flag, add_fallback_flag, add_policy_path_flag
 
 
 def _cmd_wrap(args: argparse.Namespace) -> None:
@@ -23,6 +23,7 @@ def _cmd_wrap(args: argparse.Namespace) -> None:
             env=args.env,
             b0=args.b0,
             ood=args.ood,
+            fallback=args.fallback,
             link_idbf=args.link_idbf,
             force=args.force,
         )
@@ -69,6 +70,7 @@ def add_wrap(sub, envs: list[str]) -> None:
         default=True,
         help="out-of-distribution fallback (--no-ood: the paper's filter)",
     )
+    add_fallback_flag(wrap)
     wrap.add_argument(
         "--link-idbf",
         action="store_true",

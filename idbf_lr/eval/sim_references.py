@@ -237,7 +237,7 @@ def sim_reference_exits(config: SimReferenceConfig, progress: bool = False) -> d
         ):
             raise ValueError(
                 "UnitsMap: a zero or constant fallback means another action in other units; hold (NaN), "
-                "'ascent' or 'reference_clipped'"
+                "'ascent', 'data' or 'reference_clipped'"
             )
     warmup = config.warmup_steps
     if warmup is None:

@@ -166,6 +166,9 @@ class TrustReport:
     dataset: str
     checks: list[Check]
     figures: dict[str, Any] = field(default_factory=dict)
+    # With ``calibrate``: the ``DemonstrationBank`` of the held-out episodes (the "data" fallback's), which
+    # ``idbf-lr check --calibrate`` writes into its calibrated copy; not part of the saved report.
+    demonstration_bank: Any = field(default=None, repr=False)
 
     @property
     def passed(self) -> bool:
@@ -666,6 +669,7 @@ def trust_report(
             f"the closed-loop check runs a barrier's filter: {checkpoint} is a {policy_type}, not an idbf"
         )
     figures: dict[str, Any] = {}
+    bank = None
     if policy_type == "bc_density":
         bc = evaluate_bc_density(checkpoint, root, repo_id, holdout_fraction=holdout_fraction)
         figures["bc_density"] = bc
@@ -715,6 +719,8 @@ def trust_report(
                     barrier["barrier_by_distance"] = barrier_by_distance(
                         barrier["b_along_values"], barrier["distance_along_values"], margin.b0
                     )
+                bank = demonstration_bank(policy, episodes, barrier)
+                figures["demonstration_bank"] = {"points": bank.size, "episodes": len(episodes)}
             if closed_loop:
                 barrier["imagined_loop"] = closed_loop_figures(
                     policy,
@@ -726,4 +732,17 @@ def trust_report(
                 )
             figures["barrier"] = {k: v for k, v in barrier.items() if not k.endswith("_values")}
             checks += barrier_checks(barrier)
-    return TrustReport(policy_type, str(checkpoint), f"{repo_id} at {root}", checks, figures)
+    return TrustReport(policy_type, str(checkpoint), f"{repo_id} at {root}", checks, figures, bank)
+
+
+def demonstration_bank(policy, episodes: list, barrier: dict[str, Any]):
+    """The ``DemonstrationBank`` of the held-out ``episodes``: the filter's latents there (``barrier``, the
+    figures of ``barrier_figures``) with the actions demonstrated at them, in the off-data test's metric."""
+    from idbf_lr.eval.demonstration_bank import bank_from_episodes
+
+    return bank_from_episodes(
+        barrier["latents_values"],
+        [episode.actions for episode in episodes],
+        barrier["off_data_test_values"].scale,
+        settle_steps=int(policy.filter_settle_steps),
+    )

@@ -79,6 +79,7 @@ from idbf_lr.filters.qp import BarrierQP, QPConfig
 
 if TYPE_CHECKING:
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
+    from idbf_lr.policies.idbf.demonstration_bank import DemonstrationBank
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,23 @@ def check_action_dim(dim: int, expected: int, what: str, against: str) -> None:
     """The one action-dimension check: ``ValueError("<what> has <dim>-dim actions, <against> <expected>")``."""
     if int(dim) != int(expected):
         raise ValueError(f"{what} has {int(dim)}-dim actions, {against} {int(expected)}")
+
+
+def demonstration_bank_of(model: LatentBarrierModel) -> DemonstrationBank:
+    """The barrier checkpoint's ``DemonstrationBank`` for the ``"data"`` fallback; a one-line ValueError
+    when it has none or it does not fit the model."""
+    bank = model.demonstration_bank() if hasattr(model, "demonstration_bank") else None
+    if bank is None:
+        raise ValueError(
+            "FallbackConfig(mode='data') needs a barrier checkpoint with a demonstration bank: "
+            "`idbf-lr check CHECKPOINT --root DATA --calibrate --output-dir NEW` writes one"
+        )
+    if bank.latents.shape[1] != int(model.latent_dim) or bank.action_dim != int(model.action_dim):
+        raise ValueError(
+            f"the demonstration bank's latents and actions are {bank.latents.shape[1]}-D and "
+            f"{bank.action_dim}-D, the barrier's {model.latent_dim}-D and {model.action_dim}-D"
+        )
+    return bank
 
 
 def make_idbf_filter(model: LatentBarrierModel, config: SafetyFilteredConfig) -> IDBFQPFilter:
@@ -236,6 +254,8 @@ class IDBFQPFilter:
         self._half_range = (0.5 * (self.qp.high - self.qp.low)).tolist()
         # The "ascent" fallback follows dB/dx g at each env's last trusted step.
         self.trusted_rows = TrustedRows() if self.fallback.mode == "ascent" else None
+        # The "data" fallback applies the demonstrations' action at the nearest data latent.
+        self.bank = demonstration_bank_of(model) if self.fallback.mode == "data" else None
         # A single env in Python floats: the same numbers as NumPy for fewer than 8 action dims.
         self.one_env_path = self.qp.action_dim < 8
 
@@ -341,6 +361,8 @@ class IDBFQPFilter:
                     self.fallback,
                     None if u_prev is None else as_float64_numpy(u_prev)[fallen],
                     None if self.trusted_rows is None else self.trusted_rows.get(fallen, len(fallen)),
+                    values[fallen, :d],
+                    self.bank,
                 )
         if self.trusted_rows is not None:  # trusted: settled, finite and no fallback
             trusted = ~falls_back(status) & (finite if not all_finite else True)
@@ -415,7 +437,14 @@ class IDBFQPFilter:
             previous = None if u_prev is None else as_float64_numpy(u_prev)[fallen]
             rows = a[fallen] if trusted_rows is None else trusted_rows.get(fallen, len(fallen))
             u[fallen] = fallback_action(
-                u_ref_np[fallen], self.qp.low, self.qp.high, self.fallback, previous, rows
+                u_ref_np[fallen],
+                self.qp.low,
+                self.qp.high,
+                self.fallback,
+                previous,
+                rows,
+                as_float64_numpy(x)[fallen],
+                self.bank,
             )
         if trusted_rows is not None:
             trusted_rows.update(a, ~fallen & finite)
@@ -468,7 +497,9 @@ class IDBFQPFilter:
         solve_time_s = time.perf_counter() - tic
         u, status, residual_after = projection.u, projection.status, projection.residual_after
         if below or (status == _RELAXED and not self._relax):
-            status, u, residual_after = self._one_env_fallback(status, barrier, r, a, b, u, residual_after)
+            status, u, residual_after = self._one_env_fallback(
+                status, barrier, r, a, b, u, residual_after, row[:d]
+            )
         if self.trusted_rows is not None:  # trusted: settled and no fallback
             trusted = not falls_back(np.array([status]))[0]
             if self.settle_steps:
@@ -502,9 +533,11 @@ class IDBFQPFilter:
         b: float,
         u: list[float],
         residual_after: float,
+        x: list[float],
     ) -> tuple[int, list[float], float]:
-        """The NumPy path's fallback decision for one finite env (``decide_fallback``, ``fallback_action``
-        on one-element arrays): ``(status, u, residual_after)``, the QP's where no fallback applies."""
+        """The NumPy path's fallback decision for one finite env at latent ``x`` (``decide_fallback``,
+        ``fallback_action`` on one-element arrays): ``(status, u, residual_after)``, the QP's where no
+        fallback applies."""
         no = np.zeros(1, dtype=bool)
         settled = self.latent.steps.numpy() >= self.settle_steps
         decided = decide_fallback(
@@ -520,6 +553,8 @@ class IDBFQPFilter:
             self.fallback,
             None if u_prev is None else as_float64_numpy(u_prev),
             None if self.trusted_rows is None else self.trusted_rows.get(np.array([0]), 1),
+            np.array([x]),
+            self.bank,
         )[0].tolist()
         return int(decided[0]), u, ordered_dot(a, u) - b
 

@@ -23,13 +23,16 @@ import math
 from dataclasses import dataclass, fields
 from enum import IntEnum
 from functools import cached_property
-from typing import Literal, TypeVar
+from typing import TYPE_CHECKING, Literal, TypeVar
 
 import numpy as np
 import torch
 
+if TYPE_CHECKING:  # a type only: this module imports nothing from the project at run time
+    from idbf_lr.policies.idbf.demonstration_bank import DemonstrationBank
+
 ArrayT = TypeVar("ArrayT", torch.Tensor, np.ndarray)
-FallbackMode = Literal["zero", "reference_clipped", "constant", "ascent"]
+FallbackMode = Literal["zero", "reference_clipped", "constant", "ascent", "data"]
 OnInfeasible = Literal["fallback", "relax"]
 
 
@@ -91,6 +94,10 @@ class FallbackConfig:
             where ``a^T u`` is largest, each dimension in proportion to how much it raises B (the box centre
             before any trusted step). A system with momentum brakes and steers back where B says the data
             is; an absolute position target aims back into the data, whatever the action's units.
+            ``"data"``: the demonstrations' own action at the nearest data latent (the barrier checkpoint's
+            ``DemonstrationBank``, written by ``idbf-lr check --calibrate``), clipped to the box; ``"zero"``'s
+            action where the latent is not finite (a lost frame). A vehicle drives back into the data the
+            way the demonstrations drove, where a stop would leave it at rest, off the data, for good.
         action: the constant action, shape ``(m,)``, env action units; only for ``mode="constant"``.
             A NaN entry holds that dimension at the previous step's applied action.
     """
@@ -99,9 +106,9 @@ class FallbackConfig:
     action: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
-        if self.mode not in ("zero", "reference_clipped", "constant", "ascent"):
+        if self.mode not in ("zero", "reference_clipped", "constant", "ascent", "data"):
             raise ValueError(
-                "FallbackConfig.mode must be 'zero', 'reference_clipped', 'constant' or 'ascent', "
+                "FallbackConfig.mode must be 'zero', 'reference_clipped', 'constant', 'ascent' or 'data', "
                 f"got {self.mode!r}"
             )
         if self.mode == "constant":
@@ -252,6 +259,8 @@ def fallback_action(
     config: FallbackConfig,
     u_prev: np.ndarray | None = None,
     ascent_rows: np.ndarray | None = None,
+    latents: np.ndarray | None = None,
+    bank: DemonstrationBank | None = None,
 ) -> np.ndarray:
     """Fallback actions for a batch, always finite and inside the box.
 
@@ -263,6 +272,8 @@ def fallback_action(
             constant fallback; ``None``: 0.
         ascent_rows: ``(N, m)`` ``dB/dx g`` at each env's last trusted step, for ``mode="ascent"`` (``None``
             or a zero or non-finite row: the box centre).
+        latents: ``(N, d)`` the envs' current latents, for ``mode="data"``.
+        bank: the barrier checkpoint's ``DemonstrationBank``, for ``mode="data"``.
 
     Returns:
         ``(N, m)`` float64 actions in ``[low, high]``.
@@ -270,6 +281,12 @@ def fallback_action(
     u_ref = np.asarray(u_ref, dtype=np.float64)
     if config.mode == "ascent":
         return ascent_action(ascent_rows, low, high, u_ref.shape[0])
+    if config.mode == "data":
+        if bank is None or latents is None:
+            raise ValueError(
+                "FallbackConfig(mode='data') needs the barrier's DemonstrationBank and the latents"
+            )
+        return np.clip(np.nan_to_num(bank.actions_at(latents), nan=0.0), low, high)
     if config.mode == "zero":
         u = np.zeros_like(u_ref)
     elif config.mode == "reference_clipped":

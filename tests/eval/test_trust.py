@@ -179,10 +179,16 @@ def test_check_calibrate_writes_a_calibrated_copy_and_leaves_the_checkpoint(nav_
     main(["check", "--policy.path", str(checkpoint), "--root", str(root), "--repo-id", repo_id,
           "--holdout-fraction", "1.0", "--off-data-starts", str(CALIBRATION_TEST_STARTS), "--calibrate",
           "--output-dir", str(tmp_path / "calibrated")])  # fmt: skip
-    assert "calibrated margin: b0" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "calibrated margin: b0" in out and "demonstration bank: " in out
     policy = load_policy(tmp_path / "calibrated", "idbf").policy
     assert 0.0 < policy.filter_margin < 0.3 and policy.filter_margin != 0.1  # no longer the hand-chosen 0.1
     assert policy.filter_barrier_floor <= 0.0
+    bank = policy.demonstration_bank()  # the "data" fallback's: the held-out frames' latents and actions
+    assert bank is not None and bank.size > 100 and bank.latents.shape[1] == policy.latent_dim
+    low, high = (np.asarray(b) for b in policy.action_box)
+    assert ((bank.actions >= low - 1e-6) & (bank.actions <= high + 1e-6)).all()
+    assert load_policy(checkpoint, "idbf").policy.demonstration_bank() is None
     assert (checkpoint / "config.json").read_text() == before
 
 

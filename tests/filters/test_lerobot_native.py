@@ -145,6 +145,29 @@ def test_wrap_writes_one_checkpoint_that_loads_back(tmp_path, capsys):
     assert twice.select_action(nav_batch(0)).shape == (2, 2)
 
 
+def test_wrap_with_the_data_fallback_carries_the_barriers_bank_into_the_filtered_checkpoint(tmp_path, capsys):
+    import shutil
+
+    import numpy as np
+
+    from idbf_lr.eval.demonstration_bank import write_demonstration_bank
+    from idbf_lr.policies.idbf.demonstration_bank import DemonstrationBank
+
+    idbf = tmp_path / "idbf"
+    shutil.copytree(REPO / "policies/nav/idbf", idbf)
+    d = load_policy(idbf, "idbf").policy.latent_dim
+    rng = np.random.default_rng(0)
+    bank = DemonstrationBank(rng.normal(size=(64, d)), rng.uniform(-0.5, 0.5, size=(64, 2)), np.ones(d))
+    write_demonstration_bank(idbf, bank)
+    out = tmp_path / "filtered"
+    main(["wrap", "--base", "idbf_reference", "--idbf", str(idbf), "--env", "nav", "--fallback", "data",
+          "--output-dir", str(out)])  # fmt: skip
+    loaded = SafetyFilteredPolicy.from_pretrained(out)
+    assert loaded.config.fallback.mode == "data"
+    np.testing.assert_allclose(loaded.action_filter.bank.actions, bank.actions, rtol=1e-6)
+    assert loaded.select_action(nav_batch(0)).shape == (2, 2)
+
+
 @pytest.mark.parametrize(
     "argv,message",
     [
@@ -153,6 +176,10 @@ def test_wrap_writes_one_checkpoint_that_loads_back(tmp_path, capsys):
         (["--base", "no/such_repo_here", "--idbf", "policies/nav/idbf"], "no/such_repo_here"),
         (["--base", "policies/nav/idbf_missing", "--idbf", "policies/nav/idbf"], "no checkpoint at"),
         (["--base", "idbf_reference", "--idbf", "policies/nav/bc_density", "--env", "nav"], "bc_density"),
+        (
+            ["--base", "idbf_reference", "--idbf", "policies/nav/idbf", "--env", "nav", "--fallback", "data"],
+            "needs a barrier checkpoint with a demonstration bank",
+        ),
     ],
 )
 def test_wrap_bad_input_is_one_line(argv, message, tmp_path, capsys, monkeypatch):

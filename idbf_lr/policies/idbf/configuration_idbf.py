@@ -125,6 +125,9 @@ class IDBFConfig(LatentWorldModelConfig):
     filter_settle_steps: int = 0
     # B below this is off the data: the filter's fallback (`OutOfDistributionConfig.barrier_floor`).
     filter_barrier_floor: float = 0.0
+    # (latent, demonstrated action) pairs stored with the weights for `FallbackConfig(mode="data")`
+    # (`demonstration_bank.py`; written by `idbf-lr check --calibrate`). 0: none.
+    demonstration_bank_size: int = 0
 
     @property
     def batch_keys(self) -> tuple[str, ...]:
@@ -171,6 +174,7 @@ class IDBFConfig(LatentWorldModelConfig):
             "barrier_envelope_weight",
             "filter_memory_frames",
             "filter_settle_steps",
+            "demonstration_bank_size",
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"`{name}` must be >= 0, got {getattr(self, name)}.")

@@ -23,6 +23,7 @@ from idbf_lr.certificate.lie import ClassK, barrier_derivative, lie_derivatives
 from idbf_lr.policies.checks import safetensors_shapes
 from idbf_lr.policies.idbf.barrier import Barrier
 from idbf_lr.policies.idbf.configuration_idbf import WORLD_MODEL_ARCHITECTURE_FIELDS, IDBFConfig
+from idbf_lr.policies.idbf.demonstration_bank import DemonstrationBank
 from idbf_lr.policies.idbf.loss import idbf_loss_terms
 from idbf_lr.policies.idbf.sampler import ContrastiveSampler, ContrastiveSamplerConfig
 from idbf_lr.policies.latent_world_model.modeling_latent_world_model import (
@@ -66,6 +67,7 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
         )
         if warm_start is not None:
             self.model.load_state_dict(warm_start)
+        self._register_demonstration_bank(int(config.demonstration_bank_size))
         if config.freeze_world_model:
             self.model.requires_grad_(False)
         self._sampler: ContrastiveSampler | None = None  # built on first use; never saved with the weights
@@ -101,6 +103,24 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
             )
         config.dt = config.dt or source.config.dt
         return source.model.state_dict()
+
+    def _register_demonstration_bank(self, size: int) -> None:
+        """Buffers ``bank_latents (K, d)``, ``bank_actions (K, m)``, ``bank_scale (d,)``; saved with the
+        weights only when ``K > 0`` (a checkpoint without a bank keeps its file as it was)."""
+        d, m, keep = self.config.latent_dim, self.config.action_dim, size > 0
+        self.register_buffer("bank_latents", torch.zeros(size, d), persistent=keep)
+        self.register_buffer("bank_actions", torch.zeros(size, m), persistent=keep)
+        self.register_buffer("bank_scale", torch.ones(d), persistent=keep)
+
+    def demonstration_bank(self) -> DemonstrationBank | None:
+        """The checkpoint's ``DemonstrationBank`` (the ``"data"`` fallback's), ``None`` without one."""
+        if self.bank_latents.shape[0] == 0:
+            return None
+        return DemonstrationBank(
+            self.bank_latents.double().cpu().numpy(),
+            self.bank_actions.double().cpu().numpy(),
+            self.bank_scale.double().cpu().numpy(),
+        )
 
     @property
     def sampler(self) -> ContrastiveSampler:
