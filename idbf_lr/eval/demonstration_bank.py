@@ -1,8 +1,8 @@
 """Build the ``"data"`` fallback's demonstration bank from held-out demonstrations and store it with an
 idbf checkpoint.
 
-Data flow: the trust report's barrier figures (the filter's latents of each held-out episode, the off-data
-test's per-coordinate lengths) -> ``bank_from_episodes`` -> ``write_demonstration_bank`` into the
+Data flow: the trust report's barrier figures (the filter's latents of each held-out episode) and the
+episodes' actions -> ``bank_from_episodes`` -> ``write_demonstration_bank`` into the
 checkpoint's ``model.safetensors`` (``bank_latents``, ``bank_actions``, ``bank_scale``) and ``config.json``
 (``demonstration_bank_size``), both written atomically. ``idbf-lr check --calibrate`` does both for its
 calibrated copy.
@@ -25,17 +25,16 @@ MAX_BANK_POINTS = 8192  # a nearest-neighbour query over them costs ~0.1 ms per 
 def bank_from_episodes(
     latents: list[torch.Tensor],
     actions: list[torch.Tensor],
-    scale: np.ndarray,
     settle_steps: int = 0,
     max_points: int = MAX_BANK_POINTS,
     seed: int = 0,
 ) -> DemonstrationBank:
-    """The bank of the settled frames of demonstration episodes.
+    """The bank of the settled frames of demonstration episodes, each latent coordinate in units of its
+    spread over them (a coordinate the camera barely moves counts as much as the measured speed).
 
     Args:
         latents: per episode, ``(T, d)`` the filter's latent at each frame (``track_sequence``).
         actions: per episode, ``(T, m)`` the action demonstrated at each frame, dataset action units.
-        scale: ``(d,)`` the length of each latent coordinate (the trust report's off-data test).
         settle_steps: the first frames of each episode left out (the latent has not settled there).
         max_points: at most this many frames, drawn evenly at random (``seed``) when there are more.
     """
@@ -56,7 +55,9 @@ def bank_from_episodes(
     if len(x_all) > max_points:
         rows = np.sort(np.random.default_rng(seed).choice(len(x_all), max_points, replace=False))
         x_all, u_all = x_all[rows], u_all[rows]
-    return DemonstrationBank(x_all, u_all, np.asarray(scale, dtype=np.float64))
+    if len(x_all) == 0:
+        raise ValueError("the demonstration episodes hold no finite settled frame to build a bank from")
+    return DemonstrationBank(x_all, u_all, x_all.std(axis=0) + 1e-6)
 
 
 def write_demonstration_bank(checkpoint: str | Path, bank: DemonstrationBank) -> Path:

@@ -737,12 +737,11 @@ def trust_report(
 
 def demonstration_bank(policy, episodes: list, barrier: dict[str, Any]):
     """The ``DemonstrationBank`` of the held-out ``episodes``: the filter's latents there (``barrier``, the
-    figures of ``barrier_figures``) with the actions demonstrated at them, in the off-data test's metric."""
+    figures of ``barrier_figures``) with the actions demonstrated at them."""
     from idbf_lr.eval.demonstration_bank import bank_from_episodes
 
     return bank_from_episodes(
         barrier["latents_values"],
         [episode.actions for episode in episodes],
-        barrier["off_data_test_values"].scale,
         settle_steps=int(policy.filter_settle_steps),
     )

@@ -19,6 +19,7 @@ from idbf_lr.data.collect import dataset_repo_id
 from idbf_lr.eval.barrier import load_episodes
 from idbf_lr.eval.demonstration_bank import write_demonstration_bank
 from idbf_lr.eval.trust import barrier_figures, demonstration_bank
+from idbf_lr.policies.idbf.demonstration_bank import DemonstrationBank
 from idbf_lr.policies.loading import load_policy
 from idbf_lr.splits import split_episodes
 
@@ -32,6 +33,13 @@ def main() -> None:
     parser.add_argument("--holdout-fraction", type=float, default=0.1, help="1.0: all of a separate test set")
     parser.add_argument("--max-episodes", type=int, default=40, help="held-out episodes (the report's 40)")
     parser.add_argument("--output-dir", required=True, help="a new folder for the copy")
+    parser.add_argument(
+        "--metric",
+        choices=("prediction", "std"),
+        default="std",
+        help="each latent coordinate's length: its spread over the bank's latents (what check --calibrate "
+        "stores) or the world model's prediction error on it (the off-data test's metric)",
+    )
     args = parser.parse_args()
     output = Path(args.output_dir)
     if output.exists() and any(output.iterdir()):
@@ -46,6 +54,8 @@ def main() -> None:
     episodes = load_episodes(repo_id, args.root, held, policy.config.image_key, policy.config.state_key)
     figures = barrier_figures(policy, episodes, max_starts=256)  # only the latents and the metric are used
     bank = demonstration_bank(policy, episodes, figures)
+    if args.metric == "prediction":
+        bank = DemonstrationBank(bank.latents, bank.actions, figures["off_data_test_values"].scale)
     shutil.copytree(args.idbf, output, dirs_exist_ok=True)
     write_demonstration_bank(output, bank)
     print(f"{output}: a demonstration bank of {bank.size} pairs from {len(episodes)} episodes of {args.root}")

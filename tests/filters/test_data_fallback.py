@@ -124,14 +124,16 @@ def test_a_bank_written_into_an_idbf_checkpoint_loads_back_and_a_checkpoint_with
     d = policy.config.latent_dim
     latents = [torch.randn(7, d), torch.randn(5, d)]
     actions = [torch.rand(7, 2), torch.rand(5, 2)]
-    bank = bank_from_episodes(latents, actions, np.full(d, 0.5), settle_steps=2)
+    bank = bank_from_episodes(latents, actions, settle_steps=2)
     assert bank.size == 5 + 3  # the first 2 frames of each episode left out
+    kept = torch.cat([latents[0][2:], latents[1][2:]]).double().numpy()
+    np.testing.assert_allclose(bank.scale, kept.std(axis=0) + 1e-6)  # each coordinate in units of its spread
     write_demonstration_bank(tmp_path, bank)
     loaded = IDBFPolicy.from_pretrained(tmp_path).demonstration_bank()
     np.testing.assert_allclose(loaded.latents, np.concatenate([latents[0][2:], latents[1][2:]]), rtol=1e-6)
     np.testing.assert_allclose(loaded.actions, np.concatenate([actions[0][2:], actions[1][2:]]), rtol=1e-6)
-    np.testing.assert_allclose(loaded.scale, 0.5)
+    np.testing.assert_allclose(loaded.scale, bank.scale, rtol=1e-6)
     with safe_open(str(tmp_path / "model.safetensors"), framework="pt") as f:
         assert set(f.keys()) == before | {"bank_latents", "bank_actions", "bank_scale"}
-    sub = bank_from_episodes(latents, actions, np.full(d, 0.5), max_points=4)
+    sub = bank_from_episodes(latents, actions, max_points=4)
     assert sub.size == 4

@@ -1,8 +1,8 @@
 """The demonstrations' actions at their latents: what the ``"data"`` fallback applies off the data.
 
 An ``idbf`` checkpoint may carry a bank of ``K`` pairs (latent, demonstrated action) taken from held-out
-demonstrations, with the length of each latent coordinate (the world model's prediction error on it, the
-metric of the trust report's off-data test). ``idbf-lr check --calibrate`` writes it
+demonstrations, with the length of each latent coordinate in the nearest-neighbour metric (its spread over
+the bank). ``idbf-lr check --calibrate`` writes it
 (``idbf_lr.eval.demonstration_bank``); the filter's ``FallbackConfig(mode="data")`` then applies, where it
 stops trusting B, the action the demonstrator took at the nearest data latent. A vehicle that a zero
 fallback would leave parked off the data (at rest, where the demonstrations never stood) drives back into it
