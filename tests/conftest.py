@@ -9,6 +9,14 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # tests never reach the hub; the fake hub patches the client
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # One thread per worker (and per subprocess it starts): torch's default of one thread per core in each of
+    # several workers makes its parallel kernels wait on one another, up to 10x slower than one thread.
+    os.environ["OMP_NUM_THREADS"] = "1"
+    os.environ["MKL_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
 
 TINY_EPISODES = 3
 TINY_LENGTH = 20

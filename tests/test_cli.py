@@ -214,6 +214,7 @@ class StubReport:
 
     def __init__(self, passed: bool, margin: dict | None = None, margin_error: str | None = None):
         self.passed = passed
+        self.demonstration_bank = None  # the real report's with calibrate (tests/eval/test_trust.py)
         self.figures = {} if margin is None else {"margin": margin}
         if margin_error:
             self.figures["margin_error"] = margin_error
