@@ -134,6 +134,7 @@ def test_the_deprecation_warning_a_user_sees_is_one_line():
         (["eval-model", "--policy.path", "c", "--root", "d", "--drives", "3"], "--drives has no effect with eval-model without --prediction-check"),
         (["check", "--policy.path", "c", "--root", "d", "--output-dir", "o"], "--output-dir has no effect with check without --calibrate"),
         (["check", "--policy.path", "c", "--root", "d", "--calibrate"], "--calibrate (it writes a calibrated copy) needs --output-dir"),
+        (["check", "--policy.path", "c", "--root", "d", "--fallback", "data"], "--fallback has no effect with check without --closed-loop"),
         (["train", "--env", "nav", "--policy.type", "idbf", "--root", "d", "--image-key", "k"], "--image-key has no effect with --env"),
         (["train", "--policy.type", "bc_density", "--root", "d", "--bc-density", "b"], "--bc-density has no effect"),
         (["train", "--policy.type", "idbf", "--root", "d", "--no-check", "--test-root", "t"], "--test-root has no effect with --no-check"),

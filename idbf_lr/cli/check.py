@@ -19,6 +19,7 @@ from idbf_lr.cli.options import (
     ModeRule,
     NeedsFlag,
     UsageError,
+    add_fallback_flag,
     add_policy_path_flag,
     add_repo_id_flag,
     mode_rules,
@@ -38,14 +39,16 @@ def run_check(
     output_dir: str | None = None,
     closed_loop_starts: int | None = None,
     against: str | None = None,
+    fallback: str | None = None,
 ) -> bool:
     """Print the trust report (and save it); returns whether it passed. Exits 1 on a failed report unless
     ``allow_failed``, and when asked to calibrate but no margin could be. ``calibrate``: an idbf's b0 and floor
     from the data, written into a copy of the checkpoint at ``output_dir`` when the report passes (the
     checkpoint itself is never edited); ``save`` then saves the report there. ``closed_loop_starts``: an idbf's
     filter also runs in the world model's imagination from that many held-out starts (the closed-loop
-    check). ``against``: a second idbf trained on the same data with another seed, compared on the same
-    held-out frames (two advisory checks)."""
+    check), with the ``FallbackConfig`` mode ``fallback`` (``None``: the checkpoint's stop; ``"data"`` with
+    ``calibrate``: the bank the calibration builds). ``against``: a second idbf trained on the same data with
+    another seed, compared on the same held-out frames (two advisory checks)."""
     if closed_loop_starts is not None and closed_loop_starts < 1:
         raise UsageError(f"--closed-loop-starts must be at least 1, got {closed_loop_starts}")
     if calibrate and output_dir is None:
@@ -59,6 +62,12 @@ def run_check(
     from idbf_lr.eval.trust import trust_report
 
     loop_config = None if closed_loop_starts is None else ImaginedLoopConfig(starts=closed_loop_starts)
+    filter_config = None
+    if fallback is not None:
+        from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
+        from idbf_lr.filters.outcome import FallbackConfig
+
+        filter_config = SafetyFilteredConfig(fallback=FallbackConfig(mode=fallback))
 
     with contextlib.redirect_stdout(sys.stderr):
         report = trust_report(
@@ -70,6 +79,7 @@ def run_check(
             off_data_starts=off_data_starts,
             closed_loop=loop_config is not None,
             loop_config=loop_config,
+            filter_config=filter_config,
         )
         if against is not None:
             from idbf_lr.eval.seed_agreement import compare_with_seed
@@ -149,6 +159,7 @@ def _cmd_check(args: argparse.Namespace) -> None:
         args.output_dir,
         args.closed_loop_starts if args.closed_loop else None,
         args.against,
+        args.fallback,
     )
 
 
@@ -203,6 +214,7 @@ def add_check(sub, envs: list[str]) -> None:
         default=64,
         help="with --closed-loop: held-out starts of the imagined trajectories",
     )
+    add_fallback_flag(check)
     check.add_argument(
         "--against",
         help="an idbf: a second barrier trained on the same data with another seed; the report adds how far "
@@ -216,7 +228,9 @@ def add_check(sub, envs: list[str]) -> None:
     mode_rules(
         check,
         ModeRule(lambda a: not a.calibrate, "check without --calibrate", ("--output-dir",)),
-        ModeRule(lambda a: not a.closed_loop, "check without --closed-loop", ("--closed-loop-starts",)),
+        ModeRule(
+            lambda a: not a.closed_loop, "check without --closed-loop", ("--closed-loop-starts", "--fallback")
+        ),
         NeedsFlag(
             lambda a: a.calibrate, "--calibrate (it writes a calibrated copy)", "--output-dir", "output_dir"
         ),

@@ -722,6 +722,8 @@ def trust_report(
                 bank = demonstration_bank(policy, episodes, barrier)
                 figures["demonstration_bank"] = {"points": bank.size, "episodes": len(episodes)}
             if closed_loop:
+                if bank is not None and filter_config is not None and filter_config.fallback.mode == "data":
+                    policy.set_demonstration_bank(bank)  # the filter falls back on the bank it will ship with
                 barrier["imagined_loop"] = closed_loop_figures(
                     policy,
                     episodes,

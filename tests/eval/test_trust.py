@@ -169,16 +169,26 @@ def test_the_margin_is_the_level_below_which_the_world_models_exits_lie_capped_b
         calibrate_margin(np.zeros(10), b_data)
 
 
-def test_check_calibrate_writes_a_calibrated_copy_and_leaves_the_checkpoint(nav_test_set, tmp_path, capsys):
+def test_check_calibrate_writes_a_calibrated_copy_and_leaves_the_checkpoint(
+    nav_test_set, tmp_path, capsys, monkeypatch
+):
     import shutil
+
+    import idbf_lr.eval.trust as trust
 
     repo_id, root = nav_test_set
     checkpoint = tmp_path / "idbf"
     shutil.copytree(REPO / "policies/nav/idbf", checkpoint)
     before = (checkpoint / "config.json").read_text()
+    imagined_filters = []
+    build = trust.report_filter
+    monkeypatch.setattr(
+        trust, "report_filter", lambda *a: imagined_filters.append(build(*a)) or imagined_filters[-1]
+    )
     main(["check", "--policy.path", str(checkpoint), "--root", str(root), "--repo-id", repo_id,
           "--holdout-fraction", "1.0", "--off-data-starts", str(CALIBRATION_TEST_STARTS), "--calibrate",
-          "--output-dir", str(tmp_path / "calibrated")])  # fmt: skip
+          "--output-dir", str(tmp_path / "calibrated"), "--closed-loop", "--closed-loop-starts", "4",
+          "--fallback", "data"])  # fmt: skip
     out = capsys.readouterr().out
     assert "calibrated margin: b0" in out and "demonstration bank: " in out
     policy = load_policy(tmp_path / "calibrated", "idbf").policy
@@ -189,6 +199,9 @@ def test_check_calibrate_writes_a_calibrated_copy_and_leaves_the_checkpoint(nav_
     low, high = (np.asarray(b) for b in policy.action_box)
     assert ((bank.actions >= low - 1e-6) & (bank.actions <= high + 1e-6)).all()
     assert load_policy(checkpoint, "idbf").policy.demonstration_bank() is None
+    # the closed-loop check ran the filter with the data fallback on the very bank the copy holds
+    assert imagined_filters and all(f.fallback.mode == "data" for f in imagined_filters)
+    np.testing.assert_allclose(imagined_filters[0].bank.actions, bank.actions, rtol=1e-6)
     assert (checkpoint / "config.json").read_text() == before
 
 

@@ -137,3 +137,22 @@ def test_a_bank_written_into_an_idbf_checkpoint_loads_back_and_a_checkpoint_with
         assert set(f.keys()) == before | {"bank_latents", "bank_actions", "bank_scale"}
     sub = bank_from_episodes(latents, actions, max_points=4)
     assert sub.size == 4
+
+
+def test_a_bank_set_on_a_policy_is_saved_with_it_and_one_of_another_shape_is_refused(tmp_path):
+    from idbf_lr.policies.idbf.modeling_idbf import IDBFPolicy
+    from tests.tiny_models import tiny_idbf_config
+
+    policy = IDBFPolicy(tiny_idbf_config())
+    d = policy.config.latent_dim
+    rng = np.random.default_rng(1)
+    bank = DemonstrationBank(rng.normal(size=(9, d)), rng.uniform(-1, 1, size=(9, 2)), np.full(d, 0.3))
+    policy.set_demonstration_bank(bank)
+    policy.save_pretrained(tmp_path)
+    loaded = IDBFPolicy.from_pretrained(tmp_path).demonstration_bank()
+    assert loaded.size == 9
+    np.testing.assert_allclose(loaded.actions, bank.actions, rtol=1e-6)
+    with pytest.raises(ValueError, match="does not fit this idbf"):
+        policy.set_demonstration_bank(
+            DemonstrationBank(np.zeros((2, d + 1)), np.zeros((2, 2)), np.ones(d + 1))
+        )

@@ -112,6 +112,21 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
         self.register_buffer("bank_actions", torch.zeros(size, m), persistent=keep)
         self.register_buffer("bank_scale", torch.ones(d), persistent=keep)
 
+    def set_demonstration_bank(self, bank: DemonstrationBank) -> None:
+        """Hold ``bank`` (saved with the weights from now on; ``config.demonstration_bank_size`` follows)."""
+        if bank.latents.shape[1] != self.config.latent_dim or bank.action_dim != self.config.action_dim:
+            raise ValueError(
+                f"a bank of {bank.latents.shape[1]}-D latents and {bank.action_dim}-D actions does not fit this "
+                f"idbf ({self.config.latent_dim}-D, {self.config.action_dim}-D)"
+            )
+        self.config.demonstration_bank_size = bank.size
+        device = self.bank_scale.device
+        self._register_demonstration_bank(bank.size)
+        self.bank_latents.copy_(torch.from_numpy(bank.latents))
+        self.bank_actions.copy_(torch.from_numpy(bank.actions))
+        self.bank_scale.copy_(torch.from_numpy(bank.scale))
+        self.to(device)
+
     def demonstration_bank(self) -> DemonstrationBank | None:
         """The checkpoint's ``DemonstrationBank`` (the ``"data"`` fallback's), ``None`` without one."""
         if self.bank_latents.shape[0] == 0:
