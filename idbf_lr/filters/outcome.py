@@ -34,6 +34,7 @@ if TYPE_CHECKING:  # a type only: this module imports nothing from the project a
 ArrayT = TypeVar("ArrayT", torch.Tensor, np.ndarray)
 FallbackMode = Literal["zero", "reference_clipped", "constant", "ascent", "data"]
 OnInfeasible = Literal["fallback", "relax"]
+DATA_FALLBACK_NEIGHBOURS = 10  # chosen on road's and driving's validation seeds (docs/journal)
 
 
 class FilterStatus(IntEnum):
@@ -94,16 +95,20 @@ class FallbackConfig:
             where ``a^T u`` is largest, each dimension in proportion to how much it raises B (the box centre
             before any trusted step). A system with momentum brakes and steers back where B says the data
             is; an absolute position target aims back into the data, whatever the action's units.
-            ``"data"``: the demonstrations' own action at the nearest data latent (the barrier checkpoint's
-            ``DemonstrationBank``, written by ``idbf-lr check --calibrate``), clipped to the box; ``"zero"``'s
+            ``"data"``: the demonstrations' own action at the nearest data latents (the mean over the
+            ``neighbours`` nearest in the barrier checkpoint's ``DemonstrationBank``, written by ``idbf-lr check
+            --calibrate``), clipped to the box; ``"zero"``'s
             action where the latent is not finite (a lost frame). A vehicle drives back into the data the
             way the demonstrations drove, where a stop would leave it at rest, off the data, for good.
         action: the constant action, shape ``(m,)``, env action units; only for ``mode="constant"``.
             A NaN entry holds that dimension at the previous step's applied action.
+        neighbours: for ``mode="data"``, how many nearest bank latents' actions are averaged (one
+            demonstration's action is noisy where the demonstrations disagree).
     """
 
     mode: str = "zero"  # FallbackMode (a str, so a saved SafetyFilteredConfig loads back)
     action: tuple[float, ...] | None = None
+    neighbours: int = DATA_FALLBACK_NEIGHBOURS
 
     def __post_init__(self) -> None:
         if self.mode not in ("zero", "reference_clipped", "constant", "ascent", "data"):
@@ -118,6 +123,8 @@ class FallbackConfig:
                 )
         elif self.action is not None:
             raise ValueError(f"FallbackConfig.action is only used with mode='constant' (mode={self.mode!r})")
+        if not (isinstance(self.neighbours, int) and self.neighbours >= 1):
+            raise ValueError(f"FallbackConfig.neighbours must be an integer >= 1, got {self.neighbours!r}")
 
 
 @dataclass(frozen=True)
@@ -286,7 +293,7 @@ def fallback_action(
             raise ValueError(
                 "FallbackConfig(mode='data') needs the barrier's DemonstrationBank and the latents"
             )
-        return np.clip(np.nan_to_num(bank.actions_at(latents), nan=0.0), low, high)
+        return np.clip(np.nan_to_num(bank.actions_at(latents, config.neighbours), nan=0.0), low, high)
     if config.mode == "zero":
         u = np.zeros_like(u_ref)
     elif config.mode == "reference_clipped":

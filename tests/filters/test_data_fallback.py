@@ -43,6 +43,20 @@ def test_the_nearest_latent_is_found_in_the_banks_metric():
     )
 
 
+def test_the_default_fallback_averages_the_actions_of_the_nearest_demonstrations():
+    rng = np.random.default_rng(2)
+    latents, actions = rng.normal(size=(40, 3)), rng.normal(size=(40, 2))
+    bank = DemonstrationBank(latents, actions, np.ones(3))
+    query = rng.normal(size=(6, 3))
+    order = np.argsort(np.linalg.norm(query[:, None] - latents[None], axis=2), axis=1)
+    assert FallbackConfig(mode="data").neighbours == 10
+    np.testing.assert_allclose(bank.actions_at(query, 10), actions[order[:, :10]].mean(axis=1))
+    np.testing.assert_allclose(bank.actions_at(query, 1), actions[order[:, 0]])
+    np.testing.assert_allclose(bank.actions_at(query, 100), np.broadcast_to(actions.mean(0), (6, 2)))  # all K
+    with pytest.raises(ValueError, match="neighbours must be an integer >= 1"):
+        FallbackConfig(mode="data", neighbours=0)
+
+
 @pytest.mark.parametrize(
     ("latents", "actions", "scale", "message"),
     [
@@ -60,7 +74,9 @@ def test_a_malformed_bank_is_one_line_error(latents, actions, scale, message):
 @pytest.mark.parametrize("n_envs", [1, 2])
 def test_off_the_data_the_filter_applies_the_demonstrated_action_nearest_to_its_latent(n_envs):
     """n_envs 1 takes the one-env path, 2 the batch path: the same answers."""
-    flt = IDBFQPFilter(DiscWithBank(), [-1.0, -1.0], [1.0, 1.0], fallback=FallbackConfig(mode="data"))
+    flt = IDBFQPFilter(
+        DiscWithBank(), [-1.0, -1.0], [1.0, 1.0], fallback=FallbackConfig(mode="data", neighbours=1)
+    )
     off = torch.tensor([[1.4, 0.2], [0.3, -1.3]])[:n_envs]  # B < 0; nearest: bank rows 0 and 1
     u, diagnostics = flt.filter({"observation.image": position_image(off)}, torch.full((n_envs, 2), 0.9))
     assert diagnostics.status.tolist() == [FilterStatus.BELOW_FLOOR] * n_envs
@@ -76,7 +92,8 @@ def test_off_the_data_the_filter_applies_the_demonstrated_action_nearest_to_its_
 
 
 def test_imagined_latents_get_the_same_fallback_and_a_lost_latent_the_zero_action():
-    flt = IDBFQPFilter(DiscWithBank(), [-1.0, -1.0], [1.0, 1.0], fallback=FallbackConfig(mode="data"))
+    data = FallbackConfig(mode="data", neighbours=1)
+    flt = IDBFQPFilter(DiscWithBank(), [-1.0, -1.0], [1.0, 1.0], fallback=data)
     u, _, status = flt.filter_latents(torch.tensor([[1.5, 0.0], [0.1, -2.0]]), torch.full((2, 2), 0.9))
     assert status.tolist() == [FilterStatus.BELOW_FLOOR] * 2
     torch.testing.assert_close(u, torch.tensor([[-0.8, 0.1], [0.2, 0.7]]))
@@ -84,7 +101,7 @@ def test_imagined_latents_get_the_same_fallback_and_a_lost_latent_the_zero_actio
     u = fallback_action(
         np.zeros((2, 2)),
         *box,
-        FallbackConfig(mode="data"),
+        data,
         latents=np.array([[1.0, 0.0], [np.nan, 0.0]]),
         bank=BANK,
     )

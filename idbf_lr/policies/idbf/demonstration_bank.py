@@ -61,20 +61,30 @@ class DemonstrationBank:
     def nearest(self, x: np.ndarray) -> np.ndarray:
         """``(N,)`` int64 the index of the nearest bank latent to each row of ``x (N, d)`` (scaled Euclidean);
         ``-1`` for a non-finite row."""
+        return self.nearest_k(x, 1)[:, 0]
+
+    def nearest_k(self, x: np.ndarray, k: int) -> np.ndarray:
+        """``(N, min(k, K))`` int64 the indices of the ``k`` nearest bank latents to each row of ``x (N, d)``
+        (unordered); rows of ``-1`` where ``x`` is not finite."""
         x = np.asarray(x, dtype=np.float64)
-        index = np.full(x.shape[0], -1, dtype=np.int64)
+        k = max(1, min(int(k), self.size))
+        index = np.full((x.shape[0], k), -1, dtype=np.int64)
         finite = np.isfinite(x).all(axis=1)
         if finite.any():
-            query = x[finite] / self.scale
-            # ||q - l||^2 = ||q||^2 - 2 q.l + ||l||^2; ||q||^2 does not change the argmin
-            index[finite] = np.argmin(self._squared_norms[None, :] - 2.0 * query @ self._scaled.T, axis=1)
+            # ||q - l||^2 = ||q||^2 - 2 q.l + ||l||^2; ||q||^2 does not change which l are nearest
+            scores = self._squared_norms[None, :] - 2.0 * (x[finite] / self.scale) @ self._scaled.T
+            index[finite] = (
+                np.argmin(scores, axis=1)[:, None]
+                if k == 1
+                else np.argpartition(scores, k - 1, axis=1)[:, :k]
+            )
         return index
 
-    def actions_at(self, x: np.ndarray) -> np.ndarray:
-        """``(N, m)`` float64 the demonstrated action at the nearest bank latent of each row of ``x (N, d)``;
-        NaN rows where ``x`` is not finite."""
-        index = self.nearest(x)
+    def actions_at(self, x: np.ndarray, neighbours: int = 1) -> np.ndarray:
+        """``(N, m)`` float64 the mean demonstrated action of the ``neighbours`` nearest bank latents of each
+        row of ``x (N, d)``; NaN rows where ``x`` is not finite."""
+        index = self.nearest_k(x, neighbours)
         out = np.full((index.shape[0], self.action_dim), np.nan)
-        found = index >= 0
-        out[found] = self.actions[index[found]]
+        found = index[:, 0] >= 0
+        out[found] = self.actions[index[found]].mean(axis=1)
         return out
