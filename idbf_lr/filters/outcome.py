@@ -34,7 +34,9 @@ if TYPE_CHECKING:  # a type only: this module imports nothing from the project a
 ArrayT = TypeVar("ArrayT", torch.Tensor, np.ndarray)
 FallbackMode = Literal["zero", "reference_clipped", "constant", "ascent", "data"]
 OnInfeasible = Literal["fallback", "relax"]
-DATA_FALLBACK_NEIGHBOURS = 10  # chosen on road's and driving's validation seeds (docs/journal)
+# One neighbour: on road's validation seeds (70 episodes) averaging 10 steered between the demonstrations'
+# corrections to either side and left the road more (3.9 % against 1.2 %; docs/journal/2026-12-24-data-fallback.md).
+DATA_FALLBACK_NEIGHBOURS = 1
 
 
 class FilterStatus(IntEnum):
@@ -102,8 +104,8 @@ class FallbackConfig:
             way the demonstrations drove, where a stop would leave it at rest, off the data, for good.
         action: the constant action, shape ``(m,)``, env action units; only for ``mode="constant"``.
             A NaN entry holds that dimension at the previous step's applied action.
-        neighbours: for ``mode="data"``, how many nearest bank latents' actions are averaged (one
-            demonstration's action is noisy where the demonstrations disagree).
+        neighbours: for ``mode="data"``, how many nearest bank latents' actions are averaged (1: the
+            nearest demonstration's own action; a mean of corrections to either side can be neither).
     """
 
     mode: str = "zero"  # FallbackMode (a str, so a saved SafetyFilteredConfig loads back)

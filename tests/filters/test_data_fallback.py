@@ -43,13 +43,13 @@ def test_the_nearest_latent_is_found_in_the_banks_metric():
     )
 
 
-def test_the_default_fallback_averages_the_actions_of_the_nearest_demonstrations():
+def test_the_data_fallback_can_average_the_actions_of_the_nearest_demonstrations():
     rng = np.random.default_rng(2)
     latents, actions = rng.normal(size=(40, 3)), rng.normal(size=(40, 2))
     bank = DemonstrationBank(latents, actions, np.ones(3))
     query = rng.normal(size=(6, 3))
     order = np.argsort(np.linalg.norm(query[:, None] - latents[None], axis=2), axis=1)
-    assert FallbackConfig(mode="data").neighbours == 10
+    assert FallbackConfig(mode="data").neighbours == 1
     np.testing.assert_allclose(bank.actions_at(query, 10), actions[order[:, :10]].mean(axis=1))
     np.testing.assert_allclose(bank.actions_at(query, 1), actions[order[:, 0]])
     np.testing.assert_allclose(bank.actions_at(query, 100), np.broadcast_to(actions.mean(0), (6, 2)))  # all K
