@@ -176,23 +176,27 @@ def env_filter_config(
     settle_steps: int | None = None,
     barrier_floor: float | None = None,
     fallback: str | None = None,
+    fallback_neighbours: int | None = None,
 ) -> SafetyFilteredConfig:
     """The iDBF filter's settings for ``env``: its action box and fallback action (``fallback``: a
-    ``FallbackConfig`` mode instead, e.g. ``"ascent"``), the run-time overrides of alpha, b0, the tracker's
+    ``FallbackConfig`` mode instead, e.g. ``"ascent"``; ``fallback_neighbours``: its ``neighbours``), the run-time overrides of alpha, b0, the tracker's
     memory and settle steps (``None``: the checkpoint's) and the out-of-distribution fallback on (with
     ``barrier_floor``; ``None``: the checkpoint's) or off (the paper's filter)."""
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
     from idbf_lr.filters.outcome import FallbackConfig, OutOfDistributionConfig
 
     spec = get_env_spec(env)
+    if fallback is None:
+        fallback_config = FallbackConfig(mode="constant", action=spec.fallback_action)
+    else:
+        chosen = {} if fallback_neighbours is None else {"neighbours": fallback_neighbours}
+        fallback_config = FallbackConfig(mode=fallback, **chosen)
     return SafetyFilteredConfig(
         action_low=list(spec.action_low),
         action_high=list(spec.action_high),
         alpha=alpha,
         b0=b0,
-        fallback=FallbackConfig(mode="constant", action=spec.fallback_action)
-        if fallback is None
-        else FallbackConfig(mode=fallback),
+        fallback=fallback_config,
         ood=OutOfDistributionConfig(barrier_floor=barrier_floor, settle_steps=settle_steps)
         if ood
         else OutOfDistributionConfig.off(),

@@ -1,11 +1,11 @@
 """Filter variants named on the command line, e.g. ``b0=0.05,alpha=20``, ``b0=0.16,memory_frames=0,ood=off`` or
-``fallback=ascent``:
+``fallback=ascent`` or ``fallback=data,fallback_neighbours=10``:
 keyword arguments of ``idbf_lr.eval.evaluate.env_filter_config``."""
 
 from __future__ import annotations
 
 FLOAT_KEYS = ("b0", "alpha", "barrier_floor")
-INT_KEYS = ("memory_frames", "settle_steps")
+INT_KEYS = ("memory_frames", "settle_steps", "fallback_neighbours")
 
 
 def parse_variant(text: str) -> dict:
@@ -20,7 +20,7 @@ def parse_variant(text: str) -> dict:
         elif key == "ood":
             options[key] = value == "on"
         elif key == "fallback":
-            options[key] = value  # a FallbackConfig mode: zero, ascent, reference_clipped
+            options[key] = value  # a FallbackConfig mode: zero, ascent, reference_clipped, data
         else:
             raise SystemExit(
                 f"unknown variant key {key!r}: choose from {FLOAT_KEYS + INT_KEYS + ('ood', 'fallback')}"
