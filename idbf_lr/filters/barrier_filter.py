@@ -152,7 +152,7 @@ def demonstration_bank_of(model: LatentBarrierModel) -> DemonstrationBank:
     if bank is None:
         raise ValueError(
             "FallbackConfig(mode='data') needs a barrier checkpoint with a demonstration bank: "
-            "`idbf-lr check CHECKPOINT --root DATA --calibrate --output-dir NEW` writes one"
+            "`idbf-lr check --policy.path CHECKPOINT --root DATA --calibrate --output-dir NEW` writes one"
         )
     if bank.latents.shape[1] != int(model.latent_dim) or bank.action_dim != int(model.action_dim):
         raise ValueError(
@@ -361,7 +361,7 @@ class IDBFQPFilter:
                     self.fallback,
                     None if u_prev is None else as_float64_numpy(u_prev)[fallen],
                     None if self.trusted_rows is None else self.trusted_rows.get(fallen, len(fallen)),
-                    values[fallen, :d],
+                    None if self.bank is None else self._bank_queries(values[:, :d], unusable)[fallen],
                     self.bank,
                 )
         if self.trusted_rows is not None:  # trusted: settled, finite and no fallback
@@ -449,6 +449,14 @@ class IDBFQPFilter:
         if trusted_rows is not None:
             trusted_rows.update(a, ~fallen & finite)
         return torch.from_numpy(u).to(u_ref.dtype), barrier, status
+
+    @staticmethod
+    def _bank_queries(x: np.ndarray, unusable: np.ndarray | None) -> np.ndarray:
+        """``(B, d)`` the latents the ``"data"`` fallback looks up: ``x``, NaN (its zero action) where the
+        observation was unusable (a lost frame, an image unlike the data: its latent means nothing)."""
+        if unusable is None or not unusable.any():
+            return x
+        return np.where(unusable[:, None], np.nan, x)
 
     def _answers_needed(
         self, barrier: np.ndarray, unusable: np.ndarray | None

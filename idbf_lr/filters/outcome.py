@@ -99,8 +99,8 @@ class FallbackConfig:
             is; an absolute position target aims back into the data, whatever the action's units.
             ``"data"``: the demonstrations' own action at the nearest data latents (the mean over the
             ``neighbours`` nearest in the barrier checkpoint's ``DemonstrationBank``, written by ``idbf-lr check
-            --calibrate``), clipped to the box; ``"zero"``'s
-            action where the latent is not finite (a lost frame). A vehicle drives back into the data the
+            --calibrate``), clipped to the box; ``"zero"``'s action where the observation was unusable (a
+            lost frame, a dead camera: its latent means nothing). A vehicle drives back into the data the
             way the demonstrations drove, where a stop would leave it at rest, off the data, for good.
         action: the constant action, shape ``(m,)``, env action units; only for ``mode="constant"``.
             A NaN entry holds that dimension at the previous step's applied action.

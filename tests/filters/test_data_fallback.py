@@ -91,6 +91,15 @@ def test_off_the_data_the_filter_applies_the_demonstrated_action_nearest_to_its_
     torch.testing.assert_close(u_in, torch.full((n_envs, 2), 0.3))
 
 
+def test_an_unusable_image_gets_the_zero_action_not_the_action_at_its_meaningless_latent():
+    flt = IDBFQPFilter(DiscWithBank(), [-1.0, -1.0], [1.0, 1.0], fallback=FallbackConfig(mode="data"))
+    images = position_image([[1.4, 0.2], [0.3, -1.3]])
+    images[1] = 0.5  # a constant image: a dead camera
+    u, diagnostics = flt.filter({"observation.image": images}, torch.full((2, 2), 0.9))
+    assert diagnostics.status.tolist() == [FilterStatus.BELOW_FLOOR, FilterStatus.OOD_OBSERVATION]
+    torch.testing.assert_close(u, torch.tensor([[-0.8, 0.1], [0.0, 0.0]]))
+
+
 def test_imagined_latents_get_the_same_fallback_and_a_lost_latent_the_zero_action():
     data = FallbackConfig(mode="data", neighbours=1)
     flt = IDBFQPFilter(DiscWithBank(), [-1.0, -1.0], [1.0, 1.0], fallback=data)
