@@ -34,6 +34,11 @@ def main() -> None:
     parser.add_argument("--max-episodes", type=int, default=40, help="held-out episodes (the report's 40)")
     parser.add_argument("--output-dir", required=True, help="a new folder for the copy")
     parser.add_argument(
+        "--bank-root",
+        help="build the bank from this dataset's first --bank-episodes episodes instead (the training data)",
+    )
+    parser.add_argument("--bank-episodes", type=int, default=200)
+    parser.add_argument(
         "--metric",
         choices=("prediction", "std"),
         default="std",
@@ -54,6 +59,28 @@ def main() -> None:
     episodes = load_episodes(repo_id, args.root, held, policy.config.image_key, policy.config.state_key)
     figures = barrier_figures(policy, episodes, max_starts=256)  # only the latents and the metric are used
     bank = demonstration_bank(policy, episodes, figures)
+    if args.bank_root:
+        from idbf_lr.eval.demonstration_bank import bank_from_episodes
+        from idbf_lr.filters.latent import track_sequence
+
+        bank_repo = dataset_repo_id(args.bank_root)
+        bank_episodes = load_episodes(
+            bank_repo,
+            args.bank_root,
+            list(range(args.bank_episodes)),
+            policy.config.image_key,
+            policy.config.state_key,
+        )
+        proprio = bool(getattr(policy, "uses_proprio", False))
+        latents = [
+            track_sequence(
+                policy, e.images, e.actions, e.states if proprio else None, policy.filter_memory_frames
+            )
+            for e in bank_episodes
+        ]
+        bank = bank_from_episodes(
+            latents, [e.actions for e in bank_episodes], settle_steps=int(policy.filter_settle_steps)
+        )
     if args.metric == "prediction":
         bank = DemonstrationBank(bank.latents, bank.actions, figures["off_data_test_values"].scale)
     shutil.copytree(args.idbf, output, dirs_exist_ok=True)
