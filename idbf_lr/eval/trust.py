@@ -18,7 +18,8 @@ Checks, each with its pass threshold (``THRESHOLDS``):
   model's held-out prediction error on it) exceeds what held-out data shows (one random action from the sampler's box `candidate_box`, held for up to 8 contrastive horizons; B where each of these
   trajectories first leaves the data is what ``idbf_lr.eval.margin`` calibrates b0 from). Checked: the ROC AUC of B separating the two, the share of data below the margin b0, and the
   prediction gate on held-out data (the change of B the world model predicts over ``T_pred`` steps against
-  the change along the data).
+  the change along the data). Advisory: holes (B high again far off the data) and whether a stop, the default
+  fallback, held from held-out latents ends off the data (``stop_leaves_data``).
 """
 
 from __future__ import annotations
@@ -81,6 +82,12 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
         0.1,
         "share of those frames where one barrier has B >= b0 and the other not (each at its own b0)",
     ),
+    "stop_leaves_data": (
+        "<=",
+        0.2,
+        "share of held-out latents the world model takes off the data when the zero action (clipped into the "
+        "action box: the fallback of a filter wrapped without --env) is held for 4 look-aheads",
+    ),
     "closed_loop_exit_rate": (
         "<=",
         0.2,
@@ -96,6 +103,14 @@ CLOSED_LOOP_ADVISORY = (
     "its verdict agreed with the simulators on 11 of 13 held-out filter variants of nav, driving and push, "
     "under the 90 % asked, and is not yet measured on weaker trained models (docs/RESULTS.md), so it warns"
 )
+
+
+# Why the stop check only warns: it says what the default fallback does, not whether the barrier is sound.
+STOP_ADVISORY = (
+    "where the fallback holds the robot off the data it stays there (a car at rest where the demonstrations "
+    "never stood): choose another fallback, e.g. wrap --fallback data (docs/filtering.md#fallbacks)"
+)
+STOP_STARTS = 512  # held-out latents the stop is held from
 
 
 # Why the holes check only warns: a hole far off the data matters only where the system can get to.
@@ -466,6 +481,7 @@ def barrier_figures(
     b_off = np.where(np.isfinite(b_off), b_off, -np.inf)
 
     test = OffDataTest(reference, scale, radius)
+    stop_leaves = stop_leaves_data(policy, starts[:STOP_STARTS], test, horizons[2])
     imagined = None
     if make_filter is not None:
         imagined = closed_loop_figures(policy, episodes, latents, test, make_filter, loop_config)
@@ -498,6 +514,7 @@ def barrier_figures(
         "data_below_margin": float((b_data < b0).mean()),
         "off_data_above_margin": float((b_off >= b0).mean()) if len(b_off) else float("nan"),
         "prediction_corr": correlation,
+        "stop_leaves_data": stop_leaves,
         "imagined_loop": imagined,
         "b_data_values": b_data,
         "b_off_data_values": b_off,
@@ -576,6 +593,17 @@ class OffDataTest:
         return np.linalg.norm((a - b).double().numpy() / self.scale, axis=1) / self.radius
 
 
+@torch.no_grad()
+def stop_leaves_data(policy, starts: torch.Tensor, test: OffDataTest, steps: int) -> float:
+    """The share of latents ``starts (N, d)`` that the world model takes off the data (``test``) when the zero
+    action, clipped into the checkpoint's action box (the fallback of a filter built without an env), is held
+    for ``steps``: a stop that ends off the data is a fallback the robot does not come back from."""
+    low, high = (torch.tensor(b, dtype=starts.dtype) for b in policy.action_box)
+    stop = torch.clamp(torch.zeros_like(low), low, high)
+    trajectory = policy.model.predict(starts, stop.expand(len(starts), steps, -1).contiguous())
+    return float((test.distance(trajectory[:, -1]) > 1.0).mean())
+
+
 def closed_loop_figures(
     policy, episodes: list, latents: list, test: OffDataTest, make_filter, loop_config=None
 ):
@@ -604,6 +632,8 @@ def barrier_checks(figures: dict[str, Any]) -> list[Check]:
         make_check("barrier_prediction_corr", figures["prediction_corr"]),
         make_check("barrier_holes_off_data", holes_off_data(figures["barrier_by_distance"]), HOLES_ADVISORY),
     ]
+    if figures.get("stop_leaves_data") is not None:  # reports saved before it have none
+        checks.append(make_check("stop_leaves_data", figures["stop_leaves_data"], STOP_ADVISORY))
     loop = figures.get("imagined_loop")
     if loop is not None:
         because = CLOSED_LOOP_ADVISORY

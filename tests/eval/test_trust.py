@@ -54,6 +54,38 @@ def test_the_shipped_nav_barrier_passes_on_held_out_data(nav_test_set):
     rows = report.figures["barrier"]["barrier_by_distance"]
     assert sum(row["latents"] for row in rows) > 0 and rows[0]["median_b"] > rows[1]["median_b"]
     assert "B out of the data (median, by distance in off-data radii): 0-1: " in report.text()
+    stop = {check.name: check for check in report.checks}["stop_leaves_data"]
+    assert stop.passed and stop.advisory  # a nav robot that stops stays where its data is
+
+
+class _ImaginedCart:
+    """``policy`` for ``stop_leaves_data``: a 2-D latent that coasts by ``coast`` per step whatever the action
+    (momentum), plus the action itself; the action box [-1, 1]^2."""
+
+    action_box = ([-1.0, -1.0], [1.0, 1.0])
+
+    def __init__(self, coast: float) -> None:
+        self.model = self
+        self.coast = coast
+
+    def predict(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        steps = [x]
+        for t in range(u.shape[1]):
+            steps.append(steps[-1] + 0.01 * u[:, t] + torch.tensor([self.coast, 0.0], dtype=x.dtype))
+        return torch.stack(steps, dim=1)
+
+
+def test_a_stop_that_coasts_off_the_data_is_warned_about_and_one_that_stays_is_not():
+    from idbf_lr.eval.trust import STOP_ADVISORY, OffDataTest, make_check, stop_leaves_data
+
+    reference = np.random.default_rng(0).normal(size=(400, 2)) * 0.1
+    test = OffDataTest(reference, np.ones(2), radius=0.2)
+    starts = torch.from_numpy(reference[:64].copy())
+    assert stop_leaves_data(_ImaginedCart(coast=0.0), starts, test, steps=80) == 0.0
+    rate = stop_leaves_data(_ImaginedCart(coast=0.01), starts, test, steps=80)  # 0.8 in 80 steps: far off
+    assert rate == 1.0
+    check = make_check("stop_leaves_data", rate, STOP_ADVISORY)
+    assert not check.passed and check.advisory and "--fallback data" in check.line()
 
 
 def test_a_barrier_that_rises_again_off_the_data_is_warned_about():
