@@ -3,7 +3,7 @@ idbf checkpoint.
 
 Data flow: the trust report's barrier figures (the filter's latents of each held-out episode) and the
 episodes' actions -> ``bank_from_episodes`` -> ``write_demonstration_bank`` into the
-checkpoint's ``model.safetensors`` (``bank_latents``, ``bank_actions``, ``bank_scale``) and ``config.json``
+checkpoint's ``model.safetensors`` (``BANK_TENSORS``) and ``config.json``
 (``demonstration_bank_size``), both written atomically. ``idbf-lr check --calibrate`` does both for its
 calibrated copy.
 """
@@ -72,10 +72,7 @@ def write_demonstration_bank(checkpoint: str | Path, bank: DemonstrationBank) ->
         raise ValueError(
             f"the bank's latents are {bank.latents.shape[1]}-D, {checkpoint}'s are {config['latent_dim']}-D"
         )
-    weights = load_file(str(weights_path))
-    weights["bank_latents"] = torch.from_numpy(bank.latents).float().contiguous()
-    weights["bank_actions"] = torch.from_numpy(bank.actions).float().contiguous()
-    weights["bank_scale"] = torch.from_numpy(bank.scale).float().contiguous()
+    weights = {**load_file(str(weights_path)), **bank.tensors()}
     tmp = weights_path.with_suffix(".safetensors.tmp")
     save_file(weights, str(tmp), metadata={"format": "pt"})
     tmp.replace(weights_path)

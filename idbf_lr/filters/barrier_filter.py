@@ -162,6 +162,15 @@ def demonstration_bank_of(model: LatentBarrierModel) -> DemonstrationBank:
     return bank
 
 
+def bank_queries(x: np.ndarray, unusable: np.ndarray | None, rows: np.ndarray) -> np.ndarray:
+    """``(N, d)`` the latents ``x`` of a batch's ``rows`` (bool ``(B,)``) that the ``"data"`` fallback looks
+    up: NaN (its zero action) where the observation was ``unusable`` (``(B,)`` or ``None``: a lost frame, an
+    image unlike the data; its latent means nothing)."""
+    if unusable is None:
+        return x
+    return np.where(unusable[rows][:, None], np.nan, x)
+
+
 def make_idbf_filter(model: LatentBarrierModel, config: SafetyFilteredConfig) -> IDBFQPFilter:
     """The one builder of the iDBF-QP filter from a ``SafetyFilteredConfig`` (``SafetyFilteredPolicy``,
     the processor step, ``wrap`` and evaluation all call it); ``None`` fields: the checkpoint's."""
@@ -361,7 +370,7 @@ class IDBFQPFilter:
                     self.fallback,
                     None if u_prev is None else as_float64_numpy(u_prev)[fallen],
                     None if self.trusted_rows is None else self.trusted_rows.get(fallen, len(fallen)),
-                    None if self.bank is None else self._bank_queries(values[:, :d], unusable)[fallen],
+                    None if self.bank is None else bank_queries(values[fallen, :d], unusable, fallen),
                     self.bank,
                 )
         if self.trusted_rows is not None:  # trusted: settled, finite and no fallback
@@ -449,14 +458,6 @@ class IDBFQPFilter:
         if trusted_rows is not None:
             trusted_rows.update(a, ~fallen & finite)
         return torch.from_numpy(u).to(u_ref.dtype), barrier, status
-
-    @staticmethod
-    def _bank_queries(x: np.ndarray, unusable: np.ndarray | None) -> np.ndarray:
-        """``(B, d)`` the latents the ``"data"`` fallback looks up: ``x``, NaN (its zero action) where the
-        observation was unusable (a lost frame, an image unlike the data: its latent means nothing)."""
-        if unusable is None or not unusable.any():
-            return x
-        return np.where(unusable[:, None], np.nan, x)
 
     def _answers_needed(
         self, barrier: np.ndarray, unusable: np.ndarray | None

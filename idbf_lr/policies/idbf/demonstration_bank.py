@@ -14,6 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
+
+# The bank's tensors in an idbf checkpoint's weights, in the order of ``DemonstrationBank``'s fields.
+BANK_TENSORS = ("bank_latents", "bank_actions", "bank_scale")
 
 
 @dataclass(frozen=True)
@@ -73,11 +77,7 @@ class DemonstrationBank:
         if finite.any():
             # ||q - l||^2 = ||q||^2 - 2 q.l + ||l||^2; ||q||^2 does not change which l are nearest
             scores = self._squared_norms[None, :] - 2.0 * (x[finite] / self.scale) @ self._scaled.T
-            index[finite] = (
-                np.argmin(scores, axis=1)[:, None]
-                if k == 1
-                else np.argpartition(scores, k - 1, axis=1)[:, :k]
-            )
+            index[finite] = np.argpartition(scores, k - 1, axis=1)[:, :k]
         return index
 
     def actions_at(self, x: np.ndarray, neighbours: int = 1) -> np.ndarray:
@@ -88,3 +88,16 @@ class DemonstrationBank:
         found = index[:, 0] >= 0
         out[found] = self.actions[index[found]].mean(axis=1)
         return out
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        """``BANK_TENSORS`` name -> float32 tensor, as an idbf checkpoint stores them."""
+        fields = (self.latents, self.actions, self.scale)
+        return {
+            name: torch.from_numpy(np.asarray(v)).float().contiguous()
+            for name, v in zip(BANK_TENSORS, fields, strict=True)
+        }
+
+    @classmethod
+    def from_tensors(cls, tensors: dict[str, torch.Tensor]) -> DemonstrationBank:
+        """The bank of an idbf checkpoint's ``BANK_TENSORS``."""
+        return cls(*(tensors[name].detach().double().cpu().numpy() for name in BANK_TENSORS))

@@ -23,7 +23,7 @@ from idbf_lr.certificate.lie import ClassK, barrier_derivative, lie_derivatives
 from idbf_lr.policies.checks import safetensors_shapes
 from idbf_lr.policies.idbf.barrier import Barrier
 from idbf_lr.policies.idbf.configuration_idbf import WORLD_MODEL_ARCHITECTURE_FIELDS, IDBFConfig
-from idbf_lr.policies.idbf.demonstration_bank import DemonstrationBank
+from idbf_lr.policies.idbf.demonstration_bank import BANK_TENSORS, DemonstrationBank
 from idbf_lr.policies.idbf.loss import idbf_loss_terms
 from idbf_lr.policies.idbf.sampler import ContrastiveSampler, ContrastiveSamplerConfig
 from idbf_lr.policies.latent_world_model.modeling_latent_world_model import (
@@ -104,13 +104,13 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
         config.dt = config.dt or source.config.dt
         return source.model.state_dict()
 
-    def _register_demonstration_bank(self, size: int) -> None:
-        """Buffers ``bank_latents (K, d)``, ``bank_actions (K, m)``, ``bank_scale (d,)``; saved with the
-        weights only when ``K > 0`` (a checkpoint without a bank keeps its file as it was)."""
+    def _register_demonstration_bank(self, size: int, device: torch.device | None = None) -> None:
+        """Buffers ``bank_latents (K, d)``, ``bank_actions (K, m)``, ``bank_scale (d,)`` (``BANK_TENSORS``);
+        saved with the weights only when ``K > 0`` (a checkpoint without a bank keeps its file as it was)."""
         d, m, keep = self.config.latent_dim, self.config.action_dim, size > 0
-        self.register_buffer("bank_latents", torch.zeros(size, d), persistent=keep)
-        self.register_buffer("bank_actions", torch.zeros(size, m), persistent=keep)
-        self.register_buffer("bank_scale", torch.ones(d), persistent=keep)
+        shapes = ((size, d), (size, m), (d,))
+        for name, shape in zip(BANK_TENSORS, shapes, strict=True):
+            self.register_buffer(name, torch.ones(shape, device=device), persistent=keep)
 
     def set_demonstration_bank(self, bank: DemonstrationBank) -> None:
         """Hold ``bank`` (saved with the weights from now on; ``config.demonstration_bank_size`` follows)."""
@@ -120,22 +120,15 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
                 f"idbf ({self.config.latent_dim}-D, {self.config.action_dim}-D)"
             )
         self.config.demonstration_bank_size = bank.size
-        device = self.bank_scale.device
-        self._register_demonstration_bank(bank.size)
-        self.bank_latents.copy_(torch.from_numpy(bank.latents))
-        self.bank_actions.copy_(torch.from_numpy(bank.actions))
-        self.bank_scale.copy_(torch.from_numpy(bank.scale))
-        self.to(device)
+        self._register_demonstration_bank(bank.size, self.bank_scale.device)
+        for name, tensor in bank.tensors().items():
+            getattr(self, name).copy_(tensor)
 
     def demonstration_bank(self) -> DemonstrationBank | None:
         """The checkpoint's ``DemonstrationBank`` (the ``"data"`` fallback's), ``None`` without one."""
         if self.bank_latents.shape[0] == 0:
             return None
-        return DemonstrationBank(
-            self.bank_latents.double().cpu().numpy(),
-            self.bank_actions.double().cpu().numpy(),
-            self.bank_scale.double().cpu().numpy(),
-        )
+        return DemonstrationBank.from_tensors({name: getattr(self, name) for name in BANK_TENSORS})
 
     @property
     def sampler(self) -> ContrastiveSampler:
