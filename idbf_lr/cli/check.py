@@ -48,7 +48,8 @@ def run_check(
     filter also runs in the world model's imagination from that many held-out starts (the closed-loop
     check), with the ``FallbackConfig`` mode ``fallback`` (``None``: the checkpoint's stop; ``"data"`` with
     ``calibrate``: the bank the calibration builds). ``against``: a second idbf trained on the same data with
-    another seed, compared on the same held-out frames (two advisory checks)."""
+    another seed, compared on the same held-out frames and by its own report run with the same options (three
+    advisory checks)."""
     if closed_loop_starts is not None and closed_loop_starts < 1:
         raise UsageError(f"--closed-loop-starts must be at least 1, got {closed_loop_starts}")
     if calibrate and output_dir is None:
@@ -84,7 +85,24 @@ def run_check(
         if against is not None:
             from idbf_lr.eval.seed_agreement import compare_with_seed
 
-            compare_with_seed(report, against, root, repo_id or dataset_repo_id(root), holdout_fraction)
+            second_report = trust_report(  # the second seed as it stands: its own b0, bank and fallback
+                against,
+                root,
+                repo_id or dataset_repo_id(root),
+                holdout_fraction=holdout_fraction,
+                off_data_starts=off_data_starts,
+                closed_loop=loop_config is not None,
+                loop_config=loop_config,
+                filter_config=filter_config,
+            )
+            compare_with_seed(
+                report,
+                against,
+                root,
+                repo_id or dataset_repo_id(root),
+                holdout_fraction,
+                second_report=second_report,
+            )
     print(report.text())
     margin = report.figures.get("margin")
     saved_in = checkpoint
@@ -218,7 +236,9 @@ def add_check(sub, envs: list[str]) -> None:
     check.add_argument(
         "--against",
         help="an idbf: a second barrier trained on the same data with another seed; the report adds how far "
-        "the two agree on the held-out frames (B's rank correlation, where B >= b0 differs; advisory)",
+        "the two agree on the held-out frames (B's rank correlation, where B >= b0 differs) and which checks "
+        "its own report, run with the same options, passes where this one fails or fails where it passes "
+        "(advisory)",
     )
     check.add_argument(
         "--allow-failed-check",

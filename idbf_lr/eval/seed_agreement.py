@@ -2,9 +2,10 @@
 
 Data flow: held-out episodes -> each checkpoint's own tracker (its world model) -> B along the settled frames
 -> **rank correlation of the two B's and the share of frames where one filter holds ``B >= b0`` and the other
-does not** -> two advisory checks of ``idbf-lr check --against``. A barrier the data determines is nearly the
-same function whatever the seed; where two seeds disagree, the report of either says more about its seed than
-about the data, so read both (and the closed loop) before trusting one.
+does not** -> two advisory checks of ``idbf-lr check --against``; the second barrier's own report (its closed
+loop included when the first's has one) -> **the checks whose verdicts differ** -> a third advisory check. A
+barrier the data determines is nearly the same function whatever the seed; where two seeds disagree, the report
+of either says more about its seed than about the data.
 """
 
 from __future__ import annotations
@@ -84,30 +85,82 @@ def seed_agreement(first, second, episodes: list) -> dict[str, Any]:
 
 
 def seed_checks(figures: dict[str, Any]) -> list[Check]:
-    """The two advisory checks of ``seed_agreement``'s figures."""
-    return [
+    """The advisory checks of ``seed_agreement``'s figures (and of ``differing_verdicts``' where present)."""
+    checks = [
         make_check("seed_rank_correlation", figures["rank_correlation"], SEED_ADVISORY),
         make_check("seed_decision_disagreement", figures["decision_disagreement"], SEED_ADVISORY),
     ]
+    if "differing_checks" in figures:
+        checks.append(make_check("seed_verdicts_differ", len(figures["differing_checks"]), SEED_ADVISORY))
+    return checks
+
+
+def verdict(check: Check) -> str:
+    """``PASS``, ``WARN`` (a failed advisory check) or ``FAIL``."""
+    return "PASS" if check.passed else "WARN" if check.advisory else "FAIL"
+
+
+def differing_verdicts(first, second) -> list[dict[str, Any]]:
+    """The checks of ``first`` (a ``TrustReport``) that ``second`` also ran and where one passes and the other
+    does not: ``[{"name", "verdicts": [first, second], "values": [first, second]}]``, in ``first``'s order
+    (the seed checks themselves left out)."""
+    theirs = {check.name: check for check in second.checks}
+    differing = []
+    for check in first.checks:
+        other = theirs.get(check.name)
+        if other is None or check.name.startswith("seed_") or check.passed == other.passed:
+            continue
+        differing.append(
+            {
+                "name": check.name,
+                "verdicts": [verdict(check), verdict(other)],
+                "values": [check.value, other.value],
+            }
+        )
+    return differing
 
 
 def seed_line(figures: dict[str, Any], other: str) -> str:
-    """One line of the report: what the comparison with ``other`` found."""
+    """The report's lines (one, or two with the second report) on what the comparison with ``other`` found."""
     b0, floor = figures["b0"], figures["barrier_floor"]
-    return (
+    line = (
         f"  against {other}: B rank correlation {figures['rank_correlation']:.3f} over {figures['frames']} "
         f"settled held-out frames; B >= b0 differs on {100 * figures['decision_disagreement']:.1f} % of them "
         f"(b0 {b0[0]:.4g} and {b0[1]:.4g}, floors {floor[0]:.4g} and {floor[1]:.4g})"
     )
+    if "differing_checks" not in figures:
+        return line
+    differing = figures["differing_checks"]
+    head = f"  its own report {'PASSED' if figures['second_passed'] else 'FAILED'} ({figures['second_checks']} checks)"
+    if not differing:
+        return f"{line}\n{head}; every verdict is the same as this one's"
+    shown = ", ".join(
+        f"{d['name']} ({d['verdicts'][0]} {_shown(d['values'][0])} here, {d['verdicts'][1]} "
+        f"{_shown(d['values'][1])} there)"
+        for d in differing
+    )
+    return f"{line}\n{head}; the verdicts differ on {len(differing)}: {shown}"
+
+
+def _shown(value: float | None) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else f"{value:.3g}"
 
 
 def compare_with_seed(
-    report, against: str, root: str, repo_id: str, holdout_fraction: float, max_episodes: int = 40
+    report,
+    against: str,
+    root: str,
+    repo_id: str,
+    holdout_fraction: float,
+    max_episodes: int = 40,
+    second_report=None,
 ):
     """Add ``seed_agreement`` of ``report``'s idbf checkpoint and the idbf at ``against`` on the report's
-    held-out episodes to ``report`` (its figures and two advisory checks); the first barrier's b0 is the
+    held-out episodes to ``report`` (its figures and the advisory checks); the first barrier's b0 is the
     calibrated one when the report calibrated one (pass the second seed's calibrated copy, so that both come
-    from the data). One-line ``ValueError`` for a checkpoint that is no idbf."""
+    from the data). ``second_report``: the ``TrustReport`` of ``against`` on the same data, whose verdicts are
+    compared check by check (``differing_verdicts``). One-line ``ValueError`` for a checkpoint that is no
+    idbf."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     from idbf_lr.eval.barrier import load_episodes
@@ -130,6 +183,9 @@ def compare_with_seed(
     held = split_episodes(meta.total_episodes, holdout_fraction).held_out[-max_episodes:]
     episodes = load_episodes(repo_id, root, held, first.config.image_key, first.config.state_key)
     figures = {**seed_agreement(first, second, episodes), "against": str(against)}
+    if second_report is not None:
+        figures["differing_checks"] = differing_verdicts(report, second_report)
+        figures["second_passed"], figures["second_checks"] = second_report.passed, len(second_report.checks)
     report.figures["seed_agreement"] = figures
     report.checks.extend(seed_checks(figures))
     return report

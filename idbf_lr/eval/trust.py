@@ -82,6 +82,11 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
         0.1,
         "share of those frames where one barrier has B >= b0 and the other not (each at its own b0)",
     ),
+    "seed_verdicts_differ": (
+        "<=",
+        0,
+        "checks of this report whose verdict (pass or not) the second seed's own report does not share",
+    ),
     "stop_leaves_data": (
         "<=",
         0.2,

@@ -322,6 +322,46 @@ def test_two_seeds_agree_when_they_are_the_same_barrier_and_the_report_warns_whe
     assert different["decision_disagreement"] > 0.1
 
 
+def test_differing_verdicts_names_the_checks_one_seed_passes_and_the_other_does_not():
+    from idbf_lr.eval.seed_agreement import differing_verdicts, seed_checks, seed_line
+    from idbf_lr.eval.trust import TrustReport, make_check
+
+    def report(auc: float, loop: float, holes: float) -> TrustReport:
+        checks = [
+            make_check("barrier_separation_auc", auc),
+            make_check("closed_loop_exit_rate", loop, "advisory"),
+            make_check("barrier_holes_off_data", holes, "advisory"),
+            make_check("seed_rank_correlation", 0.1, "advisory"),  # never compared
+        ]
+        return TrustReport("idbf", "a", "d", checks, {})
+
+    first, second = report(0.95, 0.05, 0.5), report(0.95, 0.31, 0.7)
+    assert differing_verdicts(first, first) == []
+    differing = differing_verdicts(first, second)
+    assert [d["name"] for d in differing] == ["closed_loop_exit_rate"]
+    assert differing[0]["verdicts"] == ["PASS", "WARN"] and differing[0]["values"] == [0.05, 0.31]
+    assert [d["name"] for d in differing_verdicts(report(0.8, 0.05, 0.5), second)] == [
+        "barrier_separation_auc",
+        "closed_loop_exit_rate",
+    ]
+    figures = {
+        "rank_correlation": 0.9,
+        "decision_disagreement": 0.0,
+        "frames": 10,
+        "b0": [0.1, 0.1],
+        "barrier_floor": [0.0, 0.0],
+        "differing_checks": differing,
+        "second_passed": True,
+        "second_checks": 3,
+    }
+    checks = {check.name: check for check in seed_checks(figures)}
+    assert not checks["seed_verdicts_differ"].passed and checks["seed_verdicts_differ"].advisory
+    assert "the verdicts differ on 1: closed_loop_exit_rate (PASS 0.05 here, WARN 0.31 there)" in seed_line(
+        figures, "b"
+    )
+    assert seed_checks({**figures, "differing_checks": []})[-1].passed
+
+
 def test_check_against_a_second_seed_prints_the_agreement_and_refuses_a_world_model(
     nav_test_set, broken_idbf, capsys
 ):
@@ -340,6 +380,9 @@ def test_check_against_a_second_seed_prints_the_agreement_and_refuses_a_world_mo
     out = capsys.readouterr().out
     assert f"against {broken_idbf}: B rank correlation" in out
     assert "WARN  seed_rank_correlation" in out and "trust report PASSED" in out  # advisory: a warning
+    # the second barrier's own report: it fails where the shipped one passes, and the report names where
+    assert "its own report FAILED" in out and "WARN  seed_verdicts_differ" in out
+    assert "barrier_separation_auc (PASS" in out
     with pytest.raises(SystemExit) as exit_info:
         main([*args, "--against", str(REPO / "policies/nav/bc_density")])
     assert exit_info.value.code == 2
