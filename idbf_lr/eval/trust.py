@@ -105,8 +105,9 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
 
 # Why the closed-loop check only warns: its verdict is not yet what the simulators say often enough.
 CLOSED_LOOP_ADVISORY = (
-    "its verdict agreed with the simulators on 11 of 13 held-out filter variants of nav, driving and push, "
-    "under the 90 % asked, and is not yet measured on weaker trained models (docs/RESULTS.md), so it warns"
+    "its verdict agreed with the simulators on 11 of 13 held-out filter variants of the shipped nav, driving "
+    "and push checkpoints but on 6 of 11 models and fallbacks trained by the own-dataset commands, under the "
+    "90 % asked (docs/RESULTS.md), so it warns"
 )
 
 
