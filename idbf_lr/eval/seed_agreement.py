@@ -18,8 +18,8 @@ import torch
 from idbf_lr.eval.trust import Check, make_check
 
 SEED_ADVISORY = (
-    "two seeds may differ where the data says little; read both reports and both closed loops before trusting "
-    "either"
+    "two seeds may differ where the data says little; where they do, train a third or collect more data before "
+    "trusting the one that passed"
 )
 
 
@@ -95,11 +95,6 @@ def seed_checks(figures: dict[str, Any]) -> list[Check]:
     return checks
 
 
-def verdict(check: Check) -> str:
-    """``PASS``, ``WARN`` (a failed advisory check) or ``FAIL``."""
-    return "PASS" if check.passed else "WARN" if check.advisory else "FAIL"
-
-
 def differing_verdicts(first, second) -> list[dict[str, Any]]:
     """The checks of ``first`` (a ``TrustReport``) that ``second`` also ran and where one passes and the other
     does not: ``[{"name", "verdicts": [first, second], "values": [first, second]}]``, in ``first``'s order
@@ -113,7 +108,7 @@ def differing_verdicts(first, second) -> list[dict[str, Any]]:
         differing.append(
             {
                 "name": check.name,
-                "verdicts": [verdict(check), verdict(other)],
+                "verdicts": [check.verdict, other.verdict],
                 "values": [check.value, other.value],
             }
         )

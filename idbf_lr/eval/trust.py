@@ -144,10 +144,17 @@ class Check:
             return False
         return self.value <= self.threshold if self.comparison == "<=" else self.value >= self.threshold
 
+    @property
+    def verdict(self) -> str:
+        """``PASS``, ``WARN`` (an advisory check that failed) or ``FAIL``."""
+        return "PASS" if self.passed else "WARN" if self.advisory else "FAIL"
+
     def line(self) -> str:
         shown = "n/a" if self.value is None or not math.isfinite(self.value) else f"{self.value:.4g}"
-        verdict = "PASS" if self.passed else "WARN" if self.advisory else "FAIL"
-        return f"  {verdict}  {self.name:<31} {shown:>10}  (pass {self.comparison} {self.threshold:g}: {self.meaning})"
+        return (
+            f"  {self.verdict}  {self.name:<31} {shown:>10}  "
+            f"(pass {self.comparison} {self.threshold:g}: {self.meaning})"
+        )
 
 
 def closed_loop_line(loop: dict[str, Any]) -> str:
