@@ -39,6 +39,7 @@ from idbf_lr.policies.checks import TRUST_REPORT_FILE as REPORT_FILE
 
 REPORT_STARTS = 2000  # held-out latents the report propagates off the data
 RECOVERY_LOOKAHEADS = 2  # the doomed-point test's recovery, in barrier look-aheads (contrastive_steps)
+MIN_OFF_DATA_RADIUS = 1e-12  # in units of the world model's prediction error
 
 # name -> (comparison, threshold, what the figure is). A check passes when ``value <comparison> threshold``.
 THRESHOLDS: dict[str, tuple[str, float, str]] = {
@@ -442,7 +443,8 @@ def barrier_figures(
     scored = torch.cat(settled[1::2]).double().numpy()
     scale = prediction_residual_scale(np.concatenate(residuals))
     data_distance = _knn_distance(scored / scale, reference / scale)
-    radius = float(np.quantile(data_distance, 0.99))
+    # floored: a world model whose latents do not move puts every held-out latent at distance 0
+    radius = max(float(np.quantile(data_distance, 0.99)), MIN_OFF_DATA_RADIUS)
 
     all_latents = torch.cat(settled)
     starts = all_latents[torch.randint(len(all_latents), (max_starts,), generator=generator)]
