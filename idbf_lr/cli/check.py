@@ -62,6 +62,7 @@ def run_check(
     from idbf_lr.eval.imagined_loop import ImaginedLoopConfig
     from idbf_lr.eval.trust import trust_report
 
+    repo_id = repo_id or dataset_repo_id(root)
     loop_config = None if closed_loop_starts is None else ImaginedLoopConfig(starts=closed_loop_starts)
     filter_config = None
     if fallback is not None:
@@ -74,7 +75,7 @@ def run_check(
         report = trust_report(
             checkpoint,
             root,
-            repo_id or dataset_repo_id(root),
+            repo_id,
             holdout_fraction=holdout_fraction,
             calibrate=calibrate,
             off_data_starts=off_data_starts,
@@ -88,7 +89,7 @@ def run_check(
             second_report = trust_report(  # the second seed as it stands: its own b0, bank and fallback
                 against,
                 root,
-                repo_id or dataset_repo_id(root),
+                repo_id,
                 holdout_fraction=holdout_fraction,
                 off_data_starts=off_data_starts,
                 closed_loop=loop_config is not None,
@@ -99,7 +100,7 @@ def run_check(
                 report,
                 against,
                 root,
-                repo_id or dataset_repo_id(root),
+                repo_id,
                 holdout_fraction,
                 second_report=second_report,
             )
@@ -164,6 +165,15 @@ def _cmd_check(args: argparse.Namespace) -> None:
             kind = json.loads((Path(path) / "config.json").read_text()).get("type")
             if kind != "idbf":
                 raise UsageError(f"--against compares two barriers: {path} is a {kind}, not an idbf")
+    if args.fallback == "data" and args.closed_loop:  # before the report runs: each filter needs its bank
+        for path in (None if args.calibrate else args.policy_path, args.against):
+            if path is not None and not json.loads((Path(path) / "config.json").read_text()).get(
+                "demonstration_bank_size"
+            ):
+                raise UsageError(
+                    f"--fallback data needs a demonstration bank, and {path} holds none: pass the copy "
+                    "`idbf-lr check --calibrate` wrote"
+                )
     run_check(
         args.policy_path,
         args.root,

@@ -387,3 +387,8 @@ def test_check_against_a_second_seed_prints_the_agreement_and_refuses_a_world_mo
         main([*args, "--against", str(REPO / "policies/nav/bc_density")])
     assert exit_info.value.code == 2
     assert "--against compares two barriers: " in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:  # refused before either report runs
+        main([*args, "--against", str(broken_idbf), "--closed-loop", "--fallback", "data"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--fallback data needs a demonstration bank, and " in err and len(err.strip().splitlines()) == 1
