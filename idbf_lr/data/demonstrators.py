@@ -1,6 +1,7 @@
 """How safe demonstrations are generated: a random-action process for nav, a scripted driver for driving,
 randomly wandering targets for push, a careful road follower for road; and, to imitate, a goal-reaching
-driver for nav (``--demonstrator goal_reaching``) that reaches goals in the data region around the obstacle.
+driver for nav (``--demonstrator goal_reaching``) that reaches goals in the data region around the obstacle,
+and one for push that goes to goals in its data region.
 
 Data flow: env -> **demonstrator** -> collector -> LeRobotDataset. A demonstrator only proposes
 actions and simulates states (physics, no rendering); the collector decides what to keep and renders
@@ -375,6 +376,75 @@ class PushRandomTargets:
 
 
 @dataclass
+class PushGoalReachingConfig:
+    """A robot that goes straight to a goal in push's data region, pushing aside what lies in its way (a task
+    to imitate).
+
+    The start and the goal are drawn as ``PushEnv.reset`` draws them with ``goal_inside_fraction=1`` (both
+    uniform over the data region, so ``idbf-lr eval --env push --env-option goal_inside_fraction=1.0`` draws
+    the same). Each step the target (the action, metres) is the goal if it lies within ``lookahead`` m of the
+    robot, else the point ``lookahead`` m from the robot toward it (the env's PD controller then moves the
+    robot at about ``kp / kd * lookahead`` m/s, capped at its speed limit), plus Gaussian noise of std
+    ``action_noise`` m. A rollout is kept if the robot never leaves the region and ends within
+    ``goal_tolerance`` m of its goal.
+    """
+
+    lookahead: float = 0.08  # m: 0.4 m/s with the env's default gains
+    action_noise: float = 0.01  # m
+    goal_tolerance: float = 0.06  # m, the env's
+
+    def __post_init__(self):
+        if self.lookahead <= 0 or self.goal_tolerance <= 0 or self.action_noise < 0:
+            raise ValueError(
+                f"lookahead and goal_tolerance must be positive and action_noise >= 0, got {self.lookahead}, "
+                f"{self.goal_tolerance}, {self.action_noise}"
+            )
+
+
+class PushGoalReaching:
+    """Goal-reaching rollouts in ``PushEnv`` inside the data region; ``environment_state`` is the goal."""
+
+    environment_state_names = ("goal_x", "goal_y")
+
+    def __init__(self, env: PushEnv, config: PushGoalReachingConfig | None = None):
+        self.env = env
+        self.config = config or PushGoalReachingConfig()
+
+    def action(self, position: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The noiseless target (2,) m at ``position`` (2,) m toward ``goal`` (2,) m."""
+        offset = np.asarray(goal, dtype=np.float64) - position
+        distance = float(np.linalg.norm(offset))
+        if distance <= self.config.lookahead:
+            return np.asarray(goal, dtype=np.float64)
+        return position + offset * (self.config.lookahead / distance)
+
+    def rollout(self, rng: np.random.Generator, steps: int) -> Rollout:
+        env, cfg, half = self.env, self.config, self.env.geometry.region_half_size
+        start, goal = rng.uniform(-half, half, size=2), rng.uniform(-half, half, size=2)
+        env.reset(seed=int(rng.integers(2**31)), options={"state": start, "goal": goal})
+        states = np.empty((steps + 1, 2))
+        scenes = np.empty((steps + 1, env.scene().size))
+        actions = np.empty((steps, 2), dtype=np.float32)
+        goals = np.broadcast_to(goal.astype(np.float32), (steps + 1, 2))
+        states[0], scenes[0] = env.position, env.scene()
+        scene_half = env.geometry.scene_half_size
+        for t in range(steps):
+            target = self.action(env.position, goal) + cfg.action_noise * rng.standard_normal(2)
+            actions[t] = np.clip(target, -scene_half, scene_half)
+            if env.advance(actions[t]):
+                return Rollout(
+                    states[: t + 2],
+                    actions[: t + 1],
+                    False,
+                    scenes[: t + 2],
+                    environment_state=goals[: t + 2],
+                )
+            states[t + 1], scenes[t + 1] = env.position, env.scene()
+        reached = float(np.linalg.norm(states[-1] - goal)) <= cfg.goal_tolerance
+        return Rollout(states, actions, reached, scenes, environment_state=goals)
+
+
+@dataclass
 class RoadDemonstratorConfig:
     """A careful driver on ``RoadEnv``'s road: pi_ref's road follower (``road_reference_action``) at a lateral
     offset and a cruise speed that wander, slowing for the curves ahead.
@@ -488,7 +558,10 @@ DEMONSTRATOR_VARIANTS = {
         "goal_reaching": (TopDownNavEnv, NavGoalReaching, NavGoalReachingConfig),
     },
     "driving": {"scripted": DEMONSTRATORS["driving"]},
-    "push": {"random_targets": DEMONSTRATORS["push"]},
+    "push": {
+        "random_targets": DEMONSTRATORS["push"],
+        "goal_reaching": (PushEnv, PushGoalReaching, PushGoalReachingConfig),
+    },
     "road": {"road_follower": DEMONSTRATORS["road"]},
 }
 
@@ -527,9 +600,16 @@ def check_demonstrator_options(env_name: str, overrides: dict, name: str | None 
 
 def make_demonstrator(
     env_name: str, overrides: dict | None = None, env_options: dict | None = None, name: str | None = None
-) -> NavRandomActions | NavGoalReaching | DrivingDemonstrator | PushRandomTargets | RoadDemonstrator:
+) -> (
+    NavRandomActions
+    | NavGoalReaching
+    | DrivingDemonstrator
+    | PushRandomTargets
+    | PushGoalReaching
+    | RoadDemonstrator
+):
     """The env (built with ``env_options``) and its demonstrator ``name`` (None, the default: nav random
-    actions; driving scripted; push wandering targets; road a careful road follower; or nav's
+    actions; driving scripted; push wandering targets; road a careful road follower; or nav's or push's
     ``goal_reaching``)."""
     simulator, demonstrator, config_class = _demonstrator_entry(env_name, name)
     return demonstrator(simulator(**(env_options or {})), config_class(**(overrides or {})))

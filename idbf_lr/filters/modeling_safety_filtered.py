@@ -66,6 +66,8 @@ from idbf_lr.filters.processor_safety_filtered import make_safety_filtered_pre_p
 
 Batch = dict[str, Any]
 BASE_POLICY_DIR, BARRIER_DIR = "base_policy", "barrier"  # the parts of a saved filtered policy
+# LeRobot policies whose predict_action_chunk stacks an observation history that only select_action fills.
+HISTORY_POLICY_TYPES = ("diffusion", "vqbet")
 SINGLE_CAMERA_KEY = "observation.image"  # LeRobot's OBS_IMAGE: a single-camera env's image
 ROBOT_CAMERA_PREFIX = "observation.images."  # a LeRobot robot's camera <name>: observation.images.<name>
 logger = logging.getLogger(__name__)
@@ -267,6 +269,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         policy server do). A base without ``predict_action_chunk`` (a plain callable) or whose chunk is
         ``(B, m)`` gives a chunk of one action."""
         base_batch = self.base_preprocessor(dict(batch)) if self.base_preprocessor else batch
+        base_batch = add_to_observation_history(self.base_policy, base_batch)
         predict = getattr(self.base_policy, "predict_action_chunk", None)
         chunk = torch.as_tensor(predict(base_batch) if callable(predict) else self.base_policy(base_batch))
         if chunk.ndim == 1:  # (m,): one env, one action
@@ -309,6 +312,29 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
 
     def get_optim_params(self) -> dict:
         raise NotImplementedError("SafetyFilteredPolicy is not trained; train the base policy and the iDBF")
+
+
+def add_to_observation_history(policy: Any, batch: Batch) -> Batch:
+    """Put one observation (its preprocessed ``batch``) into the history of a LeRobot policy that keeps one.
+
+    LeRobot 0.4.4's Diffusion and VQ-BeT ``predict_action_chunk`` stack the last ``n_obs_steps`` observations
+    of their queues, which only their ``select_action`` fills; called first (as a policy server or a chunked
+    filter calls it) it finds them empty. This adds the observation as their ``select_action`` does (the
+    first one copied ``n_obs_steps`` times, the cameras stacked under ``observation.images``) and returns the
+    batch their ``predict_action_chunk`` expects. Any other policy gets ``batch`` back untouched.
+    """
+    queues = getattr(policy, "_queues", None)
+    if getattr(policy, "name", None) not in HISTORY_POLICY_TYPES or not isinstance(queues, dict):
+        return batch
+    from lerobot.policies.utils import populate_queues
+    from lerobot.utils.constants import ACTION, OBS_IMAGES
+
+    batch = {key: value for key, value in batch.items() if key != ACTION}
+    image_keys = list(policy.config.image_features)
+    if image_keys:
+        batch[OBS_IMAGES] = torch.stack([batch[key] for key in image_keys], dim=-4)
+    policy._queues = populate_queues(queues, batch)
+    return batch
 
 
 def match_robot_features(config: SafetyFilteredConfig, features: dict[str, dict]) -> RobotKeys:

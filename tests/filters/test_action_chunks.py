@@ -463,3 +463,28 @@ def test_the_traced_world_model_step_gives_the_eager_numbers_nan_rows_and_follow
     model.config.ode_method = "dopri5"  # an adaptive integrator's step count depends on the input
     assert not WorldModelStep(model).traced
     assert not WorldModelStep(DiscWorldModel()).traced  # no integrator named: eager
+
+
+def test_diffusions_chunk_asked_first_fills_its_history_as_select_action_would():
+    diffusion, pre, post = tiny_diffusion()
+    reference = copy.deepcopy(diffusion)
+    policy = SafetyFilteredPolicy.from_barrier_model(diffusion, DiscWorldModel(), config(), pre, post)
+    policy.reset()
+    reference.reset()
+    positions = positions_along(2)
+    for k, position in enumerate(positions):  # a chunk per observation, as LeRobot's policy server asks
+        observation = disc_observation(position)
+        torch.manual_seed(200 + k)
+        with torch.inference_mode():
+            chunk = policy.predict_action_chunk(dict(observation))
+        torch.manual_seed(200 + k)
+        with torch.inference_mode():
+            reference._queues["action"].clear()  # make the reference predict a fresh chunk here
+            first = post(reference.select_action(pre(dict(observation))))
+        assert chunk.shape == (2, 3, 2)  # n_action_steps actions
+        torch.testing.assert_close(policy.last_chunk_diagnostics.u_ref[:, 0], first, atol=0, rtol=0)
+        history = diffusion._queues["observation.state"]
+        torch.testing.assert_close(history[-1], pre(disc_observation(position))["observation.state"])
+        torch.testing.assert_close(
+            history[0], pre(disc_observation(positions[max(k - 1, 0)]))["observation.state"]
+        )
