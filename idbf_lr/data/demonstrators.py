@@ -431,15 +431,13 @@ class PushGoalReaching:
         for t in range(steps):
             target = self.action(env.position, goal) + cfg.action_noise * rng.standard_normal(2)
             actions[t] = np.clip(target, -scene_half, scene_half)
-            if env.advance(actions[t]):
-                return Rollout(
-                    states[: t + 2],
-                    actions[: t + 1],
-                    False,
-                    scenes[: t + 2],
-                    environment_state=goals[: t + 2],
-                )
+            left = env.advance(actions[t])
             states[t + 1], scenes[t + 1] = env.position, env.scene()
+            if left:
+                end = t + 2
+                return Rollout(
+                    states[:end], actions[: t + 1], False, scenes[:end], environment_state=goals[:end]
+                )
         reached = float(np.linalg.norm(states[-1] - goal)) <= cfg.goal_tolerance
         return Rollout(states, actions, reached, scenes, environment_state=goals)
 
