@@ -1,7 +1,7 @@
 """The ``idbf-lr`` command: a thin layer over library functions that the tests call directly.
 
 Subcommands: ``collect``, ``info``, ``push``, ``push-policy``, ``pull``, ``train``, ``eval``,
-``eval-barrier``, ``eval-model``, ``check``, ``wrap``, ``viz``, ``demo`` and ``bench`` (``idbf-lr <cmd>
+``eval-barrier``, ``eval-model``, ``check``, ``wrap``, ``serve``, ``viz``, ``demo`` and ``bench`` (``idbf-lr <cmd>
 --help``). Exit status (docs/cli.md): 0 done; 1 a check failed (the trust report of ``check`` or of the stage
 ``train`` wrote); 2 a usage error, every one a user can fix, in one line on stderr (``idbf-lr: error: ...``):
 a flag or value the command cannot take (checked before any heavy import), a missing file or dataset, a
@@ -10,7 +10,7 @@ spelling of a flag warns in one line (``idbf-lr: warning: ...``) and still works
 
 One module per command group, each with its flags (``add_<command>``) and its handler: ``data``
 (collect, info, push, pull), ``train``, ``evaluate`` (eval, eval-barrier, eval-model), ``check`` (the
-trust report), ``ship`` (wrap, push-policy), ``viz`` (viz, demo), ``bench``; ``options`` holds the parsing they share. Importing the
+trust report), ``ship`` (wrap, serve, push-policy), ``viz`` (viz, demo), ``bench``; ``options`` holds the parsing they share. Importing the
 CLI loads neither torch nor LeRobot: each handler imports the library when its command runs.
 """
 
@@ -41,6 +41,7 @@ COMMANDS = (
     evaluate.add_eval_model,
     check.add_check,
     ship.add_wrap,
+    ship.add_serve,
     viz.add_viz,
     viz.add_demo,
     bench.add_bench,
@@ -67,12 +68,20 @@ def build_parsers() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
     return parser, dict(sub.choices)
 
 
+PASS_THROUGH = ("serve",)  # commands whose flags are another tool's (LeRobot's PolicyServerConfig)
 USAGE, CHECK_FAILED, CRASHED, INTERRUPTED = 2, 1, 3, 130  # exit statuses (docs/cli.md)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """Parse a command line as ``idbf-lr`` does, flag checks included (``options.check_flags``): argparse's
-    usage error exits 2; a flag the chosen mode ignores, or a required one missing, raises ``UsageError``."""
+    usage error exits 2; a flag the chosen mode ignores, or a required one missing, raises ``UsageError``.
+    A command of ``PASS_THROUGH`` (``serve``) takes every word after it as its own tool's flags (``--help``
+    aside)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] and argv[0] in PASS_THROUGH and not {"-h", "--help"} & set(argv[1:]):
+        args = build_parser().parse_args(argv[:1])
+        args.server_flags = argv[1:]
+        return args
     args = build_parser().parse_args(argv)
     check_flags(args)
     return args

@@ -1,6 +1,8 @@
-"""``idbf-lr wrap`` and ``push-policy``: a filtered checkpoint for ``lerobot-eval``, a saved policy to the hub.
+"""``idbf-lr wrap``, ``push-policy`` and ``serve``: a filtered checkpoint for ``lerobot-eval``, a saved policy to
+the hub, LeRobot's policy server with filtered policies allowed.
 
-The handlers call ``idbf_lr.wrap.wrap_policy`` and ``idbf_lr.publish.push_policy`` once the command runs.
+The handlers call ``idbf_lr.wrap.wrap_policy``, ``idbf_lr.publish.push_policy`` and ``idbf_lr.serve.serve`` once
+the command runs.
 """
 
 from __future__ import annotations
@@ -96,4 +98,24 @@ def add_push_policy(sub, envs: list[str]) -> None:
     push_policy.set_defaults(func=_cmd_push_policy)
 
 
-__all__ = ["add_push_policy", "add_wrap"]
+def _cmd_serve(args: argparse.Namespace) -> None:
+    from idbf_lr.serve import serve
+
+    serve(args.server_flags)
+
+
+def add_serve(sub, envs: list[str]) -> None:
+    """The ``serve`` command, added to ``sub`` (the subparsers of ``build_parser``)."""
+    serve = sub.add_parser(
+        "serve",
+        help="LeRobot's async policy server, safety_filtered policies allowed (robot client: LeRobot's own)",
+        description="Runs LeRobot's asynchronous policy server with the safety_filtered type added; every flag "
+        "is LeRobot's PolicyServerConfig's: --host=HOST --port=PORT --fps=FPS --inference_latency=S "
+        "--obs_queue_timeout=S. The client: python -m lerobot.async_inference.robot_client "
+        "--policy_type=safety_filtered --pretrained_name_or_path=<wrapped checkpoint> ... (docs/lerobot.md)",
+    )
+    serve.add_argument("server_flags", nargs="*", help="LeRobot's PolicyServerConfig flags, e.g. --port=8080")
+    serve.set_defaults(func=_cmd_serve)
+
+
+__all__ = ["add_push_policy", "add_serve", "add_wrap"]
