@@ -10,6 +10,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+import torch
 
 from tests.test_docs_commands import code_blocks
 
@@ -60,9 +61,9 @@ def test_shrink_rescales_each_command_and_leaves_the_rest():
 
 
 @pytest.mark.slow
-def test_the_tutorial_runs_at_tiny_scale(tmp_path):
+def test_the_tutorial_runs_at_tiny_scale(tmp_path, monkeypatch):
     blocks = [b for b in code_blocks(PAGE) if b.marker == ("tested", TARGET)]
-    assert len(blocks) == 5  # collect, train, wrap, evaluate, record
+    assert len(blocks) == 7  # collect, train ACT, train Diffusion, wrap, step in Python, evaluate, record
     (tmp_path / "policies").symlink_to(REPO / "policies")
     env = {
         **os.environ,
@@ -70,8 +71,14 @@ def test_the_tutorial_runs_at_tiny_scale(tmp_path):
         "HF_HUB_OFFLINE": "1",
         "HF_LEROBOT_HOME": str(tmp_path / "lerobot_home"),
     }
-    applied = set()
+    applied, namespace = set(), {}
     for block in blocks:
+        if block.lang == "python":
+            monkeypatch.chdir(tmp_path)
+            for name in ("HF_HUB_OFFLINE", "HF_LEROBOT_HOME"):
+                monkeypatch.setenv(name, env[name])
+            exec(compile(block.text, block.where, "exec"), namespace)
+            continue
         script, used = shrink(block.text)
         applied |= used
         script = 'rerun() { test -f "$1" || { echo "no recording $1" >&2; exit 1; }; }\n' + script
@@ -86,8 +93,16 @@ def test_the_tutorial_runs_at_tiny_scale(tmp_path):
     act = tmp_path / "outputs" / "train" / "act_nav_goal" / "checkpoints" / "last" / "pretrained_model"
     config = json.loads((act / "config.json").read_text())
     assert config["type"] == "act" and "observation.environment_state" in config["input_features"]
-    wrapped = json.loads((tmp_path / "outputs" / "act_nav_goal_filtered" / "config.json").read_text())
-    assert wrapped["type"] == "safety_filtered"
+    for policy in ("act", "diffusion"):
+        wrapped = json.loads(
+            (tmp_path / "outputs" / f"{policy}_nav_goal_filtered" / "config.json").read_text()
+        )
+        assert wrapped["type"] == "safety_filtered"
+    # The Python block stepped both trained, wrapped policies and asked each for a chunk: Diffusion's last.
+    safe, chunk = namespace["safe"], namespace["chunk"]
+    assert safe.base_policy.name == "diffusion" and tuple(chunk.shape) == (1, 8, 2)
+    assert safe.episode_statistics["chunks"] == 1 and safe.action_filter.latent.steps.tolist() == [21]
+    assert bool(torch.isfinite(safe.last_chunk_diagnostics.barrier).all()) and chunk.abs().max() <= 1.0
     evals = tmp_path / "outputs" / "eval" / "act_nav_goal"
     for run in ("in_distribution", "actuator_bias", "goal_shift", "observation_noise", "recording"):
         table = (evals / run / "table_nav.md").read_text()
