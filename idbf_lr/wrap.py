@@ -31,6 +31,7 @@ def wrap_policy(
     fallback: str | None = None,
     link_idbf: bool = False,
     force: bool = False,
+    disturbance_gain: float = 0.0,
 ) -> Path:
     """Write the filtered policy ``base`` + iDBF-QP of ``idbf`` to ``output_dir`` and return the folder.
 
@@ -48,6 +49,8 @@ def wrap_policy(
             uploads a copy).
         force: wrap a barrier whose trust report (``trust_report.json`` in its folder, written by
             ``idbf-lr check --save`` and ``idbf-lr train``) failed.
+        disturbance_gain: the observer of B's rate (``SafetyFilteredConfig.disturbance_gain``; 0: the
+            paper's constraint).
 
     Raises:
         ValueError: the base policy's action dimension differs from the barrier's, ``base`` is
@@ -88,6 +91,7 @@ def wrap_policy(
         b0=b0,
         fallback=fallback_config,
         ood=OutOfDistributionConfig() if ood else OutOfDistributionConfig.off(),
+        disturbance_gain=disturbance_gain,
         input_features={**(loaded.policy.config.input_features or {}), **barrier.config.input_features},
         output_features=dict(barrier.config.output_features),
     )

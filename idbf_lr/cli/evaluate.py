@@ -37,6 +37,7 @@ ROBUST_IGNORES = (
     "--memory-frames",
     "--settle-steps",
     "--barrier-floor",
+    "--disturbance-gain",
     "--env-option",
     "--rerun",
     "--policy.path",
@@ -136,6 +137,7 @@ def _cmd_eval(args: argparse.Namespace) -> None:
             settle_steps=args.settle_steps,
             barrier_floor=args.barrier_floor,
             fallback=args.fallback,
+            disturbance_gain=args.disturbance_gain,
         ),
         env_options=name_values(args.env_option),
         bc_thresholds=tuple(args.bc_thresholds) if args.bc_thresholds else None,
@@ -293,6 +295,13 @@ def add_eval(sub, envs: list[str]) -> None:
         "checkpoint's filter_barrier_floor)",
     )
     add_fallback_flag(evaluation)
+    evaluation.add_argument(
+        "--disturbance-gain",
+        type=float,
+        default=0.0,
+        help="0 (the paper's filter) or a gain in (0, 1]: the constraint asks as much more of the world "
+        "model as B has risen slower than it predicted, per env (an actuator bias; docs/filtering.md)",
+    )
     add_env_option_flag(evaluation, "a simulator option, as the data were collected with")
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
     evaluation.add_argument(

@@ -28,6 +28,7 @@ def _cmd_wrap(args: argparse.Namespace) -> None:
             fallback=args.fallback,
             link_idbf=args.link_idbf,
             force=args.force,
+            disturbance_gain=args.disturbance_gain,
         )
     print(f"wrote the filtered policy to {output} (load it with lerobot-eval --policy.path={output})")
 
@@ -73,6 +74,13 @@ def add_wrap(sub, envs: list[str]) -> None:
         help="out-of-distribution fallback (--no-ood: the paper's filter)",
     )
     add_fallback_flag(wrap)
+    wrap.add_argument(
+        "--disturbance-gain",
+        type=float,
+        default=0.0,
+        help="0 (the paper's filter) or a gain in (0, 1]: the constraint asks as much more of the world "
+        "model as B has risen slower than it predicted (an actuator bias; docs/filtering.md)",
+    )
     wrap.add_argument(
         "--link-idbf",
         action="store_true",

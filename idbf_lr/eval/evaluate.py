@@ -177,11 +177,13 @@ def env_filter_config(
     barrier_floor: float | None = None,
     fallback: str | None = None,
     fallback_neighbours: int | None = None,
+    disturbance_gain: float = 0.0,
 ) -> SafetyFilteredConfig:
     """The iDBF filter's settings for ``env``: its action box and fallback action (``fallback``: a
     ``FallbackConfig`` mode instead, e.g. ``"ascent"``; ``fallback_neighbours``: its ``neighbours``), the run-time overrides of alpha, b0, the tracker's
-    memory and settle steps (``None``: the checkpoint's) and the out-of-distribution fallback on (with
-    ``barrier_floor``; ``None``: the checkpoint's) or off (the paper's filter)."""
+    memory and settle steps (``None``: the checkpoint's), the out-of-distribution fallback on (with
+    ``barrier_floor``; ``None``: the checkpoint's) or off (the paper's filter), and the observer of B's rate
+    (``disturbance_gain``; 0: off)."""
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
     from idbf_lr.filters.outcome import FallbackConfig, OutOfDistributionConfig
 
@@ -201,6 +203,7 @@ def env_filter_config(
         if ood
         else OutOfDistributionConfig.off(),
         memory_frames=memory_frames,
+        disturbance_gain=disturbance_gain,
     )
 
 
@@ -428,6 +431,7 @@ def idbf_filter_settings(policy) -> dict | None:
         "memory_frames": action_filter.memory_frames,
         "settle_steps": action_filter.settle_steps,
         "barrier_floor": action_filter.settings.barrier_floor,
+        "disturbance_gain": 0.0 if action_filter.rate_observer is None else action_filter.rate_observer.gain,
     }
 
 

@@ -76,6 +76,7 @@ from idbf_lr.filters.outcome import (
     pixels_unlike_data,
 )
 from idbf_lr.filters.qp import BarrierQP, QPConfig
+from idbf_lr.filters.rate_observer import BarrierRateObserver
 
 if TYPE_CHECKING:
     from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
@@ -186,6 +187,7 @@ def make_idbf_filter(model: LatentBarrierModel, config: SafetyFilteredConfig) ->
         fallback=config.fallback,
         image_key=config.image_key,
         trace=config.trace,
+        disturbance_gain=config.disturbance_gain,
     )
 
 
@@ -219,6 +221,8 @@ class IDBFQPFilter:
         image_key: observation key of the ``(B, 3, H, W)`` image in ``[0, 1]``.
         trace: run encode, B, dB/dx f and dB/dx g as one frozen TorchScript graph (``TracedFilterStep``)
             when the model supports it; same numbers, faster at small batches. ``False``: eager PyTorch.
+        disturbance_gain: 0, the paper's constraint; in (0, 1], ``BarrierRateObserver``'s gain: the
+            constraint asks as much more of the model as B has risen slower than predicted, per env.
     """
 
     def __init__(
@@ -235,6 +239,7 @@ class IDBFQPFilter:
         fallback: FallbackConfig | None = None,
         image_key: str = "observation.image",
         trace: bool = True,
+        disturbance_gain: float = 0.0,
     ) -> None:
         self.model = model
         self.ood = ood if ood is not None else OutOfDistributionConfig()
@@ -265,8 +270,14 @@ class IDBFQPFilter:
         self.trusted_rows = TrustedRows() if self.fallback.mode == "ascent" else None
         # The "data" fallback applies the demonstrations' action at the nearest data latent.
         self.bank = demonstration_bank_of(model) if self.fallback.mode == "data" else None
+        self.rate_observer = None
+        if disturbance_gain:
+            dt = getattr(model, "dt", None)
+            if dt is None:
+                raise ValueError("disturbance_gain needs a barrier model with a dt (seconds between steps)")
+            self.rate_observer = BarrierRateObserver(disturbance_gain, float(dt))
         # A single env in Python floats: the same numbers as NumPy for fewer than 8 action dims.
-        self.one_env_path = self.qp.action_dim < 8
+        self.one_env_path = self.qp.action_dim < 8 and self.rate_observer is None
 
     @property
     def class_k(self) -> ClassK:
@@ -283,8 +294,11 @@ class IDBFQPFilter:
     def reset(self, env_ids: torch.Tensor | list[int] | None = None) -> None:
         """Start new episodes: all envs, or the listed ones."""
         self.latent.reset(env_ids)
+        ids = None if env_ids is None else torch.as_tensor(env_ids).tolist()
         if self.trusted_rows is not None:
-            self.trusted_rows.reset(None if env_ids is None else torch.as_tensor(env_ids).tolist())
+            self.trusted_rows.reset(ids)
+        if self.rate_observer is not None:
+            self.rate_observer.reset(ids)
 
     def filter(
         self, batch: dict[str, torch.Tensor], u_ref: torch.Tensor
@@ -334,6 +348,8 @@ class IDBFQPFilter:
         # env whose fallback is decided before the projection (B below the floor, an unusable input) is not
         # projected, nor is an infeasible one that will fall back.
         a, b = qp_constraint(barrier, lie_f, lie_g, self.class_k)
+        if self.rate_observer is not None:
+            b = b + self.rate_observer.tightening(barrier)
         r = u_ref_np
         if not all_finite:
             a, b, r = (
@@ -373,6 +389,8 @@ class IDBFQPFilter:
                     None if self.bank is None else bank_queries(values[fallen, :d], unusable, fallen),
                     self.bank,
                 )
+        if self.rate_observer is not None:
+            self.rate_observer.record(barrier, lie_f, lie_g, u)
         if self.trusted_rows is not None:  # trusted: settled, finite and no fallback
             trusted = ~falls_back(status) & (finite if not all_finite else True)
             if self.settle_steps:

@@ -42,6 +42,10 @@ class SafetyFilteredConfig(PreTrainedConfig):
         fallback: which action it applies then, and for NaN/inf inputs (``FallbackConfig``; default zero).
         memory_frames: frames the filter's latent remembers (``LatentTracker``; 0: unbounded, the
             paper); ``None`` keeps the barrier model's ``filter_memory_frames``.
+        disturbance_gain: 0 (the paper's filter) or ``lambda`` in (0, 1]: per env, an average of how much
+            slower B rises than the world model predicts tightens the constraint by that much
+            (``idbf_lr.filters.rate_observer``), against a disturbance the model does not know (an actuator
+            bias, a slope). Closed-loop steps only; a chunk's imagined steps keep the model's rates.
         trace: run the barrier model's networks as one frozen TorchScript graph where it supports it
             (``TracedFilterStep``; same numbers, faster at small batches); ``False``: eager PyTorch.
         base_policy_path, barrier_model_path: in a saved filtered policy, its two parts: folders relative
@@ -66,6 +70,7 @@ class SafetyFilteredConfig(PreTrainedConfig):
     ood: OutOfDistributionConfig = field(default_factory=OutOfDistributionConfig)
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
     memory_frames: int | None = None
+    disturbance_gain: float = 0.0
     trace: bool = True
     # Where a saved filtered policy keeps its parts (set by save_pretrained).
     base_policy_path: str | None = None
@@ -88,6 +93,10 @@ class SafetyFilteredConfig(PreTrainedConfig):
             )
         if self.alpha is not None and not self.alpha > 0:
             raise ValueError(f"SafetyFilteredConfig.alpha must be > 0 (or None), got {self.alpha}")
+        if not 0.0 <= self.disturbance_gain <= 1.0:
+            raise ValueError(
+                f"SafetyFilteredConfig.disturbance_gain must be in [0, 1] (0: off), got {self.disturbance_gain}"
+            )
 
     # PreTrainedConfig's abstract surface: the wrapper is evaluated, never trained.
     @property
