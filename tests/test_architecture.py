@@ -41,6 +41,7 @@ ALLOWED: dict[str, set[str]] = {
     },
     "idbf_lr.wrap": {"idbf_lr.envs", "idbf_lr.filters", "idbf_lr.policies"},
     "idbf_lr.publish": {"idbf_lr.filters", "idbf_lr.policies"},
+    "idbf_lr.serve": {"idbf_lr.filters"},  # LeRobot's policy server, the filtered type allowed
     "idbf_lr.demo": {"idbf_lr.envs", "idbf_lr.eval", "idbf_lr.policies", "idbf_lr.viz"},
     # bench -> eval: the filter bench times the trust report's imagined closed loop as the report runs it.
     "idbf_lr.bench": {
@@ -54,7 +55,9 @@ ALLOWED: dict[str, set[str]] = {
     },
 }
 TOP = {"idbf_lr.cli"}  # the command line may import anything
-THIRD_PARTY_PRIVATE = {"_version"}  # torch.Tensor._version: the in-place version counter
+# torch.Tensor._version: the in-place version counter; LeRobot 0.4.4's Diffusion / VQ-BeT ``_queues``: the
+# observation history their predict_action_chunk reads and only their select_action fills (no public setter).
+THIRD_PARTY_PRIVATE = {"_version", "_queues"}
 
 
 def modules(folder: str) -> list[tuple[str, Path, ast.Module]]:
