@@ -4,7 +4,7 @@ keyword arguments of ``idbf_lr.eval.evaluate.env_filter_config``."""
 
 from __future__ import annotations
 
-FLOAT_KEYS = ("b0", "alpha", "barrier_floor")
+FLOAT_KEYS = ("b0", "alpha", "barrier_floor", "disturbance_gain")
 INT_KEYS = ("memory_frames", "settle_steps", "fallback_neighbours")
 
 
