@@ -100,6 +100,9 @@ def status_colors(status: np.ndarray) -> np.ndarray:
     return np.array([STATUS_COLORS[FilterStatus(int(code))] for code in np.asarray(status)], dtype=np.uint8)
 
 
+WORLD_ENVS = ("nav", "driving")  # the envs whose 2-D world the recording draws
+
+
 class RerunLogger:
     """Record to a spawned viewer (``mode="spawn"``), an .rrd file (``"save"``) or a served web viewer.
 
@@ -338,6 +341,12 @@ class RerunLogger:
         return rrb.Vertical(*parts, row_shares=[3, 1][: len(parts)], name="all episodes")
 
     def _legend(self) -> str:
+        if self.env not in WORLD_ENVS:  # no world view: the cameras and the series
+            return (
+                "**Camera** (what the barrier sees) and, on the right, B, u_ref against the applied u, the "
+                "filter's residuals and each step's status.\n\n"
+                "**Tabs**: one episode each, then all episodes. Drag the time cursor to replay."
+            )
         robot = "robot" if self.env != "driving" else "car"
         text = [
             "**World** (m), one view per method; episode k of each method has the same start"

@@ -419,3 +419,14 @@ def test_a_blueprint_is_sent_at_the_start_of_each_batch_and_at_close(env, tmp_pa
     assert len(sent) == 3 and all(b.time_panel.timeline == "time" for b in sent)
     assert list(_tabs(sent[0])) == ["recording"]  # before any step: the world and the series
     assert list(_tabs(sent[-1])) == ["episode 0", "all episodes"]
+
+
+@pytest.mark.parametrize("env", ["nav", "driving", "push", "road"])
+def test_how_to_read_this_speaks_of_a_world_view_only_where_one_is_drawn(env, tmp_path):
+    from idbf_lr.viz.rerun_logger import WORLD_ENVS, RerunLogger
+
+    logger = RerunLogger("idbf_lr_test", mode="save", path=tmp_path / "legend.rrd", env=env)
+    legend = logger._legend()
+    logger.close()
+    assert ("**World**" in legend) == (env in WORLD_ENVS)
+    assert "Tabs" in legend and ("**Camera**" in legend) == (env not in WORLD_ENVS)
