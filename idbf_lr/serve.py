@@ -15,6 +15,7 @@ Needs LeRobot's gRPC dependency (``pip install -e ".[serve]"``).
 
 from __future__ import annotations
 
+import functools
 import pickle  # nosec: LeRobot's server protocol pickles its policy instructions
 from types import SimpleNamespace
 
@@ -40,14 +41,9 @@ def allow_filtered_policies() -> list[str]:
     return constants.SUPPORTED_POLICIES
 
 
-_SERVER_CLASS: type | None = None
-
-
+@functools.cache
 def filtered_policy_server_class() -> type:
     """``FilteredPolicyServer``, LeRobot's ``PolicyServer`` with ``safety_filtered`` allowed (built once)."""
-    global _SERVER_CLASS
-    if _SERVER_CLASS is not None:
-        return _SERVER_CLASS
     allow_filtered_policies()
     from lerobot.async_inference.policy_server import PolicyServer
 
@@ -68,8 +64,7 @@ def filtered_policy_server_class() -> type:
                 ).to(self.device)
             return response
 
-    _SERVER_CLASS = FilteredPolicyServer
-    return _SERVER_CLASS
+    return FilteredPolicyServer
 
 
 def serve(argv: list[str]) -> None:

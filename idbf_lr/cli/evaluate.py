@@ -17,6 +17,7 @@ from pathlib import Path
 from idbf_lr.cli.options import (
     ModeRule,
     NeedsFlag,
+    add_disturbance_gain_flag,
     add_env_flag,
     add_env_option_flag,
     add_fallback_flag,
@@ -295,13 +296,7 @@ def add_eval(sub, envs: list[str]) -> None:
         "checkpoint's filter_barrier_floor)",
     )
     add_fallback_flag(evaluation)
-    evaluation.add_argument(
-        "--disturbance-gain",
-        type=float,
-        default=0.0,
-        help="0 (the paper's filter) or a gain in (0, 1]: the constraint asks as much more of the world "
-        "model as B has risen slower than it predicted, per env (an actuator bias; docs/filtering.md)",
-    )
+    add_disturbance_gain_flag(evaluation)
     add_env_option_flag(evaluation, "a simulator option, as the data were collected with")
     evaluation.add_argument("--alpha", type=float, help="run-time gamma slope (default: the checkpoint's)")
     evaluation.add_argument(

@@ -87,6 +87,17 @@ def add_fallback_flag(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_disturbance_gain_flag(parser: argparse.ArgumentParser) -> None:
+    """``--disturbance-gain``: the observer of B's rate (``SafetyFilteredConfig.disturbance_gain``; 0: off)."""
+    parser.add_argument(
+        "--disturbance-gain",
+        type=float,
+        default=0.0,
+        help="0 (the paper's filter) or a gain in (0, 1]: the constraint asks as much more of the world "
+        "model as B has risen slower than it predicted, per env (an actuator bias; docs/filtering.md)",
+    )
+
+
 def add_repo_id_flag(parser: argparse.ArgumentParser, what: str = "the dataset's repo id") -> None:
     """``--repo-id`` of a dataset that exists at ``--root`` (default: the one the folder records)."""
     parser.add_argument(

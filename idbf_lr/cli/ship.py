@@ -11,7 +11,12 @@ import argparse
 import contextlib
 import sys
 
-from idbf_lr.cli.options import add_env_flag, add_fallback_flag, add_policy_path_flag
+from idbf_lr.cli.options import (
+    add_disturbance_gain_flag,
+    add_env_flag,
+    add_fallback_flag,
+    add_policy_path_flag,
+)
 
 
 def _cmd_wrap(args: argparse.Namespace) -> None:
@@ -74,13 +79,7 @@ def add_wrap(sub, envs: list[str]) -> None:
         help="out-of-distribution fallback (--no-ood: the paper's filter)",
     )
     add_fallback_flag(wrap)
-    wrap.add_argument(
-        "--disturbance-gain",
-        type=float,
-        default=0.0,
-        help="0 (the paper's filter) or a gain in (0, 1]: the constraint asks as much more of the world "
-        "model as B has risen slower than it predicted (an actuator bias; docs/filtering.md)",
-    )
+    add_disturbance_gain_flag(wrap)
     wrap.add_argument(
         "--link-idbf",
         action="store_true",
