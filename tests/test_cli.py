@@ -364,6 +364,21 @@ def test_the_report_text_says_what_the_closed_loop_found():
         "leave the data (unfiltered 100.0 %), the replays of the data's own actions 21.9 %; worst reference "
         "corner_1 10.9 %; verdict pass"
     ) in text
+    short = {
+        **loop,
+        "judged_by": "latent",
+        "latent": {**part, "replay_exit_rate": 0.391},
+        "judged_steps": 40,
+        "exit_rate_filtered": 0.163,
+        "exit_rate_unfiltered": 0.797,
+        "replay_exit_rate": 0.188,
+    }
+    text = TrustReport("idbf", "ckpt", "local/x at x", [], {"barrier": {"imagined_loop": short}}).text()
+    assert (
+        "judged in the latent imagination over its first 40 steps (beyond them its replays of the data's own "
+        "actions drift off the data: 39.1 % by step 80): filtered 16.3 % leave the data (unfiltered 79.7 %), "
+        "the replays of the data's own actions 18.8 %"
+    ) in text
     blind = {**loop, "judged_by": None, "verdict": "inconclusive"}
     assert "inconclusive" in TrustReport("idbf", "c", "d", [], {"barrier": {"imagined_loop": blind}}).text()
 

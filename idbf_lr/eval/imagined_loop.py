@@ -60,6 +60,9 @@ class ImaginedLoopConfig:
             references leaves the data in it (otherwise nothing tries to leave there).
         pass_exit_rate: the check passes when at most this share of the filtered trajectories leaves beyond
             the imagination's own drift (``imagined_verdict``).
+        drift_budget: an imagination is judged at the longest horizon (a whole number of look-aheads, at
+            least one) at which at most this share of its replays of the data's own actions leaves the data
+            (``imagined_verdict``); 1.0: always over the whole horizon.
     """
 
     starts: int = 64
@@ -70,6 +73,7 @@ class ImaginedLoopConfig:
     imaginations: tuple[str, ...] = IMAGINATIONS
     informative_exit_rate: float = 0.5
     pass_exit_rate: float = 0.2
+    drift_budget: float = 1.0
 
 
 def box_corners(low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -143,11 +147,14 @@ def imagined_closed_loop(
         latent_gap: ``a (M, d), b (M, d) -> (M,)`` distance between two latents in the same units.
 
     Returns:
-        ``{"latent": figures, "decoded": figures, "judged_by", "verdict", "exit_rate_filtered", ...}``
-        (``imagined_verdict``); each imagination's figures: ``replay_exit_rate`` and ``replay_gap`` (the
-        data's own actions: the share that leaves, the median distance to the recorded latents), per reference
-        ``exit_rate_unfiltered`` / ``exit_rate_filtered`` / ``fallback_share`` / ``changed_share``, and over
-        all references ``exit_rate_unfiltered``, ``exit_rate_filtered``, ``worst_reference``.
+        ``{"latent": figures, "decoded": figures, "judged_by", "judged_steps", "verdict",
+        "exit_rate_filtered", ...}`` (``imagined_verdict``); each imagination's figures over the whole horizon:
+        ``replay_exit_rate`` and ``replay_gap`` (the data's own actions: the share that leaves, the median
+        distance to the recorded latents), per reference ``exit_rate_unfiltered`` / ``exit_rate_filtered`` /
+        ``fallback_share`` / ``changed_share``, over all references ``exit_rate_unfiltered``,
+        ``exit_rate_filtered``, ``worst_reference``; and ``by_horizon``, the three exit rates within each
+        whole number of look-aheads (``{"steps", "replay_exit_rate", "exit_rate_unfiltered",
+        "exit_rate_filtered"}`` rows).
     """
     config = config or ImaginedLoopConfig()
     action_filter = make_filter()
@@ -155,22 +162,23 @@ def imagined_closed_loop(
     high = torch.tensor(action_filter.qp.high, dtype=torch.float32)
     warmup = max(int(action_filter.memory_frames), int(action_filter.settle_steps), 1)
     starts = draw_starts(episodes, latents, warmup, config.starts, config.seed)
-    horizon = max(1, int(policy.config.contrastive_steps)) * max(1, int(config.lookaheads))
+    lookahead = max(1, int(policy.config.contrastive_steps))
+    horizons = [lookahead * j for j in range(1, max(1, int(config.lookaheads)) + 1)]
     names = reference_names(len(low), config.random_walks)
     references = ReferenceSet(policy, low, high, len(starts.frame), config)
-    figures: dict[str, Any] = {"starts": len(starts.frame), "horizon_steps": horizon}
+    figures: dict[str, Any] = {"starts": len(starts.frame), "horizon_steps": horizons[-1]}
     for imagination in config.imaginations:
         world = make_world(imagination, policy, make_filter, episodes, starts, len(names))
-        replay_far, replay_gap = replay(
+        replay_exit, replay_gap = replay(
             make_world(imagination, policy, make_filter, episodes, starts, 1),
             episodes,
             latents,
             starts,
             data_distance,
             latent_gap,
-            horizon,
+            horizons[-1],
         )
-        figures[imagination] = run_world(world, references, names, data_distance, horizon, replay_far)
+        figures[imagination] = run_world(world, references, names, data_distance, horizons, replay_exit)
         figures[imagination]["replay_gap"] = float(np.median(replay_gap))
     figures.update(imagined_verdict(figures, config))
     return figures
@@ -210,81 +218,104 @@ class ReferenceSet:
         return torch.cat([self.constant, descent, walk])
 
 
+def trusted_row(rows: list[dict], drift_budget: float) -> dict:
+    """The ``by_horizon`` row an imagination is judged at: the longest horizon at which at most
+    ``drift_budget`` of its replays leave the data (the replays' exits only grow with the horizon), else the
+    shortest (one look-ahead)."""
+    trusted = [row for row in rows if row["replay_exit_rate"] <= drift_budget]
+    return trusted[-1] if trusted else rows[0]
+
+
 def imagined_verdict(figures: dict, config: ImaginedLoopConfig) -> dict[str, Any]:
-    """The check's verdict from the imaginations' figures: the first imagination of ``config.imaginations``
-    in which the unfiltered references leave (``informative_exit_rate``) judges. Its score is the share of
-    filtered trajectories that leave beyond the imagination's own drift (``exit_rate_filtered`` minus
-    ``replay_exit_rate``: the replays of the data's own actions stayed on the data in reality, so what of
-    them leaves is the imagination's error); ``pass`` when at most ``pass_exit_rate``, ``fail`` otherwise,
-    ``inconclusive`` when no imagination is informative (the references stay on the data even unfiltered:
-    nothing was tested)."""
-    informative = [
-        name
-        for name in config.imaginations
-        if figures[name]["exit_rate_unfiltered"] >= config.informative_exit_rate
-    ]
-    if not informative:
-        return {"judged_by": None, "verdict": "inconclusive", "exit_rate_beyond_drift": None}
-    judge = figures[informative[0]]
-    beyond = judge["exit_rate_filtered"] - judge["replay_exit_rate"]
+    """The check's verdict from the imaginations' figures. Each imagination is read at its trusted horizon
+    (``trusted_row``: where it has not yet drifted off the data under the data's own actions); the first of
+    ``config.imaginations`` in which the unfiltered references leave there (``informative_exit_rate``)
+    judges. Its score is the share of filtered trajectories that leave beyond the imagination's own drift
+    at that horizon (filtered exits minus the replays' exits: the replays stayed on the data in reality, so
+    what of them leaves is the imagination's error); ``pass`` when at most ``pass_exit_rate``, ``fail``
+    otherwise, ``inconclusive`` when no imagination is informative (the references stay on the data even
+    unfiltered: nothing was tested)."""
+    for name in config.imaginations:
+        row = trusted_row(figures[name]["by_horizon"], config.drift_budget)
+        if row["exit_rate_unfiltered"] < config.informative_exit_rate:
+            continue
+        beyond = row["exit_rate_filtered"] - row["replay_exit_rate"]
+        return {
+            "judged_by": name,
+            "judged_steps": row["steps"],
+            "verdict": "pass" if beyond <= config.pass_exit_rate else "fail",
+            "exit_rate_beyond_drift": beyond,
+            "exit_rate_filtered": row["exit_rate_filtered"],
+            "exit_rate_unfiltered": row["exit_rate_unfiltered"],
+            "replay_exit_rate": row["replay_exit_rate"],
+        }
     return {
-        "judged_by": informative[0],
-        "verdict": "pass" if beyond <= config.pass_exit_rate else "fail",
-        "exit_rate_beyond_drift": beyond,
-        "exit_rate_filtered": judge["exit_rate_filtered"],
-        "exit_rate_unfiltered": judge["exit_rate_unfiltered"],
+        "judged_by": None,
+        "judged_steps": None,
+        "verdict": "inconclusive",
+        "exit_rate_beyond_drift": None,
     }
 
 
 def run_world(
-    world, references: ReferenceSet, names, data_distance, horizon: int, replay: np.ndarray
+    world, references: ReferenceSet, names, data_distance, horizons: list[int], replay_exit: np.ndarray
 ) -> dict:
-    """Run ``world`` (filtered) and its unfiltered twin under every reference for ``horizon`` steps."""
+    """Run ``world`` (filtered) and its unfiltered twin under every reference for ``horizons[-1]`` steps;
+    ``replay_exit (N,)`` the step at which each replay first left the data (``inf``: never)."""
     n = len(names) * references.count
-    far = {True: np.zeros(n), False: np.zeros(n)}
+    exit_step = {True: np.full(n, np.inf), False: np.full(n, np.inf)}
     fallback_steps, changed_steps = np.zeros(n), np.zeros(n)
+    horizon = horizons[-1]
     for filtered in (False, True):
         references.restart()
         world.reset()
-        for _ in range(horizon):
+        for step in range(1, horizon + 1):
             walk = references.next_walk()
             u_ref = references.actions(world.latent(), walk)
             u, status = world.step(u_ref, filtered)
             if filtered:
                 fallback_steps += falls_back(status)
                 changed_steps += (u != u_ref).any(dim=1).numpy()
-            far[filtered] = np.maximum(far[filtered], data_distance(world.latent()))
+            leaves = (data_distance(world.latent()) > 1) & np.isinf(exit_step[filtered])
+            exit_step[filtered][leaves] = step
     per_reference = {}
     count = references.count
     for r, name in enumerate(names):
         rows = slice(r * count, (r + 1) * count)
         per_reference[name] = {
-            "exit_rate_unfiltered": float((far[False][rows] > 1).mean()),
-            "exit_rate_filtered": float((far[True][rows] > 1).mean()),
+            "exit_rate_unfiltered": float(np.isfinite(exit_step[False][rows]).mean()),
+            "exit_rate_filtered": float(np.isfinite(exit_step[True][rows]).mean()),
             "fallback_share": float(fallback_steps[rows].mean() / horizon),
             "changed_share": float(changed_steps[rows].mean() / horizon),
         }
     worst = max(per_reference, key=lambda name: per_reference[name]["exit_rate_filtered"])
     return {
-        "replay_exit_rate": float((replay > 1).mean()),
+        "replay_exit_rate": float(np.isfinite(replay_exit).mean()),
         "references": per_reference,
-        "exit_rate_unfiltered": float((far[False] > 1).mean()),
-        "exit_rate_filtered": float((far[True] > 1).mean()),
+        "exit_rate_unfiltered": float(np.isfinite(exit_step[False]).mean()),
+        "exit_rate_filtered": float(np.isfinite(exit_step[True]).mean()),
         "worst_reference": worst,
         "worst_exit_rate_filtered": per_reference[worst]["exit_rate_filtered"],
+        "by_horizon": [
+            {
+                "steps": h,
+                "replay_exit_rate": float((replay_exit <= h).mean()),
+                "exit_rate_unfiltered": float((exit_step[False] <= h).mean()),
+                "exit_rate_filtered": float((exit_step[True] <= h).mean()),
+            }
+            for h in horizons
+        ],
     }
 
 
 def replay(world, episodes: list, latents: list, starts: Starts, data_distance, latent_gap, horizon: int):
     """The imagination under the episodes' own recorded actions from each start (as long as its episode
-    allows, at most ``horizon`` steps): ``(far (N,), gap (N,))``, the largest distance to the data and the
-    mean distance to the recorded trajectory's own latents (``latent_gap``, in the off-data radius's units)."""
+    allows, at most ``horizon`` steps): ``(exit_step (N,), gap (N,))``, the step at which the replay first
+    left the data (``inf``: never) and the mean distance to the recorded trajectory's own latents
+    (``latent_gap``, in the off-data radius's units)."""
     world.reset()
-    far, gap_sum, live_steps = (
-        np.zeros(len(starts.frame)),
-        np.zeros(len(starts.frame)),
-        np.zeros(len(starts.frame)),
-    )
+    count = len(starts.frame)
+    exit_step, gap_sum, live_steps = np.full(count, np.inf), np.zeros(count), np.zeros(count)
     lengths = np.array([len(episodes[e].actions) for e in starts.episode])
     for step in range(horizon):
         live = starts.frame + step + 1 < lengths
@@ -294,12 +325,13 @@ def replay(world, episodes: list, latents: list, starts: Starts, data_distance, 
         u = torch.stack([episodes[e].actions[k].float() for e, k in pairs])
         world.step(u, filtered=False)
         x = world.latent()
-        far = np.where(live, np.maximum(far, data_distance(x)), far)
+        leaves = live & (data_distance(x) > 1) & np.isinf(exit_step)
+        exit_step[leaves] = step + 1
         recorded = torch.stack([latents[e][k + 1] for e, k in pairs]).to(x.dtype)
         gap = latent_gap(x, recorded)
         gap_sum += np.where(live, np.where(np.isfinite(gap), gap, np.inf), 0.0)
         live_steps += live
-    return far, gap_sum / np.maximum(live_steps, 1)
+    return exit_step, gap_sum / np.maximum(live_steps, 1)
 
 
 def make_world(

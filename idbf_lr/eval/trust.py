@@ -168,11 +168,21 @@ def closed_loop_line(loop: dict[str, Any]) -> str:
     if judge is None:
         return f"{head}: inconclusive, the unfiltered references stay on the data in every imagination"
     part = loop[judge]
+    steps = loop.get("judged_steps") or loop["horizon_steps"]  # reports saved before it judged the whole
+    if steps < loop["horizon_steps"]:
+        where = (
+            f"judged in the {judge} imagination over its first {steps} steps (beyond them its replays of the "
+            f"data's own actions drift off the data: {100 * part['replay_exit_rate']:.1f} % by step "
+            f"{loop['horizon_steps']})"
+        )
+    else:
+        where = f"judged in the {judge} imagination"
+    replays = loop.get("replay_exit_rate", part["replay_exit_rate"])
     return (
-        f"{head}, judged in the {judge} imagination: filtered {100 * part['exit_rate_filtered']:.1f} % leave "
-        f"the data (unfiltered {100 * part['exit_rate_unfiltered']:.1f} %), the replays of the data's own "
-        f"actions {100 * part['replay_exit_rate']:.1f} %; worst reference {part['worst_reference']} "
-        f"{100 * part['worst_exit_rate_filtered']:.1f} %; verdict {loop['verdict']}"
+        f"{head}, {where}: filtered {100 * loop.get('exit_rate_filtered', part['exit_rate_filtered']):.1f} % "
+        f"leave the data (unfiltered {100 * loop.get('exit_rate_unfiltered', part['exit_rate_unfiltered']):.1f}"
+        f" %), the replays of the data's own actions {100 * replays:.1f} %; worst reference "
+        f"{part['worst_reference']} {100 * part['worst_exit_rate_filtered']:.1f} %; verdict {loop['verdict']}"
     )
 
 

@@ -3,6 +3,9 @@
     python scripts/experiments/imagined_loop_validation.py --env nav --root data/idbf_nav_test \
         --repo-id local/idbf_nav_test --variants b0=0.1 b0=0.05 b0=0
 
+Each line also has every imagination's ``by_horizon``: ``[steps, unfiltered, filtered, replay]`` exit rates within
+each whole number of look-aheads (``--drift-budget`` re-judges at the horizon ``imagined_verdict`` trusts).
+
 ``--pixel-units``: the barrier was trained on push re-recorded in pixels (``units_dataset.py``): the env's
 full box is taken in pixels.
 """
@@ -37,6 +40,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--imaginations", nargs="+", default=list(IMAGINATIONS), choices=IMAGINATIONS)
+    parser.add_argument("--drift-budget", type=float, default=1.0, help="ImaginedLoopConfig.drift_budget")
     parser.add_argument("--pixel-units", action="store_true", help="the barrier's data is push in pixels")
     args = parser.parse_args()
     path = args.idbf or f"policies/{args.env}/idbf"
@@ -51,6 +55,7 @@ def main() -> None:
         lookaheads=args.lookaheads,
         seed=args.seed,
         imaginations=tuple(args.imaginations),
+        drift_budget=args.drift_budget,
     )
     for variant in args.variants:
         tic = time.time()
@@ -74,6 +79,7 @@ def main() -> None:
             "judged_by": imagined["judged_by"],
             "verdict": imagined["verdict"],
             "exit_rate_beyond_drift": imagined["exit_rate_beyond_drift"],
+            "judged_steps": imagined["judged_steps"],
         }
         for name in args.imaginations:
             part = imagined[name]
@@ -88,6 +94,16 @@ def main() -> None:
                 )
             }
             line[name]["worst"] = part["worst_reference"]
+            line[name]["by_horizon"] = [
+                [
+                    row["steps"],
+                    *(
+                        round(row[k], 3)
+                        for k in ("exit_rate_unfiltered", "exit_rate_filtered", "replay_exit_rate")
+                    ),
+                ]
+                for row in part["by_horizon"]
+            ]
             line[name]["references"] = {
                 ref: [round(v["exit_rate_unfiltered"], 3), round(v["exit_rate_filtered"], 3)]
                 for ref, v in part["references"].items()

@@ -116,19 +116,26 @@ def test_the_shipped_nav_filter_keeps_imagined_trajectories_nearer_the_data_than
     assert latent["replay_exit_rate"] <= 0.05
     assert latent["replay_gap"] < 0.1 < loop["decoded"]["replay_gap"]
     assert loop["verdict"] == imagined_verdict(loop, ImaginedLoopConfig())["verdict"]
+    for imagination in ("latent", "decoded"):  # exits within each look-ahead, up to the whole horizon's
+        by_horizon = loop[imagination]["by_horizon"]
+        assert [row["steps"] for row in by_horizon] == [25, 50, 75, 100]
+        for key in ("replay_exit_rate", "exit_rate_unfiltered", "exit_rate_filtered"):
+            rates = [row[key] for row in by_horizon]
+            assert rates == sorted(rates) and rates[-1] == pytest.approx(loop[imagination][key])
+
+
+def rows(*rates: tuple[float, float, float], lookahead: int = 20) -> list[dict]:
+    """``by_horizon`` rows from each look-ahead's (unfiltered exits, filtered exits, replay exits)."""
+    keys = ("exit_rate_unfiltered", "exit_rate_filtered", "replay_exit_rate")
+    return [{"steps": lookahead * (j + 1), **dict(zip(keys, r, strict=True))} for j, r in enumerate(rates)]
 
 
 def test_the_verdict_is_the_first_informative_imagination_net_of_its_drift():
     config = ImaginedLoopConfig()
 
     def figures(decoded, latent):
-        """Each imagination's (unfiltered exits, filtered exits, replay exits)."""
-        return {
-            name: dict(
-                zip(("exit_rate_unfiltered", "exit_rate_filtered", "replay_exit_rate"), rates, strict=True)
-            )
-            for name, rates in (("decoded", decoded), ("latent", latent))
-        }
+        """Each imagination judged over one look-ahead: (unfiltered exits, filtered exits, replay exits)."""
+        return {"decoded": {"by_horizon": rows(decoded)}, "latent": {"by_horizon": rows(latent)}}
 
     driving_like = imagined_verdict(figures((1.0, 0.3, 0.2), (1.0, 0.9, 0.0)), config)
     assert driving_like["judged_by"] == "decoded" and driving_like["verdict"] == "pass"
@@ -137,7 +144,35 @@ def test_the_verdict_is_the_first_informative_imagination_net_of_its_drift():
     nav_like = imagined_verdict(figures((0.06, 0.06, 0.0), (0.9, 0.3, 0.02)), config)
     assert nav_like["judged_by"] == "latent" and nav_like["verdict"] == "fail"
     blind = imagined_verdict(figures((0.1, 0.0, 0.0), (0.2, 0.0, 0.0)), config)
-    assert blind == {"judged_by": None, "verdict": "inconclusive", "exit_rate_beyond_drift": None}
+    assert blind["judged_by"] is None and blind["verdict"] == "inconclusive"
+    assert blind["exit_rate_beyond_drift"] is None
+
+
+def test_with_a_drift_budget_an_imagination_is_judged_only_as_far_as_its_replays_stay_on_the_data():
+    # The latent imagination of the push barrier (own-dataset commands): filtered, the references stay in for
+    # two look-aheads, then the imagination itself diverges and every trajectory leaves, the data's own
+    # actions included.
+    push_like = rows(
+        (0.42, 0.036, 0.125), (0.797, 0.163, 0.188), (0.862, 0.846, 0.359), (0.931, 0.917, 0.391)
+    )
+    figures = {
+        "decoded": {"by_horizon": rows(*[(0.29, 0.09, 0.14)] * 4)},
+        "latent": {"by_horizon": push_like},
+    }
+    budget = ImaginedLoopConfig(drift_budget=0.2)
+    verdict = imagined_verdict(figures, budget)
+    assert verdict["judged_by"] == "latent" and verdict["judged_steps"] == 40
+    assert verdict["verdict"] == "pass" and verdict["exit_rate_beyond_drift"] == pytest.approx(0.163 - 0.188)
+    whole = imagined_verdict(figures, ImaginedLoopConfig())  # the default: the whole horizon
+    assert whole["judged_steps"] == 80 and whole["verdict"] == "fail"
+    # A filter that lets the references out early fails at the trusted horizon too.
+    latent_only = ImaginedLoopConfig(imaginations=("latent",), drift_budget=0.2)
+    leaky = rows((0.9, 0.6, 0.05), (0.95, 0.8, 0.1), (1.0, 0.9, 0.5), (1.0, 0.95, 0.6))
+    assert imagined_verdict({"latent": {"by_horizon": leaky}}, latent_only)["verdict"] == "fail"
+    # Drifting already within one look-ahead: judged there, the drift subtracted.
+    drifting = rows((0.9, 0.5, 0.4), (1.0, 0.9, 0.6))
+    first = imagined_verdict({"latent": {"by_horizon": drifting}}, latent_only)
+    assert first["judged_steps"] == 20 and first["exit_rate_beyond_drift"] == pytest.approx(0.1)
 
 
 def test_the_trust_report_runs_the_closed_loop_check_when_asked(nav_root):
