@@ -430,6 +430,7 @@ class IDBFQPFilter:
         u_ref: torch.Tensor,
         u_prev: torch.Tensor | None = None,
         trusted_rows: TrustedRows | None = None,
+        tightening: np.ndarray | None = None,
     ) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
         """Steps 3-5 of ``filter`` at given latents instead of camera frames: the constraint, the QP and the
         fallback on B, for a world model's imagined states (``idbf_lr.eval.imagined_loop``). Every latent
@@ -441,6 +442,8 @@ class IDBFQPFilter:
             u_prev: ``(N, m)`` the previous applied actions (a constant fallback's held dimensions).
             trusted_rows: the ``"ascent"`` fallback's memory of these ``N`` trajectories (read, then updated
                 with the latents it trusts); ``None``: it follows ``dB/dx g`` at the current latent.
+            tightening: ``(N,)`` 1/s added to the constraint's offset (``BarrierRateObserver.current``: the
+                disturbance observed on the real steps); ``None``: none.
 
         Returns:
             ``u (N, m)`` (``u_ref``'s dtype), ``B(x) (N,)`` float64 and the ``(N,)`` int64 status codes.
@@ -451,6 +454,8 @@ class IDBFQPFilter:
         finite = np.isfinite(barrier) & np.isfinite(lie_f) & np.isfinite(lie_g).all(axis=1)
         finite &= np.isfinite(u_ref_np).all(axis=1)
         a, b = qp_constraint(barrier, lie_f, lie_g, self.class_k)
+        if tightening is not None:
+            b = b + np.asarray(tightening, dtype=np.float64)
         a, b = np.where(finite[:, None], a, 0.0), np.where(finite, b, 0.0)
         no = np.zeros(len(a), dtype=bool)
         # Every latent is settled: no answer where B is below the floor, nor a relaxed one (as ``filter``).
@@ -476,6 +481,11 @@ class IDBFQPFilter:
         if trusted_rows is not None:
             trusted_rows.update(a, ~fallen & finite)
         return torch.from_numpy(u).to(u_ref.dtype), barrier, status
+
+    def observed_tightening(self, n: int) -> np.ndarray | None:
+        """``(n,)`` the rate observer's tightening as it stands (``BarrierRateObserver.current``), for steps
+        imagined from the current one; ``None`` without an observer."""
+        return None if self.rate_observer is None else self.rate_observer.current(n)
 
     def _answers_needed(
         self, barrier: np.ndarray, unusable: np.ndarray | None

@@ -12,7 +12,8 @@ reported copy, ``LatentTracker.x_prev``). Nothing imagined is committed to the t
 below the barrier floor (off the data) gets the filter's fallback (``filter_latents`` decides it as ``filter``
 does, every imagined latent counting as settled); an env whose observation the filter could not use (a NaN/inf
 or unlike-the-data image) has no latent to imagine from and gets the fallback for the whole chunk (status
-``NONFINITE`` after action 0).
+``NONFINITE`` after action 0). With the observer of B's rate (``disturbance_gain``), every imagined step keeps the
+tightening it has learned on the real steps (``IDBFQPFilter.observed_tightening``).
 
 The chunk trusts the world model's open-loop prediction for ``T - 1`` steps; ``select_action`` re-encodes every
 real observation (docs/filtering.md, "Whole action chunks").
@@ -243,9 +244,14 @@ def filter_chunk(
     if observed_rows is not None:
         trusted_rows = TrustedRows()
         trusted_rows.rows = None if observed_rows.rows is None else observed_rows.rows.copy()
+    # A disturbance the observer of B's rate has seen on the real steps is assumed to persist along the chunk.
+    observed = getattr(action_filter, "observed_tightening", None)
+    tightening = observed(n) if callable(observed) else None
     for t in range(1, steps):
         x = world_step(x, u[-1])
-        u_t, barrier_t, status_t = action_filter.filter_latents(x, u_ref[:, t], u[-1], trusted_rows)
+        u_t, barrier_t, status_t = action_filter.filter_latents(
+            x, u_ref[:, t], u[-1], trusted_rows, tightening
+        )
         u.append(u_t.to(device=u_ref.device))
         barrier.append(torch.from_numpy(np.asarray(barrier_t, dtype=np.float64)))
         status.append(torch.from_numpy(np.asarray(status_t, dtype=np.int64)))

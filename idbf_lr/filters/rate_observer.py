@@ -57,6 +57,14 @@ class BarrierRateObserver:
         self.average[seen] += self.gain * (residual[seen] - self.average[seen])
         return np.maximum(0.0, -self.average)
 
+    def current(self, n: int) -> np.ndarray:
+        """``(n,)`` float64 ``max(0, -d)`` as it stands (zeros before the first step), without folding in a
+        new residual: the tightening a chunk's imagined steps keep (the world model imagines no disturbance,
+        so nothing along the chunk can be observed; the one seen so far is assumed to persist)."""
+        if self.average is None or len(self.average) != n:
+            return np.zeros(n)
+        return np.maximum(0.0, -self.average)
+
     def record(self, barrier: np.ndarray, lie_f: np.ndarray, lie_g: np.ndarray, u: np.ndarray) -> None:
         """Keep this step's ``B (B,)`` and predicted rate ``lie_f (B,) + lie_g (B, m) . u (B, m)`` (the applied
         action, env units) for the next step's residual; non-finite entries record nothing."""

@@ -87,3 +87,37 @@ def test_a_barrier_model_without_dt_cannot_take_the_observer():
         make_idbf_filter(DiscBarrierModel(), config)
     with pytest.raises(ValueError, match="disturbance_gain must be in"):
         SafetyFilteredConfig(disturbance_gain=-0.1)
+
+
+def test_a_chunk_keeps_the_tightening_the_observer_learned_on_its_imagined_steps():
+    from idbf_lr.filters.chunks import filter_chunk
+
+    def biased_filter(gain: float):
+        """The filter of ``biased_run`` after 60 steps pushed outward with the 0.6 bias, and the robot's x."""
+        config = SafetyFilteredConfig(
+            action_low=[-1.0, -1.0],
+            action_high=[1.0, 1.0],
+            b0=0.2,
+            ood=OutOfDistributionConfig.off(),
+            disturbance_gain=gain,
+        )
+        action_filter, x = make_idbf_filter(DiscWorldModel(), config), torch.tensor([[0.0, 0.1]])
+        for _ in range(60):
+            u, _ = action_filter.filter({"observation.image": position_image(x)}, torch.tensor([[1.0, 0.0]]))
+            x = x + DT * (u + torch.tensor([[0.6, 0.0]]))
+        return action_filter, x
+
+    action_filter, x = biased_filter(0.3)
+    tightening = action_filter.observed_tightening(1)
+    assert tightening[0] > 1.0  # the bias's shortfall, 1/s
+    forgetful, _ = biased_filter(0.3)  # the same run; its imagined steps keep no tightening
+    forgetful.observed_tightening = lambda n: None
+    outward = torch.tensor([[[1.0, 0.0]] * 5])
+    observation = {"observation.image": position_image(x)}
+    kept, kept_diagnostics = filter_chunk(action_filter, observation, outward)
+    dropped, dropped_diagnostics = filter_chunk(forgetful, observation, outward)
+    assert torch.equal(kept[:, 0], dropped[:, 0])  # the observed step is the same filter step
+    # Along the imagination the tightened constraint asks B to rise faster: actions further inward, B higher.
+    assert bool((kept[0, 1:, 0] < dropped[0, 1:, 0] - 1e-3).all())
+    assert bool((kept_diagnostics.barrier[0, 2:] > dropped_diagnostics.barrier[0, 2:]).all())
+    assert make_idbf_filter(DiscWorldModel(), SafetyFilteredConfig()).observed_tightening(1) is None
