@@ -94,6 +94,13 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
         "share of held-out latents the world model takes off the data when the zero action (clipped into the "
         "action box: the fallback of a filter wrapped without --env) is held for 4 look-aheads",
     ),
+    "demonstrations_unchanged": (
+        ">=",
+        0.9,
+        "share of settled held-out frames at which the filter leaves the demonstrations' own recorded action "
+        "as it is (UNCHANGED, or only clamped into the action box): about the share of its steps that a policy "
+        "doing what the demonstrations do keeps",
+    ),
     "closed_loop_exit_rate": (
         "<=",
         0.2,
@@ -118,6 +125,14 @@ STOP_ADVISORY = (
     "never stood): choose another fallback, e.g. wrap --fallback data (docs/filtering.md#fallbacks)"
 )
 STOP_STARTS = 512  # held-out latents the stop is held from
+
+
+# Why the demonstrations check only warns: a filter that changes many demonstrated actions may still be what
+# the user wants (a margin chosen for safety); it says what the margin costs, not whether the barrier is sound.
+UNCHANGED_ADVISORY = (
+    "below it the margin costs a policy that imitates these demonstrations part of its task: a smaller b0 "
+    "changes fewer steps and keeps less margin (docs/trust-report.md#what-the-filter-does-to-the-demonstrations)"
+)
 
 
 # Why the holes check only warns: a hole far off the data matters only where the system can get to.
@@ -629,6 +644,23 @@ def stop_leaves_data(policy, starts: torch.Tensor, test: OffDataTest, steps: int
     return float((test.distance(trajectory[:, -1]) > 1.0).mean())
 
 
+@torch.no_grad()
+def demonstrations_unchanged(action_filter, episodes: list, latents: list, settle: int) -> float:
+    """The share of settled held-out frames at which ``action_filter`` (an ``IDBFQPFilter``) leaves the recorded
+    action as it is (``UNCHANGED`` or ``CLAMPED``): its constraint, QP and fallback (``filter_latents``) at
+    ``latents[e] (L_e, d)``, the tracker's latents along episode ``e``, against ``episodes[e].actions``."""
+    from idbf_lr.filters.outcome import FilterStatus
+
+    first = max(int(settle), 1)  # the first frame's latent saw no action yet
+    x = torch.cat([lat[first:] for lat in latents])
+    u = torch.cat([e.actions[first : len(lat)] for e, lat in zip(episodes, latents, strict=True)])
+    if len(x) == 0:
+        return float("nan")
+    _, _, status = action_filter.filter_latents(x, u.to(x.dtype))
+    kept = np.isin(status, [int(FilterStatus.UNCHANGED), int(FilterStatus.CLAMPED)])
+    return float(kept.mean())
+
+
 def closed_loop_figures(
     policy, episodes: list, latents: list, test: OffDataTest, make_filter, loop_config=None
 ):
@@ -659,6 +691,10 @@ def barrier_checks(figures: dict[str, Any]) -> list[Check]:
     ]
     if figures.get("stop_leaves_data") is not None:  # reports saved before it have none
         checks.append(make_check("stop_leaves_data", figures["stop_leaves_data"], STOP_ADVISORY))
+    if figures.get("demonstrations_unchanged") is not None:
+        checks.append(
+            make_check("demonstrations_unchanged", figures["demonstrations_unchanged"], UNCHANGED_ADVISORY)
+        )
     loop = figures.get("imagined_loop")
     if loop is not None:
         because = CLOSED_LOOP_ADVISORY
@@ -776,9 +812,15 @@ def trust_report(
                     )
                 bank = demonstration_bank(policy, episodes, barrier)
                 figures["demonstration_bank"] = {"points": bank.size, "episodes": len(episodes)}
+            if bank is not None and filter_config is not None and filter_config.fallback.mode == "data":
+                policy.set_demonstration_bank(bank)  # the filter falls back on the bank it will ship with
+            barrier["demonstrations_unchanged"] = demonstrations_unchanged(
+                report_filter(policy, figures.get("margin"), filter_config),
+                episodes,
+                barrier["latents_values"],
+                int(policy.filter_settle_steps),
+            )
             if closed_loop:
-                if bank is not None and filter_config is not None and filter_config.fallback.mode == "data":
-                    policy.set_demonstration_bank(bank)  # the filter falls back on the bank it will ship with
                 barrier["imagined_loop"] = closed_loop_figures(
                     policy,
                     episodes,

@@ -56,6 +56,37 @@ def test_the_shipped_nav_barrier_passes_on_held_out_data(nav_test_set):
     assert "B out of the data (median, by distance in off-data radii): 0-1: " in report.text()
     stop = {check.name: check for check in report.checks}["stop_leaves_data"]
     assert stop.passed and stop.advisory  # a nav robot that stops stays where its data is
+    kept = {check.name: check for check in report.checks}["demonstrations_unchanged"]
+    assert kept.advisory and 0.5 < kept.value < 1.0  # random exploration: b0 0.1 changes some of its actions
+
+
+def test_the_demonstrations_check_counts_the_recorded_actions_the_filter_keeps_fewer_at_a_larger_margin(
+    nav_test_set,
+):
+    from idbf_lr.eval.barrier import load_episodes
+    from idbf_lr.eval.evaluate import env_filter_config
+    from idbf_lr.eval.trust import demonstrations_unchanged
+    from idbf_lr.filters.barrier_filter import make_idbf_filter
+    from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
+    from idbf_lr.filters.latent import track_sequence
+    from idbf_lr.filters.outcome import OutOfDistributionConfig
+
+    repo_id, root = nav_test_set
+    policy = load_policy(REPO / "policies/nav/idbf", "idbf", processors=False).policy.eval()
+    episodes = load_episodes(repo_id, root, list(range(6)), policy.config.image_key)
+    latents = [track_sequence(policy, e.images, e.actions) for e in episodes]
+    shares = {
+        b0: demonstrations_unchanged(
+            make_idbf_filter(policy, env_filter_config("nav", b0=b0)), episodes, latents, 0
+        )
+        for b0 in (0.0, 0.1, 0.15)
+    }
+    assert 1.0 > shares[0.0] > shares[0.1] > shares[0.15] > 0.0
+    # A filter that never acts (a margin far below every B, no fallback) keeps every recorded action.
+    idle = SafetyFilteredConfig(
+        action_low=[-1.0, -1.0], action_high=[1.0, 1.0], b0=-100.0, ood=OutOfDistributionConfig.off()
+    )
+    assert demonstrations_unchanged(make_idbf_filter(policy, idle), episodes, latents, 0) == 1.0
 
 
 class _ImaginedCart:
