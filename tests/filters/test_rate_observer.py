@@ -47,9 +47,10 @@ def test_a_non_finite_prediction_records_nothing_and_the_next_finite_step_resume
     assert observer.tightening(np.array([-0.1]))[0] == pytest.approx(0.3)
 
 
-def biased_run(gain: float, steps: int = 120, bias: float = 0.6) -> np.ndarray:
-    """B along a disc robot pushed outward (u_ref = (1, 0)) whose actuator adds ``bias`` to x; the filter of
-    the exact world model (``x' = x + dt u``) without the bias, its fallback off (the constraint alone)."""
+def biased_filter(gain: float, steps: int, bias: float = 0.6):
+    """A disc robot pushed outward (u_ref = (1, 0)) whose actuator adds ``bias`` to x, for ``steps`` steps; the
+    filter of the exact world model (``x' = x + dt u``) without the bias, its fallback off (the constraint
+    alone). Returns the filter, the robot's last position ``(1, 2)`` and B along the way ``(steps,)``."""
     config = SafetyFilteredConfig(
         action_low=[-1.0, -1.0],
         action_high=[1.0, 1.0],
@@ -65,7 +66,12 @@ def biased_run(gain: float, steps: int = 120, bias: float = 0.6) -> np.ndarray:
         )
         barriers.append(float(diagnostics.barrier[0]))
         x = x + DT * (u + torch.tensor([[bias, 0.0]]))
-    return np.array(barriers)
+    return action_filter, x, np.array(barriers)
+
+
+def biased_run(gain: float, steps: int = 120, bias: float = 0.6) -> np.ndarray:
+    """B along ``biased_filter``'s run."""
+    return biased_filter(gain, steps, bias)[2]
 
 
 def test_with_an_actuator_bias_the_observer_holds_b_at_its_margin_where_the_paper_lets_it_fall():
@@ -92,25 +98,10 @@ def test_a_barrier_model_without_dt_cannot_take_the_observer():
 def test_a_chunk_keeps_the_tightening_the_observer_learned_on_its_imagined_steps():
     from idbf_lr.filters.chunks import filter_chunk
 
-    def biased_filter(gain: float):
-        """The filter of ``biased_run`` after 60 steps pushed outward with the 0.6 bias, and the robot's x."""
-        config = SafetyFilteredConfig(
-            action_low=[-1.0, -1.0],
-            action_high=[1.0, 1.0],
-            b0=0.2,
-            ood=OutOfDistributionConfig.off(),
-            disturbance_gain=gain,
-        )
-        action_filter, x = make_idbf_filter(DiscWorldModel(), config), torch.tensor([[0.0, 0.1]])
-        for _ in range(60):
-            u, _ = action_filter.filter({"observation.image": position_image(x)}, torch.tensor([[1.0, 0.0]]))
-            x = x + DT * (u + torch.tensor([[0.6, 0.0]]))
-        return action_filter, x
-
-    action_filter, x = biased_filter(0.3)
+    action_filter, x, _ = biased_filter(0.3, steps=60)
     tightening = action_filter.observed_tightening(1)
     assert tightening[0] > 1.0  # the bias's shortfall, 1/s
-    forgetful, _ = biased_filter(0.3)  # the same run; its imagined steps keep no tightening
+    forgetful, _, _ = biased_filter(0.3, steps=60)  # the same run; its imagined steps keep no tightening
     forgetful.observed_tightening = lambda n: None
     outward = torch.tensor([[[1.0, 0.0]] * 5])
     observation = {"observation.image": position_image(x)}
