@@ -183,7 +183,7 @@ def closed_loop_line(loop: dict[str, Any]) -> str:
     if judge is None:
         return f"{head}: inconclusive, the unfiltered references stay on the data in every imagination"
     part = loop[judge]
-    steps = loop.get("judged_steps") or loop["horizon_steps"]  # reports saved before it judged the whole
+    steps = loop.get("judged_steps") or loop["horizon_steps"]  # saved before judged_steps: the whole horizon
     if steps < loop["horizon_steps"]:
         where = (
             f"judged in the {judge} imagination over its first {steps} steps (beyond them its replays of the "
