@@ -43,6 +43,9 @@ MEMORY_TARGETS = {
     "single_env_over_floor_p50": ("<=", 1.3),
     "piqp_over_memory_floor_throughput_batch64": (">=", 0.85),
 }
+# The observer of B's rate timed beside the paper's filter (docs/filtering.md, "A disturbance the world model
+# does not know"), at the gain the learned-policy results use.
+OBSERVER_GAIN = 0.3
 # Issue 35: a 10-action chunk through predict_action_chunk against ten single filtered steps.
 CHUNK_TARGETS = {"chunk_over_single_steps_p50": ("<=", 1.5)}
 
@@ -76,9 +79,10 @@ def benchmark_filter(
 ) -> dict:
     """Timings of ``IDBFQPFilter`` with the checkpoint at ``policy_path`` beside its bare networks, one thread.
 
-    Returns a flat dict: per-step p50/p99 (ms) of the traced filter (no suffix), the eager one (``_eager``)
-    and the traced one without its out-of-distribution checks (``_no_ood``); the floors (``floor_*``); the
-    ratios ``single_env_over_floor_p50`` (filter p50 / floor p50; ``_p10`` the same from the 10th
+    Returns a flat dict: per-step p50/p99 (ms) of the traced filter (no suffix), the eager one (``_eager``),
+    the traced one without its out-of-distribution checks (``_no_ood``) and with the observer of B's rate
+    (``_observer``, gain ``OBSERVER_GAIN``; ``observer_over_paper_p50`` its p50 over the default's); the floors
+    (``floor_*``); the ratios ``single_env_over_floor_p50`` (filter p50 / floor p50; ``_p10`` the same from the 10th
     percentiles, less disturbed by other processes), ``single_env_overhead_ms_p50`` (median
     of the paired per-step differences), ``{piqp,closed_form}_over_floor_throughput_batch{B}`` (filter
     env-steps/s / floor env-steps/s, the median over 10 rounds of alternating blocks, ``median_ratio``); the
@@ -138,11 +142,13 @@ def benchmark_filter(
         }
 
         # Single env: traced (the default) and eager filters, the traced one without its
-        # out-of-distribution checks, and the floors, one call of each per observation in turn.
+        # out-of-distribution checks, the one with the observer of B's rate, and the floors, one call of each
+        # per observation in turn.
         filters = {
             "": first,
             "_eager": IDBFQPFilter(model, low, high, trace=False),
             "_no_ood": IDBFQPFilter(model, low, high, ood=OutOfDistributionConfig.off()),
+            "_observer": IDBFQPFilter(model, low, high, disturbance_gain=OBSERVER_GAIN),
         }
         for flt in filters.values():  # warm up (traces batch size 1)
             flt.filter(pool(slice(0, 1)), torch.zeros(1, m))
@@ -216,6 +222,9 @@ def benchmark_filter(
         )
         result["ood_checks_ms_p50"] = (
             result["single_env_step_ms_p50"] - result["single_env_step_ms_p50_no_ood"]
+        )
+        result["observer_over_paper_p50"] = (
+            result["single_env_step_ms_p50_observer"] / result["single_env_step_ms_p50"]
         )
 
         # Batched: both QP backends and the floors at each batch size, in alternating blocks; the ratios are

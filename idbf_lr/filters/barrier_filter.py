@@ -277,7 +277,7 @@ class IDBFQPFilter:
                 raise ValueError("disturbance_gain needs a barrier model with a dt (seconds between steps)")
             self.rate_observer = BarrierRateObserver(disturbance_gain, float(dt))
         # A single env in Python floats: the same numbers as NumPy for fewer than 8 action dims.
-        self.one_env_path = self.qp.action_dim < 8 and self.rate_observer is None
+        self.one_env_path = self.qp.action_dim < 8
 
     @property
     def class_k(self) -> ClassK:
@@ -524,6 +524,8 @@ class IDBFQPFilter:
             return None
         barrier = row[d]
         a, b = qp_constraint(barrier, row[d + 1], row[d + 2 : d + 2 + m], self.class_k)
+        if self.rate_observer is not None:  # the NumPy path's float64 sum, on one-element arrays
+            b = b + float(self.rate_observer.tightening(np.array([barrier]))[0])
         below = barrier < self.settings.barrier_floor
         # as ``_answers_needed``: no answer where the fallback on B is decided (or follows infeasibility)
         settled = (below or not self._relax) and (
@@ -536,6 +538,10 @@ class IDBFQPFilter:
         if below or (status == _RELAXED and not self._relax):
             status, u, residual_after = self._one_env_fallback(
                 status, barrier, r, a, b, u, residual_after, row[:d]
+            )
+        if self.rate_observer is not None:
+            self.rate_observer.record(
+                np.array([barrier]), np.array([row[d + 1]]), np.array([row[d + 2 : d + 2 + m]]), np.array([u])
             )
         if self.trusted_rows is not None:  # trusted: settled and no fallback
             trusted = not falls_back(np.array([status]))[0]

@@ -13,7 +13,7 @@ BACKENDS = ("piqp", "closed_form")
 
 def check_structure(result: dict, batch_sizes: tuple[int, ...], memory: bool) -> None:
     """The fields a reader of the JSON (and docs/BENCHMARKS.md) relies on: present, and ratios > 0."""
-    for suffix in ("", "_eager", "_no_ood"):
+    for suffix in ("", "_eager", "_no_ood", "_observer"):
         assert 0 < result[f"single_env_step_ms_p50{suffix}"] <= result[f"single_env_step_ms_p99{suffix}"]
         assert 0 <= result[f"qp_share_of_step{suffix}"] < 1
     for name in ("floor", "floor_eager") + (("floor_memory",) if memory else ()):
@@ -23,6 +23,7 @@ def check_structure(result: dict, batch_sizes: tuple[int, ...], memory: bool) ->
         "single_env_over_floor_p10",
         "single_env_eager_over_floor_p50",
         "eager_over_traced_p50",
+        "observer_over_paper_p50",
     ]
     ratios += ["single_env_over_memory_floor_p50", "memory_floor_over_floor_p50"] if memory else []
     for name in ratios:

@@ -152,6 +152,35 @@ def test_the_one_env_path_equals_the_numpy_path_over_a_rollout(
     assert (int(FilterStatus.OOD_OBSERVATION) in statuses) == (ood.image_range is not None)
 
 
+def test_with_the_observer_of_bs_rate_the_one_env_path_still_equals_the_numpy_path():
+    torch.manual_seed(0)
+    config = tiny_idbf_config(conv_channels=(4, 8), encoder_prior="dynamics", proprio_state_indices=(1,))
+    model = IDBFPolicy(config).eval()
+    ood = replace(NO_FLOOR, on_infeasible="relax")
+    filters = [
+        IDBFQPFilter(model, [-1, -1], [1, 1], b0=0.4, ood=ood, disturbance_gain=gain)
+        for gain in (1.0, 1.0, 0.0)
+    ]
+    assert filters[0].one_env_path  # the observer keeps a single env on the Python path
+    filters[1].one_env_path = False
+    one_env_steps, acted = 0, False
+    for step, (image, state, u_ref) in enumerate(observations(16, seed=1)):
+        if step == 10:
+            for f in filters:
+                f.reset()
+        batch = {"observation.image": image, "observation.state": state}
+        (u_one, d_one), (u_numpy, d_numpy), (u_paper, _) = (f.filter(batch, u_ref) for f in filters)
+        one_env_steps += isinstance(d_one, OneEnvDiagnostics)
+        assert torch.equal(u_one, u_numpy), step
+        acted |= isinstance(d_one, OneEnvDiagnostics) and not torch.equal(u_one, u_paper)
+        for name in ("status", "barrier", "residual_before", "residual_after", "slack"):
+            torch.testing.assert_close(
+                getattr(d_one, name), getattr(d_numpy, name), rtol=0.0, atol=0.0, equal_nan=True, msg=name
+            )
+        np.testing.assert_array_equal(filters[0].rate_observer.average, filters[1].rate_observer.average)
+    assert one_env_steps >= 10 and acted  # the observer changed an action, on the Python path
+
+
 def test_one_env_diagnostics_read_like_filter_diagnostics():
     torch.manual_seed(0)
     model = IDBFPolicy(tiny_idbf_config(conv_channels=(4, 8))).eval()
