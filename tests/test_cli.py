@@ -364,6 +364,14 @@ def test_the_report_text_says_what_the_closed_loop_found():
         "leave the data (unfiltered 100.0 %), the replays of the data's own actions 21.9 %; worst reference "
         "corner_1 10.9 %; verdict pass"
     ) in text
+    horizons = [(20, 0.036, 0.125), (40, 0.163, 0.188), (60, 0.846, 0.359), (80, 0.917, 0.391)]
+    rows = [{"steps": h, "exit_rate_filtered": f, "replay_exit_rate": r} for h, f, r in horizons]
+    staged = {**loop, "decoded": {**part, "by_horizon": rows}}
+    text = TrustReport("idbf", "ckpt", "local/x at x", [], {"barrier": {"imagined_loop": staged}}).text()
+    assert (
+        "corner_1 10.9 %; within 1, 2, ... look-aheads, filtered / replays leaving (%): 4 / 12, 16 / 19, 85 / 36, "
+        "92 / 39; verdict pass"
+    ) in text
     short = {
         **loop,
         "judged_by": "latent",

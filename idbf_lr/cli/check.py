@@ -40,6 +40,7 @@ def run_check(
     closed_loop_starts: int | None = None,
     against: str | None = None,
     fallback: str | None = None,
+    b0: float | None = None,
 ) -> bool:
     """Print the trust report (and save it); returns whether it passed. Exits 1 on a failed report unless
     ``allow_failed``, and when asked to calibrate but no margin could be. ``calibrate``: an idbf's b0 and floor
@@ -49,7 +50,8 @@ def run_check(
     check), with the ``FallbackConfig`` mode ``fallback`` (``None``: the checkpoint's stop; ``"data"`` with
     ``calibrate``: the bank the calibration builds). ``against``: a second idbf trained on the same data with
     another seed, compared on the same held-out frames and by its own report run with the same options (three
-    advisory checks)."""
+    advisory checks). ``b0``: the margin of the filter the report runs (``demonstrations_unchanged``, the
+    closed loop) and of ``data_below_margin``; ``None``: the checkpoint's."""
     if closed_loop_starts is not None and closed_loop_starts < 1:
         raise UsageError(f"--closed-loop-starts must be at least 1, got {closed_loop_starts}")
     if calibrate and output_dir is None:
@@ -64,12 +66,17 @@ def run_check(
 
     repo_id = repo_id or dataset_repo_id(root)
     loop_config = None if closed_loop_starts is None else ImaginedLoopConfig(starts=closed_loop_starts)
+    if calibrate and b0 is not None:
+        raise UsageError("--b0 and --calibrate both set the margin: pass one")
     filter_config = None
-    if fallback is not None:
+    if fallback is not None or b0 is not None:
         from idbf_lr.filters.configuration_safety_filtered import SafetyFilteredConfig
         from idbf_lr.filters.outcome import FallbackConfig
 
-        filter_config = SafetyFilteredConfig(fallback=FallbackConfig(mode=fallback))
+        filter_config = SafetyFilteredConfig(
+            fallback=FallbackConfig() if fallback is None else FallbackConfig(mode=fallback),
+            b0=None if b0 is None else float(b0),
+        )
 
     with contextlib.redirect_stdout(sys.stderr):
         report = trust_report(
@@ -188,6 +195,7 @@ def _cmd_check(args: argparse.Namespace) -> None:
         args.closed_loop_starts if args.closed_loop else None,
         args.against,
         args.fallback,
+        args.b0,
     )
 
 
@@ -243,6 +251,14 @@ def add_check(sub, envs: list[str]) -> None:
         help="with --closed-loop: held-out starts of the imagined trajectories",
     )
     add_fallback_flag(check)
+    check.add_argument(
+        "--b0",
+        type=float,
+        default=None,
+        help="an idbf: the margin of the filter the report runs (demonstrations_unchanged, --closed-loop) and "
+        "of data_below_margin, to weigh a margin before wrapping with it (default: the checkpoint's; not with "
+        "--calibrate)",
+    )
     check.add_argument(
         "--against",
         help="an idbf: a second barrier trained on the same data with another seed; the report adds how far "

@@ -193,11 +193,19 @@ def closed_loop_line(loop: dict[str, Any]) -> str:
     else:
         where = f"judged in the {judge} imagination"
     replays = loop.get("replay_exit_rate", part["replay_exit_rate"])
+    by_horizon = ""
+    if len(part.get("by_horizon", ())) > 1:  # when they leave: the filter's exits come early, drift's late
+        rows = ", ".join(
+            f"{100 * row['exit_rate_filtered']:.0f} / {100 * row['replay_exit_rate']:.0f}"
+            for row in part["by_horizon"]
+        )
+        by_horizon = f"; within 1, 2, ... look-aheads, filtered / replays leaving (%): {rows}"
     return (
         f"{head}, {where}: filtered {100 * loop.get('exit_rate_filtered', part['exit_rate_filtered']):.1f} % "
         f"leave the data (unfiltered {100 * loop.get('exit_rate_unfiltered', part['exit_rate_unfiltered']):.1f}"
         f" %), the replays of the data's own actions {100 * replays:.1f} %; worst reference "
-        f"{part['worst_reference']} {100 * part['worst_exit_rate_filtered']:.1f} %; verdict {loop['verdict']}"
+        f"{part['worst_reference']} {100 * part['worst_exit_rate_filtered']:.1f} %{by_horizon}; verdict "
+        f"{loop['verdict']}"
     )
 
 
@@ -745,7 +753,8 @@ def trust_report(
     the calibrated margin when ``calibrate`` set one), in the world model's imagination (``loop_config``, an
     ``ImaginedLoopConfig``; ``None``: its defaults) and check how many imagined trajectories it lets leave;
     ``filter_config``: a ``SafetyFilteredConfig`` for that filter (a wider action box, another fallback; its
-    ``None`` fields are the checkpoint's, b0 and the floor the calibrated ones when there are)."""
+    ``None`` fields are the checkpoint's, b0 and the floor the calibrated ones when there are; without a
+    calibration its b0 is also the margin of ``data_below_margin``)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     from idbf_lr.eval.barrier import load_episodes
@@ -805,13 +814,11 @@ def trust_report(
                     figures["margin_error"] = str(error)
                 else:
                     figures["margin"] = margin.to_dict()
-                    barrier["b0"] = margin.b0
-                    barrier["data_below_margin"] = float((barrier["b_data_values"] < margin.b0).mean())
-                    barrier["barrier_by_distance"] = barrier_by_distance(
-                        barrier["b_along_values"], barrier["distance_along_values"], margin.b0
-                    )
+                    at_margin(barrier, margin.b0)
                 bank = demonstration_bank(policy, episodes, barrier)
                 figures["demonstration_bank"] = {"points": bank.size, "episodes": len(episodes)}
+            elif filter_config is not None and filter_config.b0 is not None:  # the margin asked for
+                at_margin(barrier, float(filter_config.b0))
             if bank is not None and filter_config is not None and filter_config.fallback.mode == "data":
                 policy.set_demonstration_bank(bank)  # the filter falls back on the bank it will ship with
             barrier["demonstrations_unchanged"] = demonstrations_unchanged(
@@ -832,6 +839,15 @@ def trust_report(
             figures["barrier"] = {k: v for k, v in barrier.items() if not k.endswith("_values")}
             checks += barrier_checks(barrier)
     return TrustReport(policy_type, str(checkpoint), f"{repo_id} at {root}", checks, figures, bank)
+
+
+def at_margin(barrier: dict[str, Any], b0: float) -> None:
+    """Re-read ``barrier_figures``' figures that depend on the margin at ``b0`` (in place)."""
+    barrier["b0"] = b0
+    barrier["data_below_margin"] = float((barrier["b_data_values"] < b0).mean())
+    barrier["barrier_by_distance"] = barrier_by_distance(
+        barrier["b_along_values"], barrier["distance_along_values"], b0
+    )
 
 
 def demonstration_bank(policy, episodes: list, barrier: dict[str, Any]):

@@ -181,6 +181,33 @@ def test_check_exits_1_on_a_failed_report_and_wrap_then_refuses_unless_forced(
     assert (tmp_path / "forced" / "config.json").is_file()
 
 
+def test_check_b0_weighs_another_margin_and_refuses_to_set_it_twice(nav_test_set, tmp_path, capsys):
+    repo_id, root = nav_test_set
+    args = [
+        "check",
+        "--policy.path",
+        str(REPO / "policies/nav/idbf"),
+        "--root",
+        str(root),
+        "--repo-id",
+        repo_id,
+    ]
+    args += ["--holdout-fraction", "1.0", "--off-data-starts", str(STARTS), "--allow-failed-check"]
+    figures = {}
+    for b0 in ("0.0", "0.15"):
+        main([*args, "--b0", b0, "--json", str(tmp_path / f"{b0}.json")])
+        checks = json.loads((tmp_path / f"{b0}.json").read_text())["checks"]
+        figures[b0] = {check["name"]: check["value"] for check in checks}
+    # A larger margin leaves fewer demonstrated actions as they are, and more data below it.
+    assert figures["0.0"]["demonstrations_unchanged"] > figures["0.15"]["demonstrations_unchanged"]
+    assert figures["0.0"]["data_below_margin"] < figures["0.15"]["data_below_margin"]
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as twice:
+        main([*args, "--b0", "0.1", "--calibrate", "--output-dir", str(tmp_path / "copy")])
+    assert twice.value.code == 2
+    assert "--b0 and --calibrate both set the margin" in capsys.readouterr().err
+
+
 def test_the_saved_report_is_json_with_every_check_and_its_threshold(nav_test_set, tmp_path):
     repo_id, root = nav_test_set
     report = trust_report(
