@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import shutil
 import sys
@@ -93,7 +94,9 @@ def run_check(
         if against is not None:
             from idbf_lr.eval.seed_agreement import compare_with_seed
 
-            second_report = trust_report(  # the second seed as it stands: its own b0, bank and fallback
+            # The second seed as it stands: its own b0 (a B of another scale) and bank; the same fallback.
+            second_config = None if filter_config is None else dataclasses.replace(filter_config, b0=None)
+            second_report = trust_report(
                 against,
                 root,
                 repo_id,
@@ -101,7 +104,7 @@ def run_check(
                 off_data_starts=off_data_starts,
                 closed_loop=loop_config is not None,
                 loop_config=loop_config,
-                filter_config=filter_config,
+                filter_config=second_config,
             )
             compare_with_seed(
                 report,
