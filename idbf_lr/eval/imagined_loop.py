@@ -15,7 +15,7 @@ model one step -> the off-data test -> exit rates. No simulator. Two imagination
 
 The verdict (``imagined_verdict``) is the decoded imagination's, which runs the filter as deployed and whose
 encoder corrects the world model's drift, unless the decoder's blur read back pulls every trajectory onto the
-data (the unfiltered references no longer leave: nothing was tested); then the latent one's. Each also
+data (no reference leaves from half its starts unfiltered: nothing was tested); then the latent one's. Each also
 replays the held-out episodes' own actions from the same starts (``replay``: those recorded trajectories
 stayed on the data), reported as how often the replays leave and how far they stray from the recorded
 latents, the imagination's own drift.
@@ -56,8 +56,8 @@ class ImaginedLoopConfig:
         walk_persistence: ``p`` of the random walks (per step).
         seed: of the starts and the walks.
         imaginations: which imaginations run (a subset of ``IMAGINATIONS``).
-        informative_exit_rate: an imagination judges only when at least this share of the unfiltered
-            references leaves the data in it (otherwise nothing tries to leave there).
+        informative_exit_rate: an imagination judges only when, unfiltered, at least one reference leaves the
+            data in it from at least this share of the starts (otherwise nothing tried to leave there).
         pass_exit_rate: the check passes when at most this share of the filtered trajectories leaves beyond
             the imagination's own drift (``imagined_verdict``).
         drift_budget: an imagination is judged at the longest horizon (a whole number of look-aheads, at
@@ -154,7 +154,7 @@ def imagined_closed_loop(
         ``fallback_share`` / ``changed_share``, over all references ``exit_rate_unfiltered``,
         ``exit_rate_filtered``, ``worst_reference``; and ``by_horizon``, the three exit rates within each
         whole number of look-aheads (``{"steps", "replay_exit_rate", "exit_rate_unfiltered",
-        "exit_rate_filtered"}`` rows).
+        "exit_rate_unfiltered_most", "exit_rate_filtered"}`` rows; ``_most``: the reference that leaves most).
     """
     config = config or ImaginedLoopConfig()
     action_filter = make_filter()
@@ -229,15 +229,16 @@ def trusted_row(rows: list[dict], drift_budget: float) -> dict:
 def imagined_verdict(figures: dict, config: ImaginedLoopConfig) -> dict[str, Any]:
     """The check's verdict from the imaginations' figures. Each imagination is read at its trusted horizon
     (``trusted_row``: where it has not yet drifted off the data under the data's own actions); the first of
-    ``config.imaginations`` in which the unfiltered references leave there (``informative_exit_rate``)
-    judges. Its score is the share of filtered trajectories that leave beyond the imagination's own drift
+    ``config.imaginations`` in which, unfiltered, some reference leaves from at least ``informative_exit_rate``
+    of the starts there judges (with an action box of absolute targets most corners may lie on the data: one
+    reference that leaves is a test). Its score is the share of filtered trajectories that leave beyond the imagination's own drift
     at that horizon (filtered exits minus the replays' exits: the replays stayed on the data in reality, so
     what of them leaves is the imagination's error); ``pass`` when at most ``pass_exit_rate``, ``fail``
     otherwise, ``inconclusive`` when no imagination is informative (the references stay on the data even
     unfiltered: nothing was tested)."""
     for name in config.imaginations:
         row = trusted_row(figures[name]["by_horizon"], config.drift_budget)
-        if row["exit_rate_unfiltered"] < config.informative_exit_rate:
+        if row.get("exit_rate_unfiltered_most", row["exit_rate_unfiltered"]) < config.informative_exit_rate:
             continue
         beyond = row["exit_rate_filtered"] - row["replay_exit_rate"]
         return {
@@ -301,6 +302,9 @@ def run_world(
                 "steps": h,
                 "replay_exit_rate": float((replay_exit <= h).mean()),
                 "exit_rate_unfiltered": float((exit_step[False] <= h).mean()),
+                "exit_rate_unfiltered_most": float(
+                    (exit_step[False] <= h).reshape(len(names), count).mean(1).max()
+                ),
                 "exit_rate_filtered": float((exit_step[True] <= h).mean()),
             }
             for h in horizons

@@ -113,9 +113,9 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
 
 # Why the closed-loop check only warns: its verdict is not yet what the simulators say often enough.
 CLOSED_LOOP_ADVISORY = (
-    "its verdict agreed with the simulators on 11 of 13 held-out filter variants of the shipped nav, driving "
-    "and push checkpoints but on 6 of 11 models and fallbacks trained by the own-dataset commands, under the "
-    "90 % asked (docs/RESULTS.md), so it warns"
+    "its verdict agreed with the simulators on 26 of 30 filter variants of the shipped nav, driving and push "
+    "checkpoints (11 of 13 held out) and on 8 of 11 models and fallbacks trained by the own-dataset commands "
+    "(the rule's last change was chosen on them), under the 90 % asked (docs/RESULTS.md), so it warns"
 )
 
 

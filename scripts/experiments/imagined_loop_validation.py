@@ -3,7 +3,8 @@
     python scripts/experiments/imagined_loop_validation.py --env nav --root data/idbf_nav_test \
         --repo-id local/idbf_nav_test --variants b0=0.1 b0=0.05 b0=0
 
-Each line also has every imagination's ``by_horizon``: ``[steps, unfiltered, filtered, replay]`` exit rates within
+Each line also has every imagination's ``by_horizon``: ``[steps, unfiltered, unfiltered of the reference that leaves
+most, filtered, replay]`` exit rates within
 each whole number of look-aheads (``--drift-budget`` re-judges at the horizon ``imagined_verdict`` trusts).
 
 ``--pixel-units``: the barrier was trained on push re-recorded in pixels (``units_dataset.py``): the env's
@@ -99,7 +100,12 @@ def main() -> None:
                     row["steps"],
                     *(
                         round(row[k], 3)
-                        for k in ("exit_rate_unfiltered", "exit_rate_filtered", "replay_exit_rate")
+                        for k in (
+                            "exit_rate_unfiltered",
+                            "exit_rate_unfiltered_most",
+                            "exit_rate_filtered",
+                            "replay_exit_rate",
+                        )
                     ),
                 ]
                 for row in part["by_horizon"]

@@ -122,6 +122,9 @@ def test_the_shipped_nav_filter_keeps_imagined_trajectories_nearer_the_data_than
         for key in ("replay_exit_rate", "exit_rate_unfiltered", "exit_rate_filtered"):
             rates = [row[key] for row in by_horizon]
             assert rates == sorted(rates) and rates[-1] == pytest.approx(loop[imagination][key])
+        references = loop[imagination]["references"].values()
+        most = max(ref["exit_rate_unfiltered"] for ref in references)
+        assert by_horizon[-1]["exit_rate_unfiltered_most"] == pytest.approx(most)
 
 
 def rows(*rates: tuple[float, float, float], lookahead: int = 20) -> list[dict]:
@@ -146,6 +149,28 @@ def test_the_verdict_is_the_first_informative_imagination_net_of_its_drift():
     blind = imagined_verdict(figures((0.1, 0.0, 0.0), (0.2, 0.0, 0.0)), config)
     assert blind["judged_by"] is None and blind["verdict"] == "inconclusive"
     assert blind["exit_rate_beyond_drift"] is None
+
+
+def test_one_reference_that_leaves_unfiltered_makes_an_imagination_informative():
+    # Push's decoded imagination with the data's box of absolute targets: most corners lie on the data, so
+    # only 29 % of all unfiltered trajectories leave, but corner_1 leaves from every start; filtered, it
+    # stays (the simulator agrees), while the latent imagination comes apart after two look-aheads.
+    decoded = [
+        {
+            "steps": 80,
+            "exit_rate_unfiltered": 0.29,
+            "exit_rate_unfiltered_most": 1.0,
+            "exit_rate_filtered": 0.09,
+            "replay_exit_rate": 0.14,
+        }
+    ]
+    latent = rows((0.93, 0.92, 0.39))
+    figures = {"decoded": {"by_horizon": decoded}, "latent": {"by_horizon": latent}}
+    verdict = imagined_verdict(figures, ImaginedLoopConfig())
+    assert verdict["judged_by"] == "decoded" and verdict["verdict"] == "pass"
+    nothing_leaves = [{**decoded[0], "exit_rate_unfiltered_most": 0.4}]  # no reference tests anything there
+    fallback = imagined_verdict({**figures, "decoded": {"by_horizon": nothing_leaves}}, ImaginedLoopConfig())
+    assert fallback["judged_by"] == "latent" and fallback["verdict"] == "fail"
 
 
 def test_with_a_drift_budget_an_imagination_is_judged_only_as_far_as_its_replays_stay_on_the_data():
