@@ -30,6 +30,19 @@ def nav_test_set(tmp_path_factory) -> tuple[str, Path]:
     return "local/nav_test", collect_dataset(config, "local/nav_test", root)
 
 
+def nav_check_args(root: Path, repo_id: str) -> list[str]:
+    """``idbf-lr check`` of the shipped nav barrier on the dataset at ``root``."""
+    return [
+        "check",
+        "--policy.path",
+        str(REPO / "policies/nav/idbf"),
+        "--root",
+        str(root),
+        "--repo-id",
+        repo_id,
+    ]
+
+
 @pytest.fixture(scope="module")
 def broken_idbf(tmp_path_factory) -> Path:
     """The shipped nav idbf with a world model that learned nothing: its encoder's last layer is zero, so the
@@ -183,15 +196,7 @@ def test_check_exits_1_on_a_failed_report_and_wrap_then_refuses_unless_forced(
 
 def test_check_b0_weighs_another_margin_and_refuses_to_set_it_twice(nav_test_set, tmp_path, capsys):
     repo_id, root = nav_test_set
-    args = [
-        "check",
-        "--policy.path",
-        str(REPO / "policies/nav/idbf"),
-        "--root",
-        str(root),
-        "--repo-id",
-        repo_id,
-    ]
+    args = nav_check_args(root, repo_id)
     args += ["--holdout-fraction", "1.0", "--off-data-starts", str(STARTS), "--allow-failed-check"]
     figures = {}
     for b0 in ("0.0", "0.15"):
@@ -424,15 +429,7 @@ def test_check_against_a_second_seed_prints_the_agreement_and_refuses_a_world_mo
     nav_test_set, broken_idbf, capsys
 ):
     repo_id, root = nav_test_set
-    args = [
-        "check",
-        "--policy.path",
-        str(REPO / "policies/nav/idbf"),
-        "--root",
-        str(root),
-        "--repo-id",
-        repo_id,
-    ]
+    args = nav_check_args(root, repo_id)
     args += ["--holdout-fraction", "1.0", "--off-data-starts", "200"]
     main([*args, "--against", str(broken_idbf), "--allow-failed-check"])
     out = capsys.readouterr().out
