@@ -238,7 +238,7 @@ def imagined_verdict(figures: dict, config: ImaginedLoopConfig) -> dict[str, Any
     unfiltered: nothing was tested)."""
     for name in config.imaginations:
         row = trusted_row(figures[name]["by_horizon"], config.drift_budget)
-        if row.get("exit_rate_unfiltered_most", row["exit_rate_unfiltered"]) < config.informative_exit_rate:
+        if row["exit_rate_unfiltered_most"] < config.informative_exit_rate:
             continue
         beyond = row["exit_rate_filtered"] - row["replay_exit_rate"]
         return {

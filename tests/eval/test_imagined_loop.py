@@ -128,9 +128,13 @@ def test_the_shipped_nav_filter_keeps_imagined_trajectories_nearer_the_data_than
 
 
 def rows(*rates: tuple[float, float, float], lookahead: int = 20) -> list[dict]:
-    """``by_horizon`` rows from each look-ahead's (unfiltered exits, filtered exits, replay exits)."""
+    """``by_horizon`` rows from each look-ahead's (unfiltered exits, filtered exits, replay exits), every
+    reference leaving as often unfiltered."""
     keys = ("exit_rate_unfiltered", "exit_rate_filtered", "replay_exit_rate")
-    return [{"steps": lookahead * (j + 1), **dict(zip(keys, r, strict=True))} for j, r in enumerate(rates)]
+    return [
+        {"steps": lookahead * (j + 1), "exit_rate_unfiltered_most": r[0], **dict(zip(keys, r, strict=True))}
+        for j, r in enumerate(rates)
+    ]
 
 
 def test_the_verdict_is_the_first_informative_imagination_net_of_its_drift():
