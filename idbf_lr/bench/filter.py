@@ -14,7 +14,8 @@ call alternates with the others (one floor call, one call of each filter, next o
 machine that gets busier slows all of them alike and the ratios stay readable; absolute times are not.
 
 The bench also counts which step of the QP answered each env (``QPSolver``: none needed, the half-space
-projection in closed form, PIQP, the box closed form, not needed because the env falls back) and times a
+projection in closed form, PIQP, the box closed form, not needed because the env falls back, the box faces
+held in closed form) and times a
 batch of imagined rollouts as the trust report's closed-loop check runs them (``LatentWorld``: the filter on
 the world model's latents, ``IDBFQPFilter.filter_latents``, each step's latent predicted under the applied
 action) against the same rollouts unfiltered.

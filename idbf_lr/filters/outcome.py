@@ -65,6 +65,7 @@ class QPSolver(IntEnum):
     PIQP = 2  # PIQP's interior-point solve
     BOX_CLOSED_FORM = 3  # project_halfspace_box: the closed-form backend, or the answer after PIQP failed
     NOT_NEEDED = 4  # not projected: the env falls back (its fallback was decided before the answer)
+    BOX_FACES = 5  # held on the box faces the half-space projection crossed, the rest projected: exact (KKT)
 
 
 FALLBACK_STATUSES = (

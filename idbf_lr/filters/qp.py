@@ -25,11 +25,14 @@ Two solvers give the same answer (checked in tests/filters to 1e-6 on random ins
 - ``BarrierQP``: PIQP ``DenseSolver`` problems set up once and ``update``-d every step. For a batch it
   loops over the envs with one solver for the hard problem and one for the slack problem: PIQP's
   interior-point method has no warm start and the Hessian is constant, so a solver per env would only
-  cost memory (``bench.benchmark_qp`` times both). Two exact answers come first, vectorised over the
-  batch, and PIQP solves only the envs neither settles (``QPSolver`` says which answered each env):
+  cost memory (``bench.benchmark_qp`` times both). Three exact answers come first, vectorised over the
+  batch, and PIQP solves only the envs none settles (``QPSolver`` says which answered each env):
   an env whose ``clip(u_ref)`` already satisfies the constraint keeps it (KKT with a zero multiplier);
   a feasible env whose half-space projection ``u_ref + max(0, b - a^T u_ref) a / ||a||^2`` lies inside
-  the box gets it (the optimum without the box is feasible for it, so KKT with zero box multipliers).
+  the box gets it (the optimum without the box is feasible for it, so KKT with zero box multipliers);
+  else the coordinates that projection pushed out of the box are held on the faces they crossed and the
+  others projected onto ``a^T u = b`` (``BarrierQP._on_faces``), kept where the result meets the constraint
+  with equality (then ``u = clip(u_ref + lam a)`` with ``lam >= 0``: KKT again).
 - ``project_halfspace_box``: the exact, vectorised closed form. With multiplier ``lam >= 0`` the optimum
   is ``u(lam) = clip(u_ref + lam a, low, high)``; ``a^T u(lam)`` is piecewise linear and nondecreasing
   in ``lam``, so the root of ``a^T u(lam) + lam / rho = b`` is found exactly between sorted breakpoints.
@@ -65,7 +68,10 @@ _CLAMPED = int(FilterStatus.CLAMPED)
 _SOLVER_FAILED = int(FilterStatus.SOLVER_FAILED)
 _NO_SOLVE, _HALF_SPACE = int(QPSolver.NONE), int(QPSolver.HALF_SPACE)
 _PIQP, _BOX_CLOSED_FORM = int(QPSolver.PIQP), int(QPSolver.BOX_CLOSED_FORM)
-_NOT_NEEDED = int(QPSolver.NOT_NEEDED)
+_NOT_NEEDED, _BOX_FACES = int(QPSolver.NOT_NEEDED), int(QPSolver.BOX_FACES)
+# How far a^T u may miss b (normalised units, relative to max(1, |b|)) for the box-faces step to call its
+# answer exact: float64 rounding of a few terms, far below PIQP's tolerances.
+FACE_TOLERANCE = 1e-12
 
 
 @dataclass(frozen=True)
@@ -485,12 +491,13 @@ class BarrierQP:
             u[active[inside]] = half_space[inside]
             solver[active[inside]] = _HALF_SPACE
             rest = ~inside
-            active, a_active, b_active, r, squared_norm = (
+            active, a_active, b_active, r, squared_norm, half_space = (
                 active[rest],
                 a_active[rest],
                 b_active[rest],
                 r[rest],
                 squared_norm[rest],
+                half_space[rest],
             )
         # The others, normalised: ||a|| = 1 makes tolerances and rho action units.
         norm = np.sqrt(squared_norm)
@@ -505,14 +512,50 @@ class BarrierQP:
                 solver[active[unrelaxed]] = _NOT_NEEDED
                 keep = ~unrelaxed
                 active, r, a_n, b_n, feasible = active[keep], r[keep], a_n[keep], b_n[keep], feasible[keep]
+                half_space = half_space[keep]
                 if not active.size:
                     return 0
+        # A feasible row's optimum with the box faces the half-space projection crossed held, where exact.
+        faces, on_faces = self._on_faces(r, a_n, b_n, half_space, feasible)
+        if on_faces.any():
+            u[active[on_faces]] = faces[on_faces]
+            solver[active[on_faces]] = _BOX_FACES
+            if on_faces.all():
+                return 0
+            rest = ~on_faces
+            active, r, a_n, b_n, feasible = active[rest], r[rest], a_n[rest], b_n[rest], feasible[rest]
         rho = np.where(feasible, np.inf, self.config.slack_penalty)
         if self.config.backend == "closed_form":
             u[active] = self._closed_form(r, a_n, b_n, rho)
             solver[active] = _BOX_CLOSED_FORM
             return 0
         return self._piqp_rows(active, r, a_n, b_n, feasible, rho, u, status, solver)
+
+    def _on_faces(
+        self, r: np.ndarray, a_n: np.ndarray, b_n: np.ndarray, half_space: np.ndarray, feasible: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The exact answer where one more closed-form step settles a row whose half-space projection left the
+        box: ``(u (k, m), settled (k,))`` for normalised rows ``a_n``, ``b_n``, ``u_ref = r`` and their half-space
+        projections ``half_space`` (each ``(k, m)``/``(k,)``).
+
+        The coordinates the half-space projection pushed out of the box are held on the faces they crossed
+        and the others projected onto ``a^T u = b``: ``lam = (b - sum_held a_i face_i - sum_free a_i r_i) /
+        sum_free a_i^2``. Where ``lam >= 0`` and ``u = clip(r + lam a)`` meets ``a^T u = b`` (to
+        ``FACE_TOLERANCE``), ``u`` satisfies the KKT conditions (stationarity with the box's multipliers,
+        ``lam >= 0``, the constraint active), so it is the optimum; elsewhere the held set was wrong and the
+        backend answers."""
+        low, high = self.low, self.high
+        held = (half_space < low) | (half_space > high)
+        face = np.minimum(np.maximum(half_space, low), high)
+        free_a = np.where(held, 0.0, a_n)
+        free_norm = (free_a * free_a).sum(axis=1)
+        fixed = np.where(held, a_n * face, a_n * r).sum(axis=1)
+        usable = feasible & (free_norm > _TINY_NORM**2)
+        lam = (b_n - fixed) / np.where(usable, free_norm, 1.0)
+        u = np.minimum(np.maximum(r + lam[:, None] * a_n, low), high)
+        error = (a_n * u).sum(axis=1) - b_n
+        settled = usable & (lam >= 0.0) & (np.abs(error) <= FACE_TOLERANCE * np.maximum(1.0, np.abs(b_n)))
+        return u, settled
 
     def _piqp_rows(
         self,
@@ -630,6 +673,10 @@ class BarrierQP:
         feasible = best_box >= b_n
         if not feasible and not relax:  # infeasible, and the caller falls back: no relaxed answer
             return clipped, _RELAXED, _NOT_NEEDED, 0
+        if feasible:
+            faces = self._on_faces_one(r, a_n, b_n, half_space)
+            if faces is not None:
+                return faces, _PROJECTED, _BOX_FACES, 0
         if self.config.backend == "closed_form":
             return (
                 self._closed_one(r, a_n, b_n, feasible),
@@ -645,6 +692,28 @@ class BarrierQP:
                 _SOLVER_FAILED if feasible else _RELAXED
             )  # infeasible: the closed form is the relaxed answer
         return [min(max(v, lo), hi) for v, lo, hi in zip(x, low, high, strict=True)], status, solver, 1
+
+    def _on_faces_one(
+        self, r: list[float], a_n: list[float], b_n: float, half_space: list[float]
+    ) -> list[float] | None:
+        """``_on_faces`` for one feasible row in Python floats, the same float64 steps in the same order:
+        the answer, or ``None`` where the step does not settle the row."""
+        low, high = self._low_list, self._high_list
+        held = [v < lo or v > hi for v, lo, hi in zip(half_space, low, high, strict=True)]
+        face = [min(max(v, lo), hi) for v, lo, hi in zip(half_space, low, high, strict=True)]
+        free_a = [0.0 if h else ai for h, ai in zip(held, a_n, strict=True)]
+        free_norm = ordered_dot(free_a, free_a)
+        fixed = 0.0
+        for h, ai, fi, ri in zip(held, a_n, face, r, strict=True):
+            fixed += ai * fi if h else ai * ri
+        if not free_norm > _TINY_NORM**2:
+            return None
+        lam = (b_n - fixed) / free_norm
+        u = [min(max(ri + lam * ai, lo), hi) for ri, ai, lo, hi in zip(r, a_n, low, high, strict=True)]
+        error = ordered_dot(a_n, u) - b_n
+        if lam >= 0.0 and abs(error) <= FACE_TOLERANCE * max(1.0, abs(b_n)):
+            return u
+        return None
 
     def _closed_one(self, r: list[float], a_n: list[float], b_n: float, feasible: bool) -> list[float]:
         """The closed-form answer of one normalised row, as floats."""

@@ -195,9 +195,10 @@ def test_an_env_that_falls_back_on_b_is_not_projected(monkeypatch):
     real_solve = PiqpProblem.solve
     monkeypatch.setattr(PiqpProblem, "solve", lambda self, *args: solves.append(1) or real_solve(self, *args))
     # b0 = 1.5: x = (0.6, 0) needs u1 <= -0.72 (in closed form), x = (0.1, 0) cannot be kept (infeasible),
-    # x = (1.2, 0) is outside the disc (B < 0 = the floor), x = (0.6, 0.6) needs the box (PIQP)
+    # x = (1.2, 0) is outside the disc (B < 0 = the floor), x = (0.6, 0.6) needs the box and more than the
+    # faces its half-space projection crossed (PIQP)
     image = {"observation.image": position_image([[0.6, 0.0], [0.1, 0.0], [1.2, 0.0], [0.6, 0.6]])}
-    u_ref = torch.tensor([[0.5, 0.3], [0.2, 0.2], [0.4, -0.1], [0.9, -0.95]])
+    u_ref = torch.tensor([[0.5, 0.3], [0.2, 0.2], [0.4, -0.1], [2.0, 6.0]])
     u, diagnostics = disc_filter(alpha=1.0, b0=1.5).filter(image, u_ref)
     assert diagnostics.status.tolist() == [
         FilterStatus.PROJECTED,

@@ -100,11 +100,17 @@ def test_piqp_and_closed_form_match_active_set_enumeration_on_1000_random_instan
         assert_kkt(closed.u[0], closed.multiplier[0], r, a, b, low, high)
         answered[res.solver[0]] += 1
         assert res.n_solves == int(res.solver[0] == QPSolver.PIQP)
-    # both exact steps and PIQP really answered (184 / 304 / 512 of the 1000 at seed 0)
+        if res.solver[0] in (QPSolver.HALF_SPACE, QPSolver.BOX_FACES):  # exact, not to PIQP's tolerance
+            scale = float(np.abs(np.concatenate([low, high])).max())
+            np.testing.assert_allclose(
+                res.u[0], enumerate_in_box_units(r, a, b, low, high), atol=1e-12 * scale, rtol=0
+            )
+    # the three exact steps and PIQP really answered (184 / 335 / 422 / 59 of the 1000 at seed 0)
     assert (
         answered[QPSolver.NONE] > 100
         and answered[QPSolver.HALF_SPACE] > 200
-        and answered[QPSolver.PIQP] > 400
+        and answered[QPSolver.BOX_FACES] > 250
+        and answered[QPSolver.PIQP] > 20
     )
 
 
@@ -160,11 +166,11 @@ def adversarial_instances(
     return out
 
 
-def test_the_half_space_closed_form_is_piqps_and_the_active_set_answer_on_adversarial_problems():
-    """Where ``BarrierQP`` answers in closed form (the half-space projection inside the box) its answer is
-    the exact optimum, PIQP's to its tolerance and the active-set enumeration's to rounding, on random and
-    adversarial instances; the others go to PIQP, which gives the enumeration's answer; the batch and one env
-    at a time agree bit for bit. The reference is computed in units of the box; PIQP's answers hold to 1e-6
+def test_the_closed_form_steps_are_piqps_and_the_active_set_answer_on_adversarial_problems():
+    """Where ``BarrierQP`` answers in closed form (the half-space projection inside the box; the box faces it
+    crossed held and the rest projected) its answer is the exact optimum, PIQP's to its tolerance and the
+    active-set enumeration's to rounding, on random and adversarial instances; the others go to PIQP, which
+    gives the enumeration's answer; the batch and one env at a time agree bit for bit. The reference is computed in units of the box; PIQP's answers hold to 1e-6
     action units or 1e-6 of a large box (its tolerances are absolute: on a 1e-6 box it is off by up to 10 %
     of the box), the closed form's to 1e-12 of the box at every scale."""
     config = QPConfig()
@@ -197,7 +203,10 @@ def test_the_half_space_closed_form_is_piqps_and_the_active_set_answer_on_advers
             piqp_tolerance = 1e-5 * scale  # the slack problem's answer, rho = 1e6 from the edge
         np.testing.assert_allclose(u, exact, atol=piqp_tolerance, rtol=0, err_msg=kind)
         np.testing.assert_allclose(piqp_answer, exact, atol=piqp_tolerance, rtol=0, err_msg=kind)
-        if solver == QPSolver.HALF_SPACE:
+        if solver == QPSolver.BOX_FACES:  # exact: the enumeration's answer to rounding
+            np.testing.assert_allclose(u, exact, atol=1e-12 * scale, rtol=0, err_msg=kind)
+            assert ((u >= low) & (u <= high)).all() and one.n_solves == 0
+        elif solver == QPSolver.HALF_SPACE:
             v_ref = (r - c) / h
             half_space = c + h * (v_ref + max(0.0, b_v - a_v @ v_ref) / (a_v @ a_v) * a_v)
             np.testing.assert_allclose(u, half_space, atol=1e-12 * scale, rtol=0, err_msg=kind)
@@ -208,7 +217,9 @@ def test_the_half_space_closed_form_is_piqps_and_the_active_set_answer_on_advers
                 QPSolver.BOX_CLOSED_FORM if status == FilterStatus.SOLVER_FAILED else QPSolver.PIQP
             ), kind
     for kind, solvers in answered.items():  # every kind has both: the closed form settles some, PIQP the rest
-        assert solvers.count(QPSolver.HALF_SPACE) >= 10 and solvers.count(QPSolver.PIQP) >= 5, (kind, solvers)
+        assert solvers.count(QPSolver.HALF_SPACE) >= 10 and solvers.count(QPSolver.PIQP) >= 1, (kind, solvers)
+        if kind != "onto_a_face":  # its optimum is the face itself: the half-space step or PIQP
+            assert solvers.count(QPSolver.BOX_FACES) >= 10, (kind, solvers)
 
 
 def test_batched_solve_matches_one_env_at_a_time_and_the_closed_form_backend():
@@ -380,9 +391,11 @@ def test_answers_the_caller_will_not_apply_are_not_computed(monkeypatch, n_envs)
     """``unused`` envs are not projected (``clip(u_ref)``, ``NOT_NEEDED``), infeasible envs outside ``relax``
     are ``RELAXED`` without a relaxed answer; every other env gets the answer it gets alone."""
     qp = BarrierQP([-1, -1], [1, 1])
-    u_ref = np.array([[0.9, 0.0], [0.0, 1.5], [0.5, 0.5], [0.9, 0.0]])
-    a = np.array([[1.0, 2.0], [1.0, 1.0], [1.0, 1.0], [1.0, 2.0]])
-    b = np.array([2.5, 3.0, 3.0, 2.5])  # active & feasible (PIQP), infeasible, infeasible, as row 0
+    # active & feasible (both coordinates of the half-space projection leave the box: PIQP), infeasible,
+    # infeasible, as row 0
+    u_ref = np.array([[-3.0, 0.5], [0.0, 1.5], [0.5, 0.5], [-3.0, 0.5]])
+    a = np.array([[1.0, 1.0], [1.0, 1.0], [1.0, 1.0], [1.0, 1.0]])
+    b = np.array([0.0, 3.0, 3.0, 0.0])
     unused = np.array([True, False, False, False])
     relax = np.array([True, False, True, True])
     solves = []

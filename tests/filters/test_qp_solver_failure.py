@@ -63,11 +63,12 @@ def test_a_failed_solve_of_a_feasible_qp_is_solver_failed_with_the_exact_project
     failing_piqp, n_envs: int
 ):
     qp = BarrierQP(LOW, HIGH)
-    # feasible and active: u_ref violates a.u >= b; the half-space projections of rows 0 and 1 leave the box
-    # (PIQP is asked, and fails), that of row 2 is inside it (the closed form answers, PIQP is not asked)
-    u_ref = np.array([[0.9, 0.0], [0.0, 0.95], [0.0, 0.0]])[:n_envs]
-    a = np.array([[1.0, 2.0], [1.0, 1.0], [1.0, 1.0]])[:n_envs]
-    b = np.array([2.5, 1.95, 1.8])[:n_envs]
+    # feasible and active: u_ref violates a.u >= b; both coordinates of the half-space projections of rows 0
+    # and 1 leave the box (PIQP is asked, and fails), that of row 2 is inside it (the closed form answers,
+    # PIQP is not asked)
+    u_ref = np.array([[-3.0, 0.5], [0.5, -3.0], [0.0, 0.0]])[:n_envs]
+    a = np.array([[1.0, 1.0], [1.0, 1.0], [1.0, 1.0]])[:n_envs]
+    b = np.array([0.0, 0.0, 1.8])[:n_envs]
     result = qp.solve(u_ref, a, b)
 
     asked = min(n_envs, 2)
@@ -78,7 +79,7 @@ def test_a_failed_solve_of_a_feasible_qp_is_solver_failed_with_the_exact_project
     assert result.solver.tolist() == solvers[:n_envs]
     expected = project_halfspace_box(u_ref, a, b, LOW, HIGH).u
     np.testing.assert_allclose(result.u, expected, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(expected, [[1.0, 0.75], [0.95, 1.0], [0.9, 0.9]][:n_envs], atol=1e-12)
+    np.testing.assert_allclose(expected, [[-1.0, 1.0], [1.0, -1.0], [0.9, 0.9]][:n_envs], atol=1e-12)
     assert (result.residual_after >= -1e-12).all() and (result.slack <= 1e-12).all()
     assert ((result.u >= LOW) & (result.u <= HIGH)).all()
 
@@ -104,10 +105,10 @@ def test_a_failed_solve_of_an_infeasible_qp_stays_relaxed_with_the_relaxed_answe
 @pytest.mark.parametrize("n_envs", [1, 2], ids=["one_env_path", "batched_path"])
 def test_the_filter_reports_solver_failed_and_applies_the_closed_form_action(failing_piqp, n_envs: int):
     flt = IDBFQPFilter(DiscBarrierModel(), [-1.0, -1.0], [1.0, 1.0])
-    # env 0: the half-space projection of u_ref leaves the box (PIQP is asked, and fails); env 1: it lies
-    # inside (the closed form answers, PIQP is not asked)
+    # env 0: the half-space projection of u_ref leaves the box, and holding the faces it crossed does not
+    # settle it (PIQP is asked, and fails); env 1: it lies inside (the closed form answers, PIQP is not asked)
     positions = torch.tensor([[0.6, 0.6], [0.0, -0.95]], dtype=torch.float64)[:n_envs]
-    u_ref = torch.tensor([[1.8, -0.2], [0.2, -1.5]], dtype=torch.float64)[:n_envs]
+    u_ref = torch.tensor([[2.0, 6.0], [0.2, -1.5]], dtype=torch.float64)[:n_envs]
     u, diagnostics = flt.filter({"observation.image": position_image(positions)}, u_ref)
 
     assert failing_piqp.solves == 1
