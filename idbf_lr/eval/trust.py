@@ -115,7 +115,8 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
 CLOSED_LOOP_ADVISORY = (
     "its verdict agreed with the simulators on 26 of 30 filter variants of the shipped nav, driving and push "
     "checkpoints (11 of 13 held out) and on 8 of 11 models and fallbacks trained by the own-dataset commands "
-    "(the rule's last change was chosen on them), under the 90 % asked (docs/RESULTS.md), so it warns"
+    "(the rule's last change was chosen on them; 1 of 3 trained after it), under the 90 % asked "
+    "(docs/RESULTS.md), so it warns"
 )
 
 
