@@ -63,6 +63,9 @@ class ImaginedLoopConfig:
         drift_budget: an imagination is judged at the longest horizon (a whole number of look-aheads, at
             least one) at which at most this share of its replays of the data's own actions leaves the data
             (``imagined_verdict``); 1.0: always over the whole horizon.
+        max_replay_exit_rate: an imagination judges only where at most this share of its replays leaves the
+            data within one look-ahead (the share ``pass_exit_rate`` lets the filter leak): one that drifts more
+            under the data's own actions cannot tell the filter's exits from its own. 1.0: no such limit.
     """
 
     starts: int = 64
@@ -74,6 +77,7 @@ class ImaginedLoopConfig:
     informative_exit_rate: float = 0.5
     pass_exit_rate: float = 0.2
     drift_budget: float = 1.0
+    max_replay_exit_rate: float = 0.2
 
 
 def box_corners(low: np.ndarray, high: np.ndarray) -> np.ndarray:
@@ -230,14 +234,18 @@ def imagined_verdict(figures: dict, config: ImaginedLoopConfig) -> dict[str, Any
     """The check's verdict from the imaginations' figures. Each imagination is read at its trusted horizon
     (``trusted_row``: where it has not yet drifted off the data under the data's own actions); the first of
     ``config.imaginations`` in which, unfiltered, some reference leaves from at least ``informative_exit_rate``
-    of the starts there judges (with an action box of absolute targets most corners may lie on the data: one
-    reference that leaves is a test). Its score is the share of filtered trajectories that leave beyond the imagination's own drift
+    of the starts there (with an action box of absolute targets most corners may lie on the data: one
+    reference that leaves is a test) and at most ``max_replay_exit_rate`` of the replays leave within one
+    look-ahead (its own drift does not drown the filter's exits) judges. Its score is the share of filtered trajectories that leave beyond the imagination's own drift
     at that horizon (filtered exits minus the replays' exits: the replays stayed on the data in reality, so
     what of them leaves is the imagination's error); ``pass`` when at most ``pass_exit_rate``, ``fail``
     otherwise, ``inconclusive`` when no imagination is informative (the references stay on the data even
-    unfiltered: nothing was tested)."""
+    unfiltered, or the data's own actions leave it: nothing was tested)."""
     for name in config.imaginations:
-        row = trusted_row(figures[name]["by_horizon"], config.drift_budget)
+        rows = figures[name]["by_horizon"]
+        if rows[0]["replay_exit_rate"] > config.max_replay_exit_rate:
+            continue
+        row = trusted_row(rows, config.drift_budget)
         if row["exit_rate_unfiltered_most"] < config.informative_exit_rate:
             continue
         beyond = row["exit_rate_filtered"] - row["replay_exit_rate"]

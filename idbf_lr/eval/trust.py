@@ -114,9 +114,8 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
 # Why the closed-loop check only warns: its verdict is not yet what the simulators say often enough.
 CLOSED_LOOP_ADVISORY = (
     "its verdict agreed with the simulators on 26 of 30 filter variants of the shipped nav, driving and push "
-    "checkpoints (11 of 13 held out) and on 8 of 11 models and fallbacks trained by the own-dataset commands "
-    "(the rule's last change was chosen on them; 1 of 3 trained after it), under the 90 % asked "
-    "(docs/RESULTS.md), so it warns"
+    "checkpoints (11 of 13 held out) and on 12 of 14 models and fallbacks trained by the own-dataset commands "
+    "(its last two rules were chosen on them), under the 90 % asked (docs/RESULTS.md), so it warns"
 )
 
 
@@ -182,7 +181,10 @@ def closed_loop_line(loop: dict[str, Any]) -> str:
     )
     judge = loop["judged_by"]
     if judge is None:
-        return f"{head}: inconclusive, the unfiltered references stay on the data in every imagination"
+        return (
+            f"{head}: inconclusive, in every imagination the unfiltered references stay on the data or the "
+            "replays of the data's own actions leave it within one look-ahead"
+        )
     part = loop[judge]
     steps = loop.get("judged_steps") or loop["horizon_steps"]  # saved before judged_steps: the whole horizon
     if steps < loop["horizon_steps"]:
@@ -708,7 +710,10 @@ def barrier_checks(figures: dict[str, Any]) -> list[Check]:
     if loop is not None:
         because = CLOSED_LOOP_ADVISORY
         if loop["verdict"] == "inconclusive":
-            because = "no imagination in which the unfiltered references leave the data: nothing was tested"
+            because = (
+                "no imagination in which the unfiltered references leave the data and the data's own actions "
+                "stay on it: nothing was tested"
+            )
         checks.append(make_check("closed_loop_exit_rate", loop["exit_rate_beyond_drift"], because))
     return checks
 

@@ -42,6 +42,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--imaginations", nargs="+", default=list(IMAGINATIONS), choices=IMAGINATIONS)
     parser.add_argument("--drift-budget", type=float, default=1.0, help="ImaginedLoopConfig.drift_budget")
+    parser.add_argument(
+        "--max-replay-exit-rate", type=float, default=0.2, help="ImaginedLoopConfig.max_replay_exit_rate"
+    )
     parser.add_argument("--pixel-units", action="store_true", help="the barrier's data is push in pixels")
     args = parser.parse_args()
     path = args.idbf or f"policies/{args.env}/idbf"
@@ -57,6 +60,7 @@ def main() -> None:
         seed=args.seed,
         imaginations=tuple(args.imaginations),
         drift_budget=args.drift_budget,
+        max_replay_exit_rate=args.max_replay_exit_rate,
     )
     for variant in args.variants:
         tic = time.time()

@@ -168,7 +168,7 @@ def test_one_reference_that_leaves_unfiltered_makes_an_imagination_informative()
             "replay_exit_rate": 0.14,
         }
     ]
-    latent = rows((0.93, 0.92, 0.39))
+    latent = rows((0.93, 0.92, 0.15))
     figures = {"decoded": {"by_horizon": decoded}, "latent": {"by_horizon": latent}}
     verdict = imagined_verdict(figures, ImaginedLoopConfig())
     assert verdict["judged_by"] == "decoded" and verdict["verdict"] == "pass"
@@ -198,9 +198,10 @@ def test_with_a_drift_budget_an_imagination_is_judged_only_as_far_as_its_replays
     latent_only = ImaginedLoopConfig(imaginations=("latent",), drift_budget=0.2)
     leaky = rows((0.9, 0.6, 0.05), (0.95, 0.8, 0.1), (1.0, 0.9, 0.5), (1.0, 0.95, 0.6))
     assert imagined_verdict({"latent": {"by_horizon": leaky}}, latent_only)["verdict"] == "fail"
-    # Drifting already within one look-ahead: judged there, the drift subtracted.
+    # Drifting already within one look-ahead, with no limit on the drift: judged there, the drift subtracted.
     drifting = rows((0.9, 0.5, 0.4), (1.0, 0.9, 0.6))
-    first = imagined_verdict({"latent": {"by_horizon": drifting}}, latent_only)
+    unlimited = ImaginedLoopConfig(imaginations=("latent",), drift_budget=0.2, max_replay_exit_rate=1.0)
+    first = imagined_verdict({"latent": {"by_horizon": drifting}}, unlimited)
     assert first["judged_steps"] == 20 and first["exit_rate_beyond_drift"] == pytest.approx(0.1)
 
 
@@ -242,3 +243,26 @@ def test_the_report_runs_the_filter_the_user_configures_with_the_calibrated_marg
     assert action_filter.settings.barrier_floor == pytest.approx(-0.05)
     default = report_filter(nav_policy)  # the checkpoint's settings
     assert default.class_k.b0 == pytest.approx(nav_policy.filter_margin)
+
+
+def test_an_imagination_whose_replays_leave_within_one_lookahead_does_not_judge():
+    # Driving seed 3 (own-dataset commands): half of the decoded imagination's replays of the data's own actions
+    # leave (38 % within one look-ahead), so filtered exits net of them are negative whatever the filter does;
+    # its filter leaves the data 58 % of the time in the simulator. The latent imagination holds the replays.
+    decoded = rows((1.0, 0.36, 0.38), (1.0, 0.41, 0.50))
+    latent = rows((1.0, 0.40, 0.06), (1.0, 0.57, 0.12))
+    figures = {"decoded": {"by_horizon": decoded}, "latent": {"by_horizon": latent}}
+    verdict = imagined_verdict(figures, ImaginedLoopConfig())
+    assert verdict["judged_by"] == "latent" and verdict["verdict"] == "fail"
+    assert verdict["exit_rate_beyond_drift"] == pytest.approx(0.57 - 0.12)
+    unlimited = imagined_verdict(figures, ImaginedLoopConfig(max_replay_exit_rate=1.0))
+    assert unlimited["judged_by"] == "decoded" and unlimited["verdict"] == "pass"
+    # The shipped driving filter: 5 % of the decoded replays leave within one look-ahead: it judges there.
+    shipped = {
+        "decoded": {"by_horizon": rows((1.0, 0.03, 0.05), (1.0, 0.04, 0.22))},
+        "latent": figures["latent"],
+    }
+    assert imagined_verdict(shipped, ImaginedLoopConfig())["judged_by"] == "decoded"
+    # Both drifting: nothing can be concluded.
+    both = {"decoded": {"by_horizon": decoded}, "latent": {"by_horizon": rows((1.0, 0.5, 0.3))}}
+    assert imagined_verdict(both, ImaginedLoopConfig())["verdict"] == "inconclusive"
