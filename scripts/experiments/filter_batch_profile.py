@@ -47,11 +47,14 @@ floor = floor_call(model, image, state, action_filter.latent.copies, trace=True)
 graph_inputs = (*action_filter.latent.histories(image), state)
 graph = action_filter.traced_step
 references = [torch.rand(args.batch, m, generator=generator) * 2 - 1 for _ in range(10 * args.rounds)]
-problems = []
+problems = []  # the QP's inputs at 50 filter steps, recorded as the filter hands them over
+solve = action_filter.qp.solve
+action_filter.qp.solve = lambda r, a, b, **kw: (
+    problems.append((r.copy(), a.copy(), b.copy())) or solve(r, a, b, **kw)
+)
 for u_ref in references[:50]:
-    _, diagnostics = action_filter.filter(batch, u_ref)
-    a, b, r = diagnostics._constraint
-    problems.append((r.copy(), a.copy(), b.copy()))
+    action_filter.filter(batch, u_ref)
+action_filter.qp.solve = solve
 
 
 def graph_minimal(u_ref: torch.Tensor) -> torch.Tensor:
