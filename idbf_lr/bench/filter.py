@@ -15,10 +15,9 @@ machine that gets busier slows all of them alike and the ratios stay readable; a
 
 The bench also counts which step of the QP answered each env (``QPSolver``: none needed, the half-space
 projection in closed form, PIQP, the box closed form, not needed because the env falls back, the box faces
-held in closed form) and times a
-batch of imagined rollouts as the trust report's closed-loop check runs them (``LatentWorld``: the filter on
-the world model's latents, ``IDBFQPFilter.filter_latents``, each step's latent predicted under the applied
-action) against the same rollouts unfiltered.
+held in closed form) and times a batch of imagined rollouts as the trust report's closed-loop check runs them
+(``LatentWorld``: the filter on the world model's latents, ``IDBFQPFilter.filter_latents``, each step's latent
+predicted under the applied action) against the same rollouts unfiltered.
 
 Whole chunks (issue 35): ``SafetyFilteredPolicy.predict_action_chunk`` of a 10-action chunk (one filter step on
 the observation, then nine imagined steps: the world model's step and ``filter_latents``) beside ten single

@@ -231,14 +231,16 @@ def trusted_row(rows: list[dict], drift_budget: float) -> dict:
 
 
 def imagined_verdict(figures: dict, config: ImaginedLoopConfig) -> dict[str, Any]:
-    """The check's verdict from the imaginations' figures. Each imagination is read at its trusted horizon
-    (``trusted_row``: where it has not yet drifted off the data under the data's own actions); the first of
-    ``config.imaginations`` in which, unfiltered, some reference leaves from at least ``informative_exit_rate``
-    of the starts there (with an action box of absolute targets most corners may lie on the data: one
-    reference that leaves is a test) and at most ``max_replay_exit_rate`` of the replays leave within one
-    look-ahead (its own drift does not drown the filter's exits) judges. Its score is the share of filtered trajectories that leave beyond the imagination's own drift
-    at that horizon (filtered exits minus the replays' exits: the replays stayed on the data in reality, so
-    what of them leaves is the imagination's error); ``pass`` when at most ``pass_exit_rate``, ``fail``
+    """The check's verdict from the imaginations' figures.
+
+    Each imagination is read at its trusted horizon (``trusted_row``: where it has not yet drifted off the data
+    under the data's own actions). The first of ``config.imaginations`` judges in which, unfiltered, some
+    reference leaves from at least ``informative_exit_rate`` of the starts (with an action box of absolute
+    targets most corners may lie on the data: one reference that leaves is a test) and at most
+    ``max_replay_exit_rate`` of the replays leave within one look-ahead (its own drift does not drown the
+    filter's exits). Its score is the share of filtered trajectories that leave beyond the imagination's own
+    drift at that horizon (filtered exits minus the replays' exits: the replays stayed on the data in reality,
+    so what of them leaves is the imagination's error); ``pass`` when at most ``pass_exit_rate``, ``fail``
     otherwise, ``inconclusive`` when no imagination is informative (the references stay on the data even
     unfiltered, or the data's own actions leave it: nothing was tested)."""
     for name in config.imaginations:
