@@ -358,7 +358,14 @@ def test_the_report_text_says_what_the_closed_loop_found():
         "worst_exit_rate_filtered": 0.109,
     }
     loop = {"starts": 64, "horizon_steps": 80, "judged_by": "decoded", "decoded": part, "verdict": "pass"}
-    text = TrustReport("idbf", "ckpt", "local/x at x", [], {"barrier": {"imagined_loop": loop}}).text()
+
+    def report_text(imagined_loop: dict) -> str:
+        """The printed report of an idbf whose only figures are this closed loop."""
+        return TrustReport(
+            "idbf", "ckpt", "local/x at x", [], {"barrier": {"imagined_loop": imagined_loop}}
+        ).text()
+
+    text = report_text(loop)
     assert (
         "64 held-out starts x every reference x 80 steps, judged in the decoded imagination: filtered 5.4 % "
         "leave the data (unfiltered 100.0 %), the replays of the data's own actions 21.9 %; worst reference "
@@ -367,7 +374,7 @@ def test_the_report_text_says_what_the_closed_loop_found():
     horizons = [(20, 0.036, 0.125), (40, 0.163, 0.188), (60, 0.846, 0.359), (80, 0.917, 0.391)]
     rows = [{"steps": h, "exit_rate_filtered": f, "replay_exit_rate": r} for h, f, r in horizons]
     staged = {**loop, "decoded": {**part, "by_horizon": rows}}
-    text = TrustReport("idbf", "ckpt", "local/x at x", [], {"barrier": {"imagined_loop": staged}}).text()
+    text = report_text(staged)
     assert (
         "corner_1 10.9 %; within 1, 2, ... look-aheads, filtered / replays leaving (%): 4 / 12, 16 / 19, 85 / 36, "
         "92 / 39; verdict pass"
@@ -381,14 +388,14 @@ def test_the_report_text_says_what_the_closed_loop_found():
         "exit_rate_unfiltered": 0.797,
         "replay_exit_rate": 0.188,
     }
-    text = TrustReport("idbf", "ckpt", "local/x at x", [], {"barrier": {"imagined_loop": short}}).text()
+    text = report_text(short)
     assert (
         "judged in the latent imagination over its first 40 steps (beyond them its replays of the data's own "
         "actions drift off the data: 39.1 % by step 80): filtered 16.3 % leave the data (unfiltered 79.7 %), "
         "the replays of the data's own actions 18.8 %"
     ) in text
     blind = {**loop, "judged_by": None, "verdict": "inconclusive"}
-    assert "inconclusive" in TrustReport("idbf", "c", "d", [], {"barrier": {"imagined_loop": blind}}).text()
+    assert "inconclusive" in report_text(blind)
 
 
 def test_collect_records_its_repo_id_and_its_default_root_is_data_slash_the_repo_name(tmp_path, monkeypatch):
