@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import functools
 import pickle  # nosec: LeRobot's server protocol pickles its policy instructions
-from types import SimpleNamespace
 
 FILTERED_TYPE = "safety_filtered"
 
@@ -47,22 +46,19 @@ def filtered_policy_server_class() -> type:
     allow_filtered_policies()
     from lerobot.async_inference.policy_server import PolicyServer
 
-    from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
+    from idbf_lr.filters.modeling_safety_filtered import loading_for_robot
 
     class FilteredPolicyServer(PolicyServer):
-        """LeRobot's ``PolicyServer``; a ``safety_filtered`` policy is reloaded with the client's robot
-        features (``SafetyFilteredPolicy.from_pretrained(..., dataset_meta=...)``): the filter reads the
+        """LeRobot's ``PolicyServer``; a ``safety_filtered`` policy is loaded, once, with the client's robot
+        features (``loading_for_robot`` around LeRobot's own ``from_pretrained(path)``): the filter reads the
         robot's camera, and a camera or action size that does not fit is a one-line ``ValueError``."""
 
         def SendPolicyInstructions(self, request, context):  # noqa: N802  (gRPC's name)
             specs = pickle.loads(request.data)  # nosec: what LeRobot's server unpickles
-            response = super().SendPolicyInstructions(request, context)
-            if getattr(specs, "policy_type", None) == FILTERED_TYPE and specs.lerobot_features:
-                robot = SimpleNamespace(features=dict(specs.lerobot_features))
-                self.policy = SafetyFilteredPolicy.from_pretrained(
-                    specs.pretrained_name_or_path, dataset_meta=robot
-                ).to(self.device)
-            return response
+            filtered = getattr(specs, "policy_type", None) == FILTERED_TYPE
+            features = dict(specs.lerobot_features) if filtered and specs.lerobot_features else None
+            with loading_for_robot(features):
+                return super().SendPolicyInstructions(request, context)
 
     return FilteredPolicyServer
 

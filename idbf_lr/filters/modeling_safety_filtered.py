@@ -42,11 +42,13 @@ mismatch, and every step shows live in the loop's Rerun recording (``live_view``
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import logging
 import weakref
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -71,6 +73,20 @@ HISTORY_POLICY_TYPES = ("diffusion", "vqbet")
 SINGLE_CAMERA_KEY = "observation.image"  # LeRobot's OBS_IMAGE: a single-camera env's image
 ROBOT_CAMERA_PREFIX = "observation.images."  # a LeRobot robot's camera <name>: observation.images.<name>
 logger = logging.getLogger(__name__)
+# LeRobot's feature dict of the robot a filtered policy is being loaded for (``loading_for_robot``).
+_ROBOT_FEATURES: contextvars.ContextVar[dict | None] = contextvars.ContextVar("robot_features", default=None)
+
+
+@contextlib.contextmanager
+def loading_for_robot(features: dict | None) -> Iterator[None]:
+    """Within it, ``SafetyFilteredPolicy.from_pretrained`` called without a ``dataset_meta`` loads for a robot
+    with these LeRobot ``features`` (as ``dataset_meta`` with them would); ``None``: as without it. For code
+    that loads through a call it does not own: LeRobot's policy server calls ``from_pretrained(path)``."""
+    token = _ROBOT_FEATURES.set(features)
+    try:
+        yield
+    finally:
+        _ROBOT_FEATURES.reset(token)
 
 
 class ActionFilter(Protocol):
@@ -189,7 +205,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
         ``lerobot-eval --policy.path=... --policy.b0=...`` passes); default: the saved one.
         ``dataset_meta``: the ``LeRobotDatasetMetadata`` LeRobot's ``make_policy`` passes (``lerobot-record``
         passes the dataset it records a robot into): the robot is checked against the filter
-        (``match_robot_features``)."""
+        (``match_robot_features``); without it, the features of an enclosing ``loading_for_robot``."""
         # filters never import policies at module level
         from idbf_lr.policies.loading import load_policy, resolve_checkpoint
 
@@ -205,7 +221,7 @@ class SafetyFilteredPolicy(PreTrainedPolicy):
                 f"'{pretrained_name_or_path}' names no base_policy_path / barrier_model_path: save it with "
                 "save_pretrained or `idbf-lr wrap`"
             )
-        features = getattr(kwargs.get("dataset_meta"), "features", None)
+        features = getattr(kwargs.get("dataset_meta"), "features", None) or _ROBOT_FEATURES.get()
         robot = match_robot_features(config, features) if features else None
         base = load_policy(resolve_checkpoint(config.base_policy_path, path), device=config.device or "cpu")
         barrier = load_policy(resolve_checkpoint(config.barrier_model_path, path), "idbf", processors=False)

@@ -107,6 +107,21 @@ def test_lerobots_server_lists_the_filtered_type_and_loads_it_on_the_robots_came
     assert set(server.policy_image_features) == {"observation.images.top"}
 
 
+def test_a_connection_loads_the_filtered_policy_once(nav_robot, monkeypatch):
+    from idbf_lr.filters.modeling_safety_filtered import SafetyFilteredPolicy
+
+    built = []
+    build = SafetyFilteredPolicy.from_barrier_model.__func__
+
+    def counted(cls, *args, **kwargs):
+        built.append(args[-1])  # the robot it was matched to
+        return build(cls, *args, **kwargs)
+
+    monkeypatch.setattr(SafetyFilteredPolicy, "from_barrier_model", classmethod(counted))
+    served(nav_robot)
+    assert len(built) == 1 and built[0] is not None  # LeRobot's own load, with the robot's features
+
+
 def test_each_observation_gets_a_filtered_chunk_of_actions_per_chunk_in_the_robots_units(
     nav_robot, filtered_act
 ):
