@@ -7,7 +7,9 @@
   NumPy, the action back as a tensor);
 - ``filter``: ``IDBFQPFilter.filter``, the whole step;
 - ``qp_warm``: the QP alone on the problems of the filter's steps, back to back (what the same NumPy calls cost
-  when the CNN has not just run).
+  when the CNN has not just run);
+- ``qp_after_floor``: the same QP calls, each timed alone right after a call of the floor (what they cost with
+  the caches as the CNN leaves them, as in a filter step).
 
 Each figure is the median block's time per call and the floor's over it; docs/BENCHMARKS.md quotes:
 
@@ -70,7 +72,7 @@ calls = {
     "graph_minimal": graph_minimal,
     "filter": lambda u: action_filter.filter(batch, u),
 }
-blocks: dict[str, list[float]] = {name: [] for name in [*calls, "qp_warm"]}
+blocks: dict[str, list[float]] = {name: [] for name in [*calls, "qp_warm", "qp_after_floor"]}
 for round_index in range(args.rounds):
     block = references[10 * round_index : 10 * (round_index + 1)]
     for name, call in calls.items():
@@ -82,7 +84,14 @@ for round_index in range(args.rounds):
     for r, a, b in problems[:10]:
         action_filter.qp.solve(r, a, b, checked=True)
     blocks["qp_warm"].append((time.perf_counter() - tic) / 10)
+    seconds = 0.0
+    for r, a, b in problems[:10]:
+        floor(image, state)
+        tic = time.perf_counter()
+        action_filter.qp.solve(r, a, b, checked=True)
+        seconds += time.perf_counter() - tic
+    blocks["qp_after_floor"].append(seconds / 10)
 floor_blocks = np.asarray(blocks["floor"])
 for name, seconds in blocks.items():
-    ratio = "" if name == "qp_warm" else f"  floor / it {np.median(floor_blocks / np.asarray(seconds)):.3f}"
+    ratio = "" if name.startswith("qp_") else f"  floor / it {np.median(floor_blocks / np.asarray(seconds)):.3f}"
     print(f"{name:14s} {np.median(seconds) * 1e3:7.3f} ms{ratio}")
