@@ -115,8 +115,8 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
 CLOSED_LOOP_ADVISORY = (
     "its verdict agreed with the simulators on 26 of 30 filter variants of the shipped nav, driving and push "
     "checkpoints (11 of 13 held out) and on 16 of 19 models and fallbacks trained by the own-dataset commands "
-    "(4 of the 5 trained after its last rule; it misses a world model blind to what the data avoids), under "
-    "the 90 % asked (docs/RESULTS.md), so it warns"
+    "(4 of the 5 trained after its last rule; it passed a nav barrier trained with no off-data samples), "
+    "under the 90 % asked (docs/RESULTS.md), so it warns"
 )
 
 

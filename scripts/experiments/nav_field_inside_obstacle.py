@@ -6,7 +6,7 @@ Printed per checkpoint: the median B and the share of positions with ``B >= b0``
 there) inside the obstacle (centres 0.5 m inside its square) and on the free ring (centres 1 m inside the room and
 0.5 m outside the square). docs/journal quotes:
 
-    python scripts/experiments/nav_field_inside_obstacle.py --idbf CKPT --b0 B0 --png OUT.png
+    python scripts/experiments/nav_field_inside_obstacle.py --idbf CKPT --b0 B0 --png OUT.png --title TITLE
 """
 
 import argparse
@@ -22,6 +22,7 @@ parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--idbf", required=True, help="an idbf checkpoint trained on nav's camera")
 parser.add_argument("--b0", type=float, required=True, help="the margin the filter runs with")
 parser.add_argument("--png", help="write the field here")
+parser.add_argument("--title", default="B over robot positions", help="the PNG's title")
 parser.add_argument("--resolution", type=int, default=41)
 args = parser.parse_args()
 torch.set_num_threads(1)
@@ -44,5 +45,5 @@ for name, cells in regions.items():
     values = field.values[cells]
     print(f"{name:20s} median B {np.median(values):7.3f}   B >= b0 {100 * np.mean(values >= args.b0):5.1f} %")
 if args.png:
-    save_barrier_field_png(field, args.png, title=f"B over robot positions ({args.idbf.split('/')[-4]})")
+    save_barrier_field_png(field, args.png, title=args.title)
     print(f"wrote {args.png}")
