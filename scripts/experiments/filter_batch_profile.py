@@ -93,5 +93,7 @@ for round_index in range(args.rounds):
     blocks["qp_after_floor"].append(seconds / 10)
 floor_blocks = np.asarray(blocks["floor"])
 for name, seconds in blocks.items():
-    ratio = "" if name.startswith("qp_") else f"  floor / it {np.median(floor_blocks / np.asarray(seconds)):.3f}"
+    ratio = (
+        "" if name.startswith("qp_") else f"  floor / it {np.median(floor_blocks / np.asarray(seconds)):.3f}"
+    )
     print(f"{name:14s} {np.median(seconds) * 1e3:7.3f} ms{ratio}")
