@@ -170,6 +170,30 @@ def test_joint_loss_reaches_the_barrier_and_every_world_model_part(monkeypatch):
     assert {"loss_safe", "loss_unsafe", "loss_ascent", "loss_dyn", "kept_fraction"} <= set(logs)
 
 
+def test_training_warns_once_when_the_density_threshold_keeps_no_candidate(monkeypatch, caplog):
+    """A BC density under which no candidate is unlikely (nav's camera-only data) gives the barrier no off-data
+    samples: the first logged batch that keeps none says so, once; a batch that keeps some does not."""
+    import logging
+
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config(num_candidates=4, log_terms_freq=1, freeze_world_model=True)).train()
+    batch = keep_every_candidate_batch(policy, monkeypatch)
+    with caplog.at_level(logging.WARNING):
+        policy(batch)
+    assert not [r for r in caplog.records if "kept no candidate" in r.getMessage()]
+    monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], 10.0))
+    with caplog.at_level(logging.WARNING):
+        for _ in range(3):
+            _, logs = policy(batch)
+    assert logs["kept_fraction"] == 0.0
+    warnings = [r.getMessage() for r in caplog.records if "kept no candidate" in r.getMessage()]
+    assert warnings == [
+        "idbf batch 2: the density threshold kept no candidate action (kept_fraction 0), so the barrier got no "
+        "off-data samples; if that lasts it learns nothing of what lies off the data (a BC density that is the "
+        "same at every frame does this: docs/own-dataset.md)"
+    ]
+
+
 def test_frozen_world_model_trains_only_the_barrier(monkeypatch):
     torch.manual_seed(0)
     policy = IDBFPolicy(tiny_config(num_candidates=4, freeze_world_model=True))

@@ -33,6 +33,13 @@ from idbf_lr.policies.latent_world_model.modeling_latent_world_model import (
 from idbf_lr.policies.loading import checkpoint_config
 from idbf_lr.policies.networks import as_float
 
+# Logged once, at the first logged training batch whose density threshold keeps no candidate action.
+NO_CANDIDATES_WARNING = (
+    "idbf batch %d: the density threshold kept no candidate action (kept_fraction 0), so the barrier got no "
+    "off-data samples; if that lasts it learns nothing of what lies off the data (a BC density that is the same "
+    "at every frame does this: docs/own-dataset.md)"
+)
+
 
 class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
     """LeRobot wrapper: `forward(batch)` returns L_iDBF + w_dyn L_dyn; the filter uses the methods below.
@@ -72,6 +79,7 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
             self.model.requires_grad_(False)
         self._sampler: ContrastiveSampler | None = None  # built on first use; never saved with the weights
         self._training_batches = 0  # for `log_terms_freq`
+        self._warned_no_candidates = False
 
     # --- construction helpers ----------------------------------------------------------------------
 
@@ -295,6 +303,9 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
                     self._training_batches,
                     " ".join(f"{k}:{v:.4g}" for k, v in logs.items() if k != "loss_dyn" or v),
                 )
+                if logs["kept_fraction"] == 0.0 and not self._warned_no_candidates:
+                    self._warned_no_candidates = True
+                    logging.warning(NO_CANDIDATES_WARNING, self._training_batches)
         return loss, logs
 
     # --- not an action policy ----------------------------------------------------------------------
