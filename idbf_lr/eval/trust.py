@@ -18,7 +18,8 @@ Checks, each with its pass threshold (``THRESHOLDS``):
   model's held-out prediction error on it) exceeds what held-out data shows (one random action from the sampler's box `candidate_box`, held for up to 8 contrastive horizons; B where each of these
   trajectories first leaves the data is what ``idbf_lr.eval.margin`` calibrates b0 from). Checked: the ROC AUC of B separating the two, the share of data below the margin b0, and the
   prediction gate on held-out data (the change of B the world model predicts over ``T_pred`` steps against
-  the change along the data). Advisory: holes (B high again far off the data) and whether a stop, the default
+  the change along the data), and, where the checkpoint's BC density is at hand, how many off-data samples its
+  own training sampler makes at held-out frames (``idbf_lr.eval.training_negatives``). Advisory: holes (B high again far off the data) and whether a stop, the default
   fallback, held from held-out latents ends off the data (``stop_leaves_data``).
 """
 
@@ -35,6 +36,7 @@ import numpy as np
 import torch
 
 from idbf_lr.eval.margin import CALIBRATION_STARTS
+from idbf_lr.eval.training_negatives import sampler_unavailable, training_negatives, training_negatives_line
 from idbf_lr.policies.checks import TRUST_REPORT_FILE as REPORT_FILE
 
 REPORT_STARTS = 2000  # held-out latents the report propagates off the data
@@ -56,6 +58,13 @@ THRESHOLDS: dict[str, tuple[str, float, str]] = {
     "state_readout_r2": (">=", 0.5, "R^2 of observation.state from a quadratic read-out of the latent"),
     "bc_nll_gain_vs_gaussian": (">=", 0.0, "held-out NLL of one Gaussian minus the BC density's (nats)"),
     "off_data_samples": (">=", 100, "propagated samples the world model takes off the data"),
+    "training_negatives": (
+        ">=",
+        0.01,
+        "share of candidate actions the barrier's own training sampler (its BC density, threshold and rank) "
+        "turns into off-data samples at held-out frames; near 0 the barrier learned nothing of what lies off "
+        "the data",
+    ),
     "barrier_separation_auc": (">=", 0.9, "ROC AUC of B: held-out data above off-data samples"),
     "data_below_margin": (
         "<=",
@@ -266,6 +275,9 @@ class TrustReport:
         if episodes is not None:
             head += f" ({episodes} held-out episodes)"
         lines = [head, *(check.line() for check in self.checks)]
+        negatives = self.figures.get("barrier", {}).get("training_negatives")
+        if negatives is not None:
+            lines.append(training_negatives_line(negatives))
         along = self.figures.get("barrier", {}).get("barrier_by_distance")
         if along:
             lines.append(barrier_by_distance_line(along))
@@ -701,6 +713,9 @@ def barrier_checks(figures: dict[str, Any]) -> list[Check]:
         make_check("barrier_prediction_corr", figures["prediction_corr"]),
         make_check("barrier_holes_off_data", holes_off_data(figures["barrier_by_distance"]), HOLES_ADVISORY),
     ]
+    negatives = figures.get("training_negatives")
+    if negatives is not None and "error" not in negatives:  # replayed only where the BC density is at hand
+        checks.append(make_check("training_negatives", negatives["negatives"]))
     if figures.get("stop_leaves_data") is not None:  # reports saved before it have none
         checks.append(make_check("stop_leaves_data", figures["stop_leaves_data"], STOP_ADVISORY))
     if figures.get("demonstrations_unchanged") is not None:
@@ -828,6 +843,14 @@ def trust_report(
                 at_margin(barrier, float(filter_config.b0))
             if bank is not None and filter_config is not None and filter_config.fallback.mode == "data":
                 policy.set_demonstration_bank(bank)  # the filter falls back on the bank it will ship with
+            unavailable = sampler_unavailable(policy)
+            barrier["training_negatives"] = (
+                {"error": unavailable}
+                if unavailable
+                else training_negatives(
+                    policy, episodes, barrier["latents_values"], int(policy.filter_settle_steps), seed
+                )
+            )
             barrier["demonstrations_unchanged"] = demonstrations_unchanged(
                 report_filter(policy, figures.get("margin"), filter_config),
                 episodes,

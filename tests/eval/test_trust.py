@@ -447,3 +447,50 @@ def test_check_against_a_second_seed_prints_the_agreement_and_refuses_a_world_mo
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert "--fallback data needs a demonstration bank, and " in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def nav_idbf_with_its_density(tmp_path_factory) -> Path:
+    """The shipped nav idbf saved with the path of the shipped nav BC density, as training leaves it."""
+    policy = load_policy(REPO / "policies/nav/idbf", "idbf").policy
+    policy.config.bc_density_path = str(REPO / "policies/nav/bc_density")
+    folder = tmp_path_factory.mktemp("with_density") / "idbf"
+    policy.save_pretrained(folder)
+    return folder
+
+
+def test_the_training_sampler_is_replayed_where_its_density_is_and_fails_a_barrier_it_gave_nothing(
+    nav_test_set, nav_idbf_with_its_density, monkeypatch
+):
+    """The shipped nav sampler makes off-data samples at held-out frames; a BC density under which no candidate
+    is unlikely (as nav's camera-only one) makes none, and the report fails for that reason."""
+    from idbf_lr.policies.idbf.sampler import ContrastiveSampler
+
+    repo_id, root = nav_test_set
+    report = trust_report(
+        nav_idbf_with_its_density, root, repo_id, holdout_fraction=1.0, off_data_starts=STARTS
+    )
+    checks = {check.name: check for check in report.checks}
+    assert checks["training_negatives"].passed and not checks["training_negatives"].advisory
+    replay = report.figures["barrier"]["training_negatives"]
+    assert replay["negatives"] > 0.01 and replay["kept_by_threshold"] >= replay["negatives"]
+    assert replay["frames"] > 0 and replay["candidates"] == replay["frames"] * 16
+    assert "training sampler at " in report.text()
+
+    flat = lambda self, condition, candidates: torch.full(candidates.shape[:-1], 10.0)  # noqa: E731
+    monkeypatch.setattr(ContrastiveSampler, "candidate_log_density", flat)
+    report = trust_report(
+        nav_idbf_with_its_density, root, repo_id, holdout_fraction=1.0, off_data_starts=STARTS
+    )
+    assert not report.passed
+    assert [check.name for check in report.failures] == ["training_negatives"]
+    assert "training_negatives 0 (pass >= 0.01)" in report.summary()
+
+
+def test_a_checkpoint_without_its_density_says_the_sampler_was_not_replayed(nav_test_set):
+    repo_id, root = nav_test_set
+    report = trust_report(
+        REPO / "policies/nav/idbf", root, repo_id, holdout_fraction=1.0, off_data_starts=STARTS
+    )
+    assert "training_negatives" not in {check.name for check in report.checks}
+    assert "training sampler not replayed: the checkpoint names no bc_density_path" in report.text()

@@ -63,7 +63,7 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
     monkeypatch.setattr(policy.sampler, "candidate_log_density", fake)
     captured = record_rand(monkeypatch)
     x_safe = torch.randn(5, policy.latent_dim)
-    x_unsafe, kept_fraction, _ = policy.sampler.sample(x_safe, torch.zeros(5, 2))
+    x_unsafe, kept_fraction, *_ = policy.sampler.sample(x_safe, torch.zeros(5, 2))
     candidates = captured["u"] * 2 - 1
     low = candidates[..., 0] <= 0
     assert x_unsafe.shape == (int(low.sum()), policy.latent_dim)
@@ -76,17 +76,18 @@ def test_contrastive_sampler_keeps_exactly_the_low_density_candidates(monkeypatc
     assert not x_unsafe.requires_grad  # samples are data for B, not a path into the world model
 
 
+def leave_where_u0_is_positive(x0: torch.Tensor, u_seq: torch.Tensor) -> torch.Tensor:
+    """A fake ``predict``: u_0 > 0 leaves the data by 100 latent units over the horizon, u_0 <= 0 stays put."""
+    away = (u_seq[:, :1, :1] > 0).float() * 100.0
+    steps = torch.arange(u_seq.shape[1] + 1, dtype=x0.dtype).view(1, -1, 1)
+    return x0.unsqueeze(1) + away * steps / u_seq.shape[1]
+
+
 def test_support_test_drops_candidates_that_land_back_on_the_data(monkeypatch):
     torch.manual_seed(0)
     policy = IDBFPolicy(tiny_config(num_candidates=16, support_margin=0.5, contrastive_steps=2))
     monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -50.0))
-
-    def fake_predict(x0, u_seq):  # u_0 > 0 leaves the data by 100 latent units, u_0 <= 0 stays put
-        away = (u_seq[:, :1, :1] > 0).float() * 100.0
-        steps = torch.arange(u_seq.shape[1] + 1, dtype=x0.dtype).view(1, -1, 1)
-        return x0.unsqueeze(1) + away * steps / u_seq.shape[1]
-
-    monkeypatch.setattr(policy.sampler.world_model, "predict", fake_predict)
+    monkeypatch.setattr(policy.sampler.world_model, "predict", leave_where_u0_is_positive)
     captured = record_rand(monkeypatch)
     x_safe = torch.randn(6, policy.latent_dim)
     samples = policy.sampler.sample(x_safe, torch.zeros(6, 2))
@@ -99,6 +100,47 @@ def test_support_test_drops_candidates_that_land_back_on_the_data(monkeypatch):
     plain = IDBFPolicy(tiny_config(num_candidates=16, contrastive_steps=2))
     monkeypatch.setattr(plain.sampler, "candidate_log_density", lambda c, u: torch.full(u.shape[:-1], -50.0))
     assert plain.sampler.sample(x_safe, torch.zeros(6, 2)).x_unsafe.shape[0] == 6 * 16
+
+
+def test_density_quantile_keeps_the_least_likely_candidates_that_land_off_the_data(monkeypatch):
+    """A BC density that keeps nothing under its threshold (nav's camera-only density is flat): with
+    density_quantile the batch's least likely quarter is kept, and only those landing off the data stay."""
+    torch.manual_seed(0)
+    policy = IDBFPolicy(tiny_config(num_candidates=16, contrastive_steps=2, density_quantile=0.25))
+    # log density above the threshold everywhere, lowest where u_1 is lowest.
+    monkeypatch.setattr(policy.sampler, "candidate_log_density", lambda c, u: 5.0 + u[..., 1])
+    monkeypatch.setattr(policy.sampler.world_model, "predict", leave_where_u0_is_positive)
+    condition = torch.zeros(8, 2)
+    first = policy.sampler.sample(torch.randn(8, policy.latent_dim), condition)
+    assert first.x_unsafe.shape[0] == 0  # an empty support bank: nothing to test rank-kept candidates against
+    captured = record_rand(monkeypatch)
+    x_safe = torch.randn(8, policy.latent_dim)
+    samples = policy.sampler.sample(x_safe, condition)
+    u = captured["u"] * 2 - 1
+    least_likely = u[..., 1] <= u[..., 1].flatten().kthvalue(32).values  # 0.25 of 8 x 16
+    expected = least_likely & (u[..., 0] > 0)
+    assert samples.kept_fraction.item() == 0.0
+    assert samples.x_unsafe.shape[0] == int(expected.sum()) > 0
+    assert samples.rank_fraction.item() == pytest.approx(expected.float().mean().item())
+    assert (samples.x_unsafe - x_safe.mean(0)).norm(dim=1).min() > 50  # only the ones that left
+
+
+def test_density_quantile_changes_nothing_where_the_threshold_keeps_enough(monkeypatch):
+    """Where the threshold keeps at least density_quantile of the batch, the samples are the threshold's."""
+    fake = lambda condition, candidates: torch.where(candidates[..., 0] > -0.5, math.log(0.01), 0.0)  # noqa: E731
+    x_safe, runs = torch.randn(6, 6), []
+    for quantile in (0.0, 0.5):
+        torch.manual_seed(0)
+        policy = IDBFPolicy(tiny_config(num_candidates=16, density_quantile=quantile, density_threshold=0.25))
+        monkeypatch.setattr(policy.sampler, "candidate_log_density", fake)
+        runs.append(
+            [policy.sampler.sample(x_safe[:, : policy.latent_dim], torch.zeros(6, 2)) for _ in range(2)]
+        )
+    for plain, ranked in zip(*runs, strict=True):
+        torch.testing.assert_close(plain.x_unsafe, ranked.x_unsafe)
+        assert ranked.rank_fraction.item() == 0.0 and ranked.kept_fraction.item() > 0.5
+    with pytest.raises(ValueError, match="density_quantile"):
+        tiny_config(density_quantile=1.0)
 
 
 def test_support_bank_keeps_the_latest_latents_and_scales_by_their_spread():
@@ -188,9 +230,10 @@ def test_training_warns_once_when_the_density_threshold_keeps_no_candidate(monke
     assert logs["kept_fraction"] == 0.0
     warnings = [r.getMessage() for r in caplog.records if "kept no candidate" in r.getMessage()]
     assert warnings == [
-        "idbf batch 2: the density threshold kept no candidate action (kept_fraction 0), so the barrier got no "
-        "off-data samples; if that lasts it learns nothing of what lies off the data (a BC density that is the "
-        "same at every frame does this: docs/own-dataset.md)"
+        "idbf batch 2: the density threshold kept no candidate action (kept_fraction 0, rank_fraction 0), so the "
+        "barrier got no off-data samples; if that lasts it learns nothing of what lies off the data (a BC density "
+        "that is the same at every frame does this; --policy.density_quantile keeps the least likely candidates "
+        "anyway: docs/own-dataset.md)"
     ]
 
 

@@ -97,6 +97,11 @@ class IDBFConfig(LatentWorldModelConfig):
     num_candidates: int = 16
     density_threshold: float = 0.05  # keep u with pi_BC(u | s) below this (action-units density)
     threshold_mode: str = "density"  # "density" (paper) or "ratio": pi_BC(u | s) / p(u) below threshold
+    # Where the threshold keeps fewer than this share of a batch's candidates (a BC density nearly as flat as
+    # the action marginal: camera-conditioned, on random exploration), the batch's least likely share of them
+    # is kept too, each only where it lands farther from the recent safe latents than 95 % of a fresh batch's
+    # own do (`sampler.FRESH_DATA_QUANTILE`). 0: the threshold alone (the paper).
+    density_quantile: float = 0.0
     contrastive_steps: int = 1  # dt steps to propagate kept candidates (paper: 1)
     # "fixed": every kept candidate is propagated `contrastive_steps` (paper); "uniform": each one a
     # horizon drawn from 1..contrastive_steps, so x_unsafe covers the whole path off the data.

@@ -33,11 +33,13 @@ from idbf_lr.policies.latent_world_model.modeling_latent_world_model import (
 from idbf_lr.policies.loading import checkpoint_config
 from idbf_lr.policies.networks import as_float
 
-# Logged once, at the first logged training batch whose density threshold keeps no candidate action.
+# Logged once, at the first logged training batch that made no off-data sample (the density threshold kept no
+# candidate action and `density_quantile` none that landed off the data).
 NO_CANDIDATES_WARNING = (
-    "idbf batch %d: the density threshold kept no candidate action (kept_fraction 0), so the barrier got no "
-    "off-data samples; if that lasts it learns nothing of what lies off the data (a BC density that is the same "
-    "at every frame does this: docs/own-dataset.md)"
+    "idbf batch %d: the density threshold kept no candidate action (kept_fraction 0, rank_fraction 0), so the "
+    "barrier got no off-data samples; if that lasts it learns nothing of what lies off the data (a BC density "
+    "that is the same at every frame does this; --policy.density_quantile keeps the least likely candidates "
+    "anyway: docs/own-dataset.md)"
 )
 
 
@@ -292,6 +294,7 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
             **{f"dyn_{k}": as_float(v) for k, v in dyn_terms.items()},
             "kept_fraction": as_float(samples.kept_fraction),
             "support_fraction": as_float(samples.support_fraction),
+            "rank_fraction": as_float(samples.rank_fraction),
             "b_safe_mean": as_float(b_safe.mean()),
             "b_unsafe_mean": as_float(b_unsafe.mean()) if b_unsafe.numel() else float("nan"),
         }
@@ -303,7 +306,8 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
                     self._training_batches,
                     " ".join(f"{k}:{v:.4g}" for k, v in logs.items() if k != "loss_dyn" or v),
                 )
-                if logs["kept_fraction"] == 0.0 and not self._warned_no_candidates:
+                no_samples = logs["kept_fraction"] == 0.0 and logs["rank_fraction"] == 0.0
+                if no_samples and not self._warned_no_candidates:
                     self._warned_no_candidates = True
                     logging.warning(NO_CANDIDATES_WARNING, self._training_batches)
         return loss, logs

@@ -2,9 +2,10 @@
 
 Where this sits: the trainer's side of dataset -> trainer -> checkpoint. Per safe latent x_safe it draws
 candidate actions, keeps those the frozen BC density finds unlikely at that state (pi_BC(u | s) below a
-threshold, or its ratio to the action marginal), and propagates each kept one through the world
-model's learned f + g u (paper: one dt; here optionally longer, fixed or random horizons, and a support
-test that drops samples landing back on the data).
+threshold, or its ratio to the action marginal; optionally at least a share of each batch, the least likely
+first), and propagates each kept one through the world model's learned f + g u (paper: one dt; here
+optionally longer, fixed or random horizons, and a support test that drops samples landing back on the
+data).
 The BC density is a separate ``bc_density`` checkpoint, loaded on first use and never saved with the
 iDBF.
 """
@@ -24,6 +25,9 @@ if TYPE_CHECKING:
 
 THRESHOLD_MODES = ("density", "ratio")
 HORIZON_MODES = ("fixed", "uniform")
+# A candidate kept by its rank alone (`density_quantile`) stays an x_unsafe only where it lands farther from
+# the recent safe latents than this share of a fresh batch's own safe latents do.
+FRESH_DATA_QUANTILE = 0.95
 
 
 @dataclass(frozen=True)
@@ -35,6 +39,7 @@ class ContrastiveSamplerConfig:
     num_candidates: int
     density_threshold: float
     threshold_mode: str
+    density_quantile: float
     contrastive_steps: int
     contrastive_horizon: str
     support_margin: float
@@ -52,6 +57,8 @@ class ContrastiveSamplerConfig:
             )
         if not self.density_threshold > 0:
             raise ValueError(f"`density_threshold` must be > 0, got {self.density_threshold}.")
+        if not 0 <= self.density_quantile < 1:
+            raise ValueError(f"`density_quantile` must be in [0, 1), got {self.density_quantile}.")
         for name, allowed in (
             ("contrastive_horizon", HORIZON_MODES),
             ("threshold_mode", THRESHOLD_MODES),
@@ -67,12 +74,14 @@ class ContrastiveSamplerConfig:
 
 class ContrastiveSamples(NamedTuple):
     """``x_unsafe (N_kept, d)`` (without gradient: data for B, not a path into f, g or E), the fraction of
-    candidates the density kept and the fraction of those the support test kept (scalar tensors; 1 when
-    ``support_margin`` is 0)."""
+    candidates the density threshold kept, the fraction of those the support test kept (1 when
+    ``support_margin`` is 0) and the fraction of all candidates that became an x_unsafe by their rank alone
+    (``density_quantile``; 0 when it is off or the threshold kept enough); scalar tensors."""
 
     x_unsafe: Tensor
     kept_fraction: Tensor
     support_fraction: Tensor
+    rank_fraction: Tensor
 
 
 class ContrastiveSampler:
@@ -154,6 +163,18 @@ class ContrastiveSampler:
         """(N, n) bool: the candidates the density threshold keeps as unlikely."""
         return self.candidate_log_density(condition, candidates) < math.log(self.config.density_threshold)
 
+    def rank_keep(self, log_density: Tensor, by_threshold: Tensor) -> Tensor:
+        """(N, n) bool: the candidates kept by their rank alone. Where the threshold keeps fewer than
+        ``density_quantile`` of the batch's candidates (a BC density nearly as flat as the action marginal),
+        the batch's least likely ``density_quantile`` of them, less those the threshold kept; else none.
+        ``log_density`` and ``by_threshold``: (N, n), as ``candidate_log_density`` and ``keep``."""
+        q = self.config.density_quantile
+        if q == 0 or by_threshold.float().mean() >= q:
+            return torch.zeros_like(by_threshold)
+        k = max(1, int(q * log_density.numel()))
+        cutoff = log_density.flatten().kthvalue(k).values
+        return (log_density <= cutoff) & ~by_threshold
+
     def draw_candidates(self, n: int, u_safe: Tensor | None = None, device: Any = None) -> Tensor:
         """(n, num_candidates, m) candidate actions, uniform in the action box.
 
@@ -172,11 +193,22 @@ class ContrastiveSampler:
         B <= -eps_unsafe."""
         cfg = self.config
         candidates = self.draw_candidates(x_safe.shape[0], device=x_safe.device)
-        keep = self.keep(condition, candidates)
+        log_density = self.candidate_log_density(condition, candidates)
+        by_threshold = log_density < math.log(cfg.density_threshold)
+        by_rank = self.rank_keep(log_density, by_threshold)
+        fresh = None  # (N,) distance of this batch's safe latents to the bank, before they join it
+        if cfg.support_margin > 0 or cfg.density_quantile > 0:
+            if by_rank.any() and self.support_bank.latents is not None:
+                fresh = self.support_bank.distance(x_safe)
+            self.support_bank.add(x_safe)
+        if fresh is None:  # nothing to test rank-kept candidates against yet
+            by_rank = torch.zeros_like(by_rank)
+        keep = by_threshold | by_rank
         rows, cols = keep.nonzero(as_tuple=True)
         one = keep.new_ones((), dtype=torch.float32)
+        kept_fraction = by_threshold.float().mean()
         if rows.numel() == 0:
-            return ContrastiveSamples(x_safe.new_zeros(0, x_safe.shape[1]), keep.float().mean(), one)
+            return ContrastiveSamples(x_safe.new_zeros(0, x_safe.shape[1]), kept_fraction, one, 0 * one)
         u = candidates[rows, cols]  # (N_kept, m)
         u_seq = u.unsqueeze(1).expand(-1, cfg.contrastive_steps, -1)
         with torch.no_grad():  # x_unsafe is data for B, not a path into f, g or E
@@ -186,13 +218,19 @@ class ContrastiveSampler:
         else:
             horizon = torch.full((rows.numel(),), cfg.contrastive_steps, device=x_safe.device)
         x_unsafe = trajectory[torch.arange(rows.numel(), device=x_safe.device), horizon]
-        support_fraction = one
-        if cfg.support_margin > 0:
-            self.support_bank.add(x_safe)
-            outside = self.support_bank.distance(x_unsafe) > cfg.support_margin
-            support_fraction = outside.float().mean()
-            x_unsafe = x_unsafe[outside]
-        return ContrastiveSamples(x_unsafe, keep.float().mean(), support_fraction)
+        support_fraction, stays = one, torch.ones(rows.numel(), dtype=torch.bool, device=x_safe.device)
+        ranked = by_rank[rows, cols]  # (N_kept,)
+        if cfg.support_margin > 0 or ranked.any():
+            distance = self.support_bank.distance(x_unsafe)
+            if cfg.support_margin > 0:
+                outside = distance > cfg.support_margin
+                support_fraction = outside[~ranked].float().mean() if (~ranked).any() else one
+                stays = outside | ranked
+            if ranked.any():
+                off_data = distance > torch.quantile(fresh, FRESH_DATA_QUANTILE)
+                stays = torch.where(ranked, off_data, stays)
+        rank_fraction = (ranked & stays).sum() / keep.numel()
+        return ContrastiveSamples(x_unsafe[stays], kept_fraction, support_fraction, rank_fraction.float())
 
 
 class LatentSupportBank:
