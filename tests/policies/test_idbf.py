@@ -411,7 +411,8 @@ def test_lerobot_train_trains_idbf_warm_started_and_it_reloads(trained_runs, ran
     (log,) = run_lerobot_train_sequences([[argv]])[0]
     # Each L_iDBF term and the kept fraction reach the console (lerobot-train itself prints only the total).
     assert "idbf batch 2:" in log
-    assert all(f"{term}:" in log for term in ("loss_safe", "loss_unsafe", "loss_ascent", "kept_fraction"))
+    terms = ("loss_safe", "loss_unsafe", "loss_ascent", "kept_fraction", "rank_fraction", "rank_batches")
+    assert all(f"{term}:" in log for term in terms)
     checkpoint = out / "checkpoints" / "000002" / "pretrained_model"
     policy = IDBFPolicy.from_pretrained(checkpoint)
     assert policy.config.ensemble_size == 2  # the warm start's architecture was adopted

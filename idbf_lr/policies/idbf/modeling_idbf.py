@@ -81,6 +81,9 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
             self.model.requires_grad_(False)
         self._sampler: ContrastiveSampler | None = None  # built on first use; never saved with the weights
         self._training_batches = 0  # for `log_terms_freq`
+        # Training batches so far with an x_unsafe kept by its rank (`density_quantile`); 0 at the end: the
+        # barrier is the one the threshold alone trains.
+        self._rank_batches = 0
         self._warned_no_candidates = False
 
     # --- construction helpers ----------------------------------------------------------------------
@@ -300,11 +303,13 @@ class IDBFPolicy(WorldModelSurface, PreTrainedPolicy):
         }
         if self.training and cfg.log_terms_freq > 0:
             self._training_batches += 1
+            self._rank_batches += int(logs["rank_fraction"] > 0)
             if self._training_batches % cfg.log_terms_freq == 0:
                 logging.info(
-                    "idbf batch %d: %s",
+                    "idbf batch %d: %s rank_batches:%d",
                     self._training_batches,
                     " ".join(f"{k}:{v:.4g}" for k, v in logs.items() if k != "loss_dyn" or v),
+                    self._rank_batches,
                 )
                 no_samples = logs["kept_fraction"] == 0.0 and logs["rank_fraction"] == 0.0
                 if no_samples and not self._warned_no_candidates:
