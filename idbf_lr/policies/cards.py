@@ -190,7 +190,8 @@ or load it in Python, where each step's filter diagnostics are kept:
 ```python
 from idbf_lr import SafetyFilteredPolicy
 
-policy = SafetyFilteredPolicy.from_pretrained("{folder}")  # a folder or a hub repo id
+# a folder or a hub repo id
+policy = SafetyFilteredPolicy.from_pretrained("{folder}")
 action = policy.select_action(batch)  # policy.last_diagnostics: B, status and intervention per env
 ```"""
     if policy_type == "idbf":
