@@ -177,7 +177,10 @@ OWN_DATASET_CANDIDATE_BOX_SCALE = 2.0
 # No Mahalanobis envelope on a dataset of the user's own: where some latent coordinates barely vary (a
 # camera part that learned little beside a measured state), the envelope alone separates the propagated
 # samples through their drift and the barrier's MLP learns nothing (push, docs/journal).
-_OWN_DATASET_BARRIER = {"barrier_envelope_weight": 0.0}
+# A density threshold from the data as well as the ratio: where the BC density is as flat as the action marginal
+# (demonstrations whose actions do not depend on what the camera shows), the batch's least likely quarter of the
+# candidates that land off the data still train B; elsewhere the threshold keeps more and nothing changes.
+_OWN_DATASET_BARRIER = {"barrier_envelope_weight": 0.0, "density_quantile": 0.25}
 # Pooling keeps the smallest moving blob (the survey's `small_blob_px`) at least MIN_BLOB_PX wide and the
 # pooled image at least MIN_POOLED_SIDE px on its shorter side (nav: a 13 px robot, 64 -> 32 px).
 MIN_BLOB_PX = 3.0

@@ -398,6 +398,8 @@ def test_a_measured_state_becomes_latent_coordinates_beside_a_conv_encoder_of_th
     assert barrier.policy["proprio_in_latent"] is True
     assert barrier.policy["candidate_box_scale"] == OWN_DATASET_CANDIDATE_BOX_SCALE > 1
     assert barrier.policy["barrier_envelope_weight"] == 0.0  # driving's envelope off (journal 2026-12-17)
+    # nav's flat camera-conditioned density kept no candidate by the ratio (journal 2026-12-25-density-quantile)
+    assert barrier.policy["density_quantile"] == 0.25
 
 
 def test_a_big_object_is_pooled_as_far_as_it_stays_3_px_wide() -> None:
